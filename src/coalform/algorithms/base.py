@@ -1,0 +1,172 @@
+"""The protocol every coalition formation algorithm implements, and typed parameters.
+
+An algorithm is a subclass of :class:`Algorithm` with class attributes ``name``, ``summary``,
+``source`` and a frozen dataclass ``Params``. It runs on a problem through the message engine,
+with an explicit ``numpy.random.Generator``, and returns a :class:`RunResult`; it never creates
+generators, never touches global state, and never talks to other agents except through the
+engine. It does not check its own allocation: :func:`coalform.solve.solve` does, independently.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from abc import ABC, abstractmethod
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+
+from coalform.allocation import Allocation
+from coalform.errors import InvalidParameterError
+from coalform.network.engine import Engine
+from coalform.problem.model import Problem
+
+__all__ = ["Algorithm", "NoParams", "RunResult", "parse_param_value"]
+
+
+@dataclass(frozen=True)
+class NoParams:
+    """Parameters of an algorithm that takes none."""
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What an algorithm returns: its allocation and how it stopped.
+
+    ``round_cap_hit`` is True when the algorithm stopped at its safety round cap rather than by
+    its own termination rule; ``extras`` carries algorithm-specific scalars for the outcome.
+    """
+
+    allocation: Allocation
+    round_cap_hit: bool = False
+    message: str = ""
+    extras: Mapping[str, Any] = field(default_factory=dict)
+
+
+class Algorithm(ABC):
+    """Base class of every algorithm (a plugin, looked up through the registry).
+
+    Subclasses set the class attributes and implement :meth:`run`; :meth:`not_applicable`
+    returns a reason when the algorithm does not apply to a problem.
+    """
+
+    name: ClassVar[str]
+    """Stable registry name, e.g. ``"sda-m"``."""
+    summary: ClassVar[str]
+    """One line for ``coalform algorithms``."""
+    source: ClassVar[str]
+    """Citation of the published algorithm, or ``"coalform"`` for our own."""
+    applies_to: ClassVar[str] = "any services-model problem"
+    """Where it applies, in words."""
+    Params: ClassVar[type] = NoParams
+    """Frozen dataclass of keyword parameters with defaults."""
+
+    def __init__(self, params: Any | None = None) -> None:
+        self.params = params if params is not None else self.Params()
+        if not isinstance(self.params, self.Params):
+            raise InvalidParameterError(
+                f"{self.name}: params must be {self.Params.__name__}, got {type(params).__name__}"
+            )
+
+    @classmethod
+    def from_options(cls, options: Mapping[str, Any] | None = None) -> Algorithm:
+        """Build from ``{name: value}`` (values may be strings, as on the command line)."""
+        return cls(cls.parse_params(options or {}))
+
+    @classmethod
+    def parse_params(cls, options: Mapping[str, Any]) -> Any:
+        """Validate names and convert values to the ``Params`` field types."""
+        fields = {f.name: f for f in dataclasses.fields(cls.Params)}
+        hints = typing.get_type_hints(cls.Params)
+        values: dict[str, Any] = {}
+        for key, raw in options.items():
+            if key not in fields:
+                valid = ", ".join(sorted(fields)) or "none"
+                raise InvalidParameterError(
+                    f"{cls.name}: unknown parameter {key!r}; valid parameters: {valid}"
+                )
+            try:
+                values[key] = parse_param_value(raw, hints[key])
+            except (TypeError, ValueError) as exc:
+                raise InvalidParameterError(f"{cls.name}: parameter {key}: {exc}") from exc
+        try:
+            return cls.Params(**values)
+        except (TypeError, ValueError) as exc:
+            raise InvalidParameterError(f"{cls.name}: {exc}") from exc
+
+    def param_dict(self) -> dict[str, Any]:
+        """The parameters as a flat dict (for outcome rows)."""
+        return dataclasses.asdict(self.params)
+
+    def not_applicable(self, problem: Problem) -> str | None:
+        """A reason why the algorithm does not apply to ``problem``, or None."""
+        return None
+
+    @abstractmethod
+    def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
+        """Form coalitions for ``problem``, communicating only through ``engine``."""
+
+    @classmethod
+    def describe(cls) -> dict[str, Any]:
+        """``{name, summary, source, applies_to, params}`` for ``coalform algorithms --json``."""
+        params = {}
+        for f in dataclasses.fields(cls.Params):
+            default = f.default if f.default is not dataclasses.MISSING else None
+            params[f.name] = {
+                "default": default,
+                "type": getattr(typing.get_type_hints(cls.Params)[f.name], "__name__", str(f.type)),
+                "doc": f.metadata.get("doc", ""),
+            }
+        return {
+            "name": cls.name,
+            "summary": cls.summary,
+            "source": cls.source,
+            "applies_to": cls.applies_to,
+            "params": params,
+        }
+
+
+def parse_param_value(raw: Any, hint: Any) -> Any:
+    """Convert ``raw`` (often a string) to the annotated type ``hint``.
+
+    Supports ``int``, ``float`` (also ``1/n``-free decimal and ``inf``), ``bool``, ``str``,
+    ``Literal[...]`` and ``X | None``.
+    """
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if raw is None or (isinstance(raw, str) and raw.lower() in ("none", "null", "")):
+            return None
+        return parse_param_value(raw, args[0])
+    if origin is typing.Literal:
+        allowed = typing.get_args(hint)
+        if raw not in allowed:
+            raise ValueError(f"must be one of {', '.join(map(str, allowed))}, got {raw!r}")
+        return raw
+    if hint is bool:
+        if isinstance(raw, bool):
+            return raw
+        text = str(raw).strip().lower()
+        if text in ("1", "true", "yes", "on"):
+            return True
+        if text in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"must be true or false, got {raw!r}")
+    if hint is int:
+        if isinstance(raw, bool):
+            raise ValueError("must be an integer")
+        if isinstance(raw, int):
+            return raw
+        return int(str(raw).strip())
+    if hint is float:
+        value = float(str(raw).strip()) if not isinstance(raw, int | float) else float(raw)
+        if math.isnan(value):
+            raise ValueError("must be a number")
+        return value
+    if hint is str:
+        return str(raw)
+    raise TypeError(f"unsupported parameter type {hint!r}")

@@ -1,0 +1,81 @@
+"""The algorithm registry: stable names -> algorithm classes, imported lazily.
+
+Built-in algorithms are listed by module path so that ``import coalform`` stays cheap; third
+parties register with :func:`register` or through the ``coalform.algorithms`` entry-point group.
+"""
+
+from __future__ import annotations
+
+import importlib
+from importlib.metadata import entry_points
+from typing import Any
+
+from coalform.algorithms.base import Algorithm
+from coalform.errors import UnknownAlgorithmError
+
+__all__ = ["available", "create", "get", "register"]
+
+_BUILTIN: dict[str, str] = {
+    "optimal": "coalform.optimal:Optimal",
+}
+_LOADED: dict[str, type[Algorithm]] = {}
+_ENTRY_POINTS_READ = False
+
+
+def register(cls: type[Algorithm]) -> type[Algorithm]:
+    """Register an algorithm class under ``cls.name`` (usable as a class decorator)."""
+    if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
+        raise TypeError(f"{cls!r} is not an Algorithm subclass")
+    existing = _LOADED.get(cls.name)
+    if existing is not None and existing is not cls:
+        raise ValueError(f"an algorithm named {cls.name!r} is already registered")
+    _LOADED[cls.name] = cls
+    return cls
+
+
+def _read_entry_points() -> None:
+    global _ENTRY_POINTS_READ
+    if _ENTRY_POINTS_READ:
+        return
+    _ENTRY_POINTS_READ = True
+    for ep in entry_points(group="coalform.algorithms"):
+        _BUILTIN.setdefault(ep.name, ep.value)
+
+
+def available() -> list[str]:
+    """Every registered name, sorted."""
+    _read_entry_points()
+    return sorted(set(_BUILTIN) | set(_LOADED))
+
+
+def get(name: str) -> type[Algorithm]:
+    """The algorithm class registered as ``name``.
+
+    Examples
+    --------
+    >>> get("optimal").name
+    'optimal'
+    >>> get("nope")
+    Traceback (most recent call last):
+    ...
+    coalform.errors.UnknownAlgorithmError: unknown algorithm 'nope'; registered: ...
+    """
+    _read_entry_points()
+    if name in _LOADED:
+        return _LOADED[name]
+    path = _BUILTIN.get(name)
+    if path is None:
+        raise UnknownAlgorithmError(
+            f"unknown algorithm {name!r}; registered: {', '.join(available())}"
+        )
+    module, _, attr = path.partition(":")
+    cls = getattr(importlib.import_module(module), attr)
+    if cls.name != name:
+        raise UnknownAlgorithmError(f"{path} is named {cls.name!r}, registered as {name!r}")
+    _LOADED[name] = cls
+    return cls  # type: ignore[no-any-return]
+
+
+def create(name: str, options: dict[str, Any] | None = None) -> Algorithm:
+    """An instance of algorithm ``name`` with parameters parsed from ``options``."""
+    return get(name).from_options(options)

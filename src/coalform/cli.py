@@ -1,0 +1,256 @@
+"""The ``coalform`` command line (typer; human output through rich, machine output as JSON).
+
+Exit status: 0 on success, 2 on bad input (file, field and reason printed on stderr, never a
+traceback), 1 when a check finds an infeasible allocation.
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
+
+import typer
+from rich.console import Console
+from rich.table import Table
+
+from coalform.errors import CoalformError
+
+app = typer.Typer(
+    name="coalform",
+    help="Coalition formation for robotic collectives: generate, solve, check, experiment, report.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+out = Console(highlight=False)
+err = Console(stderr=True, highlight=False)
+
+
+def fail(message: str, code: int = 2) -> NoReturn:
+    """Print an error on stderr and exit with ``code``."""
+    err.print(f"[bold red]error:[/] {message}", markup=True, soft_wrap=True)
+    raise typer.Exit(code)
+
+
+def _print_json(doc: Any) -> None:
+    sys.stdout.write(json.dumps(doc, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(obj: Any) -> Any:
+    import numpy as np
+
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def _parse_params(pairs: list[str]) -> dict[str, str]:
+    params: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            fail(f"--param {pair!r}: use key=value")
+        params[key.strip()] = value.strip()
+    return params
+
+
+@app.command()
+def generate(
+    robots: Annotated[int, typer.Option("--robots", "-n", help="Collective size n.")],
+    percent_tasks: Annotated[float, typer.Option("--percent-tasks", "-p", help="Tasks as % of n.")],
+    service_types: Annotated[int, typer.Option("--service-types", "-S", help="Service types S.")],
+    services_per_robot: Annotated[
+        int, typer.Option("--services-per-robot", "-k", help="Services per robot k (1..S).")
+    ],
+    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
+    output: Annotated[Path, typer.Option("--output", "-o", help="Problem file to write.")] = Path(
+        "problem.json"
+    ),
+) -> None:
+    """Generate a random achievable mission (the paper's procedure) as a JSON problem file."""
+    from coalform.problem.generate import generate as gen
+    from coalform.problem.io import save_problem
+
+    try:
+        problem = gen(robots, percent_tasks, service_types, services_per_robot, seed)
+        save_problem(problem, output)
+    except CoalformError as exc:
+        fail(str(exc))
+    except OSError as exc:
+        fail(f"{output}: cannot write: {exc.strerror or exc}")
+    err.print(
+        f"wrote {output}: {problem.n_robots} robots, {problem.n_tasks} tasks, "
+        f"{problem.service_types} service types"
+    )
+
+
+def _load(path: Path) -> Any:
+    from coalform.problem.io import load_problem
+
+    try:
+        return load_problem(path)
+    except CoalformError as exc:
+        fail(str(exc))
+
+
+@app.command()
+def solve(
+    problem_file: Annotated[Path, typer.Argument(help="Problem JSON file.")],
+    algorithm: Annotated[str, typer.Option("--algorithm", "-a", help="Registered name.")] = (
+        "optimal"
+    ),
+    seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
+    param: Annotated[
+        list[str] | None, typer.Option("--param", help="Algorithm parameter key=value (repeat).")
+    ] = None,
+    topology: Annotated[
+        str,
+        typer.Option(help="complete | geometric:RADIUS | grid | ring | small-world:K,P"),
+    ] = "complete",
+    time_limit: Annotated[
+        float | None, typer.Option("--time-limit", help="Wall-clock limit in seconds.")
+    ] = None,
+    memory_limit: Annotated[
+        str | None, typer.Option("--memory-limit", help="Memory limit, e.g. 4GB or 512MiB.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the outcome as JSON.")] = False,
+    allocation_out: Annotated[
+        Path | None, typer.Option("--allocation-out", help="Also write the allocation JSON.")
+    ] = None,
+) -> None:
+    """Run an algorithm on a problem file; the allocation is checked independently."""
+    from coalform.limits import parse_memory
+    from coalform.problem.io import write_atomic
+    from coalform.solve import solve as run
+
+    problem = _load(problem_file)
+    params = _parse_params(param or [])
+    try:
+        mem = parse_memory(memory_limit) if memory_limit is not None else None
+    except ValueError as exc:
+        fail(f"--memory-limit: {exc}")
+    if time_limit is not None and time_limit <= 0:
+        fail("--time-limit: must be > 0 seconds")
+    try:
+        outcome = run(
+            problem,
+            algorithm,
+            params=params,
+            seed=seed,
+            topology=topology,
+            time_limit=time_limit,
+            memory_limit=mem,
+        )
+    except CoalformError as exc:
+        fail(str(exc))
+    doc = outcome.to_json(problem)
+    if allocation_out is not None:
+        write_atomic(allocation_out, json.dumps(doc["allocation"] or [], indent=1) + "\n")
+    if as_json:
+        _print_json(doc)
+    else:
+        _print_outcome(outcome)
+    if outcome.status.value == "error":
+        raise typer.Exit(1)
+
+
+def _print_outcome(outcome: Any) -> None:
+    table = Table(title=f"{outcome.algorithm}: {outcome.status.value}", show_header=False)
+    pct = outcome.percent_utility
+    rows = [
+        ("success", str(outcome.success)),
+        ("utility", f"{outcome.utility:g} / {outcome.optimal_utility:g} optimal"),
+        ("percent utility", "-" if pct is None else f"{pct:.2f} %"),
+        ("tasks complete", f"{outcome.tasks_complete} / {outcome.tasks}"),
+        ("runtime", f"{outcome.runtime_s:.3f} s (critical path {outcome.critical_path_s:.3f} s)"),
+        ("communication", f"{outcome.communication_mb:.3f} MB in {outcome.messages} messages"),
+        ("rounds", f"{outcome.rounds}{' (round cap hit)' if outcome.round_cap_hit else ''}"),
+        ("topology", outcome.topology),
+    ]
+    if outcome.message:
+        rows.append(("message", outcome.message))
+    for k, v in rows:
+        table.add_row(k, v)
+    out.print(table)
+
+
+@app.command()
+def check(
+    problem_file: Annotated[Path, typer.Argument(help="Problem JSON file.")],
+    allocation_file: Annotated[Path, typer.Argument(help="Allocation JSON file.")],
+    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+) -> None:
+    """Check an allocation independently: feasibility, complete tasks, utility."""
+    from coalform.allocation import Allocation
+    from coalform.allocation import check as run_check
+
+    problem = _load(problem_file)
+    try:
+        doc = json.loads(allocation_file.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        fail(f"{allocation_file}: file not found")
+    except (OSError, UnicodeDecodeError) as exc:
+        fail(f"{allocation_file}: cannot read: {exc}")
+    except json.JSONDecodeError as exc:
+        fail(f"{allocation_file}: $: not JSON: {exc.msg} at line {exc.lineno} column {exc.colno}")
+    try:
+        allocation = Allocation.from_records(problem, doc, source=str(allocation_file))
+    except CoalformError as exc:
+        fail(str(exc))
+    result = run_check(problem, allocation)
+    if as_json:
+        _print_json(
+            {
+                "feasible": result.feasible,
+                "violations": list(result.violations),
+                "utility": result.utility,
+                "tasks_complete": result.tasks_complete,
+                "tasks": problem.n_tasks,
+                "robots_assigned": result.robots_assigned,
+            }
+        )
+    elif result.feasible:
+        out.print(
+            f"feasible: {result.tasks_complete}/{problem.n_tasks} tasks complete, "
+            f"utility {result.utility}, {result.robots_assigned} robots assigned"
+        )
+    else:
+        err.print("[bold red]infeasible:[/]", markup=True)
+        for v in result.violations:
+            err.print(f"  {v}")
+    if not result.feasible:
+        raise typer.Exit(1)
+
+
+@app.command("algorithms")
+def list_algorithms(
+    as_json: Annotated[bool, typer.Option("--json", help="Print as JSON.")] = False,
+) -> None:
+    """List the registered algorithms."""
+    from coalform.algorithms.registry import available, get
+
+    described = [get(name).describe() for name in available()]
+    if as_json:
+        _print_json(described)
+        return
+    table = Table(title="coalform algorithms")
+    for col in ("name", "summary", "applies to", "source"):
+        table.add_column(col)
+    for d in described:
+        table.add_row(d["name"], d["summary"], d["applies_to"], d["source"])
+    out.print(table)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    app()
+
+
+if __name__ == "__main__":
+    main()

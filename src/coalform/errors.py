@@ -1,0 +1,84 @@
+"""The single exception tree of coalform.
+
+Every error that coalform raises on purpose derives from :class:`CoalformError`, so a caller can
+catch one type. Errors about input name the file (when there is one), the field and the reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+__all__ = [
+    "AlgorithmError",
+    "CoalformError",
+    "InvalidAllocationError",
+    "InvalidGridError",
+    "InvalidParameterError",
+    "InvalidProblemError",
+    "Issue",
+    "NotApplicableError",
+    "TopologyError",
+    "UnknownAlgorithmError",
+]
+
+
+class CoalformError(Exception):
+    """Root of every error raised by coalform."""
+
+
+@dataclass(frozen=True, slots=True)
+class Issue:
+    """One problem found in an input document: where (a JSON path) and why."""
+
+    path: str
+    reason: str
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.reason}"
+
+
+class _IssuesError(CoalformError):
+    """An error that carries every issue found in one input, not just the first."""
+
+    def __init__(self, issues: Sequence[Issue], *, source: str | None = None) -> None:
+        self.issues: tuple[Issue, ...] = tuple(issues)
+        self.source = source
+        where = f"{source}: " if source else ""
+        lines = "\n".join(f"  {issue}" for issue in self.issues)
+        super().__init__(f"{where}{len(self.issues)} problem(s) found\n{lines}")
+
+
+class InvalidProblemError(_IssuesError):
+    """A problem (from a file, a dict or arrays) is malformed."""
+
+
+class InvalidAllocationError(_IssuesError):
+    """An allocation file or object is malformed (not: infeasible; see the checker)."""
+
+
+class InvalidGridError(_IssuesError):
+    """An experiment grid (TOML) is malformed."""
+
+
+class InvalidParameterError(CoalformError, ValueError):
+    """An algorithm or generator parameter has a bad name or value."""
+
+
+class UnknownAlgorithmError(CoalformError, KeyError):
+    """No algorithm is registered under the requested name."""
+
+    def __str__(self) -> str:  # KeyError quotes its message; we want it plain
+        return str(self.args[0]) if self.args else ""
+
+
+class NotApplicableError(CoalformError):
+    """The algorithm does not apply to this problem (e.g. GRAPE with several service types)."""
+
+
+class TopologyError(CoalformError, ValueError):
+    """A network topology is malformed or disconnected."""
+
+
+class AlgorithmError(CoalformError):
+    """An algorithm broke one of its own invariants (a bug, reported as status ``error``)."""

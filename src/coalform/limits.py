@@ -1,0 +1,174 @@
+"""Run a function in a child process under wall-clock and memory limits set by the OS.
+
+The child (forked where the platform allows, so nothing is re-imported) lowers its own
+``RLIMIT_AS`` to its current address space plus the memory budget, so an allocation past the
+budget fails with ``MemoryError`` inside the child; the parent waits at most the time limit and
+then kills the child's whole process group with SIGKILL. The parent is never at risk: whatever
+the child does, :func:`run_limited` returns a :class:`Limited` record.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import re
+import signal
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+__all__ = ["Limited", "parse_memory", "run_limited"]
+
+LimitStatus = Literal["ok", "timeout", "memory", "error"]
+
+_UNITS = {
+    "": 1,
+    "B": 1,
+    "K": 1024,
+    "KB": 1000,
+    "KIB": 1024,
+    "M": 1024**2,
+    "MB": 1000**2,
+    "MIB": 1024**2,
+    "G": 1024**3,
+    "GB": 1000**3,
+    "GIB": 1024**3,
+    "T": 1024**4,
+    "TB": 1000**4,
+    "TIB": 1024**4,
+}
+
+
+def parse_memory(text: str | int | float) -> int:
+    """Bytes from ``"4GB"``, ``"512MiB"``, ``"1.5G"`` or a number of bytes.
+
+    Examples
+    --------
+    >>> parse_memory("4GB"), parse_memory("512MiB"), parse_memory(1000)
+    (4000000000, 536870912, 1000)
+    """
+    if isinstance(text, int | float):
+        value = int(text)
+    else:
+        match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([A-Za-z]*)\s*", text)
+        if not match or match.group(2).upper() not in _UNITS:
+            raise ValueError(f"memory size {text!r}: use a number with B, KB, MB, GB, MiB, GiB...")
+        value = int(float(match.group(1)) * _UNITS[match.group(2).upper()])
+    if value <= 0:
+        raise ValueError(f"memory size {text!r} must be positive")
+    return value
+
+
+@dataclass(frozen=True)
+class Limited:
+    """The result of a limited call: ``status`` and the function's value (when ``ok``)."""
+
+    status: LimitStatus
+    value: Any = None
+    message: str = ""
+    elapsed_s: float = 0.0
+
+
+def _address_space() -> int:
+    try:
+        with open("/proc/self/statm") as fh:
+            return int(fh.read().split()[0]) * os.sysconf("SC_PAGE_SIZE")
+    except OSError:  # pragma: no cover - not Linux
+        return 0
+
+
+def _child(
+    conn: Any,
+    fn: Callable[..., Any],
+    args: tuple[Any, ...],
+    kwargs: dict[str, Any],
+    memory: int | None,
+) -> None:
+    os.setpgrp()
+    if memory is not None:
+        import resource
+
+        limit = _address_space() + memory
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    try:
+        value = fn(*args, **kwargs)
+        conn.send(("ok", value, ""))
+    except MemoryError:
+        conn.send(("memory", None, "memory limit reached (MemoryError)"))
+    except BaseException as exc:  # report everything; the parent decides
+        if isinstance(exc, MemoryError | OverflowError) or "Unable to allocate" in str(exc):
+            conn.send(("memory", None, f"memory limit reached ({type(exc).__name__}: {exc})"))
+        else:
+            tb = traceback.format_exc(limit=8)
+            conn.send(("error", None, f"{type(exc).__name__}: {exc}\n{tb}"))
+    finally:
+        conn.close()
+
+
+def run_limited(
+    fn: Callable[..., Any],
+    *args: Any,
+    time_limit: float | None = None,
+    memory_limit: int | None = None,
+    **kwargs: Any,
+) -> Limited:
+    """Call ``fn(*args, **kwargs)`` in a child process under the given limits.
+
+    ``fn`` and its arguments must be picklable where the platform cannot fork. The value is
+    sent back by pickle. ``time_limit`` is wall-clock seconds; ``memory_limit`` bytes of
+    address space the call may add.
+
+    Examples
+    --------
+    >>> run_limited(sum, [1, 2, 3], time_limit=30).value
+    6
+    """
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
+    ctx = mp.get_context(method)
+    parent, child = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(child, fn, args, kwargs, memory_limit), daemon=True)
+    t0 = time.perf_counter()
+    proc.start()
+    child.close()
+    try:
+        ready = parent.poll(time_limit)
+        if not ready:
+            _kill(proc)
+            return Limited(
+                "timeout", None, f"time limit of {time_limit:g} s reached", time.perf_counter() - t0
+            )
+        try:
+            status, value, message = parent.recv()
+        except EOFError:
+            proc.join(5)
+            code = proc.exitcode
+            if code is not None and code < 0:
+                name = signal.Signals(-code).name
+                why = "killed by the OS (likely out of memory)" if -code == signal.SIGKILL else ""
+                return Limited(
+                    "memory" if why else "error",
+                    None,
+                    f"child died with {name} {why}".strip(),
+                    time.perf_counter() - t0,
+                )
+            return Limited(
+                "error",
+                None,
+                f"child exited with code {code} without a result",
+                time.perf_counter() - t0,
+            )
+        return Limited(status, value, message, time.perf_counter() - t0)
+    finally:
+        parent.close()
+        _kill(proc)
+
+
+def _kill(proc: Any) -> None:
+    if proc.is_alive():
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            proc.kill()
+    proc.join(5)

@@ -1,0 +1,20 @@
+"""The message-passing engine, its wire-size model and network topologies."""
+
+from coalform.network.engine import Batch, Channel, CommStats, Engine, Inbox, PerfectChannel
+from coalform.network.message import AgentKind, Field, MessageType, message_type
+from coalform.network.topology import Topology, parse_topology
+
+__all__ = [
+    "AgentKind",
+    "Batch",
+    "Channel",
+    "CommStats",
+    "Engine",
+    "Field",
+    "Inbox",
+    "MessageType",
+    "PerfectChannel",
+    "Topology",
+    "message_type",
+    "parse_topology",
+]

@@ -1,0 +1,167 @@
+"""Communication topologies over the robots: fully connected, or any connected networkx graph.
+
+Non-robot agents (task agents, service agents) live on a *host* robot (see ``engine``); hop
+counts between agents are hop counts between their hosts' nodes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import networkx as nx
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+from scipy.sparse.csgraph import shortest_path
+
+from coalform.errors import TopologyError
+
+__all__ = ["Topology", "parse_topology"]
+
+
+@dataclass(eq=False)
+class Topology:
+    """A topology over ``n`` robot nodes.
+
+    ``graph`` is None for the fully connected network (the paper's assumption), where every
+    message is one hop and a broadcast reaches everyone in one transmission.
+    """
+
+    n: int
+    spec: str = "complete"
+    graph: nx.Graph | None = None
+    _adj: sp.csr_array | None = field(default=None, repr=False)
+    _rows: dict[int, NDArray[np.int32]] = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        if self.graph is None:
+            return
+        g = self.graph
+        if set(g.nodes) != set(range(self.n)):
+            raise TopologyError(f"topology {self.spec}: nodes must be the robots 0..{self.n - 1}")
+        if self.n > 1 and not nx.is_connected(g):
+            parts = nx.number_connected_components(g)
+            raise TopologyError(
+                f"topology {self.spec} is disconnected ({parts} components over {self.n} robots);"
+                " every agent must be able to reach every other"
+            )
+        self._adj = sp.csr_array(nx.to_scipy_sparse_array(g, nodelist=range(self.n), format="csr"))
+        self._adj.data[:] = 1
+
+    @property
+    def complete(self) -> bool:
+        """True for the fully connected network."""
+        return self.graph is None
+
+    @property
+    def adjacency(self) -> sp.csr_array:
+        """``(n, n)`` 0/1 CSR adjacency (built on demand for the complete network)."""
+        if self._adj is None:
+            full = np.ones((self.n, self.n), dtype=np.int8)
+            np.fill_diagonal(full, 0)
+            self._adj = sp.csr_array(full)
+        return self._adj
+
+    def degree(self) -> NDArray[np.int64]:
+        """Neighbours of every node."""
+        if self.complete:
+            return np.full(self.n, self.n - 1, dtype=np.int64)
+        return np.diff(self.adjacency.indptr).astype(np.int64)
+
+    def distances_from(self, nodes: NDArray[np.int64]) -> NDArray[np.int32]:
+        """Hop distances from each of ``nodes`` to every node: ``(len(nodes), n)``."""
+        nodes = np.asarray(nodes, dtype=np.int64)
+        if self.complete:
+            out = np.ones((len(nodes), self.n), dtype=np.int32)
+            out[np.arange(len(nodes)), nodes] = 0
+            return out
+        missing = [int(v) for v in np.unique(nodes) if int(v) not in self._rows]
+        if missing:
+            dist = shortest_path(self.adjacency, unweighted=True, indices=missing)
+            for v, row in zip(missing, dist, strict=True):
+                self._rows[v] = row.astype(np.int32)
+        return (
+            np.stack([self._rows[int(v)] for v in nodes])
+            if len(nodes)
+            else np.zeros((0, self.n), dtype=np.int32)
+        )
+
+    def hops(self, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Hop counts between node arrays ``a`` and ``b`` (elementwise)."""
+        a = np.asarray(a, dtype=np.int64)
+        b = np.asarray(b, dtype=np.int64)
+        if self.complete:
+            return (a != b).astype(np.int64)
+        # Fewer BFS trees: search from whichever side has fewer distinct nodes (undirected).
+        if len(np.unique(a)) > len(np.unique(b)):
+            a, b = b, a
+        ua, inv = np.unique(a, return_inverse=True)
+        rows = self.distances_from(ua)
+        return rows[inv, b].astype(np.int64)
+
+    def flood_transmissions(self) -> int:
+        """Transmissions for one message to reach every node: 1 on the complete network, and
+        ``n`` by flooding on a graph (every node rebroadcasts once)."""
+        return 1 if self.complete else self.n
+
+    def diameter(self) -> int:
+        """The network's diameter in hops."""
+        if self.complete:
+            return 1 if self.n > 1 else 0
+        return int(nx.diameter(self.graph)) if self.n > 1 else 0
+
+
+def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) -> Topology:
+    """Build a topology from a spec string.
+
+    ``complete``; ``geometric:RADIUS`` (robots uniform in the unit square, linked within
+    RADIUS); ``grid`` (a near-square 4-neighbour grid, row by row); ``ring``;
+    ``small-world:K,P`` (connected Watts-Strogatz, K neighbours, rewiring probability P).
+    Random topologies draw from ``rng``.
+
+    Examples
+    --------
+    >>> parse_topology("ring", 5).diameter()
+    2
+    >>> parse_topology("complete", 5).complete
+    True
+    """
+    name, _, arg = spec.partition(":")
+    name = name.strip().lower()
+    rng = rng if rng is not None else np.random.default_rng(0)
+    try:
+        if name == "complete":
+            return Topology(n, "complete")
+        if name == "ring":
+            return Topology(n, "ring", nx.cycle_graph(n))
+        if name == "grid":
+            cols = max(1, math.ceil(math.sqrt(n)))
+            g = nx.Graph()
+            g.add_nodes_from(range(n))
+            for i in range(n):
+                if (i + 1) % cols and i + 1 < n:
+                    g.add_edge(i, i + 1)
+                if i + cols < n:
+                    g.add_edge(i, i + cols)
+            return Topology(n, "grid", g)
+        if name == "geometric":
+            radius = float(arg)
+            if radius <= 0:
+                raise ValueError("radius must be > 0")
+            pos = rng.random((n, 2))
+            g = nx.random_geometric_graph(n, radius, pos=dict(enumerate(pos.tolist())))
+            return Topology(n, f"geometric:{radius:g}", g)
+        if name == "small-world":
+            k_str, p_str = arg.split(",")
+            k, p = int(k_str), float(p_str)
+            seed = int(rng.integers(0, 2**31 - 1))
+            g = nx.connected_watts_strogatz_graph(n, k, p, tries=100, seed=seed)
+            return Topology(n, f"small-world:{k},{p:g}", g)
+    except TopologyError:
+        raise
+    except (ValueError, nx.NetworkXError) as exc:
+        raise TopologyError(f"topology {spec!r}: {exc}") from exc
+    raise TopologyError(
+        f"unknown topology {spec!r}; use complete, geometric:RADIUS, grid, ring or small-world:K,P"
+    )
