@@ -3,7 +3,8 @@
 Procedure (``generate``), with one ``numpy.random.Generator`` made from the seed
 (``numpy.random.default_rng(seed)``, PCG64) and drawn from in exactly this order:
 
-1. ``m = floor(n * P / 100)`` tasks; an error if ``m < 1`` or ``m > n``.
+1. Arguments: ``n >= 1`` robots, ``0 < P <= 100``, ``S >= 1``, ``1 <= k <= S``, ``seed >= 0``;
+   ``m = floor(n * P / 100)`` tasks (exact decimal arithmetic), an error if ``m < 1``.
 2. Services: every robot draws ``k`` distinct service types out of ``S`` uniformly at random
    (the ``k`` smallest of ``S`` uniform keys per robot: ``rng.random((n, S))``).
 3. Planted service: every robot performs one of its ``k`` services, uniformly
@@ -27,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from coalform.errors import InvalidParameterError
-from coalform.problem.model import Problem
+from coalform.problem.model import MAX_SERVICE_TYPES, Problem
 
 __all__ = ["UTILITY_RANGE", "GeneratorParams", "generate"]
 
@@ -55,8 +56,10 @@ class GeneratorParams:
                 raise bad(name, f"must be an integer, got {value!r}")
         if self.robots < 1:
             raise bad("robots", f"must be >= 1, got {self.robots}")
-        if self.service_types < 1:
-            raise bad("service_types", f"must be >= 1, got {self.service_types}")
+        if not 1 <= self.service_types <= MAX_SERVICE_TYPES:
+            raise bad(
+                "service_types", f"must be in 1..{MAX_SERVICE_TYPES}, got {self.service_types}"
+            )
         if not 1 <= self.services_per_robot <= self.service_types:
             raise bad(
                 "services_per_robot",
@@ -64,7 +67,10 @@ class GeneratorParams:
             )
         if self.seed < 0:
             raise bad("seed", f"must be >= 0, got {self.seed}")
-        if not 0 < float(self.percent_tasks) <= 100:
+        p = self.percent_tasks
+        if isinstance(p, bool) or not isinstance(p, int | float | np.integer | np.floating):
+            raise bad("percent_tasks", f"must be a number, got {p!r}")
+        if not 0 < float(p) <= 100:
             raise bad("percent_tasks", f"must be in (0, 100], got {self.percent_tasks}")
         if self.n_tasks < 1:
             raise bad(
@@ -120,8 +126,6 @@ def generate(
     """
     params = GeneratorParams(robots, percent_tasks, service_types, services_per_robot, seed)
     n, S, k, m = robots, service_types, services_per_robot, params.n_tasks
-    if m > n:
-        raise InvalidParameterError(f"generator: percent_tasks: {m} tasks exceed {n} robots")
     rng = np.random.default_rng(seed)
     keys = rng.random((n, S))
     services = np.argsort(keys, axis=1, kind="stable")[:, :k]

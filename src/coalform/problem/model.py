@@ -6,22 +6,91 @@ A :class:`Problem` is immutable. Algorithms read it through read-only numpy view
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
 from coalform.errors import InvalidProblemError, Issue
 
-__all__ = ["Problem", "Robot", "Task"]
+__all__ = [
+    "MAX_COUNT",
+    "MAX_ID",
+    "MAX_SERVICE_TYPES",
+    "MAX_UTILITY",
+    "FrozenMap",
+    "Problem",
+    "Robot",
+    "Task",
+]
+
+MAX_SERVICE_TYPES = 1000
+"""Largest ``S`` accepted (the ``(n, S)`` capability matrix must stay small)."""
+MAX_UTILITY = 10**9
+"""Largest task utility accepted (sums stay exact in int64 and in the MILP's floats)."""
+MAX_COUNT = 10**9
+"""Largest robot count per (task, service) requirement accepted."""
+MAX_ID = 2**63 - 1
+"""Ids are integers in ``0..MAX_ID`` (they must fit int64 views)."""
+
+K = TypeVar("K")
+V = TypeVar("V")
+
+
+class FrozenMap(Mapping[K, V]):
+    """An immutable, hashable, picklable mapping (a read-only copy of a dict).
+
+    Examples
+    --------
+    >>> m = FrozenMap({1: 2})
+    >>> m[1], dict(m), m == {1: 2}
+    (2, {1: 2}, True)
+    """
+
+    __slots__ = ("_data", "_hash")
+
+    def __init__(self, data: Mapping[K, V] | None = None) -> None:
+        self._data: dict[K, V] = dict(data or {})
+        self._hash: int | None = None
+
+    def __getitem__(self, key: K) -> V:
+        return self._data[key]
+
+    def __iter__(self) -> Iterator[K]:
+        return iter(self._data)
+
+    def __len__(self) -> int:
+        return len(self._data)
+
+    def __hash__(self) -> int:
+        if self._hash is None:
+            self._hash = hash(frozenset(self._data.items()))
+        return self._hash
+
+    def __eq__(self, other: object) -> bool:
+        if isinstance(other, FrozenMap):
+            return self._data == other._data
+        if isinstance(other, Mapping):
+            return self._data == dict(other)
+        return NotImplemented
+
+    def __repr__(self) -> str:
+        return repr(self._data)
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        return (FrozenMap, (self._data,))
 
 
 def _readonly(array: NDArray[Any]) -> NDArray[Any]:
     array.flags.writeable = False
     return array
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
 @dataclass(frozen=True, slots=True)
@@ -30,6 +99,9 @@ class Robot:
 
     id: int
     services: frozenset[int]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "services", frozenset(self.services))
 
 
 @dataclass(frozen=True, slots=True)
@@ -42,6 +114,9 @@ class Task:
     id: int
     utility: int
     requirements: Mapping[int, int]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "requirements", FrozenMap(self.requirements))
 
     @property
     def size(self) -> int:
@@ -80,6 +155,8 @@ class Problem:
     def __post_init__(self) -> None:
         object.__setattr__(self, "robots", tuple(self.robots))
         object.__setattr__(self, "tasks", tuple(self.tasks))
+        if self.generator is not None:
+            object.__setattr__(self, "generator", FrozenMap(self.generator))
         issues = self._validate()
         if issues:
             raise InvalidProblemError(issues)
@@ -87,35 +164,65 @@ class Problem:
     def _validate(self) -> list[Issue]:
         issues: list[Issue] = []
         S = self.service_types
-        if not isinstance(S, int) or isinstance(S, bool) or S < 1:
-            return [Issue("service_types", f"must be an integer >= 1, got {S!r}")]
+        if not _is_int(S) or not 1 <= S <= MAX_SERVICE_TYPES:
+            return [
+                Issue("service_types", f"must be an integer in 1..{MAX_SERVICE_TYPES}, got {S!r}")
+            ]
+        if not self.robots:
+            issues.append(Issue("robots", "a problem needs at least one robot"))
+        if not self.tasks:
+            issues.append(Issue("tasks", "a problem needs at least one task"))
         seen: set[int] = set()
         for i, robot in enumerate(self.robots):
-            if robot.id in seen:
+            if not isinstance(robot, Robot):
+                issues.append(Issue(f"robots[{i}]", f"must be a Robot, got {type(robot).__name__}"))
+                continue
+            if not _is_int(robot.id) or not 0 <= robot.id <= MAX_ID:
+                issues.append(
+                    Issue(f"robots[{i}].id", f"must be an integer in 0..2**63-1, got {robot.id!r}")
+                )
+            elif robot.id in seen:
                 issues.append(Issue(f"robots[{i}].id", f"duplicate robot id {robot.id}"))
-            seen.add(robot.id)
+            else:
+                seen.add(robot.id)
             if not robot.services:
                 issues.append(Issue(f"robots[{i}].services", "a robot needs at least one service"))
-            for s in robot.services:
-                if not 0 <= s < S:
-                    issues.append(Issue(f"robots[{i}].services", f"unknown service type {s}"))
+            for s in sorted(robot.services, key=repr):
+                if not _is_int(s) or not 0 <= s < S:
+                    issues.append(Issue(f"robots[{i}].services", f"unknown service type {s!r}"))
         seen = set()
         for j, task in enumerate(self.tasks):
-            if task.id in seen:
+            if not isinstance(task, Task):
+                issues.append(Issue(f"tasks[{j}]", f"must be a Task, got {type(task).__name__}"))
+                continue
+            if not _is_int(task.id) or not 0 <= task.id <= MAX_ID:
+                issues.append(
+                    Issue(f"tasks[{j}].id", f"must be an integer in 0..2**63-1, got {task.id!r}")
+                )
+            elif task.id in seen:
                 issues.append(Issue(f"tasks[{j}].id", f"duplicate task id {task.id}"))
-            seen.add(task.id)
-            if isinstance(task.utility, bool) or not isinstance(task.utility, int | np.integer):
-                issues.append(Issue(f"tasks[{j}].utility", "must be an integer"))
-            elif task.utility < 1:
-                issues.append(Issue(f"tasks[{j}].utility", f"must be >= 1, got {task.utility}"))
+            else:
+                seen.add(task.id)
+            if not _is_int(task.utility):
+                issues.append(
+                    Issue(f"tasks[{j}].utility", f"must be an integer, got {task.utility!r}")
+                )
+            elif not 1 <= task.utility <= MAX_UTILITY:
+                issues.append(
+                    Issue(f"tasks[{j}].utility", f"must be in 1..{MAX_UTILITY}, got {task.utility}")
+                )
             if not task.requirements:
                 issues.append(Issue(f"tasks[{j}].requirements", "a task needs a requirement"))
             for s, count in task.requirements.items():
-                if not 0 <= s < S:
-                    issues.append(Issue(f"tasks[{j}].requirements", f"unknown service type {s}"))
-                if count < 1:
+                if not _is_int(s) or not 0 <= s < S:
+                    issues.append(Issue(f"tasks[{j}].requirements", f"unknown service type {s!r}"))
+                    continue
+                if not _is_int(count) or not 1 <= count <= MAX_COUNT:
                     issues.append(
-                        Issue(f"tasks[{j}].requirements.{s}", f"count must be >= 1, got {count}")
+                        Issue(
+                            f"tasks[{j}].requirements.{s}",
+                            f"count must be an integer in 1..{MAX_COUNT}, got {count!r}",
+                        )
                     )
         return issues
 
@@ -137,20 +244,53 @@ class Problem:
         >>> p.tasks[0].requirements
         {0: 1, 1: 1}
         """
-        cap = np.asarray(capability, dtype=bool)
-        req = np.asarray(requirements, dtype=np.int64)
-        if cap.ndim != 2 or req.ndim != 2 or cap.shape[1] != req.shape[1]:
+        raw_req, raw_util = np.asarray(requirements), np.asarray(utilities)
+        issues: list[Issue] = []
+        for name, raw in (("requirements", raw_req), ("utilities", raw_util)):
+            if raw.dtype.kind not in "iu" and not (
+                raw.dtype.kind == "f" and np.all(np.isfinite(raw)) and np.all(raw == np.round(raw))
+            ):
+                issues.append(Issue(name, f"must be integers, got dtype {raw.dtype}"))
+        cap = np.asarray(capability)
+        if cap.dtype != bool and not np.isin(cap, (0, 1)).all():
+            issues.append(Issue("capability", "must be boolean (or 0/1)"))
+        if issues:
+            raise InvalidProblemError(issues)
+        cap = cap.astype(bool)
+        if (
+            cap.ndim != 2
+            or raw_req.ndim != 2
+            or raw_util.ndim != 1
+            or cap.shape[1] != raw_req.shape[1]
+            or raw_req.shape[0] != raw_util.shape[0]
+        ):
             raise InvalidProblemError(
-                [Issue("arrays", f"shapes {cap.shape} and {req.shape} do not fit")]
+                [
+                    Issue(
+                        "arrays",
+                        f"shapes capability {cap.shape}, requirements {raw_req.shape} and "
+                        f"utilities {raw_util.shape} do not fit (n, S), (m, S), (m,)",
+                    )
+                ]
             )
+        if (np.abs(raw_req) > MAX_COUNT).any() or (np.abs(raw_util) > MAX_UTILITY).any():
+            raise InvalidProblemError(
+                [Issue("arrays", f"counts above {MAX_COUNT} or utilities above {MAX_UTILITY}")]
+            )
+        req, util = raw_req.astype(np.int64), raw_util.astype(np.int64)
         robots = tuple(
-            Robot(i, frozenset(int(s) for s in np.flatnonzero(row))) for i, row in enumerate(cap)
+            Robot(i, frozenset(np.flatnonzero(row).tolist())) for i, row in enumerate(cap)
         )
         tasks = tuple(
-            Task(j, int(u), {int(s): int(row[s]) for s in np.flatnonzero(row)})
-            for j, (row, u) in enumerate(zip(req, utilities, strict=True))
+            Task(j, u, dict(zip(np.flatnonzero(row).tolist(), row[row != 0].tolist(), strict=True)))
+            for j, (row, u) in enumerate(zip(req, util.tolist(), strict=True))
         )
-        return cls(int(cap.shape[1]), robots, tasks, generator)
+        problem = cls(int(cap.shape[1]), robots, tasks, generator)
+        # The matrices are already at hand: seed the cached views instead of rebuilding them.
+        problem.__dict__["capability"] = _readonly(cap.copy())
+        problem.__dict__["requirements"] = _readonly(req.copy())
+        problem.__dict__["utilities"] = _readonly(util.copy())
+        return problem
 
     # ------------------------------------------------------------------ sizes
     @property
