@@ -7,7 +7,7 @@ algorithm's result passes through :func:`check` before it is reported.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -41,20 +41,29 @@ class Allocation:
     service: NDArray[np.int64]
 
     def __post_init__(self) -> None:
+        issues: list[Issue] = []
         for name in ("task", "service"):
-            arr = np.array(getattr(self, name), dtype=np.int64, copy=True).reshape(-1)
+            raw = np.asarray(getattr(self, name))
+            if raw.ndim != 1 and raw.size > 0:
+                issues.append(Issue(name, f"must be one-dimensional, got shape {raw.shape}"))
+                continue
+            if raw.size and raw.dtype.kind not in "iu":
+                if raw.dtype.kind != "f" or not np.all(np.isfinite(raw) & (raw == np.round(raw))):
+                    issues.append(Issue(name, f"must be integers, got dtype {raw.dtype}"))
+                    continue
+            arr = np.array(raw, dtype=np.int64, copy=True).reshape(-1)
             arr.flags.writeable = False
             object.__setattr__(self, name, arr)
-        if self.task.shape != self.service.shape:
-            raise InvalidAllocationError(
-                [
-                    Issue(
-                        "allocation",
-                        f"task {self.task.shape} and service "
-                        f"{self.service.shape} arrays differ in length",
-                    )
-                ]
+        if not issues and self.task.shape != self.service.shape:
+            issues.append(
+                Issue(
+                    "allocation",
+                    f"task {self.task.shape} and service {self.service.shape} arrays differ "
+                    "in length",
+                )
             )
+        if issues:
+            raise InvalidAllocationError(issues)
 
     @classmethod
     def empty(cls, n_robots: int) -> Allocation:
@@ -87,8 +96,16 @@ class Allocation:
         """Parse the JSON form (a list of records, or ``{"allocation": [...]}``).
 
         Every malformed entry is reported with its JSON path; a robot listed twice, an unknown
-        robot or task id, or a non-integer service is an :class:`InvalidAllocationError`.
-        Whether the robot *has* the service is the checker's business, not the parser's.
+        robot or task id, or a service that is not one of the problem's service types is an
+        :class:`InvalidAllocationError`. Whether the robot *has* the service is the checker's
+        business, not the parser's. Robots not listed are unassigned.
+
+        Examples
+        --------
+        >>> from coalform.problem import Problem
+        >>> p = Problem.from_arrays(np.array([[1, 0], [1, 1]], bool), np.array([[1, 1]]), [5])
+        >>> Allocation.from_records(p, [{"robot": 1, "task": 0, "service": 1}]).task.tolist()
+        [-1, 0]
         """
         prefix = ""
         if isinstance(records, Mapping) and "allocation" in records:
@@ -124,6 +141,15 @@ class Allocation:
                 issues.append(Issue(f"{path}.robot", f"unknown robot id {values['robot']}"))
             if j is None:
                 issues.append(Issue(f"{path}.task", f"unknown task id {values['task']}"))
+            if not 0 <= values["service"] < problem.service_types:
+                issues.append(
+                    Issue(
+                        f"{path}.service",
+                        f"unknown service type {values['service']} "
+                        f"(service_types is {problem.service_types})",
+                    )
+                )
+                continue
             if i is None or j is None:
                 continue
             if task[i] != UNASSIGNED:
@@ -182,7 +208,7 @@ def check(problem: Problem, allocation: Allocation) -> CheckResult:
     violations: list[str] = []
     on = task != UNASSIGNED
     bad_task = on & ((task < 0) | (task >= m))
-    bad_service = on & ((service < 0) | (service >= S))
+    bad_service = (service != UNASSIGNED) & ((service < 0) | (service >= S))
     half = (task == UNASSIGNED) != (service == UNASSIGNED)
     violations += _describe(problem, np.flatnonzero(bad_task), "is assigned to no valid task")
     violations += _describe(problem, np.flatnonzero(bad_service), "performs no valid service")
@@ -190,22 +216,29 @@ def check(problem: Problem, allocation: Allocation) -> CheckResult:
     ok = on & ~bad_task & ~bad_service & ~half
     idx = np.flatnonzero(ok)
     lacks = idx[~problem.capability[idx, service[idx]]]
-    for i in lacks[:20]:
+    for i in lacks[:_SHOWN].tolist():
         violations.append(
             f"robot {problem.robot_ids[i]} (index {i}) does not offer service {service[i]}"
         )
-    if len(lacks) > 20:
-        violations.append(f"... and {len(lacks) - 20} more robots without their service")
+    if len(lacks) > _SHOWN:
+        violations.append(f"... and {len(lacks) - _SHOWN} more robots without their service")
     if violations:
         return CheckResult(False, tuple(violations), none, 0, int(on.sum()), 0)
     staffed = np.zeros((m, S), dtype=np.int64)
     np.add.at(staffed, (task[idx], service[idx]), 1)
     complete = np.all(staffed >= problem.requirements, axis=1)
+    complete.flags.writeable = False
     utility = int(problem.utilities[complete].sum())
     useful = int(np.minimum(staffed, problem.requirements)[complete].sum())
     return CheckResult(True, (), complete, utility, int(on.sum()), useful)
 
 
-def _describe(problem: Problem, idx: Iterable[int], what: str) -> list[str]:
-    out = [f"robot {problem.robot_ids[i]} (index {i}) {what}" for i in list(idx)[:20]]
+_SHOWN = 20
+"""Violations listed one by one per kind; the rest are counted."""
+
+
+def _describe(problem: Problem, idx: NDArray[np.intp], what: str) -> list[str]:
+    out = [f"robot {problem.robot_ids[i]} (index {i}) {what}" for i in idx[:_SHOWN].tolist()]
+    if len(idx) > _SHOWN:
+        out.append(f"... and {len(idx) - _SHOWN} more such robots ({what})")
     return out
