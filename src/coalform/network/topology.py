@@ -116,7 +116,8 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
     """Build a topology from a spec string.
 
     ``complete``; ``geometric:RADIUS`` (robots uniform in the unit square, linked within
-    RADIUS); ``grid`` (a near-square 4-neighbour grid, row by row); ``ring``;
+    RADIUS); ``grid`` (a near-square 4-neighbour grid, row by row); ``ring``; ``path`` (a line,
+    robot ``i`` linked to ``i + 1``: the worst-case diameter);
     ``small-world:K,P`` (connected Watts-Strogatz, K neighbours, rewiring probability P).
     Random topologies draw from ``rng``.
 
@@ -135,6 +136,8 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
             return Topology(n, "complete")
         if name == "ring":
             return Topology(n, "ring", nx.cycle_graph(n))
+        if name in ("path", "line"):
+            return Topology(n, "path", nx.path_graph(n))
         if name == "grid":
             cols = max(1, math.ceil(math.sqrt(n)))
             g = nx.Graph()
@@ -163,5 +166,6 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
     except (ValueError, nx.NetworkXError) as exc:
         raise TopologyError(f"topology {spec!r}: {exc}") from exc
     raise TopologyError(
-        f"unknown topology {spec!r}; use complete, geometric:RADIUS, grid, ring or small-world:K,P"
+        f"unknown topology {spec!r}; use complete, geometric:RADIUS, grid, ring, path or"
+        " small-world:K,P"
     )
