@@ -11,8 +11,11 @@
 
 from __future__ import annotations
 
+import logging
+import math
+import weakref
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import scipy.sparse as sp
@@ -22,44 +25,69 @@ from scipy.sparse.csgraph import maximum_flow
 
 from coalform.algorithms.base import Algorithm, RunResult
 from coalform.allocation import UNASSIGNED, Allocation
+from coalform.errors import InvalidParameterError, NotApplicableError
 from coalform.network.engine import Engine
 from coalform.problem.model import Problem
 
 __all__ = ["Optimal", "OptimalSolution", "optimal", "type_service_flow"]
+
+Method = Literal["auto", "flow", "milp"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True, eq=False)
 class OptimalSolution:
     """An optimal (or best found) solution.
 
-    ``proven`` is True when ``utility`` is the proven optimum; otherwise ``bound`` is an upper
-    bound on it. ``method`` is ``"flow"`` or ``"milp"``.
+    ``utility`` is the value of ``allocation`` (integer, as utilities are). ``proven`` is True
+    when it is the proven optimum; otherwise ``bound`` is an upper bound on the optimum (the
+    MILP's dual bound rounded down, utilities being integers). ``method`` is ``"flow"`` or
+    ``"milp"``.
     """
 
-    utility: float
+    utility: int
     proven: bool
-    bound: float
+    bound: int
     method: str
     allocation: Allocation = field(repr=False)
     message: str = ""
 
 
+# Solutions already computed for a problem (problems are immutable): ``solve`` computes the
+# optimum for percent utility and the ``optimal`` algorithm then asks again; the second call
+# must not redo a max-flow or an integer program.
+_CACHE: weakref.WeakKeyDictionary[Problem, dict[str, Any]] = weakref.WeakKeyDictionary()
+
+
 def type_service_flow(problem: Problem) -> tuple[int, NDArray[np.int64]]:
     """Max-flow from robot types to services against the total demand per service.
 
+    Tasks only count robots per service, so every task can be staffed at once iff the flow
+    source -> robot type (capacity: robots of the type) -> service it offers -> sink (capacity:
+    total demand for the service) saturates the demand.
+
     Returns ``(flow_value, f)`` with ``f[T, s]`` the robots of type ``T`` doing service ``s``.
+
+    Examples
+    --------
+    >>> p = Problem.from_arrays(np.array([[1, 0], [1, 1]], bool), np.array([[1, 1]]), [5])
+    >>> value, f = type_service_flow(p)
+    >>> value, f.tolist()
+    (2, [[1, 0], [0, 1]])
     """
     types, _, counts = problem.robot_types
     T, S = types.shape
-    demand = problem.requirements.sum(axis=0)
+    n = int(counts.sum())
+    # A demand above n can never be met; clipping keeps capacities within int32.
+    demand = np.minimum(problem.requirements.sum(axis=0), n + 1)
     src, sink = 0, T + S + 1
     t_nodes = 1 + np.arange(T)
     s_nodes = 1 + T + np.arange(S)
     tt, ss = np.nonzero(types)
-    big = int(counts.sum()) + 1
     rows = np.concatenate([np.full(T, src), t_nodes[tt], s_nodes])
     cols = np.concatenate([t_nodes, s_nodes[ss], np.full(S, sink)])
-    caps = np.concatenate([counts, np.full(len(tt), big), demand]).astype(np.int32)
+    caps = np.concatenate([counts, np.full(len(tt), n + 1), demand]).astype(np.int32)
     graph = sp.csr_array((caps, (rows, cols)), shape=(sink + 1, sink + 1))
     res = maximum_flow(graph, src, sink)
     flow = sp.csr_array(res.flow)
@@ -68,6 +96,8 @@ def type_service_flow(problem: Problem) -> tuple[int, NDArray[np.int64]]:
 
 
 def _allocate_from_type_flow(problem: Problem, f: NDArray[np.int64]) -> Allocation:
+    """Robots of type ``T`` take the services of ``f[T]``; then each service's robots fill that
+    service's slots task by task."""
     _, type_of, _ = problem.robot_types
     n, S = problem.n_robots, problem.service_types
     service = np.full(n, UNASSIGNED, dtype=np.int64)
@@ -87,16 +117,20 @@ def _allocate_from_type_flow(problem: Problem, f: NDArray[np.int64]) -> Allocati
 
 
 def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
+    """The integer program over robot types; see the module docstring."""
     types, type_of, counts = problem.robot_types
     req, util = problem.requirements, problem.utilities
     m = problem.n_tasks
+    total = int(util.sum())
     tj, ts = np.nonzero(req)  # demanded (task, service) pairs
     # x variables: (type, pair) where the type offers the pair's service
     pt, pp = np.nonzero(types[:, ts])
     nx_, ny = len(pt), m
+    # scipy minimises: the objective is -sum u_j y_j.
     c = np.concatenate([np.zeros(nx_), -util.astype(float)])
     ub = np.concatenate([np.minimum(counts[pt], req[tj[pp], ts[pp]]), np.ones(ny)])
     a_type = sp.csr_array((np.ones(nx_), (pt, np.arange(nx_))), shape=(len(counts), nx_ + ny))
+    # sum_T x[T, (j, s)] = n_{j,s} y_j: a complete task gets exactly its robots, others none.
     rows = np.concatenate([pp, np.arange(len(tj))])
     cols = np.concatenate([np.arange(nx_), nx_ + tj])
     vals = np.concatenate([np.ones(nx_), -req[tj, ts].astype(float)])
@@ -105,7 +139,9 @@ def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
         LinearConstraint(a_type, -np.inf, counts.astype(float)),
         LinearConstraint(a_pair, 0.0, 0.0),
     ]
-    options = {"disp": False}
+    # mip_rel_gap=0: HiGHS's default relative gap (1e-4) would call a solution "optimal" that
+    # may be a few utility units short on large problems; we only report proofs.
+    options: dict[str, Any] = {"disp": False, "mip_rel_gap": 0.0}
     if time_limit is not None:
         options["time_limit"] = float(time_limit)
     res = milp(
@@ -115,24 +151,20 @@ def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
         constraints=constraints,
         options=options,
     )
+    # mip_dual_bound is a lower bound on the minimised -utility: its negation bounds the
+    # optimum from above; utilities are integers, so it rounds down (with a float tolerance).
+    dual = getattr(res, "mip_dual_bound", None)
+    bound = total
+    if dual is not None and math.isfinite(float(dual)):
+        bound = min(total, math.floor(-float(dual) + 1e-6))
     if res.x is None:
         return OptimalSolution(
-            0.0,
-            False,
-            float(util.sum()),
-            "milp",
-            Allocation.empty(problem.n_robots),
-            str(res.message),
+            0, False, bound, "milp", Allocation.empty(problem.n_robots), str(res.message)
         )
     x = np.rint(res.x).astype(np.int64)
     y = x[nx_:] > 0
-    proven = res.status == 0
-    bound = (
-        float(-res.mip_dual_bound)
-        if getattr(res, "mip_dual_bound", None) is not None
-        else float(util.sum())
-    )
-    utility = float(util[y].sum())
+    utility = int(util[y].sum())
+    proven = res.status == 0 and utility >= bound
     # Realise the aggregated solution robot by robot: type t gives x robots to each pair.
     n = problem.n_robots
     task = np.full(n, UNASSIGNED, dtype=np.int64)
@@ -140,33 +172,56 @@ def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
     order = np.argsort(type_of, kind="stable")
     starts = np.searchsorted(type_of[order], np.arange(len(counts)))
     used = np.zeros(len(counts), dtype=np.int64)
-    for k in np.flatnonzero(x[:nx_]):
+    for k in np.flatnonzero(x[:nx_]).tolist():
         t, pair = pt[k], pp[k]
         if not y[tj[pair]]:
             continue
         robots = order[starts[t] + used[t] : starts[t] + used[t] + x[k]]
         used[t] += x[k]
         task[robots], service[robots] = tj[pair], ts[pair]
+    # Value what was realised, not what the solver's y says: a rounding slip would otherwise
+    # report a utility that the allocation does not reach.
+    staffed = np.zeros_like(req)
+    on = task != UNASSIGNED
+    np.add.at(staffed, (task[on], service[on]), 1)
+    realised = int(util[np.all(staffed >= req, axis=1)].sum())
+    if realised != utility:
+        log.warning("MILP solution realised to %d utility, solver said %d", realised, utility)
+        utility, proven = realised, False
     return OptimalSolution(
         utility,
         bool(proven),
-        max(bound, utility) if not proven else utility,
+        utility if proven else max(bound, utility),
         "milp",
         Allocation(task, service),
         str(res.message),
     )
 
 
+def _cached_milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
+    entry = _CACHE.setdefault(problem, {})
+    known: tuple[float, OptimalSolution] | None = entry.get("milp")
+    limit = math.inf if time_limit is None else float(time_limit)
+    if known is not None and (known[1].proven or known[0] >= limit):
+        return known[1]
+    sol = _milp(problem, time_limit)
+    entry["milp"] = (limit, sol)
+    return sol
+
+
 def optimal(
     problem: Problem,
     *,
     time_limit: float | None = 60.0,
-    method: Literal["auto", "flow", "milp"] = "auto",
+    method: Method = "auto",
 ) -> OptimalSolution:
     """The exact optimum of ``problem``.
 
     ``method="auto"`` tries the max-flow first (proves optimality when every task can be staffed
-    at once) and falls back to the MILP; ``"milp"`` always solves the integer program.
+    at once) and falls back to the MILP; ``"flow"`` raises :class:`NotApplicableError` on a
+    mission that is not achievable; ``"milp"`` always solves the integer program.
+    ``time_limit`` (seconds, ``None`` for none) bounds the MILP only. Results are cached per
+    problem object, so asking twice costs nothing.
 
     Examples
     --------
@@ -175,15 +230,31 @@ def optimal(
     >>> sol = optimal(p)
     >>> sol.proven, sol.method, sol.utility == int(p.utilities.sum())
     (True, 'flow', True)
+    >>> optimal(p, method="milp").utility == sol.utility
+    True
     """
+    if method not in ("auto", "flow", "milp"):
+        raise InvalidParameterError(f"optimal: method must be auto, flow or milp, got {method!r}")
+    if time_limit is not None and not time_limit > 0:
+        raise InvalidParameterError(f"optimal: time_limit must be > 0 seconds, got {time_limit}")
     if method != "milp":
-        value, f = type_service_flow(problem)
-        if value == int(problem.requirements.sum()):
-            total = float(problem.utilities.sum())
-            return OptimalSolution(total, True, total, "flow", _allocate_from_type_flow(problem, f))
+        entry = _CACHE.setdefault(problem, {})
+        if "flow" not in entry:
+            value, f = type_service_flow(problem)
+            flow_sol = None
+            if value == int(problem.requirements.sum()):
+                total = int(problem.utilities.sum())
+                allocation = _allocate_from_type_flow(problem, f)
+                flow_sol = OptimalSolution(total, True, total, "flow", allocation)
+            entry["flow"] = flow_sol
+        if entry["flow"] is not None:
+            return entry["flow"]  # type: ignore[no-any-return]
         if method == "flow":
-            raise ValueError("the mission is not achievable: the max-flow cannot prove optimality")
-    return _milp(problem, time_limit)
+            raise NotApplicableError(
+                "the mission is not achievable (the max-flow does not saturate the demand): "
+                "use method milp or auto"
+            )
+    return _cached_milp(problem, time_limit)
 
 
 class Optimal(Algorithm):
@@ -196,14 +267,28 @@ class Optimal(Algorithm):
         time_limit: float | None = field(
             default=60.0, metadata={"doc": "MILP seconds (None: no limit)"}
         )
-        method: Literal["auto", "flow", "milp"] = field(
+        method: Method = field(
             default="auto", metadata={"doc": "auto: max-flow then MILP; flow; milp"}
         )
 
+        def __post_init__(self) -> None:
+            if self.time_limit is not None and not self.time_limit > 0:
+                raise InvalidParameterError(f"time_limit must be > 0, got {self.time_limit}")
+            if self.method not in ("auto", "flow", "milp"):
+                raise InvalidParameterError(f"method must be auto, flow or milp: {self.method!r}")
+
     name = "optimal"
     summary = "Exact optimum: max-flow on achievable missions, HiGHS MILP otherwise (centralised)."
-    source = "coalform (exact reference: max-flow / integer programming)"
+    source = "coalform"
     applies_to = "any services-model problem (centralised oracle; communication not modelled)"
+
+    def not_applicable(self, problem: Problem) -> str | None:
+        """With ``method=flow``, missions that are not achievable (the flow proves nothing)."""
+        if self.params.method == "flow":
+            value, _ = type_service_flow(problem)
+            if value != int(problem.requirements.sum()):
+                return "method=flow: the mission is not achievable; use method=auto or milp"
+        return None
 
     def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
         sol = optimal(problem, time_limit=self.params.time_limit, method=self.params.method)
