@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from coalform.allocation import Allocation
-from coalform.problem.model import Problem
+from coalform.problem.model import FrozenMap, Problem
 
 __all__ = ["OUTCOME_FIELDS", "Outcome", "Status"]
 
@@ -64,6 +64,11 @@ class Outcome:
     params: Mapping[str, Any] = field(default_factory=dict)
     bytes_by_kind: Mapping[str, int] = field(default_factory=dict)
     allocation: Allocation | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "status", Status(self.status))
+        object.__setattr__(self, "params", FrozenMap(self.params))
+        object.__setattr__(self, "bytes_by_kind", FrozenMap(self.bytes_by_kind))
 
     @property
     def success(self) -> bool:
@@ -118,17 +123,35 @@ class Outcome:
     def to_json(self, problem: Problem | None = None) -> dict[str, Any]:
         """The ``solve --json`` form: the row plus ``allocation`` as robot/task/service records.
 
-        ``problem`` is needed to turn positions into ids; without it the allocation is omitted.
+        ``params`` and ``bytes_by_kind`` stay nested objects here. ``problem`` is needed to turn
+        positions into ids; without it the allocation is ``None``.
+
+        Examples
+        --------
+        >>> from coalform.problem import generate
+        >>> from coalform.solve import solve
+        >>> p = generate(10, 20, 2, 1, seed=0)
+        >>> doc = solve(p, "optimal").to_json(p)
+        >>> doc["status"], doc["success"], doc["percent_utility"], len(doc["allocation"])
+        ('ok', True, 100.0, 10)
+        >>> sorted(doc["allocation"][0])
+        ['robot', 'service', 'task']
         """
-        out = self.to_row()
-        out["params"] = dict(self.params)
+        out = {k: v for k, v in self.to_row().items() if not k.startswith(("param_", "bytes_"))}
+        out["params"] = {k: _finite(v) for k, v in self.params.items()}
         out["bytes_by_kind"] = dict(self.bytes_by_kind)
-        out = {k: v for k, v in out.items() if not k.startswith(("param_", "bytes_"))}
         if self.allocation is not None and problem is not None:
             out["allocation"] = self.allocation.to_records(problem)
         else:
             out["allocation"] = None
         return out
+
+
+def _finite(value: Any) -> Any:
+    """Non-finite floats as strings ("inf"), since JSON has no infinity."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
 
 
 OUTCOME_FIELDS: tuple[str, ...] = tuple(Outcome("x", Status.OK).to_row().keys())
