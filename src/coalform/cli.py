@@ -13,6 +13,7 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.table import Table
 
 from coalform.errors import CoalformError
@@ -30,7 +31,7 @@ err = Console(stderr=True, highlight=False)
 
 def fail(message: str, code: int = 2) -> NoReturn:
     """Print an error on stderr and exit with ``code``."""
-    err.print(f"[bold red]error:[/] {message}", markup=True, soft_wrap=True)
+    err.print(f"[bold red]error:[/] {escape(message)}", markup=True, soft_wrap=True)
     raise typer.Exit(code)
 
 
@@ -127,10 +128,15 @@ def solve(
     """Run an algorithm on a problem file; the allocation is checked independently."""
     from coalform.limits import parse_memory
     from coalform.problem.io import write_atomic
+    from coalform.seeding import check_seed
     from coalform.solve import solve as run
 
     problem = _load(problem_file)
     params = _parse_params(param or [])
+    try:
+        check_seed(seed, name="--seed")
+    except CoalformError as exc:
+        fail(str(exc))
     try:
         mem = parse_memory(memory_limit) if memory_limit is not None else None
     except ValueError as exc:
@@ -151,7 +157,10 @@ def solve(
         fail(str(exc))
     doc = outcome.to_json(problem)
     if allocation_out is not None:
-        write_atomic(allocation_out, json.dumps(doc["allocation"] or [], indent=1) + "\n")
+        try:
+            write_atomic(allocation_out, json.dumps(doc["allocation"] or [], indent=1) + "\n")
+        except OSError as exc:
+            fail(f"{allocation_out}: cannot write: {exc.strerror or exc}")
     if as_json:
         _print_json(doc)
     else:
@@ -165,7 +174,12 @@ def _print_outcome(outcome: Any) -> None:
     pct = outcome.percent_utility
     rows = [
         ("success", str(outcome.success)),
-        ("utility", f"{outcome.utility:g} / {outcome.optimal_utility:g} optimal"),
+        (
+            "utility",
+            f"{outcome.utility:g} / "
+            + ("?" if outcome.optimal_utility is None else f"{outcome.optimal_utility:g}")
+            + (" optimal" if outcome.optimal_proven else " (upper bound on the optimum)"),
+        ),
         ("percent utility", "-" if pct is None else f"{pct:.2f} %"),
         ("tasks complete", f"{outcome.tasks_complete} / {outcome.tasks}"),
         ("runtime", f"{outcome.runtime_s:.3f} s (critical path {outcome.critical_path_s:.3f} s)"),
@@ -176,7 +190,7 @@ def _print_outcome(outcome: Any) -> None:
     if outcome.message:
         rows.append(("message", outcome.message))
     for k, v in rows:
-        table.add_row(k, v)
+        table.add_row(k, escape(v))
     out.print(table)
 
 
@@ -189,16 +203,13 @@ def check(
     """Check an allocation independently: feasibility, complete tasks, utility."""
     from coalform.allocation import Allocation
     from coalform.allocation import check as run_check
+    from coalform.problem.io import read_json
 
     problem = _load(problem_file)
     try:
-        doc = json.loads(allocation_file.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        fail(f"{allocation_file}: file not found")
-    except (OSError, UnicodeDecodeError) as exc:
-        fail(f"{allocation_file}: cannot read: {exc}")
-    except json.JSONDecodeError as exc:
-        fail(f"{allocation_file}: $: not JSON: {exc.msg} at line {exc.lineno} column {exc.colno}")
+        doc = read_json(allocation_file, what="allocation file")
+    except CoalformError as exc:
+        fail(str(exc))
     try:
         allocation = Allocation.from_records(problem, doc, source=str(allocation_file))
     except CoalformError as exc:
@@ -221,9 +232,9 @@ def check(
             f"utility {result.utility}, {result.robots_assigned} robots assigned"
         )
     else:
-        err.print("[bold red]infeasible:[/]", markup=True)
+        err.print(f"[bold red]infeasible:[/] {escape(str(allocation_file))}", markup=True)
         for v in result.violations:
-            err.print(f"  {v}")
+            err.print(f"  {v}", markup=False, soft_wrap=True)
     if not result.feasible:
         raise typer.Exit(1)
 
@@ -247,9 +258,31 @@ def list_algorithms(
     out.print(table)
 
 
+from coalform.experiments.cli import experiment_app  # noqa: E402 - cheap: typer and rich only
+
+app.add_typer(experiment_app, name="experiment")
+
+
 def main() -> None:
-    """Console-script entry point."""
-    app()
+    """Console-script entry point.
+
+    An unexpected exception (a bug, not bad input) is reported in one line with exit status 1;
+    ``COALFORM_DEBUG=1`` shows the traceback.
+    """
+    import os
+
+    try:
+        app()
+    except Exception as exc:
+        if os.environ.get("COALFORM_DEBUG"):
+            raise
+        err.print(
+            f"[bold red]internal error:[/] {escape(f'{type(exc).__name__}: {exc}')} "
+            "(set COALFORM_DEBUG=1 for the traceback)",
+            markup=True,
+            soft_wrap=True,
+        )
+        sys.exit(1)
 
 
 if __name__ == "__main__":

@@ -198,7 +198,9 @@ def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
     )
 
 
-def _cached_milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
+def _cached_milp(problem: Problem, time_limit: float | None, cache: bool) -> OptimalSolution:
+    if not cache:
+        return _milp(problem, time_limit)
     entry = _CACHE.setdefault(problem, {})
     known: tuple[float, OptimalSolution] | None = entry.get("milp")
     limit = math.inf if time_limit is None else float(time_limit)
@@ -214,14 +216,16 @@ def optimal(
     *,
     time_limit: float | None = 60.0,
     method: Method = "auto",
+    cache: bool = True,
 ) -> OptimalSolution:
     """The exact optimum of ``problem``.
 
     ``method="auto"`` tries the max-flow first (proves optimality when every task can be staffed
     at once) and falls back to the MILP; ``"flow"`` raises :class:`NotApplicableError` on a
     mission that is not achievable; ``"milp"`` always solves the integer program.
-    ``time_limit`` (seconds, ``None`` for none) bounds the MILP only. Results are cached per
-    problem object, so asking twice costs nothing.
+    ``time_limit`` (seconds, ``None`` for none) bounds the MILP only. With ``cache`` (default)
+    results are kept per problem object, so asking twice costs nothing; the ``optimal``
+    algorithm passes ``cache=False`` so that its measured runtime is its own.
 
     Examples
     --------
@@ -238,7 +242,7 @@ def optimal(
     if time_limit is not None and not time_limit > 0:
         raise InvalidParameterError(f"optimal: time_limit must be > 0 seconds, got {time_limit}")
     if method != "milp":
-        entry = _CACHE.setdefault(problem, {})
+        entry = _CACHE.setdefault(problem, {}) if cache else {}
         if "flow" not in entry:
             value, f = type_service_flow(problem)
             flow_sol = None
@@ -254,7 +258,7 @@ def optimal(
                 "the mission is not achievable (the max-flow does not saturate the demand): "
                 "use method milp or auto"
             )
-    return _cached_milp(problem, time_limit)
+    return _cached_milp(problem, time_limit, cache)
 
 
 class Optimal(Algorithm):
@@ -291,7 +295,9 @@ class Optimal(Algorithm):
         return None
 
     def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
-        sol = optimal(problem, time_limit=self.params.time_limit, method=self.params.method)
+        sol = optimal(
+            problem, time_limit=self.params.time_limit, method=self.params.method, cache=False
+        )
         return RunResult(
             sol.allocation,
             message=f"{sol.method}: "

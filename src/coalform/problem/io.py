@@ -102,7 +102,7 @@ def read_json(path: str | os.PathLike[str], *, what: str = "file") -> Any:
     except FileNotFoundError:
         raise fail(f"{what} not found") from None
     except IsADirectoryError:
-        raise fail(f"is a directory, not a {what}") from None
+        raise fail(f"is a directory, not a {what.split()[-1]}") from None
     except PermissionError:
         raise fail("permission denied") from None
     except OSError as exc:
