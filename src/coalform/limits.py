@@ -87,6 +87,7 @@ def _child(
     memory: int | None,
 ) -> None:
     os.setpgrp()
+    _die_with_parent()
     if memory is not None:
         import resource
 
@@ -105,6 +106,16 @@ def _child(
             conn.send(("error", None, f"{type(exc).__name__}: {exc}\n{tb}"))
     finally:
         conn.close()
+
+
+def _die_with_parent() -> None:
+    """Linux: SIGKILL the child when its parent dies, so no orphan outlives the time limit."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
 
 
 def run_limited(

@@ -1,0 +1,9 @@
+"""The experiment harness: TOML grids of trials (:mod:`~coalform.experiments.grid`), a
+resumable SQLite results store (:mod:`~coalform.experiments.store`) and the runner that executes
+trials under OS-enforced limits on a local process pool or a Dask cluster
+(:mod:`~coalform.experiments.runner`).
+"""
+
+from __future__ import annotations
+
+__all__: list[str] = []

@@ -1,0 +1,550 @@
+"""Run a grid's trials on a local process pool or a Dask cluster, recording rows in the store.
+
+Each trial (:func:`run_trial`, executed on a worker) generates its instance, computes the exact
+optimum, then runs the algorithm in a child process under the trial's OS-enforced wall-clock and
+memory limits (:func:`coalform.solve.solve`, hence :func:`coalform.limits.run_limited`); a
+timeout, a memory overrun, an exception or a crash of the algorithm becomes a row with its
+status and reason. Only the coordinating process (:func:`run_experiment`) writes to the
+database, one transaction per trial as results arrive; a rerun skips the recorded trials.
+
+A *worker* that dies (an infrastructure failure, not a trial outcome) has its in-flight trials
+retried (``retries`` times; on Dask through the scheduler's own rescheduling plus
+``submit(..., retries=)``); a trial that still fails is not recorded, so the next run retries it.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import fcntl
+import functools
+import json
+import logging
+import multiprocessing as mp
+import os
+import platform
+import signal
+import socket
+import subprocess
+import time
+from collections import Counter
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from coalform.experiments.grid import Grid, Trial, load_plugins
+from coalform.experiments.store import ResultStore, StoreError
+
+__all__ = ["RunSummary", "git_commit", "machine_info", "run_experiment", "run_trial"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """What one :func:`run_experiment` call did."""
+
+    grid: str
+    db: str
+    planned: int
+    """Trials in the grid."""
+    skipped: int
+    """Already recorded before this run (resumed past)."""
+    completed: int
+    """Recorded by this run."""
+    failed: int
+    """Lost to infrastructure failures after retries (not recorded; a rerun retries them)."""
+    by_status: dict[str, int] = field(default_factory=dict)
+    """Statuses of the trials this run recorded."""
+    wall_s: float = 0.0
+    workers: int | None = None
+    scheduler: str | None = None
+
+    @property
+    def remaining(self) -> int:
+        """Trials still unrecorded."""
+        return self.planned - self.skipped - self.completed
+
+
+# -- provenance ------------------------------------------------------------------------------
+def git_commit() -> str:
+    """``git rev-parse HEAD`` of the checkout coalform runs from, or ``"unknown"``.
+
+    Examples
+    --------
+    >>> len(git_commit()) in (40, 7)
+    True
+    """
+    here = Path(__file__).resolve().parent
+    try:
+        res = subprocess.run(
+            ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    commit = res.stdout.strip()
+    return commit if res.returncode == 0 and len(commit) == 40 else "unknown"
+
+
+def _version() -> str:
+    from coalform import __version__
+
+    return __version__
+
+
+def machine_info() -> dict[str, Any]:
+    """Host, platform, Python, CPU count, memory and load average at this moment."""
+    info: dict[str, Any] = {
+        "host": socket.gethostname(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "cpu_count": os.cpu_count(),
+        "cpu_affinity": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "pid": os.getpid(),
+    }
+    try:
+        info["load_average"] = list(os.getloadavg())
+    except OSError:
+        info["load_average"] = None
+    try:
+        import psutil
+
+        info["memory_bytes"] = int(psutil.virtual_memory().total)
+    except Exception:
+        info["memory_bytes"] = None
+    return info
+
+
+def default_workers() -> int:
+    """The number of cores this process may use."""
+    if hasattr(os, "sched_getaffinity"):
+        return max(1, len(os.sched_getaffinity(0)))
+    return max(1, os.cpu_count() or 1)
+
+
+# -- one trial (runs on a worker) ------------------------------------------------------------
+@functools.lru_cache(maxsize=4)
+def _instance(
+    robots: int, percent_tasks: float, s: int, k: int, seed: int, opt_limit: float
+) -> tuple[Any, float, float, bool, float]:
+    """Problem, generation time, optimum, proven flag, optimum time (cached per process)."""
+    from coalform.problem.generate import generate
+    from coalform.solve import optimal_utility
+
+    t0 = time.perf_counter()
+    problem = generate(robots, percent_tasks, s, k, seed)
+    t1 = time.perf_counter()
+    value, proven = optimal_utility(problem, time_limit=opt_limit)
+    return problem, t1 - t0, float(value), bool(proven), time.perf_counter() - t1
+
+
+def _allow_children() -> None:
+    """Let a daemonic worker process (Dask's default) start the limited child process."""
+    proc: Any = mp.current_process()
+    if proc.daemon:
+        # multiprocessing refuses children of daemonic processes only to avoid orphans; the
+        # limited child dies with its parent (PR_SET_PDEATHSIG in coalform.limits)
+        proc._config["daemon"] = False
+
+
+def run_trial(trial: Trial) -> dict[str, Any]:
+    """Run one trial and return its row (every field of the results table but provenance).
+
+    Never raises for a trial's own failure: exceptions become ``status = "error"`` rows.
+
+    Examples
+    --------
+    >>> from coalform.experiments.grid import load_grid
+    >>> t = next(t for t in load_grid("quick").trials() if t.algorithm == "optimal")
+    >>> row = run_trial(t)
+    >>> row["status"], row["percent_utility"], row["key"] == t.key
+    ('ok', 100.0, True)
+    """
+    from coalform.network.topology import parse_topology
+    from coalform.outcome import Outcome, Status
+    from coalform.seeding import make_rng
+    from coalform.solve import solve
+
+    _allow_children()
+    t0 = time.perf_counter()
+    row: dict[str, Any] = {
+        "key": trial.key,
+        "spec_hash": trial.spec_hash,
+        "grid": trial.grid,
+        "algorithm": trial.algorithm,
+        "registry_name": trial.registry_name,
+        "robots": trial.robots,
+        "percent_tasks": trial.percent_tasks,
+        "service_types": trial.service_types,
+        "services_per_robot": trial.services_per_robot,
+        "homogeneous": trial.service_types == trial.services_per_robot,
+        "instance": trial.instance,
+        "seed": trial.seed,
+        "run_seed": trial.run_seed,
+        "topology_seed": trial.topology_seed,
+        "topology": trial.topology,
+        "time_limit_s": trial.time_limit_s,
+        "memory_limit_bytes": trial.memory_limit_bytes,
+        "tasks": trial.tasks,
+        "params": trial.params_json,
+        "worker": f"{socket.gethostname()}:{os.getpid()}",
+    }
+    try:
+        load_plugins(trial.plugins)
+        problem, gen_s, opt, proven, opt_s = _instance(
+            trial.robots,
+            trial.percent_tasks,
+            trial.service_types,
+            trial.services_per_robot,
+            trial.seed,
+            trial.optimum_time_limit_s,
+        )
+        row.update(generate_s=gen_s, optimum_s=opt_s)
+        topology: Any = trial.topology
+        if trial.topology.strip().lower() != "complete":
+            topology = parse_topology(
+                trial.topology, problem.n_robots, make_rng(trial.topology_seed)
+            )
+        outcome = solve(
+            problem,
+            trial.registry_name,
+            params=dict(trial.params),
+            seed=trial.run_seed,
+            topology=topology,
+            time_limit=trial.time_limit_s,
+            memory_limit=trial.memory_limit_bytes,
+            optimal_value=opt,
+            optimal_proven=proven,
+        )
+    except Exception as exc:  # a trial's failure is a row, never a lost sweep
+        log.debug("trial %s raised", trial.key, exc_info=True)
+        outcome = Outcome(
+            algorithm=trial.registry_name,
+            status=Status.ERROR,
+            message=f"{type(exc).__name__}: {exc}",
+            optimal_utility=row.get("optimal_utility"),
+        )
+    flat = outcome.to_row()
+    for name in (
+        "status",
+        "success",
+        "message",
+        "utility",
+        "optimal_utility",
+        "optimal_proven",
+        "percent_utility",
+        "runtime_s",
+        "critical_path_s",
+        "communication_bytes",
+        "messages",
+        "transmissions",
+        "rounds",
+        "round_cap_hit",
+        "tasks_complete",
+    ):
+        row[name] = flat[name]
+    if outcome.params:
+        row["params"] = json.dumps(dict(outcome.params), sort_keys=True, default=str)
+    row["bytes_by_kind"] = json.dumps(dict(outcome.bytes_by_kind), sort_keys=True)
+    row["trial_wall_s"] = time.perf_counter() - t0
+    row["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    return row
+
+
+# -- executors -------------------------------------------------------------------------------
+def _die_with_parent() -> None:
+    """Linux: SIGKILL this process when its parent dies (no orphaned workers)."""
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        pr_set_pdeathsig = 1
+        libc.prctl(pr_set_pdeathsig, signal.SIGKILL, 0, 0, 0)
+    except (OSError, AttributeError):
+        pass
+
+
+def _worker_init() -> None:
+    _die_with_parent()
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the coordinator handles Ctrl-C
+
+
+_Finished = tuple[Trial, dict[str, Any] | None, str | None]
+"""A finished trial: its row, or None and the infrastructure failure."""
+
+
+def _local(trials: list[Trial], workers: int, retries: int) -> Iterator[_Finished]:
+    """Run trials on a spawn-started process pool, at most ``2 * workers`` in flight.
+
+    A dead worker breaks the pool: its in-flight trials are retried on a fresh pool.
+    """
+    ctx = mp.get_context("spawn")  # fresh interpreters: no inherited threads or locks
+
+    def new_pool() -> cf.ProcessPoolExecutor:
+        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+
+    queue = [(t, 0) for t in reversed(trials)]
+    pool = new_pool()
+    pending: dict[cf.Future[dict[str, Any]], tuple[Trial, int]] = {}
+    try:
+        while queue or pending:
+            while queue and len(pending) < 2 * workers:
+                trial, attempt = queue.pop()
+                pending[pool.submit(run_trial, trial)] = (trial, attempt)
+            done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+            broken = False
+            for fut in done:
+                trial, attempt = pending.pop(fut)
+                try:
+                    yield trial, fut.result(), None
+                except cf.process.BrokenProcessPool as exc:
+                    broken = True
+                    if attempt < retries:
+                        queue.append((trial, attempt + 1))
+                    else:
+                        yield trial, None, f"worker process died ({exc})"
+                except Exception as exc:
+                    yield trial, None, f"{type(exc).__name__}: {exc}"
+            if broken:
+                log.warning("a worker process died; retrying its trials on a fresh pool")
+                for fut, (trial, attempt) in list(pending.items()):
+                    fut.cancel()
+                    queue.append((trial, attempt + (0 if fut.cancelled() else 1)))
+                pending.clear()
+                pool.shutdown(wait=False, cancel_futures=True)
+                pool = new_pool()
+    finally:
+        for fut in pending:
+            fut.cancel()
+        pool.shutdown(wait=False, cancel_futures=True)
+
+
+def _dask(trials: list[Trial], address: str, retries: int) -> Iterator[_Finished]:
+    """Submit every trial to an existing Dask scheduler; yield results as they complete."""
+    from distributed import Client, as_completed
+
+    client = Client(address, timeout=30)
+    try:
+        futures = {
+            client.submit(
+                run_trial, t, key=f"coalform-trial-{t.spec_hash}", pure=False, retries=retries
+            ): t
+            for t in trials
+        }
+        for fut in as_completed(futures):
+            trial = futures[fut]
+            try:
+                yield trial, fut.result(), None
+            except Exception as exc:  # KilledWorker after the scheduler's retries, ...
+                yield trial, None, f"{type(exc).__name__}: {exc}"
+            fut.release()
+    finally:
+        client.close()
+
+
+# -- the coordinator -------------------------------------------------------------------------
+class _Lock:
+    """An exclusive lock beside the database, released by the OS even on SIGKILL."""
+
+    def __init__(self, db_path: Path) -> None:
+        self.path = db_path.with_name(db_path.name + ".lock")
+        self.fh = open(self.path, "w")  # held for the whole run
+        try:
+            fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError as exc:
+            self.fh.close()
+            raise StoreError(f"{db_path}: another coalform run is writing to it") from exc
+
+    def release(self) -> None:
+        fcntl.flock(self.fh, fcntl.LOCK_UN)
+        self.fh.close()
+
+
+def run_experiment(
+    grid: Grid,
+    db_path: str | Path,
+    *,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool = True,
+    retries: int = 2,
+    on_result: Callable[[dict[str, Any]], None] | None = None,
+) -> RunSummary:
+    """Run every unrecorded trial of ``grid`` and record the rows in ``db_path``.
+
+    Parameters
+    ----------
+    grid
+        From :func:`coalform.experiments.grid.load_grid`.
+    db_path
+        The SQLite results file (created if missing; resumed if it holds this grid or one it
+        extends, refused otherwise: :class:`~coalform.experiments.store.GridMismatchError`).
+    workers
+        Local worker processes (default: the number of cores); ignored with ``scheduler``.
+    scheduler
+        ``tcp://HOST:PORT`` of a Dask distributed scheduler to run the trials on instead.
+    progress
+        Show a rich progress bar (counts by algorithm and status, ETA) on stderr.
+    retries
+        Retries of a trial whose worker died (infrastructure failures only).
+    on_result
+        Called with each recorded row (in the coordinator).
+
+    Examples
+    --------
+    >>> import os, tempfile
+    >>> from coalform.experiments.grid import load_grid
+    >>> db = os.path.join(tempfile.mkdtemp(), "q.db")
+    >>> g = load_grid("quick")
+    >>> s = run_experiment(g, db, workers=1, progress=False)  # doctest: +SKIP
+    """
+    db_path = Path(db_path)
+    t0 = time.perf_counter()
+    trials = grid.trials()
+    if workers is None:
+        workers = default_workers()
+    if workers < 1:
+        raise ValueError("workers must be >= 1")
+    version, commit = _version(), git_commit()
+    lock = _Lock(db_path)
+    try:
+        store = ResultStore(db_path)
+    except BaseException:
+        lock.release()
+        raise
+    try:
+        run_id = store.begin_run(
+            grid,
+            trials,
+            version=version,
+            commit=commit,
+            machine=machine_info(),
+            workers=None if scheduler else workers,
+            scheduler=scheduler,
+        )
+        done = store.finished_keys()
+        todo = [t for t in trials if t.key not in done]
+        skipped = len(trials) - len(todo)
+        log.info("%s: %d trials, %d done, %d to run", grid.name, len(trials), skipped, len(todo))
+        stream = _dask(todo, scheduler, retries) if scheduler else _local(todo, workers, retries)
+        statuses: Counter[str] = Counter()
+        failed = 0
+        display = _Progress(grid, trials, done, store) if progress else None
+        state = "interrupted"
+        try:
+            if display is not None:
+                display.start()
+            for trial, row, failure in stream:
+                if row is None:
+                    failed += 1
+                    log.error("trial %s not recorded: %s", trial.key, failure)
+                    if display is not None:
+                        display.failed(trial)
+                    continue
+                row.update(version=version, commit=commit, run_id=run_id)
+                if store.record(row):
+                    statuses[row["status"]] += 1
+                    if display is not None:
+                        display.advance(row)
+                    if on_result is not None:
+                        on_result(row)
+            state = "finished" if failed == 0 else "incomplete"
+        finally:
+            stream.close()
+            if display is not None:
+                display.stop()
+            store.end_run(run_id, state=state, completed=sum(statuses.values()))
+        return RunSummary(
+            grid=grid.name,
+            db=str(db_path),
+            planned=len(trials),
+            skipped=skipped,
+            completed=sum(statuses.values()),
+            failed=failed,
+            by_status=dict(statuses),
+            wall_s=time.perf_counter() - t0,
+            workers=None if scheduler else workers,
+            scheduler=scheduler,
+        )
+    finally:
+        store.close()
+        lock.release()
+
+
+class _Progress:
+    """A rich live display: a bar with ETA and a table of counts by algorithm and status."""
+
+    def __init__(self, grid: Grid, trials: list[Trial], done: set[str], store: ResultStore) -> None:
+        from rich.console import Console
+        from rich.progress import (
+            BarColumn,
+            MofNCompleteColumn,
+            Progress,
+            TextColumn,
+            TimeElapsedColumn,
+            TimeRemainingColumn,
+        )
+
+        self.console = Console(stderr=True)
+        self.progress = Progress(
+            TextColumn(f"[bold]{grid.name}"),
+            BarColumn(),
+            MofNCompleteColumn(),
+            TextColumn("elapsed"),
+            TimeElapsedColumn(),
+            TextColumn("ETA"),
+            TimeRemainingColumn(),
+            console=self.console,
+        )
+        self.task = self.progress.add_task(grid.name, total=len(trials) - len(done))
+        self.planned: Counter[str] = Counter(t.algorithm for t in trials)
+        self.counts: dict[str, Counter[str]] = {a: Counter() for a in self.planned}
+        frame = store.frame()
+        for algo, status in zip(frame["algorithm"], frame["status"], strict=True):
+            self.counts.setdefault(algo, Counter())[status] += 1
+        self.lost: Counter[str] = Counter()
+        self.live: Any = None
+
+    def _render(self) -> Any:
+        from rich.console import Group
+        from rich.table import Table
+
+        statuses = sorted({s for c in self.counts.values() for s in c})
+        table = Table(box=None, pad_edge=False)
+        table.add_column("algorithm")
+        table.add_column("done", justify="right")
+        for s in statuses:
+            table.add_column(s, justify="right")
+        if self.lost:
+            table.add_column("lost", justify="right")
+        for algo in sorted(self.counts):
+            c = self.counts[algo]
+            cells = [algo, f"{sum(c.values())}/{self.planned.get(algo, 0)}"]
+            cells += [str(c.get(s, 0)) for s in statuses]
+            if self.lost:
+                cells.append(str(self.lost.get(algo, 0)))
+            table.add_row(*cells)
+        return Group(self.progress, table)
+
+    def start(self) -> None:
+        from rich.live import Live
+
+        self.live = Live(self._render(), console=self.console, refresh_per_second=4)
+        self.live.start()
+
+    def advance(self, row: dict[str, Any]) -> None:
+        self.counts.setdefault(row["algorithm"], Counter())[row["status"]] += 1
+        self.progress.advance(self.task)
+        if self.live is not None:
+            self.live.update(self._render())
+
+    def failed(self, trial: Trial) -> None:
+        self.lost[trial.algorithm] += 1
+        self.progress.advance(self.task)
+        if self.live is not None:
+            self.live.update(self._render())
+
+    def stop(self) -> None:
+        if self.live is not None:
+            self.live.update(self._render())
+            self.live.stop()

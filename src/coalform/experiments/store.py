@@ -1,0 +1,431 @@
+"""The results database: one embedded SQLite file (WAL), one row per finished trial.
+
+Tables: ``trials`` (one row per finished trial, primary key the trial key, so a trial is never
+stored twice), ``plan`` (every trial the grids run on this file asked for, with a hash of its
+settings), ``runs`` (one row per invocation: grid TOML, version, git commit, machine, times) and
+``meta``. Only the coordinating process writes; every write is one transaction, committed
+before the next trial is recorded, so killing the runner at any moment (SIGKILL included)
+loses at most the trials still in flight.
+
+**Grid compatibility rule.** A database remembers the plan of every grid run on it. A new grid
+is accepted when it contains *every* planned trial with identical settings (same key: algorithm
+label, robots, percent tasks, composition, topology, instance; and same registry name,
+parameters, seeds, limits); it may add trials (more algorithms, sizes, instances, ...). A grid
+that drops or changes a planned trial is refused with :class:`GridMismatchError`: use a new
+database for it.
+"""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from coalform.errors import CoalformError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+    from coalform.experiments.grid import Grid, Trial
+
+__all__ = ["COLUMNS", "EXPORT_FIRST", "GridMismatchError", "ResultStore", "StoreError"]
+
+SCHEMA_VERSION = 1
+
+COLUMNS: tuple[tuple[str, str], ...] = (
+    ("algorithm", "TEXT NOT NULL"),
+    ("robots", "INTEGER NOT NULL"),
+    ("percent_tasks", "REAL NOT NULL"),
+    ("service_types", "INTEGER NOT NULL"),
+    ("services_per_robot", "INTEGER NOT NULL"),
+    ("instance", "INTEGER NOT NULL"),
+    ("seed", "INTEGER NOT NULL"),
+    ("status", "TEXT NOT NULL"),
+    ("success", "INTEGER NOT NULL"),
+    ("utility", "REAL"),
+    ("optimal_utility", "REAL"),
+    ("percent_utility", "REAL"),
+    ("runtime_s", "REAL"),
+    ("communication_bytes", "INTEGER"),
+    ("messages", "INTEGER"),
+    ("rounds", "INTEGER"),
+    ("critical_path_s", "REAL"),
+    ("transmissions", "INTEGER"),
+    ("round_cap_hit", "INTEGER"),
+    ("tasks", "INTEGER"),
+    ("tasks_complete", "INTEGER"),
+    ("optimal_proven", "INTEGER"),
+    ("homogeneous", "INTEGER"),
+    ("topology", "TEXT"),
+    ("registry_name", "TEXT"),
+    ("params", "TEXT"),
+    ("bytes_by_kind", "TEXT"),
+    ("run_seed", "INTEGER"),
+    ("topology_seed", "INTEGER"),
+    ("time_limit_s", "REAL"),
+    ("memory_limit_bytes", "INTEGER"),
+    ("message", "TEXT"),
+    ("trial_wall_s", "REAL"),
+    ("generate_s", "REAL"),
+    ("optimum_s", "REAL"),
+    ("worker", "TEXT"),
+    ("finished_at", "TEXT"),
+    ("version", "TEXT"),
+    ("commit", "TEXT"),
+    ("grid", "TEXT"),
+    ("key", "TEXT NOT NULL"),
+    ("spec_hash", "TEXT NOT NULL"),
+    ("run_id", "INTEGER"),
+)
+"""Columns of a trial row, in export order (SQL types)."""
+
+EXPORT_FIRST: tuple[str, ...] = (
+    "algorithm",
+    "robots",
+    "percent_tasks",
+    "service_types",
+    "services_per_robot",
+    "instance",
+    "seed",
+    "status",
+    "success",
+    "utility",
+    "optimal_utility",
+    "percent_utility",
+    "runtime_s",
+    "communication_bytes",
+    "messages",
+    "rounds",
+)
+"""The issue's columns, which every export starts with."""
+
+_BOOL_COLUMNS = ("success", "round_cap_hit", "optimal_proven", "homogeneous")
+_NAMES = tuple(name for name, _ in COLUMNS)
+_QUOTED = ", ".join(f'"{n}"' for n in _NAMES)
+
+
+class StoreError(CoalformError):
+    """The results database is unusable (not a coalform database, newer schema, locked, ...)."""
+
+
+class GridMismatchError(StoreError):
+    """The grid does not contain every trial the database planned, with the same settings."""
+
+
+@dataclass(frozen=True)
+class _Plan:
+    key: str
+    spec_hash: str
+    algorithm: str
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+class ResultStore:
+    """An experiment results database (created on first use).
+
+    Examples
+    --------
+    >>> import tempfile, os
+    >>> path = os.path.join(tempfile.mkdtemp(), "r.db")
+    >>> store = ResultStore(path)
+    >>> len(store.frame()), store.metadata()["grid"]
+    (0, None)
+    >>> store.close()
+    """
+
+    def __init__(self, path: str | Path) -> None:
+        self.path = Path(path)
+        try:
+            self._db = sqlite3.connect(str(self.path), timeout=60, isolation_level=None)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=NORMAL")
+            self._db.execute("PRAGMA busy_timeout=60000")
+            self._create()
+        except sqlite3.DatabaseError as exc:
+            raise StoreError(f"{self.path}: not a usable results database: {exc}") from exc
+
+    # -- schema -----------------------------------------------------------------------------
+    def _create(self) -> None:
+        cols = ",\n  ".join(f'"{n}" {t}' for n, t in COLUMNS if n != "key")
+        with self._tx():
+            self._db.execute("CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT)")
+            row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+            if row is None:
+                tables = {
+                    r[0]
+                    for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")
+                }
+                if tables - {"meta"}:
+                    raise StoreError(f"{self.path}: an SQLite file, but not a coalform results db")
+                self._db.execute(
+                    "INSERT INTO meta VALUES ('schema_version', ?), ('created_at', ?)",
+                    (str(SCHEMA_VERSION), _now()),
+                )
+            elif int(row[0]) > SCHEMA_VERSION:
+                raise StoreError(
+                    f"{self.path}: schema version {row[0]} is newer than this coalform's "
+                    f"({SCHEMA_VERSION}); upgrade coalform"
+                )
+            self._db.execute(
+                f'CREATE TABLE IF NOT EXISTS trials (\n  "key" TEXT PRIMARY KEY,\n  {cols})'
+            )
+            self._db.execute(
+                "CREATE TABLE IF NOT EXISTS plan (key TEXT PRIMARY KEY, spec_hash TEXT NOT NULL,"
+                " algorithm TEXT NOT NULL, grid TEXT NOT NULL, run_id INTEGER)"
+            )
+            self._db.execute(
+                "CREATE TABLE IF NOT EXISTS runs (id INTEGER PRIMARY KEY AUTOINCREMENT,"
+                " grid TEXT, grid_source TEXT, grid_toml TEXT, started_at TEXT, finished_at TEXT,"
+                " state TEXT, version TEXT, git_commit TEXT, machine TEXT, workers INTEGER,"
+                " scheduler TEXT, planned INTEGER, todo INTEGER, completed INTEGER DEFAULT 0)"
+            )
+
+    class _Tx:
+        def __init__(self, db: sqlite3.Connection) -> None:
+            self.db = db
+
+        def __enter__(self) -> sqlite3.Connection:
+            self.db.execute("BEGIN IMMEDIATE")
+            return self.db
+
+        def __exit__(self, exc_type: Any, *_: Any) -> None:
+            self.db.execute("ROLLBACK" if exc_type else "COMMIT")
+
+    def _tx(self) -> ResultStore._Tx:
+        return ResultStore._Tx(self._db)
+
+    def close(self) -> None:
+        """Close the connection."""
+        self._db.close()
+
+    def __enter__(self) -> ResultStore:
+        return self
+
+    def __exit__(self, *_: Any) -> None:
+        self.close()
+
+    # -- runs and plan ------------------------------------------------------------------------
+    def plan(self) -> dict[str, _Plan]:
+        """Every planned trial, by key."""
+        rows = self._db.execute("SELECT key, spec_hash, algorithm FROM plan").fetchall()
+        return {k: _Plan(k, h, a) for k, h, a in rows}
+
+    def check_grid(self, trials: Sequence[Trial]) -> list[str]:
+        """Why ``trials`` cannot run on this database (empty when compatible; see module doc)."""
+        new = {t.key: t.spec_hash for t in trials}
+        problems = []
+        for key, p in self.plan().items():
+            if key not in new:
+                problems.append(f"planned trial {key} is not in the grid")
+            elif new[key] != p.spec_hash:
+                problems.append(f"trial {key} has different settings (parameters, seeds, limits)")
+        return problems
+
+    def begin_run(
+        self,
+        grid: Grid,
+        trials: Sequence[Trial],
+        *,
+        version: str,
+        commit: str,
+        machine: Mapping[str, Any],
+        workers: int | None,
+        scheduler: str | None,
+    ) -> int:
+        """Check the grid against the plan, extend the plan, record the run; its id.
+
+        Raises :class:`GridMismatchError` (see the module docstring for the rule).
+        """
+        with self._tx():
+            problems = self.check_grid(trials)
+            if problems:
+                prior = self._db.execute(
+                    "SELECT grid, grid_source FROM runs ORDER BY id LIMIT 1"
+                ).fetchone()
+                origin = f"grid {prior[0]!r} ({prior[1]})" if prior else "another grid"
+                shown = "\n  ".join(problems[:5])
+                more = f"\n  ... and {len(problems) - 5} more" if len(problems) > 5 else ""
+                raise GridMismatchError(
+                    f"{self.path} was created by {origin}; grid {grid.name!r} ({grid.source}) "
+                    f"neither equals nor extends it ({len(problems)} planned trial(s) differ):"
+                    f"\n  {shown}{more}\nA grid may only add trials to a database; use a new "
+                    "--db for a different grid."
+                )
+            done = self.finished_keys()
+            cur = self._db.execute(
+                "INSERT INTO runs (grid, grid_source, grid_toml, started_at, state, version,"
+                " git_commit, machine, workers, scheduler, planned, todo)"
+                " VALUES (?, ?, ?, ?, 'running', ?, ?, ?, ?, ?, ?, ?)",
+                (
+                    grid.name,
+                    grid.source,
+                    grid.toml_text,
+                    _now(),
+                    version,
+                    commit,
+                    json.dumps(dict(machine), sort_keys=True),
+                    workers,
+                    scheduler,
+                    len(trials),
+                    sum(1 for t in trials if t.key not in done),
+                ),
+            )
+            run_id = int(cur.lastrowid or 0)
+            planned = self.plan()
+            self._db.executemany(
+                "INSERT INTO plan VALUES (?, ?, ?, ?, ?)",
+                [
+                    (t.key, t.spec_hash, t.algorithm, t.grid, run_id)
+                    for t in trials
+                    if t.key not in planned
+                ],
+            )
+        return run_id
+
+    def end_run(self, run_id: int, *, state: str, completed: int) -> None:
+        """Mark a run finished (``state``: ``finished``, ``interrupted``, ``failed``)."""
+        with self._tx():
+            self._db.execute(
+                "UPDATE runs SET finished_at=?, state=?, completed=? WHERE id=?",
+                (_now(), state, completed, run_id),
+            )
+
+    # -- trial rows --------------------------------------------------------------------------
+    def finished_keys(self) -> set[str]:
+        """Keys of every recorded trial."""
+        return {r[0] for r in self._db.execute("SELECT key FROM trials")}
+
+    def record(self, row: Mapping[str, Any]) -> bool:
+        """Store one trial row in its own transaction; False if the key was already stored."""
+        values = []
+        for name in _NAMES:
+            v = row.get(name)
+            if name in _BOOL_COLUMNS and v is not None:
+                v = int(bool(v))
+            values.append(v)
+        placeholders = ", ".join("?" for _ in _NAMES)
+        with self._tx():
+            cur = self._db.execute(
+                f"INSERT INTO trials ({_QUOTED}) VALUES ({placeholders})"
+                " ON CONFLICT(key) DO NOTHING",
+                values,
+            )
+        return cur.rowcount == 1
+
+    def record_many(self, rows: Iterable[Mapping[str, Any]]) -> int:
+        """Store rows one transaction each; the number newly stored."""
+        return sum(self.record(r) for r in rows)
+
+    def count(self) -> int:
+        """Number of recorded trials."""
+        return int(self._db.execute("SELECT COUNT(*) FROM trials").fetchone()[0])
+
+    def frame(self) -> pd.DataFrame:
+        """Every recorded trial as a DataFrame, one row per trial, columns as :data:`COLUMNS`.
+
+        Booleans are ``bool``; ``params`` and ``bytes_by_kind`` are JSON text.
+        """
+        import pandas as pd
+
+        cur = self._db.execute(f"SELECT {_QUOTED} FROM trials ORDER BY rowid")
+        df = pd.DataFrame(cur.fetchall(), columns=list(_NAMES))
+        for name in _BOOL_COLUMNS:
+            df[name] = df[name].astype(bool)
+        pct = df["percent_tasks"]
+        if len(df) and (pct == pct.round()).all():
+            df["percent_tasks"] = pct.astype("int64")
+        return df
+
+    def summary(self) -> pd.DataFrame:
+        """Done and remaining trials by algorithm, with counts by status."""
+        import pandas as pd
+
+        plan = pd.DataFrame(
+            self._db.execute("SELECT key, algorithm FROM plan").fetchall(),
+            columns=["key", "algorithm"],
+        )
+        done = pd.DataFrame(
+            self._db.execute("SELECT key, algorithm, status FROM trials").fetchall(),
+            columns=["key", "algorithm", "status"],
+        )
+        counts = done.pivot_table(
+            index="algorithm", columns="status", values="key", aggfunc="count", fill_value=0
+        )
+        out = pd.DataFrame(index=sorted(set(plan["algorithm"]) | set(done["algorithm"])))
+        out.index.name = "algorithm"
+        out["planned"] = plan.groupby("algorithm")["key"].count()
+        out["done"] = done.groupby("algorithm")["key"].count()
+        out = out.fillna(0).astype("int64")
+        out["remaining"] = (out["planned"] - out["done"]).clip(lower=0)
+        for status in counts.columns:
+            out[status] = counts[status].reindex(out.index).fillna(0).astype("int64")
+        return out
+
+    def metadata(self) -> dict[str, Any]:
+        """Grid name and TOML text, version, commit, times and machine of the runs.
+
+        The top-level fields describe the latest run (``started_at`` is the first run's start);
+        ``runs`` lists every invocation.
+        """
+        cols = [
+            "id",
+            "grid",
+            "grid_source",
+            "grid_toml",
+            "started_at",
+            "finished_at",
+            "state",
+            "version",
+            "git_commit",
+            "machine",
+            "workers",
+            "scheduler",
+            "planned",
+            "todo",
+            "completed",
+        ]
+        runs = [
+            dict(zip(cols, r, strict=True))
+            for r in self._db.execute(f"SELECT {', '.join(cols)} FROM runs ORDER BY id")
+        ]
+        for r in runs:
+            r["machine"] = json.loads(r["machine"] or "{}")
+        meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
+        last = runs[-1] if runs else {}
+        return {
+            "grid": last.get("grid"),
+            "grid_toml": last.get("grid_toml"),
+            "grid_source": last.get("grid_source"),
+            "version": last.get("version"),
+            "commit": last.get("git_commit"),
+            "started_at": runs[0]["started_at"] if runs else None,
+            "finished_at": last.get("finished_at"),
+            "machine": last.get("machine"),
+            "planned": len(self.plan()),
+            "finished": self.count(),
+            "created_at": meta.get("created_at"),
+            "schema_version": int(meta.get("schema_version", SCHEMA_VERSION)),
+            "runs": runs,
+        }
+
+    def export(self, out: str | Path) -> Path:
+        """Write every row to ``out`` (``.csv`` or ``.parquet``), :data:`EXPORT_FIRST` first."""
+        out = Path(out)
+        df = self.frame()
+        rest = [c for c in df.columns if c not in EXPORT_FIRST]
+        df = df[list(EXPORT_FIRST) + rest]
+        suffix = out.suffix.lower()
+        if suffix == ".csv":
+            df.to_csv(out, index=False)
+        elif suffix in (".parquet", ".pq"):
+            df.to_parquet(out, index=False)
+        else:
+            raise StoreError(f"{out}: export to .csv or .parquet")
+        return out
