@@ -17,6 +17,9 @@ __all__ = ["available", "create", "get", "register"]
 
 _BUILTIN: dict[str, str] = {
     "optimal": "coalform.optimal:Optimal",
+    "grape": "coalform.algorithms.grape:Grape",
+    "rachna": "coalform.algorithms.rachna:Rachna",
+    "rachna-dt": "coalform.algorithms.rachna:RachnaDT",
 }
 _LOADED: dict[str, type[Algorithm]] = {}
 _ENTRY_POINTS_READ = False
