@@ -75,8 +75,8 @@ class GeneratorParams:
         if self.n_tasks < 1:
             raise bad(
                 "percent_tasks",
-                f"{self.percent_tasks}% of {self.robots} robots is "
-                f"{self.robots * float(self.percent_tasks) / 100:g} tasks; at least 1 is needed",
+                f"floor({self.robots} * {self.percent_tasks} / 100) = 0 tasks; "
+                "at least 1 is needed",
             )
 
     @property
