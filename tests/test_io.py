@@ -1,0 +1,321 @@
+"""Problem files: round trips, deterministic bytes, and every validation issue with its path."""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from coalform.errors import InvalidProblemError
+from coalform.problem.generate import generate
+from coalform.problem.io import (
+    FORMAT,
+    dump_problem,
+    load_problem,
+    problem_from_dict,
+    problem_to_dict,
+    read_json,
+    save_problem,
+    write_atomic,
+)
+
+ISSUE_EXAMPLE = {
+    "format": "coalform.problem/1",
+    "service_types": 5,
+    "robots": [{"id": 0, "services": [0, 3]}],
+    "tasks": [{"id": 0, "utility": 17, "requirements": {"0": 2, "3": 1}}],
+    "generator": {
+        "robots": 100,
+        "percent_tasks": 10,
+        "service_types": 5,
+        "services_per_robot": 2,
+        "seed": 7,
+    },
+}
+
+
+def issues(doc: Any) -> list[str]:
+    with pytest.raises(InvalidProblemError) as info:
+        problem_from_dict(doc)
+    return [str(i) for i in info.value.issues]
+
+
+def file_issues(path: Path) -> tuple[str, list[str]]:
+    with pytest.raises(InvalidProblemError) as info:
+        load_problem(path)
+    return str(info.value), [str(i) for i in info.value.issues]
+
+
+def test_the_issue_example_loads() -> None:
+    p = problem_from_dict(ISSUE_EXAMPLE)
+    assert p.service_types == 5
+    assert p.robots[0].services == frozenset({0, 3})
+    assert dict(p.tasks[0].requirements) == {0: 2, 3: 1}
+    assert p.generator is not None and p.generator["seed"] == 7
+
+
+def test_extra_fields_are_allowed() -> None:
+    doc = copy.deepcopy(ISSUE_EXAMPLE)
+    doc["comment"] = "more fields may be added"
+    doc["robots"][0]["name"] = "r0"
+    assert problem_from_dict(doc).n_robots == 1
+
+
+@settings(max_examples=20)
+@given(
+    st.integers(1, 80),
+    st.sampled_from([1, 10, 50, 100, 12.5]),
+    st.integers(1, 5),
+    st.data(),
+)
+def test_round_trip(tmp_path_factory, n: int, p: float, S: int, data: st.DataObject) -> None:
+    k = data.draw(st.integers(1, S))
+    if n * p < 100:
+        p = 100
+    prob = generate(n, p, S, k, data.draw(st.integers(0, 1000)))
+    path = tmp_path_factory.mktemp("io") / "p.json"
+    save_problem(prob, path)
+    back = load_problem(path)
+    assert back.fingerprint() == prob.fingerprint()
+    assert back.generator == prob.generator
+    assert dump_problem(back) == path.read_text(encoding="utf-8")
+    assert json.loads(path.read_text()) == problem_to_dict(prob)
+
+
+def test_dump_is_one_robot_or_task_per_line() -> None:
+    text = dump_problem(generate(5, 40, 2, 1, seed=3))
+    lines = text.splitlines()
+    assert lines[0] == "{" and lines[-1] == "}"
+    assert sum('"services"' in line for line in lines) == 5
+    assert sum('"utility"' in line for line in lines) == 2
+    assert text.endswith("}\n")
+
+
+def test_write_atomic_replaces_and_leaves_no_temporary(tmp_path: Path) -> None:
+    target = tmp_path / "sub" / "f.json"
+    write_atomic(target, "one")
+    write_atomic(target, "two")
+    assert target.read_text() == "two"
+    assert os.listdir(target.parent) == ["f.json"]
+
+
+def test_write_atomic_failure_keeps_the_old_file(tmp_path: Path) -> None:
+    target = tmp_path / "f.json"
+    target.write_text("old")
+
+    with pytest.raises(TypeError):
+        write_atomic(target, 5)  # type: ignore[arg-type]
+    assert target.read_text() == "old"
+    assert os.listdir(tmp_path) == ["f.json"]
+
+
+def with_(**changes: Any) -> dict[str, Any]:
+    doc = copy.deepcopy(ISSUE_EXAMPLE)
+    for key, value in changes.items():
+        if value is None:
+            del doc[key]
+        else:
+            doc[key] = value
+    return doc
+
+
+@pytest.mark.parametrize(
+    ("doc", "expected"),
+    [
+        ([], "$: the document must be a JSON object"),
+        (with_(format=None), "format: missing; expected 'coalform.problem/1'"),
+        (with_(format="coalform.problem/0"), "format: expected 'coalform.problem/1', got"),
+        (with_(service_types=None), "service_types: missing"),
+        (with_(service_types=0), "service_types: must be in 1..1000, got 0"),
+        (with_(service_types="5"), "service_types: must be an integer, got '5'"),
+        (with_(robots=None), "robots: missing"),
+        (with_(robots=[]), "robots: must be a non-empty list of robot objects"),
+        (with_(robots={"id": 0}), "robots: must be a non-empty list of robot objects"),
+        (with_(tasks=None), "tasks: missing"),
+        (with_(tasks=[]), "tasks: must be a non-empty list of task objects"),
+        (with_(robots=[7]), "robots[0]: must be an object, got 7"),
+        (with_(robots=[{"services": [0]}]), "robots[0].id: missing"),
+        (with_(robots=[{"id": 0}]), "robots[0].services: missing"),
+        (with_(robots=[{"id": True, "services": [0]}]), "robots[0].id: must be an integer"),
+        (with_(robots=[{"id": -3, "services": [0]}]), "robots[0].id: must be in 0..2**63-1"),
+        (
+            with_(robots=[{"id": 0, "services": [0]}, {"id": 0, "services": [1]}]),
+            "robots[1].id: duplicate robot id 0 (also robots[0])",
+        ),
+        (with_(robots=[{"id": 0, "services": []}]), "robots[0].services: must be a non-empty"),
+        (
+            with_(robots=[{"id": 0, "services": [0, 5]}]),
+            "robots[0].services[1]: unknown service type 5 (service_types is 5)",
+        ),
+        (
+            with_(robots=[{"id": 0, "services": [-1]}]),
+            "robots[0].services[0]: unknown service type -1",
+        ),
+        (
+            with_(robots=[{"id": 0, "services": [3, 1, 3]}]),
+            "robots[0].services[2]: service 3 listed twice",
+        ),
+        (with_(robots=[{"id": 0, "services": [1.0]}]), "robots[0].services[0]: must be an integer"),
+        (with_(tasks=[{"utility": 1, "requirements": {"0": 1}}]), "tasks[0].id: missing"),
+        (with_(tasks=[{"id": 0, "requirements": {"0": 1}}]), "tasks[0].utility: missing"),
+        (with_(tasks=[{"id": 0, "utility": 3}]), "tasks[0].requirements: missing"),
+        (
+            with_(tasks=[{"id": 0, "utility": 0, "requirements": {"0": 1}}]),
+            "tasks[0].utility: must be in 1..1000000000, got 0",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": -4, "requirements": {"0": 1}}]),
+            "tasks[0].utility: must be in 1..1000000000, got -4",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 2.5, "requirements": {"0": 1}}]),
+            "tasks[0].utility: must be an integer, got 2.5",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": "9", "requirements": {"0": 1}}]),
+            "tasks[0].utility: must be an integer, got '9'",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {}}]),
+            "tasks[0].requirements: must be a non-empty object",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": [[0, 1]]}]),
+            "tasks[0].requirements: must be a non-empty object",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {"7": 1}}]),
+            "tasks[0].requirements.7: unknown service type 7 (service_types is 5)",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {"x": 1}}]),
+            "tasks[0].requirements.x: service key 'x' is not an integer",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {"01": 1}}]),
+            "tasks[0].requirements.01: service key '01' is not an integer",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {"-1": 1}}]),
+            "service key '-1' is not an integer",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {"0": 0}}]),
+            "tasks[0].requirements.0: count must be in 1..1000000000, got 0",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {"0": -2}}]),
+            "tasks[0].requirements.0: count must be in 1..1000000000, got -2",
+        ),
+        (
+            with_(tasks=[{"id": 0, "utility": 1, "requirements": {"0": 1.5}}]),
+            "tasks[0].requirements.0: count must be an integer, got 1.5",
+        ),
+        (
+            with_(
+                tasks=[
+                    {"id": 4, "utility": 1, "requirements": {"0": 1}},
+                    {"id": 4, "utility": 1, "requirements": {"0": 1}},
+                ]
+            ),
+            "tasks[1].id: duplicate task id 4 (also tasks[0])",
+        ),
+        (with_(generator=[1]), "generator: must be an object when present"),
+    ],
+)
+def test_each_issue_has_its_path_and_reason(doc: Any, expected: str) -> None:
+    found = issues(doc)
+    assert any(expected in f for f in found), found
+
+
+def test_every_issue_is_reported_at_once() -> None:
+    doc = {
+        "format": "nope",
+        "service_types": 2,
+        "robots": [{"id": 0, "services": [0, 0]}, {"id": 0, "services": [9]}],
+        "tasks": [{"id": 0, "utility": 0, "requirements": {"5": 0}}],
+    }
+    found = issues(doc)
+    assert found == [
+        "format: expected 'coalform.problem/1', got 'nope'",
+        "robots[0].services[1]: service 0 listed twice",
+        "robots[1].id: duplicate robot id 0 (also robots[0])",
+        "robots[1].services[0]: unknown service type 9 (service_types is 2)",
+        "tasks[0].utility: must be in 1..1000000000, got 0",
+        "tasks[0].requirements.5: unknown service type 5 (service_types is 2)",
+        "tasks[0].requirements.5: count must be in 1..1000000000, got 0",
+    ]
+
+
+def test_unknown_service_types_are_found_even_when_service_types_is_bad() -> None:
+    found = issues(with_(service_types=-1))
+    assert found == ["service_types: must be in 1..1000, got -1"]
+
+
+@pytest.mark.parametrize(
+    ("text", "expected"),
+    [
+        ("{", "$: not JSON: Expecting property name enclosed in double quotes at line 1 column 2"),
+        ("", "$: not JSON: Expecting value at line 1 column 1"),
+        ('{"a": NaN}', "$: not JSON this program accepts: NaN is not valid JSON"),
+        ('{"a": -Infinity}', "$: not JSON this program accepts: -Infinity is not valid JSON"),
+        ("[" * 100000 + "]" * 100000, "$: not JSON this program accepts: nested too deeply"),
+        ('{"a": ' + "9" * 5000 + "}", "$: not JSON this program accepts: Exceeds the limit"),
+    ],
+)
+def test_not_json(tmp_path: Path, text: str, expected: str) -> None:
+    path = tmp_path / "p.json"
+    path.write_text(text)
+    message, found = file_issues(path)
+    assert len(found) == 1 and found[0].startswith(expected), found
+    assert message.startswith(f"{path}: 1 problem(s) found")
+
+
+def test_duplicate_keys_are_reported(tmp_path: Path) -> None:
+    path = tmp_path / "p.json"
+    path.write_text(
+        '{"format": "coalform.problem/1", "service_types": 2, "service_types": 3,'
+        ' "robots": [{"id": 0, "id": 1, "services": [0]}],'
+        ' "tasks": [{"id": 0, "utility": 1, "requirements": {"1": 1, "1": 2}}]}'
+    )
+    _, found = file_issues(path)
+    assert found == [
+        "service_types: key given more than once",
+        "robots[0].id: key given more than once",
+        "tasks[0].requirements.1: service listed twice",
+    ]
+
+
+def test_unreadable_files(tmp_path: Path) -> None:
+    assert file_issues(tmp_path / "missing.json")[1] == ["$: problem file not found"]
+    assert file_issues(tmp_path)[1] == ["$: is a directory, not a file"]
+    binary = tmp_path / "b.json"
+    binary.write_bytes(b'{"a": "\xff"}')
+    assert file_issues(binary)[1] == ["$: not UTF-8 text (byte 7)"]
+    if os.geteuid() != 0:  # root reads anything
+        locked = tmp_path / "locked.json"
+        locked.write_text("{}")
+        locked.chmod(0)
+        assert file_issues(locked)[1] == ["$: permission denied"]
+
+
+def test_read_json_names_the_file(tmp_path: Path) -> None:
+    with pytest.raises(InvalidProblemError, match=str(tmp_path / "x.json")):
+        read_json(tmp_path / "x.json")
+
+
+def test_no_code_is_executed(tmp_path: Path) -> None:
+    """Files are data: a pickle or a Python expression is simply not JSON."""
+    import pickle
+
+    path = tmp_path / "p.json"
+    path.write_bytes(pickle.dumps({"format": FORMAT}))
+    assert file_issues(path)[1][0].startswith("$: not")
+    path.write_text("__import__('os').system('false')")
+    assert file_issues(path)[1][0].startswith("$: not JSON")
