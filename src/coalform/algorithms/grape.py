@@ -1,0 +1,439 @@
+"""GRAPE (Jang, Shin & Tsourdos, IEEE T-RO 2018): a distributed anonymous hedonic game.
+
+Every robot holds a belief ``Pi_i`` about the whole partition (the task of every robot, or the
+void coalition), an evolution number ``r_i``, a uniform time stamp ``s_i`` and a ``satisfied``
+flag. A round (``algorithms.md``, SOURCE):
+
+1. *Decision* (each robot, on its own belief): evaluate every allowed coalition with the
+   coalition size taken from ``Pi_i``, the robot itself counted; move only on a strict
+   improvement (beyond ``tolerance``); a move updates ``Pi_i[i]``, increments ``r_i`` and draws
+   a new ``s_i``. Then ``satisfied_i = true``.
+2. *Broadcast* ``{r_i, s_i, Pi_i}`` to the network neighbours (one transmission each;
+   ``12 + 4 + 8 + 4 + 4 n`` bytes by the size model).
+3. *Distributed mutex*: each robot adopts the received state with the largest ``(r, s)`` when
+   it beats its own (all read the states from before this step); adopting a different
+   partition sets ``satisfied_i = false``.
+
+The run stops when every robot is satisfied and none moved: the partition is then Nash stable
+under the active rule. That stopping test is the simulator's global view (as in the authors'
+code); the robots themselves only act on their own state and what they heard.
+
+Policies (the sources leave both open; ``algorithms.md`` and the issue):
+
+``reward="equal-share"`` (default, eq. 1 of the paper)
+    a member of coalition ``C_j`` earns ``u_j / n_j * exp(1 - |C_j| / n_j)``; decreasing in
+    ``|C_j|``, so the game has single-peaked-at-one preferences (GRAPE's convergence setting).
+``reward="marginal"``
+    a member earns what its presence adds to the coalition's peaked reward
+    ``R_j(c) = u_j (c / n_j) exp(1 - c / n_j)``, i.e. ``R_j(c) - R_j(c - 1)``; negative past the
+    peak ``c = n_j``, so a robot prefers the void (worth 0) to an over-staffed coalition.
+``join="any"`` (default, eq. 1 as printed)
+    a robot may join any coalition (or the void).
+``join="open"``
+    a robot only considers coalitions still below their required size (``|C_j| < n_j``
+    without it), plus the void and staying put.
+
+Termination under every combination: a robot's payoff depends only on its task and that
+task's coalition size, so the game is a singleton congestion game with Rosenthal potential
+``sum_j sum_{c=1}^{|C_j|} f_j(c)``; every accepted move strictly increases it (for the marginal
+reward the potential is the total peaked reward), the mutex accepts at most one lineage of
+moves, and the partition space is finite. ``max_rounds`` is a safeguard.
+
+Implementation (speed without changing what any robot computes): beliefs are references to a
+few immutable partition versions (copy-on-write). Robot ``i``'s belief is version ``ver[i]``
+with its own entry replaced by ``own[i]``; robots sharing a version share its coalition sizes,
+so each distinct version's value table is computed once and every robot then decides from the
+table of its own belief. Broadcasts carry the versions by reference through the engine
+(:class:`~coalform.network.engine.SharedItems`), counted as full ``n``-entry messages.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coalform.algorithms.base import Algorithm, RunResult
+from coalform.allocation import Allocation
+from coalform.network.engine import Batch, Engine, SharedItems
+from coalform.network.message import AgentKind, message_type
+from coalform.problem.model import Problem
+
+__all__ = ["STATE", "Grape", "coalition_reward"]
+
+log = logging.getLogger(__name__)
+
+VOID = -1
+"""The void coalition (no task)."""
+
+STATE = message_type(
+    "grape_state",
+    AgentKind.ROBOT,
+    AgentKind.ROBOT,
+    fields={"evolution": "int", "stamp": "float"},
+    items={"task": "int"},
+    doc="A robot's {r_i, s_i, Pi_i}: evolution number, time stamp, partition belief.",
+)
+
+JoinPolicy = Literal["any", "open"]
+RewardPolicy = Literal["equal-share", "marginal"]
+
+
+def coalition_reward(
+    utility: NDArray[np.floating] | float,
+    size: NDArray[np.floating] | float,
+    c: NDArray[np.floating] | float,
+    reward: RewardPolicy = "equal-share",
+) -> NDArray[np.float64]:
+    """A member's reward in a coalition of ``c`` robots (itself counted) for a task.
+
+    ``equal-share``: ``u / n * exp(1 - c / n)`` (eq. 1); ``marginal``:
+    ``R(c) - R(c - 1)`` with ``R(c) = u (c / n) exp(1 - c / n)``.
+
+    Examples
+    --------
+    >>> float(coalition_reward(10, 2, 2))
+    5.0
+    >>> round(float(coalition_reward(10, 2, 3, "marginal")), 4)
+    -0.902
+    """
+    u = np.asarray(utility, dtype=float)
+    n = np.asarray(size, dtype=float)
+    c = np.asarray(c, dtype=float)
+    if reward == "equal-share":
+        return np.asarray(u / n * np.exp(1.0 - c / n))
+    peak = u * (c / n) * np.exp(1.0 - c / n)
+    before = u * ((c - 1.0) / n) * np.exp(1.0 - (c - 1.0) / n)
+    return np.asarray(peak - before)
+
+
+class _Versions:
+    """Immutable partition versions with their coalition sizes (the copy-on-write store)."""
+
+    def __init__(self, n_tasks: int) -> None:
+        self.m = n_tasks
+        self.arrays: dict[int, NDArray[np.int64]] = {}
+        self.counts: dict[int, NDArray[np.int64]] = {}
+        self._by_obj: dict[int, int] = {}
+        self._next = 0
+
+    def add(self, arr: NDArray[np.int64]) -> int:
+        known = self._by_obj.get(id(arr))
+        if known is not None and self.arrays.get(known) is arr:
+            return known
+        arr.flags.writeable = False
+        vid = self._next
+        self._next += 1
+        self.arrays[vid] = arr
+        on = arr[arr != VOID]
+        self.counts[vid] = np.bincount(on, minlength=self.m).astype(np.int64)
+        self._by_obj[id(arr)] = vid
+        return vid
+
+    def prune(self, alive: NDArray[np.int64]) -> None:
+        keep = set(np.unique(alive).tolist())
+        for vid in [v for v in self.arrays if v not in keep]:
+            del self._by_obj[id(self.arrays[vid])]
+            del self.arrays[vid]
+            del self.counts[vid]
+
+
+class Grape(Algorithm):
+    """GRAPE: anonymous hedonic game with a distributed mutex (one service type only)."""
+
+    @dataclass(frozen=True)
+    class Params:
+        """Parameters of ``grape``."""
+
+        join: JoinPolicy = field(
+            default="any",
+            metadata={"doc": "any: join any coalition (eq. 1); open: only under-sized ones"},
+        )
+        reward: RewardPolicy = field(
+            default="equal-share",
+            metadata={"doc": "equal-share: eq. 1; marginal: change in coalition peaked reward"},
+        )
+        max_rounds: int | None = field(
+            default=None,
+            metadata={"doc": "round cap (None: 4 n^2 ecc + 100, ecc >= diameter / 2)"},
+        )
+        tolerance: float = field(
+            default=1e-9, metadata={"doc": "a move needs a gain above tolerance x max(1, |v|)"}
+        )
+
+        def __post_init__(self) -> None:
+            if self.max_rounds is not None and self.max_rounds < 1:
+                raise ValueError(f"max_rounds must be >= 1, got {self.max_rounds}")
+            if not self.tolerance >= 0:
+                raise ValueError(f"tolerance must be >= 0, got {self.tolerance}")
+
+    name = "grape"
+    summary = "GRAPE: distributed anonymous hedonic game, peaked reward, evolution-number mutex."
+    source = (
+        "Jang, Shin & Tsourdos, Anonymous hedonic game for task allocation in a large-scale "
+        "multiple agent system, IEEE T-RO 34(6), 2018"
+    )
+    applies_to = "problems with one service type (GRAPE has no services model)"
+
+    def not_applicable(self, problem: Problem) -> str | None:
+        if problem.service_types != 1:
+            return (
+                f"GRAPE has no services model: it applies only to problems with one service "
+                f"type, this one has {problem.service_types}"
+            )
+        return None
+
+    # ------------------------------------------------------------------ the run
+    def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
+        p = self.params
+        n, m = problem.n_robots, problem.n_tasks
+        # Task data every robot knows (the mission: utilities and required sizes).
+        util = problem.utilities.astype(float)
+        size = problem.task_sizes.astype(float)
+        size_i = problem.task_sizes.astype(np.int64)
+        cap = p.max_rounds if p.max_rounds is not None else _default_cap(engine, n)
+        if m == 0 or n == 0:
+            return RunResult(Allocation.empty(n), message="no tasks: every robot stays void")
+
+        store = _Versions(m)
+        v0 = store.add(np.full(n, VOID, dtype=np.int64))
+        # Robot state, one entry per robot: belief = version ver[i] with entry i := own[i].
+        ver = np.full(n, v0, dtype=np.int64)
+        own = np.full(n, VOID, dtype=np.int64)
+        evo = np.zeros(n, dtype=np.int64)
+        stamp = rng.random(n)
+        satisfied = np.zeros(n, dtype=bool)
+        robots = np.arange(n, dtype=np.int64)
+
+        moves_total = 0
+        max_versions = 1
+        stopped = False
+        while engine.round < cap:
+            # 1. decision: every robot on its own belief (grouped by shared version)
+            move_to = self._decide(store, ver, own, util, size, size_i, engine)
+            movers = np.flatnonzero(move_to != own)
+            moves_total += len(movers)
+            own[movers] = move_to[movers]
+            evo[movers] += 1
+            stamp[movers] = rng.random(len(movers))
+            satisfied[:] = True
+
+            # 2. broadcast {r_i, s_i, Pi_i} to neighbours (payloads by reference)
+            uniq, local = np.unique(ver, return_inverse=True)
+            max_versions = max(max_versions, len(uniq))
+            shared = SharedItems(
+                tuple({"task": store.arrays[int(v)]} for v in uniq),
+                ref=local.reshape(-1),
+                patch_at=robots,
+                patch={"task": own},
+            )
+            engine.broadcast(
+                STATE,
+                robots,
+                scope="neighbours",
+                fields={"evolution": evo, "stamp": stamp},
+                shared=shared,
+            )
+            batch = engine.deliver().get(STATE)
+
+            # 3. mutex: adopt the best heard (r, s) when it beats one's own pre-step state
+            self._mutex(batch, store, ver, own, evo, stamp, satisfied, engine)
+            store.prune(ver)
+            if len(movers) == 0 and satisfied.all():
+                stopped = True
+                break
+
+        cap_hit = not stopped
+        if cap_hit:
+            log.warning("grape: round cap %d reached before Nash stability", cap)
+        task = own.copy()
+        service = np.where(task != VOID, 0, VOID)
+        msg = "Nash stable" if stopped else f"round cap {cap} reached (not known to be stable)"
+        return RunResult(
+            Allocation(task, service),
+            round_cap_hit=cap_hit,
+            message=msg,
+            extras={
+                "moves_attempted": moves_total,
+                "round_cap": cap,
+                "max_distinct_beliefs": max_versions,
+                "void_robots": int((task == VOID).sum()),
+            },
+        )
+
+    # ------------------------------------------------------------------ steps
+    def _decide(
+        self,
+        store: _Versions,
+        ver: NDArray[np.int64],
+        own: NDArray[np.int64],
+        util: NDArray[np.float64],
+        size: NDArray[np.float64],
+        size_i: NDArray[np.int64],
+        engine: Engine,
+    ) -> NDArray[np.int64]:
+        """Every robot's choice (its own task when it does not move), from its own belief."""
+        p = self.params
+        m = len(util)
+        choice = own.copy()
+        order = np.argsort(ver, kind="stable")
+        bounds = np.flatnonzero(np.diff(ver[order])) + 1
+        groups = np.split(order, bounds)
+        for g in groups:
+            vid = int(ver[g[0]])
+            arr, cnt = store.arrays[vid], store.counts[vid]
+            # The value table of this belief: joining task j makes a coalition of cnt_j + 1.
+            with engine.compute(AgentKind.ROBOT, work=np.ones(len(groups))):
+                val0 = coalition_reward(util, size, cnt + 1.0, p.reward)
+                if p.join == "open":
+                    val0 = np.where(cnt < size_i, val0, -np.inf)
+                # the task a robot is counted in: coalition size cnt_a with itself
+                val1 = coalition_reward(util, size, cnt.astype(float), p.reward)
+                open1 = (cnt - 1) < size_i
+                k = min(3, m)
+                top = np.argsort(-val0, kind="stable")[:k]
+            with engine.compute(AgentKind.ROBOT, work=np.full(len(g), 1.0 / len(groups))):
+                choice[g] = self._choose(g, arr, cnt, own, val0, val1, open1, top, size, util)
+        return choice
+
+    def _choose(
+        self,
+        g: NDArray[np.int64],
+        arr: NDArray[np.int64],
+        cnt: NDArray[np.int64],
+        own: NDArray[np.int64],
+        val0: NDArray[np.float64],
+        val1: NDArray[np.float64],
+        open1: NDArray[np.bool_],
+        top: NDArray[np.int64],
+        size: NDArray[np.float64],
+        util: NDArray[np.float64],
+    ) -> NDArray[np.int64]:
+        # Each robot i in g, from its own belief only: a = where the belief counts i (the
+        # version's entry), o = its own current task; others' sizes are cnt minus i at a.
+        p = self.params
+        a = arr[g]
+        o = own[g]
+        # current value: void 0; else its task with the coalition of others + itself
+        o_safe = np.where(o == VOID, 0, o)
+        others_o = cnt[o_safe] - (a == o)
+        cur = np.where(
+            o == VOID,
+            0.0,
+            coalition_reward(util[o_safe], size[o_safe], others_o + 1.0, p.reward),
+        )
+        # best alternative task j != o: the first of the top-3 table entries not in {a, o}
+        best_v = np.full(len(g), -np.inf)
+        best_j = np.full(len(g), VOID, dtype=np.int64)
+        for t in top[::-1]:  # last assignment wins: iterate from 3rd best to best
+            ok = (t != a) & (t != o) & np.isfinite(val0[t])
+            best_v = np.where(ok, val0[t], best_v)
+            best_j = np.where(ok, t, best_j)
+        # the entry for a (when a is a task other than o) uses the size with i counted
+        a_safe = np.where(a == VOID, 0, a)
+        use_a = (a != VOID) & (a != o)
+        if p.join == "open":
+            use_a &= open1[a_safe]
+        va = np.where(use_a, val1[a_safe], -np.inf)
+        better_a = (va > best_v) | ((va == best_v) & use_a & (a_safe < best_j))
+        best_v = np.where(better_a, va, best_v)
+        best_j = np.where(better_a, a, best_j)
+        # the void is always allowed (worth 0) for a robot in a coalition
+        void_better = (o != VOID) & (best_v < 0.0)
+        best_v = np.where(void_better, 0.0, best_v)
+        best_j = np.where(void_better, VOID, best_j)
+        gain = best_v - cur
+        moves = np.isfinite(best_v) & (gain > p.tolerance * np.maximum(1.0, np.abs(cur)))
+        return np.where(moves, best_j, o)
+
+    def _mutex(
+        self,
+        batch: Batch,
+        store: _Versions,
+        ver: NDArray[np.int64],
+        own: NDArray[np.int64],
+        evo: NDArray[np.int64],
+        stamp: NDArray[np.float64],
+        satisfied: NDArray[np.bool_],
+        engine: Engine,
+    ) -> bool:
+        """Adopt the best heard state where it beats one's own; True when anyone adopted."""
+        assert batch.shared is not None
+        sh = batch.shared
+        r_msg = batch.fields["evolution"]
+        s_msg = batch.fields["stamp"]
+        n = len(ver)
+        work = np.ones(1) if engine.topology.complete else engine.topology.degree().astype(float)
+        with engine.compute(AgentKind.ROBOT, work=work):
+            # exact lexicographic rank of (r, s) per message
+            order = np.lexsort((s_msg, r_msg))
+            rank = np.empty(len(order), dtype=np.int64)
+            rank[order] = np.arange(len(order))
+            best = batch.best_heard(rank)
+            # own pre-step state vs the best heard one (robot i sent message i)
+            has = best >= 0
+            b = np.where(has, best, 0)
+            beats = has & ((r_msg[b] > evo) | ((r_msg[b] == evo) & (s_msg[b] > stamp)))
+        adopters = np.flatnonzero(beats)
+        if len(adopters) == 0:
+            return False
+        with engine.compute(AgentKind.ROBOT, work=np.ones(len(np.unique(best[adopters])))):
+            msgs = best[adopters]
+            new_ver = np.empty(len(adopters), dtype=np.int64)
+            differs = np.empty(len(adopters), dtype=bool)
+            for k in np.unique(msgs).tolist():
+                sel = np.flatnonzero(msgs == k)
+                who = adopters[sel]
+                w = int(batch.src[k])
+                base = sh.payloads[int(sh.ref[k])]["task"]
+                patch = int(sh.patch["task"][k]) if sh.patch is not None else int(base[w])
+                if int(base[w]) == patch:
+                    received = base  # the message's partition is the payload itself
+                else:
+                    received = base.copy()  # copy-on-write: a new version
+                    received[w] = patch
+                vid = store.add(received)
+                # compare with each adopter's own belief (ver[i] patched at i with own[i])
+                for v_old in np.unique(ver[who]).tolist():
+                    sub = sel[ver[who] == v_old]
+                    ii = adopters[sub]
+                    old = store.arrays[v_old]
+                    if old is base:
+                        n_diff = int(patch != int(old[w]))
+                    else:
+                        n_diff = int(np.count_nonzero(old != received))
+                    at_i = (old[ii] != received[ii]).astype(np.int64)
+                    differs[sub] = ((n_diff - at_i) > 0) | (own[ii] != received[ii])
+                new_ver[sel] = vid
+                if w < n and not beats[w]:
+                    # the sender's own belief is exactly this partition: share it
+                    ver[w] = vid
+            ver[adopters] = new_ver
+            own[adopters] = _gather(store, new_ver, adopters)
+            evo[adopters] = r_msg[msgs]
+            stamp[adopters] = s_msg[msgs]
+            satisfied[adopters[differs]] = False
+        return True
+
+
+def _gather(store: _Versions, vers: NDArray[np.int64], idx: NDArray[np.int64]) -> NDArray[np.int64]:
+    """``store.arrays[vers[k]][idx[k]]`` for every ``k``, one gather per distinct version."""
+    out = np.empty(len(idx), dtype=np.int64)
+    for v in np.unique(vers).tolist():
+        sel = vers == v
+        out[sel] = store.arrays[v][idx[sel]]
+    return out
+
+
+def _default_cap(engine: Engine, n: int) -> int:
+    """``4 n^2 ecc + 100``: GRAPE's O(n^2 d_G) rounds with room (``ecc``, the eccentricity of
+    robot 0, is at least half the diameter ``d_G``)."""
+    topo = engine.topology
+    if topo.complete or n <= 1:
+        ecc = 1
+    else:
+        ecc = max(1, int(topo.distances_from(np.array([0]))[0].max()))
+    return 4 * n * n * ecc + 100
