@@ -17,6 +17,7 @@ __all__ = ["available", "create", "get", "register"]
 
 _BUILTIN: dict[str, str] = {
     "optimal": "coalform.optimal:Optimal",
+    "service-flow": "coalform.algorithms.service_flow:ServiceFlow",
     "grape": "coalform.algorithms.grape:Grape",
     "rachna": "coalform.algorithms.rachna:Rachna",
     "rachna-dt": "coalform.algorithms.rachna:RachnaDT",
