@@ -1,6 +1,14 @@
 """The message-passing engine, its wire-size model and network topologies."""
 
-from coalform.network.engine import Batch, Channel, CommStats, Engine, Inbox, PerfectChannel
+from coalform.network.engine import (
+    Batch,
+    Channel,
+    CommStats,
+    Engine,
+    Inbox,
+    PerfectChannel,
+    SharedItems,
+)
 from coalform.network.message import AgentKind, Field, MessageType, message_type
 from coalform.network.topology import Topology, parse_topology
 
@@ -14,6 +22,7 @@ __all__ = [
     "Inbox",
     "MessageType",
     "PerfectChannel",
+    "SharedItems",
     "Topology",
     "message_type",
     "parse_topology",
