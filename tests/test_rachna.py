@@ -300,3 +300,15 @@ def test_reproducible_from_seed() -> None:
     assert a.allocation is not None and b.allocation is not None
     assert np.array_equal(a.allocation.task, b.allocation.task)
     assert (a.communication_bytes, a.rounds) == (b.communication_bytes, b.rounds)
+
+
+def test_end_rule_no_bids_stops_at_the_withdrawal_round() -> None:
+    p = problem([[1], [1]], [[2], [1]], [3, 10])
+    auc = auction(p, end="no-bids")
+    auc.run()
+    assert auc.rounds == 4 and auc.history[-1].withdrawals == ((0, (0,)),)
+    assert not auc.ta_retired[0]  # it never got the extra round
+    quiet = auction(p)
+    quiet.run()
+    assert quiet.rounds == 5 and quiet.ta_retired[0]
+    assert np.array_equal(auc.allocation().task, quiet.allocation().task)

@@ -3,6 +3,26 @@
 Service agents (one per service type) sell robots and track their salaries; task agents bid for
 the bundle of robots they still need; robots keep their own salary and take the best offer. Every
 message goes through the engine. ``rachna`` uses ``eps_inc = 1``, ``rachna-dt`` ``eps_inc = 1/n``.
+
+The sources do not fix every rule; these are reconstructions (``algorithms.md``: DECIDE), each a
+parameter or a named constant below, defaults as there:
+
+* one salary per robot, shared by all its service agents, initially :data:`INITIAL_SALARY`; the
+  robot owns it and tells each of its service agents when it changes (``rachna.salary``);
+* ``|S|`` in the acceptance rule is the number of robots in the bundle; a task bids exactly the
+  threshold (:data:`BID_AT_MINIMUM`) and never more than its utility minus what it pays already;
+* a task picks, per service (:data:`SERVICE_ORDER`), the cheapest robots in that service agent's
+  ranking (:data:`RANKING`), never one robot for two services; the bid is split into one part
+  per service, and each service agent accepts or rejects its part as a whole;
+* service agents accept greedily, best surplus first (:data:`ACCEPTANCE_ORDER`, ties by the
+  ``tie_break`` parameter); a robot offered jobs by several of its service agents takes the best
+  by the same key; its salary rises by ``eps_inc``; it tells its old task, which rebids;
+* a task that cannot afford what it still needs withdraws and releases its robots, which keep
+  their salaries (:data:`RELEASED_ROBOT_KEEPS_SALARY`); a task that holds nothing and cannot
+  afford its whole bundle retires for good;
+* the auction ends at the first round with no bids (parameter ``end``: also no withdrawals, by
+  default), or at the round cap ``max_rounds`` (default: the proven :func:`round_bound`);
+* only fully staffed tasks count; robots of incomplete tasks are reported unassigned.
 """
 
 from __future__ import annotations
@@ -114,6 +134,20 @@ PHASES_PER_ROUND = 5
 # ---------------------------------------------------------------------------- policies
 Listing = Literal["full", "prefix"]
 TieBreak = Literal["index", "random"]
+
+End = Literal["quiet", "no-bids"]
+
+INITIAL_SALARY = 0.0
+"""Reconstruction (DECIDE): every robot's salary before the auction."""
+
+RANKING = ("salary", "services", "index")
+"""Reconstruction (DECIDE): how a service agent ranks its robots, cheapest first: by salary, then
+fewer services (keep versatile robots for later), then robot index (the O(n log n) step)."""
+
+ACCEPTANCE_ORDER = "surplus"
+"""Reconstruction (DECIDE): service agents consider bids in decreasing surplus (utility minus the
+salaries the task pays and bids), ties by the ``tie_break`` order; a bid sharing a robot with an
+accepted one is rejected. Robots choose among offers by the same key."""
 
 RELEASED_ROBOT_KEEPS_SALARY = True
 """Reconstruction (DECIDE): a robot released by a withdrawing task keeps its salary. Salaries
@@ -240,7 +274,9 @@ class Auction:
     5. each robot takes its best offer (same key), its salary rises by ``eps_inc``, it tells the
        new task, its old task (which rebids next round) and its service agents.
 
-    The auction ends at the first round with no bid and no withdrawal, or at the round cap.
+    The auction ends at the first round with no bid (``end="no-bids"``) or with no bid and no
+    withdrawal (``end="quiet"``, the default: a task that just released its robots gets one more
+    round to bid for its whole bundle), or at the round cap.
 
     Examples
     --------
@@ -268,6 +304,7 @@ class Auction:
         rng: np.random.Generator | None = None,
         max_rounds: int | None = None,
         trace: bool = False,
+        end: End = "quiet",
     ) -> None:
         if not (math.isfinite(eps_inc) and eps_inc > 0):
             raise ValueError(f"eps_inc must be a positive number, got {eps_inc!r}")
@@ -276,6 +313,7 @@ class Auction:
         self.eps = float(eps_inc)
         self.listing = listing
         self.trace = trace
+        self.end = end
         n, m, S = problem.n_robots, problem.n_tasks, problem.service_types
         self.n, self.m, self.S = n, m, S
         self.max_rounds = round_bound(problem, eps_inc) if max_rounds is None else int(max_rounds)
@@ -289,7 +327,7 @@ class Auction:
         # robots: local knowledge (own services) and own state
         self.rb_cap = problem.capability
         self.rb_nserv = self.rb_cap.sum(axis=1).astype(_I64)
-        self.rb_ticks = np.zeros(n, dtype=_I64)
+        self.rb_ticks = np.full(n, round(INITIAL_SALARY / self.eps), dtype=_I64)
         self.rb_task = np.full(n, UNASSIGNED, dtype=_I64)
         self.rb_service = np.full(n, UNASSIGNED, dtype=_I64)
 
@@ -411,7 +449,7 @@ class Auction:
             self.sa_ticks[sal.dst, sal.src] = np.rint(sal.fields["salary"] / eps).astype(_I64)
             self._dirty[np.unique(sal.dst)] = True
 
-        if n_bids == 0 and n_withdrawn == 0:
+        if n_bids == 0 and (n_withdrawn == 0 or self.end == "no-bids"):
             self.finished = True
         if not self.trace:
             return None
@@ -712,6 +750,10 @@ _DOC_LISTING = (
 )
 _DOC_TIE = "order among bids of equal surplus: index (task index) or random (seeded lottery)"
 _DOC_CAP = "auction-round cap; None: the proven bound 2 n floor(u_max / eps_inc) + 1"
+_DOC_END = (
+    "quiet: stop at the first round with no bid and no withdrawal; "
+    "no-bids: at the first round with no bid"
+)
 _DOC_TRACE = "record every round's requests, bids, decisions and hires in extras['trace']"
 
 
@@ -738,6 +780,7 @@ class _RachnaBase(Algorithm):
             rng=rng,
             max_rounds=p.max_rounds,
             trace=p.trace,
+            end=p.end,
         )
         auction.run()
         message = f"round cap {auction.max_rounds} reached" if auction.round_cap_hit else ""
@@ -788,6 +831,7 @@ class Rachna(_RachnaBase):
         listing: Listing = field(default="full", metadata={"doc": _DOC_LISTING})
         tie_break: TieBreak = field(default="index", metadata={"doc": _DOC_TIE})
         max_rounds: int | None = field(default=None, metadata={"doc": _DOC_CAP})
+        end: End = field(default="quiet", metadata={"doc": _DOC_END})
         trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
 
         def __post_init__(self) -> None:
@@ -824,6 +868,7 @@ class RachnaDT(_RachnaBase):
         listing: Listing = field(default="full", metadata={"doc": _DOC_LISTING})
         tie_break: TieBreak = field(default="index", metadata={"doc": _DOC_TIE})
         max_rounds: int | None = field(default=None, metadata={"doc": _DOC_CAP})
+        end: End = field(default="quiet", metadata={"doc": _DOC_END})
         trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
 
         def __post_init__(self) -> None:
