@@ -1,0 +1,245 @@
+"""Tests of ``service-flow``: optimality on achievable missions against the exact optimum,
+feasibility and complete-tasks-only on arbitrary problems (independent checker), termination
+under the round cap, message counts by hand, multi-hop topologies."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from coalform.algorithms.registry import create, get
+from coalform.algorithms.service_flow import ServiceFlow, message_types
+from coalform.allocation import check
+from coalform.errors import InvalidParameterError
+from coalform.network.engine import Engine
+from coalform.network.topology import parse_topology
+from coalform.optimal import optimal
+from coalform.problem import generate
+from coalform.problem.model import Problem
+from coalform.solve import solve
+
+
+def _run(problem: Problem, seed: int = 0, topology: str = "complete", **params: object):
+    algo = create("service-flow", dict(params))
+    engine = Engine(
+        n_robots=problem.n_robots,
+        n_tasks=problem.n_tasks,
+        n_services=problem.service_types,
+        topology=parse_topology(topology, problem.n_robots, np.random.default_rng(seed)),
+    )
+    result = algo.run(problem, engine=engine, rng=np.random.default_rng(seed))
+    return result, engine.stats()
+
+
+def _only_complete_tasks(problem: Problem, result) -> None:
+    """Feasible per the checker, and every assigned robot belongs to a complete task."""
+    checked = check(problem, result.allocation)
+    assert checked.feasible, checked.violations
+    task = result.allocation.task
+    assigned = task >= 0
+    assert checked.complete[task[assigned]].all()
+
+
+missions = st.builds(
+    lambda n, p, s, k_frac, seed: (n, p, s, max(1, round(k_frac * s)), seed),
+    st.integers(2, 120),
+    st.sampled_from([1, 10, 50, 100]),
+    st.integers(1, 10),
+    st.floats(0.0, 1.0),
+    st.integers(0, 10_000),
+)
+
+
+@settings(max_examples=40, deadline=None)
+@given(missions, st.integers(0, 3))
+def test_optimal_on_achievable_missions(args, seed):
+    n, p, s, k, gseed = args
+    if n * p // 100 < 1:
+        return
+    problem = generate(n, p, s, k, gseed)
+    result, _ = _run(problem, seed=seed)
+    _only_complete_tasks(problem, result)
+    assert not result.round_cap_hit
+    assert check(problem, result.allocation).utility == optimal(problem).utility
+    # every robot is used: the missions need exactly n robots
+    assert (result.allocation.task >= 0).all()
+
+
+@st.composite
+def any_problem(draw):
+    n = draw(st.integers(1, 12))
+    s = draw(st.integers(1, 4))
+    m = draw(st.integers(1, 5))
+    cap = np.array(
+        draw(st.lists(st.lists(st.booleans(), min_size=s, max_size=s), min_size=n, max_size=n)),
+        dtype=bool,
+    )
+    cap[np.arange(n), draw(st.lists(st.integers(0, s - 1), min_size=n, max_size=n))] = True
+    req = np.array(
+        draw(st.lists(st.lists(st.integers(0, 3), min_size=s, max_size=s), min_size=m, max_size=m)),
+        dtype=np.int64,
+    )
+    req[np.arange(m), draw(st.lists(st.integers(0, s - 1), min_size=m, max_size=m))] += 1
+    util = draw(st.lists(st.integers(1, 50), min_size=m, max_size=m))
+    return Problem.from_arrays(cap, req, util)
+
+
+@settings(max_examples=60, deadline=None)
+@given(any_problem(), st.sampled_from(["cheapest", "cover"]), st.integers(0, 5))
+def test_any_problem_feasible_complete_tasks_only(problem, drop, seed):
+    result, stats = _run(problem, seed=seed, drop=drop)
+    _only_complete_tasks(problem, result)
+    assert not result.round_cap_hit
+    value = check(problem, result.allocation).utility
+    assert value <= optimal(problem).utility
+    if optimal(problem).method == "flow":  # all tasks can be staffed at once: nothing dropped
+        assert value == optimal(problem).utility
+        assert result.extras["dropped_tasks"] == 0
+    assert stats.rounds <= ServiceFlow.Params().max_rounds
+
+
+def test_unachievable_drops_the_cheapest_task():
+    # three robots each offering service 0 only; tasks need 2 and 2 robots: only one fits,
+    # the one of higher utility per slot (task 1) must stay
+    problem = Problem.from_arrays(np.ones((3, 1), bool), np.array([[2], [2]]), [10, 30])
+    for drop in ("cheapest", "cover"):
+        result, _ = _run(problem, drop=drop)
+        _only_complete_tasks(problem, result)
+        assert check(problem, result.allocation).utility == 30
+        assert result.extras["dropped_tasks"] == 1
+        assert (result.allocation.task >= 0).sum() == 2
+
+
+def test_service_nobody_offers_and_surplus_robots():
+    # service 1 is offered by no robot: task 0 can never be staffed; robot 3 is surplus
+    cap = np.array([[1, 0], [1, 0], [1, 0], [1, 0]], bool)
+    problem = Problem.from_arrays(cap, np.array([[1, 1], [2, 0]]), [50, 5])
+    result, _ = _run(problem)
+    _only_complete_tasks(problem, result)
+    assert check(problem, result.allocation).utility == 5
+    assert (result.allocation.task >= 0).sum() == 2
+
+
+@pytest.mark.parametrize("cap", [6, 7, 9, 12])
+def test_round_cap_terminates_with_complete_tasks_only(cap):
+    problem = generate(200, 10, 10, 5, seed=4)
+    result, stats = _run(problem, max_rounds=cap)
+    assert stats.rounds <= cap
+    _only_complete_tasks(problem, result)
+    full, full_stats = _run(problem)
+    assert not full.round_cap_hit
+    assert result.round_cap_hit == (full_stats.rounds > cap)
+
+
+def test_invalid_round_cap():
+    with pytest.raises(InvalidParameterError):
+        create("service-flow", {"max_rounds": 3})
+
+
+def _tiny(second_robot_services: list[int]) -> Problem:
+    cap = np.zeros((2, 2), bool)
+    cap[0, 0] = True
+    cap[1, second_robot_services] = True
+    return Problem.from_arrays(cap, np.array([[1, 1]]), [9])
+
+
+def test_message_counts_by_hand_without_push():
+    # robot 0 offers {0}, robot 1 offers {1}; one task needs one of each: no choice, no push
+    result, stats = _run(_tiny([1]))
+    # demand 2 x 16, open 2 x 16 (one broadcast transmission each), join 2 x 16,
+    # assign 2 x 16, roster 2 x (16 + 4); no status: no service has excess or a new height
+    assert stats.bytes == 32 + 32 + 32 + 32 + 40
+    assert stats.messages == 10
+    assert stats.rounds == 3 + 1 + 2
+    assert stats.bytes_by_type.get("sf-status", 0) == 0
+    assert result.allocation.task.tolist() == [0, 0]
+    assert result.allocation.service.tolist() == [0, 1]
+
+
+def test_message_counts_by_hand_with_push():
+    # robot 1 offers {0, 1} and draws one of them (D = 1 each): if it joins service 0, that
+    # service relabels to height 1 and pushes it to service 1 (one handover of one record)
+    seen = set()
+    for seed in range(20):
+        result, stats = _run(_tiny([0, 1]), seed=seed)
+        assert result.allocation.service.tolist() == [0, 1]
+        pushed = result.extras["pushed_registrations"]
+        seen.add(pushed)
+        base = 32 + 32 + 32 + 32 + 40
+        if pushed == 0:
+            assert (stats.bytes, stats.messages, stats.rounds) == (base, 10, 6)
+        else:
+            # + status (height 1, excess 1) from s0 and (0, -1) from s1: 2 x 20, broadcast
+            # + handover s0 -> s1 with one record (robot, mask): 16 + 8
+            assert pushed == 1
+            assert stats.bytes_by_type["sf-status"] == 40
+            assert stats.bytes_by_type["sf-handover"] == 24
+            assert (stats.bytes, stats.messages, stats.rounds) == (base + 64, 13, 8)
+    assert seen == {0, 1}
+
+
+def test_message_sizes_follow_the_size_model():
+    mt = message_types(1)
+    assert mt["demand"].size() == 16
+    assert mt["status"].size() == 20
+    assert mt["handover"].size(5) == 16 + 5 * 8
+    assert mt["roster"].size(3) == 16 + 12
+    assert mt["candidate"].size() == 24
+    assert message_types(2)["join"].size() == 20  # 33..64 service types: two mask words
+
+
+def test_many_service_types_use_several_mask_words():
+    problem = generate(120, 10, 40, 7, seed=3)
+    result, stats = _run(problem)
+    _only_complete_tasks(problem, result)
+    assert check(problem, result.allocation).utility == optimal(problem).utility
+    assert stats.bytes_by_type["sf-join"] == 120 * message_types(2)["join"].size()
+
+
+def test_multi_hop_path_counts_every_hop():
+    problem = _tiny([1])
+    _, stats = _run(problem, topology="path")
+    # hosts: task 0 and service 0 on robot 0, service 1 on robot 1 (a path of two robots):
+    # every unicast is one transmission, each open broadcast floods to 2 robots
+    assert stats.bytes == 32 + 2 * 2 * 16 + 32 + 32 + 40
+    # path 0-1-2-3; robots {0}, {1}, {1}, {1}; one task needing s0: 1, s1: 3.
+    # hosts: task 0 and service 0 on robot 0, service 1 on robot floor(1 * 4 / 2) = 2
+    cap = np.array([[1, 0], [0, 1], [0, 1], [0, 1]], bool)
+    _, st4 = _run(Problem.from_arrays(cap, np.array([[1, 3]]), [9]), topology="path")
+    demand = 16 * (1 + 2)  # t0 -> s0 on the same robot (1 transmission), t0 -> s1: 2 hops
+    open_ = 2 * 4 * 16  # two open broadcasts, each flooded to 4 robots
+    join = 16 * (1 + 1 + 1 + 1)  # r0 -> s0: 0 hops; r1, r3 -> s1: 1 hop; r2 -> s1: 0 hops
+    assign = join  # the same pairs, reversed
+    roster = 20 * 1 + 28 * 2  # s0 -> t0 with one robot; s1 -> t0 with three, 2 hops
+    assert st4.bytes == demand + open_ + join + assign + roster
+    assert st4.transmissions == 3 + 8 + 4 + 4 + 3
+
+
+@pytest.mark.parametrize("topology", ["grid", "geometric:0.3", "ring", "small-world:4,0.2"])
+def test_multi_hop_topologies_stay_optimal(topology):
+    problem = generate(150, 10, 10, 5, seed=11)
+    out = solve(problem, "service-flow", topology=topology, seed=2)
+    complete = solve(problem, "service-flow", topology="complete", seed=2)
+    assert out.status.value == "ok" and out.percent_utility == 100.0
+    assert out.communication_bytes > complete.communication_bytes
+
+
+def test_reproducible_and_registered():
+    problem = generate(300, 50, 10, 5, seed=8)
+    a, sa = _run(problem, seed=5)
+    b, sb = _run(problem, seed=5)
+    assert a.allocation.task.tolist() == b.allocation.task.tolist()
+    assert sa.bytes == sb.bytes and sa.rounds == sb.rounds
+    info = get("service-flow").describe()
+    assert info["source"] == "coalform"
+    assert set(info["params"]) == {"max_rounds", "initial", "drop"}
+
+
+def test_budget_at_1000_robots():
+    # the issue's budget (1 MB per trial at 1,000 robots) with a wide margin
+    problem = generate(1000, 50, 10, 5, seed=1)
+    out = solve(problem, "service-flow", seed=1)
+    assert out.percent_utility == 100.0
+    assert out.communication_bytes < 200_000
