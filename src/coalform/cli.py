@@ -261,6 +261,7 @@ def list_algorithms(
 from coalform.experiments.cli import experiment_app  # noqa: E402 - cheap: typer and rich only
 
 app.add_typer(experiment_app, name="experiment")
+__import__("coalform.analysis.cli", fromlist=["register"]).register(app)  # report, demo
 
 
 def main() -> None:
