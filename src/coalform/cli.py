@@ -155,6 +155,8 @@ def solve(
         )
     except CoalformError as exc:
         fail(str(exc))
+    if outcome.status.value == "error" and outcome.message.startswith("TopologyError: "):
+        fail(outcome.message.removeprefix("TopologyError: "))  # --topology is input, too
     doc = outcome.to_json(problem)
     if allocation_out is not None:
         try:
