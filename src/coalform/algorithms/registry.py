@@ -21,6 +21,8 @@ _BUILTIN: dict[str, str] = {
     "grape": "coalform.algorithms.grape:Grape",
     "rachna": "coalform.algorithms.rachna:Rachna",
     "rachna-dt": "coalform.algorithms.rachna:RachnaDT",
+    "sda-sco": "coalform.algorithms.sda:SdaSco",
+    "sda-m": "coalform.algorithms.sda:SdaM",
 }
 _LOADED: dict[str, type[Algorithm]] = {}
 _ENTRY_POINTS_READ = False
