@@ -234,8 +234,8 @@ def _summary_wide(summary: pd.DataFrame) -> pd.DataFrame:
     )
     wide = wide[[c for c in CRITERIA if c in wide.columns]].rename(columns=CRITERIA)
     wide = wide.reset_index()
-    order = {"homogeneous": 0, "heterogeneous": 1}
-    wide = wide.sort_values(["algorithm", "collective"], key=lambda s: s.map(order).fillna(s))
+    wide["_order"] = wide["collective"].map({"homogeneous": 0, "heterogeneous": 1}).fillna(2)
+    wide = wide.sort_values(["algorithm", "_order"]).drop(columns="_order")
     return wide.reset_index(drop=True)
 
 
