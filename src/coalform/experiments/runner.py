@@ -274,17 +274,33 @@ _Finished = tuple[Trial, dict[str, Any] | None, str | None]
 
 
 def _local(trials: list[Trial], workers: int, retries: int) -> Iterator[_Finished]:
-    """Run trials on a spawn-started process pool, at most ``2 * workers`` in flight.
+    """Run trials on a local process pool, at most ``2 * workers`` in flight.
 
-    A dead worker breaks the pool: its in-flight trials are retried on a fresh pool.
+    The first pool forks its workers right away, before the coordinator starts any thread
+    (the progress display), so they start instantly; a replacement pool (after a worker died)
+    spawns fresh interpreters. A dead worker breaks the pool: its in-flight trials are retried.
     """
-    ctx = mp.get_context("spawn")  # fresh interpreters: no inherited threads or locks
+    methods = mp.get_all_start_methods()
 
-    def new_pool() -> cf.ProcessPoolExecutor:
-        return cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init)
+    def new_pool(method: str) -> cf.ProcessPoolExecutor:
+        pool = cf.ProcessPoolExecutor(
+            max_workers=workers, mp_context=mp.get_context(method), initializer=_worker_init
+        )
+        pool.submit(os.getpid).result()  # launches the workers now
+        return pool
 
+    first = new_pool("fork" if "fork" in methods else "spawn")
+    return _drive(first, lambda: new_pool("spawn"), trials, workers, retries)
+
+
+def _drive(
+    pool: cf.ProcessPoolExecutor,
+    new_pool: Callable[[], cf.ProcessPoolExecutor],
+    trials: list[Trial],
+    workers: int,
+    retries: int,
+) -> Iterator[_Finished]:
     queue = [(t, 0) for t in reversed(trials)]
-    pool = new_pool()
     pending: dict[cf.Future[dict[str, Any]], tuple[Trial, int]] = {}
     try:
         while queue or pending:
