@@ -15,7 +15,7 @@ from coalform.allocation import check
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
 from coalform.network.topology import parse_topology
-from coalform.optimal import optimal
+from coalform.optimal import optimal, type_service_flow
 from coalform.problem import generate
 from coalform.problem.model import Problem
 from coalform.solve import solve
@@ -100,6 +100,28 @@ def test_any_problem_feasible_complete_tasks_only(problem, drop, seed):
     assert stats.rounds <= ServiceFlow.Params().max_rounds
 
 
+def _staffable(problem: Problem, tasks: np.ndarray) -> bool:
+    """Whether the tasks can all be staffed at once: an independent max-flow."""
+    if not len(tasks):
+        return True
+    sub = Problem.from_arrays(
+        problem.capability, problem.requirements[tasks], problem.utilities[tasks]
+    )
+    value, _ = type_service_flow(sub)
+    return value == int(problem.requirements[tasks].sum())
+
+
+@settings(max_examples=60, deadline=None)
+@given(any_problem(), st.sampled_from(["cheapest", "cover"]), st.integers(0, 5))
+def test_readmission_leaves_a_maximal_set_of_tasks(problem, drop, seed):
+    result, _ = _run(problem, seed=seed, drop=drop)
+    complete = check(problem, result.allocation).complete
+    kept = np.flatnonzero(complete)
+    assert _staffable(problem, kept)
+    for j in np.flatnonzero(~complete):  # no left-out task fits next to the kept ones
+        assert not _staffable(problem, np.append(kept, j))
+
+
 def test_unachievable_drops_the_cheapest_task():
     # three robots each offering service 0 only; tasks need 2 and 2 robots: only one fits,
     # the one of higher utility per slot (task 1) must stay
@@ -110,6 +132,20 @@ def test_unachievable_drops_the_cheapest_task():
         assert check(problem, result.allocation).utility == 30
         assert result.extras["dropped_tasks"] == 1
         assert (result.allocation.task >= 0).sum() == 2
+
+
+def test_readmission_recovers_a_task_dropped_too_early():
+    # robots {0, 1} and {0}; task 0 needs s0 (utility 7), task 1 needs 3 x s0 + s1 (41):
+    # task 0 is worth less per missing slot and is dropped first; then task 1 cannot be
+    # staffed either; trying task 0 again (idle robots recalled) keeps it
+    problem = Problem.from_arrays(
+        np.array([[1, 1], [1, 0]], bool), np.array([[1, 0], [3, 1]]), [7, 41]
+    )
+    result, _ = _run(problem)
+    assert check(problem, result.allocation).utility == 7
+    assert result.extras["readmitted_tasks"] == 1
+    off, _ = _run(problem, readmit=False)
+    assert check(problem, off.allocation).utility == 0
 
 
 def test_service_nobody_offers_and_surplus_robots():
@@ -234,7 +270,7 @@ def test_reproducible_and_registered():
     assert sa.bytes == sb.bytes and sa.rounds == sb.rounds
     info = get("service-flow").describe()
     assert info["source"] == "coalform"
-    assert set(info["params"]) == {"max_rounds", "initial", "drop"}
+    assert set(info["params"]) == {"max_rounds", "initial", "drop", "readmit"}
 
 
 def test_budget_at_1000_robots():

@@ -49,6 +49,7 @@ _SETUP_ROUNDS = 3  # demand, open, join
 _FINISH_ROUNDS = 3  # assign + roster, dismiss, last delivery
 _PULSE_ROUNDS = 2  # relabel round, push round
 _DROP_ROUNDS = 5  # shortage, bid, candidate, drop, withdraw
+_READMIT_ROUNDS = 5  # candidate, readmit, reinstate, recall, join
 
 
 @functools.lru_cache(maxsize=8)
@@ -117,6 +118,15 @@ def message_types(mask_words: int = 1) -> dict[str, MessageType]:
         ),
         message_type("sf-drop", _S, _T, doc="short service -> task: you are dropped"),
         message_type("sf-withdraw", _T, _S, doc="dropped task -> its other services"),
+        message_type("sf-readmit", _S, _T, doc="service that dropped a task -> it: try again"),
+        message_type("sf-reinstate", _T, _S, doc="re-admitted task -> its other services"),
+        message_type(
+            "sf-recall",
+            _S,
+            _R,
+            fields={"demand": "int"},
+            doc="short service -> all robots (broadcast): idle robots, register",
+        ),
         message_type(
             "sf-assign",
             _S,
@@ -178,6 +188,14 @@ class ServiceFlowParams:
             "doc": "when the demand cannot all be met: 'cheapest' drops, per phase, the one task "
             "of least utility per missing slot over all short services; 'cover' drops at every "
             "short service at once its cheapest tasks covering its shortage (fewer rounds)"
+        },
+    )
+
+    readmit: bool = field(
+        default=True,
+        metadata={
+            "doc": "after dropping, try every dropped task once more, highest utility first, "
+            "with the idle robots recalled; keeps those that fit (a maximal set of tasks)"
         },
     )
 
@@ -250,6 +268,8 @@ class _Protocol:
         self.d_count = np.zeros(0, dtype=_I64)
         self.d_live = np.zeros(0, dtype=bool)
         self.d_util = np.zeros(0)  # utilities learnt from bids (NaN: not asked yet)
+        self.d_dropped_here = np.zeros(0, dtype=bool)  # this service dropped the task itself
+        self.s_tried = np.zeros(m, dtype=bool)  # tasks tried again (same at every service)
         self.d_index = np.full((S, m), -1, dtype=_I64)  # service s's record of task j
         self.s_demand = np.zeros(S, dtype=_I64)
         self.s_height = np.zeros(S, dtype=_I64)
@@ -263,6 +283,8 @@ class _Protocol:
         self.released = 0
         self.dropped = 0
         self.drop_phases = 0
+        self.readmitted = 0
+        self.attempts = 0
 
     # ------------------------------------------------------------------ helpers
     def _to_peers(
@@ -315,6 +337,7 @@ class _Protocol:
             self.d_count = b.fields["count"].astype(_I64)
             self.d_live = np.ones(len(b), dtype=bool)
             self.d_util = np.full(len(b), np.nan)
+            self.d_dropped_here = np.zeros(len(b), dtype=bool)
             self.d_index[self.d_svc, self.d_task] = np.arange(len(b), dtype=_I64)
             self.s_demand = np.bincount(self.d_svc, weights=self.d_count, minlength=S).astype(_I64)
             open_s = np.flatnonzero(self.s_demand > 0)
@@ -341,11 +364,16 @@ class _Protocol:
             self.s_caps[b.src] = _decode(b.fields, S, self.words)
 
     def _absorb(self, inbox: Inbox) -> None:
-        """Services take in handovers and withdrawals delivered at the end of the last round."""
+        """Services take in handovers, withdrawals and re-registrations delivered at the end of
+        the last round."""
         mt, S = self.mt, self.S
         h = inbox.get(mt["handover"])
         w = inbox.get(mt["withdraw"])
+        j = inbox.get(mt["join"])
         with self.engine.compute(_S, work=np.bincount(h.dst[h.item_message()], minlength=S)):
+            if len(j):  # recalled robots registering again
+                self.s_member[j.src] = j.dst
+                self.s_caps[j.src] = _decode(j.fields, S, self.words)
             if len(h):
                 robots = np.asarray(h.items["robot"], dtype=_I64)
                 self.s_member[robots] = h.dst[h.item_message()]
@@ -504,6 +532,7 @@ class _Protocol:
         with eng.compute(_S):
             recs = self.d_index[dsrc, ddst]
             self.d_live[recs] = False
+            self.d_dropped_here[recs] = True
             np.subtract.at(self.s_demand, dsrc, self.d_count[recs])
         eng.send(mt["drop"], dsrc, ddst)
         b = eng.deliver().get(mt["drop"])
@@ -518,6 +547,90 @@ class _Protocol:
             wj, ws = np.nonzero(need)
         eng.send(mt["withdraw"], new[wj], ws)
         return eng.deliver()
+
+    def _readmit_phase(self) -> tuple[int, Inbox]:
+        """Try one dropped task again (the one of highest utility not tried yet): its services
+        take its demand back, reset their heights, and recall idle robots to register.
+
+        Returns the task being tried (``-1`` when no dropped task is left to try) and the inbox
+        holding the recalled robots' registrations.
+        """
+        eng, mt, S = self.engine, self.mt, self.S
+        with eng.compute(_S):  # each service proposes the best task it dropped itself
+            open_ = self.d_dropped_here & ~self.d_live & ~self.s_tried[self.d_task]
+            src, tasks, utils = [], [], []
+            for s in np.flatnonzero(np.bincount(self.d_svc[open_], minlength=S)):
+                recs = np.flatnonzero(open_ & (self.d_svc == s))
+                best = recs[np.lexsort((self.d_task[recs], -self.d_util[recs]))[0]]
+                src.append(s)
+                tasks.append(self.d_task[best])
+                utils.append(self.d_util[best])
+            f = {"task": np.asarray(tasks, dtype=_I64), "score": np.asarray(utils, dtype=float)}
+            src_a = np.asarray(src, dtype=_I64)
+        self._to_peers(mt["candidate"], src_a, f)
+        inbox = eng.deliver()
+        b = inbox.get(mt["candidate"])
+        with eng.compute(_S):  # every service hears every proposal and knows its own
+            all_t = np.concatenate([b.fields["task"], f["task"]])
+            all_u = np.concatenate([b.fields["score"], f["score"]])
+            if not len(all_t):
+                return -1, inbox
+            chosen = int(all_t[np.lexsort((all_t, -all_u))[0]])
+            self.s_tried[chosen] = True
+            self.attempts += 1
+            mine = src_a[f["task"] == chosen]
+            recs = self.d_index[mine, chosen]
+            self.d_live[recs] = True
+            self.d_dropped_here[recs] = False
+            np.add.at(self.s_demand, mine, self.d_count[recs])
+        eng.send(mt["readmit"], mine, chosen)
+        b = eng.deliver().get(mt["readmit"])
+        with eng.compute(_T):  # the task asks its other services to take it back
+            told = np.zeros(S, dtype=bool)
+            told[b.src] = True
+            self.t_dropped[chosen] = False
+            others = np.flatnonzero((self.t_req[chosen] > 0) & ~told)
+        eng.send(mt["reinstate"], chosen, others)
+        b = eng.deliver().get(mt["reinstate"])
+        with eng.compute(_S):
+            recs = self.d_index[b.dst, b.src]
+            self.d_live[recs] = True
+            np.add.at(self.s_demand, b.dst, self.d_count[recs])
+            # a new flow problem: heights 0 everywhere are a valid labelling again
+            self.s_height[:] = 0
+            self.s_view_h[:] = 0
+            short = self.s_demand - self._members()
+            calling = np.flatnonzero(short > 0)
+        eng.broadcast(mt["recall"], calling, scope="all", fields={"demand": short[calling]})
+        b = eng.deliver().get(mt["recall"])
+        with eng.compute(_R):  # idle robots offering a recalling service register with one
+            heard = np.zeros(S)
+            heard[b.src] = b.fields["demand"]
+            idle = np.flatnonzero(self.r_service == UNASSIGNED)
+            weight = self.r_caps[idle] * heard
+            total = weight.sum(axis=1)
+            draw = self.rng.random(len(idle)) * total
+            choice = np.minimum((np.cumsum(weight, axis=1) <= draw[:, None]).sum(axis=1), S - 1)
+            go = total > 0
+            joins, choice = idle[go], choice[go]
+            self.r_service[joins] = choice
+        eng.send(mt["join"], joins, choice, fields=_encode(self.r_caps[joins], self.words))
+        return chosen, eng.deliver()
+
+    def _forced_drop(self, task: int) -> Inbox:
+        """The task being tried cannot be staffed with the rest: every service forgets it (all
+        know which task it is) and the first of them tells the task."""
+        eng = self.engine
+        with eng.compute(_S):
+            recs = np.flatnonzero(self.d_live & (self.d_task == task))
+            self.d_live[recs] = False
+            self.d_dropped_here[recs[:1]] = True
+            np.subtract.at(self.s_demand, self.d_svc[recs], self.d_count[recs])
+        eng.send(self.mt["drop"], self.d_svc[recs[:1]], task)
+        b = eng.deliver().get(self.mt["drop"])
+        with eng.compute(_T):
+            self.t_dropped[b.dst] = True
+        return Inbox(eng.round, {})
 
     def _finish(self) -> None:
         """Services fill their tasks' slots with their robots; incomplete tasks dismiss theirs."""
@@ -573,6 +686,7 @@ class _Protocol:
         self._setup()
         inbox = Inbox(eng.round, {})
         cap_hit = False
+        trying = -1  # the dropped task being tried again, if any
         while True:
             self._absorb(inbox)
             if eng.round + _PULSE_ROUNDS + _FINISH_ROUNDS > cap:
@@ -582,13 +696,26 @@ class _Protocol:
             mode = self._mode()
             if mode == "push":
                 inbox = self._push_round()
+            elif mode == "drop" and trying >= 0:
+                inbox = self._forced_drop(trying)
+                trying = -1
             elif mode == "drop":
                 if eng.round + _DROP_ROUNDS + _PULSE_ROUNDS + _FINISH_ROUNDS > cap:
                     cap_hit = True
                     break
                 inbox = self._drop_phase()
             else:
-                break
+                if trying >= 0:
+                    self.readmitted += 1
+                trying = -1
+                if not self.params.readmit or not self.drop_phases:
+                    break
+                if eng.round + _READMIT_ROUNDS + _PULSE_ROUNDS + _FINISH_ROUNDS > cap:
+                    cap_hit = True
+                    break
+                trying, inbox = self._readmit_phase()
+                if trying < 0:
+                    break
         self._finish()
         task = self.r_task.copy()
         service = np.where(task >= 0, self.r_service, UNASSIGNED)
@@ -597,15 +724,17 @@ class _Protocol:
         message = (
             f"round cap {cap} reached"
             if cap_hit
-            else f"dropped {self.dropped} task(s)"
-            if self.dropped
+            else f"dropped {int(self.t_dropped.sum())} task(s)"
+            if self.t_dropped.any()
             else ""
         )
         extras = {
             "relabels": self.relabels,
             "pushed_registrations": self.pushed,
             "released_robots": self.released,
-            "dropped_tasks": self.dropped,
+            "dropped_tasks": int(self.t_dropped.sum()),
             "drop_phases": self.drop_phases,
+            "readmit_attempts": self.attempts,
+            "readmitted_tasks": self.readmitted,
         }
         return RunResult(Allocation(task, service), cap_hit, message, extras)
