@@ -498,7 +498,9 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
     base_seed = integer("base_seed", 0, 0)
     instances = integer("instances", 1, 1)
 
-    def number_list(key: str, *, integral: bool, minimum: float, exclusive: bool) -> list[Any]:
+    def number_list(
+        key: str, *, integral: bool, minimum: float, exclusive: bool, maximum: float = math.inf
+    ) -> list[Any]:
         value = doc.get(key)
         if value is None:
             return []
@@ -513,6 +515,8 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
                 bad(f"{key}[{i}]", f"must be {kind}, got {x!r}")
             elif (x <= minimum) if exclusive else (x < minimum):
                 bad(f"{key}[{i}]", f"must be {'>' if exclusive else '>='} {minimum:g}, got {x!r}")
+            elif x > maximum:
+                bad(f"{key}[{i}]", f"must be <= {maximum:g}, got {x!r}")
             elif _plain_number(x) in out:
                 bad(f"{key}[{i}]", f"duplicate value {x!r}")
             else:
@@ -522,12 +526,9 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
     robots = number_list("robots", integral=True, minimum=1, exclusive=False)
     if "robots" not in doc:
         bad("robots", "required: a list of collective sizes")
-    percent = number_list("percent_tasks", integral=False, minimum=0, exclusive=True)
+    percent = number_list("percent_tasks", integral=False, minimum=0, exclusive=True, maximum=100)
     if "percent_tasks" not in doc:
         bad("percent_tasks", "required: a list of percentages of the collective size")
-    for i, p in enumerate(percent):
-        if p > 100:
-            bad(f"percent_tasks[{i}]", f"must be <= 100, got {p!r}")
 
     compositions: list[tuple[int, int]] = []
     if "compositions" in doc:

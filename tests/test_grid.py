@@ -1,0 +1,394 @@
+"""Grids: validation with file/field/reason, expansion, applicability rules, seeds."""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+import textwrap
+from collections import Counter
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from coalform.algorithms import Algorithm, RunResult, register
+from coalform.algorithms.registry import available
+from coalform.allocation import Allocation
+from coalform.errors import InvalidGridError
+from coalform.experiments.grid import PROFILES, load_grid, parse_duration, profile_path
+from coalform.seeding import derive_seed
+
+PAPER_ALGOS = ("grape", "rachna", "rachna-dt", "sda-sco", "sda-m")
+
+
+@register
+class _Stand(Algorithm):
+    """Stands in for the paper's algorithms when expanding their grid (never run here)."""
+
+    name = "test-grid-stand-in"
+    summary = "assigns nothing"
+    source = "coalform"
+
+    @dataclass(frozen=True)
+    class Params:
+        x: int = 0
+
+    def run(self, problem, *, engine, rng):  # type: ignore[no-untyped-def]
+        return RunResult(Allocation.empty(problem.n_robots))
+
+
+def write(tmp_path: Path, text: str, name: str = "g.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def paper_with_stand_ins(tmp_path: Path, profile: str) -> Path:
+    """The profile's TOML with each paper algorithm replaced by a stand-in of the same label."""
+    text = profile_path(profile).read_text()
+    for algo in PAPER_ALGOS:
+        text = re.sub(
+            rf'^name = "{re.escape(algo)}"(.*)$',
+            rf'name = "test-grid-stand-in"\nlabel = "{algo}"\1',
+            text,
+            flags=re.M,
+        )
+    return write(tmp_path, text, f"{profile}.toml")
+
+
+@pytest.mark.parametrize("profile", ["paper", "viability"])
+def test_paper_grid_expands_as_in_the_paper(tmp_path: Path, profile: str) -> None:
+    grid = load_grid(paper_with_stand_ins(tmp_path, profile))
+    trials = grid.trials()
+    counts = Counter(t.algorithm for t in trials)
+    # 5 compositions (S, k) with k <= S: (1,1) (5,1) (5,5) (10,1) (10,5); size x percent pairs:
+    # 25, 50, 100 robots with 10 and 50 %, 500 and 1000 with 1, 10 and 50 % -> 12; 25 instances
+    assert sorted(grid.compositions) == [(1, 1), (5, 1), (5, 5), (10, 1), (10, 5)]
+    assert counts == {
+        "grape": 12 * 25,  # one service type only
+        "rachna": 60 * 25,
+        "rachna-dt": 60 * 25,
+        "sda-m": 60 * 25,
+        "sda-sco": 4 * 5 * 25,  # 25 and 50 robots, 10 and 50 %
+    }
+    assert len(trials) == 5300 and len({t.key for t in trials}) == 5300
+    assert not any(t.percent_tasks == 1 and t.robots <= 100 for t in trials)
+    assert all(t.service_types == 1 for t in trials if t.algorithm == "grape")
+    assert all(t.robots <= 50 for t in trials if t.algorithm == "sda-sco")
+    assert grid.time_limit_s == {"paper": 12 * 3600.0, "viability": 600.0}[profile]
+    assert grid.instances == 25 and grid.robots == (25, 50, 100, 500, 1000)
+    assert grid.percent_tasks == (1, 10, 50) and grid.topologies == ("complete",)
+    excluded = {
+        (label, combo["robots"], combo["percent_tasks"]) for label, combo, _ in grid.excluded()
+    }
+    assert ("sda-sco", 100, 10) in excluded and ("rachna", 25, 1) in excluded
+
+
+def test_builtin_profiles_load_when_their_algorithms_are_registered() -> None:
+    for profile in PROFILES:
+        missing = [a for a in PAPER_ALGOS if a not in available()]
+        if profile == "quick" or not missing:
+            grid = load_grid(profile)
+            assert grid.name == profile and grid.trials()
+        else:
+            with pytest.raises(InvalidGridError) as info:
+                load_grid(profile)
+            text = str(info.value)
+            assert all(f"unknown algorithm {a!r}" in text for a in missing)
+            assert str(profile_path(profile)) in text
+
+
+def test_quick_profile_covers_every_paper_algorithm_and_the_optimum() -> None:
+    grid = load_grid("quick")
+    labels = {a.label for a in grid.algorithms} | set(grid.skipped_algorithms)
+    assert labels == {*PAPER_ALGOS, "optimal"}
+    assert set(grid.skipped_algorithms) == {a for a in PAPER_ALGOS if a not in available()}
+    assert {s == k for s, k in grid.compositions} == {True, False}
+
+
+def test_seeds_derive_from_the_combination_and_instance(tmp_path: Path) -> None:
+    grid = load_grid(
+        write(
+            tmp_path,
+            """
+            name = "s"
+            base_seed = 11
+            instances = 3
+            robots = [10, 20]
+            percent_tasks = [10, 50.0]
+            compositions = [[2, 1]]
+            time_limit = "1min"
+            [[algorithms]]
+            name = "optimal"
+            [[algorithms]]
+            name = "test-grid-stand-in"
+            [[algorithms]]
+            name = "test-grid-stand-in"
+            label = "variant"
+            params = { x = 3 }
+            """,
+        )
+    )
+    trials = grid.trials()
+    assert len(trials) == 2 * 2 * 3 * 3
+    for t in trials:
+        assert t.seed == derive_seed(11, t.robots, t.percent_tasks, 2, 1, t.instance)
+        assert t.run_seed == derive_seed(
+            11, t.robots, t.percent_tasks, 2, 1, t.instance, t.registry_name
+        )
+    by_instance: dict[tuple, set[int]] = {}
+    for t in trials:
+        by_instance.setdefault((t.robots, t.percent_tasks, t.instance), set()).add(t.seed)
+    assert all(len(s) == 1 for s in by_instance.values())  # every algorithm: same problem
+    assert len({s for (s,) in by_instance.values()}) == len(by_instance)  # instances differ
+    variant = next(t for t in trials if t.algorithm == "variant")
+    assert variant.params == (("x", 3),)
+    assert 50 in grid.percent_tasks and isinstance(grid.percent_tasks[1], int)
+
+
+def test_trials_are_stable_across_processes() -> None:
+    here = [[t.key, t.seed, t.run_seed, t.spec_hash] for t in load_grid("quick").trials()]
+    code = (
+        "import json; from coalform.experiments.grid import load_grid;"
+        "print(json.dumps([[t.key, t.seed, t.run_seed, t.spec_hash]"
+        " for t in load_grid('quick').trials()]))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout) == here
+
+
+def test_every_problem_is_reported_with_file_and_field(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+        name = "bad name"
+        instances = 0
+        robots = [10, -1, 10]
+        percent_tasks = [0, 150]
+        compositions = [[2, 3], [1]]
+        topology = "torus"
+        time_limit = "10 parsecs"
+        memory_limit = "lots"
+        colour = "blue"
+        [[algorithms]]
+        name = "no-such-algorithm"
+        [[algorithms]]
+        name = "optimal"
+        params = { nope = 1 }
+        [[rules]]
+        when = { colour = 1 }
+        """,
+    )
+    with pytest.raises(InvalidGridError) as info:
+        load_grid(path)
+    err = info.value
+    assert err.source == str(path) and str(path) in str(err)
+    fields = {i.path for i in err.issues}
+    assert {
+        "name",
+        "instances",
+        "robots[1]",
+        "robots[2]",
+        "percent_tasks[0]",
+        "percent_tasks[1]",
+        "compositions[0]",
+        "compositions[1]",
+        "topology",
+        "time_limit",
+        "memory_limit",
+        "colour",
+        "algorithms[0].name",
+        "algorithms[1].params",
+        "rules[0].when.colour",
+        "rules[0].require",
+    } <= fields
+    reasons = {i.path: i.reason for i in err.issues}
+    assert "unknown algorithm 'no-such-algorithm'" in reasons["algorithms[0].name"]
+    assert "unknown parameter 'nope'" in reasons["algorithms[1].params"]
+
+
+@pytest.mark.parametrize(
+    ("body", "field"),
+    [
+        ("robots = [10]\npercent_tasks = [10]\ncompositions = [[1, 1]]", "time_limit"),
+        (
+            "robots = [10]\npercent_tasks = [1]\ncompositions = [[1, 1]]\ntime_limit = 5",
+            "percent_tasks",
+        ),
+        (
+            "robots = [10]\npercent_tasks = [10]\ntime_limit = 5\nservice_types = [1]",
+            "compositions",
+        ),
+        (
+            "robots = [10]\npercent_tasks = [10]\ncompositions = [[1, 1]]\ntime_limit = 5\n"
+            "service_types = [1]\nservices_per_robot = [1]",
+            "compositions",
+        ),
+    ],
+)
+def test_missing_or_inconsistent_fields(tmp_path: Path, body: str, field: str) -> None:
+    path = write(tmp_path, f'name = "x"\n{body}\n[[algorithms]]\nname = "optimal"\n')
+    with pytest.raises(InvalidGridError) as info:
+        load_grid(path)
+    assert field in {i.path for i in info.value.issues}
+
+
+def test_not_toml_and_missing_files(tmp_path: Path) -> None:
+    with pytest.raises(InvalidGridError, match="not TOML"):
+        load_grid(write(tmp_path, "name = [unclosed"))
+    with pytest.raises(InvalidGridError, match="not a file and not a built-in profile"):
+        load_grid(str(tmp_path / "missing.toml"))
+
+
+def test_optional_algorithms_are_skipped_only_when_unregistered(tmp_path: Path) -> None:
+    grid = load_grid(
+        write(
+            tmp_path,
+            """
+            name = "o"
+            robots = [10]
+            percent_tasks = [10]
+            compositions = [[1, 1]]
+            time_limit = 5
+            [[algorithms]]
+            name = "not-registered-anywhere"
+            optional = true
+            [[algorithms]]
+            name = "optimal"
+            optional = true
+            """,
+        )
+    )
+    assert grid.skipped_algorithms == ("not-registered-anywhere",)
+    assert [t.algorithm for t in grid.trials()] == ["optimal"]
+
+
+def test_duplicate_labels_are_refused(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+        name = "d"
+        robots = [10]
+        percent_tasks = [10]
+        compositions = [[1, 1]]
+        time_limit = 5
+        [[algorithms]]
+        name = "optimal"
+        [[algorithms]]
+        name = "optimal"
+        """,
+    )
+    with pytest.raises(InvalidGridError, match=r"algorithms\[1\].label: duplicate label"):
+        load_grid(path)
+
+
+def test_per_algorithm_limits_override_the_grid(tmp_path: Path) -> None:
+    grid = load_grid(
+        write(
+            tmp_path,
+            """
+            name = "l"
+            robots = [10]
+            percent_tasks = [10]
+            compositions = [[1, 1]]
+            time_limit = "2h"
+            memory_limit = "1GB"
+            topology = ["complete", "ring"]
+            [[algorithms]]
+            name = "optimal"
+            time_limit = "90s"
+            memory_limit = "512MiB"
+            [[algorithms]]
+            name = "test-grid-stand-in"
+            """,
+        )
+    )
+    limits = {
+        (t.algorithm, t.topology): (t.time_limit_s, t.memory_limit_bytes) for t in grid.trials()
+    }
+    assert limits == {
+        ("optimal", "complete"): (90.0, 512 * 2**20),
+        ("optimal", "ring"): (90.0, 512 * 2**20),
+        ("test-grid-stand-in", "complete"): (7200.0, 10**9),
+        ("test-grid-stand-in", "ring"): (7200.0, 10**9),
+    }
+
+
+SIZES = st.lists(st.integers(4, 300), min_size=1, max_size=4, unique=True)
+PERCENTS = st.lists(st.sampled_from([5, 10, 25, 50, 100]), min_size=1, max_size=3, unique=True)
+
+
+@given(
+    robots=SIZES,
+    percents=PERCENTS,
+    s_list=st.lists(st.integers(1, 6), min_size=1, max_size=3, unique=True),
+    k_list=st.lists(st.integers(1, 6), min_size=1, max_size=3, unique=True),
+    instances=st.integers(1, 3),
+    max_robots=st.integers(4, 300),
+)
+def test_expansion_equals_the_rules_applied_by_hand(
+    tmp_path_factory: pytest.TempPathFactory,
+    robots: list[int],
+    percents: list[int],
+    s_list: list[int],
+    k_list: list[int],
+    instances: int,
+    max_robots: int,
+) -> None:
+    if not any(k <= s for s in s_list for k in k_list):
+        return
+    # 5 % of 4 robots is no task: such values must be excluded by a rule, as the paper does
+    path = write(
+        tmp_path_factory.mktemp("h"),
+        f"""
+        name = "h"
+        instances = {instances}
+        robots = {robots}
+        percent_tasks = {percents}
+        service_types = {s_list}
+        services_per_robot = {k_list}
+        time_limit = 5
+        [[algorithms]]
+        name = "optimal"
+        [[algorithms]]
+        name = "test-grid-stand-in"
+        label = "one-type"
+        [[algorithms]]
+        name = "test-grid-stand-in"
+        label = "small"
+        [[rules]]
+        algorithms = ["one-type"]
+        require = {{ service_types = 1 }}
+        [[rules]]
+        algorithms = ["small"]
+        require = {{ robots = {{ max = {max_robots} }} }}
+        [[rules]]
+        require = {{ tasks = {{ min = 1 }} }}
+        """,
+    )
+    trials = load_grid(path).trials()
+    expected = Counter()
+    for n in robots:
+        for p in percents:
+            if n * p // 100 < 1:
+                continue
+            for s in s_list:
+                for k in k_list:
+                    if k > s:
+                        continue
+                    expected["optimal"] += instances
+                    expected["one-type"] += instances * (s == 1)
+                    expected["small"] += instances * (n <= max_robots)
+    assert Counter(t.algorithm for t in trials) == +expected
+    assert len({t.key for t in trials}) == len(trials)
+
+
+def test_parse_duration() -> None:
+    assert parse_duration("1.5h") == 5400.0 and parse_duration(3) == 3.0
+    for bad in ("0s", "-1", "ten", True, "5 weeks"):
+        with pytest.raises(ValueError):
+            parse_duration(bad)  # type: ignore[arg-type]
