@@ -133,9 +133,11 @@ PHASES_PER_ROUND = 5
 
 # ---------------------------------------------------------------------------- policies
 Listing = Literal["full", "prefix"]
+"""What a listing carries: all the service agent's robots, or the task's size worth of them."""
 TieBreak = Literal["index", "random"]
-
+"""Order among bids of equal surplus: task index, or a lottery drawn from the run's rng."""
 End = Literal["quiet", "no-bids"]
+"""When the auction stops: no bid and no withdrawal in a round, or no bid."""
 
 INITIAL_SALARY = 0.0
 """Reconstruction (DECIDE): every robot's salary before the auction."""
@@ -354,6 +356,7 @@ class Auction:
         self.ta_holder = np.full(n, UNASSIGNED, dtype=_I64)
         self.ta_role = np.full(n, UNASSIGNED, dtype=_I64)
         self.ta_paid = np.zeros(n, dtype=_I64)
+        self._picked = np.zeros(m * n, dtype=bool)
         self._register()
 
     # ------------------------------------------------------------------ setup
@@ -525,19 +528,19 @@ class Auction:
         excluded = self.ta_holder[robot] == rec_task
         key = rec_task * n + robot
         chosen = np.zeros(len(rec), dtype=bool)
-        picked = np.zeros(0, dtype=_I64)
-        start = np.cumsum(length) - length  # where each message's records begin in `rec`
+        rec_svc = svc_k[rec_msg]
+        mark = self._picked  # row j (keys j*n .. j*n+n-1) is task j's scratch of its own picks
         for s in np.unique(svc_k):
-            in_s = svc_k[rec_msg] == s
-            elig = in_s & ~excluded
-            if len(picked):
-                elig &= ~np.isin(key, picked)
-            csum = np.cumsum(elig)
-            before = np.concatenate([np.zeros(1, dtype=_I64), csum])[start]
-            rank = csum - before[rec_msg]  # eligible records so far in the same message
-            take = elig & (rank <= need_k[rec_msg])
-            chosen |= take
-            picked = np.concatenate([picked, key[take]])
+            cand = np.flatnonzero((rec_svc == s) & ~excluded)
+            cand = cand[~mark[key[cand]]]
+            msgs = rec_msg[cand]  # ascending: records are grouped by message, in rank order
+            pos = np.arange(len(cand), dtype=_I64)
+            run = np.r_[True, msgs[1:] != msgs[:-1]] if len(cand) else np.zeros(0, dtype=bool)
+            rank = pos - np.maximum.accumulate(np.where(run, pos, 0)) + 1
+            take = cand[rank <= need_k[msgs]]
+            chosen[take] = True
+            mark[key[take]] = True
+        mark[key[chosen]] = False
         got = np.bincount(rec_msg[chosen], minlength=k)
         short = np.bincount(tasks_k[got < need_k], minlength=self.m) > 0
         price = np.bincount(rec_task[chosen], weights=ticks[chosen] + 1, minlength=self.m)
