@@ -3,7 +3,8 @@
 Cells (robots, percent tasks, service types, services per robot), all at 1,000 robots, where
 the paper found no viable algorithm: (1000, 10, 10, 5), (1000, 50, 10, 5), (1000, 50, 5, 5).
 Every run is a fresh ``coalform solve FILE --algorithm A --json --time-limit T`` process timed
-end to end; the table gives, per cell and algorithm, the median (max) whole-process time, the
+end to end; the table gives, per cell and algorithm, the median (max) whole-process wall time,
+the median CPU time (user + system) of the process (less sensitive to a loaded machine), the
 median MB and the median (min) percent utility over ``--instances`` instances (the same problem
 files for every algorithm). Competitors that are not registered are listed as missing. The
 machine is shared with other work: timings are noisy, hence medians.
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import resource
 import shutil
 import statistics
 import subprocess
@@ -30,6 +32,11 @@ ALGORITHMS = ["service-flow", "sda-m", "rachna-dt"]
 def _exe() -> list[str]:
     found = shutil.which("coalform")
     return [found] if found else [sys.executable, "-m", "coalform.cli"]
+
+
+def _child_cpu() -> float:
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
 
 
 def registered() -> set[str]:
@@ -65,13 +72,14 @@ def main() -> None:
                 )
                 files.append(path)
             for algo in algos:
-                times, mbs, pus, statuses = [], [], [], []
+                times, cpus, mbs, pus, statuses = [], [], [], [], []
                 for path in files:
                     cmd = [*_exe(), "solve", str(path), "--algorithm", algo, "--json"]
                     cmd += ["--time-limit", str(args.time_limit)]
-                    t0 = time.perf_counter()
+                    c0, t0 = _child_cpu(), time.perf_counter()
                     proc = subprocess.run(cmd, capture_output=True, text=True)
                     times.append(time.perf_counter() - t0)
+                    cpus.append(_child_cpu() - c0)
                     try:
                         out = json.loads(proc.stdout)
                     except json.JSONDecodeError:
@@ -84,6 +92,7 @@ def main() -> None:
                 print(
                     f"n={n} tasks={pct}% S={s} k={k}  {algo:13s} "
                     f"{statistics.median(times):7.2f} ({max(times):6.2f}) "
+                    f"{statistics.median(cpus):7.2f} "
                     f"{statistics.median(mbs):9.3f} "
                     f"{statistics.median(pus):8.2f} ({min(pus):6.2f}){note}",
                     flush=True,

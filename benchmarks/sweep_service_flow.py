@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import resource
 import shutil
 import statistics
 import subprocess
@@ -70,12 +71,22 @@ def _generate(path: Path, n: int, pct: int, s: int, k: int, seed: int) -> None:
     subprocess.run([*cmd, "--seed", str(seed), "-o", str(path)], check=True, capture_output=True)
 
 
+def _child_cpu() -> float:
+    use = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return use.ru_utime + use.ru_stime
+
+
 def _solve(path: Path, topology: str = "complete") -> tuple[float, dict]:
+    """Wall time of one whole ``coalform solve`` process, and its outcome (with the process's
+    CPU time, user + system, under ``"process_cpu_s"``: less sensitive to a loaded machine)."""
     cmd = [*_exe(), "solve", str(path), "--algorithm", "service-flow", "--json"]
     cmd += ["--topology", topology]
-    t0 = time.perf_counter()
+    c0, t0 = _child_cpu(), time.perf_counter()
     proc = subprocess.run(cmd, check=True, capture_output=True, text=True)
-    return time.perf_counter() - t0, json.loads(proc.stdout)
+    wall = time.perf_counter() - t0
+    out = json.loads(proc.stdout)
+    out["process_cpu_s"] = _child_cpu() - c0
+    return wall, out
 
 
 def _row(label: str, times: list[float], outs: list[dict]) -> str:
@@ -83,9 +94,11 @@ def _row(label: str, times: list[float], outs: list[dict]) -> str:
     mb = max(o["communication_bytes"] for o in outs) / 1e6
     pu = min(o["percent_utility"] for o in outs)
     rounds = max(o["rounds"] for o in outs)
+    cpu = [o["process_cpu_s"] for o in outs if "process_cpu_s" in o]
+    cpu_text = f"cpu median {statistics.median(cpu):6.3f} s  " if cpu else ""
     return (
         f"{label:34s} runs {len(outs):3d}  success {100 * ok / len(outs):5.1f} %  "
-        f"time median {statistics.median(times):6.3f} s max {max(times):6.3f} s  "
+        f"time median {statistics.median(times):6.3f} s max {max(times):6.3f} s  {cpu_text}"
         f"max MB {mb:7.3f}  min utility {pu:6.2f} %  max rounds {rounds}"
     )
 
