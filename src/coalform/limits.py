@@ -93,17 +93,26 @@ def _child(
 
         limit = _address_space() + memory
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    # the report is sent after the except blocks, once the failed call's frames (and whatever
+    # memory they hold) are released, so a child at its memory limit can still report
+    report: tuple[str, Any, str]
     try:
-        value = fn(*args, **kwargs)
-        conn.send(("ok", value, ""))
+        report = ("ok", fn(*args, **kwargs), "")
     except MemoryError:
-        conn.send(("memory", None, "memory limit reached (MemoryError)"))
+        report = ("memory", None, "memory limit reached (MemoryError)")
     except BaseException as exc:  # report everything; the parent decides
         if isinstance(exc, MemoryError | OverflowError) or "Unable to allocate" in str(exc):
-            conn.send(("memory", None, f"memory limit reached ({type(exc).__name__}: {exc})"))
+            report = ("memory", None, f"memory limit reached ({type(exc).__name__}: {exc})")
         else:
             tb = traceback.format_exc(limit=8)
-            conn.send(("error", None, f"{type(exc).__name__}: {exc}\n{tb}"))
+            report = ("error", None, f"{type(exc).__name__}: {exc}\n{tb}")
+    try:
+        conn.send(report)
+    except MemoryError:
+        report = ("memory", None, "memory limit reached while sending the result back")
+        conn.send(report)
+    except Exception as exc:  # an unpicklable result
+        conn.send(("error", None, f"result cannot be sent back: {type(exc).__name__}: {exc}"))
     finally:
         conn.close()
 
@@ -177,9 +186,11 @@ def run_limited(
 
 
 def _kill(proc: Any) -> None:
-    if proc.is_alive():
-        try:
-            os.killpg(proc.pid, signal.SIGKILL)
-        except (ProcessLookupError, PermissionError):
+    # the whole group, even when the child itself has exited: processes it started live on in
+    # its group (a group id is never reused while the group has members)
+    try:
+        os.killpg(proc.pid, signal.SIGKILL)
+    except (ProcessLookupError, PermissionError):
+        if proc.is_alive():
             proc.kill()
     proc.join(5)
