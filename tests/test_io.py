@@ -24,6 +24,7 @@ from coalform.problem.io import (
     save_problem,
     write_atomic,
 )
+from coalform.problem.model import Problem
 
 ISSUE_EXAMPLE = {
     "format": "coalform.problem/1",
@@ -82,6 +83,7 @@ def test_round_trip(tmp_path_factory, n: int, p: float, S: int, data: st.DataObj
     path = tmp_path_factory.mktemp("io") / "p.json"
     save_problem(prob, path)
     back = load_problem(path)
+    Problem(back.service_types, back.robots, back.tasks)  # the loader's checks are the model's
     assert back.fingerprint() == prob.fingerprint()
     assert back.generator == prob.generator
     assert dump_problem(back) == path.read_text(encoding="utf-8")

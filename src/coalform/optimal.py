@@ -20,7 +20,6 @@ from typing import Any, Literal
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.optimize import Bounds, LinearConstraint, milp
 from scipy.sparse.csgraph import maximum_flow
 
 from coalform.algorithms.base import Algorithm, RunResult
@@ -34,6 +33,15 @@ __all__ = ["Optimal", "OptimalSolution", "optimal", "type_service_flow"]
 Method = Literal["auto", "flow", "milp"]
 
 log = logging.getLogger(__name__)
+
+
+def milp(*args: Any, **kwargs: Any) -> Any:
+    """scipy's HiGHS ``milp``, imported on first use: ``scipy.optimize`` costs about as much
+    to import as the whole max-flow path at 10,000 robots, and achievable missions never
+    need it."""
+    from scipy.optimize import milp as scipy_milp
+
+    return scipy_milp(*args, **kwargs)
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,6 +126,8 @@ def _allocate_from_type_flow(problem: Problem, f: NDArray[np.int64]) -> Allocati
 
 def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
     """The integer program over robot types; see the module docstring."""
+    from scipy.optimize import Bounds, LinearConstraint
+
     types, type_of, counts = problem.robot_types
     req, util = problem.requirements, problem.utilities
     m = problem.n_tasks

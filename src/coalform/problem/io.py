@@ -196,10 +196,8 @@ def problem_from_dict(doc: Any, *, source: str | None = None) -> Problem:
             issues += _duplicates(generator, "generator")
     if issues:
         raise InvalidProblemError(issues, source=source)
-    try:
-        return Problem(S, tuple(robots), tuple(tasks), dict(generator) if generator else None)
-    except InvalidProblemError as exc:
-        raise InvalidProblemError(exc.issues, source=source) from None
+    # Every field was validated above, as Problem would: build without validating twice.
+    return Problem._trusted(S, tuple(robots), tuple(tasks), generator)
 
 
 def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[Robot]:
@@ -212,7 +210,26 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
         issues.append(Issue("robots", "must be a non-empty list of robot objects"))
         return robots
     seen: dict[int, int] = {}
+    top = S if S is not None else -1
     for i, r in enumerate(raw_robots):
+        # Fast path for a well-formed robot; anything else takes the diagnosing path below.
+        if type(r) is _Object and not r.duplicates:
+            rid, services = r.get("id"), r.get("services")
+            if (
+                type(rid) is int
+                and 0 <= rid <= MAX_ID
+                and rid not in seen
+                and type(services) is list
+                and services
+                and all(type(s) is int for s in services)
+                and min(services) >= 0
+                and max(services) < top
+            ):
+                listed = frozenset(services)
+                if len(listed) == len(services):
+                    seen[rid] = i
+                    robots.append(Robot(rid, listed))
+                    continue
         path = f"robots[{i}]"
         if not isinstance(r, Mapping):
             issues.append(Issue(path, f"must be an object, got {r!r}"))
@@ -268,7 +285,35 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
         issues.append(Issue("tasks", "must be a non-empty list of task objects"))
         return tasks
     seen: dict[int, int] = {}
+    top = S if S is not None else -1
     for j, t in enumerate(raw_tasks):
+        # Fast path for a well-formed task; anything else takes the diagnosing path below.
+        if type(t) is _Object and not t.duplicates:
+            tid, u, req = t.get("id"), t.get("utility"), t.get("requirements")
+            if (
+                type(tid) is int
+                and 0 <= tid <= MAX_ID
+                and tid not in seen
+                and type(u) is int
+                and 1 <= u <= MAX_UTILITY
+                and type(req) is _Object
+                and req
+                and not req.duplicates
+            ):
+                parsed = {}
+                for key, count in req.items():
+                    if not (
+                        _SERVICE_KEY.fullmatch(key)
+                        and int(key) < top
+                        and type(count) is int
+                        and 1 <= count <= MAX_COUNT
+                    ):
+                        break
+                    parsed[int(key)] = count
+                else:
+                    seen[tid] = j
+                    tasks.append(Task(tid, u, parsed))
+                    continue
         path = f"tasks[{j}]"
         if not isinstance(t, Mapping):
             issues.append(Issue(path, f"must be an object, got {t!r}"))

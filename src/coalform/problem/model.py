@@ -9,6 +9,7 @@ from __future__ import annotations
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from itertools import chain
 from typing import Any, TypeVar
 
 import numpy as np
@@ -228,6 +229,26 @@ class Problem:
 
     # ------------------------------------------------------------------ construction helpers
     @classmethod
+    def _trusted(
+        cls,
+        service_types: int,
+        robots: tuple[Robot, ...],
+        tasks: tuple[Task, ...],
+        generator: Mapping[str, Any] | None = None,
+    ) -> Problem:
+        """Build without re-validating: only for callers that have validated every field
+        already (the JSON loader), where validating twice would double the load time."""
+        problem = object.__new__(cls)
+        for name, value in (
+            ("service_types", service_types),
+            ("robots", tuple(robots)),
+            ("tasks", tuple(tasks)),
+            ("generator", None if generator is None else FrozenMap(generator)),
+        ):
+            object.__setattr__(problem, name, value)
+        return problem
+
+    @classmethod
     def from_arrays(
         cls,
         capability: NDArray[np.bool_],
@@ -313,17 +334,24 @@ class Problem:
     def capability(self) -> NDArray[np.bool_]:
         """``(n, S)`` boolean matrix: ``capability[i, s]`` iff robot ``i`` offers service ``s``."""
         cap = np.zeros((self.n_robots, self.service_types), dtype=bool)
-        for i, robot in enumerate(self.robots):
-            cap[i, list(robot.services)] = True
+        sizes = [len(r.services) for r in self.robots]
+        rows = np.repeat(np.arange(self.n_robots), sizes)
+        cols = np.fromiter(
+            chain.from_iterable(r.services for r in self.robots), np.int64, sum(sizes)
+        )
+        cap[rows, cols] = True
         return _readonly(cap)
 
     @cached_property
     def requirements(self) -> NDArray[np.int64]:
         """``(m, S)`` integer matrix: robots task ``j`` needs for service ``s``."""
         req = np.zeros((self.n_tasks, self.service_types), dtype=np.int64)
-        for j, task in enumerate(self.tasks):
-            for s, count in task.requirements.items():
-                req[j, s] = count
+        sizes = [len(t.requirements) for t in self.tasks]
+        rows = np.repeat(np.arange(self.n_tasks), sizes)
+        total = sum(sizes)
+        cols = np.fromiter(chain.from_iterable(t.requirements for t in self.tasks), np.int64, total)
+        counts = chain.from_iterable(t.requirements.values() for t in self.tasks)
+        req[rows, cols] = np.fromiter(counts, np.int64, total)
         return _readonly(req)
 
     @cached_property
@@ -363,9 +391,17 @@ class Problem:
         Returns ``(types, type_of_robot, counts)``: the distinct capability rows ``(T, S)``, the
         type index of every robot ``(n,)`` and the number of robots of every type ``(T,)``.
         """
-        types, inverse, counts = np.unique(
-            self.capability, axis=0, return_inverse=True, return_counts=True
-        )
+        cap = self.capability
+        if self.service_types <= 62:
+            # Rows as integers, column 0 most significant: the same (lexicographic) order as
+            # np.unique(axis=0), several times faster.
+            weights = np.left_shift(1, np.arange(self.service_types - 1, -1, -1, dtype=np.int64))
+            codes, inverse, counts = np.unique(
+                cap.astype(np.int64) @ weights, return_inverse=True, return_counts=True
+            )
+            types = (codes[:, None] & weights[None, :]) != 0
+        else:
+            types, inverse, counts = np.unique(cap, axis=0, return_inverse=True, return_counts=True)
         return (
             _readonly(types),
             _readonly(inverse.reshape(-1).astype(np.int64)),
