@@ -221,3 +221,16 @@ def test_cell_tables_use_successful_trials_for_metrics_only() -> None:
     assert shown.loc[shown.robots == 20, "a"].item() == "n/a"
     st_ = success_table(frame(rows))
     assert st_.iloc[0].success_rate == 75.0 and st_.iloc[0].not_applicable == 1
+
+
+def test_pairwise_mann_whitney_uses_the_combinations_of_each_pair() -> None:
+    # the quick profile's compositions: S=1 and S=3 meet only at k=1; S=5 only at k=2
+    rows = []
+    for s, k in ((1, 1), (3, 1), (3, 3), (5, 2)):
+        for i in range(4):
+            rows.append({"service_types": s, "services_per_robot": k, "runtime_s": s * k + i})
+    r = compare(frame(rows), "a", "service_types", "runtime_s")
+    assert [(p.a, p.b, p.combinations) for p in r.pairs] == [(1, 3, 1)]
+    ref = sps.mannwhitneyu([1, 2, 3, 4], [3, 4, 5, 6], alternative="two-sided")
+    assert r.pairs[0].p == pytest.approx(ref.pvalue) and r.pairs[0].p_holm == r.pairs[0].p
+    assert r.combinations == 1 and r.sizes == (4, 4, 0)

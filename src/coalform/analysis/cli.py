@@ -32,7 +32,7 @@ def _thresholds(pairs: list[str]) -> Any:
     from coalform.errors import CoalformError
 
     names = {f.name for f in fields(Thresholds) if f.name != "levels"}
-    values: dict[str, float] = {}
+    values: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
         key = key.strip()

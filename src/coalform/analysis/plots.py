@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import io
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -89,8 +90,9 @@ def box_figure(frame: pd.DataFrame, metric: str, variable: str) -> Figure | None
     colours = mpl.colormaps["tab10"]
     n_alg = len(algorithms)
     width = 0.8 / n_alg
-    with mpl.rc_context(_STYLE):
-        fig = Figure(figsize=(min(13.0, 4.0 + 0.35 * n_alg * len(groups)), 4.2), dpi=110)
+    with mpl.rc_context(_STYLE):  # type: ignore[arg-type]
+        # one size for every figure, so that fonts look the same on the page
+        fig = Figure(figsize=(10.0, 4.2), dpi=110)
         FigureCanvasAgg(fig)
         ax = fig.add_subplot()
         handles = []
@@ -157,7 +159,7 @@ def render(fig: Figure) -> tuple[bytes, str]:
     (True, True)
     """
     FigureCanvasAgg(fig)
-    with mpl.rc_context(_STYLE):
+    with mpl.rc_context(_STYLE):  # type: ignore[arg-type]
         buf = io.BytesIO()
         fig.savefig(buf, format="png", metadata={"Software": None})
         text = io.StringIO()
@@ -165,7 +167,12 @@ def render(fig: Figure) -> tuple[bytes, str]:
     return buf.getvalue(), text.getvalue()
 
 
-def figures(frame: pd.DataFrame) -> list[FigureFiles]:
+def figures(
+    frame: pd.DataFrame,
+    *,
+    metrics: Sequence[str] = tuple(METRICS),
+    groupings: Sequence[str] = GROUPINGS,
+) -> list[FigureFiles]:
     """Every box plot (metric x grouping) of a prepared frame, rendered.
 
     Examples
@@ -174,16 +181,16 @@ def figures(frame: pd.DataFrame) -> list[FigureFiles]:
     >>> df = prepare(pd.DataFrame({"algorithm": "a", "robots": [10, 20], "percent_tasks": 10,
     ...     "service_types": 1, "services_per_robot": 1, "status": "ok", "success": True,
     ...     "percent_utility": 100.0, "runtime_s": [0.1, 0.2], "communication_bytes": 0}))
-    >>> [f.name for f in figures(df)][:3]
-    ['runtime_s_by_robots', 'runtime_s_by_percent_tasks', 'runtime_s_by_composition']
+    >>> [f.name for f in figures(df, metrics=["runtime_s"], groupings=["robots", "composition"])]
+    ['runtime_s_by_robots', 'runtime_s_by_composition']
     """
     out: list[FigureFiles] = []
-    for metric in METRICS:
-        for variable in GROUPINGS:
+    for metric in metrics:
+        for variable in groupings:
             fig = box_figure(frame, metric, variable)
             if fig is None:
                 continue
             png, svg = render(fig)
-            title = f"{METRICS[metric]} by {variable_label(variable)}"
+            title = f"{METRICS.get(metric, metric)} by {variable_label(variable)}"
             out.append(FigureFiles(f"{metric}_by_{variable}", title, png, svg))
     return out

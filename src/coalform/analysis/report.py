@@ -62,6 +62,7 @@ nav a{margin-right:1rem}p.lead{color:#57606a;margin-top:0}
 table{border-collapse:collapse;font-size:.86rem}caption{text-align:left;font-weight:600;
 padding:.3rem 0}
 th,td{border:1px solid #d0d7de;padding:.25rem .55rem;text-align:left;vertical-align:top}
+td{white-space:nowrap}
 th{background:#f3f5f7;position:sticky;top:0}tbody tr:nth-child(even){background:#fafbfc}
 td.num{text-align:right;font-variant-numeric:tabular-nums}
 td.met,td.lv-hi{background:#d8f3dc}td.close,td.lv-mid{background:#fff3bf}
@@ -191,7 +192,7 @@ def _success_wide(success: pd.DataFrame) -> pd.DataFrame:
         return f"{fmt_number(r['success_rate'])} % ({r['successes']}/{r['trials']})"
 
     success = success.assign(text=[text(r) for r in success.to_dict("records")])
-    wide = success.pivot(index="algorithm", columns="composition", values="text").fillna("")
+    wide = success.pivot(index="algorithm", columns="composition", values="text").fillna("n/a")
     order = (
         success[["composition", "service_types", "services_per_robot"]]
         .drop_duplicates()
@@ -513,8 +514,9 @@ def _page(
                 f"pair when there are more than two values). Multiple comparisons: {CORRECTION}'s "
                 "step-down correction within each family of pairwise tests (p_holm). Each test "
                 "uses only the combinations of the other three variables in which the algorithm "
-                "had successful trials for every value of the tested variable ('combinations': "
-                "retained / applicable); n gives the successful trials per value."
+                "had successful trials for every value of the tested variable (a pairwise "
+                "Mann-Whitney test: for both of its values); 'combinations' gives retained / "
+                "applicable, n the successful trials per value."
             ),
             _wrap(
                 to_html(
@@ -528,7 +530,7 @@ def _page(
                 to_html(
                     _label_stats(pairs),
                     formatters=_STAT_FORMATS,
-                    numeric=["n_a", "n_b", "U", "p", "p_holm"],
+                    numeric=["n_a", "n_b", "U", "p", "p_holm", "combinations"],
                     caption=f"Pairwise Mann-Whitney-Wilcoxon tests ({CORRECTION}-corrected)",
                 )
             )

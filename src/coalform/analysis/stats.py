@@ -3,7 +3,8 @@
 Kruskal-Wallis across collective sizes and across percent tasks, with pairwise
 Mann-Whitney-Wilcoxon post-hoc tests corrected by Holm's step-down method; Mann-Whitney-Wilcoxon
 across service types and across services per robot. Every test uses successful trials only, over
-the combinations where the algorithm had successful trials for every value of the variable.
+the combinations where the algorithm had successful trials for every value of the variable (for
+a pairwise Mann-Whitney test: for both of the pair's values).
 """
 
 from __future__ import annotations
@@ -157,6 +158,8 @@ class PairTest:
     p: float
     p_holm: float
     """``p`` after Holm's correction over the family (equal to ``p`` for a single pair)."""
+    combinations: int = 0
+    """Combinations the pair was tested over."""
 
 
 @dataclass(frozen=True)
@@ -190,13 +193,18 @@ def _applicable(frame: pd.DataFrame, algorithm: str) -> pd.DataFrame:
 
 
 def retained_combinations(
-    frame: pd.DataFrame, algorithm: str, variable: str
+    frame: pd.DataFrame,
+    algorithm: str,
+    variable: str,
+    *,
+    values: Sequence[Any] | None = None,
 ) -> tuple[tuple[Any, ...], list[tuple[Any, ...]], int]:
     """The values of ``variable`` and the combinations of the other variables to test over.
 
     The values are those the algorithm was applied to (trials other than ``not_applicable``).
     A combination of the other three variables is retained when the algorithm had at least one
-    successful trial for *every* one of those values in it.
+    successful trial for *every* one of those values in it (or of ``values``, when given: a
+    pairwise test needs only its two values).
 
     Returns
     -------
@@ -217,7 +225,9 @@ def retained_combinations(
         raise InvalidResultsError(f"unknown variable {variable!r}; expected one of {VARIABLES}")
     rows = _applicable(frame, algorithm)
     others = [v for v in VARIABLES if v != variable]
-    values = tuple(sorted(rows[variable].unique().tolist()))
+    if values is None:
+        values = tuple(sorted(rows[variable].unique().tolist()))
+    values = tuple(values)
     total = int(rows[others].drop_duplicates().shape[0])
     ok = rows[rows["success"]]
     need = set(values)
@@ -234,13 +244,38 @@ def _mwu(a: np.ndarray, b: np.ndarray) -> tuple[float, float]:
     return float(res.statistic), float(res.pvalue)
 
 
-def _pairs(groups: dict[Any, np.ndarray]) -> tuple[PairTest, ...]:
-    raw = [(a, b, *_mwu(groups[a], groups[b])) for a, b in itertools.combinations(groups, 2)]
-    adjusted = holm([r[3] for r in raw])
+def _groups(
+    frame: pd.DataFrame,
+    algorithm: str,
+    variable: str,
+    metric: str,
+    values: Sequence[Any],
+    retained: Sequence[tuple[Any, ...]],
+) -> dict[Any, np.ndarray]:
+    """Finite ``metric`` of the successful trials per value, over the retained combinations."""
+    others = [v for v in VARIABLES if v != variable]
+    rows = _applicable(frame, algorithm)
+    rows = rows[rows["success"]]
+    keys = pd.MultiIndex.from_frame(rows[others])
+    rows = rows[keys.isin(pd.MultiIndex.from_tuples(list(retained), names=others))]
+    rows = rows[np.isfinite(rows[metric])]
+    return {v: rows.loc[rows[variable] == v, metric].to_numpy(dtype=float) for v in values}
+
+
+def _holm_pairs(raw: list[tuple[Any, Any, int, int, float, float, int]]) -> tuple[PairTest, ...]:
+    adjusted = holm([r[5] for r in raw])
     return tuple(
-        PairTest(a, b, len(groups[a]), len(groups[b]), u, p, float(ph))
-        for (a, b, u, p), ph in zip(raw, adjusted, strict=True)
+        PairTest(a, b, na, nb, u, p, float(ph), nc)
+        for (a, b, na, nb, u, p, nc), ph in zip(raw, adjusted, strict=True)
     )
+
+
+def _posthoc(groups: dict[Any, np.ndarray], combinations: int) -> tuple[PairTest, ...]:
+    raw = [
+        (a, b, len(groups[a]), len(groups[b]), *_mwu(groups[a], groups[b]), combinations)
+        for a, b in itertools.combinations(groups, 2)
+    ]
+    return _holm_pairs(raw)
 
 
 def compare(frame: pd.DataFrame, algorithm: str, variable: str, metric: str) -> TestResult:
@@ -248,10 +283,12 @@ def compare(frame: pd.DataFrame, algorithm: str, variable: str, metric: str) -> 
 
     ``robots`` and ``percent_tasks``: Kruskal-Wallis (:func:`scipy.stats.kruskal`) with
     pairwise two-sided Mann-Whitney-Wilcoxon post-hoc tests, Holm-corrected.
+    Only the combinations of :func:`retained_combinations` take part.
     ``service_types`` and ``services_per_robot``: two-sided Mann-Whitney-Wilcoxon
-    (:func:`scipy.stats.mannwhitneyu`); with more than two values, every pair, Holm-corrected.
-    Only the combinations of :func:`retained_combinations` take part. ``frame`` must have been
-    through :func:`prepare`.
+    (:func:`scipy.stats.mannwhitneyu`); with more than two values, every pair, each over the
+    combinations with successful trials for both of its values, Holm-corrected (grids rarely
+    pair every service-type count with every services-per-robot count). ``frame`` must have
+    been through :func:`prepare`.
 
     Examples
     --------
@@ -278,62 +315,96 @@ def compare(frame: pd.DataFrame, algorithm: str, variable: str, metric: str) -> 
     if len(values) < 2:
         note = f"only one value of {variable}" if values else "no applicable trials"
         return TestResult(test="", sizes=(), statistic=nan, p=nan, note=note, **base)
-    if not retained:
-        return TestResult(
-            test="",
-            sizes=(0,) * len(values),
-            statistic=nan,
-            p=nan,
-            note=f"no combination with successful trials for every value of {variable}",
-            **base,
-        )
-    others = [v for v in VARIABLES if v != variable]
-    rows = _applicable(frame, algorithm)
-    rows = rows[rows["success"]]
-    keys = pd.MultiIndex.from_frame(rows[others])
-    rows = rows[keys.isin(pd.MultiIndex.from_tuples(retained, names=others))]
-    rows = rows[np.isfinite(rows[metric])]
-    groups = {v: rows.loc[rows[variable] == v, metric].to_numpy(dtype=float) for v in values}
-    sizes = tuple(len(g) for g in groups.values())
-    if min(sizes) == 0:
-        return TestResult(
-            test="", sizes=sizes, statistic=nan, p=nan, note=f"no finite {metric}", **base
-        )
-    pooled = np.concatenate(list(groups.values()))
-    identical = bool(np.all(pooled == pooled[0]))
-    note = "all values identical" if identical else ""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         if variable in KRUSKAL_VARIABLES:
-            if identical:
-                h, p = nan, nan
-            else:
-                res = sps.kruskal(*groups.values())
-                h, p = float(res.statistic), float(res.pvalue)
-            return TestResult(
-                test="Kruskal-Wallis",
-                sizes=sizes,
-                statistic=h,
-                p=p,
-                pairs=_pairs(groups),
-                note=note,
-                **base,
-            )
-        pairs = _pairs(groups)
-        if len(values) == 2:
-            u, p = pairs[0].statistic, pairs[0].p
-        else:
-            u, p = nan, nan
-            note = (note + "; " if note else "") + f"pairwise, {CORRECTION}-corrected"
+            return _kruskal(frame, base, retained)
+        return _mann_whitney(frame, base)
+
+
+def _no_test(base: dict[str, Any], note: str, sizes: tuple[int, ...]) -> TestResult:
+    nan = float("nan")
+    return TestResult(test="", sizes=sizes, statistic=nan, p=nan, note=note, **base)
+
+
+def _kruskal(
+    frame: pd.DataFrame, base: dict[str, Any], retained: list[tuple[Any, ...]]
+) -> TestResult:
+    algorithm, variable, metric, values = (
+        base["algorithm"],
+        base["variable"],
+        base["metric"],
+        base["values"],
+    )
+    if not retained:
+        note = f"no combination with successful trials for every value of {variable}"
+        return _no_test(base, note, (0,) * len(values))
+    groups = _groups(frame, algorithm, variable, metric, values, retained)
+    sizes = tuple(len(g) for g in groups.values())
+    if min(sizes) == 0:
+        return _no_test(base, f"no finite {metric}", sizes)
+    pooled = np.concatenate(list(groups.values()))
+    if np.all(pooled == pooled[0]):
+        h, p, note = float("nan"), float("nan"), "all values identical"
+    else:
+        res = sps.kruskal(*groups.values())
+        h, p, note = float(res.statistic), float(res.pvalue), ""
+    return TestResult(
+        test="Kruskal-Wallis",
+        sizes=sizes,
+        statistic=h,
+        p=p,
+        pairs=_posthoc(groups, len(retained)),
+        note=note,
+        **base,
+    )
+
+
+def _mann_whitney(frame: pd.DataFrame, base: dict[str, Any]) -> TestResult:
+    algorithm, variable, metric, values = (
+        base["algorithm"],
+        base["variable"],
+        base["metric"],
+        base["values"],
+    )
+    raw = []
+    used: set[tuple[Any, ...]] = set()
+    for a, b in itertools.combinations(values, 2):
+        # each pair over the combinations with successful trials for both of its values
+        _, kept, _ = retained_combinations(frame, algorithm, variable, values=(a, b))
+        if not kept:
+            continue
+        g = _groups(frame, algorithm, variable, metric, (a, b), kept)
+        if len(g[a]) == 0 or len(g[b]) == 0:
+            continue
+        used.update(kept)
+        raw.append((a, b, len(g[a]), len(g[b]), *_mwu(g[a], g[b]), len(kept)))
+    base = {**base, "combinations": len(used)}
+    if not raw:
+        note = f"no combination with successful trials for two values of {variable}"
+        return _no_test(base, note, (0,) * len(values))
+    pairs = _holm_pairs(raw)
+    everything = _groups(frame, algorithm, variable, metric, values, sorted(used))
+    sizes = tuple(len(g) for g in everything.values())
+    if len(values) == 2:
         return TestResult(
             test="Mann-Whitney U",
             sizes=sizes,
-            statistic=u,
-            p=p,
+            statistic=pairs[0].statistic,
+            p=pairs[0].p,
             pairs=pairs,
-            note=note,
             **base,
         )
+    nan = float("nan")
+    return TestResult(
+        test="Mann-Whitney U",
+        sizes=sizes,
+        statistic=nan,
+        p=nan,
+        pairs=pairs,
+        note=f"{len(pairs)} pair(s), each over its own combinations, {CORRECTION}-corrected",
+        **base,
+    )
 
 
 def _fmt_values(values: Iterable[Any], sizes: Iterable[int]) -> str:
@@ -399,6 +470,7 @@ def statistics(
                             "U": pt.statistic,
                             "p": pt.p,
                             "p_holm": pt.p_holm,
+                            "combinations": pt.combinations,
                         }
                     )
     tests = pd.DataFrame(
@@ -429,6 +501,7 @@ def statistics(
             "U",
             "p",
             "p_holm",
+            "combinations",
         ],
     )
     return tests, pairs
