@@ -210,3 +210,21 @@ def test_frozen_map() -> None:
     assert m == {"a": 1} and hash(m) == hash(FrozenMap({"a": 1}))
     assert pickle.loads(pickle.dumps(m)) == m
     assert repr(m) == "{'a': 1}"
+
+
+def test_from_arrays_applies_the_model_rules() -> None:
+    cap = np.array([[1, 0], [0, 0]], bool)
+    with pytest.raises(InvalidProblemError) as info:
+        Problem.from_arrays(cap, np.array([[1, -1], [0, 0]]), [0, 5])
+    assert [str(i) for i in info.value.issues] == [
+        "robots[1].services: a robot needs at least one service",
+        "tasks[1].requirements: a task needs a requirement",
+        "tasks[0].requirements.1: count must be an integer in 1..1000000000, got -1",
+        "tasks[0].utility: must be in 1..1000000000, got 0",
+    ]
+    with pytest.raises(InvalidProblemError, match="at least one robot"):
+        Problem.from_arrays(np.zeros((0, 2), bool), np.array([[1, 0]]), [1])
+    p = Problem.from_arrays(np.array([[1, 1]]), np.array([[2, 1]]), np.array([3]))
+    assert all(type(s) is int for s in p.robots[0].services)
+    assert all(type(k) is int and type(v) is int for k, v in p.tasks[0].requirements.items())
+    assert type(p.tasks[0].utility) is int

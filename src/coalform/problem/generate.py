@@ -3,21 +3,25 @@
 Procedure (``generate``), with one ``numpy.random.Generator`` made from the seed
 (``numpy.random.default_rng(seed)``, PCG64) and drawn from in exactly this order:
 
-1. Arguments: ``n >= 1`` robots, ``0 < P <= 100``, ``S >= 1``, ``1 <= k <= S``, ``seed >= 0``;
-   ``m = floor(n * P / 100)`` tasks (exact decimal arithmetic), an error if ``m < 1``.
-2. Services: every robot draws ``k`` distinct service types out of ``S`` uniformly at random
-   (the ``k`` smallest of ``S`` uniform keys per robot: ``rng.random((n, S))``).
-3. Planted service: every robot performs one of its ``k`` services, uniformly
-   (``rng.integers(0, k, n)``).
-4. Planted task: a uniform random permutation of the robots (``rng.permutation(n)``); its first
-   ``m`` robots go to tasks ``0..m-1`` (so every task has at least one robot), every other robot
-   to a uniform random task (``rng.integers(0, m, n - m)``).
-5. Requirements: ``n_{j,s}`` = number of planted robots at task ``j`` performing ``s``.
-6. Utilities: uniform integers in ``[1, 50]`` (``rng.integers(1, 51, m)``).
+1. Arguments: ``n >= 1`` robots, ``0 < P <= 100``, ``1 <= S <= 1000``, ``1 <= k <= S``,
+   ``seed >= 0``; ``m = floor(n * P / 100)`` tasks, computed exactly on the decimal that ``P``
+   prints as (``12.5`` is 12.5, not a binary float); an error if ``m < 1``.
+2. Services: ``rng.random((n, S))`` gives every robot ``S`` uniform keys; its services are the
+   service types of its ``k`` smallest keys (ties, which have probability 0, by index), listed
+   in increasing key order: ``k`` distinct services, uniformly at random.
+3. Planted service: ``rng.integers(0, k, n)`` picks, for every robot, the position of the
+   service it performs in that list: one of its ``k`` services, uniformly.
+4. Planted task: ``rng.permutation(n)`` orders the robots; the first ``m`` of them go to tasks
+   ``0..m-1`` in turn (so every task has at least one robot), every other robot to a uniform
+   random task, ``rng.integers(0, m, n - m)``, in permutation order.
+5. Requirements: ``n_{j,s}`` = the number of planted robots at task ``j`` performing ``s``.
+6. Utilities: ``rng.integers(1, 51, m)``, uniform integers in ``[1, 50]``.
 
-The planted allocation uses every robot exactly once, so the mission is achievable and needs all
-``n`` robots: every complete solution uses every robot. The planted allocation is discarded: an
-algorithm sees only the problem.
+Robots get ids ``0..n-1`` and tasks ``0..m-1``; the arguments are kept as the problem's
+``generator``. The planted allocation uses every robot exactly once, for one of its services, so
+the mission is achievable and needs all ``n`` robots (``sum n_{j,s} = n``: every complete
+solution uses every robot). The planted allocation is then discarded: an algorithm sees only
+the problem.
 """
 
 from __future__ import annotations

@@ -41,6 +41,34 @@ K = TypeVar("K")
 V = TypeVar("V")
 
 
+def _array_issues(
+    cap: NDArray[np.bool_], req: NDArray[np.int64], util: NDArray[np.int64]
+) -> list[Issue]:
+    """The rules of ``Problem._validate`` for matrices (ids are positions, so unique)."""
+    issues: list[Issue] = []
+    S = cap.shape[1]
+    if not 1 <= S <= MAX_SERVICE_TYPES:
+        return [Issue("service_types", f"must be an integer in 1..{MAX_SERVICE_TYPES}, got {S}")]
+    if cap.shape[0] == 0:
+        issues.append(Issue("robots", "a problem needs at least one robot"))
+    if req.shape[0] == 0:
+        issues.append(Issue("tasks", "a problem needs at least one task"))
+    for i in np.flatnonzero(~cap.any(axis=1))[:20].tolist():
+        issues.append(Issue(f"robots[{i}].services", "a robot needs at least one service"))
+    for j in np.flatnonzero(~(req != 0).any(axis=1))[:20].tolist():
+        issues.append(Issue(f"tasks[{j}].requirements", "a task needs a requirement"))
+    for j, s in np.argwhere(req < 0)[:20].tolist():
+        issues.append(
+            Issue(
+                f"tasks[{j}].requirements.{s}",
+                f"count must be an integer in 1..{MAX_COUNT}, got {req[j, s]}",
+            )
+        )
+    for j in np.flatnonzero((util < 1) | (util > MAX_UTILITY))[:20].tolist():
+        issues.append(Issue(f"tasks[{j}].utility", f"must be in 1..{MAX_UTILITY}, got {util[j]}"))
+    return issues
+
+
 class FrozenMap(Mapping[K, V]):
     """An immutable, hashable, picklable mapping (a read-only copy of a dict).
 
@@ -299,14 +327,29 @@ class Problem:
                 [Issue("arrays", f"counts above {MAX_COUNT} or utilities above {MAX_UTILITY}")]
             )
         req, util = raw_req.astype(np.int64), raw_util.astype(np.int64)
+        S = int(cap.shape[1])
+        issues += _array_issues(cap, req, util)
+        if issues:
+            raise InvalidProblemError(issues)
+        # Validated as arrays above (the same rules as _validate): build the objects row by row
+        # from one nonzero() per matrix, without validating them a second time.
+        r_rows, r_cols = np.nonzero(cap)
+        r_splits = np.cumsum(np.bincount(r_rows, minlength=cap.shape[0]))[:-1]
         robots = tuple(
-            Robot(i, frozenset(np.flatnonzero(row).tolist())) for i, row in enumerate(cap)
+            Robot(i, frozenset(cols.tolist()))
+            for i, cols in enumerate(np.split(r_cols, r_splits.tolist()) if len(cap) else [])
         )
+        t_rows, t_cols = np.nonzero(req)
+        t_splits = np.cumsum(np.bincount(t_rows, minlength=req.shape[0]))[:-1].tolist()
+        col_lists = np.split(t_cols, t_splits) if len(req) else []
+        count_lists = np.split(req[t_rows, t_cols], t_splits) if len(req) else []
         tasks = tuple(
-            Task(j, u, dict(zip(np.flatnonzero(row).tolist(), row[row != 0].tolist(), strict=True)))
-            for j, (row, u) in enumerate(zip(req, util.tolist(), strict=True))
+            Task(j, u, dict(zip(cols.tolist(), counts.tolist(), strict=True)))
+            for j, (cols, counts, u) in enumerate(
+                zip(col_lists, count_lists, util.tolist(), strict=True)
+            )
         )
-        problem = cls(int(cap.shape[1]), robots, tasks, generator)
+        problem = cls._trusted(S, robots, tasks, generator)
         # The matrices are already at hand: seed the cached views instead of rebuilding them.
         problem.__dict__["capability"] = _readonly(cap.copy())
         problem.__dict__["requirements"] = _readonly(req.copy())
