@@ -484,30 +484,36 @@ class Auction:
         order = np.argsort(services, kind="stable")
         tasks, services, limits = tasks[order], services[order], limits[order]
         bounds = np.flatnonzero(np.diff(services)) + 1
-        srcs, dsts, counts, robots, salaries = [], [], [], [], []
-        for lo, hi in zip(np.r_[0, bounds], np.r_[bounds, len(services)], strict=True):
+        groups = list(zip(np.r_[0, bounds], np.r_[bounds, len(services)], strict=True))
+        ranked = {int(services[lo]): self._ranking(int(services[lo])) for lo, _ in groups}
+        size_of = np.zeros(self.S, dtype=_I64)
+        for s, rs in ranked.items():
+            size_of[s] = len(rs)
+        sizes = size_of[services]
+        counts = sizes if self.listing == "full" else np.minimum(limits, sizes)
+        # One allocation for all records (these listings are most of RACHNA's traffic); robot
+        # ids are held as 4-byte ints, their size on the wire.
+        offsets = np.r_[0, np.cumsum(counts)]
+        robots = np.empty(int(offsets[-1]), dtype=np.int32)
+        salaries = np.empty(int(offsets[-1]), dtype=np.float64)
+        for lo, hi in groups:
             s = int(services[lo])
-            ranked = self._ranking(s)
-            sal = self.sa_ticks[s, ranked] * self.eps
-            q = hi - lo
+            rs = ranked[s]
+            sal = self.sa_ticks[s, rs] * self.eps
+            a, b = int(offsets[lo]), int(offsets[hi])
             if self.listing == "full":
-                cnt = np.full(q, len(ranked), dtype=_I64)
-                robots.append(np.tile(ranked, q))
-                salaries.append(np.tile(sal, q))
+                robots[a:b].reshape(hi - lo, len(rs))[:] = rs
+                salaries[a:b].reshape(hi - lo, len(rs))[:] = sal
             else:
-                cnt = np.minimum(limits[lo:hi], len(ranked))
-                idx = _ranges(np.zeros(q, dtype=_I64), cnt)
-                robots.append(ranked[idx])
-                salaries.append(sal[idx])
-            srcs.append(np.full(q, s, dtype=_I64))
-            dsts.append(tasks[lo:hi])
-            counts.append(cnt)
+                idx = _ranges(np.zeros(hi - lo, dtype=_I64), counts[lo:hi])
+                robots[a:b] = rs[idx]
+                salaries[a:b] = sal[idx]
         self.engine.send(
             LISTING,
-            src=np.concatenate(srcs),
-            dst=np.concatenate(dsts),
-            items={"robot": np.concatenate(robots), "salary": np.concatenate(salaries)},
-            counts=np.concatenate(counts),
+            src=services,
+            dst=tasks,
+            items={"robot": robots, "salary": salaries},
+            counts=counts,
         )
 
     # ------------------------------------------------------------------ phase 3
