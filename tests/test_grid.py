@@ -16,7 +16,6 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from coalform.algorithms import Algorithm, RunResult, register
-from coalform.algorithms.registry import available
 from coalform.allocation import Allocation
 from coalform.errors import InvalidGridError
 from coalform.experiments.grid import PROFILES, load_grid, parse_duration, profile_path
@@ -49,7 +48,7 @@ def write(tmp_path: Path, text: str, name: str = "g.toml") -> Path:
 
 def paper_with_stand_ins(tmp_path: Path, profile: str) -> Path:
     """The profile's TOML with each paper algorithm replaced by a stand-in of the same label."""
-    text = profile_path(profile).read_text()
+    text = re.sub(r"^params = .*$", "", profile_path(profile).read_text(), flags=re.M)
     for algo in PAPER_ALGOS:
         text = re.sub(
             rf'^name = "{re.escape(algo)}"(.*)$',
@@ -88,26 +87,23 @@ def test_paper_grid_expands_as_in_the_paper(tmp_path: Path, profile: str) -> Non
     assert ("sda-sco", 100, 10) in excluded and ("rachna", 25, 1) in excluded
 
 
-def test_builtin_profiles_load_when_their_algorithms_are_registered() -> None:
+def test_builtin_profiles_load() -> None:
+    expected = {"paper": 5300, "viability": 5300}
     for profile in PROFILES:
-        missing = [a for a in PAPER_ALGOS if a not in available()]
-        if profile == "quick" or not missing:
-            grid = load_grid(profile)
-            assert grid.name == profile and grid.trials()
-        else:
-            with pytest.raises(InvalidGridError) as info:
-                load_grid(profile)
-            text = str(info.value)
-            assert all(f"unknown algorithm {a!r}" in text for a in missing)
-            assert str(profile_path(profile)) in text
+        grid = load_grid(profile)
+        assert grid.name == profile and grid.source == str(profile_path(profile))
+        assert grid.skipped_algorithms == ()
+        if profile in expected:
+            assert len(grid.trials()) == expected[profile]
+            params = {a.label: a.params_dict for a in grid.algorithms}
+            assert params["rachna"] == {"eps_inc": 1.0} and params["sda-m"] == {"eps_dec": 1.0}
 
 
 def test_quick_profile_covers_every_paper_algorithm_and_the_optimum() -> None:
     grid = load_grid("quick")
-    labels = {a.label for a in grid.algorithms} | set(grid.skipped_algorithms)
-    assert labels == {*PAPER_ALGOS, "optimal"}
-    assert set(grid.skipped_algorithms) == {a for a in PAPER_ALGOS if a not in available()}
+    assert {a.label for a in grid.algorithms} == {*PAPER_ALGOS, "optimal"}
     assert {s == k for s, k in grid.compositions} == {True, False}
+    assert {t.algorithm for t in grid.trials()} == {*PAPER_ALGOS, "optimal"}
 
 
 def test_seeds_derive_from_the_combination_and_instance(tmp_path: Path) -> None:
