@@ -280,6 +280,25 @@ class Auction:
     withdrawal (``end="quiet"``, the default: a task that just released its robots gets one more
     round to bid for its whole bundle), or at the round cap.
 
+    Service agents send no rejection notices: a task learns what it won from the robots'
+    ``rachna.joined`` notices, and rebids next round for whatever it still lacks.
+
+    Parameters
+    ----------
+    problem, engine
+        The problem and the engine every message goes through.
+    eps_inc
+        The wage increase (positive).
+    listing, tie_break, end
+        The policies :data:`Listing`, :data:`TieBreak` and :data:`End`.
+    rng
+        The run's generator (used by ``tie_break="random"`` only).
+    max_rounds
+        Auction-round cap (default :func:`round_bound`, never reached).
+    trace
+        Record a :class:`RoundTrace` per round in :attr:`history` (and return it from
+        :meth:`step`).
+
     Examples
     --------
     >>> p = Problem.from_arrays(np.ones((2, 1), bool), np.array([[1], [1]]), [5, 3])
