@@ -27,7 +27,7 @@ import socket
 import subprocess
 import time
 from collections import Counter
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -273,7 +273,7 @@ _Finished = tuple[Trial, dict[str, Any] | None, str | None]
 """A finished trial: its row, or None and the infrastructure failure."""
 
 
-def _local(trials: list[Trial], workers: int, retries: int) -> Iterator[_Finished]:
+def _local(trials: list[Trial], workers: int, retries: int) -> Generator[_Finished, None, None]:
     """Run trials on a local process pool, at most ``2 * workers`` in flight.
 
     The first pool forks its workers right away, before the coordinator starts any thread
@@ -299,7 +299,7 @@ def _drive(
     trials: list[Trial],
     workers: int,
     retries: int,
-) -> Iterator[_Finished]:
+) -> Generator[_Finished, None, None]:
     queue = [(t, 0) for t in reversed(trials)]
     pending: dict[cf.Future[dict[str, Any]], tuple[Trial, int]] = {}
     try:
@@ -335,7 +335,7 @@ def _drive(
         pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _dask(trials: list[Trial], address: str, retries: int) -> Iterator[_Finished]:
+def _dask(trials: list[Trial], address: str, retries: int) -> Generator[_Finished, None, None]:
     """Submit every trial to an existing Dask scheduler; yield results as they complete."""
     from distributed import Client, as_completed
 
