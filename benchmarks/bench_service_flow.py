@@ -56,7 +56,8 @@ def main() -> None:
     if missing:
         print(f"not registered (left out): {', '.join(missing)}")
     header = (
-        f"{'cell':28s} {'algorithm':13s} {'time s (max)':>15s} {'MB':>9s} {'% utility (min)':>17s}"
+        f"{'cell':28s} {'algorithm':13s} {'wall s (max)':>15s} {'cpu s':>7s} {'MB':>9s} "
+        f"{'% utility (min)':>17s}"
     )
     print(header)
     with tempfile.TemporaryDirectory() as tmp:

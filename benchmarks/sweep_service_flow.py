@@ -36,6 +36,9 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from coalform.problem import generate
+from coalform.problem.io import save_problem
+
 GRID = """\
 name = "service-flow-viability"
 description = "service-flow on the viability grid (sample of {instances} instances)"
@@ -67,8 +70,8 @@ def _exe() -> list[str]:
 
 
 def _generate(path: Path, n: int, pct: int, s: int, k: int, seed: int) -> None:
-    cmd = [*_exe(), "generate", "-n", str(n), "-p", str(pct), "-S", str(s), "-k", str(k)]
-    subprocess.run([*cmd, "--seed", str(seed), "-o", str(path)], check=True, capture_output=True)
+    """The problem file (generated in this process: only ``solve`` is timed)."""
+    save_problem(generate(n, pct, s, k, seed), path)
 
 
 def _child_cpu() -> float:
