@@ -146,15 +146,57 @@ def test_seeds_derive_from_the_combination_and_instance(tmp_path: Path) -> None:
     assert 50 in grid.percent_tasks and isinstance(grid.percent_tasks[1], int)
 
 
-def test_trials_are_stable_across_processes() -> None:
-    here = [[t.key, t.seed, t.run_seed, t.spec_hash] for t in load_grid("quick").trials()]
+def test_trials_are_stable_across_processes(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+        name = "p"
+        instances = 4
+        robots = [10, 30]
+        percent_tasks = [10, 33.5]
+        compositions = [[1, 1], [4, 2]]
+        time_limit = 5
+        topology = ["complete", "geometric:0.5"]
+        [[algorithms]]
+        name = "optimal"
+        """,
+    )
+    here = [
+        [t.key, t.seed, t.run_seed, t.topology_seed, t.spec_hash] for t in load_grid(path).trials()
+    ]
     code = (
         "import json; from coalform.experiments.grid import load_grid;"
-        "print(json.dumps([[t.key, t.seed, t.run_seed, t.spec_hash]"
-        " for t in load_grid('quick').trials()]))"
+        "print(json.dumps([[t.key, t.seed, t.run_seed, t.topology_seed, t.spec_hash]"
+        f" for t in load_grid({str(path)!r}).trials()]))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
-    assert json.loads(out.stdout) == here
+    assert json.loads(out.stdout) == here and len(here) == 2 * 2 * 2 * 4 * 2
+
+
+def test_a_rule_on_the_instance_index(tmp_path: Path) -> None:
+    grid = load_grid(
+        write(
+            tmp_path,
+            """
+            name = "i"
+            instances = 5
+            robots = [10]
+            percent_tasks = [10]
+            compositions = [[1, 1]]
+            time_limit = 5
+            [[algorithms]]
+            name = "optimal"
+            [[algorithms]]
+            name = "test-grid-stand-in"
+            [[rules]]
+            algorithms = ["test-grid-stand-in"]
+            require = { instance = { lt = 2 } }
+            """,
+        )
+    )
+    got = Counter((t.algorithm, t.instance) for t in grid.trials())
+    assert sorted(i for a, i in got if a == "test-grid-stand-in") == [0, 1]
+    assert sorted(i for a, i in got if a == "optimal") == [0, 1, 2, 3, 4]
 
 
 def test_every_problem_is_reported_with_file_and_field(tmp_path: Path) -> None:

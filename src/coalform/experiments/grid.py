@@ -356,11 +356,18 @@ class Grid:
         for combo in self.combinations():
             n, p = combo["robots"], combo["percent_tasks"]
             s, k = combo["service_types"], combo["services_per_robot"]
+            per_instance = any(
+                name == "instance" for r in self.rules for name, _ in (*r.when, *r.require)
+            )
+            first = self._values(combo, 0)
+            runs = {spec.label: self.exclusion(spec, first) is None for spec in self.algorithms}
             for i in range(self.instances):
                 values = self._values(combo, i)
                 seed = derive_seed(self.base_seed, n, p, s, k, i)
                 for spec in self.algorithms:
-                    if self.exclusion(spec, values) is not None:
+                    if per_instance:
+                        runs[spec.label] = self.exclusion(spec, values) is None
+                    if not runs[spec.label]:
                         continue
                     for topo in self.topologies:
                         out.append(
@@ -437,7 +444,7 @@ def load_grid(name_or_path: str | Path) -> Grid:
     --------
     >>> g = load_grid("quick")
     >>> g.name, g.time_limit_s, "optimal" in [a.label for a in g.algorithms]
-    ('quick', 10.0, True)
+    ('quick', 5.0, True)
     >>> load_grid("no-such-profile")
     Traceback (most recent call last):
     ...
