@@ -312,3 +312,20 @@ def test_end_rule_no_bids_stops_at_the_withdrawal_round() -> None:
     quiet.run()
     assert quiet.rounds == 5 and quiet.ta_retired[0]
     assert np.array_equal(auc.allocation().task, quiet.allocation().task)
+
+
+@given(problems(), st.sampled_from([1.0, 0.5]))
+def test_termination_argument_holds_round_by_round(p: Problem, eps: float) -> None:
+    # the proof of round_bound: salaries never fall, and every round with a bid hires someone
+    auc = auction(p, eps)
+    before = auc.rb_ticks.copy()
+    while not auc.finished:
+        t = auc.step()
+        assert t is not None
+        assert (auc.rb_ticks >= before).all()
+        if t.bids:
+            assert t.hires
+            assert int((auc.rb_ticks - before).sum()) == len(t.hires)
+        elif not auc.finished:
+            assert t.withdrawals
+        before = auc.rb_ticks.copy()
