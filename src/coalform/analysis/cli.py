@@ -72,8 +72,8 @@ def report(
         _fail(str(exc))
     except OSError as exc:
         _fail(f"{output}: cannot write the report: {exc.strerror or exc}")
-    _err.print(f"report: {len(result.files)} files in {output}")
-    _out.print(str(result.index.resolve()))
+    _err.print(f"report: {len(result.files)} files in {output}", markup=False)
+    _out.print(str(result.index.resolve()), soft_wrap=True, markup=False)
 
 
 def demo(
@@ -111,7 +111,8 @@ def demo(
     statuses = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_status.items())) or "none"
     _err.print(
         f"quick: {summary.completed} trial(s) run ({statuses}), {summary.skipped} already done "
-        f"in {summary.wall_s:.1f} s -> {db}"
+        f"in {summary.wall_s:.1f} s -> {db}",
+        markup=False,
     )
     if summary.failed:
         _err.print(f"[yellow]warning:[/] {summary.failed} trial(s) could not be recorded")
@@ -122,7 +123,7 @@ def demo(
     except OSError as exc:
         _fail(f"{out / 'report'}: cannot write the report: {exc.strerror or exc}")
     _err.print(f"demo finished in {time.perf_counter() - t0:.1f} s; open the report:")
-    _out.print(str(result.index.resolve()))
+    _out.print(str(result.index.resolve()), soft_wrap=True, markup=False)
 
 
 def register(app: typer.Typer) -> None:

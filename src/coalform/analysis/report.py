@@ -109,6 +109,13 @@ def load_results(db: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str, An
     ------
     InvalidResultsError
         When the file does not exist, is not a results database, or holds no trial.
+
+    Examples
+    --------
+    >>> load_results("no-such-results.db")
+    Traceback (most recent call last):
+    ...
+    coalform.analysis.stats.InvalidResultsError: no-such-results.db: results database not found
     """
     path = Path(db)
     if not path.is_file():
@@ -138,7 +145,15 @@ def report_from_db(
     *,
     thresholds: Thresholds | None = None,
 ) -> Report:
-    """Build the report of a results database into ``out_dir`` (see :func:`build_report`)."""
+    """Build the report of a results database into ``out_dir`` (see :func:`build_report`).
+
+    Examples
+    --------
+    >>> report_from_db("no-such-results.db", "report")
+    Traceback (most recent call last):
+    ...
+    coalform.analysis.stats.InvalidResultsError: no-such-results.db: results database not found
+    """
     frame, metadata = load_results(db)
     metadata.setdefault("database", str(Path(db).resolve()))
     return build_report(frame, out_dir, metadata=metadata, thresholds=thresholds)
@@ -264,6 +279,17 @@ def _na_class(_: str, value: Any) -> str:
     return "na" if str(value) in ("n/a", "–", "") else ""
 
 
+def _rate_class(column: str, value: Any) -> str:
+    text = str(value)
+    if text.startswith("100 %"):
+        return "met"
+    if text.startswith("0 %"):
+        return "not-met"
+    if " % (" in text:
+        return "close"
+    return _na_class(column, value)
+
+
 def _p(x: Any) -> str:
     v = float(x)
     if np.isnan(v):
@@ -339,6 +365,7 @@ def build_report(
     metadata: Mapping[str, Any] | None = None,
     thresholds: Thresholds | None = None,
     combinations: Iterable[tuple[Any, ...]] | None = None,
+    with_figures: bool = True,
 ) -> Report:
     """Write ``out_dir/index.html``, ``out_dir/tables/*.{csv,md}`` and ``out_dir/figures/*``.
 
@@ -356,11 +383,26 @@ def build_report(
         Viability thresholds (default: the paper's).
     combinations
         The grid's combinations for the viability tables (default: those in ``frame``).
+    with_figures
+        Draw the box plots (the slow part); False writes tables and page only.
 
     Raises
     ------
     InvalidResultsError
         When the frame lacks a required column or has no rows.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from coalform import generate, solve
+    >>> rows = []
+    >>> for n in (6, 12):
+    ...     row = solve(generate(n, 50, 2, 1, seed=n), "optimal").to_row()
+    ...     rows.append({**row, "percent_tasks": 50, "service_types": 2,
+    ...                  "services_per_robot": 1})
+    >>> out = build_report(pd.DataFrame(rows), tempfile.mkdtemp(), with_figures=False)
+    >>> out.index.name, sorted(p.name for p in out.files)[:2]
+    ('index.html', ['communication_mb.csv', 'communication_mb.md'])
     """
     th = thresholds or Thresholds()
     meta = dict(metadata or {})
@@ -399,7 +441,7 @@ def build_report(
         _write_text(path, to_markdown(md_form, formatters=formats) + "\n")
         written.append(path)
 
-    figs = figures(df)
+    figs = figures(df) if with_figures else []
     for fig in figs:
         for suffix, data in (("png", fig.png), ("svg", fig.svg.encode("utf-8"))):
             path = figures_dir / f"{fig.name}.{suffix}"
@@ -476,7 +518,7 @@ def _page(
             _wrap(
                 to_html(
                     success_wide,
-                    classes=_na_class,
+                    classes=_rate_class,
                     caption="Success rate per algorithm and composition (S service types, "
                     "k services per robot; homogeneous iff S = k)",
                 )
@@ -484,7 +526,7 @@ def _page(
             _wrap(
                 to_html(
                     success_cells,
-                    classes=_na_class,
+                    classes=_rate_class,
                     caption="Success rate per cell (successes / applicable trials)",
                 )
             ),
