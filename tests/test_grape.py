@@ -1,0 +1,227 @@
+"""GRAPE: Nash stability under every policy (independent checker), hand-checked tiny cases,
+the mutex, multi-hop runs, applicability; and the stability checker itself."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from typer.testing import CliRunner
+
+from coalform.algorithms import create
+from coalform.algorithms.grape import STATE, Grape, _Versions
+from coalform.cli import app
+from coalform.errors import InvalidParameterError
+from coalform.network import Engine, parse_topology
+from coalform.problem import Problem, generate
+from coalform.problem.io import save_problem
+from coalform.solve import solve
+from coalform.stability import is_nash_stable, member_reward, nash_deviations
+
+POLICIES = [(j, r) for j in ("any", "open") for r in ("equal-share", "marginal")]
+
+
+def one_service(sizes: list[int], utils: list[int], robots: int) -> Problem:
+    return Problem.from_arrays(np.ones((robots, 1), bool), np.array(sizes)[:, None], utils)
+
+
+def run(problem: Problem, topology: str = "complete", seed: int = 0, **params: object):
+    return solve(problem, "grape", params=params, seed=seed, topology=topology)
+
+
+# ---------------------------------------------------------------- the property test
+@settings(max_examples=20, deadline=None)
+@given(
+    n=st.integers(10, 40),
+    percent=st.sampled_from([10, 20, 34, 50]),
+    gen_seed=st.integers(0, 10_000),
+    topology=st.sampled_from(["complete", "ring", "small-world:4,0.3"]),
+)
+def test_partitions_are_nash_stable_under_every_policy(
+    n: int, percent: int, gen_seed: int, topology: str
+) -> None:
+    problem = generate(n, percent, 1, 1, seed=gen_seed)
+    for join, reward in POLICIES:
+        out = run(problem, topology, seed=gen_seed, join=join, reward=reward)
+        assert out.status.value in ("ok", "no_assignment") and not out.round_cap_hit
+        assert out.message == "Nash stable"
+        task = out.allocation.task
+        assert nash_deviations(problem, task, reward=reward, join=join) == []
+        assigned = task != -1
+        assert (out.allocation.service[assigned] == 0).all()
+        assert (out.allocation.service[~assigned] == -1).all()
+
+
+# ---------------------------------------------------------------- hand-checked cases
+def test_two_robots_one_task_by_hand() -> None:
+    # round 0: both void robots join, the mutex keeps one move; round 1: the other joins;
+    # round 2: nobody moves, all satisfied -> stop. 2 robots x 3 rounds broadcasts.
+    out = run(one_service([2], [10], 2))
+    assert out.allocation.task.tolist() == [0, 0] and out.utility == 10
+    assert out.rounds == 3 and out.messages == 6 and out.transmissions == 6
+    assert STATE.size(2) == 12 + 4 + 8 + 4 + 2 * 4
+    assert out.communication_bytes == 6 * 36 and out.bytes_by_kind == {"robot": 216}
+
+
+def test_policies_differ_as_documented() -> None:
+    # task 0: u=50, needs 1; task 1: u=10, needs 1; two robots.
+    p = one_service([1, 1], [50, 10], 2)
+    # equal-share + any: the second robot prefers sharing task 0 (50/e = 18.4 > 10)
+    any_eq = run(p)
+    assert sorted(any_eq.allocation.task.tolist()) == [0, 0] and any_eq.utility == 50
+    assert 50 * math.exp(-1) > 10
+    # open: task 0 is full, so the second robot takes task 1
+    assert sorted(run(p, join="open").allocation.task.tolist()) == [0, 1]
+    # marginal: joining task 0 would lower its reward (50*2/e - 50 < 0)
+    assert sorted(run(p, reward="marginal").allocation.task.tolist()) == [0, 1]
+
+
+def test_marginal_reward_leaves_surplus_robots_void() -> None:
+    p = one_service([1], [10], 3)
+    assert sorted(run(p).allocation.task.tolist()) == [0, 0, 0]  # equal-share never leaves
+    for params in ({"reward": "marginal"}, {"join": "open"}):
+        task = run(p, **params).allocation.task
+        assert sorted(task.tolist()) == [-1, -1, 0]
+
+
+def test_ties_do_not_move_a_robot() -> None:
+    p = one_service([1, 1], [10, 10], 1)
+    out = run(p)
+    assert out.allocation.task.tolist() == [0]  # lowest index among equals, then stays
+    assert out.rounds == 2
+
+
+def test_mutex_accepts_one_move_per_round_on_the_complete_network() -> None:
+    p = one_service([6], [30], 6)
+    for cap in (1, 2, 4):
+        out = run(p, max_rounds=cap)
+        assert out.round_cap_hit and out.rounds == cap
+        assert int((out.allocation.task != -1).sum()) == cap
+    full = run(p)
+    assert full.rounds == 7 and not full.round_cap_hit and full.utility == 30
+
+
+def test_multi_hop_path_takes_longer_and_counts_every_broadcast() -> None:
+    p = one_service([3, 2], [20, 30], 5)
+    complete, path = run(p), run(p, "path")
+    assert path.rounds > complete.rounds
+    for out in (complete, path):
+        assert out.messages == 5 * out.rounds  # every robot broadcasts once per round
+        assert out.communication_bytes == out.messages * STATE.size(5)
+        assert is_nash_stable(p, out.allocation.task)
+
+
+def test_not_applicable_with_several_service_types() -> None:
+    p = generate(20, 20, 2, 2, seed=1)
+    reason = Grape().not_applicable(p)
+    assert reason is not None and "one service type" in reason
+    out = solve(p, "grape")
+    assert out.status.value == "not_applicable" and not out.success and out.message == reason
+    assert Grape().not_applicable(generate(20, 20, 1, 1, seed=1)) is None
+
+
+def test_parameters_are_validated() -> None:
+    with pytest.raises(InvalidParameterError, match="join"):
+        create("grape", {"join": "closed"})
+    with pytest.raises(InvalidParameterError, match="reward"):
+        create("grape", {"reward": "greedy"})
+    with pytest.raises(InvalidParameterError, match="max_rounds"):
+        create("grape", {"max_rounds": "0"})
+    assert create("grape", {"join": "open", "max_rounds": "9"}).params.max_rounds == 9
+
+
+def test_seeded_runs_reproduce() -> None:
+    p = generate(40, 20, 1, 1, seed=4)
+    a, b = run(p, "ring", seed=3), run(p, "ring", seed=3)
+    assert a.allocation.task.tolist() == b.allocation.task.tolist()
+    assert (a.rounds, a.communication_bytes) == (b.rounds, b.communication_bytes)
+
+
+# ---------------------------------------------------------------- the decision step
+@settings(max_examples=30, deadline=None)
+@given(
+    n=st.integers(2, 25),
+    m=st.integers(1, 6),
+    seed=st.integers(0, 10_000),
+    policy=st.sampled_from(POLICIES),
+)
+def test_decision_moves_exactly_the_robots_with_a_profitable_deviation(
+    n: int, m: int, seed: int, policy: tuple[str, str]
+) -> None:
+    """One decision step on a shared random belief agrees with the independent checker."""
+    rng = np.random.default_rng(seed)
+    sizes = rng.integers(1, 5, m)
+    p = one_service(sizes.tolist(), rng.integers(1, 51, m).tolist(), n)
+    belief = rng.integers(-1, m, n)
+    join, reward = policy
+    algo = Grape(Grape.Params(join=join, reward=reward))  # type: ignore[arg-type]
+    store = _Versions(m)
+    vid = store.add(belief.astype(np.int64))
+    ver = np.full(n, vid, dtype=np.int64)
+    eng = Engine(n_robots=n, n_tasks=m, n_services=1)
+    util, size = p.utilities.astype(float), p.task_sizes.astype(float)
+    choice = algo._decide(store, ver, belief.copy(), util, size, p.task_sizes, eng)
+    devs = {d.robot: d for d in nash_deviations(p, belief, reward=reward, join=join)}
+    assert set(np.flatnonzero(choice != belief).tolist()) == set(devs)
+    counts = np.bincount(belief[belief >= 0], minlength=m)
+    for i, d in devs.items():
+        here, there = int(belief[i]), int(choice[i])
+        cur = (
+            0.0
+            if here == -1
+            else member_reward(p.utilities[here], sizes[here], counts[here], reward)
+        )
+        new = (
+            0.0
+            if there == -1
+            else member_reward(p.utilities[there], sizes[there], counts[there] + 1, reward)
+        )
+        assert math.isclose(new - cur, d.gain, rel_tol=1e-9, abs_tol=1e-9)
+
+
+def test_beliefs_are_shared_not_copied_on_the_complete_network() -> None:
+    p = generate(60, 20, 1, 1, seed=2)
+    eng = Engine(n_robots=60, n_tasks=p.n_tasks, n_services=1)
+    res = Grape().run(p, engine=eng, rng=np.random.default_rng(0))
+    assert res.extras["max_distinct_beliefs"] <= 2
+
+
+def test_cli_solve_on_a_geometric_topology(tmp_path: Path) -> None:
+    path = tmp_path / "p.json"
+    save_problem(generate(120, 10, 1, 1, seed=3), path)
+    parse_topology("geometric:0.2", 120, np.random.default_rng(0))  # connected at this size
+    res = CliRunner().invoke(
+        app, ["solve", str(path), "--algorithm", "grape", "--json", "--topology", "geometric:0.2"]
+    )
+    assert res.exit_code == 0, res.output
+    out = json.loads(res.output)
+    assert out["status"] == "ok" and out["topology"] == "geometric:0.2"
+    assert out["transmissions"] == out["messages"] and out["round_cap_hit"] is False
+
+
+# ---------------------------------------------------------------- the checker itself
+def test_stability_checker_by_hand() -> None:
+    p = one_service([2, 1], [10, 4], 3)
+    # [0, 0, 1]: members of task 0 earn 5, task 1 robot earns 4 * e^0 / 1 = 4;
+    # moving the task-1 robot to task 0 gives 10/2 * e^(1 - 3/2) = 3.03 < 4: stable
+    assert is_nash_stable(p, [0, 0, 1])
+    devs = nash_deviations(p, [0, 0, 0])  # 10/2 e^(-1/2) = 3.03 < task 1 alone 4
+    assert [(d.robot, d.to_task) for d in devs] == [(0, 1), (1, 1), (2, 1)]
+    assert math.isclose(devs[0].gain, 4 - 5 * math.exp(-0.5))
+    # open: a full coalition cannot be joined
+    assert nash_deviations(p, [-1, 0, 0], join="open")[0].to_task == 1
+    assert is_nash_stable(p, [0, 0, 1], join="open")
+    solo = one_service([1], [10], 2)  # the void robot would share: 10 e^(-1) = 3.7 > 0
+    assert is_nash_stable(solo, [0, -1], join="open")
+    assert not is_nash_stable(solo, [0, -1], join="any")
+    # marginal: the void beats an over-full coalition
+    # (10 * 2 / e - 10 = -2.64 each: both would rather leave)
+    assert [d.to_task for d in nash_deviations(solo, [0, 0], reward="marginal")] == [-1, -1]
+    assert is_nash_stable(solo, [0, -1], reward="marginal")
+    with pytest.raises(ValueError, match="one service type"):
+        nash_deviations(generate(20, 20, 2, 2, seed=1), np.full(20, -1))
