@@ -619,9 +619,21 @@ def _page(
         "grid": grid,
         "commit": ", ".join(map(str, commits)) or "unknown",
     }
-    for key in ("version", "started", "finished", "created", "updated", "database"):
-        if meta.get(key):
-            run_info[key] = meta[key]
+    labels = {
+        "grid_source": "grid source",
+        "version": "coalform version (last run)",
+        "started_at": "started",
+        "finished_at": "finished",
+        "planned": "trials planned",
+        "finished": "trials finished",
+        "database": "database",
+    }
+    for key, label in labels.items():
+        if meta.get(key) not in (None, ""):
+            run_info[label] = meta[key]
+    runs = meta.get("runs")
+    if isinstance(runs, list) and runs:
+        run_info["runs (invocations)"] = len(runs)
     machine = meta.get("machine")
     if machine:
         run_info["machine"] = (
