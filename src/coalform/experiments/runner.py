@@ -32,10 +32,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from coalform.errors import CoalformError
 from coalform.experiments.grid import Grid, Trial, load_plugins
 from coalform.experiments.store import ResultStore, StoreError
 
-__all__ = ["RunSummary", "git_commit", "machine_info", "run_experiment", "run_trial"]
+__all__ = [
+    "RunSummary",
+    "SchedulerError",
+    "git_commit",
+    "machine_info",
+    "run_experiment",
+    "run_trial",
+]
 
 log = logging.getLogger(__name__)
 
@@ -335,11 +343,26 @@ def _drive(
         pool.shutdown(wait=False, cancel_futures=True)
 
 
-def _dask(trials: list[Trial], address: str, retries: int) -> Generator[_Finished, None, None]:
-    """Submit every trial to an existing Dask scheduler; yield results as they complete."""
-    from distributed import Client, as_completed
+class SchedulerError(CoalformError):
+    """The Dask scheduler cannot be reached."""
 
-    client = Client(address, timeout=30)
+
+def _connect(address: str, timeout: float = 10.0) -> Any:
+    """A ``distributed.Client`` for ``address`` (:class:`SchedulerError` when unreachable)."""
+    try:
+        from distributed import Client
+    except ImportError as exc:  # pragma: no cover - a dependency
+        raise SchedulerError(f"--scheduler needs dask.distributed: {exc}") from exc
+    try:
+        return Client(address, timeout=timeout)
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise SchedulerError(f"cannot reach the Dask scheduler at {address}: {exc}") from exc
+
+
+def _dask(client: Any, trials: list[Trial], retries: int) -> Generator[_Finished, None, None]:
+    """Submit every trial through ``client``; yield results as they complete; close it."""
+    from distributed import as_completed
+
     try:
         futures = {
             client.submit(
@@ -422,11 +445,19 @@ def run_experiment(
     if workers < 1:
         raise ValueError("workers must be >= 1")
     version, commit = _version(), git_commit()
-    lock = _Lock(db_path)
+    client = _connect(scheduler) if scheduler else None
+    try:
+        lock = _Lock(db_path)
+    except BaseException:
+        if client is not None:
+            client.close()
+        raise
     try:
         store = ResultStore(db_path)
     except BaseException:
         lock.release()
+        if client is not None:
+            client.close()
         raise
     try:
         run_id = store.begin_run(
@@ -442,7 +473,7 @@ def run_experiment(
         todo = [t for t in trials if t.key not in done]
         skipped = len(trials) - len(todo)
         log.info("%s: %d trials, %d done, %d to run", grid.name, len(trials), skipped, len(todo))
-        stream = _dask(todo, scheduler, retries) if scheduler else _local(todo, workers, retries)
+        stream = _dask(client, todo, retries) if client else _local(todo, workers, retries)
         statuses: Counter[str] = Counter()
         failed = 0
         display = _Progress(grid, trials, done, store) if progress else None
@@ -485,6 +516,8 @@ def run_experiment(
     finally:
         store.close()
         lock.release()
+        if client is not None:
+            client.close()
 
 
 class _Progress:
