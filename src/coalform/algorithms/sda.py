@@ -199,17 +199,18 @@ def combination_blocks(c: int, k: int, block: int = 1 << 14) -> Iterator[NDArray
     while q < k and math.comb(c + 1, q + 2) <= _TABLE_ROWS:
         q += 1
     p = k - q
+    if p == 0:
+        rows = np.array(list(combinations(range(c), k)), dtype=_I64).reshape(-1, k)
+        for lo in range(0, len(rows), block):
+            yield rows[lo : lo + block]
+        return
     parts = [
         np.array(list(combinations(range(s, c), q)), dtype=_I64).reshape(-1, q)
         for s in range(c - q + 1)
     ]
     sizes = np.array([len(t) for t in parts], dtype=_I64)
     offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(_I64)
-    table = np.concatenate(parts) if parts else np.zeros((0, q), dtype=_I64)
-    if p == 0:
-        for lo in range(0, int(sizes[0]), block):
-            yield table[lo : lo + block]
-        return
+    table = np.concatenate(parts)
     per_prefix = max(int(sizes[p:].max()), 1)
     batch = max(1, block // per_prefix)
     prefixes = combinations(range(c - q), p)
@@ -342,6 +343,8 @@ def matching_bundle(cap: NDArray[np.bool_], need: NDArray[np.int64]) -> NDArray[
         return None
     keep = (cap & (np.cumsum(cap, axis=0) <= k)).any(axis=1)
     cols = np.flatnonzero(keep)
+    if len(cols) < k:
+        return None
     slots = np.repeat(np.arange(len(need)), need)
     ok = cap[cols][:, slots].T  # (slots, candidates)
     big = float(cap.shape[0]) * (k + 1)
@@ -640,6 +643,7 @@ class _Auction(ABC):
         self.stats["bids"] += len(bids)
         if rec is not None:
             rec["bids"] = {b.task: b.robots.tolist() for b in bids}
+            rec["keys"] = {b.task: float(x) for b, x in zip(bids, keys, strict=True)}
             rec["stuck"] = stuck
         return bids
 
