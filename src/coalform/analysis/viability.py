@@ -204,7 +204,11 @@ def classify(
     """
     th = thresholds or Thresholds()
     if combinations is None:
-        combos = sorted(set(map(tuple, frame[list(VARIABLES)].to_numpy().tolist())))
+        present = frame[list(VARIABLES)].drop_duplicates()
+        combos = sorted(
+            tuple(v.item() if isinstance(v, np.generic) else v for v in row)
+            for row in present.itertuples(index=False, name=None)
+        )
     else:
         combos = sorted({tuple(c) for c in combinations})
         if any(len(c) != len(VARIABLES) for c in combos):
