@@ -34,7 +34,7 @@ from coalform.algorithms.base import Algorithm, RunResult
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
-from coalform.network.message import AgentKind, MessageType, message_type
+from coalform.network.message import AgentKind, FieldKind, MessageType, message_type
 from coalform.problem.model import Problem
 
 __all__ = ["ServiceFlow", "message_types"]
@@ -62,7 +62,7 @@ def message_types(mask_words: int = 1) -> dict[str, MessageType]:
     >>> mt["join"].size(), mt["handover"].size(3), mt["assign"].size()
     (16, 40, 16)
     """
-    masks = {f"mask{w}": "int" for w in range(mask_words)}
+    masks: dict[str, FieldKind] = {f"mask{w}": "int" for w in range(mask_words)}
     specs = [
         message_type(
             "sf-demand",
