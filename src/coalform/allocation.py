@@ -74,7 +74,8 @@ class Allocation:
     @property
     def assigned(self) -> NDArray[np.bool_]:
         """``(n,)`` mask of assigned robots."""
-        return self.task != UNASSIGNED
+        mask: NDArray[np.bool_] = self.task != UNASSIGNED
+        return mask
 
     def __len__(self) -> int:
         return int(self.task.shape[0])

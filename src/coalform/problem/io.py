@@ -197,6 +197,7 @@ def problem_from_dict(doc: Any, *, source: str | None = None) -> Problem:
     if issues:
         raise InvalidProblemError(issues, source=source)
     # Every field was validated above, as Problem would: build without validating twice.
+    assert isinstance(S, int)  # no issue, so service_types was valid
     return Problem._trusted(S, tuple(robots), tuple(tasks), generator)
 
 
@@ -211,6 +212,8 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
         return robots
     seen: dict[int, int] = {}
     top = S if S is not None else -1
+    rid: Any
+    services: Any
     for i, r in enumerate(raw_robots):
         # Fast path for a well-formed robot; anything else takes the diagnosing path below.
         if type(r) is _Object and not r.duplicates:
@@ -225,10 +228,10 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
                 and min(services) >= 0
                 and max(services) < top
             ):
-                listed = frozenset(services)
-                if len(listed) == len(services):
+                distinct = frozenset(services)
+                if len(distinct) == len(services):
                     seen[rid] = i
-                    robots.append(Robot(rid, listed))
+                    robots.append(Robot(rid, distinct))
                     continue
         path = f"robots[{i}]"
         if not isinstance(r, Mapping):
@@ -286,6 +289,9 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
         return tasks
     seen: dict[int, int] = {}
     top = S if S is not None else -1
+    tid: Any
+    u: Any
+    req: Any
     for j, t in enumerate(raw_tasks):
         # Fast path for a well-formed task; anything else takes the diagnosing path below.
         if type(t) is _Object and not t.duplicates:
@@ -300,7 +306,7 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
                 and req
                 and not req.duplicates
             ):
-                parsed = {}
+                fast: dict[int, int] = {}
                 for key, count in req.items():
                     if not (
                         _SERVICE_KEY.fullmatch(key)
@@ -309,10 +315,10 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
                         and 1 <= count <= MAX_COUNT
                     ):
                         break
-                    parsed[int(key)] = count
+                    fast[int(key)] = count
                 else:
                     seen[tid] = j
-                    tasks.append(Task(tid, u, parsed))
+                    tasks.append(Task(tid, u, fast))
                     continue
         path = f"tasks[{j}]"
         if not isinstance(t, Mapping):
