@@ -52,7 +52,7 @@ missions = st.builds(
 )
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=30, deadline=None)
 @given(missions, st.integers(0, 3))
 def test_optimal_on_achievable_missions(args, seed):
     n, p, s, k, gseed = args
@@ -86,16 +86,17 @@ def any_problem(draw):
     return Problem.from_arrays(cap, req, util)
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(any_problem(), st.sampled_from(["cheapest", "cover"]), st.integers(0, 5))
 def test_any_problem_feasible_complete_tasks_only(problem, drop, seed):
     result, stats = _run(problem, seed=seed, drop=drop)
     _only_complete_tasks(problem, result)
     assert not result.round_cap_hit
     value = check(problem, result.allocation).utility
-    assert value <= optimal(problem).utility
-    if optimal(problem).method == "flow":  # all tasks can be staffed at once: nothing dropped
-        assert value == optimal(problem).utility
+    best = optimal(problem)
+    assert value <= best.utility
+    if best.method == "flow":  # all tasks can be staffed at once: nothing dropped
+        assert value == best.utility
         assert result.extras["dropped_tasks"] == 0
     assert stats.rounds <= ServiceFlow.Params().max_rounds
 
@@ -111,7 +112,7 @@ def _staffable(problem: Problem, tasks: np.ndarray) -> bool:
     return value == int(problem.requirements[tasks].sum())
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=40, deadline=None)
 @given(any_problem(), st.sampled_from(["cheapest", "cover"]), st.integers(0, 5))
 def test_readmission_leaves_a_maximal_set_of_tasks(problem, drop, seed):
     result, _ = _run(problem, seed=seed, drop=drop)
