@@ -53,13 +53,13 @@ missions = st.builds(
 
 
 @settings(max_examples=30, deadline=None)
-@given(missions, st.integers(0, 3))
-def test_optimal_on_achievable_missions(args, seed):
+@given(missions, st.integers(0, 3), st.sampled_from(["demand", "uniform"]))
+def test_optimal_on_achievable_missions(args, seed, initial):
     n, p, s, k, gseed = args
     if n * p // 100 < 1:
         return
     problem = generate(n, p, s, k, gseed)
-    result, _ = _run(problem, seed=seed)
+    result, _ = _run(problem, seed=seed, initial=initial)
     _only_complete_tasks(problem, result)
     assert not result.round_cap_hit
     assert check(problem, result.allocation).utility == optimal(problem).utility
