@@ -134,7 +134,10 @@ class _Versions:
         return vid
 
     def prune(self, alive: NDArray[np.int64]) -> None:
-        keep = set(np.unique(alive).tolist())
+        if len(self.arrays) == 1:
+            return
+        lo = int(alive.min()) if len(alive) else -1
+        keep = {lo} if len(alive) and lo == alive.max() else set(np.unique(alive).tolist())
         for vid in [v for v in self.arrays if v not in keep]:
             del self._by_obj[id(self.arrays[vid])]
             del self.arrays[vid]
@@ -222,7 +225,10 @@ class Grape(Algorithm):
             satisfied[:] = True
 
             # 2. broadcast {r_i, s_i, Pi_i} to neighbours (payloads by reference)
-            uniq, local = np.unique(ver, return_inverse=True)
+            if ver.min() == ver.max():
+                uniq, local = ver[:1], np.zeros(n, dtype=np.int64)
+            else:
+                uniq, local = np.unique(ver, return_inverse=True)
             max_versions = max(max_versions, len(uniq))
             shared = SharedItems(
                 tuple({"task": store.arrays[int(v)]} for v in uniq),
@@ -279,9 +285,7 @@ class Grape(Algorithm):
         p = self.params
         m = len(util)
         choice = own.copy()
-        order = np.argsort(ver, kind="stable")
-        bounds = np.flatnonzero(np.diff(ver[order])) + 1
-        groups = np.split(order, bounds)
+        groups = _groups(ver)
         for g in groups:
             vid = int(ver[g[0]])
             arr, cnt = store.arrays[vid], store.counts[vid]
@@ -380,12 +384,14 @@ class Grape(Algorithm):
         adopters = np.flatnonzero(beats)
         if len(adopters) == 0:
             return False
-        with engine.compute(AgentKind.ROBOT, work=np.ones(len(np.unique(best[adopters])))):
-            msgs = best[adopters]
+        msgs = best[adopters]
+        msg_groups = _groups(msgs)
+        # each adopter copies one received partition: one copy per distinct message in parallel
+        with engine.compute(AgentKind.ROBOT, work=np.ones(len(msg_groups))):
             new_ver = np.empty(len(adopters), dtype=np.int64)
             differs = np.empty(len(adopters), dtype=bool)
-            for k in np.unique(msgs).tolist():
-                sel = np.flatnonzero(msgs == k)
+            for sel in msg_groups:
+                k = int(msgs[sel[0]])
                 who = adopters[sel]
                 w = int(batch.src[k])
                 base = sh.payloads[int(sh.ref[k])]["task"]
@@ -397,10 +403,10 @@ class Grape(Algorithm):
                     received[w] = patch
                 vid = store.add(received)
                 # compare with each adopter's own belief (ver[i] patched at i with own[i])
-                for v_old in np.unique(ver[who]).tolist():
-                    sub = sel[ver[who] == v_old]
+                for sub_local in _groups(ver[who]):
+                    sub = sel[sub_local]
                     ii = adopters[sub]
-                    old = store.arrays[v_old]
+                    old = store.arrays[int(ver[ii[0]])]
                     if old is base:
                         n_diff = int(patch != int(old[w]))
                     else:
@@ -419,12 +425,21 @@ class Grape(Algorithm):
         return True
 
 
+def _groups(keys: NDArray[np.int64]) -> list[NDArray[np.int64]]:
+    """Positions of ``keys`` grouped by equal value (one group, fast, when all are equal)."""
+    if len(keys) == 0:
+        return []
+    if keys.min() == keys.max():
+        return [np.arange(len(keys), dtype=np.int64)]
+    order = np.argsort(keys, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(keys[order])) + 1)
+
+
 def _gather(store: _Versions, vers: NDArray[np.int64], idx: NDArray[np.int64]) -> NDArray[np.int64]:
     """``store.arrays[vers[k]][idx[k]]`` for every ``k``, one gather per distinct version."""
     out = np.empty(len(idx), dtype=np.int64)
-    for v in np.unique(vers).tolist():
-        sel = vers == v
-        out[sel] = store.arrays[v][idx[sel]]
+    for sel in _groups(vers):
+        out[sel] = store.arrays[int(vers[sel[0]])][idx[sel]]
     return out
 
 

@@ -607,7 +607,9 @@ class Engine:
         if set(fields) != want:
             raise ValueError(f"{mtype.name}: fields {sorted(fields)} != declared {sorted(want)}")
         return {
-            name: np.array(np.broadcast_to(np.asarray(v), (k,)), copy=True)
+            name: v.copy()
+            if isinstance(v, np.ndarray) and v.shape == (k,)
+            else np.array(np.broadcast_to(np.asarray(v), (k,)), copy=True)
             for name, v in fields.items()
         }
 

@@ -8,14 +8,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import networkx as nx
 import numpy as np
 import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import shortest_path
 
 from coalform.errors import TopologyError
+
+if TYPE_CHECKING:  # networkx is imported lazily: the complete network never needs it
+    import networkx as nx
 
 __all__ = ["Topology", "parse_topology"]
 
@@ -37,6 +40,8 @@ class Topology:
     def __post_init__(self) -> None:
         if self.graph is None:
             return
+        import networkx as nx
+
         g = self.graph
         if set(g.nodes) != set(range(self.n)):
             raise TopologyError(f"topology {self.spec}: nodes must be the robots 0..{self.n - 1}")
@@ -109,6 +114,8 @@ class Topology:
         """The network's diameter in hops."""
         if self.complete:
             return 1 if self.n > 1 else 0
+        import networkx as nx
+
         return int(nx.diameter(self.graph)) if self.n > 1 else 0
 
 
@@ -131,9 +138,11 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
     name, _, arg = spec.partition(":")
     name = name.strip().lower()
     rng = rng if rng is not None else np.random.default_rng(0)
+    if name == "complete":
+        return Topology(n, "complete")
+    import networkx as nx
+
     try:
-        if name == "complete":
-            return Topology(n, "complete")
         if name == "ring":
             return Topology(n, "ring", nx.cycle_graph(n))
         if name in ("path", "line"):
