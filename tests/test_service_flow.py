@@ -280,3 +280,24 @@ def test_budget_at_1000_robots():
     out = solve(problem, "service-flow", seed=1)
     assert out.percent_utility == 100.0
     assert out.communication_bytes < 200_000
+
+
+def test_achievable_missions_never_reveal_utilities():
+    # on a mission whose tasks can all be staffed, no service agent learns any utility
+    _, stats = _run(generate(400, 10, 10, 5, seed=2))
+    assert "sf-bid" not in stats.bytes_by_type
+    assert "sf-shortage" not in stats.bytes_by_type
+
+
+def test_long_augmenting_chain():
+    # robot types {i, i+1} (and {S-1, 0}); each service needs c robots: registrations may
+    # have to travel around the ring of services, one hop per height level
+    S, c = 12, 20
+    cap = np.zeros((S * c, S), bool)
+    for i in range(S):
+        cap[i * c : (i + 1) * c, [i, (i + 1) % S]] = True
+    problem = Problem.from_arrays(cap, np.eye(S, dtype=np.int64) * c, list(range(1, S + 1)))
+    for seed in range(3):
+        result, _ = _run(problem, seed=seed)
+        assert not result.round_cap_hit
+        assert check(problem, result.allocation).utility == sum(range(1, S + 1))
