@@ -22,6 +22,9 @@ if TYPE_CHECKING:  # networkx is imported lazily: the complete network never nee
 
 __all__ = ["Topology", "parse_topology"]
 
+_CACHE_CELLS = 16_000_000
+"""Distance entries (int32) the BFS-row cache may hold: about 64 MB."""
+
 
 @dataclass(eq=False)
 class Topology:
@@ -74,36 +77,65 @@ class Topology:
             return np.full(self.n, self.n - 1, dtype=np.int64)
         return np.diff(self.adjacency.indptr).astype(np.int64)
 
+    def _row_budget(self) -> int:
+        """How many BFS rows the cache keeps (about 64 MB of int32 distances)."""
+        return max(64, _CACHE_CELLS // max(self.n, 1))
+
+    def _ensure_rows(self, nodes: list[int]) -> None:
+        missing = [v for v in nodes if v not in self._rows]
+        if not missing:
+            return
+        dist = shortest_path(self.adjacency, unweighted=True, indices=missing)
+        for v, row in zip(missing, np.atleast_2d(dist), strict=True):
+            self._rows[v] = row.astype(np.int32)
+        excess = len(self._rows) - max(self._row_budget(), len(nodes))
+        if excess > 0:  # forget the oldest rows, never the ones just asked for
+            wanted = set(nodes)
+            for v in [v for v in self._rows if v not in wanted][:excess]:
+                del self._rows[v]
+
     def distances_from(self, nodes: NDArray[np.int64]) -> NDArray[np.int32]:
         """Hop distances from each of ``nodes`` to every node: ``(len(nodes), n)``."""
-        nodes = np.asarray(nodes, dtype=np.int64)
+        nodes = np.asarray(nodes, dtype=np.int64).reshape(-1)
         if self.complete:
             out = np.ones((len(nodes), self.n), dtype=np.int32)
             out[np.arange(len(nodes)), nodes] = 0
             return out
-        missing = [int(v) for v in np.unique(nodes) if int(v) not in self._rows]
-        if missing:
-            dist = shortest_path(self.adjacency, unweighted=True, indices=missing)
-            for v, row in zip(missing, dist, strict=True):
-                self._rows[v] = row.astype(np.int32)
-        return (
-            np.stack([self._rows[int(v)] for v in nodes])
-            if len(nodes)
-            else np.zeros((0, self.n), dtype=np.int32)
-        )
+        if not len(nodes):
+            return np.zeros((0, self.n), dtype=np.int32)
+        uniq = [int(v) for v in np.unique(nodes)]
+        self._ensure_rows(uniq)
+        return np.stack([self._rows[int(v)] for v in nodes])
 
     def hops(self, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Hop counts between node arrays ``a`` and ``b`` (elementwise)."""
-        a = np.asarray(a, dtype=np.int64)
-        b = np.asarray(b, dtype=np.int64)
+        """Hop counts between node arrays ``a`` and ``b`` (elementwise).
+
+        BFS trees are computed from the side with fewer distinct nodes, a bounded number at a
+        time, and cached (up to about 64 MB); memory stays ``O(pairs + cache)`` for any ``n``.
+        """
+        a = np.asarray(a, dtype=np.int64).reshape(-1)
+        b = np.asarray(b, dtype=np.int64).reshape(-1)
         if self.complete:
             return (a != b).astype(np.int64)
+        out = np.empty(len(a), dtype=np.int64)
+        if not len(a):
+            return out
         # Fewer BFS trees: search from whichever side has fewer distinct nodes (undirected).
         if len(np.unique(a)) > len(np.unique(b)):
             a, b = b, a
-        ua, inv = np.unique(a, return_inverse=True)
-        rows = self.distances_from(ua)
-        return rows[inv, b].astype(np.int64)
+        order = np.argsort(a, kind="stable")
+        sa = a[order]
+        starts = np.flatnonzero(np.concatenate([[True], sa[1:] != sa[:-1]]))
+        ends = np.append(starts[1:], len(sa))
+        chunk = self._row_budget()
+        for c0 in range(0, len(starts), chunk):
+            group = slice(c0, min(c0 + chunk, len(starts)))
+            sources = [int(v) for v in sa[starts[group]]]
+            self._ensure_rows(sources)
+            for v, lo, hi in zip(sources, starts[group], ends[group], strict=True):
+                sel = order[lo:hi]
+                out[sel] = self._rows[v][b[sel]]
+        return out
 
     def flood_transmissions(self) -> int:
         """Transmissions for one message to reach every node: 1 on the complete network, and
