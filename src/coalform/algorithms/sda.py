@@ -14,6 +14,7 @@ import time
 from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from dataclasses import dataclass, field
+from functools import lru_cache
 from itertools import chain, combinations, islice
 from typing import Any, ClassVar, Literal
 
@@ -183,7 +184,8 @@ def combination_blocks(c: int, k: int, block: int = 1 << 14) -> Iterator[NDArray
     """All ``k``-subsets of ``range(c)`` in lexicographic order, as ``(B, k)`` blocks.
 
     The same sequence as :func:`itertools.combinations`, generated vectorised: the last ``q``
-    positions come from a precomputed table of suffixes, the first ``k - q`` from itertools.
+    positions come from a cached table of the ``q``-subsets of ``range(c)`` (in lexicographic
+    order those starting at ``s`` or later are its tail), the first ``k - q`` from itertools.
 
     Examples
     --------
@@ -196,21 +198,17 @@ def combination_blocks(c: int, k: int, block: int = 1 << 14) -> Iterator[NDArray
         yield np.zeros((1, 0), dtype=_I64)
         return
     q = 0
-    while q < k and math.comb(c + 1, q + 2) <= _TABLE_ROWS:
+    while q < k and math.comb(c, q + 1) <= _TABLE_ROWS:
         q += 1
-    p = k - q
-    if p == 0:
-        rows = np.array(list(combinations(range(c), k)), dtype=_I64).reshape(-1, k)
-        for lo in range(0, len(rows), block):
-            yield rows[lo : lo + block]
+    table = _lex_table(c, q)
+    if q == k:
+        for lo in range(0, len(table), block):
+            yield table[lo : lo + block].astype(_I64)
         return
-    parts = [
-        np.array(list(combinations(range(s, c), q)), dtype=_I64).reshape(-1, q)
-        for s in range(c - q + 1)
-    ]
-    sizes = np.array([len(t) for t in parts], dtype=_I64)
-    offsets = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(_I64)
-    table = np.concatenate(parts)
+    p = k - q
+    # the suffixes of a prefix ending at e are the q-subsets of range(e + 1, c): a table tail
+    sizes = np.array([math.comb(c - s, q) for s in range(c + 1)], dtype=_I64)
+    offsets = len(table) - sizes
     per_prefix = max(int(sizes[p:].max()), 1)
     batch = max(1, block // per_prefix)
     prefixes = combinations(range(c - q), p)
@@ -226,6 +224,15 @@ def combination_blocks(c: int, k: int, block: int = 1 << 14) -> Iterator[NDArray
         rows = np.hstack([pre[rep], table[offsets[start][rep] + within]])
         for lo in range(0, len(rows), block):
             yield rows[lo : lo + block]
+
+
+@lru_cache(maxsize=16)
+def _lex_table(c: int, q: int) -> NDArray[np.int32]:
+    """The ``q``-subsets of ``range(c)`` in lexicographic order (cached, read-only)."""
+    flat = np.fromiter(chain.from_iterable(combinations(range(c), q)), dtype=np.int32)
+    table = flat.reshape(-1, q) if q else np.zeros((1, 0), dtype=np.int32)
+    table.flags.writeable = False
+    return table
 
 
 def _hall_sets(
