@@ -146,7 +146,7 @@ def run_limited(
     6
     """
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
-    ctx = mp.get_context(method)
+    ctx: Any = mp.get_context(method)
     parent, child = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=_child, args=(child, fn, args, kwargs, memory_limit), daemon=True)
     t0 = time.perf_counter()

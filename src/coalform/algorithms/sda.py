@@ -587,8 +587,7 @@ class _Auction(ABC):
         work = np.zeros(m)
         with eng.compute(_T, work=work):
             self._rank()
-            for j in np.flatnonzero(self.t_state == _ACTIVE):
-                j = int(j)
+            for j in np.flatnonzero(self.t_state == _ACTIVE).tolist():
                 salary = float(self.t_price[j])
                 k = int(self.t_size[j])
                 # a minimal bundle costs k salaries (all unsold robots share one price)
