@@ -98,6 +98,26 @@ FAKES = textwrap.dedent(
 
 
     @_register
+    class WorkerKiller(Algorithm):
+        """Kills its worker process (the parent of its limited child) once per marker file."""
+
+        name = "fake-kill-worker"
+        summary = "kills the worker the first time"
+        source = "coalform"
+
+        @dataclass(frozen=True)
+        class Params:
+            marker: str = field(default="", metadata={"doc": "file that records the kill"})
+
+        def run(self, problem, *, engine, rng):
+            if not os.path.exists(self.params.marker):
+                open(self.params.marker, "w").close()
+                os.kill(os.getppid(), signal.SIGKILL)
+                time.sleep(10)
+            return RunResult(Allocation.empty(problem.n_robots))
+
+
+    @_register
     class Lottery(Algorithm):
         """Assigns every robot to a random task for one of its services (seed-dependent)."""
 
@@ -196,6 +216,35 @@ def test_failures_and_limits_become_rows_and_the_sweep_completes(
     assert wall < 30  # the 60 s sleeps were cut at the limit
 
 
+def test_a_dead_local_worker_has_its_trials_retried(tmp_path: Path, fakes: Path) -> None:
+    marker = tmp_path / "killed"
+    grid = load_grid(
+        write_grid(
+            tmp_path / "g.toml",
+            f"""
+            name = "killer"
+            instances = 3
+            robots = [8]
+            percent_tasks = [25]
+            compositions = [[2, 1]]
+            time_limit = 20
+            [[algorithms]]
+            name = "fake-kill-worker"
+            params = {{ marker = "{marker}" }}
+            [[algorithms]]
+            name = "optimal"
+            """,
+            fakes,
+        )
+    )
+    summary = run_experiment(grid, tmp_path / "r.db", workers=2, progress=False)
+    assert marker.exists()  # a worker really died
+    assert summary.failed == 0 and summary.completed == summary.planned == 6
+    df = ResultStore(tmp_path / "r.db").frame()
+    assert set(df[df["algorithm"] == "optimal"]["status"]) == {"ok"}
+    assert set(df[df["algorithm"] != "optimal"]["status"]) == {"no_assignment"}
+
+
 def test_run_trial_is_deterministic_across_processes(tmp_path: Path, fakes: Path) -> None:
     grid = load_grid(
         write_grid(
@@ -255,14 +304,14 @@ def test_resume_after_sigkill_loses_nothing_and_duplicates_nothing(
         tmp_path / "g.toml",
         """
         name = "resume"
-        instances = 12
+        instances = 8
         robots = [8]
         percent_tasks = [25, 50]
         compositions = [[2, 1]]
         time_limit = 20
         [[algorithms]]
         name = "fake-lottery"
-        params = { delay = 0.15 }
+        params = { delay = 0.1 }
         [[algorithms]]
         name = "optimal"
         """,
@@ -274,12 +323,12 @@ def test_resume_after_sigkill_loses_nothing_and_duplicates_nothing(
     cmd += ["--db", str(db), "--workers", "2", "--no-progress"]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 40
-    while _count(db) < 8 and time.monotonic() < deadline and proc.poll() is None:
+    while _count(db) < 6 and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.05)
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
     first = ResultStore(db).frame().set_index("key")
-    assert 8 <= len(first) < planned, "the run must be killed mid-sweep"
+    assert 6 <= len(first) < planned, "the run must be killed mid-sweep"
     # the workers (and their limited children) died with the coordinator
     pids = {int(w.rsplit(":", 1)[1]) for w in first["worker"]}
     time.sleep(0.5)

@@ -272,8 +272,18 @@ def _die_with_parent() -> None:
         pass
 
 
+_LOCK_FDS: set[int] = set()
+"""Descriptors of held database locks, closed in forked workers (the lock stays the
+coordinator's: it is released when the coordinator's own descriptor closes)."""
+
+
 def _worker_init() -> None:
     _die_with_parent()
+    for fd in list(_LOCK_FDS):
+        try:
+            os.close(fd)
+        except OSError:
+            pass
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the coordinator handles Ctrl-C
 
 
@@ -284,21 +294,20 @@ _Finished = tuple[Trial, dict[str, Any] | None, str | None]
 def _local(trials: list[Trial], workers: int, retries: int) -> Generator[_Finished, None, None]:
     """Run trials on a local process pool, at most ``2 * workers`` in flight.
 
-    The first pool forks its workers right away, before the coordinator starts any thread
-    (the progress display), so they start instantly; a replacement pool (after a worker died)
-    spawns fresh interpreters. A dead worker breaks the pool: its in-flight trials are retried.
+    Workers are forked where the platform allows (instant start, no re-import of ``__main__``;
+    the first pool is forked before the coordinator starts any thread of its own), else
+    spawned. A dead worker breaks the pool: its in-flight trials are retried on a fresh pool.
     """
-    methods = mp.get_all_start_methods()
+    method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
 
-    def new_pool(method: str) -> cf.ProcessPoolExecutor:
+    def new_pool() -> cf.ProcessPoolExecutor:
         pool = cf.ProcessPoolExecutor(
             max_workers=workers, mp_context=mp.get_context(method), initializer=_worker_init
         )
         pool.submit(os.getpid).result()  # launches the workers now
         return pool
 
-    first = new_pool("fork" if "fork" in methods else "spawn")
-    return _drive(first, lambda: new_pool("spawn"), trials, workers, retries)
+    return _drive(new_pool(), new_pool, trials, workers, retries)
 
 
 def _drive(
@@ -393,8 +402,10 @@ class _Lock:
         except BlockingIOError as exc:
             self.fh.close()
             raise StoreError(f"{db_path}: another coalform run is writing to it") from exc
+        _LOCK_FDS.add(self.fh.fileno())
 
     def release(self) -> None:
+        _LOCK_FDS.discard(self.fh.fileno())
         fcntl.flock(self.fh, fcntl.LOCK_UN)
         self.fh.close()
 
