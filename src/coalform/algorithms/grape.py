@@ -133,6 +133,20 @@ class _Versions:
         self._by_obj[id(arr)] = vid
         return vid
 
+    def add_rows(self, rows: NDArray[np.int64]) -> NDArray[np.int64]:
+        """Add every row of ``rows`` (a fresh matrix) as a version; returns their ids."""
+        rows.flags.writeable = False
+        k = rows.shape[0]
+        flat = (np.arange(k)[:, None] * (self.m + 1) + (rows + 1)).reshape(-1)
+        counts = np.bincount(flat, minlength=k * (self.m + 1)).reshape(k, self.m + 1)[:, 1:]
+        ids = np.arange(self._next, self._next + k, dtype=np.int64)
+        self._next += k
+        for vid, arr, c in zip(ids.tolist(), rows, counts, strict=True):
+            self.arrays[vid] = arr
+            self.counts[vid] = c
+            self._by_obj[id(arr)] = vid
+        return ids
+
     def prune(self, alive: NDArray[np.int64]) -> None:
         if len(self.arrays) == 1:
             return
@@ -206,6 +220,8 @@ class Grape(Algorithm):
         # Robot state, one entry per robot: belief = version ver[i] with entry i := own[i].
         ver = np.full(n, v0, dtype=np.int64)
         own = np.full(n, VOID, dtype=np.int64)
+        # counted[i] = version ver[i]'s entry for robot i (where that belief counts robot i)
+        counted = np.full(n, VOID, dtype=np.int64)
         evo = np.zeros(n, dtype=np.int64)
         stamp = rng.random(n)
         satisfied = np.zeros(n, dtype=bool)
@@ -216,7 +232,7 @@ class Grape(Algorithm):
         stopped = False
         while engine.round < cap:
             # 1. decision: every robot on its own belief (grouped by shared version)
-            move_to = self._decide(store, ver, own, util, size, size_i, engine)
+            move_to = self._decide(store, ver, counted, own, util, size, size_i, engine)
             movers = np.flatnonzero(move_to != own)
             moves_total += len(movers)
             own[movers] = move_to[movers]
@@ -246,7 +262,7 @@ class Grape(Algorithm):
             batch = engine.deliver().get(STATE)
 
             # 3. mutex: adopt the best heard (r, s) when it beats one's own pre-step state
-            self._mutex(batch, store, ver, own, evo, stamp, satisfied, engine)
+            self._mutex(batch, store, ver, counted, own, evo, stamp, satisfied, engine)
             store.prune(ver)
             if len(movers) == 0 and satisfied.all():
                 stopped = True
@@ -275,6 +291,7 @@ class Grape(Algorithm):
         self,
         store: _Versions,
         ver: NDArray[np.int64],
+        counted: NDArray[np.int64],
         own: NDArray[np.int64],
         util: NDArray[np.float64],
         size: NDArray[np.float64],
@@ -283,32 +300,27 @@ class Grape(Algorithm):
     ) -> NDArray[np.int64]:
         """Every robot's choice (its own task when it does not move), from its own belief."""
         p = self.params
-        m = len(util)
-        choice = own.copy()
-        groups = _groups(ver)
-        for g in groups:
-            vid = int(ver[g[0]])
-            arr, cnt = store.arrays[vid], store.counts[vid]
-            # The value table of this belief: joining task j makes a coalition of cnt_j + 1.
-            with engine.compute(AgentKind.ROBOT, work=np.ones(len(groups))):
-                val0 = coalition_reward(util, size, cnt + 1.0, p.reward)
-                if p.join == "open":
-                    val0 = np.where(cnt < size_i, val0, -np.inf)
-                # the task a robot is counted in: coalition size cnt_a with itself
-                val1 = coalition_reward(util, size, cnt.astype(float), p.reward)
-                open1 = (cnt - 1) < size_i
-                k = min(3, m)
-                top = np.argsort(-val0, kind="stable")[:k]
-            with engine.compute(AgentKind.ROBOT, work=np.full(len(g), 1.0 / len(groups))):
-                choice[g] = self._choose(g, arr, cnt, own, val0, val1, open1, top, size, util)
-        return choice
+        uniq, row = _distinct(ver)
+        cnt = np.stack([store.counts[int(v)] for v in uniq])  # (V, m) coalition sizes
+        # One value table per distinct belief (each robot computes the table of its own).
+        with engine.compute(AgentKind.ROBOT, work=np.ones(len(uniq))):
+            # joining task j (not counted there yet) makes a coalition of cnt_j + 1 ...
+            val0 = coalition_reward(util, size, cnt + 1.0, p.reward)
+            if p.join == "open":
+                val0 = np.where(cnt < size_i, val0, -np.inf)
+            # ... and in the task where the belief already counts the robot, of cnt_j
+            val1 = coalition_reward(util, size, cnt.astype(float), p.reward)
+            open1 = (cnt - 1) < size_i
+            top = np.argsort(-val0, axis=1, kind="stable")[:, : min(3, len(util))]
+        with engine.compute(AgentKind.ROBOT):
+            return self._choose(row, counted, own, cnt, val0, val1, open1, top, size, util)
 
     def _choose(
         self,
-        g: NDArray[np.int64],
-        arr: NDArray[np.int64],
-        cnt: NDArray[np.int64],
+        row: NDArray[np.int64],
+        counted: NDArray[np.int64],
         own: NDArray[np.int64],
+        cnt: NDArray[np.int64],
         val0: NDArray[np.float64],
         val1: NDArray[np.float64],
         open1: NDArray[np.bool_],
@@ -316,32 +328,32 @@ class Grape(Algorithm):
         size: NDArray[np.float64],
         util: NDArray[np.float64],
     ) -> NDArray[np.int64]:
-        # Each robot i in g, from its own belief only: a = where the belief counts i (the
-        # version's entry), o = its own current task; others' sizes are cnt minus i at a.
+        # Each robot i, from its own belief only (table row[i]): a = where the belief counts i,
+        # o = its own current task; the others' coalition sizes are cnt minus i at a.
         p = self.params
-        a = arr[g]
-        o = own[g]
-        # current value: void 0; else its task with the coalition of others + itself
+        a, o = counted, own
         o_safe = np.where(o == VOID, 0, o)
-        others_o = cnt[o_safe] - (a == o)
+        others_o = cnt[row, o_safe] - (a == o)
         cur = np.where(
             o == VOID,
             0.0,
             coalition_reward(util[o_safe], size[o_safe], others_o + 1.0, p.reward),
         )
         # best alternative task j != o: the first of the top-3 table entries not in {a, o}
-        best_v = np.full(len(g), -np.inf)
-        best_j = np.full(len(g), VOID, dtype=np.int64)
-        for t in top[::-1]:  # last assignment wins: iterate from 3rd best to best
-            ok = (t != a) & (t != o) & np.isfinite(val0[t])
-            best_v = np.where(ok, val0[t], best_v)
+        best_v = np.full(len(o), -np.inf)
+        best_j = np.full(len(o), VOID, dtype=np.int64)
+        for col in range(top.shape[1] - 1, -1, -1):  # last assignment wins: 3rd best to best
+            t = top[row, col]
+            v = val0[row, t]
+            ok = (t != a) & (t != o) & np.isfinite(v)
+            best_v = np.where(ok, v, best_v)
             best_j = np.where(ok, t, best_j)
         # the entry for a (when a is a task other than o) uses the size with i counted
         a_safe = np.where(a == VOID, 0, a)
         use_a = (a != VOID) & (a != o)
         if p.join == "open":
-            use_a &= open1[a_safe]
-        va = np.where(use_a, val1[a_safe], -np.inf)
+            use_a &= open1[row, a_safe]
+        va = np.where(use_a, val1[row, a_safe], -np.inf)
         better_a = (va > best_v) | ((va == best_v) & use_a & (a_safe < best_j))
         best_v = np.where(better_a, va, best_v)
         best_j = np.where(better_a, a, best_j)
@@ -358,89 +370,70 @@ class Grape(Algorithm):
         batch: Batch,
         store: _Versions,
         ver: NDArray[np.int64],
+        counted: NDArray[np.int64],
         own: NDArray[np.int64],
         evo: NDArray[np.int64],
         stamp: NDArray[np.float64],
         satisfied: NDArray[np.bool_],
         engine: Engine,
-    ) -> bool:
-        """Adopt the best heard state where it beats one's own; True when anyone adopted."""
-        assert batch.shared is not None
+    ) -> None:
+        """Adopt the best heard state where it beats one's own pre-step state."""
+        assert batch.shared is not None and batch.shared.patch is not None
         sh = batch.shared
         r_msg = batch.fields["evolution"]
         s_msg = batch.fields["stamp"]
-        n = len(ver)
-        work = np.ones(1) if engine.topology.complete else engine.topology.degree().astype(float)
+        topo = engine.topology
+        work = np.ones(1) if topo.complete else topo.degree().astype(float)
         with engine.compute(AgentKind.ROBOT, work=work):
             # exact lexicographic rank of (r, s) per message
             order = np.lexsort((s_msg, r_msg))
             rank = np.empty(len(order), dtype=np.int64)
             rank[order] = np.arange(len(order))
             best = batch.best_heard(rank)
-            # own pre-step state vs the best heard one (robot i sent message i)
+            # own pre-step state vs the best heard one
             has = best >= 0
             b = np.where(has, best, 0)
             beats = has & ((r_msg[b] > evo) | ((r_msg[b] == evo) & (s_msg[b] > stamp)))
         adopters = np.flatnonzero(beats)
         if len(adopters) == 0:
-            return False
-        msgs = best[adopters]
-        msg_groups = _groups(msgs)
-        # each adopter copies one received partition: one copy per distinct message in parallel
-        with engine.compute(AgentKind.ROBOT, work=np.ones(len(msg_groups))):
-            new_ver = np.empty(len(adopters), dtype=np.int64)
-            differs = np.empty(len(adopters), dtype=bool)
-            for sel in msg_groups:
-                k = int(msgs[sel[0]])
-                who = adopters[sel]
-                w = int(batch.src[k])
-                base = sh.payloads[int(sh.ref[k])]["task"]
-                patch = int(sh.patch["task"][k]) if sh.patch is not None else int(base[w])
-                if int(base[w]) == patch:
-                    received = base  # the message's partition is the payload itself
-                else:
-                    received = base.copy()  # copy-on-write: a new version
-                    received[w] = patch
-                vid = store.add(received)
-                # compare with each adopter's own belief (ver[i] patched at i with own[i])
-                for sub_local in _groups(ver[who]):
-                    sub = sel[sub_local]
-                    ii = adopters[sub]
-                    old = store.arrays[int(ver[ii[0]])]
-                    if old is base:
-                        n_diff = int(patch != int(old[w]))
-                    else:
-                        n_diff = int(np.count_nonzero(old != received))
-                    at_i = (old[ii] != received[ii]).astype(np.int64)
-                    differs[sub] = ((n_diff - at_i) > 0) | (own[ii] != received[ii])
-                new_ver[sel] = vid
-                if w < n and not beats[w]:
-                    # the sender's own belief is exactly this partition: share it
-                    ver[w] = vid
-            ver[adopters] = new_ver
-            own[adopters] = _gather(store, new_ver, adopters)
-            evo[adopters] = r_msg[msgs]
-            stamp[adopters] = s_msg[msgs]
+            return
+        msgs, q = np.unique(best[adopters], return_inverse=True)
+        q = q.reshape(-1)
+        # every adopter copies the partition it received: one copy per distinct message
+        with engine.compute(AgentKind.ROBOT, work=np.ones(len(msgs))):
+            senders = batch.src[msgs]
+            received = np.stack([sh.payloads[int(sh.ref[k])]["task"] for k in msgs])
+            received[np.arange(len(msgs)), senders] = sh.patch["task"][msgs]
+            vids = store.add_rows(received)
+            # did the adopted partition differ from the adopter's own belief (ver, own)?
+            old_uniq, old_row = _distinct(ver[adopters])
+            pair = q * len(old_uniq) + old_row
+            pairs, p_inv = np.unique(pair, return_inverse=True)
+            old_rows = np.stack([store.arrays[int(v)] for v in old_uniq])
+            n_diff = np.count_nonzero(
+                received[pairs // len(old_uniq)] != old_rows[pairs % len(old_uniq)], axis=1
+            )
+            new_own = received[q, adopters]
+            at_i = (counted[adopters] != new_own).astype(np.int64)
+            differs = ((n_diff[p_inv.reshape(-1)] - at_i) > 0) | (own[adopters] != new_own)
+            # a sender that adopted nothing holds exactly the partition it sent: share it
+            keep = ~beats[senders]
+            ver[senders[keep]] = vids[keep]
+            counted[senders[keep]] = own[senders[keep]]
+            ver[adopters] = vids[q]
+            counted[adopters] = new_own
+            own[adopters] = new_own
+            evo[adopters] = r_msg[best[adopters]]
+            stamp[adopters] = s_msg[best[adopters]]
             satisfied[adopters[differs]] = False
-        return True
 
 
-def _groups(keys: NDArray[np.int64]) -> list[NDArray[np.int64]]:
-    """Positions of ``keys`` grouped by equal value (one group, fast, when all are equal)."""
-    if len(keys) == 0:
-        return []
-    if keys.min() == keys.max():
-        return [np.arange(len(keys), dtype=np.int64)]
-    order = np.argsort(keys, kind="stable")
-    return np.split(order, np.flatnonzero(np.diff(keys[order])) + 1)
-
-
-def _gather(store: _Versions, vers: NDArray[np.int64], idx: NDArray[np.int64]) -> NDArray[np.int64]:
-    """``store.arrays[vers[k]][idx[k]]`` for every ``k``, one gather per distinct version."""
-    out = np.empty(len(idx), dtype=np.int64)
-    for sel in _groups(vers):
-        out[sel] = store.arrays[int(vers[sel[0]])][idx[sel]]
-    return out
+def _distinct(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``(unique values, index of each key among them)``, fast when all keys are equal."""
+    if len(keys) and keys.min() == keys.max():
+        return keys[:1].copy(), np.zeros(len(keys), dtype=np.int64)
+    uniq, inv = np.unique(keys, return_inverse=True)
+    return uniq, inv.reshape(-1).astype(np.int64)
 
 
 def _default_cap(engine: Engine, n: int) -> int:
