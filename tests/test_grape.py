@@ -165,7 +165,7 @@ def test_decision_moves_exactly_the_robots_with_a_profitable_deviation(
     ver = np.full(n, vid, dtype=np.int64)
     eng = Engine(n_robots=n, n_tasks=m, n_services=1)
     util, size = p.utilities.astype(float), p.task_sizes.astype(float)
-    choice = algo._decide(store, ver, belief.copy(), util, size, p.task_sizes, eng)
+    choice = algo._decide(store, ver, belief.copy(), belief.copy(), util, size, p.task_sizes, eng)
     devs = {d.robot: d for d in nash_deviations(p, belief, reward=reward, join=join)}
     assert set(np.flatnonzero(choice != belief).tolist()) == set(devs)
     counts = np.bincount(belief[belief >= 0], minlength=m)
@@ -182,6 +182,15 @@ def test_decision_moves_exactly_the_robots_with_a_profitable_deviation(
             else member_reward(p.utilities[there], sizes[there], counts[there] + 1, reward)
         )
         assert math.isclose(new - cur, d.gain, rel_tol=1e-9, abs_tol=1e-9)
+    # a robot whose own entry was changed since the shared version (it just moved)
+    j, moved_to = int(rng.integers(n)), int(rng.integers(-1, m))
+    own = belief.copy()
+    own[j] = moved_to
+    choice = algo._decide(store, ver, belief.copy(), own, util, size, p.task_sizes, eng)
+    patched = belief.copy()
+    patched[j] = moved_to
+    wants = {d.robot for d in nash_deviations(p, patched, reward=reward, join=join)}
+    assert (choice[j] != moved_to) == (j in wants)
 
 
 def test_beliefs_are_shared_not_copied_on_the_complete_network() -> None:
