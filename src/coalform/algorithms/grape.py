@@ -45,6 +45,14 @@ with its own entry replaced by ``own[i]``; robots sharing a version share its co
 so each distinct version's value table is computed once and every robot then decides from the
 table of its own belief. Broadcasts carry the versions by reference through the engine
 (:class:`~coalform.network.engine.SharedItems`), counted as full ``n``-entry messages.
+Critical path: a value table is computed once per distinct belief, so that phase's wall time is
+apportioned over the distinct beliefs (each robot computes one table); the per-robot choice is
+spread over all robots; the mutex scan on the complete network costs one robot ``O(n)``, the
+whole vectorised step, and on other topologies it is apportioned by degree.
+
+Measured (``benchmarks/bench_grape.py``): at 1,000 robots and 500 tasks, fully connected, every
+robot joins once and no robot ever moves twice, so the run takes ``n + 1`` rounds and
+``(n + 1) n`` broadcasts of ``4,028`` bytes, about 4 GB.
 """
 
 from __future__ import annotations
@@ -378,8 +386,9 @@ class Grape(Algorithm):
         engine: Engine,
     ) -> None:
         """Adopt the best heard state where it beats one's own pre-step state."""
-        assert batch.shared is not None and batch.shared.patch is not None
         sh = batch.shared
+        assert sh is not None and sh.patch is not None
+        patch = sh.patch["task"]
         r_msg = batch.fields["evolution"]
         s_msg = batch.fields["stamp"]
         topo = engine.topology
@@ -403,7 +412,7 @@ class Grape(Algorithm):
         with engine.compute(AgentKind.ROBOT, work=np.ones(len(msgs))):
             senders = batch.src[msgs]
             received = np.stack([sh.payloads[int(sh.ref[k])]["task"] for k in msgs])
-            received[np.arange(len(msgs)), senders] = sh.patch["task"][msgs]
+            received[np.arange(len(msgs)), senders] = patch[msgs]
             vids = store.add_rows(received)
             # did the adopted partition differ from the adopter's own belief (ver, own)?
             old_uniq, old_row = _distinct(ver[adopters])

@@ -75,7 +75,7 @@ class Topology:
         """Neighbours of every node."""
         if self.complete:
             return np.full(self.n, self.n - 1, dtype=np.int64)
-        return np.diff(self.adjacency.indptr).astype(np.int64)
+        return np.asarray(np.diff(self.adjacency.indptr), dtype=np.int64)
 
     def _row_budget(self) -> int:
         """How many BFS rows the cache keeps (about 64 MB of int32 distances)."""
@@ -116,7 +116,7 @@ class Topology:
         a = np.asarray(a, dtype=np.int64).reshape(-1)
         b = np.asarray(b, dtype=np.int64).reshape(-1)
         if self.complete:
-            return (a != b).astype(np.int64)
+            return np.asarray(a != b, dtype=np.int64)
         out = np.empty(len(a), dtype=np.int64)
         if not len(a):
             return out
