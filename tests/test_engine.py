@@ -295,3 +295,10 @@ def test_best_heard_unicast() -> None:
     eng = Engine(n_robots=3, n_tasks=2, n_services=1)
     eng.send(PING, [0, 1, 2], [1, 1, 0], fields={"x": 0})
     assert eng.deliver().get(PING).best_heard([5.0, 7.0, 1.0]).tolist() == [2, 1]
+
+
+def test_empty_inbox_batch_knows_its_receivers() -> None:
+    eng = Engine(n_robots=4, n_tasks=2, n_services=1)
+    batch = eng.deliver().get(CHAT)
+    assert len(batch) == 0 and batch.best_heard([]).tolist() == [-1, -1, -1, -1]
+    assert eng.deliver().get(PING).best_heard([]).tolist() == [-1, -1]

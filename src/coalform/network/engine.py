@@ -257,7 +257,14 @@ class Batch:
         return {name: v[a:b] for name, v in self.items.items()}
 
     @classmethod
-    def empty(cls, mtype: MessageType, scope: Scope = "unicast") -> Batch:
+    def empty(
+        cls,
+        mtype: MessageType,
+        scope: Scope = "unicast",
+        *,
+        topology: Topology | None = None,
+        n_receivers: int = -1,
+    ) -> Batch:
         """A batch with no messages (what the inbox returns for a type nobody sent)."""
         z = np.zeros(0, dtype=_I64)
         return cls(
@@ -268,6 +275,9 @@ class Batch:
             {f.name: np.zeros(0, dtype=_DTYPES[f.kind]) for f in mtype.fields},
             {f.name: np.zeros(0, dtype=_DTYPES[f.kind]) for f in mtype.items},
             np.zeros(1, dtype=_I64),
+            None,
+            topology,
+            n_receivers,
         )
 
     def select(self, mask: NDArray[np.bool_]) -> Batch:
@@ -409,11 +419,16 @@ class Inbox:
 
     round: int
     batches: Mapping[str, Batch]
+    topology: Topology | None = None
+    sizes: Mapping[AgentKind, int] | None = None
 
     def get(self, mtype: MessageType) -> Batch:
         """The batch of ``mtype`` (an empty batch when none was delivered)."""
         batch = self.batches.get(mtype.name)
-        return batch if batch is not None else Batch.empty(mtype)
+        if batch is not None:
+            return batch
+        n_recv = self.sizes[mtype.receiver] if self.sizes is not None else -1
+        return Batch.empty(mtype, topology=self.topology, n_receivers=n_recv)
 
     def __contains__(self, mtype: object) -> bool:
         return isinstance(mtype, MessageType) and mtype.name in self.batches
@@ -441,7 +456,12 @@ class PerfectChannel(Channel):
 
 @dataclass(frozen=True)
 class CommStats:
-    """Communication and time counters of one run."""
+    """Communication and time counters of one run.
+
+    ``bytes`` counts every transmission of every message (each hop of a relayed one);
+    ``bytes_by_kind`` splits it by the *sender's* agent kind; ``rounds`` counts
+    :meth:`Engine.deliver` calls; ``critical_path_s`` is the parallel-time estimate.
+    """
 
     bytes: int
     messages: int
@@ -727,7 +747,7 @@ class Engine:
         """End the current round: return what arrives now, start the next round."""
         due = self._pending.pop(self._round, {})
         batches = {name: _concat(parts) for name, parts in due.items()}
-        inbox = Inbox(self._round, batches)
+        inbox = Inbox(self._round, batches, self.topology, self.sizes)
         self._round += 1
         return inbox
 
