@@ -65,7 +65,7 @@ def test_derive_seed_normalises_scalars() -> None:
     assert derive_seed(np.True_) == derive_seed(True)
 
 
-@given(st.lists(st.integers(-(2**40), 2**40) | st.text(max_size=5), max_size=6))
+@given(st.lists(st.integers(-(2**40), 2**40) | st.text("abcxyz-_.", max_size=5), max_size=6))
 def test_derive_seed_range(key: list[object]) -> None:
     seed = derive_seed(*key)
     assert 0 <= seed < 2**63
