@@ -234,3 +234,21 @@ def test_stability_checker_by_hand() -> None:
     assert is_nash_stable(solo, [0, -1], reward="marginal")
     with pytest.raises(ValueError, match="one service type"):
         nash_deviations(generate(20, 20, 2, 2, seed=1), np.full(20, -1))
+
+
+def test_runs_unchanged_on_a_lossy_delaying_channel() -> None:
+    """The channel hook: GRAPE itself is untouched when messages are lost or late."""
+    from coalform.allocation import check
+    from coalform.network import Batch, Channel
+
+    class Flaky(Channel):
+        def transmit(self, batch: Batch, round: int) -> list[tuple[int, Batch]]:
+            late = (batch.src % 3 == 0) & (round % 2 == 0)
+            lost = (batch.src % 3 == 1) & (round % 3 == 0)
+            return [(round, batch.select(~late & ~lost)), (round + 1, batch.select(late))]
+
+    p = generate(30, 20, 1, 1, seed=8)
+    eng = Engine(n_robots=30, n_tasks=p.n_tasks, n_services=1, channel=Flaky())
+    res = Grape(Grape.Params(max_rounds=2000)).run(p, engine=eng, rng=np.random.default_rng(1))
+    assert check(p, res.allocation).feasible and not res.round_cap_hit
+    assert eng.stats().messages == 30 * eng.stats().rounds  # lost messages are still counted

@@ -50,6 +50,12 @@ apportioned over the distinct beliefs (each robot computes one table); the per-r
 spread over all robots; the mutex scan on the complete network costs one robot ``O(n)``, the
 whole vectorised step, and on other topologies it is apportioned by degree.
 
+Policy effect on achievable missions (``sum_j n_j = n``): under ``join="open"`` or
+``reward="marginal"`` a Nash-stable partition staffs every task exactly (an over-full coalition
+implies an under-full one, and a member of the first strictly gains by moving), so those
+policies reach the optimum; ``equal-share`` with ``any`` lets robots crowd high-utility tasks
+(81-88 % of the optimum measured at 100-1,000 robots).
+
 Measured (``benchmarks/bench_grape.py``): at 1,000 robots and 500 tasks, fully connected, every
 robot joins once and no robot ever moves twice, so the run takes ``n + 1`` rounds and
 ``(n + 1) n`` broadcasts of ``4,028`` bytes, about 4 GB.
@@ -425,8 +431,9 @@ class Grape(Algorithm):
             new_own = received[q, adopters]
             at_i = (counted[adopters] != new_own).astype(np.int64)
             differs = ((n_diff[p_inv.reshape(-1)] - at_i) > 0) | (own[adopters] != new_own)
-            # a sender that adopted nothing holds exactly the partition it sent: share it
-            keep = ~beats[senders]
+            # a sender that neither moved nor adopted since sending (same (r, s), beaten by
+            # nothing) holds exactly the partition it sent: share that version
+            keep = ~beats[senders] & (r_msg[msgs] == evo[senders]) & (s_msg[msgs] == stamp[senders])
             ver[senders[keep]] = vids[keep]
             counted[senders[keep]] = own[senders[keep]]
             ver[adopters] = vids[q]
