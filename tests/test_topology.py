@@ -75,3 +75,14 @@ def test_bad_specs(spec: str, match: str) -> None:
 def test_nodes_must_be_the_robots() -> None:
     with pytest.raises(TopologyError, match="nodes"):
         Topology(3, "x", nx.path_graph(4))
+
+
+def test_hops_reuse_cached_sources_exactly() -> None:
+    topo = parse_topology("grid", 30)
+    lengths = dict(nx.all_pairs_shortest_path_length(topo.graph))
+    rng = np.random.default_rng(2)
+    for size in (10, 4, 10, 25, 3):  # supersets, subsets and new sets of sources
+        a = rng.choice(30, size, replace=False).repeat(3)
+        b = rng.integers(0, 30, len(a))
+        want = [lengths[i][j] for i, j in zip(a.tolist(), b.tolist(), strict=True)]
+        assert topo.hops(a, b).tolist() == want

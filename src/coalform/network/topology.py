@@ -24,6 +24,8 @@ __all__ = ["Topology", "parse_topology"]
 
 _CACHE_CELLS = 16_000_000
 """Distance entries (int32) the BFS-row cache may hold: about 64 MB."""
+_STACK_CELLS = 4_000_000
+"""Up to this many distance entries, :meth:`Topology.hops` gathers from one stacked matrix."""
 
 
 @dataclass(eq=False)
@@ -39,6 +41,9 @@ class Topology:
     graph: nx.Graph | None = None
     _adj: sp.csr_array | None = field(default=None, repr=False)
     _rows: dict[int, NDArray[np.int32]] = field(default_factory=dict, repr=False)
+    _stacks: dict[bytes, tuple[NDArray[np.int64], NDArray[np.int32]]] = field(
+        default_factory=dict, repr=False
+    )
 
     def __post_init__(self) -> None:
         if self.graph is None:
@@ -123,6 +128,22 @@ class Topology:
         # Fewer BFS trees: search from whichever side has fewer distinct nodes (undirected).
         if len(np.unique(a)) > len(np.unique(b)):
             a, b = b, a
+        ua, inv = np.unique(a, return_inverse=True)
+        if len(ua) * self.n <= _STACK_CELLS:  # small enough: one vectorised gather
+            # the same source sets recur (e.g. all task hosts, or a subset of them): reuse
+            for known, rows in self._stacks.values():
+                pos = np.searchsorted(known, ua)
+                if (pos < len(known)).all() and (
+                    known[np.minimum(pos, len(known) - 1)] == ua
+                ).all():
+                    return rows[pos[inv.reshape(-1)], b].astype(np.int64)
+            sources = [int(v) for v in ua]
+            self._ensure_rows(sources)
+            rows = np.stack([self._rows[v] for v in sources])
+            if len(self._stacks) >= 4:
+                self._stacks.pop(next(iter(self._stacks)))
+            self._stacks[ua.tobytes()] = (ua, rows)
+            return rows[inv.reshape(-1), b].astype(np.int64)
         order = np.argsort(a, kind="stable")
         sa = a[order]
         starts = np.flatnonzero(np.concatenate([[True], sa[1:] != sa[:-1]]))
