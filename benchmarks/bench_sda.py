@@ -121,7 +121,7 @@ def bench_sco_sweep(limit: float, n: int = 24) -> None:
     print(f"(algorithm only, limit {limit:g} s per run)\n")
     print("| tasks | mean coalition | max coalition | status | seconds | coalitions enumerated |")
     print("|---|---|---|---|---|---|")
-    for m in (12, 8, 6, 4, 3, 2):
+    for m in sorted({max(1, round(n / size)) for size in (2, 3, 4, 5, 6, 8, 12)}, reverse=True):
         problem = generate(n, 100 * m / n + 1e-9, 5, 2, seed=1)
         out = run_limited(_run_sco, problem, time_limit=limit)
         sizes = problem.task_sizes
@@ -137,7 +137,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--quick", action="store_true", help="fewer instances and repeats")
     ap.add_argument("--sco-limit", type=float, default=60.0, help="sda-sco time limit (s)")
+    ap.add_argument("--only-sweep", action="store_true", help="only the coalition-size sweep")
     args = ap.parse_args()
+    if args.only_sweep:
+        for n in (24, 40):
+            bench_sco_sweep(args.sco_limit, n)
+        return
     instances, repeats = (2, 1) if args.quick else (5, 3)
     print(f"# bench_sda ({time.strftime('%Y-%m-%d %H:%M')}, 2-core shared machine: noisy)")
     with tempfile.TemporaryDirectory() as d:
@@ -145,7 +150,8 @@ def main() -> None:
         bench_sda_m(tmp, instances, repeats)
         bench_policies(3 if args.quick else 5)
         bench_sco_cells(tmp, args.sco_limit, 1 if args.quick else 2)
-        bench_sco_sweep(args.sco_limit)
+        for n in (24, 40):
+            bench_sco_sweep(args.sco_limit, n)
 
 
 if __name__ == "__main__":
