@@ -950,6 +950,12 @@ _DOCSTRING_COMMON = """
     Policies that give all task agents the same order (``lowest-id``, and in practice
     ``least-contended``, whose scores rarely tie) make every bidder of a round want the same
     robots, so about one task wins per round: measured, far lower utility at 1,000 robots.
+    With ``trace=true``, ``extras['trace']`` lists every auction round as a dict: ``round``,
+    ``price``, ``affordable`` (tasks whose budget covered a bundle and that searched),
+    ``bids`` (task -> robots, in the task's rank order), ``keys`` (task -> random key),
+    ``bought`` (task -> robots), ``lost`` (tasks that lost a conflict and bid again next round)
+    and ``stuck`` (tasks that found no bundle and withdrew); tasks and robots by position.
+
     Rounds are at most ``ceil(u_max / eps_dec) + 1``; the engine counts a few sub-rounds per
     auction round (``extras['auction_rounds']`` has the auction's own count). Everything marked
     DECIDE is a reconstruction: the original paper was not available to us.
