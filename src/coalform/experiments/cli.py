@@ -109,6 +109,8 @@ def status(
         _fail(str(exc))
     runs = meta["runs"]
     last = runs[-1] if runs else {}
+    if last.get("state") == "running" and not _locked(db):
+        last["state"] = "killed (no runner holds the database)"
     _out.print(
         f"[bold]{db}[/]: grid {meta['grid']!r}, {meta['finished']} of {meta['planned']} trials "
         f"done; {len(runs)} run(s), last {last.get('state', '-')} "
@@ -125,6 +127,20 @@ def status(
         totals = summary.sum()
         table.add_row("[bold]total[/]", *(f"[bold]{int(v)}[/]" for v in totals))
     _out.print(table)
+
+
+def _locked(db: Path) -> bool:
+    """Whether a runner currently holds the database's lock."""
+    from coalform.errors import CoalformError
+    from coalform.experiments.runner import _Lock
+
+    try:
+        _Lock(db).release()
+    except CoalformError:
+        return True
+    except OSError:
+        return False
+    return False
 
 
 @experiment_app.command("export")

@@ -395,8 +395,13 @@ class ResultStore:
             dict(zip(cols, r, strict=True))
             for r in self._db.execute(f"SELECT {', '.join(cols)} FROM runs ORDER BY id")
         ]
+        recorded = dict(
+            self._db.execute("SELECT run_id, COUNT(*) FROM trials GROUP BY run_id").fetchall()
+        )
         for r in runs:
             r["machine"] = json.loads(r["machine"] or "{}")
+            # rows actually stored by the run: right even when it was killed before end_run
+            r["completed"] = int(recorded.get(r["id"], 0))
         meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
         last = runs[-1] if runs else {}
         return {
