@@ -138,6 +138,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer instances and repeats")
     ap.add_argument("--sco-limit", type=float, default=60.0, help="sda-sco time limit (s)")
     ap.add_argument("--only-sweep", action="store_true", help="only the coalition-size sweep")
+    ap.add_argument("--skip-sco", action="store_true", help="only the sda-m parts")
     args = ap.parse_args()
     if args.only_sweep:
         for n in (24, 40):
@@ -149,6 +150,8 @@ def main() -> None:
         tmp = Path(d)
         bench_sda_m(tmp, instances, repeats)
         bench_policies(3 if args.quick else 5)
+        if args.skip_sco:
+            return
         bench_sco_cells(tmp, args.sco_limit, 1 if args.quick else 2)
         for n in (24, 40):
             bench_sco_sweep(args.sco_limit, n)

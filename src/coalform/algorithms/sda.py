@@ -502,8 +502,9 @@ class _Auction(ABC):
         self.t_heard_sold = np.zeros(n, dtype=bool)
         self.t_order_version = 0
         self.t_score = np.zeros(n)
-        # each task agent draws its own random tie-break tag for every robot, once
-        self.t_tag = self.rng.random((m, n))
+        # each task agent draws a random salt once; its random order of the robots is a
+        # scrambling hash of (salt, robot), so no per-robot table is kept
+        self.t_salt = self.rng.integers(0, 2**64, size=m, dtype=np.uint64, endpoint=False)
         self._recv_sync(inbox)
 
     # ------------------------------------------------------------------ service agents
@@ -571,7 +572,7 @@ class _Auction(ABC):
         policy = self.params.tie_break
         if policy == "lowest-id":
             return cand
-        tag = self.t_tag[j, cand]
+        tag = _scramble(self.t_salt[j] + cand.astype(np.uint64) * _GOLDEN)
         if policy == "random":
             keys: tuple[NDArray[Any], ...] = (tag,)
         elif policy == "fewest-services":
@@ -909,6 +910,19 @@ class _EnumerationAuction(_Auction):
 
     def extra_stats(self) -> dict[str, Any]:
         return {"coalitions_enumerated": self.coalitions, "coalition_cap_hits": self.cap_hits}
+
+
+_GOLDEN = np.uint64(0x9E3779B97F4A7C15)
+
+
+def _scramble(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
+    """The splitmix64 finaliser: a bijection of 64-bit integers that scrambles its input, so
+    distinct robots get distinct, random-looking tags under one salt."""
+    x = x ^ (x >> np.uint64(30))
+    x = x * np.uint64(0xBF58476D1CE4E5B9)
+    x = x ^ (x >> np.uint64(27))
+    x = x * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
 
 
 def _lowest_bit(mask: NDArray[np.int64]) -> NDArray[np.int64]:
