@@ -202,3 +202,31 @@ def test_one_writer_at_a_time(ran: tuple[Path, Path], tmp_path: Path) -> None:
     finally:
         lock.release()
     assert run_experiment(load_grid(grid_path), db, workers=1, progress=False).completed == 4
+
+
+def test_cli_status_export_show_and_errors(ran: tuple[Path, Path], tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from coalform.cli import app
+
+    grid_path, db = ran
+    cli = CliRunner()
+    res = cli.invoke(app, ["experiment", "status", "--db", str(db)])
+    assert res.exit_code == 0 and "4 of 4 trials done" in res.stdout and "optimal" in res.stdout
+    out = tmp_path / "r.parquet"
+    res = cli.invoke(app, ["experiment", "export", "--db", str(db), "-o", str(out)])
+    assert res.exit_code == 0 and len(pd.read_parquet(out)) == 4
+    res = cli.invoke(app, ["experiment", "show", str(grid_path)])
+    assert res.exit_code == 0 and "4 trials" in res.stdout
+    res = cli.invoke(app, ["experiment", "status", "--db", str(tmp_path / "none.db")])
+    assert res.exit_code == 2 and "no such results database" in res.stderr
+    bad = tmp_path / "bad.toml"
+    bad.write_text(
+        'name = "b"\nrobots = [5]\npercent_tasks = [20]\ncompositions = [[1, 1]]\n'
+        'time_limit = 5\n[[algorithms]]\nname = "nope"\n'
+    )
+    res = cli.invoke(app, ["experiment", "run", str(bad), "--db", str(tmp_path / "b.db")])
+    assert res.exit_code == 2 and str(bad) in res.stderr and "algorithms[0].name" in res.stderr
+    other = grid_file(tmp_path, limit=7)
+    res = cli.invoke(app, ["experiment", "run", str(other), "--db", str(db), "--no-progress"])
+    assert res.exit_code == 2 and "neither equals nor extends" in res.stderr
