@@ -176,34 +176,25 @@ def test_sda_sco_times_out_under_solve(big_coalitions) -> None:
     assert _no_children_left()
 
 
-def test_sda_sco_memory_limit_under_solve(big_coalitions) -> None:
-    out = solve(big_coalitions, "sda-sco", time_limit=20, memory_limit=4 * MB)
-    assert out.status is Status.MEMORY and not out.success
-    assert "memory" in out.message
-
-
-def test_cli_solve_reports_timeout(tmp_path: Path, big_coalitions) -> None:
-    path = tmp_path / "p.json"
-    save_problem(big_coalitions, path)
+def _cli_solve(path: Path, *limits: str) -> dict:
+    cmd = [sys.executable, "-m", "coalform.cli", "solve", str(path), "-a", "sda-sco", "--json"]
     res = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "coalform.cli",
-            "solve",
-            str(path),
-            "--algorithm",
-            "sda-sco",
-            "--time-limit",
-            "1",
-            "--memory-limit",
-            "2GB",
-            "--json",
-        ],
+        [*cmd, *limits],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=120,
     )
     assert res.returncode == 0, res.stderr
-    doc = json.loads(res.stdout)
+    return json.loads(res.stdout)
+
+
+def test_cli_solve_reports_timeout_and_memory(tmp_path: Path, big_coalitions) -> None:
+    # a fresh process: the memory budget counts from its address space at the fork (in a
+    # long-lived process, heap the parent has freed but kept mapped is not counted)
+    path = tmp_path / "p.json"
+    save_problem(big_coalitions, path)
+    doc = _cli_solve(path, "--time-limit", "1", "--memory-limit", "2GB")
     assert doc["status"] == "timeout" and doc["success"] is False
+    doc = _cli_solve(path, "--time-limit", "30", "--memory-limit", "4MB")
+    assert doc["status"] == "memory" and doc["success"] is False
+    assert "memory" in doc["message"]
