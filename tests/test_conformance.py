@@ -33,9 +33,17 @@ def _applies(name: str, case: cf.Case) -> None:
 
 @pytest.fixture(scope="module")
 def spawned() -> Iterator[ProcessPoolExecutor]:
+    from multiprocessing import resource_tracker
+
+    tracker = resource_tracker._resource_tracker
+    was_running = getattr(tracker, "_pid", None) is not None
     ctx = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
         yield pool
+    # spawning started multiprocessing's resource tracker; stop it again so that no child
+    # process outlives this module (other tests check that they leave no children)
+    if not was_running and hasattr(tracker, "_stop"):
+        tracker._stop()
 
 
 @pytest.mark.parametrize("name", ALGORITHMS)
