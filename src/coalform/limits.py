@@ -91,6 +91,7 @@ def _child(
     if memory is not None:
         import resource
 
+        _trim_heap()
         limit = _address_space() + memory
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
     # the report is sent after the except blocks, once the failed call's frames (and whatever
@@ -115,6 +116,17 @@ def _child(
         conn.send(("error", None, f"result cannot be sent back: {type(exc).__name__}: {exc}"))
     finally:
         conn.close()
+
+
+def _trim_heap() -> None:
+    """glibc: unmap the free heap inherited from the parent before measuring the address space
+    (RLIMIT_AS counts mappings: free but mapped heap would otherwise be an unlimited extra)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).malloc_trim(0)
+    except (OSError, AttributeError):  # pragma: no cover - not glibc
+        pass
 
 
 def _die_with_parent() -> None:
