@@ -252,3 +252,73 @@ def test_runs_unchanged_on_a_lossy_delaying_channel() -> None:
     res = Grape(Grape.Params(max_rounds=2000)).run(p, engine=eng, rng=np.random.default_rng(1))
     assert check(p, res.allocation).feasible and not res.round_cap_hit
     assert eng.stats().messages == 30 * eng.stats().rounds  # lost messages are still counted
+
+
+# ---------------------------------------------------------------- a literal reference version
+def reference_grape(
+    problem: Problem, neighbours: list[list[int]], join: str, reward: str, rng: np.random.Generator
+) -> tuple[list[int], int]:
+    """GRAPE exactly as algorithms.md states it, one robot at a time, full belief copies."""
+    n, m = problem.n_robots, problem.n_tasks
+    util = [float(u) for u in problem.utilities]
+    need = [int(x) for x in problem.task_sizes]
+    belief = [[-1] * n for _ in range(n)]
+    r = [0] * n
+    s = [float(x) for x in rng.random(n)]
+    rounds = 0
+    while True:
+        rounds += 1
+        movers = []
+        for i in range(n):  # 1. decision on the robot's own belief
+            size = [sum(1 for k in range(n) if k != i and belief[i][k] == j) for j in range(m)]
+            here = belief[i][i]
+            cur = (
+                0.0 if here == -1 else member_reward(util[here], need[here], size[here] + 1, reward)
+            )
+            best_v, best_j = -math.inf, -1
+            for j in range(m):
+                if j == here or (join == "open" and size[j] >= need[j]):
+                    continue
+                v = member_reward(util[j], need[j], size[j] + 1, reward)
+                if v > best_v:
+                    best_v, best_j = v, j
+            if here != -1 and best_v < 0:
+                best_v, best_j = 0.0, -1
+            if best_v > -math.inf and best_v - cur > 1e-9 * max(1.0, abs(cur)):
+                movers.append((i, best_j))
+        fresh = rng.random(len(movers))
+        for (i, j), stamp in zip(movers, fresh, strict=True):
+            belief[i][i] = j
+            r[i] += 1
+            s[i] = float(stamp)
+        sent = [(r[i], s[i], list(belief[i])) for i in range(n)]  # 2. broadcast
+        satisfied = [True] * n
+        for i in range(n):  # 3. mutex on the pre-step states
+            heard = [sent[k] for k in neighbours[i]]
+            if not heard:
+                continue
+            top = max(heard, key=lambda msg: (msg[0], msg[1]))
+            if (top[0], top[1]) > (sent[i][0], sent[i][1]):
+                if top[2] != belief[i]:
+                    satisfied[i] = False
+                r[i], s[i], belief[i] = top[0], top[1], list(top[2])
+        if not movers and all(satisfied):
+            return [belief[i][i] for i in range(n)], rounds
+
+
+@pytest.mark.parametrize("spec", ["complete", "ring", "grid", "small-world:4,0.3"])
+@pytest.mark.parametrize(("join", "reward"), POLICIES)
+def test_fast_grape_equals_the_literal_reference(spec: str, join: str, reward: str) -> None:
+    for seed in range(3):
+        p = generate(18, [10, 20, 50][seed], 1, 1, seed=seed + 40)
+        topo = parse_topology(spec, p.n_robots, np.random.default_rng(seed))
+        if topo.complete:
+            nbrs = [[k for k in range(p.n_robots) if k != i] for i in range(p.n_robots)]
+        else:
+            nbrs = [sorted(topo.graph.neighbors(i)) for i in range(p.n_robots)]
+        want_task, want_rounds = reference_grape(p, nbrs, join, reward, np.random.default_rng(seed))
+        eng = Engine(n_robots=p.n_robots, n_tasks=p.n_tasks, n_services=1, topology=topo)
+        algo = Grape(Grape.Params(join=join, reward=reward))  # type: ignore[arg-type]
+        res = algo.run(p, engine=eng, rng=np.random.default_rng(seed))
+        assert res.allocation.task.tolist() == want_task
+        assert eng.stats().rounds == want_rounds
