@@ -33,6 +33,10 @@ Shared payloads: when many messages carry the same long record list (a belief ve
 only a few agents changed), :meth:`Engine.broadcast` accepts ``shared=SharedItems(...)``: the
 records are delivered by reference to a few immutable payloads (plus an optional one-record
 patch per message), and counted exactly as if every message carried its full list.
+
+A message type is posted with one scope per round (unicast, ``neighbours`` or ``all``): mixing
+scopes of one type in a round is an error, since the delivered batch has one scope.
+:meth:`Engine.observe` registers callbacks that see every counted batch (tracing, tests).
 """
 
 from __future__ import annotations
