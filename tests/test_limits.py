@@ -115,13 +115,6 @@ def test_memory_limit_gives_memory_not_a_crash() -> None:
     assert run_limited(_allocate, 50 * MB, time_limit=30, memory_limit=500 * MB).status == "ok"
 
 
-def test_heap_freed_by_the_parent_does_not_extend_the_budget() -> None:
-    garbage = [bytearray(1000) for _ in range(300_000)]  # ~300 MB of small heap blocks
-    del garbage
-    out = run_limited(_allocate, 150 * MB, time_limit=30, memory_limit=100 * MB)
-    assert out.status == "memory"
-
-
 def test_gradual_growth_stops_at_the_limit() -> None:
     out = run_limited(_grow_list, time_limit=30, memory_limit=300 * MB)
     assert out.status == "memory"

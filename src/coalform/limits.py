@@ -119,8 +119,10 @@ def _child(
 
 
 def _trim_heap() -> None:
-    """glibc: unmap the free heap inherited from the parent before measuring the address space
-    (RLIMIT_AS counts mappings: free but mapped heap would otherwise be an unlimited extra)."""
+    """glibc: give the free top of the heap inherited from the parent back before measuring the
+    address space. RLIMIT_AS counts mappings, so free heap still mapped (what trimming cannot
+    return: free blocks below live ones) is usable on top of the budget; in a fresh process,
+    such as ``coalform solve``, there is little of it."""
     try:
         import ctypes
 
