@@ -54,7 +54,8 @@ Policy effect on achievable missions (``sum_j n_j = n``): under ``join="open"`` 
 ``reward="marginal"`` a Nash-stable partition staffs every task exactly (an over-full coalition
 implies an under-full one, and a member of the first strictly gains by moving), so those
 policies reach the optimum; ``equal-share`` with ``any`` lets robots crowd high-utility tasks
-(81-88 % of the optimum measured at 100-1,000 robots).
+(medians of 69-90 % of the optimum, minimum 51.5 %, over 3 instances at each of six cells
+from 100 to 1,000 robots).
 
 Measured (``benchmarks/bench_grape.py``): at 1,000 robots and 500 tasks, fully connected, every
 robot joins once and no robot ever moves twice, so the run takes ``n + 1`` rounds and
