@@ -21,6 +21,7 @@ from coalform.experiments.store import ResultStore
 FAKES = textwrap.dedent(
     '''
     """Fake algorithms for the harness tests (loaded as a grid plugin)."""
+    import faulthandler
     import os
     import signal
     import time
@@ -93,6 +94,7 @@ FAKES = textwrap.dedent(
         source = "coalform"
 
         def run(self, problem, *, engine, rng):
+            faulthandler.disable()  # pytest's handler would dump this child's stack
             os.kill(os.getpid(), signal.SIGSEGV)
             time.sleep(10)
 
