@@ -945,9 +945,10 @@ _DOCSTRING_COMMON = """
        robots it knows to be available and bids: one purchase request per robot, with its
        surplus ``u_j - cost``, its utility and a random key it draws from the given rng. A task
        that can afford a bundle but finds none withdraws for good (robots only ever leave).
-    3. Clearing (DECIDE ``conflicts=greedy``): requests are ranked by (surplus, utility, random
-       key, lower task index); a home agent tells the best live request on each robot that it
-       is ``top``; a task top at all its robots buys the whole bundle (purchases are final);
+    3. Clearing (DECIDE; fixed rules, not parameters): requests are ranked by (surplus,
+       utility, random key, lower task index); a home agent tells the best live request on
+       each robot that it is ``top``; a task top at all its robots buys the whole bundle at
+       once, and purchases are final (no resale);
        a sale kills the other requests on that robot, whose tasks withdraw the rest of their
        bundle and bid again next round. This is the sequential greedy, run distributedly.
     4. Bought robots are confirmed to the robot (which tells its other service agents) and
