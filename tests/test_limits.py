@@ -69,11 +69,25 @@ def _gone(pid: int) -> bool:
         return True
 
 
+def _live_children() -> set[int]:
+    return {c.pid for c in psutil.Process().children(recursive=True) if not _gone(c.pid)}
+
+
+@pytest.fixture(autouse=True)
+def _children_before() -> None:
+    # Other test files (Dask clusters, process pools) may leave helpers of their own running;
+    # the assertion is about the children *these* calls start.
+    global _BEFORE
+    _BEFORE = _live_children()
+
+
+_BEFORE: set[int] = set()
+
+
 def _no_children_left() -> bool:
     deadline = time.time() + 5
     while time.time() < deadline:
-        kids = [c for c in psutil.Process().children(recursive=True) if not _gone(c.pid)]
-        if not kids:
+        if not (_live_children() - _BEFORE):
             return True
         time.sleep(0.05)
     return False
