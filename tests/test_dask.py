@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import signal
+import time
 import textwrap
 from pathlib import Path
 
@@ -109,6 +110,12 @@ def cluster():  # type: ignore[no-untyped-def]
         silence_logs=40,
     ) as c:
         yield c
+    # leave no worker process behind for later tests that count this process's children
+    import psutil
+
+    deadline = time.monotonic() + 20
+    while psutil.Process().children(recursive=True) and time.monotonic() < deadline:
+        time.sleep(0.1)
 
 
 @pytest.fixture(scope="module")
