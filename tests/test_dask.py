@@ -113,8 +113,17 @@ def cluster():  # type: ignore[no-untyped-def]
     # leave no worker process behind for later tests that count this process's children
     import psutil
 
+    def workers_left() -> bool:
+        for child in psutil.Process().children(recursive=True):
+            try:
+                if "multiprocessing.spawn" in " ".join(child.cmdline()):
+                    return True
+            except psutil.Error:
+                pass
+        return False
+
     deadline = time.monotonic() + 20
-    while psutil.Process().children(recursive=True) and time.monotonic() < deadline:
+    while workers_left() and time.monotonic() < deadline:
         time.sleep(0.1)
 
 
