@@ -99,11 +99,12 @@ def test_builtin_profiles_load() -> None:
             assert params["rachna"] == {"eps_inc": 1.0} and params["sda-m"] == {"eps_dec": 1.0}
 
 
-def test_quick_profile_covers_every_paper_algorithm_and_the_optimum() -> None:
+def test_quick_profile_covers_every_paper_algorithm_ours_and_the_optimum() -> None:
     grid = load_grid("quick")
-    assert {a.label for a in grid.algorithms} == {*PAPER_ALGOS, "optimal"}
+    expected = {*PAPER_ALGOS, "service-flow", "optimal"}
+    assert {a.label for a in grid.algorithms} == expected
     assert {s == k for s, k in grid.compositions} == {True, False}
-    assert {t.algorithm for t in grid.trials()} == {*PAPER_ALGOS, "optimal"}
+    assert {t.algorithm for t in grid.trials()} == expected
 
 
 def test_seeds_derive_from_the_combination_and_instance(tmp_path: Path) -> None:

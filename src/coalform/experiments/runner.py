@@ -608,3 +608,5 @@ class _Progress:
         if self.live is not None:
             self.live.update(self._render())
             self.live.stop()
+            if not self.console.is_terminal:  # rich leaves the last frame without a newline
+                self.console.line()
