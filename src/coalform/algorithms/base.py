@@ -118,7 +118,7 @@ class Algorithm(ABC):
             default = f.default if f.default is not dataclasses.MISSING else None
             params[f.name] = {
                 "default": default,
-                "type": getattr(typing.get_type_hints(cls.Params)[f.name], "__name__", str(f.type)),
+                "type": _type_name(typing.get_type_hints(cls.Params)[f.name]),
                 "doc": f.metadata.get("doc", ""),
             }
         return {
@@ -128,6 +128,18 @@ class Algorithm(ABC):
             "applies_to": cls.applies_to,
             "params": params,
         }
+
+
+def _type_name(hint: Any) -> str:
+    """``int``, ``float | None``, ``one of any|open``: a parameter's type for humans."""
+    origin = typing.get_origin(hint)
+    if origin is typing.Literal:
+        return "one of " + "|".join(str(a) for a in typing.get_args(hint))
+    if origin in (typing.Union, types.UnionType):
+        return " | ".join(_type_name(a) for a in typing.get_args(hint))
+    if hint is type(None):
+        return "None"
+    return str(getattr(hint, "__name__", hint))
 
 
 def parse_param_value(raw: Any, hint: Any) -> Any:
