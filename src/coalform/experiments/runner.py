@@ -76,22 +76,33 @@ class RunSummary:
 
 # -- provenance ------------------------------------------------------------------------------
 def git_commit() -> str:
-    """``git rev-parse HEAD`` of the checkout coalform runs from, or ``"unknown"``.
+    """``git rev-parse HEAD`` of the checkout coalform runs from; for an installed (non-editable)
+    copy, the commit its wheel was built from (``_build_commit.txt``, written by ``setup.py``);
+    else ``"unknown"``.
 
     Examples
     --------
-    >>> len(git_commit()) in (40, 7)
+    >>> c = git_commit()
+    >>> c == "unknown" or (len(c) == 40 and all(ch in "0123456789abcdef" for ch in c))
     True
     """
     here = Path(__file__).resolve().parent
+    commit = ""
     try:
         res = subprocess.run(
             ["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True, timeout=10
         )
+        if res.returncode == 0:
+            commit = res.stdout.strip()
     except (OSError, subprocess.SubprocessError):
-        return "unknown"
-    commit = res.stdout.strip()
-    return commit if res.returncode == 0 and len(commit) == 40 else "unknown"
+        commit = ""
+    if len(commit) != 40:
+        built = here.parent / "_build_commit.txt"
+        try:
+            commit = built.read_text(encoding="ascii").strip()
+        except OSError:
+            commit = ""
+    return commit if len(commit) == 40 else "unknown"
 
 
 def _version() -> str:
