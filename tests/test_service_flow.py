@@ -123,6 +123,28 @@ def test_readmission_leaves_a_maximal_set_of_tasks(problem, drop, seed):
         assert not _staffable(problem, np.append(kept, j))
 
 
+def test_readmission_recalls_idle_robots_behind_a_full_service():
+    # the falsifying example of the maximality property (drop=cheapest, seed=2): robots 0..6
+    # offer {0}, robots 7..10 offer {0, 1}; tasks 0, 1: {0: 1}; task 2: {0: 3, 1: 1};
+    # task 3: {0: 4, 1: 2}; task 4: {1: 3}. Tasks {0, 1, 2, 4} fit (5 x s0, 4 x s1), task 3
+    # never fits next to them. Trying task 4 again needs an idle {0}-robot to join the full
+    # service 0 so that a {0, 1}-robot there can move on to service 1: a recall that only
+    # reached robots offering a short service left task 4 out.
+    cap = np.zeros((11, 2), bool)
+    cap[:, 0] = True
+    cap[7:, 1] = True
+    req = np.array([[1, 0], [1, 0], [3, 1], [4, 2], [0, 3]])
+    problem = Problem.from_arrays(cap, req, [1] * 5)
+    assert _staffable(problem, np.array([0, 1, 2, 4]))
+    for drop in ("cheapest", "cover"):
+        for seed in range(6):
+            result, _ = _run(problem, seed=seed, drop=drop)
+            _only_complete_tasks(problem, result)
+            assert not result.round_cap_hit
+            complete = check(problem, result.allocation).complete
+            assert np.flatnonzero(complete).tolist() == [0, 1, 2, 4], (drop, seed)
+
+
 def test_unachievable_drops_the_cheapest_task():
     # three robots each offering service 0 only; tasks need 2 and 2 robots: only one fits,
     # the one of higher utility per slot (task 1) must stay

@@ -550,7 +550,8 @@ class _Protocol:
 
     def _readmit_phase(self) -> tuple[int, Inbox]:
         """Try one dropped task again (the one of highest utility not tried yet): its services
-        take its demand back, reset their heights, and recall idle robots to register.
+        take its demand back, reset their heights, and recall every idle robot that offers a
+        service in demand to register again (so that heights 0 are a valid labelling).
 
         Returns the task being tried (``-1`` when no dropped task is left to try) and the inbox
         holding the recalled robots' registrations.
@@ -603,11 +604,22 @@ class _Protocol:
             calling = np.flatnonzero(short > 0)
         eng.broadcast(mt["recall"], calling, scope="all", fields={"demand": short[calling]})
         b = eng.deliver().get(mt["recall"])
-        with eng.compute(_R):  # idle robots offering a recalling service register with one
+        # each idle robot, from its own services and what it heard (this recall and the open
+        # broadcasts of the setup): every idle robot offering a service in demand registers
+        # again, not only those offering a recalling service. The reset heights are a valid
+        # labelling only if no idle robot is left out: one offering only a full service v is an
+        # augmenting path (idle robot -> v -> ... -> short service) that the flow would never
+        # see. A robot offering a recalling service joins one of those, in proportion to the
+        # shortfall; any other joins one of its open services, in proportion to D_s heard at
+        # the setup (the flow pushes it on, or releases it again at height S).
+        with eng.compute(_R):
             heard = np.zeros(S)
             heard[b.src] = b.fields["demand"]
             idle = np.flatnonzero(self.r_service == UNASSIGNED)
-            weight = self.r_caps[idle] * heard
+            recalled = self.r_caps[idle] * heard
+            opened = self.r_caps[idle] * self.r_heard.astype(float)
+            direct = recalled.sum(axis=1) > 0
+            weight = np.where(direct[:, None], recalled, opened)
             total = weight.sum(axis=1)
             draw = self.rng.random(len(idle)) * total
             choice = np.minimum((np.cumsum(weight, axis=1) <= draw[:, None]).sum(axis=1), S - 1)
