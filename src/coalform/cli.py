@@ -9,13 +9,13 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
 from rich.markup import escape
 from rich.table import Table
 
+from coalform.console import err, fail, out
 from coalform.errors import CoalformError
 
 app = typer.Typer(
@@ -25,14 +25,6 @@ app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-out = Console(highlight=False)
-err = Console(stderr=True, highlight=False)
-
-
-def fail(message: str, code: int = 2) -> NoReturn:
-    """Print an error on stderr and exit with ``code``."""
-    err.print(f"[bold red]error:[/] {escape(message)}", markup=True, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def _print_json(doc: Any, *, indent: int | None = 2) -> None:

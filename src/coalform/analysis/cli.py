@@ -9,22 +9,15 @@ from __future__ import annotations
 import time
 from dataclasses import fields
 from pathlib import Path
-from typing import Annotated, Any, NoReturn
+from typing import Annotated, Any
 
 import typer
-from rich.console import Console
+
+from coalform.console import err as _err
+from coalform.console import fail as _fail
+from coalform.console import out as _out
 
 __all__ = ["demo", "register", "report"]
-
-_out = Console(highlight=False)
-_err = Console(stderr=True, highlight=False)
-
-
-def _fail(message: str, code: int = 2) -> NoReturn:
-    from rich.markup import escape
-
-    _err.print(f"[bold red]error:[/] {escape(message)}", markup=True, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def _thresholds(pairs: list[str]) -> Any:

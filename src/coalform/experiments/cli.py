@@ -6,11 +6,14 @@ Heavy imports happen inside the commands, so ``coalform --help`` stays fast.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, NoReturn
+from typing import Annotated
 
 import typer
-from rich.console import Console
 from rich.table import Table
+
+from coalform.console import err as _err
+from coalform.console import fail as _fail
+from coalform.console import out as _out
 
 __all__ = ["experiment_app"]
 
@@ -20,13 +23,6 @@ experiment_app = typer.Typer(
     add_completion=False,
     pretty_exceptions_enable=False,
 )
-_out = Console(highlight=False)
-_err = Console(stderr=True, highlight=False)
-
-
-def _fail(message: str, code: int = 2) -> NoReturn:
-    _err.print(f"[bold red]error:[/] {message}", markup=True, soft_wrap=True)
-    raise typer.Exit(code)
 
 
 def _grid(spec: str):  # type: ignore[no-untyped-def]
