@@ -993,6 +993,19 @@ class _SdaBase(Algorithm):
         return self._variant(problem, engine, rng, self.params).run()
 
 
+@dataclass(frozen=True)
+class _SdaParams:
+    """The parameters both variants share."""
+
+    eps_dec: float = field(default=1.0, metadata={"doc": _DOC_EPS})
+    tie_break: TieBreak = field(default="fewest-services", metadata={"doc": _DOC_TIE})
+    bid_at_zero: bool = field(default=True, metadata={"doc": _DOC_ZERO})
+    trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
+
+    def __post_init__(self) -> None:
+        _check_common(self.eps_dec, self.tie_break)
+
+
 class SdaM(_SdaBase):
     __doc__ = (
         """SDA_M: the simultaneous descending auction, bundles by weighted bipartite matching.
@@ -1014,16 +1027,8 @@ class SdaM(_SdaBase):
     )
 
     @dataclass(frozen=True)
-    class Params:
+    class Params(_SdaParams):
         """Parameters of ``sda-m``."""
-
-        eps_dec: float = field(default=1.0, metadata={"doc": _DOC_EPS})
-        tie_break: TieBreak = field(default="fewest-services", metadata={"doc": _DOC_TIE})
-        bid_at_zero: bool = field(default=True, metadata={"doc": _DOC_ZERO})
-        trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
-
-        def __post_init__(self) -> None:
-            _check_common(self.eps_dec, self.tie_break)
 
     name = "sda-m"
     summary = "Simultaneous descending auction, bundles by weighted bipartite matching (SDA_M)."
@@ -1056,13 +1061,9 @@ class SdaSco(_SdaBase):
     )
 
     @dataclass(frozen=True)
-    class Params:
+    class Params(_SdaParams):
         """Parameters of ``sda-sco``."""
 
-        eps_dec: float = field(default=1.0, metadata={"doc": _DOC_EPS})
-        tie_break: TieBreak = field(default="fewest-services", metadata={"doc": _DOC_TIE})
-        bid_at_zero: bool = field(default=True, metadata={"doc": _DOC_ZERO})
-        trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
         max_coalitions: int | None = field(
             default=None,
             metadata={
@@ -1072,7 +1073,7 @@ class SdaSco(_SdaBase):
         )
 
         def __post_init__(self) -> None:
-            _check_common(self.eps_dec, self.tie_break)
+            super().__post_init__()
             if self.max_coalitions is not None and self.max_coalitions < 1:
                 raise ValueError(f"max_coalitions must be >= 1, got {self.max_coalitions}")
 
