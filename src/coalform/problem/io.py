@@ -151,6 +151,34 @@ def _int_in(value: Any, lo: int, hi: int) -> str | None:
     return None
 
 
+def _check_id(
+    obj: Mapping[str, Any],
+    path: str,
+    kind: str,
+    index: int,
+    seen: dict[Any, int],
+    issues: list[Issue],
+) -> bool:
+    """Check ``obj["id"]`` (present, an integer in range, not seen before) and record it.
+
+    Returns False when the id is missing or malformed (a duplicate is reported but usable).
+    """
+    ident = obj.get("id")
+    if "id" not in obj:
+        issues.append(Issue(f"{path}.id", "missing"))
+        return False
+    if (why := _int_in(ident, 0, MAX_ID)) is not None:
+        issues.append(Issue(f"{path}.id", why))
+        return False
+    if ident in seen:
+        issues.append(
+            Issue(f"{path}.id", f"duplicate {kind} id {ident} (also {kind}s[{seen[ident]}])")
+        )
+    else:
+        seen[ident] = index
+    return True
+
+
 def problem_from_dict(doc: Any, *, source: str | None = None) -> Problem:
     """Validate a decoded JSON document and build the problem.
 
@@ -238,20 +266,8 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
             issues.append(Issue(path, f"must be an object, got {r!r}"))
             continue
         issues += _duplicates(r, path)
-        ok = True
         rid = r.get("id")
-        if "id" not in r:
-            issues.append(Issue(f"{path}.id", "missing"))
-            ok = False
-        elif (why := _int_in(rid, 0, MAX_ID)) is not None:
-            issues.append(Issue(f"{path}.id", why))
-            ok = False
-        elif rid in seen:
-            issues.append(
-                Issue(f"{path}.id", f"duplicate robot id {rid} (also robots[{seen[rid]}])")
-            )
-        else:
-            seen[rid] = i
+        ok = _check_id(r, path, "robot", i, seen, issues)
         services = r.get("services")
         if "services" not in r:
             issues.append(Issue(f"{path}.services", "missing"))
@@ -325,18 +341,8 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
             issues.append(Issue(path, f"must be an object, got {t!r}"))
             continue
         issues += _duplicates(t, path)
-        ok = True
         tid = t.get("id")
-        if "id" not in t:
-            issues.append(Issue(f"{path}.id", "missing"))
-            ok = False
-        elif (why := _int_in(tid, 0, MAX_ID)) is not None:
-            issues.append(Issue(f"{path}.id", why))
-            ok = False
-        elif tid in seen:
-            issues.append(Issue(f"{path}.id", f"duplicate task id {tid} (also tasks[{seen[tid]}])"))
-        else:
-            seen[tid] = j
+        ok = _check_id(t, path, "task", j, seen, issues)
         u = t.get("utility")
         if "utility" not in t:
             issues.append(Issue(f"{path}.utility", "missing"))
