@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import functools
 import pickle
 
 import numpy as np
 import pytest
 from hypothesis import given
-from hypothesis import strategies as st
 
 from coalform.errors import InvalidProblemError
 from coalform.problem.model import FrozenMap, Problem, Robot, Task
+from strategies import arbitrary_problems
 
 
 def small() -> Problem:
@@ -151,21 +152,9 @@ def test_from_arrays_checks_shapes_and_integers() -> None:
         Problem.from_arrays(np.array([[2, 0], [1, 1]]), np.array([[1, 1]]), [5])
 
 
-@st.composite
-def problems(draw: st.DrawFn) -> Problem:
-    S = draw(st.integers(1, 4))
-    n = draw(st.integers(1, 8))
-    m = draw(st.integers(1, 5))
-    cap = np.array(
-        draw(st.lists(st.lists(st.booleans(), min_size=S, max_size=S), min_size=n, max_size=n))
-    )
-    cap[np.arange(n), draw(st.lists(st.integers(0, S - 1), min_size=n, max_size=n))] = True
-    req = np.array(
-        draw(st.lists(st.lists(st.integers(0, 3), min_size=S, max_size=S), min_size=m, max_size=m))
-    )
-    req[np.arange(m), draw(st.lists(st.integers(0, S - 1), min_size=m, max_size=m))] += 1
-    util = draw(st.lists(st.integers(1, 50), min_size=m, max_size=m))
-    return Problem.from_arrays(cap, req, util)
+problems = functools.partial(
+    arbitrary_problems, max_robots=8, max_services=4, max_tasks=5, max_count=3
+)
 
 
 @given(problems())

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import given
@@ -28,6 +30,7 @@ from coalform.network.engine import Engine
 from coalform.outcome import Status
 from coalform.problem import Problem, generate
 from coalform.solve import solve
+from strategies import arbitrary_problems
 
 
 def problem(cap: list[list[int]], req: list[list[int]], util: list[int]) -> Problem:
@@ -225,22 +228,9 @@ def test_parameters() -> None:
 
 
 # ------------------------------------------------------------------ properties
-@st.composite
-def problems(draw: st.DrawFn) -> Problem:
-    n = draw(st.integers(1, 8))
-    S = draw(st.integers(1, 3))
-    m = draw(st.integers(1, 6))
-    cap = np.array(
-        draw(st.lists(st.lists(st.booleans(), min_size=S, max_size=S), min_size=n, max_size=n)),
-        dtype=bool,
-    )
-    cap[np.arange(n), draw(st.lists(st.integers(0, S - 1), min_size=n, max_size=n))] = True
-    req = np.array(
-        draw(st.lists(st.lists(st.integers(0, 2), min_size=S, max_size=S), min_size=m, max_size=m))
-    )
-    req[np.arange(m), draw(st.lists(st.integers(0, S - 1), min_size=m, max_size=m))] += 1
-    util = draw(st.lists(st.integers(1, 12), min_size=m, max_size=m))
-    return Problem.from_arrays(cap, req, util)
+problems = functools.partial(
+    arbitrary_problems, max_robots=8, max_services=3, max_tasks=6, max_count=2, max_utility=12
+)
 
 
 @given(problems(), st.sampled_from([1.0, 0.5, 0.2]), st.sampled_from(["index", "random"]))

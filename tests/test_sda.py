@@ -3,6 +3,7 @@ enumeration and the matching against brute force, SDA_SCO == SDA_M, and checked 
 
 from __future__ import annotations
 
+import functools
 import math
 from itertools import combinations, permutations
 from typing import Any
@@ -42,6 +43,7 @@ from coalform.network.engine import Engine
 from coalform.outcome import Status
 from coalform.problem import Problem, generate
 from coalform.solve import solve
+from strategies import arbitrary_problems
 
 ALGOS = ("sda-m", "sda-sco")
 
@@ -302,21 +304,9 @@ def test_sco_and_m_agree_exactly(case: tuple[Problem, str, int]) -> None:
 
 
 # ---------------------------------------------------------------------------- checked results
-@st.composite
-def any_problem(draw: st.DrawFn) -> Problem:
-    n = draw(st.integers(1, 9))
-    S = draw(st.integers(1, 3))
-    m = draw(st.integers(1, 4))
-    cap = np.array(
-        draw(st.lists(st.lists(st.booleans(), min_size=S, max_size=S), min_size=n, max_size=n))
-    )
-    cap[np.arange(n), draw(st.lists(st.integers(0, S - 1), min_size=n, max_size=n))] = True
-    req = np.array(
-        draw(st.lists(st.lists(st.integers(0, 2), min_size=S, max_size=S), min_size=m, max_size=m))
-    )
-    req[np.arange(m), draw(st.lists(st.integers(0, S - 1), min_size=m, max_size=m))] += 1
-    util = draw(st.lists(st.integers(1, 50), min_size=m, max_size=m))
-    return Problem.from_arrays(cap, req, util)
+any_problem = functools.partial(
+    arbitrary_problems, max_robots=9, max_services=3, max_tasks=4, max_count=2
+)
 
 
 @settings(max_examples=30, deadline=None)

@@ -4,6 +4,8 @@ under the round cap, message counts by hand, multi-hop topologies."""
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -19,6 +21,7 @@ from coalform.optimal import optimal, type_service_flow
 from coalform.problem import generate
 from coalform.problem.model import Problem
 from coalform.solve import solve
+from strategies import arbitrary_problems
 
 
 def _run(problem: Problem, seed: int = 0, topology: str = "complete", **params: object):
@@ -67,23 +70,9 @@ def test_optimal_on_achievable_missions(args, seed, initial):
     assert (result.allocation.task >= 0).all()
 
 
-@st.composite
-def any_problem(draw):
-    n = draw(st.integers(1, 12))
-    s = draw(st.integers(1, 4))
-    m = draw(st.integers(1, 5))
-    cap = np.array(
-        draw(st.lists(st.lists(st.booleans(), min_size=s, max_size=s), min_size=n, max_size=n)),
-        dtype=bool,
-    )
-    cap[np.arange(n), draw(st.lists(st.integers(0, s - 1), min_size=n, max_size=n))] = True
-    req = np.array(
-        draw(st.lists(st.lists(st.integers(0, 3), min_size=s, max_size=s), min_size=m, max_size=m)),
-        dtype=np.int64,
-    )
-    req[np.arange(m), draw(st.lists(st.integers(0, s - 1), min_size=m, max_size=m))] += 1
-    util = draw(st.lists(st.integers(1, 50), min_size=m, max_size=m))
-    return Problem.from_arrays(cap, req, util)
+any_problem = functools.partial(
+    arbitrary_problems, max_robots=12, max_services=4, max_tasks=5, max_count=3
+)
 
 
 @settings(max_examples=40, deadline=None)
