@@ -271,7 +271,7 @@ def optimal(
     return _cached_milp(problem, time_limit, cache)
 
 
-class Optimal(Algorithm):
+class Optimal(Algorithm[Any]):
     """The exact optimum (a centralised oracle, not a distributed algorithm: no messages)."""
 
     @dataclass(frozen=True)

@@ -38,7 +38,7 @@ def optimal_utility(problem: Problem, *, time_limit: float | None = 60.0) -> tup
 
 
 def _execute(
-    problem: Problem, algorithm: Algorithm, topology_spec: str | Topology, seed: int | None
+    problem: Problem, algorithm: Algorithm[Any], topology_spec: str | Topology, seed: int | None
 ) -> tuple[RunResult, CommStats, float, str]:
     gens = run_generators(seed)
     topology = (
@@ -60,7 +60,7 @@ def _execute(
 
 def solve(
     problem: Problem,
-    algorithm: str | Algorithm,
+    algorithm: str | Algorithm[Any],
     *,
     params: Mapping[str, Any] | None = None,
     seed: int | None = 0,
@@ -113,6 +113,7 @@ def solve(
     reason = algo.not_applicable(problem)
     if reason is not None:
         return Outcome(status=Status.NOT_APPLICABLE, message=reason, **base)
+    algo.check_params(problem)  # InvalidParameterError before any work: bad input, not a row
 
     if time_limit is None and memory_limit is None:
         try:

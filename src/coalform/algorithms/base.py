@@ -1,10 +1,31 @@
-"""The protocol every coalition formation algorithm implements, and typed parameters.
+"""The template every coalition formation algorithm follows, and typed parameters.
 
-An algorithm is a subclass of :class:`Algorithm` with class attributes ``name``, ``summary``,
-``source`` and a frozen dataclass ``Params``. It runs on a problem through the message engine,
-with an explicit ``numpy.random.Generator``, and returns a :class:`RunResult`; it never creates
-generators, never touches global state, and never talks to other agents except through the
-engine. It does not check its own allocation: :func:`coalform.solve.solve` does, independently.
+An algorithm is two classes and a dataclass:
+
+* a frozen dataclass of parameters (module level, e.g. ``SdaParams``), every field with a
+  default and a ``metadata={"doc": ...}`` line;
+* a :class:`RunState` subclass: the state of *one* run (the agents' arrays, the auction's
+  price, ...), built from the problem, the parameters, the engine and the generator, with one
+  method per agent kind or phase and :meth:`RunState.run` returning a :class:`RunResult`;
+* an :class:`Algorithm` subclass, generic in its parameters (``class Sda(Algorithm[SdaParams])``
+  so mypy checks every parameter access), naming ``Params`` and ``State``; it holds no run
+  state, so one instance may run many problems.
+
+Naming inside a run state: ``self.problem`` is the problem, ``self.params`` the parameters;
+per-agent arrays are prefixed by their agent kind: ``r_`` robots, ``s_`` service agents,
+``t_`` task agents. ``max_rounds`` always counts *engine* rounds; an algorithm-level cap (an
+auction's rounds) is named for its own unit, e.g. ``max_auction_rounds``.
+
+An algorithm runs on a problem through the message engine, with an explicit
+``numpy.random.Generator``; it never creates generators, never touches global state, and
+never talks to other agents except through the engine. It declares the work its agents do
+with :meth:`Engine.compute <coalform.network.engine.Engine.compute>`. It does not check its
+own allocation: :func:`coalform.solve.solve` does, independently.
+
+``not_applicable`` (the problem is outside what the algorithm can express, e.g. GRAPE with
+several service types) is the algorithm's own rule and holds wherever it runs; a grid's
+``[[rules]]`` entry is the *experiment's* choice of where to run it (e.g. SDA_SCO only up to
+50 robots because it is too slow beyond), and never replaces ``not_applicable``.
 """
 
 from __future__ import annotations
@@ -16,7 +37,7 @@ import typing
 from abc import ABC, abstractmethod
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 
@@ -25,7 +46,10 @@ from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
 from coalform.problem.model import Problem
 
-__all__ = ["Algorithm", "NoParams", "RunResult", "parse_param_value"]
+__all__ = ["Algorithm", "NoParams", "RunResult", "RunState", "parse_param_value"]
+
+P = TypeVar("P")
+"""The type of an algorithm's parameters (a frozen dataclass)."""
 
 
 @dataclass(frozen=True)
@@ -38,7 +62,8 @@ class RunResult:
     """What an algorithm returns: its allocation and how it stopped.
 
     ``round_cap_hit`` is True when the algorithm stopped at its safety round cap rather than by
-    its own termination rule; ``extras`` carries algorithm-specific scalars for the outcome.
+    its own termination rule; ``extras`` carries algorithm-specific, JSON-serialisable values
+    for the outcome (documented per algorithm in its docstring).
     """
 
     allocation: Allocation
@@ -47,11 +72,33 @@ class RunResult:
     extras: Mapping[str, Any] = field(default_factory=dict)
 
 
-class Algorithm(ABC):
+class RunState(ABC, Generic[P]):
+    """The state of one run of an algorithm: built per run, never shared between runs.
+
+    Subclasses add their agents' arrays in ``__init__`` (after calling this one) and implement
+    :meth:`run`. ``problem``, ``params``, ``engine`` and ``rng`` are the only ways in.
+    """
+
+    def __init__(
+        self, problem: Problem, params: P, *, engine: Engine, rng: np.random.Generator
+    ) -> None:
+        self.problem = problem
+        self.params = params
+        self.engine = engine
+        self.rng = rng
+
+    @abstractmethod
+    def run(self) -> RunResult:
+        """Run to the algorithm's own end (or its round cap) and return the result."""
+
+
+class Algorithm(ABC, Generic[P]):
     """Base class of every algorithm (a plugin, looked up through the registry).
 
-    Subclasses set the class attributes and implement :meth:`run`; :meth:`not_applicable`
-    returns a reason when the algorithm does not apply to a problem.
+    Subclasses set the class attributes, including ``Params`` and ``State``; the default
+    :meth:`run` builds one ``State`` per run and runs it. :meth:`not_applicable` returns a
+    reason when the algorithm does not apply to a problem; :meth:`check_params` refuses
+    parameters that cannot work on a given problem (e.g. needing more rounds than the cap).
     """
 
     name: ClassVar[str]
@@ -62,10 +109,14 @@ class Algorithm(ABC):
     """Citation of the published algorithm, or ``"coalform"`` for our own."""
     applies_to: ClassVar[str] = "any services-model problem"
     """Where it applies, in words."""
-    Params: ClassVar[type] = NoParams
+    Params: ClassVar[type[Any]] = NoParams
     """Frozen dataclass of keyword parameters with defaults."""
+    State: ClassVar[type[RunState[Any]]]
+    """The :class:`RunState` subclass one run is made of."""
 
-    def __init__(self, params: Any | None = None) -> None:
+    params: P
+
+    def __init__(self, params: P | None = None) -> None:
         self.params = params if params is not None else self.Params()
         if not isinstance(self.params, self.Params):
             raise InvalidParameterError(
@@ -73,7 +124,7 @@ class Algorithm(ABC):
             )
 
     @classmethod
-    def from_options(cls, options: Mapping[str, Any] | None = None) -> Algorithm:
+    def from_options(cls, options: Mapping[str, Any] | None = None) -> Algorithm[Any]:
         """Build from ``{name: value}`` (values may be strings, as on the command line)."""
         return cls(cls.parse_params(options or {}))
 
@@ -100,15 +151,22 @@ class Algorithm(ABC):
 
     def param_dict(self) -> dict[str, Any]:
         """The parameters as a flat dict (for outcome rows)."""
-        return dataclasses.asdict(self.params)
+        return dict(dataclasses.asdict(self.params))  # type: ignore[call-overload]
 
     def not_applicable(self, problem: Problem) -> str | None:
         """A reason why the algorithm does not apply to ``problem``, or None."""
         return None
 
-    @abstractmethod
+    def check_params(self, problem: Problem) -> None:
+        """Raise :class:`InvalidParameterError` when the parameters cannot work on ``problem``.
+
+        Called before any work (e.g. an epsilon so small that the auction would need more
+        rounds than its cap allows). The default accepts everything.
+        """
+
     def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
         """Form coalitions for ``problem``, communicating only through ``engine``."""
+        return self.State(problem, self.params, engine=engine, rng=rng).run()
 
     @classmethod
     def describe(cls) -> dict[str, Any]:

@@ -66,7 +66,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -173,7 +173,7 @@ class _Versions:
             del self.counts[vid]
 
 
-class Grape(Algorithm):
+class Grape(Algorithm[Any]):
     """GRAPE: anonymous hedonic game with a distributed mutex (one service type only)."""
 
     @dataclass(frozen=True)

@@ -785,7 +785,7 @@ _DOC_END = (
 _DOC_TRACE = "record every round's requests, bids, decisions and hires in extras['trace']"
 
 
-class _RachnaBase(Algorithm):
+class _RachnaBase(Algorithm[Any]):
     applies_to: ClassVar[str] = "any services-model problem"
     source: ClassVar[str] = (
         "Vig & Adams, Market-based multi-robot coalition formation, DARS 2006; "

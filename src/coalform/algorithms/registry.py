@@ -24,11 +24,11 @@ _BUILTIN: dict[str, str] = {
     "sda-sco": "coalform.algorithms.sda:SdaSco",
     "sda-m": "coalform.algorithms.sda:SdaM",
 }
-_LOADED: dict[str, type[Algorithm]] = {}
+_LOADED: dict[str, type[Algorithm[Any]]] = {}
 _ENTRY_POINTS_READ = False
 
 
-def register(cls: type[Algorithm]) -> type[Algorithm]:
+def register(cls: type[Algorithm[Any]]) -> type[Algorithm[Any]]:
     """Register an algorithm class under ``cls.name`` (usable as a class decorator)."""
     if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
         raise TypeError(f"{cls!r} is not an Algorithm subclass")
@@ -54,7 +54,7 @@ def available() -> list[str]:
     return sorted(set(_BUILTIN) | set(_LOADED))
 
 
-def get(name: str) -> type[Algorithm]:
+def get(name: str) -> type[Algorithm[Any]]:
     """The algorithm class registered as ``name``.
 
     Examples
@@ -82,6 +82,6 @@ def get(name: str) -> type[Algorithm]:
     return cls  # type: ignore[no-any-return]
 
 
-def create(name: str, options: dict[str, Any] | None = None) -> Algorithm:
+def create(name: str, options: dict[str, Any] | None = None) -> Algorithm[Any]:
     """An instance of algorithm ``name`` with parameters parsed from ``options``."""
     return get(name).from_options(options)

@@ -977,7 +977,7 @@ _DOCSTRING_COMMON = """
     """
 
 
-class _SdaBase(Algorithm):
+class _SdaBase(Algorithm[Any]):
     source = "Service, Sen & Adams 2014 (simultaneous descending auction), as in the paper"
     _variant: ClassVar[type[_Auction]]
 

@@ -205,7 +205,7 @@ class ServiceFlowParams:
             raise InvalidParameterError(f"max_rounds must be >= {floor}, got {self.max_rounds}")
 
 
-class ServiceFlow(Algorithm):
+class ServiceFlow(Algorithm[Any]):
     """Distributed push-relabel among service agents; optimal on achievable missions.
 
     Guarantees: it always terminates (within ``max_rounds``, and by its own rule within the
