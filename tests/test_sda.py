@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from coalform.algorithms.bundles import cheapest_coalition, combination_blocks, matching_bundle
 from coalform.algorithms.registry import create
 from coalform.algorithms.sda import (
     BID,
@@ -33,9 +34,6 @@ from coalform.algorithms.sda import (
     WITHDRAW,
     SdaM,
     SdaSco,
-    cheapest_coalition,
-    combination_blocks,
-    matching_bundle,
 )
 from coalform.allocation import check
 from coalform.errors import InvalidParameterError
