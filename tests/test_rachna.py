@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+from typing import Any
 
 import numpy as np
 import pytest
@@ -12,16 +13,20 @@ from hypothesis import strategies as st
 from coalform.algorithms import create, get
 from coalform.algorithms.rachna import (
     BID,
+    CANCEL,
+    COMMIT,
     HIRE,
     JOINED,
     LISTING,
     PHASES_PER_ROUND,
     REGISTER,
     REQUEST,
+    RESERVE,
     SALARY,
     Auction,
     BidTrace,
     HireTrace,
+    RachnaParams,
     round_bound,
 )
 from coalform.allocation import check
@@ -32,14 +37,17 @@ from coalform.problem import Problem, generate
 from coalform.solve import solve
 from strategies import arbitrary_problems
 
+PHASES = PHASES_PER_ROUND["atomic"]
+
 
 def problem(cap: list[list[int]], req: list[list[int]], util: list[int]) -> Problem:
     return Problem.from_arrays(np.array(cap, dtype=bool), np.array(req), util)
 
 
-def auction(p: Problem, eps: float = 1.0, **kw: object) -> Auction:
+def auction(p: Problem, eps: float = 1.0, **kw: Any) -> Auction:
     eng = Engine(n_robots=p.n_robots, n_tasks=p.n_tasks, n_services=p.service_types)
-    return Auction(p, eng, eps_inc=eps, trace=True, **kw)  # type: ignore[arg-type]
+    params = RachnaParams(eps_inc=eps, trace=kw.pop("trace", True), **kw)
+    return Auction(p, params, engine=eng, rng=np.random.default_rng(kw.pop("seed", 1)))
 
 
 # ------------------------------------------------------------------ hand-worked auctions
@@ -64,7 +72,7 @@ def test_acceptance_rejection_and_salary_rise() -> None:
     assert t is not None and t.requests == () and t.bids == () and auc.finished
     alloc = auc.allocation()
     assert alloc.task.tolist() == [0, 1] and alloc.service.tolist() == [0, 0]
-    assert auc.engine.round == 1 + 3 * PHASES_PER_ROUND
+    assert auc.engine.round == 1 + 3 * PHASES
 
 
 def test_outbidding_rebidding_and_retirement() -> None:
@@ -110,7 +118,7 @@ def test_withdrawal_releases_robots() -> None:
     t = auc.step()  # task 0 holds robot 0 (paid 2) and would need 3 more: 5 > 3
     assert t is not None and t.bids == () and t.withdrawals == ((0, (0,)),)
     assert not auc.finished  # a withdrawal is not the end
-    assert auc.rb_task.tolist() == [-1, 1] and auc.salaries.tolist() == [2.0, 2.0]
+    assert auc.r_task.tolist() == [-1, 1] and auc.salaries.tolist() == [2.0, 2.0]
     t = auc.step()  # the whole bundle now costs 6 > 3: task 0 retires, the auction ends
     assert t is not None and t.retired == (0,) and auc.finished
     assert auc.allocation().task.tolist() == [-1, 1]
@@ -126,7 +134,7 @@ def test_multi_service_robot_one_salary_and_declined_offer() -> None:
     # ... and the robot takes the better offer (surplus 8 > 4), declining the other
     assert t.hires == (HireTrace(0, 1, 1, 1.0, -1),) and t.declined == ((0, 0),)
     # the robot told both its service agents: one salary everywhere
-    assert auc.sa_ticks[:, 0].tolist() == [1, 1]
+    assert auc.s_ticks[:, 0].tolist() == [1, 1]
     t = auc.step()
     assert t is not None and t.bids == (BidTrace(0, 0, (1,), (1.0,), 4.0),)
     auc.run()
@@ -152,7 +160,7 @@ def test_task_never_picks_one_robot_for_two_services() -> None:
 def test_message_accounting_of_one_round() -> None:
     p = problem([[1], [1]], [[1], [1]], [5, 3])
     eng = Engine(n_robots=2, n_tasks=2, n_services=1)
-    auc = Auction(p, eng, eps_inc=1.0)
+    auc = Auction(p, RachnaParams(), engine=eng, rng=np.random.default_rng(0))
     auc.step()
     st_ = eng.stats()
     by = st_.bytes_by_type
@@ -161,11 +169,13 @@ def test_message_accounting_of_one_round() -> None:
     assert by[LISTING.name] == 2 * (12 + 4 + 2 * (4 + 8))  # full listings: both robots
     assert by[BID.name] == 2 * (12 + 8 + 4 + 4 + (4 + 4 + 8))
     assert by[HIRE.name] == 12 + 4 + 4 + 8 + 8 + 4
+    assert by[RESERVE.name] == 12 + 4 + 8  # atomic acceptance: reserve, then commit
+    assert by[COMMIT.name] == 12
     assert by[JOINED.name] == 12 + 4 + 8
     assert by[SALARY.name] == 12 + 8
     assert st_.bytes == sum(by.values())
-    assert st_.messages == 2 + 2 + 2 + 2 + 1 + 1 + 1
-    assert st_.rounds == 1 + PHASES_PER_ROUND
+    assert st_.messages == 2 + 2 + 2 + 2 + 1 + 1 + 1 + 1 + 1
+    assert st_.rounds == 1 + PHASES
 
 
 # ------------------------------------------------------------------ termination
@@ -195,9 +205,9 @@ def test_unstaffable_tasks_do_not_stall() -> None:
 
 def test_round_cap_is_reported() -> None:
     p = generate(40, 25, 3, 2, seed=4)
-    out = solve(p, "rachna-dt", params={"max_rounds": 2})
+    out = solve(p, "rachna-dt", params={"max_auction_rounds": 2})
     assert out.round_cap_hit and out.status in (Status.OK, Status.NO_ASSIGNMENT)
-    algo = create("rachna-dt", {"max_rounds": "2"})
+    algo = create("rachna-dt", {"max_auction_rounds": "2"})
     eng = Engine(n_robots=p.n_robots, n_tasks=p.n_tasks, n_services=p.service_types)
     res = algo.run(p, engine=eng, rng=np.random.default_rng(0))
     assert res.round_cap_hit and "round cap" in res.message and res.extras["auction_rounds"] == 2
@@ -235,19 +245,18 @@ problems = functools.partial(
 
 @given(problems(), st.sampled_from([1.0, 0.5, 0.2]), st.sampled_from(["index", "random"]))
 def test_auction_invariants(p: Problem, eps: float, tie: str) -> None:
-    eng = Engine(n_robots=p.n_robots, n_tasks=p.n_tasks, n_services=p.service_types)
-    auc = Auction(p, eng, eps_inc=eps, tie_break=tie, rng=np.random.default_rng(1))  # type: ignore[arg-type]
+    auc = auction(p, eps, tie_break=tie, trace=False)
     auc.run()
     assert auc.finished and not auc.round_cap_hit and auc.rounds <= round_bound(p, eps)
     # one salary per robot, the same at every service agent it is listed with
-    known = auc.sa_known
+    known = auc.s_known
     assert np.array_equal(known, p.capability.T)
-    assert (auc.sa_ticks[known] == np.broadcast_to(auc.rb_ticks, known.shape)[known]).all()
+    assert (auc.s_ticks[known] == np.broadcast_to(auc.r_ticks, known.shape)[known]).all()
     # the task agents' member lists agree with the robots' own employers
-    assert np.array_equal(auc.ta_holder, auc.rb_task)
+    assert np.array_equal(auc.t_holder, auc.r_task)
     # no task pays more than its utility; no robot earns more than the richest task
-    assert (auc.ta_committed <= auc.ta_budget).all()
-    assert (auc.rb_ticks <= auc.ta_budget.max()).all()
+    assert (auc.t_committed <= auc.t_budget).all()
+    assert (auc.r_ticks <= auc.t_budget.max()).all()
     res = check(p, auc.allocation())
     assert res.feasible and res.tasks_complete == int(auc.complete.sum())
 
@@ -264,10 +273,9 @@ def test_solve_allocations_pass_the_checker(p: Problem, name: str, seed: int) ->
 def test_prefix_listing_gives_the_same_auction(p: Problem, eps: float) -> None:
     runs = {}
     for listing in ("full", "prefix"):
-        eng = Engine(n_robots=p.n_robots, n_tasks=p.n_tasks, n_services=p.service_types)
-        auc = Auction(p, eng, eps_inc=eps, listing=listing, trace=True)  # type: ignore[arg-type]
+        auc = auction(p, eps, listing=listing)
         auc.run()
-        runs[listing] = (auc, eng.stats())
+        runs[listing] = (auc, auc.engine.stats())
     (full, sf), (pre, sp) = runs["full"], runs["prefix"]
     assert full.history == pre.history
     assert np.array_equal(full.allocation().task, pre.allocation().task)
@@ -297,10 +305,10 @@ def test_end_rule_no_bids_stops_at_the_withdrawal_round() -> None:
     auc = auction(p, end="no-bids")
     auc.run()
     assert auc.rounds == 4 and auc.history[-1].withdrawals == ((0, (0,)),)
-    assert not auc.ta_retired[0]  # it never got the extra round
+    assert not auc.t_retired[0]  # it never got the extra round
     quiet = auction(p)
     quiet.run()
-    assert quiet.rounds == 5 and quiet.ta_retired[0]
+    assert quiet.rounds == 5 and quiet.t_retired[0]
     assert np.array_equal(auc.allocation().task, quiet.allocation().task)
 
 
@@ -308,14 +316,14 @@ def test_end_rule_no_bids_stops_at_the_withdrawal_round() -> None:
 def test_termination_argument_holds_round_by_round(p: Problem, eps: float) -> None:
     # the proof of round_bound: salaries never fall, and every round with a bid hires someone
     auc = auction(p, eps)
-    before = auc.rb_ticks.copy()
+    before = auc.r_ticks.copy()
     while not auc.finished:
         t = auc.step()
         assert t is not None
-        assert (auc.rb_ticks >= before).all()
+        assert (auc.r_ticks >= before).all()
         if t.bids:
             assert t.hires
-            assert int((auc.rb_ticks - before).sum()) == len(t.hires)
+            assert int((auc.r_ticks - before).sum()) == len(t.hires)
         elif not auc.finished:
             assert t.withdrawals
-        before = auc.rb_ticks.copy()
+        before = auc.r_ticks.copy()

@@ -10,12 +10,19 @@ import math
 from collections.abc import Iterator
 from functools import lru_cache
 from itertools import chain, combinations, islice
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-__all__ = ["cheapest_coalition", "combination_blocks", "matching_bundle", "staffing_roles"]
+__all__ = [
+    "cheapest_coalition",
+    "combination_blocks",
+    "matching_assignment",
+    "matching_bundle",
+    "staffing_roles",
+]
 
 _I64 = np.int64
 _TABLE_ROWS = 1 << 16
@@ -170,23 +177,56 @@ def cheapest_coalition(
     return best, examined, capped
 
 
-def matching_bundle(cap: NDArray[np.bool_], need: NDArray[np.int64]) -> NDArray[np.int64] | None:
+def matching_bundle(
+    cap: NDArray[np.bool_], need: NDArray[np.int64], cost: NDArray[Any] | None = None
+) -> NDArray[np.int64] | None:
     """The cheapest staffable bundle by weighted bipartite matching of slots to candidates.
 
-    Candidates are ranked (row order); the cost of candidate ``i`` in any slot it can fill is
-    ``i``; ``linear_sum_assignment`` finds the full assignment of the ``sum(need)`` slots of
-    least total rank. Those bundles are the bases of a transversal matroid, so with distinct
-    ranks the optimum is unique and equals the lexicographically smallest staffable coalition,
-    the one :func:`cheapest_coalition` returns when all salaries are equal. Only the first
-    ``sum(need)`` candidates of each service can belong to it (an exchange argument), so the
-    matrix is pruned to those columns first.
+    Candidates are ranked (row order, or by ``cost`` when given: ascending, ties in row order);
+    the cost of the candidate of rank ``i`` in any slot it can fill is ``i``;
+    ``linear_sum_assignment`` finds the full assignment of the ``sum(need)`` slots of least
+    total rank. Those bundles are the bases of a transversal matroid, so with distinct ranks the
+    optimum is unique and equals the lexicographically smallest staffable coalition in rank
+    order, the one :func:`cheapest_coalition` returns when all salaries are equal; and since the
+    matroid greedy is optimal for every weight consistent with the ranking, it is also a bundle
+    of least total ``cost``. Only the first ``sum(need)`` candidates of each service can belong
+    to it (an exchange argument), so the matrix is pruned to those columns first.
 
     Examples
     --------
     >>> cap = np.array([[1, 0], [1, 0], [0, 1], [1, 1]], bool)
     >>> matching_bundle(cap, np.array([1, 1])).tolist()
     [0, 2]
+    >>> matching_bundle(cap, np.array([1, 1]), cost=np.array([5.0, 4.0, 3.0, 1.0])).tolist()
+    [2, 3]
     """
+    found = matching_assignment(cap, need, cost)
+    return None if found is None else found[0]
+
+
+def matching_assignment(
+    cap: NDArray[np.bool_], need: NDArray[np.int64], cost: NDArray[Any] | None = None
+) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """:func:`matching_bundle` with the slot each member fills: ``(members, roles)`` or None.
+
+    ``members`` ascending; ``roles[i]`` is the index (into ``need``) of the required service
+    member ``members[i]`` performs in the matching found.
+
+    Examples
+    --------
+    >>> cap = np.array([[1, 1], [1, 0], [0, 1]], bool)
+    >>> members, roles = matching_assignment(cap, np.array([1, 1]))
+    >>> members.tolist(), roles.tolist()
+    ([0, 1], [1, 0])
+    """
+    if cost is not None:
+        order = np.argsort(np.asarray(cost), kind="stable")
+        found = matching_assignment(cap[order], need)
+        if found is None:
+            return None
+        members, roles = order[found[0]], found[1]
+        by = np.argsort(members)
+        return members[by], roles[by]
     k = int(need.sum())
     if k > cap.shape[0] or (cap.sum(axis=0) < need).any():
         return None
@@ -197,11 +237,13 @@ def matching_bundle(cap: NDArray[np.bool_], need: NDArray[np.int64]) -> NDArray[
     slots = np.repeat(np.arange(len(need)), need)
     ok = cap[cols][:, slots].T  # (slots, candidates)
     big = float(cap.shape[0]) * (k + 1)
-    cost = np.where(ok, cols[None, :].astype(float), big)
-    rows, chosen = linear_sum_assignment(cost)
+    weight = np.where(ok, cols[None, :].astype(float), big)
+    rows, chosen = linear_sum_assignment(weight)
     if not ok[rows, chosen].all():
         return None
-    return np.sort(cols[chosen])
+    members = cols[chosen]
+    by = np.argsort(members)
+    return members[by].astype(_I64), slots[rows][by].astype(_I64)
 
 
 def staffing_roles(cap: NDArray[np.bool_], need: NDArray[np.int64]) -> NDArray[np.int64] | None:

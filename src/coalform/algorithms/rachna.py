@@ -5,28 +5,39 @@ the bundle of robots they still need; robots keep their own salary and take the 
 message goes through the engine. ``rachna`` uses ``eps_inc = 1``, ``rachna-dt`` ``eps_inc = 1/n``.
 
 The sources do not fix every rule; these are reconstructions (``algorithms.md``: DECIDE), each a
-parameter or a named constant below, defaults as there:
+parameter of :class:`RachnaParams` or a documented fixed rule (``docs/policies.md``):
 
 * one salary per robot, shared by all its service agents, initially :data:`INITIAL_SALARY`; the
   robot owns it and tells each of its service agents when it changes (``rachna.salary``);
 * ``|S|`` in the acceptance rule is the number of robots in the bundle; a task bids exactly the
-  threshold (:data:`BID_AT_MINIMUM`) and never more than its utility minus what it pays already;
-* a task picks, per service (:data:`SERVICE_ORDER`), the cheapest robots in that service agent's
-  ranking (:data:`RANKING`), never one robot for two services; the bid is split into one part
-  per service, and each service agent accepts or rejects its part as a whole;
-* service agents accept greedily, best surplus first (:data:`ACCEPTANCE_ORDER`, ties by the
-  ``tie_break`` parameter); a robot offered jobs by several of its service agents takes the best
-  by the same key; its salary rises by ``eps_inc``; it tells its old task, which rebids;
+  threshold, its bundle's salaries plus one ``eps_inc`` per robot, and never more than its
+  utility minus what it pays already; an accepted robot's new salary is its bid price;
+* the bundle (``pick``): by default the cheapest complete assignment of the task's open slots to
+  the robots it reads in its listings, by weighted bipartite matching
+  (:func:`~coalform.algorithms.bundles.matching_assignment`, shared with SDA_M), ties in salary by
+  robot index; ``pick="greedy"`` is the earlier rule, per service in ascending index the
+  cheapest robots of that service agent's ranking (salary, fewer services, index), never one
+  robot for two services, which can miss a complete bundle that exists;
+* acceptance (``acceptance``): by default all or nothing: each service agent accepts parts
+  greedily, best surplus first, and offers them to the robots; each robot reserves its best
+  offer; a task whose every robot reserved commits them, else it cancels every reservation, so
+  no task ever gains part of a bundle. ``acceptance="per-service"`` is the earlier rule (each
+  service agent's decision and each robot's choice stand on their own);
 * a task that cannot afford what it still needs withdraws and releases its robots, which keep
-  their salaries (:data:`RELEASED_ROBOT_KEEPS_SALARY`); a task that holds nothing and cannot
-  afford its whole bundle retires for good;
-* the auction ends at the first round with no bids (parameter ``end``: also no withdrawals, by
-  default), or at the round cap ``max_rounds`` (default: the proven :func:`round_bound`);
+  their salaries (salaries never fall: that bounds the rounds, :func:`round_bound`); a task that
+  holds nothing and cannot afford its whole bundle retires for good;
+* the auction ends at the first round with no bids (``end``: also no withdrawals, by default),
+  at ``max_auction_rounds`` (default: the proven :func:`round_bound`) or at ``max_rounds``
+  engine rounds;
 * only fully staffed tasks count; robots of incomplete tasks are reported unassigned.
+
+The paper's results (RACHNA_dt staffs every task of every achievable mission it reports) need
+``pick="matching"``: with the greedy pick RACHNA_dt fails on tight missions (issue #17).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass, field
@@ -35,29 +46,39 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from coalform.algorithms.base import Algorithm, RunResult
+from coalform.algorithms.base import Algorithm, RunResult, RunState
+from coalform.algorithms.bundles import matching_assignment
 from coalform.allocation import UNASSIGNED, Allocation
-from coalform.network.engine import Engine
+from coalform.errors import InvalidParameterError
+from coalform.network.engine import Batch, Engine
 from coalform.network.message import AgentKind, message_type
 from coalform.problem.model import Problem
 
 __all__ = [
     "BID",
+    "CANCEL",
+    "COMMIT",
     "HIRE",
     "JOINED",
     "LEFT",
     "LISTING",
     "MESSAGE_TYPES",
+    "PHASES_PER_ROUND",
     "REGISTER",
     "RELEASE",
     "REQUEST",
+    "RESERVE",
+    "ROUND_LIMIT",
     "SALARY",
     "Auction",
     "BidTrace",
     "HireTrace",
     "Rachna",
     "RachnaDT",
+    "RachnaDtParams",
+    "RachnaParams",
     "RoundTrace",
+    "check_eps",
     "round_bound",
 ]
 
@@ -105,6 +126,25 @@ HIRE = message_type(
     fields={"task": "int", "service": "int", "price": "float", "surplus": "float", "order": "int"},
     doc="Service agent -> robot: an accepted bid offers the robot `price` to join `task`.",
 )
+RESERVE = message_type(
+    "rachna.reserve",
+    _R,
+    _T,
+    fields={"service": "int", "salary": "float"},
+    doc="acceptance='atomic': robot -> task: it holds itself for the task's offer, its best.",
+)
+COMMIT = message_type(
+    "rachna.commit",
+    _T,
+    _R,
+    doc="acceptance='atomic': task -> reserved robot: every robot of the bundle reserved; join.",
+)
+CANCEL = message_type(
+    "rachna.cancel",
+    _T,
+    _R,
+    doc="acceptance='atomic': task -> reserved robot: the bundle is incomplete; stay as you are.",
+)
 JOINED = message_type(
     "rachna.joined",
     _R,
@@ -125,13 +165,27 @@ SALARY = message_type(
 RELEASE = message_type(
     "rachna.release", _T, _R, doc="Task -> member robot: the task withdrew; the robot is free."
 )
-MESSAGE_TYPES = (REGISTER, REQUEST, LISTING, BID, HIRE, JOINED, LEFT, SALARY, RELEASE)
+MESSAGE_TYPES = (
+    REGISTER,
+    REQUEST,
+    LISTING,
+    BID,
+    RELEASE,
+    HIRE,
+    RESERVE,
+    COMMIT,
+    CANCEL,
+    JOINED,
+    LEFT,
+    SALARY,
+)
 """Every message type RACHNA sends, in the order of a round."""
 
-PHASES_PER_ROUND = 5
-"""Engine rounds (deliveries) per auction round: request, listing, bid/release, hire, notices."""
-
 # ---------------------------------------------------------------------------- policies
+Pick = Literal["matching", "greedy"]
+"""How a task chooses its bundle: cheapest complete matching, or the per-service greedy pick."""
+Acceptance = Literal["atomic", "per-service"]
+"""Whether a task gains its whole bundle or nothing, or whatever parts were accepted."""
 Listing = Literal["full", "prefix"]
 """What a listing carries: all the service agent's robots, or the task's size worth of them."""
 TieBreak = Literal["index", "random"]
@@ -139,31 +193,16 @@ TieBreak = Literal["index", "random"]
 End = Literal["quiet", "no-bids"]
 """When the auction stops: no bid and no withdrawal in a round, or no bid."""
 
+PHASES_PER_ROUND: dict[str, int] = {"atomic": 7, "per-service": 5}
+"""Engine rounds (deliveries) per auction round, by ``acceptance``: request, listing,
+bid/release, offers, [reservations, commit/cancel,] notices."""
+
 INITIAL_SALARY = 0.0
 """Reconstruction (DECIDE): every robot's salary before the auction."""
 
-RANKING = ("salary", "services", "index")
-"""Reconstruction (DECIDE): how a service agent ranks its robots, cheapest first: by salary, then
-fewer services (keep versatile robots for later), then robot index (the O(n log n) step)."""
-
-ACCEPTANCE_ORDER = "surplus"
-"""Reconstruction (DECIDE): service agents consider bids in decreasing surplus (utility minus the
-salaries the task pays and bids), ties by the ``tie_break`` order; a bid sharing a robot with an
-accepted one is rejected. Robots choose among offers by the same key."""
-
-RELEASED_ROBOT_KEEPS_SALARY = True
-"""Reconstruction (DECIDE): a robot released by a withdrawing task keeps its salary. Salaries
-therefore never fall, which is what bounds the number of rounds (see :func:`round_bound`)."""
-
-BID_AT_MINIMUM = True
-"""Reconstruction (DECIDE): a task bids exactly the acceptance threshold, its bundle's salaries
-plus ``|S| * eps_inc`` (one ``eps_inc`` per robot); an accepted robot's new salary is its old
-salary plus ``eps_inc``, so a task's payment is always the sum of its members' salaries."""
-
-SERVICE_ORDER = "ascending"
-"""Reconstruction (DECIDE): a task picks its robots service by service in ascending service
-index, each time the cheapest robots of that service agent's ranking that it neither holds nor
-already picked for another service (never one robot for two services)."""
+ROUND_LIMIT = 2**53
+"""The largest round count (and salary in units of ``eps_inc``) that is exact in a float64;
+parameters whose proven round bound exceeds it are refused (:meth:`Rachna.check_params`)."""
 
 
 def round_bound(problem: Problem, eps_inc: float) -> int:
@@ -171,10 +210,12 @@ def round_bound(problem: Problem, eps_inc: float) -> int:
 
     Salaries are whole multiples of ``eps_inc`` that never fall; a robot is hired at most ``B``
     times (its salary never exceeds the utility of the task that pays it). A round with a bid
-    hires at least one robot (each service agent accepts its best valid bid, and a robot offered
-    several jobs takes one); a round without bids either ends the auction or has a withdrawal,
-    and a task withdraws only while holding robots, i.e. at most once per hire. Hence at most
-    ``n * B`` rounds with bids, ``n * B`` with only withdrawals, plus the final round.
+    hires at least one robot (the best bid, by surplus and tie-break order, is first at each of
+    its service agents and the best offer of each of its robots, so it is accepted whole); a
+    round without bids either ends the auction or has a withdrawal, and a task withdraws only
+    while holding robots, i.e. at most once per hire. Hence at most ``n * B`` rounds with bids,
+    ``n * B`` with only withdrawals, plus the final round. Exact for any ``eps_inc`` (Python
+    integers); :data:`ROUND_LIMIT` caps what a run accepts.
 
     Examples
     --------
@@ -182,8 +223,37 @@ def round_bound(problem: Problem, eps_inc: float) -> int:
     >>> round_bound(p, 1.0), round_bound(p, 0.5)
     (13, 25)
     """
-    ticks = _budget_ticks(problem.utilities, eps_inc)
-    return int(2 * problem.n_robots * int(ticks.max(initial=0)) + 1)
+    u_max = float(np.max(problem.utilities, initial=0.0))
+    ratio = u_max / eps_inc
+    if not math.isfinite(ratio):
+        return 2 * problem.n_robots * ROUND_LIMIT + 1  # beyond any cap: refused by the checks
+    return 2 * problem.n_robots * math.floor(ratio + 1e-9) + 1
+
+
+def check_eps(name: str, problem: Problem, eps_inc: float) -> None:
+    """Raise :class:`InvalidParameterError` when ``round_bound`` exceeds :data:`ROUND_LIMIT`.
+
+    Salaries are counted in whole ``eps_inc`` steps up to ``u_max / eps_inc``; beyond ``2**53``
+    neither the step counts nor the round bound are exact, and no round cap could cover the
+    auction.
+
+    Examples
+    --------
+    >>> p = Problem.from_arrays(np.ones((2, 1), bool), np.array([[2]]), [3])
+    >>> check_eps("rachna", p, 1e-300)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    coalform.errors.InvalidParameterError: rachna: eps_inc=1e-300 would need up to 1.2e+301 ...
+    """
+    bound = round_bound(problem, eps_inc)
+    if bound > ROUND_LIMIT:
+        u_max = float(np.max(problem.utilities, initial=0.0))
+        smallest = u_max * 2 * problem.n_robots / (ROUND_LIMIT - 1)
+        raise InvalidParameterError(
+            f"{name}: eps_inc={eps_inc:g} would need up to {float(bound):.3g} auction rounds "
+            f"(2 n floor(u_max / eps_inc) + 1 with n={problem.n_robots}, u_max={u_max:g}), "
+            f"more than the 2**53 any round cap allows; use eps_inc >= {smallest:.3g}"
+        )
 
 
 def _budget_ticks(utilities: NDArray[Any], eps_inc: float) -> NDArray[np.int64]:
@@ -200,6 +270,74 @@ def _ranges(starts: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray[np
     ends = np.cumsum(lengths)
     base = np.repeat(np.asarray(starts, dtype=_I64) - (ends - lengths), lengths)
     return base + np.arange(total, dtype=_I64)
+
+
+# ---------------------------------------------------------------------------- parameters
+_DOC_EPS = (
+    "wage increase per robot per accepted bid, finite and > 0, with 2 n floor(u_max / eps_inc)"
+    " + 1 <= 2**53 (checked per problem); None: 1/n (n robots)"
+)
+_DOC_PICK = (
+    "matching: the cheapest complete assignment of the open slots (weighted bipartite "
+    "matching; the paper's results need it); greedy: per service, cheapest first"
+)
+_DOC_ACCEPT = (
+    "atomic: a task gains its whole bundle or nothing (robots reserve, the task commits or "
+    "cancels); per-service: each service agent's acceptance stands on its own"
+)
+_DOC_LISTING = (
+    "full: each listing carries all of the service agent's robots (the paper's O(n) messages); "
+    "prefix: only the task's size worth of cheapest robots (same bids, less traffic)"
+)
+_DOC_TIE = "order among bids of equal surplus: index (task index) or random (seeded lottery)"
+_DOC_AUCTION_CAP = (
+    "auction-round cap, >= 0; None: the proven bound 2 n floor(u_max / eps_inc) + 1 (never reached)"
+)
+_DOC_CAP = "engine-round cap (registration included), >= 1; None: no cap beyond the auction's"
+_DOC_END = (
+    "quiet: stop at the first round with no bid and no withdrawal; "
+    "no-bids: at the first round with no bid"
+)
+_DOC_TRACE = "record every round's requests, bids, decisions and hires in extras['trace']"
+
+
+@dataclass(frozen=True)
+class RachnaParams:
+    """Parameters of ``rachna`` (``eps_inc = 1``); :class:`RachnaDtParams` for ``rachna-dt``."""
+
+    eps_inc: float | None = field(default=1.0, metadata={"doc": _DOC_EPS})
+    pick: Pick = field(default="matching", metadata={"doc": _DOC_PICK})
+    acceptance: Acceptance = field(default="atomic", metadata={"doc": _DOC_ACCEPT})
+    listing: Listing = field(default="full", metadata={"doc": _DOC_LISTING})
+    tie_break: TieBreak = field(default="index", metadata={"doc": _DOC_TIE})
+    end: End = field(default="quiet", metadata={"doc": _DOC_END})
+    max_auction_rounds: int | None = field(default=None, metadata={"doc": _DOC_AUCTION_CAP})
+    max_rounds: int | None = field(default=None, metadata={"doc": _DOC_CAP})
+    trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
+
+    def __post_init__(self) -> None:
+        eps = self.eps_inc
+        if eps is not None and not (math.isfinite(eps) and eps > 0):
+            raise ValueError(f"eps_inc must be a finite number > 0, got {eps}")
+        if self.max_auction_rounds is not None and not (
+            0 <= self.max_auction_rounds <= ROUND_LIMIT
+        ):
+            raise ValueError(
+                f"max_auction_rounds must be in [0, 2**53], got {self.max_auction_rounds}"
+            )
+        if self.max_rounds is not None and not (1 <= self.max_rounds <= ROUND_LIMIT):
+            raise ValueError(f"max_rounds must be in [1, 2**53], got {self.max_rounds}")
+
+    def eps_for(self, problem: Problem) -> float:
+        """The wage increase on ``problem``: ``eps_inc``, or ``1/n`` when it is None."""
+        return 1.0 / max(problem.n_robots, 1) if self.eps_inc is None else float(self.eps_inc)
+
+
+@dataclass(frozen=True)
+class RachnaDtParams(RachnaParams):
+    """Parameters of ``rachna-dt``: those of :class:`RachnaParams`, ``eps_inc`` = 1/n."""
+
+    eps_inc: float | None = field(default=None, metadata={"doc": _DOC_EPS})
 
 
 # ---------------------------------------------------------------------------- trace records
@@ -229,10 +367,13 @@ class HireTrace:
 class RoundTrace:
     """What happened in one auction round (recorded when ``trace`` is on).
 
-    ``accepted``/``rejected`` are the bid parts ``(task, service)`` each service agent accepted
-    or rejected; ``declined`` the offers ``(robot, task)`` a robot turned down for a better one;
-    ``withdrawals`` the tasks that could not afford what they still need, with the robots they
-    released; ``retired`` the tasks that could not afford their whole bundle and stop bidding.
+    ``bids`` are sorted by (task, service); ``accepted``/``rejected`` are the bid parts
+    ``(task, service)`` each service agent accepted or rejected; ``declined`` the offers
+    ``(robot, task)`` a robot turned down for a better one; ``reserved`` (atomic acceptance) the
+    ``(robot, task)`` reservations and ``cancelled`` the tasks whose bundle was not reserved
+    whole (they gain nothing); ``withdrawals`` the tasks that could not afford what they still
+    need, with the robots they released; ``retired`` the tasks that could not afford their whole
+    bundle and stop bidding.
     """
 
     round: int
@@ -244,66 +385,55 @@ class RoundTrace:
     declined: tuple[tuple[int, int], ...]
     withdrawals: tuple[tuple[int, tuple[int, ...]], ...]
     retired: tuple[int, ...]
+    reserved: tuple[tuple[int, int], ...] = ()
+    cancelled: tuple[int, ...] = ()
 
 
 # ---------------------------------------------------------------------------- the auction
-class Auction:
-    """One RACHNA auction on an engine, run round by round.
+class Auction(RunState[RachnaParams]):
+    """One RACHNA auction on an engine (the run state), run round by round.
 
     Agents and their state (each kind in its own arrays):
 
-    * robots: their salary (``rb_ticks``, in units of ``eps_inc``), employer and service. The
-      robot owns its salary: it is the only one that changes it, and it tells every service agent
-      it is listed with (a counted ``rachna.salary`` message each), so all its listings agree;
-    * service agents: ``sa_ticks[s, r]``/``sa_services[s, r]``, what agent ``s`` was told about
-      the robots registered with it, from which it ranks its robots cheapest first (salary, then
-      fewer services, then robot index);
-    * task agents: their requirements and budget (local knowledge), and their members (stored
-      robot-indexed, ``ta_holder[r]``: member lists of different tasks are disjoint), the service
-      each member performs and the salary it was hired at.
+    * robots (``r_``): their salary (``r_ticks``, in units of ``eps_inc``), employer and
+      service. The robot owns its salary: it is the only one that changes it, and it tells every
+      service agent it is listed with (a counted ``rachna.salary`` message each);
+    * service agents (``s_``): ``s_ticks[s, r]``/``s_services[s, r]``, what agent ``s`` was told
+      about the robots registered with it, from which it ranks its robots cheapest first
+      (salary, then fewer services, then robot index);
+    * task agents (``t_``): their requirements and budget (local knowledge), and their members
+      (stored robot-indexed, ``t_holder[r]``: member lists of different tasks are disjoint), the
+      service each member performs and the salary it was hired at.
 
-    One :meth:`step` is one auction round of :data:`PHASES_PER_ROUND` engine rounds:
+    One :meth:`step` is one auction round of ``PHASES_PER_ROUND[acceptance]`` engine rounds:
 
     1. every task still short of robots (and not retired) sends a request to the service agent
        of each service it needs;
     2. each service agent answers with its ranked listing (robots with salaries);
-    3. each task picks, per service in ascending order, the cheapest listed robots it does not
-       hold or already picked, and bids the threshold ``sum(salary + eps_inc)`` when its members'
-       salaries plus the bid fit in its utility; otherwise it withdraws (releases its robots) or,
-       holding none, retires for good;
-    4. each service agent accepts valid bid parts greedily, best surplus first (then the tie-break
-       order), rejecting parts that share a robot with an accepted one, and sends hire offers;
-    5. each robot takes its best offer (same key), its salary rises by ``eps_inc``, it tells the
-       new task, its old task (which rebids next round) and its service agents.
+    3. each task reads the first ``n_j`` records of each listing (the cheapest; enough, since
+       only its ``n_j`` cheapest non-members of a service can be in its cheapest bundle) and
+       picks its bundle (``pick``); it bids the threshold ``sum(salary + eps_inc)`` when its
+       members' salaries plus the bid fit in its utility; otherwise it withdraws (releases its
+       robots) or, holding none, retires for good;
+    4. each service agent accepts valid bid parts greedily, best surplus first (then the
+       tie-break order), rejecting parts that share a robot with an accepted one, and sends
+       offers (``rachna.hire``);
+    5. ``acceptance="atomic"``: each robot reserves its best offer (same key) and tells the task;
+       6. a task all of whose robots reserved commits them, any other cancels its reservations;
+       7. each committed robot joins: its salary becomes the price, it tells the new task, its
+       old task (which rebids next round) and its service agents.
+       ``acceptance="per-service"``: 5. each robot takes its best offer at once (and tells
+       everyone concerned), whatever became of the rest of that bid.
 
     The auction ends at the first round with no bid (``end="no-bids"``) or with no bid and no
     withdrawal (``end="quiet"``, the default: a task that just released its robots gets one more
-    round to bid for its whole bundle), or at the round cap.
-
-    Service agents send no rejection notices: a task learns what it won from the robots'
-    ``rachna.joined`` notices, and rebids next round for whatever it still lacks.
-
-    Parameters
-    ----------
-    problem, engine
-        The problem and the engine every message goes through.
-    eps_inc
-        The wage increase (positive).
-    listing, tie_break, end
-        The policies :data:`Listing`, :data:`TieBreak` and :data:`End`.
-    rng
-        The run's generator (used by ``tie_break="random"`` only).
-    max_rounds
-        Auction-round cap (default :func:`round_bound`, never reached).
-    trace
-        Record a :class:`RoundTrace` per round in :attr:`history` (and return it from
-        :meth:`step`).
+    round to bid for its whole bundle), or at a round cap.
 
     Examples
     --------
     >>> p = Problem.from_arrays(np.ones((2, 1), bool), np.array([[1], [1]]), [5, 3])
     >>> eng = Engine(n_robots=2, n_tasks=2, n_services=1)
-    >>> auc = Auction(p, eng, eps_inc=1.0, trace=True)
+    >>> auc = Auction(p, RachnaParams(trace=True), engine=eng, rng=np.random.default_rng(0))
     >>> t = auc.step()
     >>> [(b.task, b.robots) for b in t.bids], t.accepted, t.rejected
     ([(0, (0,)), (1, (0,))], ((0, 0),), ((1, 0),))
@@ -317,64 +447,58 @@ class Auction:
     def __init__(
         self,
         problem: Problem,
-        engine: Engine,
+        params: RachnaParams,
         *,
-        eps_inc: float,
-        listing: Listing = "full",
-        tie_break: TieBreak = "index",
-        rng: np.random.Generator | None = None,
-        max_rounds: int | None = None,
-        trace: bool = False,
-        end: End = "quiet",
+        engine: Engine,
+        rng: np.random.Generator,
     ) -> None:
-        if not (math.isfinite(eps_inc) and eps_inc > 0):
-            raise ValueError(f"eps_inc must be a positive number, got {eps_inc!r}")
-        self.problem = problem
-        self.engine = engine
-        self.eps = float(eps_inc)
-        self.listing = listing
-        self.trace = trace
-        self.end = end
+        super().__init__(problem, params, engine=engine, rng=rng)
+        self.eps = params.eps_for(problem)
+        check_eps("rachna", problem, self.eps)
         n, m, S = problem.n_robots, problem.n_tasks, problem.service_types
         self.n, self.m, self.S = n, m, S
-        self.max_rounds = round_bound(problem, eps_inc) if max_rounds is None else int(max_rounds)
+        self.phases = PHASES_PER_ROUND[params.acceptance]
+        bound = round_bound(problem, self.eps)
+        cap = params.max_auction_rounds
+        self.max_auction_rounds = bound if cap is None else int(cap)
         self.rounds = 0
         self.finished = False
         self.round_cap_hit = False
+        self.cap_reason = ""
         self.hires = 0
         self.withdrawals = 0
+        self.cancelled = 0
         self.history: list[RoundTrace] = []
 
         # robots: local knowledge (own services) and own state
-        self.rb_cap = problem.capability
-        self.rb_nserv = self.rb_cap.sum(axis=1).astype(_I64)
-        self.rb_ticks = np.full(n, round(INITIAL_SALARY / self.eps), dtype=_I64)
-        self.rb_task = np.full(n, UNASSIGNED, dtype=_I64)
-        self.rb_service = np.full(n, UNASSIGNED, dtype=_I64)
+        self.r_cap = problem.capability
+        self.r_nserv = self.r_cap.sum(axis=1).astype(_I64)
+        self.r_ticks = np.full(n, round(INITIAL_SALARY / self.eps), dtype=_I64)
+        self.r_task = np.full(n, UNASSIGNED, dtype=_I64)
+        self.r_service = np.full(n, UNASSIGNED, dtype=_I64)
 
         # service agents: what they were told
-        self.sa_known = np.zeros((S, n), dtype=bool)
-        self.sa_ticks = np.zeros((S, n), dtype=_I64)
-        self.sa_services = np.zeros((S, n), dtype=_I64)
+        self.s_known = np.zeros((S, n), dtype=bool)
+        self.s_ticks = np.zeros((S, n), dtype=_I64)
+        self.s_services = np.zeros((S, n), dtype=_I64)
         self._ranked: list[NDArray[np.int64]] = [np.zeros(0, dtype=_I64)] * S
         self._dirty = np.ones(S, dtype=bool)
 
         # task agents: local knowledge (own requirements, utility) and own state
-        self.ta_req = problem.requirements.astype(_I64)
-        self.ta_size = self.ta_req.sum(axis=1)
-        self.ta_budget = _budget_ticks(problem.utilities, self.eps)
-        if tie_break == "random":
-            if rng is None:
-                raise ValueError("tie_break='random' needs an rng")
-            self.ta_order = rng.permutation(m).astype(_I64)
+        self.t_req = problem.requirements.astype(_I64)
+        self.t_size = self.t_req.sum(axis=1)
+        self.t_budget = _budget_ticks(problem.utilities, self.eps)
+        if params.tie_break == "random":
+            self.t_order = rng.permutation(m).astype(_I64)
         else:
-            self.ta_order = np.arange(m, dtype=_I64)
-        self.ta_count = np.zeros((m, S), dtype=_I64)
-        self.ta_committed = np.zeros(m, dtype=_I64)
-        self.ta_retired = np.zeros(m, dtype=bool)
-        self.ta_holder = np.full(n, UNASSIGNED, dtype=_I64)
-        self.ta_role = np.full(n, UNASSIGNED, dtype=_I64)
-        self.ta_paid = np.zeros(n, dtype=_I64)
+            self.t_order = np.arange(m, dtype=_I64)
+        self.t_count = np.zeros((m, S), dtype=_I64)
+        self.t_committed = np.zeros(m, dtype=_I64)
+        self.t_retired = np.zeros(m, dtype=bool)
+        self.t_bid_size = np.zeros(m, dtype=_I64)
+        self.t_holder = np.full(n, UNASSIGNED, dtype=_I64)
+        self.t_role = np.full(n, UNASSIGNED, dtype=_I64)
+        self.t_paid = np.zeros(n, dtype=_I64)
         self._picked = np.zeros(m * n, dtype=bool)
         self._register()
 
@@ -382,42 +506,52 @@ class Auction:
     def _register(self) -> None:
         """Every robot registers with the service agent of each of its services."""
         eng = self.engine
-        rr, ss = np.nonzero(self.rb_cap)
+        rr, ss = np.nonzero(self.r_cap)
         with eng.compute(_R):
             eng.send(
                 REGISTER,
                 src=rr,
                 dst=ss,
-                fields={"services": self.rb_nserv[rr], "salary": self.rb_ticks[rr] * self.eps},
+                fields={"services": self.r_nserv[rr], "salary": self.r_ticks[rr] * self.eps},
             )
         b = eng.deliver().get(REGISTER)
         with eng.compute(_S):
             # each service agent s stores what its own registrations said
-            self.sa_known[b.dst, b.src] = True
-            self.sa_services[b.dst, b.src] = b.fields["services"]
-            self.sa_ticks[b.dst, b.src] = np.rint(b.fields["salary"] / self.eps).astype(_I64)
+            self.s_known[b.dst, b.src] = True
+            self.s_services[b.dst, b.src] = b.fields["services"]
+            self.s_ticks[b.dst, b.src] = np.rint(b.fields["salary"] / self.eps).astype(_I64)
             self._dirty[:] = True
 
     def _ranking(self, s: int) -> NDArray[np.int64]:
         """Service agent ``s``'s robots, cheapest first (salary, fewer services, index)."""
         if self._dirty[s]:
-            robots = np.flatnonzero(self.sa_known[s])
-            order = np.lexsort((robots, self.sa_services[s, robots], self.sa_ticks[s, robots]))
+            robots = np.flatnonzero(self.s_known[s])
+            order = np.lexsort((robots, self.s_services[s, robots], self.s_ticks[s, robots]))
             self._ranked[s] = robots[order]
             self._dirty[s] = False
         return self._ranked[s]
 
     # ------------------------------------------------------------------ one round
+    def _cap_reached(self) -> bool:
+        if self.rounds >= self.max_auction_rounds:
+            self.cap_reason = f"auction-round cap {self.max_auction_rounds} reached"
+        elif (
+            self.params.max_rounds is not None
+            and self.engine.round + self.phases > self.params.max_rounds
+        ):
+            self.cap_reason = f"engine-round cap {self.params.max_rounds} reached"
+        else:
+            return False
+        self.finished = self.round_cap_hit = True
+        log.info("rachna: %s", self.cap_reason)
+        return True
+
     def step(self) -> RoundTrace | None:
         """Run one auction round; the round's trace when tracing, else None.
 
-        Does nothing once :attr:`finished` (the auction ended or hit its round cap).
+        Does nothing once :attr:`finished` (the auction ended or hit a round cap).
         """
-        if self.finished:
-            return None
-        if self.rounds >= self.max_rounds:
-            self.finished = self.round_cap_hit = True
-            log.info("rachna: round cap %d reached", self.max_rounds)
+        if self.finished or self._cap_reached():
             return None
         self.rounds += 1
         eng, eps = self.engine, self.eps
@@ -425,16 +559,16 @@ class Auction:
 
         # 1. requests: each open task agent, from its own counts ----------------------------
         with eng.compute(_T):
-            need = self.ta_req - self.ta_count
-            need[self.ta_retired] = 0
+            need = self.t_req - self.t_count
+            need[self.t_retired] = 0
             tj, ts = np.nonzero(need > 0)
             eng.send(
                 REQUEST,
                 src=tj,
                 dst=ts,
-                fields={"need": need[tj, ts], "limit": self.ta_size[tj]},
+                fields={"need": need[tj, ts], "limit": self.t_size[tj]},
             )
-        if self.trace:
+        if self.params.trace:
             tr["requests"] = tuple(
                 (int(j), int(s), int(need[j, s])) for j, s in zip(tj, ts, strict=True)
             )
@@ -453,27 +587,38 @@ class Auction:
         # 4. robots obey releases; service agents resolve the bids they received -------------
         rel = inbox.get(RELEASE)
         with eng.compute(_R):
-            mine = self.rb_task[rel.dst] == rel.src
-            self.rb_task[rel.dst[mine]] = UNASSIGNED
-            self.rb_service[rel.dst[mine]] = UNASSIGNED
+            mine = self.r_task[rel.dst] == rel.src
+            self.r_task[rel.dst[mine]] = UNASSIGNED
+            self.r_service[rel.dst[mine]] = UNASSIGNED
         with eng.compute(_S):
             self._resolve(inbox.get(BID), tr)
-        hires = eng.deliver().get(HIRE)
+        offers = eng.deliver().get(HIRE)
 
-        # 5. robots take their best offer and tell everyone concerned ------------------------
+        # 5.-7. robots take (or reserve, and on commit take) their best offer ----------------
         with eng.compute(_R):
-            self._accept(hires, tr)
+            best = self._best_offers(offers, tr)
+        if self.params.acceptance == "atomic":
+            with eng.compute(_R):
+                self._reserve(offers, best)
+            reservations = eng.deliver().get(RESERVE)
+            with eng.compute(_T):
+                self._commit_or_cancel(reservations, tr)
+            decisions = eng.deliver()
+            with eng.compute(_R):
+                best = self._committed(offers, best, decisions.get(COMMIT))
+        with eng.compute(_R):
+            self._join(offers, best, tr)
         inbox = eng.deliver()
         with eng.compute(_T):
             self._task_notices(inbox.get(LEFT), inbox.get(JOINED))
         with eng.compute(_S):
             sal = inbox.get(SALARY)
-            self.sa_ticks[sal.dst, sal.src] = np.rint(sal.fields["salary"] / eps).astype(_I64)
+            self.s_ticks[sal.dst, sal.src] = np.rint(sal.fields["salary"] / eps).astype(_I64)
             self._dirty[np.unique(sal.dst)] = True
 
-        if n_bids == 0 and (n_withdrawn == 0 or self.end == "no-bids"):
+        if n_bids == 0 and (n_withdrawn == 0 or self.params.end == "no-bids"):
             self.finished = True
-        if not self.trace:
+        if not self.params.trace:
             return None
         record = RoundTrace(
             round=self.rounds,
@@ -485,14 +630,28 @@ class Auction:
             declined=tr.get("declined", ()),
             withdrawals=tr.get("withdrawals", ()),
             retired=tr.get("retired", ()),
+            reserved=tr.get("reserved", ()),
+            cancelled=tr.get("cancelled", ()),
         )
         self.history.append(record)
         return record
 
-    def run(self) -> None:
-        """Step until the auction ends or hits its round cap."""
+    def run(self) -> RunResult:
+        """Step until the auction ends or hits a round cap; the fully staffed tasks."""
         while not self.finished:
             self.step()
+        extras: dict[str, Any] = {
+            "eps_inc": self.eps,
+            "auction_rounds": self.rounds,
+            "hires": self.hires,
+            "withdrawals": self.withdrawals,
+            "cancelled_bids": self.cancelled,
+            "retired": int(self.t_retired.sum()),
+            "max_salary": float(self.salaries.max(initial=0.0)),
+        }
+        if self.params.trace:
+            extras["trace"] = [dataclasses.asdict(t) for t in self.history]
+        return RunResult(self.allocation(), self.round_cap_hit, self.cap_reason, extras)
 
     # ------------------------------------------------------------------ phase 2
     def _post_listings(
@@ -509,7 +668,8 @@ class Auction:
         for s, rs in ranked.items():
             size_of[s] = len(rs)
         sizes = size_of[services]
-        counts = sizes if self.listing == "full" else np.minimum(limits, sizes)
+        full = self.params.listing == "full"
+        counts = sizes if full else np.minimum(limits, sizes)
         # One allocation for all records (these listings are most of RACHNA's traffic); robot
         # ids are held as 4-byte ints, their size on the wire.
         offsets = np.r_[0, np.cumsum(counts)]
@@ -518,9 +678,9 @@ class Auction:
         for lo, hi in groups:
             s = int(services[lo])
             rs = ranked[s]
-            sal = self.sa_ticks[s, rs] * self.eps
+            sal = self.s_ticks[s, rs] * self.eps
             a, b = int(offsets[lo]), int(offsets[hi])
-            if self.listing == "full":
+            if full:
                 robots[a:b].reshape(hi - lo, len(rs))[:] = rs
                 salaries[a:b].reshape(hi - lo, len(rs))[:] = sal
             else:
@@ -536,23 +696,39 @@ class Auction:
         )
 
     # ------------------------------------------------------------------ phase 3
-    def _bid(self, lst: Any, need: NDArray[np.int64], tr: dict[str, Any]) -> tuple[int, int]:
-        """Every task agent's decision, vectorised; each uses only its own listings and state."""
-        eng, eps, n = self.engine, self.eps, self.n
+    def _read_listings(
+        self, lst: Batch
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+        """The records each task reads: ``(message, task, robot, ticks)`` in listing order.
+
+        A task reads only the first ``n_j`` records of a listing: it excludes at most
+        ``n_j - need_s`` robots there (its members), so its ``need_s`` cheapest others of that
+        service are among them, and no other robot of the service is in its cheapest bundle.
+        """
         k = len(lst)
-        tasks_k, svc_k = lst.dst, lst.src
-        # A task reads only the first n_j records of a listing: it excludes at most
-        # n_j - need_s robots there (members and picks for other services), so n_j suffice.
-        length = np.minimum(lst.counts, self.ta_size[tasks_k])
+        length = np.minimum(lst.counts, self.t_size[lst.dst])
         rec = _ranges(lst.offsets[:-1], length)
         rec_msg = np.repeat(np.arange(k, dtype=_I64), length)
-        robot = lst.items["robot"][rec]
-        ticks = np.rint(lst.items["salary"][rec] / eps).astype(_I64)
-        rec_task = tasks_k[rec_msg]
+        robot = lst.items["robot"][rec].astype(_I64)
+        ticks = np.rint(lst.items["salary"][rec] / self.eps).astype(_I64)
+        return rec_msg, lst.dst[rec_msg], robot, ticks
+
+    def _pick_greedy(
+        self, lst: Batch, need: NDArray[np.int64]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+        """Per service in ascending order, each task's cheapest listed robots not yet picked.
+
+        Returns the picked ``(task, robot, role, ticks)`` of every task that found all it needs,
+        grouped by (task, role) in ranking order.
+        """
+        n = self.n
+        k = len(lst)
+        tasks_k, svc_k = lst.dst, lst.src
+        rec_msg, rec_task, robot, ticks = self._read_listings(lst)
         need_k = need[tasks_k, svc_k]
-        excluded = self.ta_holder[robot] == rec_task
+        excluded = self.t_holder[robot] == rec_task
         key = rec_task * n + robot
-        chosen = np.zeros(len(rec), dtype=bool)
+        chosen = np.zeros(len(rec_msg), dtype=bool)
         rec_svc = svc_k[rec_msg]
         mark = self._picked  # row j (keys j*n .. j*n+n-1) is task j's scratch of its own picks
         for s in np.unique(svc_k):
@@ -568,66 +744,148 @@ class Auction:
         mark[key[chosen]] = False
         got = np.bincount(rec_msg[chosen], minlength=k)
         short = np.bincount(tasks_k[got < need_k], minlength=self.m) > 0
-        price = np.bincount(rec_task[chosen], weights=ticks[chosen] + 1, minlength=self.m)
+        sel = np.flatnonzero(chosen & ~short[rec_task])
+        order = np.lexsort((np.arange(len(sel)), rec_svc[sel], rec_task[sel]))
+        sel = sel[order]
+        return rec_task[sel], robot[sel], rec_svc[sel], ticks[sel]
+
+    def _pick_matching(
+        self, lst: Batch, need: NDArray[np.int64]
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
+        """Each task's cheapest complete assignment of its open slots to the robots it read.
+
+        Candidates of a task are ordered by (salary, robot index); its bundle is the first
+        staffable one in that order (the least-salary bundle, by the matroid argument of
+        :func:`~coalform.algorithms.bundles.matching_bundle`). When the task's first ``N`` (its
+        open slots) candidates each offer every service it needs, they are that bundle; else a
+        weighted bipartite matching finds it. Same return as :meth:`_pick_greedy`.
+        """
+        n, S = self.n, self.S
+        svc_k = lst.src
+        rec_msg, rec_task, robot, ticks = self._read_listings(lst)
+        keep = self.t_holder[robot] != rec_task
+        rec_msg, rec_task, robot, ticks = rec_msg[keep], rec_task[keep], robot[keep], ticks[keep]
+        # one candidate per (task, robot): the services of the task it offers, its salary
+        key, inv = np.unique(rec_task * n + robot, return_inverse=True)
+        c_task, c_robot = key // n, key % n
+        c_cap = np.zeros((len(key), S), dtype=bool)
+        c_cap[inv, svc_k[rec_msg]] = True
+        c_ticks = np.zeros(len(key), dtype=_I64)
+        c_ticks[inv] = ticks
+        order = np.lexsort((c_robot, c_ticks, c_task))
+        c_task, c_robot, c_cap, c_ticks = (
+            c_task[order],
+            c_robot[order],
+            c_cap[order],
+            c_ticks[order],
+        )
+        slots = need.sum(axis=1)
+        start = np.searchsorted(c_task, np.arange(self.m + 1))
+        pos = np.arange(len(c_task), dtype=_I64) - start[c_task]
+        # fast path: the first N candidates can each fill every open slot
+        needed = need > 0
+        versatile = (c_cap | ~needed[c_task]).all(axis=1)
+        first_gap = np.full(self.m, np.iinfo(_I64).max, dtype=_I64)
+        np.minimum.at(first_gap, c_task[~versatile], pos[~versatile])
+        asking = np.zeros(self.m, dtype=bool)
+        asking[lst.dst] = True
+        size = np.diff(start)
+        fast = asking & (first_gap >= slots) & (size >= slots)
+        take = fast[c_task] & (pos < slots[c_task])
+        cum = np.cumsum(need, axis=1)
+        role = (pos[:, None] >= cum[c_task]).sum(axis=1)
+        parts_t = [c_task[take]]
+        parts_r = [c_robot[take]]
+        parts_s = [role[take]]
+        parts_k = [c_ticks[take]]
+        for j in np.flatnonzero(asking & ~fast & (size >= slots)):
+            a, b = int(start[j]), int(start[j + 1])
+            services = np.flatnonzero(needed[j])
+            found = matching_assignment(c_cap[a:b][:, services], need[j, services])
+            if found is None:
+                continue
+            members, roles = found
+            parts_t.append(np.full(len(members), j, dtype=_I64))
+            parts_r.append(c_robot[a + members])
+            parts_s.append(services[roles])
+            parts_k.append(c_ticks[a + members])
+        task, rob, svc, tk = (
+            np.concatenate(x).astype(_I64) for x in (parts_t, parts_r, parts_s, parts_k)
+        )
+        order = np.lexsort((rob, tk, svc, task))
+        return task[order], rob[order], svc[order], tk[order]
+
+    def _bid(self, lst: Batch, need: NDArray[np.int64], tr: dict[str, Any]) -> tuple[int, int]:
+        """Every task agent's decision, vectorised; each uses only its own listings and state."""
+        eng, eps = self.engine, self.eps
+        pick = self._pick_matching if self.params.pick == "matching" else self._pick_greedy
+        task, robot, role, ticks = pick(lst, need)
+        price = np.bincount(task, weights=ticks + 1, minlength=self.m)
         price = np.rint(price).astype(_I64)
         asking = np.zeros(self.m, dtype=bool)
-        asking[tasks_k] = True
-        affordable = self.ta_committed + price <= self.ta_budget
-        bidding = asking & ~short & affordable
+        asking[lst.dst] = True
+        found = np.zeros(self.m, dtype=bool)
+        found[task] = True
+        affordable = self.t_committed + price <= self.t_budget
+        bidding = asking & found & affordable
         failing = asking & ~bidding
-        holds = self.ta_count.sum(axis=1) > 0
+        holds = self.t_count.sum(axis=1) > 0
         withdraw = failing & holds
         retire = failing & ~holds
 
         # bids: one message per (task, service) part, to that service's agent
-        part = bidding[tasks_k]
-        sel = chosen & part[rec_msg]
-        surplus = (self.ta_budget - self.ta_committed - price) * eps
-        pk = np.flatnonzero(part)
+        sel = bidding[task]
+        task, robot, role, ticks = task[sel], robot[sel], role[sel], ticks[sel]
+        self.t_bid_size[:] = np.bincount(task, minlength=self.m)
+        part_start = (
+            np.flatnonzero(np.r_[True, (task[1:] != task[:-1]) | (role[1:] != role[:-1])])
+            if len(task)
+            else np.zeros(0, dtype=_I64)
+        )
+        counts = np.diff(np.r_[part_start, len(task)])
+        p_task, p_svc = task[part_start], role[part_start]
+        surplus = (self.t_budget - self.t_committed - price) * eps
         eng.send(
             BID,
-            src=tasks_k[pk],
-            dst=svc_k[pk],
-            fields={"surplus": surplus[tasks_k[pk]], "order": self.ta_order[tasks_k[pk]]},
-            items={
-                "robot": robot[sel],
-                "service": svc_k[rec_msg[sel]],
-                "price": (ticks[sel] + 1) * eps,
-            },
-            counts=np.bincount(rec_msg[sel], minlength=k)[pk],
+            src=p_task,
+            dst=p_svc,
+            fields={"surplus": surplus[p_task], "order": self.t_order[p_task]},
+            items={"robot": robot, "service": role, "price": (ticks + 1) * eps},
+            counts=counts,
         )
         # withdrawals: release every member
-        members = np.flatnonzero((self.ta_holder >= 0) & withdraw[np.maximum(self.ta_holder, 0)])
-        eng.send(RELEASE, src=self.ta_holder[members], dst=members)
-        if self.trace:
+        members = np.flatnonzero((self.t_holder >= 0) & withdraw[np.maximum(self.t_holder, 0)])
+        eng.send(RELEASE, src=self.t_holder[members], dst=members)
+        if self.params.trace:
+            ends = part_start + counts
             tr["bids"] = tuple(
                 BidTrace(
-                    int(tasks_k[q]),
-                    int(svc_k[q]),
-                    tuple(int(r) for r in robot[sel & (rec_msg == q)]),
-                    tuple(float(p) for p in (ticks[sel & (rec_msg == q)] + 1) * eps),
-                    float(surplus[tasks_k[q]]),
+                    int(p_task[q]),
+                    int(p_svc[q]),
+                    tuple(int(r) for r in robot[a:b]),
+                    tuple(float(x) for x in (ticks[a:b] + 1) * eps),
+                    float(surplus[p_task[q]]),
                 )
-                for q in pk
+                for q, (a, b) in enumerate(zip(part_start, ends, strict=True))
             )
             tr["withdrawals"] = tuple(
-                (int(j), tuple(int(r) for r in members[self.ta_holder[members] == j]))
+                (int(j), tuple(int(r) for r in members[self.t_holder[members] == j]))
                 for j in np.flatnonzero(withdraw)
             )
             tr["retired"] = tuple(int(j) for j in np.flatnonzero(retire))
         # the withdrawing tasks forget their members; retired tasks stop for good
-        self.ta_holder[members] = UNASSIGNED
-        self.ta_role[members] = UNASSIGNED
-        self.ta_paid[members] = 0
-        self.ta_count[withdraw] = 0
-        self.ta_committed[withdraw] = 0
-        self.ta_retired |= retire
+        self.t_holder[members] = UNASSIGNED
+        self.t_role[members] = UNASSIGNED
+        self.t_paid[members] = 0
+        self.t_count[withdraw] = 0
+        self.t_committed[withdraw] = 0
+        self.t_retired |= retire
         nw = int(withdraw.sum())
         self.withdrawals += nw
-        return len(pk), nw
+        return len(part_start), nw
 
     # ------------------------------------------------------------------ phase 4
-    def _resolve(self, bids: Any, tr: dict[str, Any]) -> None:
+    def _resolve(self, bids: Batch, tr: dict[str, Any]) -> None:
         """Every service agent resolves the bids it received, greedily best surplus first.
 
         Computed for all service agents at once; conflicts are keyed by (service, robot), so an
@@ -644,7 +902,7 @@ class Auction:
         surplus = np.rint(bids.fields["surplus"] / eps).astype(_I64)
         order = bids.fields["order"].astype(_I64)
         rsvc = svc[msg]
-        valid_rec = self.sa_known[rsvc, robot] & (price >= self.sa_ticks[rsvc, robot] + 1)
+        valid_rec = self.s_known[rsvc, robot] & (price >= self.s_ticks[rsvc, robot] + 1)
         valid = np.bincount(msg[~valid_rec], minlength=k) == 0
         prio = np.empty(k, dtype=_I64)
         prio[np.lexsort((order, -surplus))] = np.arange(k)
@@ -680,7 +938,7 @@ class Auction:
                 "order": order[msg[acc_rec]],
             },
         )
-        if self.trace:
+        if self.params.trace:
             tr["accepted"] = tuple(
                 (int(bids.src[q]), int(svc[q])) for q in np.flatnonzero(accepted)
             )
@@ -688,82 +946,127 @@ class Auction:
                 (int(bids.src[q]), int(svc[q])) for q in np.flatnonzero(~accepted)
             )
 
-    # ------------------------------------------------------------------ phase 5
-    def _accept(self, hires: Any, tr: dict[str, Any]) -> None:
-        """Every robot takes its best offer (largest surplus, then tie-break order)."""
-        eps = self.eps
-        if not len(hires):
-            return
-        f = hires.fields
-        r = hires.dst
-        surplus = np.rint(f["surplus"] / eps).astype(_I64)
+    # ------------------------------------------------------------------ phases 5-7
+    def _best_offers(self, offers: Batch, tr: dict[str, Any]) -> NDArray[np.int64]:
+        """Each robot's best offer (largest surplus, then tie-break order) it may take."""
+        if not len(offers):
+            return np.zeros(0, dtype=_I64)
+        f = offers.fields
+        r = offers.dst
+        surplus = np.rint(f["surplus"] / self.eps).astype(_I64)
         order = np.lexsort((f["order"], -surplus, r))
         r_sorted = r[order]
         first = np.r_[True, r_sorted[1:] != r_sorted[:-1]]
         best = order[first]
-        robots = r[best]
+        ticks = np.rint(f["price"][best] / self.eps).astype(_I64)
+        best = best[ticks >= self.r_ticks[r[best]] + 1]  # the robot's own check of the offer
+        if self.params.trace:
+            lost = np.ones(len(r), dtype=bool)
+            lost[best] = False
+            tr["declined"] = tuple(
+                (int(a), int(b)) for a, b in zip(r[lost], f["task"][lost], strict=True)
+            )
+        return best
+
+    def _reserve(self, offers: Batch, best: NDArray[np.int64]) -> None:
+        """Each robot holds itself for its best offer and tells that task (atomic acceptance)."""
+        f = offers.fields
+        self.engine.send(
+            RESERVE,
+            src=offers.dst[best],
+            dst=f["task"][best],
+            fields={"service": f["service"][best], "salary": f["price"][best]},
+        )
+
+    def _commit_or_cancel(self, reservations: Batch, tr: dict[str, Any]) -> None:
+        """A task reserved by every robot it bid for commits them all; any other cancels."""
+        j = reservations.dst
+        got = np.bincount(j, minlength=self.m)
+        whole = (got == self.t_bid_size) & (self.t_bid_size > 0)
+        ok = whole[j]
+        self.engine.send(COMMIT, src=j[ok], dst=reservations.src[ok])
+        self.engine.send(CANCEL, src=j[~ok], dst=reservations.src[~ok])
+        broken = np.flatnonzero((self.t_bid_size > 0) & ~whole)
+        self.cancelled += len(broken)
+        if self.params.trace:
+            tr["reserved"] = tuple(
+                (int(a), int(b)) for a, b in zip(reservations.src, j, strict=True)
+            )
+            tr["cancelled"] = tuple(int(x) for x in broken)
+
+    def _committed(
+        self, offers: Batch, best: NDArray[np.int64], commits: Batch
+    ) -> NDArray[np.int64]:
+        """The reserved offers whose task committed (a cancelled reservation simply lapses)."""
+        told = np.zeros(self.n, dtype=bool)
+        told[commits.dst] = True
+        return best[told[offers.dst[best]]]
+
+    def _join(self, offers: Batch, best: NDArray[np.int64], tr: dict[str, Any]) -> None:
+        """Each robot takes its offer: new salary, task and service; tells everyone concerned."""
+        eps = self.eps
+        f = offers.fields
+        robots = offers.dst[best]
         task = f["task"][best].astype(_I64)
         service = f["service"][best].astype(_I64)
         ticks = np.rint(f["price"][best] / eps).astype(_I64)
-        ok = ticks >= self.rb_ticks[robots] + 1  # the robot's own check of the offer
-        robots, task, service, ticks = robots[ok], task[ok], service[ok], ticks[ok]
-        old = self.rb_task[robots].copy()
-        self.rb_ticks[robots] = ticks
-        self.rb_task[robots] = task
-        self.rb_service[robots] = service
+        old = self.r_task[robots].copy()
+        self.r_ticks[robots] = ticks
+        self.r_task[robots] = task
+        self.r_service[robots] = service
         self.hires += len(robots)
         eng = self.engine
         eng.send(JOINED, src=robots, dst=task, fields={"service": service, "salary": ticks * eps})
         moved = old >= 0
         eng.send(LEFT, src=robots[moved], dst=old[moved])
-        rr, ss = np.nonzero(self.rb_cap[robots])
+        rr, ss = np.nonzero(self.r_cap[robots])
         eng.send(SALARY, src=robots[rr], dst=ss, fields={"salary": ticks[rr] * eps})
-        if self.trace:
+        if self.params.trace:
             tr["hires"] = tuple(
                 HireTrace(int(a), int(b), int(c), float(d) * eps, int(e))
                 for a, b, c, d, e in zip(robots, task, service, ticks, old, strict=True)
             )
-            lost = np.ones(len(r), dtype=bool)
-            lost[best[ok]] = False
-            tr["declined"] = tuple(
-                (int(a), int(b)) for a, b in zip(r[lost], f["task"][lost], strict=True)
-            )
 
-    def _task_notices(self, left: Any, joined: Any) -> None:
+    def _task_notices(self, left: Batch, joined: Batch) -> None:
         """Task agents update their member lists: departures first, then arrivals."""
         r, j = left.src, left.dst
-        mine = self.ta_holder[r] == j
+        mine = self.t_holder[r] == j
         r, j = r[mine], j[mine]
-        np.subtract.at(self.ta_count, (j, self.ta_role[r]), 1)
-        np.subtract.at(self.ta_committed, j, self.ta_paid[r])
-        self.ta_holder[r] = UNASSIGNED
-        self.ta_role[r] = UNASSIGNED
-        self.ta_paid[r] = 0
+        np.subtract.at(self.t_count, (j, self.t_role[r]), 1)
+        np.subtract.at(self.t_committed, j, self.t_paid[r])
+        self.t_holder[r] = UNASSIGNED
+        self.t_role[r] = UNASSIGNED
+        self.t_paid[r] = 0
         r, j = joined.src, joined.dst
         s = joined.fields["service"].astype(_I64)
         paid = np.rint(joined.fields["salary"] / self.eps).astype(_I64)
-        self.ta_holder[r] = j
-        self.ta_role[r] = s
-        self.ta_paid[r] = paid
-        np.add.at(self.ta_count, (j, s), 1)
-        np.add.at(self.ta_committed, j, paid)
+        self.t_holder[r] = j
+        self.t_role[r] = s
+        self.t_paid[r] = paid
+        np.add.at(self.t_count, (j, s), 1)
+        np.add.at(self.t_committed, j, paid)
 
     # ------------------------------------------------------------------ results
     @property
     def salaries(self) -> NDArray[np.float64]:
         """Every robot's current salary (its own record)."""
-        return np.asarray(self.rb_ticks * self.eps, dtype=np.float64)
+        return np.asarray(self.r_ticks * self.eps, dtype=np.float64)
 
     @property
     def complete(self) -> NDArray[np.bool_]:
         """Tasks whose agents hold every robot they need."""
-        return np.asarray(np.all(self.ta_count >= self.ta_req, axis=1), dtype=bool)
+        return np.asarray(np.all(self.t_count >= self.t_req, axis=1), dtype=bool)
+
+    @property
+    def partial(self) -> NDArray[np.bool_]:
+        """Tasks holding some robots but not all they need (part of a bundle)."""
+        return np.asarray(~self.complete & (self.t_count.sum(axis=1) > 0), dtype=bool)
 
     def allocation(self) -> Allocation:
         """Robots of fully staffed tasks with their service; every other robot unassigned."""
         done = self.complete
-        task = self.rb_task.copy()
-        service = self.rb_service.copy()
+        task = self.r_task.copy()
+        service = self.r_service.copy()
         keep = (task >= 0) & done[np.maximum(task, 0)]
         task[~keep] = UNASSIGNED
         service[~keep] = UNASSIGNED
@@ -771,73 +1074,19 @@ class Auction:
 
 
 # ---------------------------------------------------------------------------- the plugins
-_DOC_EPS = "wage increase per robot per accepted bid"
-_DOC_LISTING = (
-    "full: each listing carries all of the service agent's robots (the paper's O(n) messages); "
-    "prefix: only the task's size worth of cheapest robots (same bids, less traffic)"
-)
-_DOC_TIE = "order among bids of equal surplus: index (task index) or random (seeded lottery)"
-_DOC_CAP = "auction-round cap; None: the proven bound 2 n floor(u_max / eps_inc) + 1"
-_DOC_END = (
-    "quiet: stop at the first round with no bid and no withdrawal; "
-    "no-bids: at the first round with no bid"
-)
-_DOC_TRACE = "record every round's requests, bids, decisions and hires in extras['trace']"
-
-
-class _RachnaBase(Algorithm[Any]):
-    applies_to: ClassVar[str] = "any services-model problem"
-    source: ClassVar[str] = (
-        "Vig & Adams, Market-based multi-robot coalition formation, DARS 2006; "
-        "Vig & Adams, Coalition formation: from software agents to robots, JIRS 2007"
-    )
-
-    def _eps(self, problem: Problem) -> float:
-        return float(self.params.eps_inc)
-
-    def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
-        """Run the auction to its end (or round cap) and return the fully staffed tasks."""
-        p = self.params
-        eps = self._eps(problem)
-        auction = Auction(
-            problem,
-            engine,
-            eps_inc=eps,
-            listing=p.listing,
-            tie_break=p.tie_break,
-            rng=rng,
-            max_rounds=p.max_rounds,
-            trace=p.trace,
-            end=p.end,
-        )
-        auction.run()
-        message = f"round cap {auction.max_rounds} reached" if auction.round_cap_hit else ""
-        extras: dict[str, Any] = {
-            "eps_inc": eps,
-            "auction_rounds": auction.rounds,
-            "hires": auction.hires,
-            "withdrawals": auction.withdrawals,
-            "retired": int(auction.ta_retired.sum()),
-            "max_salary": float(auction.salaries.max(initial=0.0)),
-        }
-        if p.trace:
-            extras["trace"] = tuple(auction.history)
-        return RunResult(auction.allocation(), auction.round_cap_hit, message, extras)
-
-
-def _check_common(max_rounds: int | None) -> None:
-    if max_rounds is not None and max_rounds < 0:
-        raise ValueError(f"max_rounds must be >= 0, got {max_rounds}")
-
-
-class Rachna(_RachnaBase):
+class Rachna(Algorithm[RachnaParams]):
     """RACHNA with a fixed wage increase (``eps_inc = 1`` by default).
 
     Service agents sell robots, task agents bid on bundles; a bid is accepted when it is at
     least the bundle's salaries plus ``|S| * eps_inc`` (``|S|``: robots in the bundle, a
     reconstruction) and a task never bids more than its utility. The rules the sources leave
-    open are reconstructions, named and documented in :class:`Auction`, in the module constants
-    and in the parameters below. Termination is guaranteed within :func:`round_bound` rounds.
+    open are reconstructions, named and documented in :class:`Auction` and the parameters
+    (:class:`RachnaParams`). Termination is guaranteed within :func:`round_bound` rounds.
+
+    ``pick="matching"`` (default) is what the paper's results need: with ``pick="greedy"`` a
+    task can miss a complete bundle that exists. ``extras``: ``eps_inc``, ``auction_rounds``,
+    ``hires``, ``withdrawals``, ``cancelled_bids`` (bundles not reserved whole), ``retired``,
+    ``max_salary`` and, with ``trace``, ``trace`` (one dict per round, :class:`RoundTrace`).
 
     Examples
     --------
@@ -850,25 +1099,20 @@ class Rachna(_RachnaBase):
 
     name: ClassVar[str] = "rachna"
     summary: ClassVar[str] = "RACHNA ascending combinatorial auction, eps_inc = 1"
+    applies_to: ClassVar[str] = "any services-model problem"
+    source: ClassVar[str] = (
+        "Vig & Adams, Market-based multi-robot coalition formation, DARS 2006; "
+        "Vig & Adams, Coalition formation: from software agents to robots, JIRS 2007"
+    )
+    Params: ClassVar[type[Any]] = RachnaParams
+    State: ClassVar[type[RunState[Any]]] = Auction
 
-    @dataclass(frozen=True)
-    class Params:
-        """Parameters of ``rachna``."""
-
-        eps_inc: float = field(default=1.0, metadata={"doc": _DOC_EPS})
-        listing: Listing = field(default="full", metadata={"doc": _DOC_LISTING})
-        tie_break: TieBreak = field(default="index", metadata={"doc": _DOC_TIE})
-        max_rounds: int | None = field(default=None, metadata={"doc": _DOC_CAP})
-        end: End = field(default="quiet", metadata={"doc": _DOC_END})
-        trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
-
-        def __post_init__(self) -> None:
-            if not (math.isfinite(self.eps_inc) and self.eps_inc > 0):
-                raise ValueError(f"eps_inc must be a positive number, got {self.eps_inc}")
-            _check_common(self.max_rounds)
+    def check_params(self, problem: Problem) -> None:
+        """Refuse an ``eps_inc`` whose proven round bound exceeds :data:`ROUND_LIMIT`."""
+        check_eps(self.name, problem, self.params.eps_for(problem))
 
 
-class RachnaDT(_RachnaBase):
+class RachnaDT(Rachna):
     """RACHNA_dt: RACHNA with the wage increase scaled to the collective, ``eps_inc = 1/n``.
 
     With ``eps_inc = 1/n`` no task is priced out by its coalition size alone (``|S| / n <= 1 <=
@@ -885,25 +1129,4 @@ class RachnaDT(_RachnaBase):
 
     name: ClassVar[str] = "rachna-dt"
     summary: ClassVar[str] = "RACHNA_dt ascending combinatorial auction, eps_inc = 1/n"
-
-    @dataclass(frozen=True)
-    class Params:
-        """Parameters of ``rachna-dt``."""
-
-        eps_inc: float | None = field(
-            default=None, metadata={"doc": _DOC_EPS + "; None: 1/n (n robots)"}
-        )
-        listing: Listing = field(default="full", metadata={"doc": _DOC_LISTING})
-        tie_break: TieBreak = field(default="index", metadata={"doc": _DOC_TIE})
-        max_rounds: int | None = field(default=None, metadata={"doc": _DOC_CAP})
-        end: End = field(default="quiet", metadata={"doc": _DOC_END})
-        trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
-
-        def __post_init__(self) -> None:
-            if self.eps_inc is not None and not (math.isfinite(self.eps_inc) and self.eps_inc > 0):
-                raise ValueError(f"eps_inc must be a positive number, got {self.eps_inc}")
-            _check_common(self.max_rounds)
-
-    def _eps(self, problem: Problem) -> float:
-        eps = self.params.eps_inc
-        return 1.0 / problem.n_robots if eps is None else float(eps)
+    Params: ClassVar[type[Any]] = RachnaDtParams
