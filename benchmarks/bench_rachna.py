@@ -54,13 +54,19 @@ def main() -> None:
                     proc = subprocess.run(cmd, check=True, capture_output=True, text=True)
                     times.append(time.perf_counter() - t0)
                     out = json.loads(proc.stdout)
+                # engine rounds per auction round: by acceptance policy (an int before #17)
+                phases = (
+                    PHASES_PER_ROUND
+                    if isinstance(PHASES_PER_ROUND, int)
+                    else PHASES_PER_ROUND[out["params"].get("acceptance", "atomic")]
+                )
                 print(
                     f"n={n} tasks={pct}% S={S} k={k} {algo:10s} "
                     f"process {statistics.median(times):6.2f} s "
                     f"(min {min(times):.2f}, max {max(times):.2f}, {len(times)} runs)  "
                     f"solve {out['runtime_s']:.2f} s  status {out['status']}  "
                     f"utility {out['percent_utility']:.2f} %  "
-                    f"auction rounds {(out['rounds'] - 1) // PHASES_PER_ROUND}  "
+                    f"auction rounds {(out['rounds'] - 1) // phases}  "
                     f"engine rounds {out['rounds']}  messages {out['messages']}  "
                     f"MB {out['communication_bytes'] / 1e6:.1f}",
                     flush=True,

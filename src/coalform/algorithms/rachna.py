@@ -798,7 +798,27 @@ class Auction(RunState[RachnaParams]):
         parts_r = [c_robot[take]]
         parts_s = [role[take]]
         parts_k = [c_ticks[take]]
-        for j in np.flatnonzero(asking & ~fast & (size >= slots)):
+        # second fast path: each open service's own cheapest candidates, when no candidate is
+        # among them for two services, are a bundle meeting the per-service lower bound
+        ci, cs = np.nonzero(c_cap & needed[c_task])
+        o = np.lexsort((ci, cs, c_task[ci]))
+        ci, cs = ci[o], cs[o]
+        grp = c_task[ci] * S + cs
+        at = np.arange(len(ci), dtype=_I64)
+        head = np.r_[True, grp[1:] != grp[:-1]] if len(ci) else np.zeros(0, dtype=bool)
+        rank = at - np.maximum.accumulate(np.where(head, at, 0)) if len(ci) else at
+        sel = rank < need[c_task[ci], cs]
+        ci, cs = ci[sel], cs[sel]
+        twice = np.bincount(ci, minlength=len(c_task)) > 1
+        clash = np.bincount(c_task[twice], minlength=self.m) > 0
+        got = np.bincount(c_task[ci], minlength=self.m)
+        fast2 = asking & ~fast & ~clash & (got == slots)
+        sel = fast2[c_task[ci]]
+        parts_t.append(c_task[ci[sel]])
+        parts_r.append(c_robot[ci[sel]])
+        parts_s.append(cs[sel])
+        parts_k.append(c_ticks[ci[sel]])
+        for j in np.flatnonzero(asking & ~fast & ~fast2 & (size >= slots)):
             a, b = int(start[j]), int(start[j + 1])
             services = np.flatnonzero(needed[j])
             found = matching_assignment(c_cap[a:b][:, services], need[j, services])
