@@ -11,9 +11,9 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from coalform.algorithms import create, get
+from coalform.algorithms.bundles import cheapest_coalition, matching_assignment, matching_bundle
 from coalform.algorithms.rachna import (
     BID,
-    CANCEL,
     COMMIT,
     HIRE,
     JOINED,
@@ -327,3 +327,284 @@ def test_termination_argument_holds_round_by_round(p: Problem, eps: float) -> No
         elif not auc.finished:
             assert t.withdrawals
         before = auc.r_ticks.copy()
+
+
+# ------------------------------------------------------------------ issue 17: bundles whole
+@st.composite
+def achievable_problems(
+    draw: st.DrawFn, *, max_robots: int = 9, max_services: int = 3, max_tasks: int = 3
+) -> Problem:
+    """A small mission all of whose tasks can be staffed at once: requirements are read off a
+    random assignment of robots (each performing one of its services) to tasks."""
+    n = draw(st.integers(1, max_robots))
+    S = draw(st.integers(1, max_services))
+    m = draw(st.integers(1, max_tasks))
+    cap = np.array(
+        draw(st.lists(st.lists(st.booleans(), min_size=S, max_size=S), min_size=n, max_size=n)),
+        dtype=bool,
+    )
+    cap[np.arange(n), draw(st.lists(st.integers(0, S - 1), min_size=n, max_size=n))] = True
+    owner = np.array(draw(st.lists(st.integers(-1, m - 1), min_size=n, max_size=n)))
+    owner[: min(n, m)] = np.arange(min(n, m))  # every task gets at least one robot
+    m = min(n, m)
+    req = np.zeros((m, S), dtype=np.int64)
+    for r in np.flatnonzero(owner >= 0):
+        services = np.flatnonzero(cap[r])
+        req[owner[r], services[draw(st.integers(0, len(services) - 1))]] += 1
+    util = draw(st.lists(st.integers(1, 30), min_size=m, max_size=m))
+    return Problem.from_arrays(cap, req, util)
+
+
+def test_issue_17_failing_case_is_staffed() -> None:
+    # one task needing all ten robots ({1: 1, 2: 3, 3: 4, 4: 2}, utility 24)
+    p = generate(10, 10, 5, 2, seed=5)
+    out = solve(p, "rachna-dt")
+    assert out.status is Status.OK and out.tasks_complete == 1 and out.percent_utility == 100
+    # the earlier rules (greedy pick, per-service acceptance) miss the bundle that exists
+    old = solve(p, "rachna-dt", params={"pick": "greedy", "acceptance": "per-service"})
+    assert old.status is Status.NO_ASSIGNMENT
+
+
+def test_matching_pick_finds_what_greedy_misses() -> None:
+    # robot 0 offers services 0 and 1, robot 1 services 0 and 2; the task needs 0 and 1.
+    # Greedy (service 0 first, robot 0 ranks first) takes robot 0 for service 0 and finds
+    # nobody for service 1; the matching swaps them
+    p = problem([[1, 1, 0], [1, 0, 1]], [[1, 1, 0]], [10])
+    greedy = auction(p, pick="greedy")
+    t = greedy.step()
+    assert t is not None and t.bids == () and t.retired == (0,)
+    auc = auction(p)
+    t = auc.step()
+    assert t is not None
+    assert t.bids == (BidTrace(0, 0, (1,), (1.0,), 8.0), BidTrace(0, 1, (0,), (1.0,), 8.0))
+    auc.run()
+    assert auc.allocation().service.tolist() == [1, 0]
+
+
+def test_atomic_acceptance_cancels_a_bundle_not_reserved_whole() -> None:
+    # task 0 (worth 9) needs robots of services 0 and 1; task 1 (worth 20) one robot of
+    # service 1. Robot 1 (service 1 only) is the cheapest for both; it reserves for task 1
+    # (better surplus), so task 0's bundle is cancelled whole: robot 0 stays free.
+    p = problem([[1, 0], [0, 1], [0, 1]], [[1, 1], [0, 1]], [9, 20])
+    auc = auction(p)
+    t = auc.step()
+    assert t is not None
+    assert set(t.reserved) == {(0, 0), (1, 1)} and t.cancelled == (0,)
+    assert t.hires == (HireTrace(1, 1, 1, 1.0, -1),)
+    assert auc.r_task.tolist() == [-1, 1, -1]
+    # per-service acceptance lets task 0 keep robot 0 alone (part of a bundle)
+    per = auction(p, acceptance="per-service")
+    t = per.step()
+    assert t is not None and {h.robot for h in t.hires} == {0, 1}
+    assert per.partial.tolist() == [True, False]
+    for a in (auc, per):
+        a.run()
+        assert a.allocation().task.tolist() == [0, 1, 0]
+
+
+@given(achievable_problems(max_tasks=1), st.sampled_from(["index", "random"]))
+def test_single_task_achievable_mission_is_staffed(p: Problem, tie: str) -> None:
+    out = solve(p, "rachna-dt", params={"tie_break": tie})
+    assert out.status is Status.OK and out.tasks_complete == 1, out.message
+
+
+@given(
+    st.one_of(achievable_problems(), problems()),
+    st.sampled_from([None, 1.0, 0.5]),
+    st.sampled_from(["index", "random"]),
+)
+def test_no_task_ever_gains_or_ends_with_part_of_a_bundle(
+    p: Problem, eps: float | None, tie: str
+) -> None:
+    auc = auction(p, eps if eps is not None else 1 / p.n_robots, tie_break=tie)
+    while not auc.finished:
+        t = auc.step()
+        assert t is not None
+        # every task that bid gained all the robots it bid for, or none of them
+        bid = {b.task: 0 for b in t.bids}
+        for b in t.bids:
+            bid[b.task] += len(b.robots)
+        joined: dict[int, int] = {}
+        for h in t.hires:
+            joined[h.task] = joined.get(h.task, 0) + 1
+        assert all(joined.get(j, 0) in (0, size) for j, size in bid.items())
+        assert set(t.cancelled) == {j for j, size in bid.items() if joined.get(j, 0) == 0}
+    assert not auc.round_cap_hit and not auc.partial.any()
+
+
+@given(achievable_problems(max_robots=10, max_tasks=4))
+def test_achievable_missions_all_staffed_by_rachna_dt(p: Problem) -> None:
+    out = solve(p, "rachna-dt")
+    assert out.status is Status.OK and not out.round_cap_hit
+    assert out.allocation is not None and check(p, out.allocation).feasible
+
+
+# ------------------------------------------------------------------ references for the picks
+def reference_greedy_pick(auc: Auction, j: int, need: np.ndarray) -> list[tuple[int, int]] | None:
+    """Task ``j``'s per-service pick, agent by agent: ``[(service, robot)]`` or None if short.
+
+    Each service agent ranks its robots by its own records (salary, services, index); the
+    task walks the services in ascending order and takes the first robots it neither holds
+    nor already picked.
+    """
+    picked: list[tuple[int, int]] = []
+    taken: set[int] = set()
+    for s in range(auc.S):
+        if need[s] <= 0:
+            continue
+        ranking = sorted(
+            (int(auc.s_ticks[s, r]), int(auc.s_services[s, r]), r)
+            for r in range(auc.n)
+            if auc.s_known[s, r]
+        )
+        got = 0
+        for _, _, r in ranking:
+            if got == need[s]:
+                break
+            if auc.t_holder[r] == j or r in taken:
+                continue
+            picked.append((s, r))
+            taken.add(r)
+            got += 1
+        if got < need[s]:
+            return None
+    return picked
+
+
+def reference_cheapest_cost(auc: Auction, j: int, need: np.ndarray) -> int | None:
+    """Least total salary (in eps steps) of a bundle staffing task ``j``'s open slots."""
+    services = np.flatnonzero(need > 0)
+    cands = np.flatnonzero(auc.s_known[services].any(axis=0) & (auc.t_holder != j))
+    cap = auc.s_known[services][:, cands].T
+    members, _, _ = cheapest_coalition(cap, need[services], auc.r_ticks[cands].astype(float))
+    return None if members is None else int(auc.r_ticks[cands[members]].sum())
+
+
+def _bids_of(t: Any) -> dict[int, list[tuple[int, int, float]]]:
+    out: dict[int, list[tuple[int, int, float]]] = {}
+    for b in t.bids:
+        out.setdefault(b.task, []).extend(
+            (b.service, r, p) for r, p in zip(b.robots, b.prices, strict=True)
+        )
+    return out
+
+
+@given(problems(), st.sampled_from([1.0, 0.25]), st.sampled_from(["full", "prefix"]))
+def test_vectorised_greedy_pick_agrees_with_the_per_agent_reference(
+    p: Problem, eps: float, listing: str
+) -> None:
+    auc = auction(p, eps, pick="greedy", listing=listing)
+    while not auc.finished:
+        need = auc.t_req - auc.t_count
+        need[auc.t_retired] = 0
+        committed, budget = auc.t_committed.copy(), auc.t_budget
+        asking = [j for j in range(auc.m) if need[j].sum() > 0]
+        ref = {j: reference_greedy_pick(auc, j, need[j]) for j in asking}
+        ticks = auc.r_ticks.copy()
+        t = auc.step()
+        assert t is not None
+        bids = _bids_of(t)
+        for j in asking:
+            pick = ref[j]
+            price = None if pick is None else sum(int(ticks[r]) + 1 for _, r in pick)
+            if pick is None or committed[j] + price > budget[j]:
+                assert j not in bids
+            else:
+                assert sorted((s, r) for s, r, _ in bids[j]) == sorted(pick)
+
+
+@given(problems(), st.sampled_from([1.0, 0.25]), st.sampled_from(["full", "prefix"]))
+def test_matching_pick_is_a_cheapest_complete_bundle(p: Problem, eps: float, listing: str) -> None:
+    auc = auction(p, eps, listing=listing)
+    while not auc.finished:
+        need = auc.t_req - auc.t_count
+        need[auc.t_retired] = 0
+        committed, budget = auc.t_committed.copy(), auc.t_budget
+        asking = [j for j in range(auc.m) if need[j].sum() > 0]
+        ref = {j: reference_cheapest_cost(auc, j, need[j]) for j in asking}
+        t = auc.step()
+        assert t is not None
+        bids = _bids_of(t)
+        for j in asking:
+            cost = ref[j]
+            if cost is None or committed[j] + cost + need[j].sum() > budget[j]:
+                assert j not in bids
+                continue
+            parts = bids[j]
+            assert sum(round(pr / eps) - 1 for _, _, pr in parts) == cost
+            # a valid staffing: each robot offers the service it is bid for, counts match
+            assert all(p.capability[r, s] for s, r, _ in parts)
+            assert np.array_equal(
+                np.bincount([s for s, _, _ in parts], minlength=p.service_types), need[j]
+            )
+
+
+@given(problems(max_tasks=1), st.integers(0, 2**32 - 1))
+def test_matching_assignment_with_costs_is_cheapest(p: Problem, seed: int) -> None:
+    cap, need = p.capability, p.requirements[0].astype(np.int64)
+    cost = np.random.default_rng(seed).integers(0, 4, p.n_robots).astype(float)
+    found = matching_assignment(cap, need, cost)
+    members, _, _ = cheapest_coalition(cap, need, cost)
+    assert (found is None) == (members is None)
+    if found is not None and members is not None:
+        got, roles = found
+        assert cost[got].sum() == cost[members].sum()
+        assert all(cap[got, roles]) and np.array_equal(
+            np.bincount(roles, minlength=len(need)), need
+        )
+        assert np.array_equal(matching_bundle(cap, need, cost), got)
+
+
+# ------------------------------------------------------------------ issue 12 and 15: parameters
+def test_tiny_eps_is_refused_up_front_with_the_reason() -> None:
+    p = generate(10, 10, 5, 2, seed=5)
+    for name in ("rachna", "rachna-dt"):
+        with pytest.raises(InvalidParameterError, match=r"2\*\*53.*use eps_inc >="):
+            solve(p, name, params={"eps_inc": 1e-300})
+    with pytest.raises(InvalidParameterError):
+        Auction(
+            p,
+            RachnaParams(eps_inc=1e-300),
+            engine=Engine(n_robots=10, n_tasks=1, n_services=5),
+            rng=np.random.default_rng(0),
+        )
+    assert solve(p, "rachna-dt", params={"eps_inc": 1e-6}).status is Status.OK
+
+
+def test_numeric_parameters_are_checked() -> None:
+    for bad in (
+        {"eps_inc": "nan"},
+        {"eps_inc": "-inf"},
+        {"max_rounds": "0"},
+        {"max_auction_rounds": "-1"},
+        {"max_rounds": str(2**53 + 1)},
+        {"pick": "best"},
+        {"acceptance": "some"},
+    ):
+        with pytest.raises(InvalidParameterError):
+            create("rachna-dt", bad)
+    assert create("rachna", {"max_auction_rounds": "0"}).params.max_auction_rounds == 0
+
+
+@pytest.mark.parametrize("acceptance", ["atomic", "per-service"])
+def test_max_rounds_counts_engine_rounds(acceptance: str) -> None:
+    p = generate(40, 25, 3, 2, seed=4)
+    free = solve(p, "rachna-dt", params={"acceptance": acceptance})
+    phases = PHASES_PER_ROUND[acceptance]
+    cap = 1 + 3 * phases + 2  # registration, three auction rounds, part of a fourth
+    out = solve(p, "rachna-dt", params={"acceptance": acceptance, "max_rounds": cap})
+    assert out.round_cap_hit and out.rounds == 1 + 3 * phases <= cap < free.rounds
+    assert "engine-round cap" in out.message
+    enough = solve(p, "rachna-dt", params={"acceptance": acceptance, "max_rounds": free.rounds})
+    assert not enough.round_cap_hit and enough.rounds == free.rounds
+
+
+def test_trace_extras_are_json() -> None:
+    import json
+
+    p = problem([[1], [1]], [[1], [1]], [5, 3])
+    algo = create("rachna", {"trace": "true"})
+    eng = Engine(n_robots=2, n_tasks=2, n_services=1)
+    res = algo.run(p, engine=eng, rng=np.random.default_rng(0))
+    trace = json.loads(json.dumps(res.extras))["trace"]
+    assert trace[0]["bids"][0]["robots"] == [0] and trace[-1]["bids"] == []
