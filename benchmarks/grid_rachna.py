@@ -14,6 +14,7 @@ and every failure's generate arguments.
 
     python benchmarks/grid_rachna.py --grid small
     python benchmarks/grid_rachna.py --grid paper --instances 5 --max-robots 500
+    python benchmarks/grid_rachna.py --grid paper --instances 3 --robots 1000
     python benchmarks/grid_rachna.py --algorithms rachna-dt --param rachna-dt:pick=greedy
 """
 
@@ -46,10 +47,13 @@ GRIDS: dict[str, dict[str, Any]] = {
 }
 
 
-def cells(grid: str, max_robots: int | None) -> list[tuple[int, int, int, int]]:
+def cells(
+    grid: str, max_robots: int | None, robots: list[int] | None = None
+) -> list[tuple[int, int, int, int]]:
     g = GRIDS[grid]
     out = []
-    for n, pct, (S, k) in itertools.product(g["robots"], g["percent_tasks"], g["compositions"]):
+    sizes = robots or g["robots"]
+    for n, pct, (S, k) in itertools.product(sizes, g["percent_tasks"], g["compositions"]):
         if max_robots is not None and n > max_robots:
             continue
         if grid == "paper" and pct == 1 and n <= 100:
@@ -63,6 +67,7 @@ def main() -> None:
     ap.add_argument("--grid", choices=sorted(GRIDS), default="small")
     ap.add_argument("--instances", type=int, default=None, help="per cell (default: the grid's)")
     ap.add_argument("--max-robots", type=int, default=None)
+    ap.add_argument("--robots", type=int, nargs="+", help="collective sizes (default: the grid's)")
     ap.add_argument("--algorithms", nargs="+", default=["rachna", "rachna-dt"])
     ap.add_argument(
         "--param", action="append", default=[], help="ALGO:k=v, a parameter for one algorithm"
@@ -77,7 +82,7 @@ def main() -> None:
     instances = args.instances or GRIDS[args.grid]["instances"]
     rows: list[dict[str, Any]] = []
     t0 = time.perf_counter()
-    for n, pct, S, k in cells(args.grid, args.max_robots):
+    for n, pct, S, k in cells(args.grid, args.max_robots, args.robots):
         for seed in range(1, instances + 1):
             p = generate(n, pct, S, k, seed=seed)
             opt, proven = optimal_utility(p)

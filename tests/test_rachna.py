@@ -552,7 +552,8 @@ def test_matching_assignment_with_costs_is_cheapest(p: Problem, seed: int) -> No
         assert all(cap[got, roles]) and np.array_equal(
             np.bincount(roles, minlength=len(need)), need
         )
-        assert np.array_equal(matching_bundle(cap, need, cost), got)
+        bundle = matching_bundle(cap, need, cost)
+        assert bundle is not None and np.array_equal(bundle, got)
 
 
 # ------------------------------------------------------------------ issue 12 and 15: parameters
