@@ -313,4 +313,5 @@ class Optimal(Algorithm[Any]):
             message=f"{sol.method}: "
             + ("proven optimal" if sol.proven else f"upper bound {sol.bound:g}"),
             extras={"optimal_proven": sol.proven, "bound": sol.bound},
+            optimal_proven=sol.proven,
         )

@@ -1,11 +1,16 @@
 """The immutable record of one run of one algorithm on one problem, flattening to a row.
 
 ``success`` follows the paper: a solution of non-zero utility found within the limits.
+:data:`OUTCOME_COLUMNS` is the one definition of an outcome's row schema: :meth:`Outcome.to_row`
+follows it, and the results table (:mod:`coalform.experiments.store`) takes its
+:data:`RESULT_COLUMNS` from it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -14,7 +19,15 @@ from typing import Any
 from coalform.allocation import Allocation
 from coalform.problem.model import FrozenMap, Problem
 
-__all__ = ["OUTCOME_FIELDS", "Outcome", "Status"]
+__all__ = [
+    "IDENTITY_COLUMNS",
+    "OUTCOME_COLUMNS",
+    "OUTCOME_FIELDS",
+    "RESULT_COLUMNS",
+    "Outcome",
+    "Status",
+    "json_extras",
+]
 
 
 class Status(enum.StrEnum):
@@ -41,6 +54,9 @@ class Outcome:
     ``runtime_s`` is the sequential simulation wall time (what the paper measured);
     ``critical_path_s`` estimates the time a collective computing in parallel would need.
     ``communication_bytes`` counts every transmission (each hop of a relayed message).
+    ``extras`` holds the algorithm-specific values of :attr:`RunResult.extras
+    <coalform.algorithms.base.RunResult.extras>` (JSON-compatible: see :func:`json_extras`;
+    documented per algorithm in its docstring).
     """
 
     algorithm: str
@@ -63,12 +79,14 @@ class Outcome:
     seed: int | None = None
     params: Mapping[str, Any] = field(default_factory=dict)
     bytes_by_kind: Mapping[str, int] = field(default_factory=dict)
+    extras: Mapping[str, Any] = field(default_factory=dict)
     allocation: Allocation | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", Status(self.status))
         object.__setattr__(self, "params", FrozenMap(self.params))
         object.__setattr__(self, "bytes_by_kind", FrozenMap(self.bytes_by_kind))
+        object.__setattr__(self, "extras", FrozenMap(self.extras))
 
     @property
     def success(self) -> bool:
@@ -88,30 +106,10 @@ class Outcome:
         return self.communication_bytes / 1e6
 
     def to_row(self, *, with_allocation: bool = False) -> dict[str, Any]:
-        """A flat dict of scalars (params and bytes by kind flattened with prefixes)."""
-        pct = self.percent_utility
-        row: dict[str, Any] = {
-            "algorithm": self.algorithm,
-            "success": self.success,
-            "status": self.status.value,
-            "message": self.message,
-            "utility": self.utility,
-            "optimal_utility": self.optimal_utility,
-            "optimal_proven": self.optimal_proven,
-            "percent_utility": None if pct is None or math.isnan(pct) else pct,
-            "runtime_s": self.runtime_s,
-            "critical_path_s": self.critical_path_s,
-            "communication_bytes": self.communication_bytes,
-            "messages": self.messages,
-            "transmissions": self.transmissions,
-            "rounds": self.rounds,
-            "round_cap_hit": self.round_cap_hit,
-            "tasks_complete": self.tasks_complete,
-            "robots": self.robots,
-            "tasks": self.tasks,
-            "topology": self.topology,
-            "seed": self.seed,
-        }
+        """A flat dict of scalars: the :data:`OUTCOME_FIELDS` (``extras`` as JSON text), then
+        ``bytes_<kind>`` and ``param_<name>`` columns flattened from the two mappings.
+        """
+        row: dict[str, Any] = {name: self._column(name) for name in OUTCOME_FIELDS}
         for kind, value in sorted(self.bytes_by_kind.items()):
             row[f"bytes_{kind}"] = value
         for key, value in sorted(self.params.items()):
@@ -119,6 +117,22 @@ class Outcome:
         if with_allocation:
             row["allocation"] = self.allocation
         return row
+
+    def to_record(self) -> dict[str, Any]:
+        """The :data:`RESULT_COLUMNS` as the results table stores them (JSON columns as text)."""
+        return {name: self._column(name) for name, _ in RESULT_COLUMNS}
+
+    def _column(self, name: str) -> Any:
+        if name == "status":
+            return self.status.value
+        if name == "percent_utility":
+            pct = self.percent_utility
+            return None if pct is None or math.isnan(pct) else pct
+        if name == "bytes_by_kind":
+            return json.dumps(dict(self.bytes_by_kind), sort_keys=True)
+        if name == "extras":
+            return json.dumps(dict(self.extras), sort_keys=True)
+        return getattr(self, name)
 
     def to_json(self, problem: Problem | None = None) -> dict[str, Any]:
         """The ``solve --json`` form: the row plus ``allocation`` as robot/task/service records.
@@ -140,6 +154,7 @@ class Outcome:
         out = {k: v for k, v in self.to_row().items() if not k.startswith(("param_", "bytes_"))}
         out["params"] = {k: _finite(v) for k, v in self.params.items()}
         out["bytes_by_kind"] = dict(self.bytes_by_kind)
+        out["extras"] = dict(self.extras)
         if self.allocation is not None and problem is not None:
             out["allocation"] = self.allocation.to_records(problem)
         else:
@@ -154,5 +169,90 @@ def _finite(value: Any) -> Any:
     return value
 
 
-OUTCOME_FIELDS: tuple[str, ...] = tuple(Outcome("x", Status.OK).to_row().keys())
-"""The fixed columns of :meth:`Outcome.to_row` (params and bytes-by-kind columns come on top)."""
+def json_extras(extras: Mapping[str, Any]) -> dict[str, Any]:
+    """``extras`` as JSON-compatible values: dicts with string keys, lists, str, int, float,
+    bool and None; tuples become lists, numpy scalars and arrays plain numbers and lists,
+    dataclass instances (trace records) dicts of their fields, and non-finite floats the
+    strings ``"inf"``, ``"-inf"``, ``"nan"`` (JSON has no infinity).
+
+    Raises :class:`TypeError` naming the first value that has no JSON form.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> json_extras({"n": np.int64(3), "trace": ({"price": float("inf")},)})
+    {'n': 3, 'trace': [{'price': 'inf'}]}
+    >>> json_extras({"f": print})
+    Traceback (most recent call last):
+    ...
+    TypeError: extras['f']: <built-in function print> (builtin_function_or_method) has no JSON form
+    """
+    return {str(k): _plain(v, f"extras[{k!r}]") for k, v in extras.items()}
+
+
+def _plain(value: Any, where: str) -> Any:
+    import numpy as np
+
+    if value is None or isinstance(value, bool | str):
+        return value
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, int | np.integer):
+        return int(value)
+    if isinstance(value, float | np.floating):
+        return _finite(float(value))
+    if isinstance(value, np.ndarray):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value.tolist())]
+    if isinstance(value, list | tuple):
+        return [_plain(v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        fields = {f.name: getattr(value, f.name) for f in dataclasses.fields(value)}
+        return _plain(fields, where)
+    if isinstance(value, Mapping):
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str | int):
+                raise TypeError(f"{where}: key {k!r} is not a string")
+            out[str(k)] = _plain(v, f"{where}[{k!r}]")
+        return out
+    raise TypeError(f"{where}: {value!r} ({type(value).__name__}) has no JSON form")
+
+
+IDENTITY_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("algorithm", "text"),
+    ("robots", "int"),
+    ("tasks", "int"),
+    ("topology", "text"),
+    ("seed", "int"),
+)
+"""What was run (name, kind): the outcome's copy of its inputs."""
+
+RESULT_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("status", "text"),
+    ("success", "bool"),
+    ("message", "text"),
+    ("utility", "real"),
+    ("optimal_utility", "real"),
+    ("optimal_proven", "bool"),
+    ("percent_utility", "real"),
+    ("runtime_s", "real"),
+    ("critical_path_s", "real"),
+    ("communication_bytes", "int"),
+    ("messages", "int"),
+    ("transmissions", "int"),
+    ("rounds", "int"),
+    ("round_cap_hit", "bool"),
+    ("tasks_complete", "int"),
+    ("bytes_by_kind", "json"),
+    ("extras", "json"),
+)
+"""What a run measured (name, kind; kinds ``text``, ``int``, ``real``, ``bool``, ``json``):
+the columns the results table takes from each outcome (:meth:`Outcome.to_record`)."""
+
+OUTCOME_COLUMNS: tuple[tuple[str, str], ...] = IDENTITY_COLUMNS + RESULT_COLUMNS
+"""The whole row schema of an outcome (params come on top, flattened or as JSON)."""
+
+OUTCOME_FIELDS: tuple[str, ...] = tuple(
+    name for name, _ in OUTCOME_COLUMNS if name != "bytes_by_kind"
+)
+"""The fixed columns of :meth:`Outcome.to_row` (``param_*`` and ``bytes_*`` come on top)."""

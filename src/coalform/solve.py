@@ -22,7 +22,7 @@ from coalform.limits import run_limited
 from coalform.network.engine import CommStats, Engine
 from coalform.network.topology import Topology, parse_topology
 from coalform.optimal import optimal
-from coalform.outcome import Outcome, Status
+from coalform.outcome import Outcome, Status, json_extras
 from coalform.problem.model import Problem
 from coalform.seeding import run_generators
 
@@ -147,8 +147,17 @@ def solve(
             )
         result, stats, elapsed, spec = limited.value
     base["topology"] = spec
-    if "optimal_proven" in result.extras and algo.name == "optimal":
-        base["optimal_proven"] = bool(result.extras["optimal_proven"]) and optimal_proven
+    if result.optimal_proven is not None:
+        base["optimal_proven"] = bool(result.optimal_proven) and optimal_proven
+    try:
+        extras = json_extras(result.extras)
+    except TypeError as exc:
+        return Outcome(
+            status=Status.ERROR,
+            message=f"RunResult.extras is not JSON-serialisable: {exc}",
+            allocation=result.allocation,
+            **base,
+        )
 
     checked = check(problem, result.allocation)
     counters: dict[str, Any] = {
@@ -160,6 +169,7 @@ def solve(
         "rounds": stats.rounds,
         "round_cap_hit": result.round_cap_hit,
         "bytes_by_kind": stats.bytes_by_kind,
+        "extras": extras,
     }
     if not checked.feasible:
         why = "; ".join(checked.violations[:5])

@@ -63,13 +63,20 @@ class RunResult:
 
     ``round_cap_hit`` is True when the algorithm stopped at its safety round cap rather than by
     its own termination rule; ``extras`` carries algorithm-specific, JSON-serialisable values
-    for the outcome (documented per algorithm in its docstring).
+    (plain int/float/str/bool/None, lists and string-keyed dicts; documented per algorithm in
+    its docstring): :func:`coalform.solve.solve` copies them into
+    :attr:`Outcome.extras <coalform.outcome.Outcome.extras>`, hence into the results database
+    and its exports. ``optimal_proven`` is for exact algorithms only: ``False`` says the
+    algorithm could not prove its own allocation optimal (e.g. its MILP stopped at a time
+    limit), which makes the outcome's ``optimal_proven`` False as well; ``None`` (heuristics)
+    says nothing about the optimum.
     """
 
     allocation: Allocation
     round_cap_hit: bool = False
     message: str = ""
     extras: Mapping[str, Any] = field(default_factory=dict)
+    optimal_proven: bool | None = None
 
 
 class RunState(ABC, Generic[P]):

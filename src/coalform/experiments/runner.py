@@ -243,28 +243,9 @@ def run_trial(trial: Trial) -> dict[str, Any]:
             message=f"{type(exc).__name__}: {exc}",
             optimal_utility=row.get("optimal_utility"),
         )
-    flat = outcome.to_row()
-    for name in (
-        "status",
-        "success",
-        "message",
-        "utility",
-        "optimal_utility",
-        "optimal_proven",
-        "percent_utility",
-        "runtime_s",
-        "critical_path_s",
-        "communication_bytes",
-        "messages",
-        "transmissions",
-        "rounds",
-        "round_cap_hit",
-        "tasks_complete",
-    ):
-        row[name] = flat[name]
+    row.update(outcome.to_record())
     if outcome.params:
         row["params"] = json.dumps(dict(outcome.params), sort_keys=True, default=str)
-    row["bytes_by_kind"] = json.dumps(dict(outcome.bytes_by_kind), sort_keys=True)
     row["trial_wall_s"] = time.perf_counter() - t0
     row["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return row

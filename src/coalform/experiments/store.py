@@ -13,6 +13,12 @@ label, robots, percent tasks, composition, topology, instance; and same registry
 parameters, seeds, limits); it may add trials (more algorithms, sizes, instances, ...). A grid
 that drops or changes a planned trial is refused with :class:`GridMismatchError`: use a new
 database for it.
+
+**Older databases.** A column added since a database was created (``extras``, added after coalform
+0.1.0) is added, empty, when the database is opened; its old rows read
+as NULL there (``extras`` is ``None`` in :meth:`ResultStore.frame`). Such columns are always
+nullable, so opening never rewrites or refuses old rows; only a newer *schema version* is
+refused.
 """
 
 from __future__ import annotations
@@ -20,68 +26,82 @@ from __future__ import annotations
 import json
 import sqlite3
 import time
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from coalform.errors import CoalformError
+from coalform.outcome import RESULT_COLUMNS
 
 if TYPE_CHECKING:
     import pandas as pd
 
     from coalform.experiments.grid import Grid, Trial
 
-__all__ = ["COLUMNS", "EXPORT_FIRST", "GridMismatchError", "ResultStore", "StoreError"]
+__all__ = [
+    "COLUMNS",
+    "EXPORT_FIRST",
+    "PROVENANCE_COLUMNS",
+    "TRIAL_COLUMNS",
+    "GridMismatchError",
+    "ResultStore",
+    "StoreError",
+]
 
 SCHEMA_VERSION = 1
 
-COLUMNS: tuple[tuple[str, str], ...] = (
-    ("algorithm", "TEXT NOT NULL"),
-    ("robots", "INTEGER NOT NULL"),
-    ("percent_tasks", "REAL NOT NULL"),
-    ("service_types", "INTEGER NOT NULL"),
-    ("services_per_robot", "INTEGER NOT NULL"),
-    ("instance", "INTEGER NOT NULL"),
-    ("seed", "INTEGER NOT NULL"),
-    ("status", "TEXT NOT NULL"),
-    ("success", "INTEGER NOT NULL"),
-    ("utility", "REAL"),
-    ("optimal_utility", "REAL"),
-    ("percent_utility", "REAL"),
-    ("runtime_s", "REAL"),
-    ("communication_bytes", "INTEGER"),
-    ("messages", "INTEGER"),
-    ("rounds", "INTEGER"),
-    ("critical_path_s", "REAL"),
-    ("transmissions", "INTEGER"),
-    ("round_cap_hit", "INTEGER"),
-    ("tasks", "INTEGER"),
-    ("tasks_complete", "INTEGER"),
-    ("optimal_proven", "INTEGER"),
-    ("homogeneous", "INTEGER"),
-    ("topology", "TEXT"),
-    ("registry_name", "TEXT"),
-    ("params", "TEXT"),
-    ("bytes_by_kind", "TEXT"),
-    ("run_seed", "INTEGER"),
-    ("topology_seed", "INTEGER"),
-    ("time_limit_s", "REAL"),
-    ("memory_limit_bytes", "INTEGER"),
-    ("message", "TEXT"),
-    ("trial_wall_s", "REAL"),
-    ("generate_s", "REAL"),
-    ("optimum_s", "REAL"),
-    ("worker", "TEXT"),
-    ("finished_at", "TEXT"),
-    ("version", "TEXT"),
-    ("commit", "TEXT"),
-    ("grid", "TEXT"),
-    ("key", "TEXT NOT NULL"),
-    ("spec_hash", "TEXT NOT NULL"),
-    ("run_id", "INTEGER"),
+_SQL_TYPES = {"text": "TEXT", "int": "INTEGER", "real": "REAL", "bool": "INTEGER", "json": "TEXT"}
+
+TRIAL_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("algorithm", "text"),
+    ("robots", "int"),
+    ("percent_tasks", "real"),
+    ("service_types", "int"),
+    ("services_per_robot", "int"),
+    ("instance", "int"),
+    ("seed", "int"),
+    ("tasks", "int"),
+    ("homogeneous", "bool"),
+    ("topology", "text"),
+    ("registry_name", "text"),
+    ("params", "json"),
+    ("run_seed", "int"),
+    ("topology_seed", "int"),
+    ("time_limit_s", "real"),
+    ("memory_limit_bytes", "int"),
 )
-"""Columns of a trial row, in export order (SQL types)."""
+"""What a trial ran (name, kind), copied from its :class:`~coalform.experiments.grid.Trial`
+(``algorithm`` is the grid's label, ``seed`` the instance's seed)."""
+
+PROVENANCE_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("trial_wall_s", "real"),
+    ("generate_s", "real"),
+    ("optimum_s", "real"),
+    ("worker", "text"),
+    ("finished_at", "text"),
+    ("version", "text"),
+    ("commit", "text"),
+    ("grid", "text"),
+    ("key", "text"),
+    ("spec_hash", "text"),
+    ("run_id", "int"),
+)
+"""Where, when and by what a trial ran."""
+
+_NOT_NULL = frozenset(
+    {"algorithm", "robots", "percent_tasks", "service_types", "services_per_robot", "instance"}
+    | {"seed", "status", "success", "key", "spec_hash"}
+)
+
+_KINDS: tuple[tuple[str, str], ...] = TRIAL_COLUMNS + RESULT_COLUMNS + PROVENANCE_COLUMNS
+
+COLUMNS: tuple[tuple[str, str], ...] = tuple(
+    (name, _SQL_TYPES[kind] + (" NOT NULL" if name in _NOT_NULL else "")) for name, kind in _KINDS
+)
+"""Columns of a trial row (SQL types): the trial's settings, the outcome's
+:data:`~coalform.outcome.RESULT_COLUMNS` (the one definition of what a run measured), then
+provenance. Exports put :data:`EXPORT_FIRST` first, the rest in this order."""
 
 EXPORT_FIRST: tuple[str, ...] = (
     "algorithm",
@@ -103,7 +123,7 @@ EXPORT_FIRST: tuple[str, ...] = (
 )
 """The issue's columns, which every export starts with."""
 
-_BOOL_COLUMNS = ("success", "round_cap_hit", "optimal_proven", "homogeneous")
+_BOOL_COLUMNS = tuple(name for name, kind in _KINDS if kind == "bool")
 _NAMES = tuple(name for name, _ in COLUMNS)
 _QUOTED = ", ".join(f'"{n}"' for n in _NAMES)
 
@@ -176,6 +196,10 @@ class ResultStore:
             self._db.execute(
                 f'CREATE TABLE IF NOT EXISTS trials (\n  "key" TEXT PRIMARY KEY,\n  {cols})'
             )
+            have = {r[1] for r in self._db.execute("PRAGMA table_info(trials)")}
+            for name, sql in COLUMNS:
+                if name not in have:  # a database of an older coalform: compatible, see above
+                    self._db.execute(f'ALTER TABLE trials ADD COLUMN "{name}" {sql}')
             self._db.execute(
                 "CREATE TABLE IF NOT EXISTS plan (key TEXT PRIMARY KEY, spec_hash TEXT NOT NULL,"
                 " algorithm TEXT NOT NULL, grid TEXT NOT NULL, run_id INTEGER)"
@@ -318,10 +342,6 @@ class ResultStore:
                 values,
             )
         return cur.rowcount == 1
-
-    def record_many(self, rows: Iterable[Mapping[str, Any]]) -> int:
-        """Store rows one transaction each; the number newly stored."""
-        return sum(self.record(r) for r in rows)
 
     def count(self) -> int:
         """Number of recorded trials."""
