@@ -22,6 +22,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 from scipy.sparse.csgraph import maximum_flow
 
+from coalform.algorithms.arrays import group_by
 from coalform.algorithms.base import Algorithm, RunResult
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError, NotApplicableError
@@ -109,8 +110,7 @@ def _allocate_from_type_flow(problem: Problem, f: NDArray[np.int64]) -> Allocati
     _, type_of, _ = problem.robot_types
     n, S = problem.n_robots, problem.service_types
     service = np.full(n, UNASSIGNED, dtype=np.int64)
-    order = np.argsort(type_of, kind="stable")
-    starts = np.searchsorted(type_of[order], np.arange(f.shape[0]))
+    order, starts = group_by(type_of, f.shape[0])
     for t in range(f.shape[0]):
         robots = order[starts[t] : starts[t] + int(f[t].sum())]
         service[robots] = np.repeat(np.arange(S), f[t])
@@ -179,8 +179,7 @@ def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
     n = problem.n_robots
     task = np.full(n, UNASSIGNED, dtype=np.int64)
     service = np.full(n, UNASSIGNED, dtype=np.int64)
-    order = np.argsort(type_of, kind="stable")
-    starts = np.searchsorted(type_of[order], np.arange(len(counts)))
+    order, starts = group_by(type_of, len(counts))
     used = np.zeros(len(counts), dtype=np.int64)
     for k in np.flatnonzero(x[:nx_]).tolist():
         t, pair = pt[k], pp[k]

@@ -15,6 +15,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from coalform.algorithms.arrays import ranges, segment_ids
+
 __all__ = ["cheapest_coalition", "combination_blocks", "matching_bundle", "staffing_roles"]
 
 _I64 = np.int64
@@ -61,8 +63,8 @@ def combination_blocks(c: int, k: int, block: int = 1 << 14) -> Iterator[NDArray
         pre = flat.reshape(-1, p)
         start = pre[:, -1] + 1
         sz = sizes[start]
-        rep = np.repeat(np.arange(len(pre)), sz)
-        within = np.arange(int(sz.sum())) - np.repeat(np.cumsum(sz) - sz, sz)
+        rep = segment_ids(sz)
+        within = ranges(np.zeros(len(sz), dtype=_I64), sz)
         rows = np.hstack([pre[rep], table[offsets[start][rep] + within]])
         for lo in range(0, len(rows), block):
             yield rows[lo : lo + block]

@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from coalform.algorithms.arrays import weighted_choice
 from coalform.algorithms.base import Algorithm, RunResult
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
@@ -350,11 +351,9 @@ class _Protocol:
             weight = self.r_caps * (
                 self.r_heard if self.params.initial == "demand" else (self.r_heard > 0)
             ).astype(float)
-            total = weight.sum(axis=1)
-            draw = self.rng.random(self.n) * total
-            choice = (np.cumsum(weight, axis=1) <= draw[:, None]).sum(axis=1)
-            joins = np.flatnonzero(total > 0)
-            choice = np.minimum(choice[joins], S - 1)
+            choice = weighted_choice(self.rng, weight)
+            joins = np.flatnonzero(choice >= 0)
+            choice = choice[joins]
             self.r_service[joins] = choice
         eng.send(mt["join"], joins, choice, fields=_encode(self.r_caps[joins], self.words))
         inbox = eng.deliver()
@@ -620,10 +619,8 @@ class _Protocol:
             opened = self.r_caps[idle] * self.r_heard.astype(float)
             direct = recalled.sum(axis=1) > 0
             weight = np.where(direct[:, None], recalled, opened)
-            total = weight.sum(axis=1)
-            draw = self.rng.random(len(idle)) * total
-            choice = np.minimum((np.cumsum(weight, axis=1) <= draw[:, None]).sum(axis=1), S - 1)
-            go = total > 0
+            choice = weighted_choice(self.rng, weight)
+            go = choice >= 0
             joins, choice = idle[go], choice[go]
             self.r_service[joins] = choice
         eng.send(mt["join"], joins, choice, fields=_encode(self.r_caps[joins], self.words))
