@@ -1,44 +1,13 @@
-"""Experiment grids: a TOML file (or a built-in profile) expanded into a list of trials.
+"""Experiment grids: the data model of a grid and its expansion into a list of trials.
 
-A grid names its algorithms (with parameters), the collective sizes, percent tasks and
-compositions ``(service_types, services_per_robot)``, the instances per combination, a base
-seed, per-trial time and memory limits, the network topologies, and *applicability rules*
-written as data. :func:`load_grid` validates everything and reports every problem with the
-file, the field and the reason (:class:`~coalform.errors.InvalidGridError`).
-
-File format (every key but ``name``, ``robots``, ``percent_tasks``, a composition, ``time_limit``
-and ``[[algorithms]]`` is optional)::
-
-    name = "mine"
-    description = "free text"
-    base_seed = 1
-    instances = 25
-    robots = [25, 50, 100]
-    percent_tasks = [10, 50]
-    compositions = [[1, 1], [5, 1]]      # (S, k) pairs; or the cross product of
-    # service_types = [1, 5, 10]          #   these two lists, filtered by k <= S
-    # services_per_robot = [1, 5]
-    topology = "complete"                # or a list of topology specs
-    time_limit = "10min"                 # seconds, or "90s", "10min", "12h"
-    memory_limit = "8GB"                 # bytes or "512MiB", "8GB"; optional
-    optimum_time_limit = 60              # the MILP's limit for unachievable missions
-    plugins = ["my_algorithms.py"]       # modules or files (relative to the grid) that
-                                         # register extra algorithms
-    [[algorithms]]
-    name = "rachna"                      # a registered algorithm
-    label = "rachna-eps2"                # the name in results (default: name); unique
-    params = { eps_inc = 2 }
-    time_limit = "1h"                    # per-algorithm overrides of the limits
-    optional = false                     # true: skipped with a warning if not registered
-    [[rules]]                            # a trial runs only if every rule that applies holds
-    algorithms = ["grape"]               # applies to these names or labels (default: all)
-    when = { percent_tasks = 1 }         # ... and to trials matching this (default: all)
-    require = { service_types = 1 }      # what such a trial must satisfy
-    reason = "GRAPE has no services model"
-
-Conditions map a trial field (``robots``, ``percent_tasks``, ``service_types``,
-``services_per_robot``, ``tasks``, ``homogeneous``, ``instance``) to a value (equality), a list
-(membership) or a table of bounds ``{min, max, gt, lt}`` (``min``/``max`` inclusive).
+A :class:`Grid` names its algorithms (:class:`AlgorithmSpec`, with parameters), the collective
+sizes, percent tasks and compositions ``(service_types, services_per_robot)``, the instances
+per combination, a base seed, per-trial time and memory limits, the network topologies, and
+*applicability rules* written as data (:class:`Rule`); :meth:`Grid.trials` expands it into
+:class:`Trial` records. :func:`load_grid` finds a grid (a built-in profile or a TOML file) and
+has :mod:`coalform.experiments.grid_toml` parse and validate it (the file format is documented
+there); every problem is reported with the file, the field and the reason
+(:class:`~coalform.errors.InvalidGridError`).
 
 Seeds: an instance's problem seed is ``derive_seed(base_seed, robots, percent_tasks,
 service_types, services_per_robot, instance)``, so every algorithm sees the same problems; an
@@ -50,29 +19,26 @@ on the order in which trials are scheduled.
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import importlib
 import importlib.resources
 import importlib.util
 import itertools
 import json
-import logging
 import math
 import re
 import sys
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from coalform.errors import CoalformError, InvalidGridError, Issue
-from coalform.limits import parse_memory
+from coalform.errors import InvalidGridError, Issue
 from coalform.seeding import derive_seed
 
 __all__ = [
     "PROFILES",
+    "TRIAL_FIELDS",
     "AlgorithmSpec",
     "Grid",
     "Rule",
@@ -82,8 +48,6 @@ __all__ = [
     "parse_duration",
     "profile_path",
 ]
-
-log = logging.getLogger(__name__)
 
 PROFILES: tuple[str, ...] = ("paper", "viability", "quick")
 """The built-in profiles (``src/coalform/experiments/profiles/NAME.toml``)."""
@@ -99,28 +63,6 @@ TRIAL_FIELDS: tuple[str, ...] = (
 )
 """Fields a rule's ``when`` / ``require`` may test."""
 
-_TOPOLOGIES = ("complete", "geometric", "grid", "ring", "small-world")
-_TOP_KEYS = {
-    "name",
-    "description",
-    "base_seed",
-    "instances",
-    "robots",
-    "percent_tasks",
-    "compositions",
-    "service_types",
-    "services_per_robot",
-    "topology",
-    "time_limit",
-    "memory_limit",
-    "optimum_time_limit",
-    "plugins",
-    "algorithms",
-    "rules",
-}
-_ALGO_KEYS = {"name", "label", "params", "time_limit", "memory_limit", "optional"}
-_RULE_KEYS = {"algorithms", "when", "require", "reason"}
-_BOUND_KEYS = {"min", "max", "gt", "lt"}
 _DURATION_UNITS = {"": 1.0, "s": 1.0, "sec": 1.0, "m": 60.0, "min": 60.0, "h": 3600.0, "d": 86400.0}
 
 
@@ -144,13 +86,6 @@ def parse_duration(value: str | int | float) -> float:
     if not math.isfinite(seconds) or seconds <= 0:
         raise ValueError(f"{value!r} must be a positive duration")
     return seconds
-
-
-def _plain_number(x: float | int) -> int | float:
-    """Integral floats become ints, so ``10`` and ``10.0`` derive the same seed."""
-    if isinstance(x, float) and x.is_integer():
-        return int(x)
-    return x
 
 
 @dataclass(frozen=True)
@@ -467,343 +402,6 @@ def load_grid(name_or_path: str | Path) -> Grid:
         text = path.read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as exc:
         raise InvalidGridError([Issue("$", f"cannot read: {exc}")], source=source) from exc
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise InvalidGridError([Issue("$", f"not TOML: {exc}")], source=source) from exc
-    return _parse(doc, text=text, source=source, base_dir=path.resolve().parent)
+    from coalform.experiments.grid_toml import parse_grid  # it builds on this module
 
-
-def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Grid:
-    issues: list[Issue] = []
-
-    def bad(where: str, why: str) -> None:
-        issues.append(Issue(where, why))
-
-    for key in sorted(set(doc) - _TOP_KEYS):
-        bad(key, f"unknown field; valid fields: {', '.join(sorted(_TOP_KEYS))}")
-
-    name = doc.get("name")
-    if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]+", name or ""):
-        bad("name", "required: a string of letters, digits, '.', '_' or '-'")
-        name = "invalid"
-    description = doc.get("description", "")
-    if not isinstance(description, str):
-        bad("description", "must be a string")
-        description = ""
-
-    def integer(key: str, default: int | None, minimum: int) -> int:
-        value = doc.get(key, default)
-        if value is None:
-            bad(key, "required")
-            return minimum
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            bad(key, f"must be an integer >= {minimum}, got {value!r}")
-            return minimum
-        return value
-
-    base_seed = integer("base_seed", 0, 0)
-    instances = integer("instances", 1, 1)
-
-    def number_list(
-        key: str, *, integral: bool, minimum: float, exclusive: bool, maximum: float = math.inf
-    ) -> list[Any]:
-        value = doc.get(key)
-        if value is None:
-            return []
-        if not isinstance(value, list) or not value:
-            bad(key, "must be a non-empty list of numbers")
-            return []
-        out: list[Any] = []
-        for i, x in enumerate(value):
-            ok_type = isinstance(x, int) if integral else isinstance(x, int | float)
-            if isinstance(x, bool) or not ok_type:
-                kind = "an integer" if integral else "a number"
-                bad(f"{key}[{i}]", f"must be {kind}, got {x!r}")
-            elif (x <= minimum) if exclusive else (x < minimum):
-                bad(f"{key}[{i}]", f"must be {'>' if exclusive else '>='} {minimum:g}, got {x!r}")
-            elif x > maximum:
-                bad(f"{key}[{i}]", f"must be <= {maximum:g}, got {x!r}")
-            elif _plain_number(x) in out:
-                bad(f"{key}[{i}]", f"duplicate value {x!r}")
-            else:
-                out.append(_plain_number(x))
-        return out
-
-    robots = number_list("robots", integral=True, minimum=1, exclusive=False)
-    if "robots" not in doc:
-        bad("robots", "required: a list of collective sizes")
-    percent = number_list("percent_tasks", integral=False, minimum=0, exclusive=True, maximum=100)
-    if "percent_tasks" not in doc:
-        bad("percent_tasks", "required: a list of percentages of the collective size")
-
-    compositions: list[tuple[int, int]] = []
-    if "compositions" in doc:
-        if "service_types" in doc or "services_per_robot" in doc:
-            bad("compositions", "give either compositions or service_types/services_per_robot")
-        comps = doc["compositions"]
-        if not isinstance(comps, list) or not comps:
-            bad("compositions", "must be a non-empty list of [service_types, services_per_robot]")
-            comps = []
-        for i, pair in enumerate(comps):
-            if (
-                not isinstance(pair, list)
-                or len(pair) != 2
-                or any(isinstance(v, bool) or not isinstance(v, int) for v in pair)
-            ):
-                bad(
-                    f"compositions[{i}]",
-                    f"must be [service_types, services_per_robot], got {pair!r}",
-                )
-                continue
-            s, k = pair
-            if s < 1 or not 1 <= k <= s:
-                bad(
-                    f"compositions[{i}]",
-                    f"need 1 <= services_per_robot <= service_types, got {pair}",
-                )
-            elif (s, k) in compositions:
-                bad(f"compositions[{i}]", f"duplicate composition {pair}")
-            else:
-                compositions.append((s, k))
-    else:
-        s_list = number_list("service_types", integral=True, minimum=1, exclusive=False)
-        k_list = number_list("services_per_robot", integral=True, minimum=1, exclusive=False)
-        if "service_types" not in doc or "services_per_robot" not in doc:
-            bad("compositions", "required: compositions, or service_types and services_per_robot")
-        compositions = [(s, k) for s in s_list for k in k_list if k <= s]
-        if s_list and k_list and not compositions:
-            bad("services_per_robot", "no value is <= any service_types value")
-
-    topo_raw = doc.get("topology", "complete")
-    topo_list = [topo_raw] if isinstance(topo_raw, str) else topo_raw
-    topologies: list[str] = []
-    if not isinstance(topo_list, list) or not topo_list:
-        bad("topology", "must be a topology spec or a non-empty list of them")
-        topo_list = []
-    for i, t in enumerate(topo_list):
-        where = "topology" if isinstance(topo_raw, str) else f"topology[{i}]"
-        if not isinstance(t, str) or t.partition(":")[0].strip().lower() not in _TOPOLOGIES:
-            bad(where, f"unknown topology {t!r}; use {', '.join(_TOPOLOGIES)} (with :ARGS)")
-        elif t in topologies:
-            bad(where, f"duplicate topology {t!r}")
-        else:
-            topologies.append(t)
-
-    def duration(where: str, value: Any) -> float | None:
-        try:
-            return parse_duration(value)
-        except (ValueError, TypeError) as exc:
-            bad(where, str(exc))
-            return None
-
-    def memory(where: str, value: Any) -> int | None:
-        if isinstance(value, bool) or not isinstance(value, str | int | float):
-            bad(where, f"must be bytes or a size like '8GB', got {value!r}")
-            return None
-        try:
-            return parse_memory(value)
-        except ValueError as exc:
-            bad(where, str(exc))
-            return None
-
-    time_limit = 1.0
-    if "time_limit" not in doc:
-        bad("time_limit", "required: every trial runs under a wall-clock limit (e.g. '10min')")
-    else:
-        time_limit = duration("time_limit", doc["time_limit"]) or 1.0
-    memory_limit = memory("memory_limit", doc["memory_limit"]) if "memory_limit" in doc else None
-    optimum_limit = duration("optimum_time_limit", doc.get("optimum_time_limit", 60)) or 60.0
-
-    plugins: list[str] = []
-    raw_plugins = doc.get("plugins", [])
-    if not isinstance(raw_plugins, list):
-        bad("plugins", "must be a list of module names or .py files")
-        raw_plugins = []
-    for i, plugin in enumerate(raw_plugins):
-        if not isinstance(plugin, str) or not plugin:
-            bad(f"plugins[{i}]", "must be a module name or a .py file path")
-            continue
-        if plugin.endswith(".py"):
-            p = Path(plugin)
-            p = p if p.is_absolute() else base_dir / p
-            if not p.is_file():
-                bad(f"plugins[{i}]", f"file {p} not found")
-                continue
-            plugin = str(p.resolve())
-        try:
-            load_plugins([plugin])
-        except Exception as exc:
-            bad(f"plugins[{i}]", f"cannot import {plugin}: {type(exc).__name__}: {exc}")
-            continue
-        plugins.append(plugin)
-
-    algorithms, skipped = _parse_algorithms(doc.get("algorithms"), bad, duration, memory)
-    rules = _parse_rules(doc.get("rules", []), bad)
-
-    if issues:
-        raise InvalidGridError(issues, source=source)
-    assert isinstance(name, str)
-    grid = Grid(
-        name=name,
-        description=description,
-        base_seed=base_seed,
-        instances=instances,
-        robots=tuple(robots),
-        percent_tasks=tuple(percent),
-        compositions=tuple(compositions),
-        topologies=tuple(topologies),
-        time_limit_s=time_limit,
-        memory_limit_bytes=memory_limit,
-        optimum_time_limit_s=optimum_limit,
-        algorithms=tuple(algorithms),
-        rules=tuple(rules),
-        plugins=tuple(plugins),
-        source=source,
-        toml_text=text,
-        skipped_algorithms=tuple(skipped),
-    )
-    for combo in grid.combinations():
-        values = grid._values(combo, 0)
-        if values["tasks"] < 1 and any(grid.exclusion(a, values) is None for a in algorithms):
-            bad(
-                "percent_tasks",
-                f"{combo['percent_tasks']} % of {combo['robots']} robots is less than one task;"
-                " remove the value or exclude the combination with a rule",
-            )
-    if issues:
-        raise InvalidGridError(issues, source=source)
-    return grid
-
-
-def _parse_algorithms(
-    raw: Any, bad: Any, duration: Any, memory: Any
-) -> tuple[list[AlgorithmSpec], list[str]]:
-    from coalform.algorithms.registry import get
-
-    if not isinstance(raw, list) or not raw:
-        bad("algorithms", "required: at least one [[algorithms]] table with a name")
-        return [], []
-    specs: list[AlgorithmSpec] = []
-    skipped: list[str] = []
-    for i, entry in enumerate(raw):
-        where = f"algorithms[{i}]"
-        if not isinstance(entry, dict):
-            bad(where, "must be a table with at least a name")
-            continue
-        for key in sorted(set(entry) - _ALGO_KEYS):
-            bad(f"{where}.{key}", f"unknown field; valid fields: {', '.join(sorted(_ALGO_KEYS))}")
-        name = entry.get("name")
-        if not isinstance(name, str):
-            bad(f"{where}.name", "required: a registered algorithm name")
-            continue
-        optional = entry.get("optional", False)
-        if not isinstance(optional, bool):
-            bad(f"{where}.optional", "must be true or false")
-        try:
-            cls = get(name)
-        except CoalformError as exc:
-            if optional is True:
-                log.warning("grid algorithm %r is not registered: skipped (optional)", name)
-                skipped.append(name)
-            else:
-                bad(f"{where}.name", str(exc))
-            continue
-        label = entry.get("label", name)
-        if not isinstance(label, str) or not re.fullmatch(r"[A-Za-z0-9_.\-+=]+", label):
-            bad(f"{where}.label", "must be a string of letters, digits and . _ - + =")
-            continue
-        if any(s.label == label for s in specs):
-            bad(f"{where}.label", f"duplicate label {label!r}: give each variant its own label")
-            continue
-        params = entry.get("params", {})
-        if not isinstance(params, dict):
-            bad(f"{where}.params", "must be a table of parameter values")
-            params = {}
-        try:
-            parsed = cls.parse_params(params)
-        except CoalformError as exc:
-            bad(f"{where}.params", str(exc))
-            continue
-        # store the typed values: the run sees exactly what was validated here
-        typed = tuple(
-            sorted(
-                (f.name, getattr(parsed, f.name))
-                for f in dataclasses.fields(parsed)
-                if f.name in params
-            )
-        )
-        t = duration(f"{where}.time_limit", entry["time_limit"]) if "time_limit" in entry else None
-        m = (
-            memory(f"{where}.memory_limit", entry["memory_limit"])
-            if "memory_limit" in entry
-            else None
-        )
-        specs.append(AlgorithmSpec(name, label, typed, t, m))
-    return specs, skipped
-
-
-def _parse_condition(where: str, field_name: str, cond: Any, bad: Any) -> Any:
-    if field_name not in TRIAL_FIELDS:
-        bad(where, f"unknown trial field {field_name!r}; use {', '.join(TRIAL_FIELDS)}")
-        return None
-    if isinstance(cond, dict):
-        unknown = set(cond) - _BOUND_KEYS
-        if unknown or not cond:
-            bad(where, f"a bounds table takes {', '.join(sorted(_BOUND_KEYS))}")
-            return None
-        for k, v in cond.items():
-            if isinstance(v, bool) or not isinstance(v, int | float):
-                bad(f"{where}.{k}", f"must be a number, got {v!r}")
-                return None
-        return ("bounds", tuple(sorted(cond.items())))
-    if isinstance(cond, list):
-        return ("in", tuple(_plain_number(v) if isinstance(v, int | float) else v for v in cond))
-    if isinstance(cond, bool | int | float | str):
-        return (
-            _plain_number(cond)
-            if isinstance(cond, int | float) and not isinstance(cond, bool)
-            else cond
-        )
-    bad(where, f"must be a value, a list of values or a bounds table, got {cond!r}")
-    return None
-
-
-def _parse_rules(raw: Any, bad: Any) -> list[Rule]:
-    if not isinstance(raw, list):
-        bad("rules", "must be a list of [[rules]] tables")
-        return []
-    rules: list[Rule] = []
-    for i, entry in enumerate(raw):
-        where = f"rules[{i}]"
-        if not isinstance(entry, dict):
-            bad(where, "must be a table")
-            continue
-        for key in sorted(set(entry) - _RULE_KEYS):
-            bad(f"{where}.{key}", f"unknown field; valid fields: {', '.join(sorted(_RULE_KEYS))}")
-        algos = entry.get("algorithms", [])
-        if isinstance(algos, str):
-            algos = [algos]
-        if not isinstance(algos, list) or not all(isinstance(a, str) for a in algos):
-            bad(f"{where}.algorithms", "must be a list of algorithm names or labels")
-            algos = []
-        parts: dict[str, list[tuple[str, Any]]] = {"when": [], "require": []}
-        for part in parts:
-            table = entry.get(part, {})
-            if not isinstance(table, dict):
-                bad(f"{where}.{part}", "must be a table of trial field conditions")
-                continue
-            for fname, cond in table.items():
-                parsed = _parse_condition(f"{where}.{part}.{fname}", fname, cond, bad)
-                if parsed is not None:
-                    parts[part].append((fname, parsed))
-        if not parts["require"]:
-            bad(f"{where}.require", "required: the conditions a trial must satisfy")
-        reason = entry.get("reason", "")
-        if not isinstance(reason, str):
-            bad(f"{where}.reason", "must be a string")
-            reason = ""
-        # a rule naming an algorithm absent from this grid (or optional and missing) is
-        # harmless: it simply never applies
-        rules.append(Rule(tuple(algos), tuple(parts["when"]), tuple(parts["require"]), reason))
-    return rules
+    return parse_grid(text, source=source, base_dir=path.resolve().parent)
