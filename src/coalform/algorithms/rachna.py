@@ -46,6 +46,7 @@ from typing import Any, ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
+from coalform.algorithms.arrays import first_of_runs, ranges, rank_within_runs, segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.algorithms.bundles import matching_assignment
 from coalform.allocation import UNASSIGNED, Allocation
@@ -259,17 +260,6 @@ def check_eps(name: str, problem: Problem, eps_inc: float) -> None:
 def _budget_ticks(utilities: NDArray[Any], eps_inc: float) -> NDArray[np.int64]:
     # Salaries are kept as exact integer numbers of eps_inc ("ticks"); floats go on the wire.
     return np.floor(np.asarray(utilities, dtype=float) / eps_inc + 1e-9).astype(_I64)
-
-
-def _ranges(starts: NDArray[np.int64], lengths: NDArray[np.int64]) -> NDArray[np.int64]:
-    """Concatenated ``arange(start, start + length)`` for every pair, vectorised."""
-    lengths = np.asarray(lengths, dtype=_I64)
-    total = int(lengths.sum())
-    if total == 0:
-        return np.zeros(0, dtype=_I64)
-    ends = np.cumsum(lengths)
-    base = np.repeat(np.asarray(starts, dtype=_I64) - (ends - lengths), lengths)
-    return base + np.arange(total, dtype=_I64)
 
 
 # ---------------------------------------------------------------------------- parameters
@@ -684,7 +674,7 @@ class Auction(RunState[RachnaParams]):
                 robots[a:b].reshape(hi - lo, len(rs))[:] = rs
                 salaries[a:b].reshape(hi - lo, len(rs))[:] = sal
             else:
-                idx = _ranges(np.zeros(hi - lo, dtype=_I64), counts[lo:hi])
+                idx = ranges(np.zeros(hi - lo, dtype=_I64), counts[lo:hi])
                 robots[a:b] = rs[idx]
                 salaries[a:b] = sal[idx]
         self.engine.send(
@@ -705,10 +695,9 @@ class Auction(RunState[RachnaParams]):
         ``n_j - need_s`` robots there (its members), so its ``need_s`` cheapest others of that
         service are among them, and no other robot of the service is in its cheapest bundle.
         """
-        k = len(lst)
         length = np.minimum(lst.counts, self.t_size[lst.dst])
-        rec = _ranges(lst.offsets[:-1], length)
-        rec_msg = np.repeat(np.arange(k, dtype=_I64), length)
+        rec = ranges(lst.offsets[:-1], length)
+        rec_msg = segment_ids(length)
         robot = lst.items["robot"][rec].astype(_I64)
         ticks = np.rint(lst.items["salary"][rec] / self.eps).astype(_I64)
         return rec_msg, lst.dst[rec_msg], robot, ticks
@@ -735,10 +724,7 @@ class Auction(RunState[RachnaParams]):
             cand = np.flatnonzero((rec_svc == s) & ~excluded)
             cand = cand[~mark[key[cand]]]
             msgs = rec_msg[cand]  # ascending: records are grouped by message, in rank order
-            pos = np.arange(len(cand), dtype=_I64)
-            run = np.r_[True, msgs[1:] != msgs[:-1]] if len(cand) else np.zeros(0, dtype=bool)
-            rank = pos - np.maximum.accumulate(np.where(run, pos, 0)) + 1
-            take = cand[rank <= need_k[msgs]]
+            take = cand[rank_within_runs(msgs) < need_k[msgs]]
             chosen[take] = True
             mark[key[take]] = True
         mark[key[chosen]] = False
@@ -803,11 +789,7 @@ class Auction(RunState[RachnaParams]):
         ci, cs = np.nonzero(c_cap & needed[c_task])
         o = np.lexsort((ci, cs, c_task[ci]))
         ci, cs = ci[o], cs[o]
-        grp = c_task[ci] * S + cs
-        at = np.arange(len(ci), dtype=_I64)
-        head = np.r_[True, grp[1:] != grp[:-1]] if len(ci) else np.zeros(0, dtype=bool)
-        rank = at - np.maximum.accumulate(np.where(head, at, 0)) if len(ci) else at
-        sel = rank < need[c_task[ci], cs]
+        sel = rank_within_runs(c_task[ci] * S + cs) < need[c_task[ci], cs]
         ci, cs = ci[sel], cs[sel]
         twice = np.bincount(ci, minlength=len(c_task)) > 1
         clash = np.bincount(c_task[twice], minlength=self.m) > 0
@@ -857,11 +839,7 @@ class Auction(RunState[RachnaParams]):
         sel = bidding[task]
         task, robot, role, ticks = task[sel], robot[sel], role[sel], ticks[sel]
         self.t_bid_size[:] = np.bincount(task, minlength=self.m)
-        part_start = (
-            np.flatnonzero(np.r_[True, (task[1:] != task[:-1]) | (role[1:] != role[:-1])])
-            if len(task)
-            else np.zeros(0, dtype=_I64)
-        )
+        part_start = np.flatnonzero(first_of_runs(task * self.S + role))
         counts = np.diff(np.r_[part_start, len(task)])
         p_task, p_svc = task[part_start], role[part_start]
         surplus = (self.t_budget - self.t_committed - price) * eps
@@ -975,9 +953,7 @@ class Auction(RunState[RachnaParams]):
         r = offers.dst
         surplus = np.rint(f["surplus"] / self.eps).astype(_I64)
         order = np.lexsort((f["order"], -surplus, r))
-        r_sorted = r[order]
-        first = np.r_[True, r_sorted[1:] != r_sorted[:-1]]
-        best = order[first]
+        best = order[first_of_runs(r[order])]
         ticks = np.rint(f["price"][best] / self.eps).astype(_I64)
         best = best[ticks >= self.r_ticks[r[best]] + 1]  # the robot's own check of the offer
         if self.params.trace:
