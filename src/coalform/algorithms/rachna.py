@@ -742,9 +742,12 @@ class Auction(RunState[RachnaParams]):
 
         Candidates of a task are ordered by (salary, robot index); its bundle is the first
         staffable one in that order (the least-salary bundle, by the matroid argument of
-        :func:`~coalform.algorithms.bundles.matching_bundle`). When the task's first ``N`` (its
-        open slots) candidates each offer every service it needs, they are that bundle; else a
-        weighted bipartite matching finds it. Same return as :meth:`_pick_greedy`.
+        :func:`~coalform.algorithms.bundles.matching_bundle`). Two vectorised cases need no
+        matching: the task's first ``N`` (its open slots) candidates each offer every service
+        it needs (they are that bundle), or each open service's own first candidates are
+        disjoint (they meet the per-service lower bound, so they are that bundle); otherwise
+        :func:`~coalform.algorithms.bundles.matching_assignment` finds it. Same return as
+        :meth:`_pick_greedy`.
         """
         n, S = self.n, self.S
         svc_k = lst.src
