@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from scipy import stats as sps
 
 from coalform.analysis.stats import (
+    NO_VARIATION,
     InvalidResultsError,
     compare,
     holm,
@@ -128,7 +129,12 @@ def test_untestable_cases_say_why() -> None:
     none = compare(frame(rows), "a", "robots", "runtime_s")
     assert none.combinations == 0 and "no combination" in none.note
     same = compare(frame([{"robots": 10}, {"robots": 20}]), "a", "robots", "percent_utility")
-    assert same.note == "all values identical" and np.isnan(same.statistic)
+    assert same.note == NO_VARIATION and np.isnan(same.statistic)
+    rows = [{"service_types": s, "services_per_robot": 1} for s in (1, 2) for _ in range(3)]
+    flat = compare(frame(rows), "a", "service_types", "percent_utility")
+    # Mann-Whitney on identical values would print p = 1: say there is nothing to test instead
+    assert flat.test == "Mann-Whitney U" and flat.note == NO_VARIATION
+    assert np.isnan(flat.p) and flat.pairs == ()
 
 
 def test_more_than_two_values_get_pairwise_holm_tests() -> None:

@@ -24,6 +24,7 @@ from coalform.errors import CoalformError
 __all__ = [
     "CORRECTION",
     "METRICS",
+    "NO_VARIATION",
     "REQUIRED_COLUMNS",
     "VARIABLES",
     "InvalidResultsError",
@@ -56,6 +57,9 @@ REQUIRED_COLUMNS: tuple[str, ...] = (
     "communication_bytes",
 )
 """Columns a results frame must have (the experiment store has these and more)."""
+
+NO_VARIATION = "no variation"
+"""The note of a test whose successful trials all have the same value (nothing to test)."""
 
 CORRECTION = "Holm"
 """The multiple-comparison correction applied to every family of pairwise tests."""
@@ -345,7 +349,7 @@ def _kruskal(
         return _no_test(base, f"no finite {metric}", sizes)
     pooled = np.concatenate(list(groups.values()))
     if np.all(pooled == pooled[0]):
-        h, p, note = float("nan"), float("nan"), "all values identical"
+        h, p, note = float("nan"), float("nan"), NO_VARIATION
     else:
         res = sps.kruskal(*groups.values())
         h, p, note = float(res.statistic), float(res.pvalue), ""
@@ -386,6 +390,19 @@ def _mann_whitney(frame: pd.DataFrame, base: dict[str, Any]) -> TestResult:
     pairs = _holm_pairs(raw)
     everything = _groups(frame, algorithm, variable, metric, values, sorted(used))
     sizes = tuple(len(g) for g in everything.values())
+    pooled = np.concatenate(list(everything.values()))
+    if pooled.size and np.all(pooled == pooled[0]):
+        # every value identical: U and p say nothing (p = 1 by construction)
+        nan = float("nan")
+        return TestResult(
+            test="Mann-Whitney U",
+            sizes=sizes,
+            statistic=nan,
+            p=nan,
+            pairs=(),
+            note=NO_VARIATION,
+            **base,
+        )
     if len(values) == 2:
         return TestResult(
             test="Mann-Whitney U",
@@ -402,7 +419,9 @@ def _mann_whitney(frame: pd.DataFrame, base: dict[str, Any]) -> TestResult:
         statistic=nan,
         p=nan,
         pairs=pairs,
-        note=f"{len(pairs)} pair(s), each over its own combinations, {CORRECTION}-corrected",
+        note=f"{len(pairs)} pairs, each over its own combinations, {CORRECTION}-corrected"
+        if len(pairs) > 1
+        else f"1 pair, {CORRECTION}-corrected",
         **base,
     )
 

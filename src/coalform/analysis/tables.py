@@ -20,6 +20,8 @@ __all__ = [
     "cell_table",
     "display_table",
     "fmt_number",
+    "metric_cells",
+    "success_cells",
     "success_table",
     "to_html",
     "to_markdown",
@@ -95,6 +97,44 @@ def cell_table(frame: pd.DataFrame) -> pd.DataFrame:
             row[f"{metric}_max"] = np.nan if empty else float(values.max())
         rows.append(row)
     return pd.DataFrame(rows)
+
+
+CELL_COLUMNS: tuple[str, ...] = (*CELL_KEYS, "percent_tasks", "homogeneous", "trials")
+"""The columns every per-cell CSV starts with."""
+
+
+def success_cells(cells: pd.DataFrame) -> pd.DataFrame:
+    """The success columns of :func:`cell_table`: counts and success rate per cell.
+
+    Examples
+    --------
+    >>> cells = pd.DataFrame({"algorithm": "a", "service_types": 1, "services_per_robot": 1,
+    ...     "robots": 10, "percent_tasks": 10, "homogeneous": True, "trials": 4,
+    ...     "not_applicable": 0, "successes": 3, "success_rate": 75.0, "runtime_s_median": 1.0})
+    >>> list(success_cells(cells).columns)[-3:]
+    ['not_applicable', 'successes', 'success_rate']
+    """
+    return cells[[*CELL_COLUMNS, "not_applicable", "successes", "success_rate"]].copy()
+
+
+def metric_cells(cells: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """One metric's columns of :func:`cell_table`: median, minimum and maximum per cell.
+
+    ``successes`` says how many trials the summary is over (successful trials only).
+
+    Examples
+    --------
+    >>> cells = pd.DataFrame({"algorithm": "a", "service_types": 1, "services_per_robot": 1,
+    ...     "robots": 10, "percent_tasks": 10, "homogeneous": True, "trials": 4,
+    ...     "successes": 3, "runtime_s_median": 1.0, "runtime_s_min": 0.5,
+    ...     "runtime_s_max": 2.0, "percent_utility_median": 99.0})
+    >>> list(metric_cells(cells, "runtime_s").columns)[-4:]
+    ['successes', 'runtime_s_median', 'runtime_s_min', 'runtime_s_max']
+    """
+    if metric not in METRICS:
+        raise ValueError(f"unknown metric {metric!r}; expected one of {', '.join(METRICS)}")
+    stats = [f"{metric}_{s}" for s in ("median", "min", "max")]
+    return cells[[*CELL_COLUMNS, "successes", *stats]].copy()
 
 
 def success_table(frame: pd.DataFrame) -> pd.DataFrame:
@@ -259,11 +299,11 @@ def variable_label(variable: str) -> str:
 
     Examples
     --------
-    >>> variable_label("percent_tasks")
-    'percent tasks'
+    >>> variable_label("percent_tasks"), variable_label("robots")
+    ('percent tasks', 'collective size (robots)')
     """
     return {
-        "robots": "collective size",
+        "robots": "collective size (robots)",
         "percent_tasks": "percent tasks",
         "service_types": "service types",
         "services_per_robot": "services per robot",
