@@ -135,9 +135,7 @@ def box_figure(
     every = sorted(frame["algorithm"].unique().tolist())
     colour_of = {a: i for i, a in enumerate(every)}
     algorithms = every if algorithms is None else [a for a in every if a in set(algorithms)]
-    ok = frame[
-        frame["success"] & np.isfinite(frame[metric]) & frame["algorithm"].isin(algorithms)
-    ]
+    ok = frame[frame["success"] & np.isfinite(frame[metric]) & frame["algorithm"].isin(algorithms)]
     if ok.empty:
         return None
     groups = _group_order(ok, variable)
@@ -331,8 +329,7 @@ def success_figure(cells: pd.DataFrame) -> Figure | None:
                     ax.set_xlabel(variable_label("robots"), fontsize=9)
                 ax.tick_params(labelsize=8)
         handles = [
-            Line2D([], [], color=colours(i % 10), marker="o", label=a)
-            for i, a in enumerate(every)
+            Line2D([], [], color=colours(i % 10), marker="o", label=a) for i, a in enumerate(every)
         ]
         fig.legend(
             handles=handles,
@@ -342,8 +339,12 @@ def success_figure(cells: pd.DataFrame) -> Figure | None:
             frameon=False,
         )
         fig.subplots_adjust(
-            left=0.75 / width, right=1 - 1.5 / width, bottom=0.62 / fig.get_figheight(),
-            top=1 - 0.45 / fig.get_figheight(), wspace=0.08, hspace=0.12,
+            left=0.75 / width,
+            right=1 - 1.5 / width,
+            bottom=0.62 / fig.get_figheight(),
+            top=1 - 0.45 / fig.get_figheight(),
+            wspace=0.08,
+            hspace=0.12,
         )
     return fig
 

@@ -1,23 +1,25 @@
 """The report: one self-contained HTML page plus the tables (CSV, Markdown) and figures (PNG, SVG).
 
-``index.html`` embeds its figures as ``data:`` URIs and its CSS inline, so it needs nothing but
-itself. Every file is written atomically (a temporary file in the same folder, then a rename);
-``index.html`` is written last, so a complete page always refers to complete tables.
+The page is a Jinja2 template (``templates/report.html.j2``, autoescaped); this module prepares
+the data it lays out. ``index.html`` embeds its figures as ``data:`` URIs, its CSS and its small
+table script (sorting, filtering) inline, so it needs nothing but itself: no network. Every
+file is written atomically (a temporary file in the same folder, then a rename); ``index.html``
+is written last, so a complete page always refers to complete tables.
 """
 
 from __future__ import annotations
 
 import base64
-import html
 import importlib
 import inspect
-import json
 import logging
 import os
 import platform
+import re
 import sqlite3
+import struct
 import tempfile
-from collections.abc import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -25,11 +27,26 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+from markupsafe import Markup
 
-from coalform.analysis.plots import FigureFiles, figures
+from coalform.analysis.plots import (
+    FigureFiles,
+    figures,
+    silent_algorithms,
+    success_files,
+    viability_files,
+)
+from coalform.analysis.reproduction import (
+    Evaluation,
+    Status,
+    describe,
+    evaluate,
+    load_findings,
+)
 from coalform.analysis.stats import (
     CORRECTION,
     METRICS,
+    NO_VARIATION,
     VARIABLES,
     InvalidResultsError,
     prepare,
@@ -39,40 +56,18 @@ from coalform.analysis.tables import (
     cell_table,
     display_table,
     fmt_number,
+    metric_cells,
+    success_cells,
     success_table,
-    to_html,
     to_markdown,
     variable_label,
 )
 from coalform.analysis.viability import CRITERIA, Thresholds, Verdict, classify, summarize
 from coalform.errors import CoalformError
 
-__all__ = ["Report", "build_report", "load_results", "report_from_db"]
+__all__ = ["Report", "build_report", "load_results", "render_page", "report_from_db"]
 
 log = logging.getLogger(__name__)
-
-_CSS = """
-body{font-family:system-ui,-apple-system,"Segoe UI",Roboto,Helvetica,Arial,sans-serif;
-margin:0 auto;max-width:1200px;padding:1.5rem 2rem 4rem;color:#1d232b;background:#fff;
-line-height:1.45}
-h1{font-size:1.8rem;margin-bottom:.2rem}h2{border-bottom:2px solid #d0d7de;padding-bottom:.2rem;
-margin-top:2.4rem}h3{margin-top:1.6rem}
-nav a{margin-right:1rem}p.lead{color:#57606a;margin-top:0}
-.wrap{overflow-x:auto;margin:.6rem 0 1.2rem}
-table{border-collapse:collapse;font-size:.86rem}caption{text-align:left;font-weight:600;
-padding:.3rem 0}
-th,td{border:1px solid #d0d7de;padding:.25rem .55rem;text-align:left;vertical-align:top}
-td{white-space:nowrap}
-th{background:#f3f5f7;position:sticky;top:0}tbody tr:nth-child(even){background:#fafbfc}
-td.num{text-align:right;font-variant-numeric:tabular-nums}
-td.met,td.lv-hi{background:#d8f3dc}td.close,td.lv-mid{background:#fff3bf}
-td.not-met,td.lv-lo{background:#ffd6d6}td.invalid,td.na{background:#eceff1;color:#6b7785}
-figure{margin:1.2rem 0;border:1px solid #d0d7de;padding:.6rem;border-radius:4px}
-figure img{max-width:100%;height:auto;display:block}figcaption{color:#57606a;font-size:.9rem}
-pre{background:#f6f8fa;padding:.8rem;overflow-x:auto;font-size:.82rem;border-radius:4px}
-dl{display:grid;grid-template-columns:max-content auto;gap:.2rem 1rem}dt{font-weight:600}
-dd{margin:0}
-"""
 
 
 @dataclass(frozen=True)
@@ -163,6 +158,40 @@ def _doc(module: str) -> str:
     return inspect.cleandoc(importlib.import_module(module).__doc__ or "")
 
 
+_ROLE = re.compile(r":(?:py:)?[a-z]+:`~?([^`]+)`")
+
+
+def rst_to_html(text: str) -> Markup:
+    """reStructuredText (a docstring) as an HTML fragment, rendered by docutils.
+
+    Sphinx roles (``:func:`x```), which plain docutils does not know, become literals; docutils
+    escapes the text itself, and its messages are suppressed (a docstring is not a document).
+
+    Examples
+    --------
+    >>> str(rst_to_html("Uses ``rng`` and :data:`HEADER_BYTES` <b>."))
+    '<p>Uses <span class="docutils literal">rng</span> and <span class="docutils \
+literal">HEADER_BYTES</span> &lt;b&gt;.</p>\n'
+    """
+    from docutils.core import publish_parts
+
+    source = _ROLE.sub(lambda m: f"``{m.group(1)}``", text)
+    parts = publish_parts(
+        source,
+        writer_name="html5",
+        settings_overrides={
+            "report_level": 5,
+            "halt_level": 5,
+            "raw_enabled": False,
+            "file_insertion_enabled": False,
+            "syntax_highlight": "none",
+            "math_output": "HTML",
+            "embed_stylesheet": False,
+        },
+    )
+    return Markup(parts["body"])  # docutils escaped the text; raw HTML is disabled
+
+
 def _versions() -> dict[str, str]:
     import matplotlib
     import scipy
@@ -170,7 +199,7 @@ def _versions() -> dict[str, str]:
     import coalform
 
     return {
-        "coalform (report)": coalform.__version__,
+        "coalform (this report)": coalform.__version__,
         "python": platform.python_version(),
         "numpy": np.__version__,
         "scipy": scipy.__version__,
@@ -193,11 +222,184 @@ def _fmt_bytes(n: Any) -> str:
     return f"{v:g} B"
 
 
-def _status_table(frame: pd.DataFrame) -> pd.DataFrame:
-    counts = frame.groupby(["algorithm", "status"]).size().unstack(fill_value=0)
-    counts["trials"] = counts.sum(axis=1)
-    counts["successful"] = frame.groupby("algorithm")["success"].sum().astype(int)
-    return counts.reset_index()
+# -- the page's data model: tables of pre-formatted cells ------------------------------------
+@dataclass(frozen=True)
+class Cell:
+    """One table cell: its text, an optional sort key (``data-sort``) and CSS class."""
+
+    text: str
+    sort: str | None = None
+    css: str = ""
+    href: str = ""
+    """An in-page link (``#anchor``) around the text."""
+
+
+@dataclass(frozen=True)
+class Column:
+    name: str
+    numeric: bool = False
+
+
+@dataclass(frozen=True)
+class Filter:
+    """A select above a table: rows whose cell in column ``index`` has the chosen text."""
+
+    label: str
+    index: int
+    values: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class Table:
+    id: str
+    caption: str
+    columns: tuple[Column, ...]
+    rows: tuple[tuple[Cell, ...], ...]
+    filters: tuple[Filter, ...] = ()
+
+
+_FILTERABLE = ("algorithm", "composition", "robots", "percent tasks", "metric", "variable")
+
+
+def _sort_key(value: Any) -> str | None:
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int | float | np.integer | np.floating):
+        v = float(value)
+        return None if np.isnan(v) else repr(v)
+    return None
+
+
+def _text(value: Any, fmt: Callable[[Any], str] | None) -> str:
+    if fmt is not None:
+        return fmt(value)
+    if isinstance(value, float | np.floating):
+        return fmt_number(value, 4)
+    if value is None or (isinstance(value, float) and np.isnan(value)):
+        return "–"
+    return str(value)
+
+
+def _table(
+    frame: pd.DataFrame,
+    *,
+    id: str,
+    caption: str = "",
+    formatters: Mapping[str, Callable[[Any], str]] | None = None,
+    classes: Callable[[str, Any], str] | None = None,
+    numeric: Iterable[str] = (),
+    wrap: Iterable[str] = (),
+    sort_by: Mapping[str, str] | None = None,
+    filters: Iterable[str] = _FILTERABLE,
+) -> Table:
+    """A :class:`Table` from a frame: numbers keep their value as sort key, text is formatted.
+
+    ``sort_by`` maps a shown column to a hidden column of ``frame`` holding its sort key.
+    """
+    formatters = formatters or {}
+    sort_by = sort_by or {}
+    numeric, wrap = set(numeric), set(wrap)
+    shown = [c for c in frame.columns if c not in set(sort_by.values())]
+    rows = []
+    for rec in frame.to_dict("records"):
+        cells = []
+        for c in shown:
+            v = rec[c]
+            css = [classes(c, v)] if classes else []
+            if c in numeric:
+                css.append("num")
+            if c in wrap:
+                css.append("wrap")
+            key = _sort_key(rec[sort_by[c]]) if c in sort_by else _sort_key(v)
+            cells.append(Cell(_text(v, formatters.get(c)), key, " ".join(x for x in css if x)))
+        rows.append(tuple(cells))
+    wanted = set(filters)
+    flt = []
+    for i, c in enumerate(shown):
+        if c in wanted:
+            values = sorted({r[i].text for r in rows}, key=_natural)
+            if len(values) > 1:
+                flt.append(Filter(c, i, tuple(values)))
+    cols = tuple(Column(str(c), c in numeric) for c in shown)
+    return Table(id, caption, cols, tuple(rows), tuple(flt))
+
+
+def _natural(text: str) -> tuple[Any, ...]:
+    return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", text))
+
+
+# -- display forms ---------------------------------------------------------------------------
+def _keys_display(cells: pd.DataFrame) -> pd.DataFrame:
+    return pd.DataFrame(
+        {
+            "algorithm": cells["algorithm"].to_numpy(),
+            "composition": [
+                f"S={s}, k={k}"
+                for s, k in zip(cells["service_types"], cells["services_per_robot"], strict=True)
+            ],
+            "robots": cells["robots"].to_numpy(),
+            "percent tasks": [f"{p:g} %" for p in cells["percent_tasks"]],
+            "_pct": cells["percent_tasks"].to_numpy(float),
+        }
+    )
+
+
+def _cell_order(cells: pd.DataFrame) -> pd.DataFrame:
+    return cells.sort_values(
+        ["algorithm", "service_types", "services_per_robot", "robots", "percent_tasks"]
+    ).reset_index(drop=True)
+
+
+def _metric_long(cells: pd.DataFrame, metric: str) -> pd.DataFrame:
+    """One row per algorithm and cell: successful / applicable trials, median, min, max."""
+    cells = _cell_order(cells[cells["trials"] > 0])
+    out = _keys_display(cells)
+    out["successful"] = [f"{s}/{t}" for s, t in zip(cells.successes, cells.trials, strict=True)]
+    out["_ok"] = cells["successes"].to_numpy(float)
+    for stat in ("median", "min", "max"):
+        out[stat] = cells[f"{metric}_{stat}"].to_numpy(float)
+    return out
+
+
+WIDE_PERCENT_TASKS = 4
+"""Up to this many percent-tasks values get a column each in the metric tables (else a row)."""
+
+
+def _metric_wide(cells: pd.DataFrame, metric: str) -> tuple[pd.DataFrame, dict[str, str]]:
+    """One row per algorithm, composition and size; a ``median (min, max)`` column per percent
+    tasks, sorted by the median (the hidden ``_`` columns). Returns the frame and its sort map.
+    """
+    cells = _cell_order(cells[cells["trials"] > 0])
+    keys = ["algorithm", "service_types", "services_per_robot", "robots"]
+    pcts = sorted(cells["percent_tasks"].unique().tolist())
+    rows: list[dict[str, Any]] = []
+    for key, grp in cells.groupby(keys, sort=True):
+        alg, s, k, n = key
+        row: dict[str, Any] = {"algorithm": alg, "composition": f"S={s}, k={k}", "robots": n}
+        by_pct = {r["percent_tasks"]: r for r in grp.to_dict("records")}
+        for p in pcts:
+            label = f"{p:g} % tasks"
+            r = by_pct.get(p)
+            if r is None:
+                row[label], row[f"_{label}"] = "n/a", np.nan
+            elif r["successes"] == 0 or np.isnan(r[f"{metric}_median"]):
+                row[label], row[f"_{label}"] = f"– (0/{r['trials']})", np.nan
+            else:
+                med, lo, hi = (fmt_number(r[f"{metric}_{x}"]) for x in ("median", "min", "max"))
+                row[label] = f"{med} ({lo}, {hi})"
+                row[f"_{label}"] = float(r[f"{metric}_median"])
+        rows.append(row)
+    sort = {f"{p:g} % tasks": f"_{p:g} % tasks" for p in pcts}
+    return pd.DataFrame(rows), sort
+
+
+def _success_long(cells: pd.DataFrame) -> pd.DataFrame:
+    cells = _cell_order(cells[cells["trials"] > 0])
+    out = _keys_display(cells)
+    out["trials"] = cells["trials"].to_numpy()
+    out["successes"] = cells["successes"].to_numpy()
+    out["success rate"] = cells["success_rate"].to_numpy(float)
+    return out
 
 
 def _success_wide(success: pd.DataFrame) -> pd.DataFrame:
@@ -255,6 +457,18 @@ def _summary_wide(summary: pd.DataFrame) -> pd.DataFrame:
     return wide.reset_index(drop=True)
 
 
+def _status_table(frame: pd.DataFrame) -> pd.DataFrame:
+    counts = frame.groupby(["algorithm", "status"]).size().unstack(fill_value=0)
+    counts["trials"] = counts.sum(axis=1)
+    counts["successful"] = frame.groupby("algorithm")["success"].sum().astype(int)
+    ok = frame[frame["success"]]
+    counts["median runtime_s"] = ok.groupby("algorithm")["runtime_s"].median()
+    if "critical_path_s" in frame.columns:
+        cp = pd.to_numeric(ok["critical_path_s"], errors="coerce")
+        counts["median critical_path_s"] = cp.groupby(ok["algorithm"]).median()
+    return counts.reset_index()
+
+
 def _verdict_class(_: str, value: Any) -> str:
     return {
         Verdict.MET.value: "met",
@@ -275,10 +489,6 @@ def _level_class(_: str, value: Any) -> str:
     return ""
 
 
-def _na_class(_: str, value: Any) -> str:
-    return "na" if str(value) in ("n/a", "–", "") else ""
-
-
 def _rate_class(column: str, value: Any) -> str:
     text = str(value)
     if text.startswith("100 %"):
@@ -287,7 +497,27 @@ def _rate_class(column: str, value: Any) -> str:
         return "not-met"
     if " % (" in text:
         return "close"
-    return _na_class(column, value)
+    return "na" if text in ("n/a", "–", "") else ""
+
+
+def _na_class(_: str, value: Any) -> str:
+    text = str(value)
+    return "na" if text == "n/a" or text.startswith("–") else ""
+
+
+def _rate_value_class(column: str, value: Any) -> str:
+    if column != "success rate":
+        return ""
+    v = float(value)
+    return "met" if v >= 100 else "not-met" if v <= 0 else "close"
+
+
+_STATUS_CLASS = {
+    Status.REPRODUCED: "st-reproduced",
+    Status.DIFFERS: "st-differs",
+    Status.NOT_REPRODUCED: "st-not-reproduced",
+    Status.NOT_COVERED: "st-not-covered",
+}
 
 
 def _p(x: Any) -> str:
@@ -312,50 +542,179 @@ def _label_stats(table: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
-def _section(anchor: str, title: str, body: Iterable[str]) -> str:
-    return f'<section id="{anchor}"><h2>{html.escape(title)}</h2>{"".join(body)}</section>'
+def _no_variation(tests: pd.DataFrame) -> tuple[pd.DataFrame, str]:
+    """The tests worth showing, and the no-variation cases said once (algorithm: metrics)."""
+    flat = tests["note"] == NO_VARIATION
+    said: dict[str, list[str]] = {}
+    for rec in tests[flat].to_dict("records"):
+        label = METRICS.get(rec["metric"], rec["metric"])
+        said.setdefault(rec["algorithm"], [])
+        if label not in said[rec["algorithm"]]:
+            said[rec["algorithm"]].append(label)
+    text = "; ".join(f"{alg}: {', '.join(ms)}" for alg, ms in sorted(said.items()))
+    return tests[~flat].reset_index(drop=True), text
 
 
-def _wrap(table_html: str) -> str:
-    return f'<div class="wrap">{table_html}</div>'
-
-
-def _para(text: str) -> str:
-    return f"<p>{html.escape(text)}</p>"
-
-
-def _dl(items: Mapping[str, Any]) -> str:
-    rows = "".join(
-        f"<dt>{html.escape(str(k))}</dt><dd>{html.escape(str(v))}</dd>" for k, v in items.items()
-    )
-    return f"<dl>{rows}</dl>"
-
-
-def _img(fig: FigureFiles) -> str:
-    data = base64.b64encode(fig.png).decode("ascii")
-    return (
-        f'<figure id="fig-{fig.name}"><img alt="{html.escape(fig.title)}" '
-        f'src="data:image/png;base64,{data}"><figcaption>{html.escape(fig.title)}; successful '
-        f"trials only; boxes: quartiles, whiskers: 1.5 IQR, dots: outliers "
-        f"(files: figures/{fig.name}.png, .svg)</figcaption></figure>"
-    )
-
-
-def _limits(frame: pd.DataFrame, metadata: Mapping[str, Any]) -> dict[str, str]:
-    out: dict[str, str] = {}
+def _limits(frame: pd.DataFrame) -> list[tuple[str, str]]:
+    out: list[tuple[str, str]] = []
     tl = _unique(frame, "time_limit_s")
     ml = _unique(frame, "memory_limit_bytes")
-    out["time limit per trial"] = ", ".join(f"{float(v):g} s" for v in tl) or "none recorded"
-    out["memory limit per trial"] = ", ".join(_fmt_bytes(v) for v in ml) or "none recorded"
+    out.append(("time limit per trial", ", ".join(f"{float(v):g} s" for v in tl) or "none"))
+    out.append(("memory limit per trial", ", ".join(_fmt_bytes(v) for v in ml) or "none"))
     topo = _unique(frame, "topology")
     if topo:
-        out["network topology"] = ", ".join(map(str, topo))
+        out.append(("network topology", ", ".join(map(str, topo))))
     if "round_cap_hit" in frame.columns:
-        hit = int(
-            pd.to_numeric(frame["round_cap_hit"], errors="coerce").fillna(0).astype(bool).sum()
-        )
-        out["trials that hit their round cap"] = str(hit)
+        hit = pd.to_numeric(frame["round_cap_hit"], errors="coerce").fillna(0).astype(bool)
+        out.append(("trials that hit their round cap", str(int(hit.sum()))))
     return out
+
+
+_MACHINE_LABELS = {
+    "host": "host",
+    "platform": "platform",
+    "python": "Python",
+    "cpu_count": "CPUs",
+    "cpu_affinity": "CPUs this process could use",
+    "memory_bytes": "memory",
+    "load_average": "load average (1, 5, 15 min) at the start",
+    "pid": "process id",
+}
+
+
+def _machine(machine: Any) -> list[tuple[str, str]]:
+    if not machine:
+        return []
+    if not isinstance(machine, Mapping):
+        return [("machine", str(machine))]
+    out = []
+    known = [k for k in _MACHINE_LABELS if k in machine]
+    for key in known + sorted(k for k in machine if k not in _MACHINE_LABELS):
+        value = machine[key]
+        if value is None:
+            continue
+        if key == "memory_bytes":
+            text = _fmt_bytes(value)
+        elif isinstance(value, list | tuple):
+            text = ", ".join(fmt_number(v) if isinstance(v, float) else str(v) for v in value)
+        else:
+            text = str(value)
+        out.append((_MACHINE_LABELS.get(key, key.replace("_", " ")), text))
+    return out
+
+
+MEASURES: dict[str, str] = {
+    "success": "a trial found a solution of non-zero utility within its time and memory limits;"
+    " the success rate is over the applicable trials of a cell",
+    "runtime_s": "wall time of the sequential simulation in seconds: every agent's step run one "
+    "after another on one core, as the paper measured (with its C++ simulator; ours is Python)",
+    "critical_path_s": "an estimate of the wall time of a collective computing in parallel: "
+    "each phase's time scaled by the busiest agent's share of the work, summed over rounds",
+    "communication": "total size of every transmission in MB (10^6 bytes), from one size model: "
+    "12-byte header, 4 bytes per integer, 8 per float, 1 per boolean, lists 4 bytes plus their "
+    "records; a unicast costs one transmission per hop (see Methods, message-size model, and "
+    "docs/architecture.md)",
+    "percent utility": "the solution's utility as a percentage of the exact optimum of the same "
+    "problem",
+}
+"""What each measure means (the page's "What is measured" list)."""
+
+_METRIC_TEXT = {
+    "runtime_s": MEASURES["runtime_s"],
+    "communication_mb": MEASURES["communication"],
+    "percent_utility": MEASURES["percent utility"],
+}
+
+
+@dataclass(frozen=True)
+class _Figure:
+    name: str
+    title: str
+    uri: str
+    width: int
+    height: int
+    caption: str = ""
+    note: str = ""
+
+
+def _png_size(png: bytes) -> tuple[int, int]:
+    width, height = struct.unpack(">II", png[16:24])
+    return int(width), int(height)
+
+
+def _figure(fig: FigureFiles, caption: str = "") -> _Figure:
+    w, h = _png_size(fig.png)
+    uri = "data:image/png;base64," + base64.b64encode(fig.png).decode("ascii")
+    return _Figure(fig.name, fig.title, uri, w, h, caption, fig.note)
+
+
+@dataclass(frozen=True)
+class _MetricSection:
+    key: str
+    title: str
+    explanation: str
+    table: Table
+
+
+def _reproduction_table(evals: Sequence[Evaluation]) -> tuple[Table, str]:
+    rows = []
+    for e in evals:
+        f = e.finding
+        status = Cell(e.status.value, None, f"{_STATUS_CLASS[e.status]} wrap")
+        link = f"#diff-{e.difference.id}" if e.difference else ""
+        rows.append(
+            (
+                Cell(f.topic),
+                Cell(f.claim, None, "wrap"),
+                Cell(describe(f), None, "wrap"),
+                Cell(e.ours, None, "wrap"),
+                status,
+                Cell(e.difference.title if e.difference else "", None, "wrap", link),
+            )
+        )
+    cols = tuple(
+        Column(c)
+        for c in ("topic", "the paper's claim", "check", "this database", "status", "explanation")
+    )
+    topics = tuple(sorted({r[0].text for r in rows}))
+    statuses = tuple(s.value for s in Status if any(r[4].text == s.value for r in rows))
+    filters = (Filter("topic", 0, topics), Filter("status", 4, statuses))
+    counts = ", ".join(
+        f"{sum(e.status is s for e in evals)} {s.value}"
+        for s in Status
+        if any(e.status is s for e in evals)
+    )
+    return Table("reproduction-table", "", cols, tuple(rows), filters), (
+        f"This database: {counts} (of {len(evals)} findings)."
+    )
+
+
+def _inline_code(text: str) -> Markup:
+    """Plain text with ``code`` spans in single backquotes, as escaped HTML.
+
+    Examples
+    --------
+    >>> str(_inline_code("`grape` <b>"))
+    '<code>grape</code> &lt;b&gt;'
+    """
+    parts = str(Markup.escape(text)).split("`")
+    out = "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
+    return Markup(out)  # every part was escaped above
+
+
+def render_page(context: Mapping[str, Any]) -> str:
+    """Render the page template with ``context`` (autoescaped; see ``templates/``)."""
+    import jinja2
+
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("coalform.analysis", "templates"),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=False,
+        lstrip_blocks=False,
+        keep_trailing_newline=True,
+    )
+    return env.get_template("report.html.j2").render(**context)
 
 
 def build_report(
@@ -374,7 +733,8 @@ def build_report(
     frame
         One row per trial with the experiment store's columns (see
         :data:`coalform.analysis.stats.REQUIRED_COLUMNS`; ``version``, ``commit``,
-        ``time_limit_s``, ``memory_limit_bytes`` and ``topology`` are shown when present).
+        ``time_limit_s``, ``memory_limit_bytes``, ``topology``, ``rounds`` and
+        ``critical_path_s`` are used when present).
     out_dir
         Created if needed; files of a previous report are replaced one by one, atomically.
     metadata
@@ -384,7 +744,7 @@ def build_report(
     combinations
         The grid's combinations for the viability tables (default: those in ``frame``).
     with_figures
-        Draw the box plots (the slow part); False writes tables and page only.
+        Draw the figures (the slow part); False writes tables and page only.
 
     Raises
     ------
@@ -416,21 +776,38 @@ def build_report(
     tests, pairs = statistics(df)
     vcells = classify(df, th, combinations=combinations)
     vsummary = summarize(vcells, th)
+    evals = evaluate(df)
     success_wide = _success_wide(success)
-    metric_tables = {m: display_table(cells, m) for m in METRICS}
-    success_cells = display_table(cells, None)
     viability_wide = _viability_wide(vcells)
     summary_wide = _summary_wide(vsummary)
+    reproduction = pd.DataFrame(
+        [
+            {
+                "id": e.finding.id,
+                "topic": e.finding.topic,
+                "algorithms": ", ".join(e.finding.algorithms),
+                "claim": e.finding.claim,
+                "check": describe(e.finding),
+                "ours": e.ours,
+                "status": e.status.value,
+                "difference": e.difference.id if e.difference else "",
+            }
+            for e in evals
+        ]
+    )
 
     named: dict[str, tuple[pd.DataFrame, pd.DataFrame]] = {
-        # name: (machine-readable CSV form, display form for Markdown)
+        # name: (machine-readable CSV form, display form for Markdown); each file holds its own
+        # measure, the per-cell keys first
         "success": (success, success_wide),
-        "success_cells": (cells, success_cells),
-        **{m: (cells, t) for m, t in metric_tables.items()},
+        "success_cells": (success_cells(cells), display_table(cells, None)),
+        **{m: (metric_cells(cells, m), display_table(cells, m)) for m in METRICS},
+        "cells": (cells, cells),
         "statistics": (tests, _label_stats(tests)),
         "posthoc": (pairs, _label_stats(pairs)),
         "viability_summary": (vsummary, summary_wide),
         "viability_cells": (vcells, viability_wide),
+        "reproduction": (reproduction, reproduction.drop(columns=["id"])),
     }
     for name, (csv_form, md_form) in named.items():
         path = tables_dir / f"{name}.csv"
@@ -441,184 +818,121 @@ def build_report(
         _write_text(path, to_markdown(md_form, formatters=formats) + "\n")
         written.append(path)
 
-    figs = figures(df) if with_figures else []
-    for fig in figs:
+    boxes = figures(df) if with_figures else []
+    rate_figs = success_files(cells) if with_figures else []
+    grid_figs = viability_files(vcells) if with_figures else []
+    for fig in [*rate_figs, *boxes, *grid_figs]:
         for suffix, data in (("png", fig.png), ("svg", fig.svg.encode("utf-8"))):
             path = figures_dir / f"{fig.name}.{suffix}"
             _write_bytes(path, data)
             written.append(path)
 
-    page = _page(
+    context = _context(
         df,
         meta,
         th,
-        status=_status_table(df),
+        cells=cells,
         success_wide=success_wide,
-        success_cells=success_cells,
-        metric_tables=metric_tables,
         tests=tests,
         pairs=pairs,
         summary_wide=summary_wide,
         viability_wide=viability_wide,
-        figs=figs,
+        evals=evals,
+        boxes=boxes,
+        rate_figs=rate_figs,
+        grid_figs=grid_figs,
     )
     index = out / "index.html"
-    _write_text(index, page)
+    _write_text(index, render_page(context))
     written.append(index)
     log.info("report written to %s (%d files)", index, len(written))
     return Report(index=index, files=tuple(written))
 
 
-def _page(
+def _context(
     df: pd.DataFrame,
     meta: Mapping[str, Any],
     th: Thresholds,
     *,
-    status: pd.DataFrame,
+    cells: pd.DataFrame,
     success_wide: pd.DataFrame,
-    success_cells: pd.DataFrame,
-    metric_tables: Mapping[str, pd.DataFrame],
     tests: pd.DataFrame,
     pairs: pd.DataFrame,
     summary_wide: pd.DataFrame,
     viability_wide: pd.DataFrame,
-    figs: list[FigureFiles],
-) -> str:
+    evals: Sequence[Evaluation],
+    boxes: Sequence[FigureFiles],
+    rate_figs: Sequence[FigureFiles],
+    grid_figs: Sequence[FigureFiles],
+) -> dict[str, Any]:
     grid = str(meta.get("grid") or (_unique(df, "grid") or ["(unnamed)"])[0])
     algorithms = sorted(df["algorithm"].unique())
-    esc = html.escape
+    combos = df[list(VARIABLES)].drop_duplicates().shape[0]
     now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-    header = (
-        f"<header><h1>coalform report: {esc(grid)}</h1>"
-        f'<p class="lead">{len(df)} trials of {len(algorithms)} algorithm(s) '
-        f"({esc(', '.join(algorithms))}) over "
-        f"{df[list(VARIABLES)].drop_duplicates().shape[0]} combinations; generated {esc(now)}.</p>"
-        '<nav><a href="#overview">Overview</a><a href="#success">Success</a>'
-        '<a href="#figures">Figures</a><a href="#metrics">Runtime, communication, utility</a>'
-        '<a href="#statistics">Statistics</a><a href="#viability">Viability</a>'
-        '<a href="#methods">Methods</a></nav></header>'
+    lead = (
+        f"{len(df)} trials of {len(algorithms)} algorithms ({', '.join(algorithms)}) over "
+        f"{combos} combinations; generated {now}."
     )
-    overview = _section(
-        "overview",
-        "Overview",
-        [
-            _para(
-                "Trials by algorithm and status. A trial is successful when it found a solution "
-                "of non-zero utility within its limits (the paper's definition); not_applicable "
-                "trials (an algorithm outside its domain) count as invalid combinations, not as "
-                "failures, in every table below."
-            ),
-            _wrap(to_html(status, numeric=[c for c in status.columns if c != "algorithm"])),
-        ],
-    )
-    success_sec = _section(
-        "success",
-        "Success rate",
-        [
-            _wrap(
-                to_html(
-                    success_wide,
-                    classes=_rate_class,
-                    caption="Success rate per algorithm and composition (S service types, "
-                    "k services per robot; homogeneous iff S = k)",
-                )
-            ),
-            _wrap(
-                to_html(
-                    success_cells,
-                    classes=_rate_class,
-                    caption="Success rate per cell (successes / applicable trials)",
-                )
-            ),
-        ],
-    )
-    metric_parts = [
-        _para(
-            "Median (minimum, maximum) over the successful trials of each cell; – marks a cell "
-            "without a successful trial, n/a one where the algorithm does not apply. "
-            "Communication is the total size of every transmission in MB (10^6 bytes)."
-        )
-    ]
-    for m, table in metric_tables.items():
-        metric_parts.append(
-            _wrap(to_html(table, classes=_na_class, caption=f"{METRICS[m]}: median (min, max)"))
-        )
-    metrics_sec = _section("metrics", "Runtime, communication and percent utility", metric_parts)
-    stats_sec = _section(
-        "statistics",
-        "Statistics",
-        [
-            _para(
-                "Successful trials only. Across collective sizes and across percent tasks: "
-                "Kruskal-Wallis H test (scipy.stats.kruskal) with pairwise two-sided "
-                "Mann-Whitney-Wilcoxon post-hoc tests (scipy.stats.mannwhitneyu); across service "
-                "types and across services per robot: two-sided Mann-Whitney-Wilcoxon (every "
-                f"pair when there are more than two values). Multiple comparisons: {CORRECTION}'s "
-                "step-down correction within each family of pairwise tests (p_holm). Each test "
-                "uses only the combinations of the other three variables in which the algorithm "
-                "had successful trials for every value of the tested variable (a pairwise "
-                "Mann-Whitney test: for both of its values); 'combinations' gives retained / "
-                "applicable, n the successful trials per value."
-            ),
-            _wrap(
-                to_html(
-                    _label_stats(tests),
-                    formatters=_STAT_FORMATS,
-                    numeric=["statistic", "p"],
-                    caption="Omnibus tests (H for Kruskal-Wallis, U for Mann-Whitney)",
-                )
-            ),
-            _wrap(
-                to_html(
-                    _label_stats(pairs),
-                    formatters=_STAT_FORMATS,
-                    numeric=["n_a", "n_b", "U", "p", "p_holm", "combinations"],
-                    caption=f"Pairwise Mann-Whitney-Wilcoxon tests ({CORRECTION}-corrected)",
-                )
+    status = _status_table(df)
+    num_status = [c for c in status.columns if c != "algorithm"]
+    metric_sections = []
+    wide_ok = cells["percent_tasks"].nunique() <= WIDE_PERCENT_TASKS
+    for m, label in METRICS.items():
+        if wide_ok:
+            wide, sort = _metric_wide(cells, m)
+            table = _table(
+                wide,
+                id=f"table-{m}",
+                caption=f"{label}: median (minimum, maximum) over the successful trials, "
+                "per percent tasks",
+                numeric=["robots", *sort],
+                sort_by=sort,
+                classes=_na_class,
             )
-            if len(pairs)
-            else _para("No pairwise test could be run."),
-        ],
+        else:
+            table = _table(
+                _metric_long(cells, m),
+                id=f"table-{m}",
+                caption=f"{label}: median, minimum and maximum over successful trials",
+                numeric=["robots", "successful", "median", "min", "max"],
+                sort_by={"percent tasks": "_pct", "successful": "_ok"},
+            )
+        metric_sections.append(_MetricSection(m, label, _METRIC_TEXT[m], table))
+    shown_tests, no_var = _no_variation(tests)
+    pairs_table = (
+        _table(
+            _label_stats(pairs),
+            id="table-pairs",
+            formatters=_STAT_FORMATS,
+            numeric=["n_a", "n_b", "U", "p", "p_holm", "combinations"],
+        )
+        if len(pairs)
+        else None
     )
-    rules = th.describe()
-    viability_sec = _section(
-        "viability",
-        "Viability",
-        [
-            _para(
-                "Criteria per algorithm and combination (met for all trials / close: only the "
-                "relaxed threshold holds / not met / invalid: the algorithm does not apply there "
-                "or was not run there). Runtime, communication and utility are judged on the "
-                "successful trials; a combination without any successful trial does not meet them."
-            ),
-            _dl({CRITERIA[k]: v for k, v in rules.items()}),
-            _para(
-                "Summary: the share of valid combinations meeting each criterion, close "
-                "combinations counting one half, homogeneous and heterogeneous collectives "
-                f"separately: > {th.levels[0]:g} %, > {th.levels[1]:g} % or <= {th.levels[1]:g} %."
-            ),
-            _wrap(to_html(summary_wide, classes=_level_class, caption="Viability summary (score)")),
-            _wrap(
-                to_html(
-                    viability_wide,
-                    classes=_verdict_class,
-                    caption="Viability per algorithm, combination and criterion",
-                )
-            ),
-        ],
+    repro_table, repro_counts = _reproduction_table(evals)
+    _, known = load_findings()
+    differences = [
+        {"id": d.id, "title": d.title, "text": _inline_code(d.text), "docs": d.docs}
+        for d in known.values()
+    ]
+    silent = silent_algorithms(df)
+    silent_note = (
+        f"The communication plots leave out {', '.join(silent)}: it sent no message in any "
+        "trial (a centralised computation whose communication is not modelled), and drawing it "
+        "at 0 MB would read as free."
+        if silent
+        else ""
     )
-    figures_sec = _section(
-        "figures",
-        "Figures",
-        [_img(f) for f in figs] or [_para("No successful trial to plot.")],
-    )
-    versions = {f"coalform (trials) {i + 1}": v for i, v in enumerate(_unique(df, "version"))}
-    versions.update(_versions())
+    versions: list[tuple[str, str]] = []
+    trial_versions = _unique(df, "version")
+    if trial_versions:
+        versions.append(("coalform (the trials)", ", ".join(map(str, trial_versions))))
+    versions.extend(_versions().items())
     commits = _unique(df, "commit") or ([meta["commit"]] if meta.get("commit") else [])
-    run_info: dict[str, Any] = {
-        "grid": grid,
-        "commit": ", ".join(map(str, commits)) or "unknown",
-    }
+    run_info: list[tuple[str, str]] = [
+        ("grid", grid),
+        ("commit", ", ".join(map(str, commits)) or "unknown"),
+    ]
     labels = {
         "grid_source": "grid source",
         "version": "coalform version (last run)",
@@ -630,54 +944,108 @@ def _page(
     }
     for key, label in labels.items():
         if meta.get(key) not in (None, ""):
-            run_info[label] = meta[key]
+            run_info.append((label, str(meta[key])))
     runs = meta.get("runs")
     if isinstance(runs, list) and runs:
-        run_info["runs (invocations)"] = len(runs)
-    machine = meta.get("machine")
-    if machine:
-        run_info["machine"] = (
-            json.dumps(machine, sort_keys=True, default=str)
-            if isinstance(machine, Mapping)
-            else machine
-        )
-    grid_toml = meta.get("toml") or meta.get("grid_toml")
-    methods_sec = _section(
-        "methods",
-        "Methods",
-        [
-            "<h3>Problem generator</h3>",
-            _para("coalform.problem.generate (module docstring, verbatim):"),
-            f"<pre>{esc(_doc('coalform.problem.generate'))}</pre>",
-            "<h3>Message-size model</h3>",
-            _para("coalform.network.message (module docstring, verbatim):"),
-            f"<pre>{esc(_doc('coalform.network.message'))}</pre>",
-            "<h3>Limits</h3>",
-            _dl(_limits(df, meta)),
-            "<h3>Run</h3>",
-            _dl(run_info),
-            "<h3>Versions</h3>",
-            _dl(versions),
-            "<h3>Viability thresholds</h3>",
-            f"<pre>{esc(json.dumps(asdict(th), indent=1))}</pre>",
-            *(["<h3>Grid</h3>", f"<pre>{esc(str(grid_toml))}</pre>"] if grid_toml else []),
+        run_info.append(("runs (invocations)", str(len(runs))))
+    rules = th.describe()
+    hi, lo = th.levels
+    return {
+        "grid": grid,
+        "lead": lead,
+        "nav": [
+            ("overview", "Overview"),
+            ("reproduction", "Reproduction"),
+            ("success", "Success"),
+            ("figures", "Figures"),
+            ("metrics", "Runtime, communication, utility"),
+            ("statistics", "Statistics"),
+            ("viability", "Viability"),
+            ("methods", "Methods"),
         ],
-    )
-    body = "".join(
-        [
-            header,
-            overview,
-            success_sec,
-            figures_sec,
-            metrics_sec,
-            stats_sec,
-            viability_sec,
-            methods_sec,
-        ]
-    )
-    return (
-        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
-        '<meta name="viewport" content="width=device-width, initial-scale=1">'
-        f"<title>coalform report: {esc(grid)}</title><style>{_CSS}</style></head>"
-        f"<body>{body}</body></html>\n"
-    )
+        "measures": list(MEASURES.items()),
+        "status": _table(status, id="table-status", numeric=num_status),
+        "reproduction": repro_table,
+        "reproduction_counts": repro_counts,
+        "differences": differences,
+        "success_figures": [
+            _figure(f, "one panel per percent tasks and composition, one line per algorithm")
+            for f in rate_figs
+        ],
+        "success_summary": _table(
+            success_wide,
+            id="table-success",
+            caption="Success rate per algorithm and composition (S service types, k services "
+            "per robot; homogeneous iff S = k)",
+            classes=_rate_class,
+        ),
+        "success_cells": _table(
+            _success_long(cells),
+            id="table-success-cells",
+            caption="Success rate per cell (successes / applicable trials)",
+            classes=_rate_value_class,
+            numeric=["robots", "trials", "successes", "success rate"],
+            sort_by={"percent tasks": "_pct"},
+        ),
+        "figures": [_figure(f, "successful trials only") for f in boxes],
+        "silent_note": silent_note,
+        "metric_tables": metric_sections,
+        "stats_text": (
+            "Successful trials only. Across collective sizes and across percent tasks: "
+            "Kruskal-Wallis H test (scipy.stats.kruskal) with pairwise two-sided "
+            "Mann-Whitney-Wilcoxon post-hoc tests (scipy.stats.mannwhitneyu); across service "
+            "types and across services per robot: two-sided Mann-Whitney-Wilcoxon (every pair "
+            f"when there are more than two values). Multiple comparisons: {CORRECTION}'s "
+            "step-down correction within each family of pairwise tests (p_holm). Each test uses "
+            "only the combinations of the other three variables in which the algorithm had "
+            "successful trials for every value of the tested variable (a pairwise Mann-Whitney "
+            "test: for both of its values); 'combinations' gives retained / applicable, n the "
+            "successful trials per value."
+        ),
+        "no_variation": no_var,
+        "tests": _table(
+            _label_stats(shown_tests),
+            id="table-tests",
+            caption="Omnibus tests (H for Kruskal-Wallis, U for Mann-Whitney)",
+            formatters=_STAT_FORMATS,
+            numeric=["statistic", "p"],
+            wrap=["n", "note"],
+        ),
+        "pairs": pairs_table,
+        "correction": CORRECTION,
+        "rules": [(CRITERIA[k], v) for k, v in rules.items()],
+        "viability_figures": [
+            _figure(
+                f,
+                "rows: each algorithm's four criteria; columns: every combination, grouped by "
+                "composition (green met, amber close, red not met, grey invalid)",
+            )
+            for f in grid_figs
+        ],
+        "summary_text": (
+            "Summary: the share of valid combinations meeting each criterion, close "
+            "combinations counting one half, homogeneous and heterogeneous collectives "
+            f"separately: > {hi:g} %, > {lo:g} % or <= {lo:g} %."
+        ),
+        "viability_summary": _table(
+            summary_wide,
+            id="table-viability-summary",
+            caption="Viability summary (score)",
+            classes=_level_class,
+        ),
+        "viability_cells": _table(
+            viability_wide,
+            id="table-viability-cells",
+            caption="Viability per algorithm, combination and criterion",
+            classes=_verdict_class,
+            numeric=["robots"],
+        ),
+        "generator_doc": rst_to_html(_doc("coalform.problem.generate")),
+        "message_doc": rst_to_html(_doc("coalform.network.message")),
+        "limits": _limits(df),
+        "run_info": run_info,
+        "machine": _machine(meta.get("machine")),
+        "versions": versions,
+        "thresholds": [(k.replace("_", " "), str(v)) for k, v in asdict(th).items()],
+        "grid_toml": meta.get("toml") or meta.get("grid_toml") or "",
+    }
