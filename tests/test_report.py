@@ -3,18 +3,17 @@
 from __future__ import annotations
 
 import base64
-import html
-import importlib
-import inspect
 import re
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
 import pandas as pd
 import pytest
+from markupsafe import escape
 from typer.testing import CliRunner
 
 from coalform.analysis.report import build_report, load_results
+from coalform.analysis.reproduction import load_findings
 from coalform.analysis.stats import METRICS, InvalidResultsError
 from coalform.cli import app
 from coalform.experiments.grid import load_grid
@@ -59,7 +58,10 @@ TABLES = (
     "posthoc",
     "viability_summary",
     "viability_cells",
+    "cells",
+    "reproduction",
 )
+FIGURES = 3 * 3 + 2  # 3 metrics x 3 groupings, the success rate, the viability grid
 
 
 @pytest.fixture(scope="module")
@@ -87,7 +89,7 @@ def test_report_files_are_complete(report_dir: Path) -> None:
         md = (report_dir / "tables" / f"{name}.md").read_text(encoding="utf-8")
         assert md.startswith("| ") and "\n|---|" in md
     pngs = sorted((report_dir / "figures").glob("*.png"))
-    assert len(pngs) == 9  # 3 metrics x (collective size, percent tasks, composition)
+    assert len(pngs) == FIGURES
     for png in pngs:
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
         svg = png.with_suffix(".svg")
@@ -98,32 +100,92 @@ def test_report_files_are_complete(report_dir: Path) -> None:
 
 def test_page_is_self_contained_and_embeds_every_figure(report_dir: Path) -> None:
     page = (report_dir / "index.html").read_text(encoding="utf-8")
-    assert "<script" not in page and "<link" not in page and "@import" not in page
+    # one inline script (sorting, filtering), nothing loaded from anywhere
+    assert page.count("<script>") == 1 and page.count("<script") == 1
+    assert "<link" not in page and "@import" not in page
     assert not re.search(r"""(src|href)\s*=\s*["']?(https?:|//|file:)""", page)
     assert not re.search(r"url\((?!data:)", page)
+    assert "fetch(" not in page and "XMLHttpRequest" not in page
     srcs = re.findall(r'<img[^>]*src="([^"]+)"', page)
-    assert len(srcs) == 9
+    assert len(srcs) == FIGURES
     for src in srcs:
         assert src.startswith("data:image/png;base64,")
         assert base64.b64decode(src.split(",", 1)[1])[:4] == b"\x89PNG"
-    assert page.count("<table>") >= 10
+    assert page.count('<table id="') >= 10
+    for anchor in re.findall(r'href="#([^"]+)"', page):
+        assert f'id="{anchor}"' in page, anchor
 
 
-def test_methods_section_quotes_generator_and_size_model(report_dir: Path, sweep: Path) -> None:
+def test_each_metric_csv_holds_its_own_metric(report_dir: Path) -> None:
+    tables = report_dir / "tables"
+    texts = {n: (tables / f"{n}.csv").read_bytes() for n in ("success_cells", *METRICS)}
+    assert len(set(texts.values())) == len(texts)  # no two files alike
+    keys = {"algorithm", "robots", "percent_tasks", "service_types", "services_per_robot"}
+    for name in texts:
+        cols = set(pd.read_csv(tables / f"{name}.csv").columns)
+        assert keys <= cols
+        measured = {c for c in cols if c.endswith(("_median", "_min", "_max", "_rate"))}
+        if name == "success_cells":
+            want = {"success_rate"}
+        else:
+            want = {f"{name}_median", f"{name}_min", f"{name}_max"}
+        assert measured == want, name
+    cells = pd.read_csv(tables / "cells.csv")
+    runtime = pd.read_csv(tables / "runtime_s.csv")
+    pd.testing.assert_series_equal(cells["runtime_s_max"], runtime["runtime_s_max"])
+
+
+def test_page_explains_and_labels(report_dir: Path) -> None:
     page = (report_dir / "index.html").read_text(encoding="utf-8")
-    for module in ("coalform.problem.generate", "coalform.network.message"):
-        doc = inspect.cleandoc(importlib.import_module(module).__doc__ or "")
-        assert html.escape(doc) in page
+    for term in ("runtime_s", "critical_path_s", "communication", "sequential simulation"):
+        assert term in page
+    assert "collective size (robots)" in page
+    assert "coalform (trials) 1" not in page and "coalform (the trials)" in page
+    # optimal sends nothing: left out of the communication plots, and the page says so
+    assert "communication plots leave out optimal" in page
+    svg = (report_dir / "figures" / "communication_mb_by_robots.svg").read_text("utf-8")
+    assert ">optimal<" not in svg
+    assert ">optimal<" in (report_dir / "figures" / "runtime_s_by_robots.svg").read_text("utf-8")
+    # the reproduction section: one row per finding
+    findings, _ = load_findings()
+    section = page[page.index('id="reproduction-table"') :]
+    section = section[: section.index("</table>")]
+    assert section.count("<tr>") == len(findings) + 1  # and the header
+    # the long per-cell viability table sits behind its summary, collapsed
+    assert re.search(r"<details>\s*<summary>Viability per algorithm", page)
+
+
+def test_methods_section_renders_generator_and_size_model(report_dir: Path, sweep: Path) -> None:
+    page = (report_dir / "index.html").read_text(encoding="utf-8")
+    methods = page[page.index('<section id="methods">') :]
+    # reStructuredText rendered as prose, not shown raw
+    assert "``" not in methods and ":data:`" not in methods
+    assert '<span class="docutils literal">numpy.random.default_rng(seed)</span>' in methods
+    assert "HEADER_BYTES" in methods and "<li>" in methods
     meta = ResultStore(sweep).metadata()
-    assert html.escape(meta["grid_toml"]) in page
+    assert str(escape(meta["grid_toml"])) in page
     assert "30 s" in page and "2 GB" in page  # the limits
     assert meta["commit"] in page
     assert "Holm" in page
+    # machine details: a table, not a JSON dict
+    assert '<th scope="row">CPUs</th>' in methods and '"cpu_count"' not in methods
+
+
+def test_statistics_say_no_variation_once(report_dir: Path) -> None:
+    page = (report_dir / "index.html").read_text(encoding="utf-8")
+    stats = pd.read_csv(report_dir / "tables" / "statistics.csv")
+    flat = stats[stats.note == "no variation"]
+    # the exact optimum's percent utility is 100 in every trial: nothing to test
+    assert ((flat.algorithm == "optimal") & (flat.metric == "percent_utility")).any()
+    section = page[page.index('<section id="statistics">') : page.index('<section id="viability">')]
+    assert section.count("No variation") == 1
+    table = section[section.index('id="table-tests"') :]
+    assert "no variation" not in table.split("</table>")[0]
 
 
 def test_tables_agree_with_the_trials(report_dir: Path, sweep: Path) -> None:
     trials, _ = load_results(sweep)
-    cells = pd.read_csv(report_dir / "tables" / "success_cells.csv")
+    cells = pd.read_csv(report_dir / "tables" / "cells.csv")
     keys = ["algorithm", "robots", "percent_tasks", "service_types", "services_per_robot"]
     assert len(cells) == len(trials.drop_duplicates(keys))
     ok = trials[trials.success.astype(bool)]
