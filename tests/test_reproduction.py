@@ -66,7 +66,7 @@ def db(tmp_path_factory: pytest.TempPathFactory) -> Path:
     path = tmp_path_factory.mktemp("repro") / "results.db"
     store = ResultStore(path)
     try:
-        assert store.record_many(synthetic_rows()) == len(synthetic_rows())
+        assert sum(store.record(r) for r in synthetic_rows()) == len(synthetic_rows())
     finally:
         store.close()
     return path
