@@ -169,9 +169,9 @@ def rst_to_html(text: str) -> Markup:
 
     Examples
     --------
-    >>> str(rst_to_html("Uses ``rng`` and :data:`HEADER_BYTES` <b>."))
-    '<p>Uses <span class="docutils literal">rng</span> and <span class="docutils \
-literal">HEADER_BYTES</span> &lt;b&gt;.</p>\n'
+    >>> print(rst_to_html("Uses ``rng`` and :data:`HEADER_BYTES` <b>."))
+    <p>Uses <span class="docutils literal">rng</span> and
+    <span class="docutils literal">HEADER_BYTES</span> &lt;b&gt;.</p>
     """
     from docutils.core import publish_parts
 
@@ -762,7 +762,7 @@ def build_report(
     ...                  "services_per_robot": 1})
     >>> out = build_report(pd.DataFrame(rows), tempfile.mkdtemp(), with_figures=False)
     >>> out.index.name, sorted(p.name for p in out.files)[:2]
-    ('index.html', ['communication_mb.csv', 'communication_mb.md'])
+    ('index.html', ['cells.csv', 'cells.md'])
     """
     th = thresholds or Thresholds()
     meta = dict(metadata or {})

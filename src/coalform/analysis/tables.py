@@ -108,7 +108,7 @@ def success_cells(cells: pd.DataFrame) -> pd.DataFrame:
 
     Examples
     --------
-    >>> cells = pd.DataFrame({"algorithm": "a", "service_types": 1, "services_per_robot": 1,
+    >>> cells = pd.DataFrame({"algorithm": ["a"], "service_types": 1, "services_per_robot": 1,
     ...     "robots": 10, "percent_tasks": 10, "homogeneous": True, "trials": 4,
     ...     "not_applicable": 0, "successes": 3, "success_rate": 75.0, "runtime_s_median": 1.0})
     >>> list(success_cells(cells).columns)[-3:]
@@ -124,7 +124,7 @@ def metric_cells(cells: pd.DataFrame, metric: str) -> pd.DataFrame:
 
     Examples
     --------
-    >>> cells = pd.DataFrame({"algorithm": "a", "service_types": 1, "services_per_robot": 1,
+    >>> cells = pd.DataFrame({"algorithm": ["a"], "service_types": 1, "services_per_robot": 1,
     ...     "robots": 10, "percent_tasks": 10, "homogeneous": True, "trials": 4,
     ...     "successes": 3, "runtime_s_median": 1.0, "runtime_s_min": 0.5,
     ...     "runtime_s_max": 2.0, "percent_utility_median": 99.0})
