@@ -399,11 +399,15 @@ def _growth(frame: pd.DataFrame, f: Finding) -> tuple[bool | None, str]:
     return ranked[0][0] == target, text
 
 
-def _viability(frame: pd.DataFrame, f: Finding) -> tuple[bool | None, str]:
+def _viability(
+    frame: pd.DataFrame, f: Finding, classified: dict[str, pd.DataFrame]
+) -> tuple[bool | None, str]:
     present = [a for a in f.algorithms if (frame["algorithm"] == a).any()]
     if not present:
         return None, "none of the algorithms is in this database"
-    cells = classify(frame, Thresholds())
+    if "cells" not in classified:  # once per evaluation, with the paper's thresholds
+        classified["cells"] = classify(frame, Thresholds())
+    cells = classified["cells"]
     cells = cells[cells["algorithm"].isin(present) & (cells["verdict"] != Verdict.INVALID.value)]
     cells = cells.assign(
         collective=np.where(cells["homogeneous"].astype(bool), "homogeneous", "heterogeneous")
@@ -430,11 +434,13 @@ def _viability(frame: pd.DataFrame, f: Finding) -> tuple[bool | None, str]:
     return ok, "; ".join(parts)
 
 
-def _evaluate_one(frame: pd.DataFrame, f: Finding) -> tuple[bool | None, str]:
+def _evaluate_one(
+    frame: pd.DataFrame, f: Finding, classified: dict[str, pd.DataFrame]
+) -> tuple[bool | None, str]:
     if f.kind == "largest-growth":
         return _growth(frame, f)
     if f.kind == "viability":
-        return _viability(frame, f)
+        return _viability(frame, f, classified)
     verdicts: list[bool] = []
     texts: list[str] = []
     for alg in f.algorithms:
@@ -482,8 +488,9 @@ def evaluate(
         findings = loaded if findings is None else findings
         differences = known if differences is None else differences
     out: list[Evaluation] = []
+    classified: dict[str, pd.DataFrame] = {}
     for f in findings:
-        verdict, text = _evaluate_one(frame, f)
+        verdict, text = _evaluate_one(frame, f, classified)
         diff = differences.get(f.difference) if f.difference else None
         if verdict is None:
             status = Status.NOT_COVERED
