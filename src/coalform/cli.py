@@ -45,13 +45,13 @@ def _json_default(obj: Any) -> Any:
 
 
 def _parse_params(pairs: list[str]) -> dict[str, str]:
-    params: dict[str, str] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            fail(f"--param {pair!r}: use key=value")
-        params[key.strip()] = value.strip()
-    return params
+    from coalform.algorithms.base import parse_param_pairs
+    from coalform.errors import InvalidParameterError
+
+    try:
+        return parse_param_pairs(pairs)
+    except InvalidParameterError as exc:
+        fail(str(exc))
 
 
 @app.command()

@@ -14,6 +14,8 @@ import traceback
 from collections.abc import Mapping
 from typing import Any
 
+import numpy as np
+
 from coalform.algorithms.base import Algorithm, RunResult
 from coalform.algorithms.registry import create
 from coalform.allocation import check
@@ -26,7 +28,7 @@ from coalform.outcome import Outcome, Status, json_extras
 from coalform.problem.model import Problem
 from coalform.seeding import run_generators
 
-__all__ = ["optimal_utility", "solve"]
+__all__ = ["optimal_utility", "setup_run", "solve"]
 
 log = logging.getLogger(__name__)
 
@@ -37,25 +39,50 @@ def optimal_utility(problem: Problem, *, time_limit: float | None = 60.0) -> tup
     return (sol.utility if sol.proven else sol.bound), sol.proven
 
 
-def _execute(
-    problem: Problem, algorithm: Algorithm[Any], topology_spec: str | Topology, seed: int | None
-) -> tuple[RunResult, CommStats, float, str]:
+def setup_run(
+    problem: Problem,
+    *,
+    topology: str | Topology = "complete",
+    seed: int | None = 0,
+    engine_type: type[Engine] = Engine,
+) -> tuple[Engine, np.random.Generator]:
+    """The engine and the algorithm's generator of one run, exactly as :func:`solve` makes them.
+
+    ``seed`` is split into independent streams (:func:`coalform.seeding.run_generators`): a
+    random topology spec is drawn from the ``topology`` stream, the algorithm gets the
+    ``algorithm`` stream. ``engine_type`` lets the conformance suite
+    (:mod:`coalform.testing`) observe a run through an :class:`Engine` subclass.
+
+    Examples
+    --------
+    >>> from coalform.problem import generate
+    >>> engine, rng = setup_run(generate(10, 50, 2, 1, seed=0), topology="ring", seed=3)
+    >>> engine.topology.spec, engine.topology.n, float(rng.random()) == float(rng.random())
+    ('ring', 10, False)
+    """
     gens = run_generators(seed)
-    topology = (
-        topology_spec
-        if isinstance(topology_spec, Topology)
-        else parse_topology(topology_spec, problem.n_robots, gens["topology"])
+    topo = (
+        topology
+        if isinstance(topology, Topology)
+        else parse_topology(topology, problem.n_robots, gens["topology"])
     )
-    engine = Engine(
+    engine = engine_type(
         n_robots=problem.n_robots,
         n_tasks=problem.n_tasks,
         n_services=problem.service_types,
-        topology=topology,
+        topology=topo,
     )
+    return engine, gens["algorithm"]
+
+
+def _execute(
+    problem: Problem, algorithm: Algorithm[Any], topology_spec: str | Topology, seed: int | None
+) -> tuple[RunResult, CommStats, float, str]:
+    engine, rng = setup_run(problem, topology=topology_spec, seed=seed)
     t0 = time.perf_counter()
-    result = algorithm.run(problem, engine=engine, rng=gens["algorithm"])
+    result = algorithm.run(problem, engine=engine, rng=rng)
     elapsed = time.perf_counter() - t0
-    return result, engine.stats(), elapsed, topology.spec
+    return result, engine.stats(), elapsed, engine.topology.spec
 
 
 def solve(

@@ -35,7 +35,7 @@ import math
 import types
 import typing
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Generic, TypeVar
 
@@ -46,7 +46,14 @@ from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
 from coalform.problem.model import Problem
 
-__all__ = ["Algorithm", "NoParams", "RunResult", "RunState", "parse_param_value"]
+__all__ = [
+    "Algorithm",
+    "NoParams",
+    "RunResult",
+    "RunState",
+    "parse_param_pairs",
+    "parse_param_value",
+]
 
 P = TypeVar("P")
 """The type of an algorithm's parameters (a frozen dataclass)."""
@@ -205,6 +212,27 @@ def _type_name(hint: Any) -> str:
     if hint is type(None):
         return "None"
     return str(getattr(hint, "__name__", hint))
+
+
+def parse_param_pairs(pairs: Sequence[str]) -> dict[str, str]:
+    """``["key=value", ...]`` (the CLI's repeated ``--param``) as ``{key: value}``, stripped.
+
+    Examples
+    --------
+    >>> parse_param_pairs(["eps_inc = 2", "trace=true"])
+    {'eps_inc': '2', 'trace': 'true'}
+    >>> parse_param_pairs(["oops"])
+    Traceback (most recent call last):
+    ...
+    coalform.errors.InvalidParameterError: --param 'oops': use key=value
+    """
+    params: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise InvalidParameterError(f"--param {pair!r}: use key=value")
+        params[key.strip()] = value.strip()
+    return params
 
 
 def parse_param_value(raw: Any, hint: Any) -> Any:
