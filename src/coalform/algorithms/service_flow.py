@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coalform.algorithms.arrays import weighted_choice
-from coalform.algorithms.base import Algorithm, RunResult
+from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
@@ -206,47 +206,25 @@ class ServiceFlowParams:
             raise InvalidParameterError(f"max_rounds must be >= {floor}, got {self.max_rounds}")
 
 
-class ServiceFlow(Algorithm[Any]):
-    """Distributed push-relabel among service agents; optimal on achievable missions.
-
-    Guarantees: it always terminates (within ``max_rounds``, and by its own rule within the
-    bound in ``docs/service-flow.md``); the allocation only ever staffs complete tasks; when
-    every task can be staffed at once (the paper's missions) every task is complete, so the
-    utility is optimal. Otherwise the service flow is maximal and short services drop the tasks
-    with the least utility per missing slot until the rest can all be staffed.
-
-    Examples
-    --------
-    >>> from coalform.problem import generate
-    >>> from coalform.solve import solve
-    >>> out = solve(generate(60, 10, 5, 2, seed=1), "service-flow", seed=3)
-    >>> out.status.value, out.percent_utility
-    ('ok', 100.0)
-    """
-
-    name = "service-flow"
-    summary = "push-relabel among service agents, then slot filling; optimal on achievable missions"
-    source = "coalform"
-    applies_to = "any services-model problem (optimal whenever all tasks can be staffed at once)"
-    Params = ServiceFlowParams
-
-    def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
-        proto = _Protocol(problem, engine, rng, self.params)
-        return proto.run()
-
-
-class _Protocol:
+class _ServiceFlowRun(RunState[ServiceFlowParams]):
     """The state of every agent of one run, one set of arrays per agent kind.
 
-    Robot arrays are indexed by robot, task arrays by task, service arrays by service; the
-    service agents' registries (``s_member``, ``s_caps``) are indexed by robot, but entry ``i``
-    is only ever read or written by the service that holds robot ``i``'s registration.
+    Robot arrays (``r_``) are indexed by robot, task arrays (``t_``) by task, service arrays
+    (``s_``) by service; the service agents' registries (``s_member``, ``s_caps``) are indexed by
+    robot, but entry ``i`` is only ever read or written by the service that holds robot ``i``'s
+    registration. The demand records the service agents hold (``s_rec_*``, one per task asking a
+    service) are indexed by record; record ``q`` belongs to service ``s_rec_svc[q]``.
     """
 
     def __init__(
-        self, problem: Problem, engine: Engine, rng: np.random.Generator, params: ServiceFlowParams
+        self,
+        problem: Problem,
+        params: ServiceFlowParams,
+        *,
+        engine: Engine,
+        rng: np.random.Generator,
     ) -> None:
-        self.engine, self.rng, self.params = engine, rng, params
+        super().__init__(problem, params, engine=engine, rng=rng)
         n, m, S = problem.n_robots, problem.n_tasks, problem.service_types
         self.n, self.m, self.S = n, m, S
         self.words = max(1, math.ceil(S / MASK_BITS))
@@ -264,14 +242,14 @@ class _Protocol:
         self.t_got = np.zeros((m, S), dtype=_I64)
         self.t_roster = np.full(n, UNASSIGNED, dtype=_I64)  # robot -> task whose roster has it
         # service agents: demand records received (one per task asking), heights, registries
-        self.d_task = np.zeros(0, dtype=_I64)
-        self.d_svc = np.zeros(0, dtype=_I64)
-        self.d_count = np.zeros(0, dtype=_I64)
-        self.d_live = np.zeros(0, dtype=bool)
-        self.d_util = np.zeros(0)  # utilities learnt from bids (NaN: not asked yet)
-        self.d_dropped_here = np.zeros(0, dtype=bool)  # this service dropped the task itself
+        self.s_rec_task = np.zeros(0, dtype=_I64)
+        self.s_rec_svc = np.zeros(0, dtype=_I64)
+        self.s_rec_count = np.zeros(0, dtype=_I64)
+        self.s_rec_live = np.zeros(0, dtype=bool)
+        self.s_rec_util = np.zeros(0)  # utilities learnt from bids (NaN: not asked yet)
+        self.s_rec_dropped_here = np.zeros(0, dtype=bool)  # this service dropped the task itself
         self.s_tried = np.zeros(m, dtype=bool)  # tasks tried again (same at every service)
-        self.d_index = np.full((S, m), -1, dtype=_I64)  # service s's record of task j
+        self.s_rec_index = np.full((S, m), -1, dtype=_I64)  # service s's record of task j
         self.s_demand = np.zeros(S, dtype=_I64)
         self.s_height = np.zeros(S, dtype=_I64)
         self.s_view_h = np.zeros((S, S), dtype=_I64)  # row s: the heights s has heard
@@ -334,13 +312,15 @@ class _Protocol:
         b = eng.deliver().get(mt["demand"])
         # round 1 -- each service agent sums the counts it received and broadcasts D_s
         with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
-            self.d_task, self.d_svc = b.src.astype(_I64), b.dst.astype(_I64)
-            self.d_count = b.fields["count"].astype(_I64)
-            self.d_live = np.ones(len(b), dtype=bool)
-            self.d_util = np.full(len(b), np.nan)
-            self.d_dropped_here = np.zeros(len(b), dtype=bool)
-            self.d_index[self.d_svc, self.d_task] = np.arange(len(b), dtype=_I64)
-            self.s_demand = np.bincount(self.d_svc, weights=self.d_count, minlength=S).astype(_I64)
+            self.s_rec_task, self.s_rec_svc = b.src.astype(_I64), b.dst.astype(_I64)
+            self.s_rec_count = b.fields["count"].astype(_I64)
+            self.s_rec_live = np.ones(len(b), dtype=bool)
+            self.s_rec_util = np.full(len(b), np.nan)
+            self.s_rec_dropped_here = np.zeros(len(b), dtype=bool)
+            self.s_rec_index[self.s_rec_svc, self.s_rec_task] = np.arange(len(b), dtype=_I64)
+            self.s_demand = np.bincount(
+                self.s_rec_svc, weights=self.s_rec_count, minlength=S
+            ).astype(_I64)
             open_s = np.flatnonzero(self.s_demand > 0)
         eng.broadcast(mt["open"], open_s, scope="all", fields={"demand": self.s_demand[open_s]})
         b = eng.deliver().get(mt["open"])
@@ -378,10 +358,10 @@ class _Protocol:
                 self.s_member[robots] = h.dst[h.item_message()]
                 self.s_caps[robots] = _decode(dict(h.items), S, self.words)
             if len(w):
-                rec = self.d_index[w.dst, w.src]
-                rec = rec[(rec >= 0) & self.d_live[rec]]
-                self.d_live[rec] = False
-                np.subtract.at(self.s_demand, self.d_svc[rec], self.d_count[rec])
+                rec = self.s_rec_index[w.dst, w.src]
+                rec = rec[(rec >= 0) & self.s_rec_live[rec]]
+                self.s_rec_live[rec] = False
+                np.subtract.at(self.s_demand, self.s_rec_svc[rec], self.s_rec_count[rec])
 
     def _relabel_round(self) -> None:
         """Every active service (more registrations than demand) without an admissible edge
@@ -491,29 +471,31 @@ class _Protocol:
         self.drop_phases += 1
         short = self.s_demand - self._members()
         with eng.compute(_S):
-            rec = np.flatnonzero(self.d_live & (short[self.d_svc] > 0) & np.isnan(self.d_util))
-        eng.send(mt["shortage"], self.d_svc[rec], self.d_task[rec])
+            rec = np.flatnonzero(
+                self.s_rec_live & (short[self.s_rec_svc] > 0) & np.isnan(self.s_rec_util)
+            )
+        eng.send(mt["shortage"], self.s_rec_svc[rec], self.s_rec_task[rec])
         b = eng.deliver().get(mt["shortage"])
         with eng.compute(_T):  # each asked task answers with its own utility
             util = self.t_util[b.dst]
         eng.send(mt["bid"], b.dst, b.src, fields={"utility": util})
         b = eng.deliver().get(mt["bid"])
         with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
-            self.d_util[self.d_index[b.dst, b.src]] = b.fields["utility"]
+            self.s_rec_util[self.s_rec_index[b.dst, b.src]] = b.fields["utility"]
             cand_s, cand_t, cand_x, drop_src, drop_dst = [], [], [], [], []
             for s in np.flatnonzero(short > 0):
-                recs = np.flatnonzero(self.d_live & (self.d_svc == s))
-                score = self.d_util[recs] / self.d_count[recs]
-                order = np.lexsort((self.d_task[recs], score))
+                recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
+                score = self.s_rec_util[recs] / self.s_rec_count[recs]
+                order = np.lexsort((self.s_rec_task[recs], score))
                 if self.params.drop == "cheapest":
                     cand_s.append(s)
-                    cand_t.append(self.d_task[recs[order[0]]])
+                    cand_t.append(self.s_rec_task[recs[order[0]]])
                     cand_x.append(score[order[0]])
                     continue
-                cum = np.cumsum(self.d_count[recs][order])
+                cum = np.cumsum(self.s_rec_count[recs][order])
                 chosen = recs[order[: int(np.searchsorted(cum, short[s])) + 1]]
                 drop_src.append(np.full(len(chosen), s, dtype=_I64))
-                drop_dst.append(self.d_task[chosen])
+                drop_dst.append(self.s_rec_task[chosen])
         if self.params.drop == "cheapest":
             src = np.asarray(cand_s, dtype=_I64)
             f = {"task": np.asarray(cand_t, dtype=_I64), "score": np.asarray(cand_x)}
@@ -529,10 +511,10 @@ class _Protocol:
         dsrc = np.concatenate(drop_src) if drop_src else np.zeros(0, dtype=_I64)
         ddst = np.concatenate(drop_dst) if drop_dst else np.zeros(0, dtype=_I64)
         with eng.compute(_S):
-            recs = self.d_index[dsrc, ddst]
-            self.d_live[recs] = False
-            self.d_dropped_here[recs] = True
-            np.subtract.at(self.s_demand, dsrc, self.d_count[recs])
+            recs = self.s_rec_index[dsrc, ddst]
+            self.s_rec_live[recs] = False
+            self.s_rec_dropped_here[recs] = True
+            np.subtract.at(self.s_demand, dsrc, self.s_rec_count[recs])
         eng.send(mt["drop"], dsrc, ddst)
         b = eng.deliver().get(mt["drop"])
         with eng.compute(_T):  # a dropped task tells its other services to forget it
@@ -557,14 +539,14 @@ class _Protocol:
         """
         eng, mt, S = self.engine, self.mt, self.S
         with eng.compute(_S):  # each service proposes the best task it dropped itself
-            open_ = self.d_dropped_here & ~self.d_live & ~self.s_tried[self.d_task]
+            open_ = self.s_rec_dropped_here & ~self.s_rec_live & ~self.s_tried[self.s_rec_task]
             src, tasks, utils = [], [], []
-            for s in np.flatnonzero(np.bincount(self.d_svc[open_], minlength=S)):
-                recs = np.flatnonzero(open_ & (self.d_svc == s))
-                best = recs[np.lexsort((self.d_task[recs], -self.d_util[recs]))[0]]
+            for s in np.flatnonzero(np.bincount(self.s_rec_svc[open_], minlength=S)):
+                recs = np.flatnonzero(open_ & (self.s_rec_svc == s))
+                best = recs[np.lexsort((self.s_rec_task[recs], -self.s_rec_util[recs]))[0]]
                 src.append(s)
-                tasks.append(self.d_task[best])
-                utils.append(self.d_util[best])
+                tasks.append(self.s_rec_task[best])
+                utils.append(self.s_rec_util[best])
             f = {"task": np.asarray(tasks, dtype=_I64), "score": np.asarray(utils, dtype=float)}
             src_a = np.asarray(src, dtype=_I64)
         self._to_peers(mt["candidate"], src_a, f)
@@ -579,10 +561,10 @@ class _Protocol:
             self.s_tried[chosen] = True
             self.attempts += 1
             mine = src_a[f["task"] == chosen]
-            recs = self.d_index[mine, chosen]
-            self.d_live[recs] = True
-            self.d_dropped_here[recs] = False
-            np.add.at(self.s_demand, mine, self.d_count[recs])
+            recs = self.s_rec_index[mine, chosen]
+            self.s_rec_live[recs] = True
+            self.s_rec_dropped_here[recs] = False
+            np.add.at(self.s_demand, mine, self.s_rec_count[recs])
         eng.send(mt["readmit"], mine, chosen)
         b = eng.deliver().get(mt["readmit"])
         with eng.compute(_T):  # the task asks its other services to take it back
@@ -593,9 +575,9 @@ class _Protocol:
         eng.send(mt["reinstate"], chosen, others)
         b = eng.deliver().get(mt["reinstate"])
         with eng.compute(_S):
-            recs = self.d_index[b.dst, b.src]
-            self.d_live[recs] = True
-            np.add.at(self.s_demand, b.dst, self.d_count[recs])
+            recs = self.s_rec_index[b.dst, b.src]
+            self.s_rec_live[recs] = True
+            np.add.at(self.s_demand, b.dst, self.s_rec_count[recs])
             # a new flow problem: heights 0 everywhere are a valid labelling again
             self.s_height[:] = 0
             self.s_view_h[:] = 0
@@ -631,11 +613,11 @@ class _Protocol:
         know which task it is) and the first of them tells the task."""
         eng = self.engine
         with eng.compute(_S):
-            recs = np.flatnonzero(self.d_live & (self.d_task == task))
-            self.d_live[recs] = False
-            self.d_dropped_here[recs[:1]] = True
-            np.subtract.at(self.s_demand, self.d_svc[recs], self.d_count[recs])
-        eng.send(self.mt["drop"], self.d_svc[recs[:1]], task)
+            recs = np.flatnonzero(self.s_rec_live & (self.s_rec_task == task))
+            self.s_rec_live[recs] = False
+            self.s_rec_dropped_here[recs[:1]] = True
+            np.subtract.at(self.s_demand, self.s_rec_svc[recs], self.s_rec_count[recs])
+        eng.send(self.mt["drop"], self.s_rec_svc[recs[:1]], task)
         b = eng.deliver().get(self.mt["drop"])
         with eng.compute(_T):
             self.t_dropped[b.dst] = True
@@ -648,17 +630,17 @@ class _Protocol:
             a_src, a_dst, a_task, r_src, r_dst, r_cnt, r_rob, x_src, x_dst = ([] for _ in range(9))
             for s in range(S):
                 mem = self.rng.permutation(np.flatnonzero(self.s_member == s))
-                recs = np.flatnonzero(self.d_live & (self.d_svc == s))
-                counts = self.d_count[recs]
+                recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
+                counts = self.s_rec_count[recs]
                 fits = np.cumsum(counts) <= len(mem)  # whole tasks only (all, unless capped)
                 recs, counts = recs[fits], counts[fits]
-                slots = np.repeat(self.d_task[recs], counts)
+                slots = np.repeat(self.s_rec_task[recs], counts)
                 used = mem[: len(slots)]
                 a_src.append(np.full(len(used), s, dtype=_I64))
                 a_dst.append(used)
                 a_task.append(slots)
                 r_src.append(np.full(len(recs), s, dtype=_I64))
-                r_dst.append(self.d_task[recs])
+                r_dst.append(self.s_rec_task[recs])
                 r_cnt.append(counts)
                 r_rob.append(used)
                 extra = mem[len(slots) :]
@@ -747,3 +729,35 @@ class _Protocol:
             "readmitted_tasks": self.readmitted,
         }
         return RunResult(Allocation(task, service), cap_hit, message, extras)
+
+
+class ServiceFlow(Algorithm[ServiceFlowParams]):
+    """Distributed push-relabel among service agents; optimal on achievable missions.
+
+    Guarantees: it always terminates (within ``max_rounds``, and by its own rule within the
+    bound in ``docs/service-flow.md``); the allocation only ever staffs complete tasks; when
+    every task can be staffed at once (the paper's missions) every task is complete, so the
+    utility is optimal. Otherwise the service flow is maximal and short services drop the tasks
+    with the least utility per missing slot until the rest can all be staffed.
+
+    ``RunResult.extras`` (hence ``Outcome.extras``): ``relabels`` (height increases, summed over
+    services), ``pushed_registrations`` (registrations moved between services),
+    ``released_robots`` (registrations a service gave up at height ``S``), ``dropped_tasks``
+    (tasks left unstaffed), ``drop_phases``, ``readmit_attempts`` and ``readmitted_tasks``
+    (dropped tasks tried again, and kept).
+
+    Examples
+    --------
+    >>> from coalform.problem import generate
+    >>> from coalform.solve import solve
+    >>> out = solve(generate(60, 10, 5, 2, seed=1), "service-flow", seed=3)
+    >>> out.status.value, out.percent_utility
+    ('ok', 100.0)
+    """
+
+    name = "service-flow"
+    summary = "push-relabel among service agents, then slot filling; optimal on achievable missions"
+    source = "coalform"
+    applies_to = "any services-model problem (optimal whenever all tasks can be staffed at once)"
+    Params = ServiceFlowParams
+    State = _ServiceFlowRun
