@@ -1,0 +1,62 @@
+"""The worked example of docs/adding-an-algorithm.md: ``examples/coalform-greedy``, a plugin in
+its own package, registered through its entry point, passes the conformance suite, runs in a
+grid and shows in a report.
+
+``.ci/run`` installs it (``pip install -e examples/coalform-greedy``); elsewhere the test is
+skipped, with the reason, unless ``CI=true`` or ``COALFORM_REQUIRE_EXAMPLE`` is set (``.ci/run``
+sets it), where a missing install is a failure.
+"""
+
+from __future__ import annotations
+
+import os
+from importlib.metadata import PackageNotFoundError, distribution
+from pathlib import Path
+
+import pytest
+
+from coalform.algorithms import available, get
+from coalform.experiments.grid import load_grid
+from coalform.experiments.runner import run_experiment
+from coalform.testing import check_algorithm
+
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "coalform-greedy"
+
+
+@pytest.fixture(scope="module")
+def installed() -> None:
+    try:
+        dist = distribution("coalform-greedy")
+    except PackageNotFoundError:
+        why = "examples/coalform-greedy is not installed (pip install -e examples/coalform-greedy)"
+        if os.environ.get("CI", "").lower() == "true" or os.environ.get("COALFORM_REQUIRE_EXAMPLE"):
+            pytest.fail(f"{why}; .ci/run must install it")
+        pytest.skip(why)
+    names = {ep.name for ep in dist.entry_points if ep.group == "coalform.algorithms"}
+    assert names == {"greedy-claim"}, names
+
+
+def test_the_entry_point_registers_it(installed: None) -> None:
+    assert "greedy-claim" in available()
+    cls = get("greedy-claim")
+    assert cls.__module__ == "coalform_greedy.algorithm" and cls.name == "greedy-claim"
+
+
+def test_it_passes_the_conformance_suite(installed: None) -> None:
+    report = check_algorithm("greedy-claim")
+    assert not report.failures and len(report.results) > 20
+
+
+def test_it_runs_in_a_grid_and_shows_in_the_report(installed: None, tmp_path: Path) -> None:
+    from coalform.analysis.report import report_from_db
+
+    grid = load_grid(EXAMPLE / "grid.toml")
+    db = tmp_path / "r.db"
+    summary = run_experiment(grid, db, workers=1, progress=False)
+    assert summary.by_status == {"ok": len(grid.trials())}
+    out = tmp_path / "report"
+    report_from_db(db, out)
+    html = (out / "index.html").read_text(encoding="utf-8")
+    assert "greedy-claim-index" in html and "greedy-claim" in html
+    table = (out / "tables" / "percent_utility.md").read_text(encoding="utf-8")
+    assert "greedy-claim" in table.splitlines()[0]
