@@ -12,6 +12,8 @@ import dataclasses
 import json
 import random
 import textwrap
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -48,9 +50,17 @@ def _pairs() -> list[Any]:
     return out
 
 
+@pytest.fixture(scope="module")
+def spawned() -> Iterator[ProcessPoolExecutor]:
+    """One spawned worker for every algorithm's ``spawned`` check (spawning costs seconds)."""
+    with testing._spawn_pool() as pool:
+        yield pool
+
+
 @pytest.mark.parametrize(("name", "check"), _pairs())
-def test_conformance(name: str, check: str) -> None:
-    report = check_algorithm(name, checks=[check])
+def test_conformance(name: str, check: str, request: pytest.FixtureRequest) -> None:
+    pool = request.getfixturevalue("spawned") if check == "spawned" else None
+    report = check_algorithm(name, checks=[check], spawn_executor=pool)
     assert report.results, f"{name}: check {check} ran on nothing"
 
 

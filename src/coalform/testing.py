@@ -77,8 +77,8 @@ import sys
 import time
 import typing
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from concurrent.futures import ProcessPoolExecutor
-from contextlib import contextmanager
+from concurrent.futures import Executor, ProcessPoolExecutor
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -387,8 +387,13 @@ def _check_describe(subject: _Subject) -> None:
         assert entry["type"], f"describe(): {name} has no type"
 
 
+_APPLIES: dict[tuple[_Subject, Case], str | None] = {}
+
+
 def _applies(subject: _Subject, case: Case) -> str | None:
-    return subject.make().not_applicable(case.problem())
+    if (subject, case) not in _APPLIES:
+        _APPLIES[(subject, case)] = subject.make().not_applicable(case.problem())
+    return _APPLIES[(subject, case)]
 
 
 def _check_not_applicable(subject: _Subject, case: Case) -> None:
@@ -665,13 +670,18 @@ def _spawn_pool() -> Iterator[ProcessPoolExecutor]:
         tracker._stop()
 
 
-def _check_spawned(subject: _Subject, cases: Sequence[Case], plugins: tuple[str, ...]) -> None:
+def _check_spawned(
+    subject: _Subject,
+    cases: Sequence[Case],
+    plugins: tuple[str, ...],
+    executor: Executor | None,
+) -> None:
     options = {
         f.name: _param_text(getattr(subject.params, f.name))
         for f in dataclasses.fields(subject.cls.Params)
     }
     located = _locate(subject.cls)
-    with _spawn_pool() as pool:
+    with _spawn_pool() if executor is None else nullcontext(executor) as pool:
         futures = [
             pool.submit(_spawned_solve, located, plugins, options, c.problem(), c.seed, c.topology)
             for c in cases
@@ -718,6 +728,7 @@ def check_algorithm(
     params: Mapping[str, Any] | None = None,
     checks: Sequence[str] | None = None,
     plugins: Sequence[str] = (),
+    spawn_executor: Executor | None = None,
 ) -> Report:
     """Run the conformance checks on ``algorithm`` and raise if any fails.
 
@@ -737,6 +748,9 @@ def check_algorithm(
     plugins
         Plugin modules or ``.py`` files to import first, as a grid's ``plugins`` (also in the
         spawned process).
+    spawn_executor
+        An executor whose workers are *spawned* processes, reused for the ``spawned`` check
+        (default: a fresh one-process pool per call, shut down before returning).
 
     Raises
     ------
@@ -790,7 +804,7 @@ def check_algorithm(
                 results.append((name, "-", "skipped: applies to every case"))
         elif name == "spawned":
             if applicable:
-                attempt(name, "-", _check_spawned, subject, applicable, plugins)
+                attempt(name, "-", _check_spawned, subject, applicable, plugins, spawn_executor)
             else:
                 results.append((name, "-", "skipped: applies to no case"))
         else:
