@@ -158,15 +158,18 @@ class Case:
             seed=self.gen_seed,
         )
 
+    def _key(self) -> tuple[Any, ...]:
+        """Every field, the given problem by identity (problems compare by value, slowly)."""
+        return tuple(
+            id(self.given) if f.name == "given" else getattr(self, f.name)
+            for f in dataclasses.fields(self)
+        )
+
     def __hash__(self) -> int:
-        return hash((self.name, self.seed, self.topology, id(self.given)))
+        return hash(self._key())
 
     def __eq__(self, other: object) -> bool:
-        return (
-            isinstance(other, Case)
-            and dataclasses.astuple(self)[:-1] == dataclasses.astuple(other)[:-1]
-            and self.given is other.given
-        )
+        return isinstance(other, Case) and self._key() == other._key()
 
 
 CASES: tuple[Case, ...] = (
@@ -269,12 +272,22 @@ def outcome_key(outcome: Outcome) -> tuple[dict[str, Any], list[int], list[int]]
     return row, task, service
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Subject:
-    """The algorithm under test: its class and parameters (hashable, for the run cache)."""
+    """The algorithm under test: its class and parameters (hashable even when the parameters
+    are not, which the ``params`` check reports, for the run caches)."""
 
     cls: type[Algorithm[Any]]
     params: Any
+
+    def _key(self) -> tuple[type[Algorithm[Any]], str]:
+        return self.cls, repr(self.params)
+
+    def __hash__(self) -> int:
+        return hash(self._key())
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, _Subject) and self._key() == other._key()
 
     def make(self) -> Algorithm[Any]:
         return self.cls(self.params)
@@ -359,7 +372,7 @@ def _check_params(subject: _Subject) -> None:
             parse_param_value(_param_text(getattr(P(), f.name)), hints[f.name])
         except TypeError as exc:
             raise AssertionError(f"parameter {f.name}: --param cannot parse it: {exc}") from exc
-    for params in {P(), subject.params}:
+    for params in (P(), subject.params):
         pairs = [f"{f.name}={_param_text(getattr(params, f.name))}" for f in dataclasses.fields(P)]
         back = cls.parse_params(parse_param_pairs(pairs))
         assert back == params, f"--param {' '.join(pairs)} gives {back!r}, not {params!r}"
