@@ -263,6 +263,30 @@ def test_critical_path_takes_the_busiest_share() -> None:
     assert eng.stats().critical_path_s == one
 
 
+def test_compute_reads_work_when_the_block_ends(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The documented contract: ``work`` filled in inside the block is what counts."""
+    clock = iter([0.0, 1.0, 10.0, 11.0])
+    monkeypatch.setattr("coalform.network.engine.time.perf_counter", lambda: next(clock))
+    eng = Engine(n_robots=4, n_tasks=1, n_services=1)
+    work = np.zeros(4)
+    with eng.compute(R, work=work):
+        work[:] = [3, 1, 0, 0]  # learnt while running: robot 0 did three quarters
+    assert eng.stats().critical_path_s == pytest.approx(0.75)
+    late = np.ones(4)
+    with eng.compute(R, work=late):
+        pass
+    late[:] = [1, 0, 0, 0]  # after the block: no effect
+    assert eng.stats().critical_path_s == pytest.approx(1.0)
+
+
+def test_batch_machinery_is_re_exported_from_the_engine() -> None:
+    import coalform.network.batch as batch_mod
+    import coalform.network.engine as engine_mod
+
+    for name in ("Batch", "Inbox", "SharedItems"):
+        assert getattr(engine_mod, name) is getattr(batch_mod, name)
+
+
 @st.composite
 def graphs(draw: st.DrawFn) -> nx.Graph:
     n = draw(st.integers(2, 12))
