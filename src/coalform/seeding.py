@@ -14,10 +14,23 @@ import numpy as np
 
 from coalform.errors import InvalidParameterError
 
-__all__ = ["STREAMS", "check_seed", "derive_seed", "make_rng", "run_generators"]
+__all__ = [
+    "STREAMS",
+    "check_seed",
+    "derive_seed",
+    "make_rng",
+    "network_generators",
+    "run_generators",
+]
 
-STREAMS: tuple[str, ...] = ("algorithm", "topology", "channel")
-"""Purposes of a run's independent streams, in spawn order (append only)."""
+STREAMS: tuple[str, ...] = ("algorithm", "topology", "channel", "failures", "mobility")
+"""Purposes of a run's independent streams, in spawn order (append only: child ``i`` of a
+seed's :class:`~numpy.random.SeedSequence` is the same whatever follows it).
+
+``channel`` draws losses, bursts and delays (it follows the algorithm's traffic);
+``failures`` (who crashes when) and ``mobility`` (waypoints) are taken from the *network seed*
+(:func:`network_generators`), shared by every algorithm on one instance so that they all face
+the same failures and movements (a paired comparison)."""
 
 
 def check_seed(seed: object, *, name: str = "seed") -> int:
@@ -73,6 +86,21 @@ def run_generators(seed: int | None) -> dict[str, np.random.Generator]:
         name: np.random.Generator(np.random.PCG64(c))
         for name, c in zip(STREAMS, children, strict=True)
     }
+
+
+def network_generators(seed: int | None) -> dict[str, np.random.Generator]:
+    """The ``failures`` and ``mobility`` streams of a network seed (the same streams as
+    :func:`run_generators` gives for that seed, so a run whose network seed is its own seed
+    draws them from its own streams).
+
+    Examples
+    --------
+    >>> a = network_generators(9)["failures"].random()
+    >>> a == run_generators(9)["failures"].random()
+    True
+    """
+    gens = run_generators(seed)
+    return {name: gens[name] for name in ("failures", "mobility")}
 
 
 def derive_seed(*key: object) -> int:

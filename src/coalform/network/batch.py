@@ -22,7 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 from coalform.network.message import AgentKind, MessageType
 from coalform.network.topology import Topology
 
-__all__ = ["Batch", "Inbox", "Scope", "SharedItems", "concat_batches"]
+__all__ = ["Batch", "Inbox", "Reach", "Scope", "SharedItems", "concat_batches"]
 
 Scope = Literal["unicast", "neighbours", "all"]
 _I64 = np.int64
@@ -185,6 +185,99 @@ class _LazyItems(Mapping[str, NDArray[Any]]):
 
 
 @dataclass(frozen=True, eq=False)
+class Reach:
+    """Who could hear each broadcast of a batch on a degraded network (robots down,
+    partitions), set by the engine only when the network can degrade.
+
+    Message ``k`` was transmitted in epoch ``epoch[k]``: ``topologies[e]`` is the routing
+    topology then (links among the robots up) and ``labels[e][v]`` node ``v``'s connected
+    component in it (``-1``: down). ``src_node[k]`` is the sender's host node. At delivery the
+    engine adds, per agent of the receiving kind, its host node ``recv_node`` and whether that
+    host is up (``recv_up``). Message ``k`` is heard by receiver ``r`` when ``r`` is up and: for
+    ``all``, ``r``'s host is in the sender's component; for ``neighbours``, ``r`` was a
+    neighbour of the sender in ``topologies[epoch[k]]`` (on the complete network: any robot up);
+    never the sender itself.
+    """
+
+    epoch: NDArray[np.int64]
+    topologies: tuple[Topology, ...]
+    labels: tuple[NDArray[np.int64], ...]
+    src_node: NDArray[np.int64]
+    recv_node: NDArray[np.int64] | None = None
+    recv_up: NDArray[np.bool_] | None = None
+
+    def take(self, keep: NDArray[np.int64]) -> Reach:
+        """The messages ``keep``."""
+        return Reach(
+            self.epoch[keep],
+            self.topologies,
+            self.labels,
+            self.src_node[keep],
+            self.recv_node,
+            self.recv_up,
+        )
+
+    def receivers(self, node: NDArray[np.int64], up: NDArray[np.bool_]) -> Reach:
+        """The same reach with the receivers' hosts and states at delivery."""
+        return Reach(self.epoch, self.topologies, self.labels, self.src_node, node, up)
+
+    def recv_label(self, e: int) -> NDArray[np.int64]:
+        """Per receiver: the component of its host in epoch ``e`` (``-1``: cannot hear)."""
+        assert self.recv_node is not None and self.recv_up is not None
+        lab = self.labels[e][self.recv_node]
+        return np.where(self.recv_up, lab, -1)
+
+
+def _concat_reach(parts: Sequence[Reach]) -> Reach:
+    topologies: list[Topology] = []
+    labels: list[NDArray[np.int64]] = []
+    epochs = []
+    for p in parts:
+        epochs.append(p.epoch + len(topologies))
+        topologies.extend(p.topologies)
+        labels.extend(p.labels)
+    last = parts[-1]
+    return Reach(
+        np.concatenate(epochs),
+        tuple(topologies),
+        tuple(labels),
+        np.concatenate([p.src_node for p in parts]),
+        last.recv_node,
+        last.recv_up,
+    )
+
+
+def _adjacent_pairs(
+    topology: Topology, src: NDArray[np.int64], ks: NDArray[np.int64]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """``(message, receiver)`` for messages ``ks`` sent by nodes ``src`` to their neighbours."""
+    adj = topology.adjacency
+    deg = np.diff(adj.indptr).astype(_I64)[src]
+    msg = np.repeat(ks, deg)
+    starts = adj.indptr[src].astype(_I64)
+    pos = np.repeat(starts - np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
+    recv = adj.indices[pos + np.arange(int(deg.sum()), dtype=_I64)].astype(_I64)
+    return msg, recv
+
+
+def _adjacent_best(
+    topology: Topology, src: NDArray[np.int64], rank: NDArray[np.int64], n_recv: int
+) -> NDArray[np.int64]:
+    """Per receiver node, the largest ``rank`` among messages its neighbours sent (-1: none)."""
+    node = np.full(topology.n, -1, dtype=_I64)
+    np.maximum.at(node, src, rank)
+    adj = topology.adjacency
+    vals = node[adj.indices]
+    deg = np.diff(adj.indptr)
+    top = np.full(n_recv, -1, dtype=_I64)
+    has = deg > 0
+    if vals.size:
+        red = np.maximum.reduceat(vals, adj.indptr[:-1][has])
+        top[np.flatnonzero(has)] = red
+    return top
+
+
+@dataclass(frozen=True, eq=False)
 class Batch:
     """Messages of one type delivered in one round.
 
@@ -194,7 +287,10 @@ class Batch:
 
     ``shared`` is set when the records travel by reference (:class:`SharedItems`); ``items``
     then materialises them on first access (costly: prefer ``shared`` or :meth:`records`).
-    ``topology`` and ``n_receivers`` (set by the engine) tell who heard a broadcast.
+    ``topology`` and ``n_receivers`` (set by the engine) tell who heard a broadcast, and
+    ``reach`` (:class:`Reach`, only on a network that can degrade) who could hear it there:
+    :meth:`heard` and :meth:`best_heard` honour it, so algorithms should find a broadcast's
+    hearers through them rather than assume everyone heard it.
     """
 
     type: MessageType
@@ -207,6 +303,7 @@ class Batch:
     shared: SharedItems | None = None
     topology: Topology | None = None
     n_receivers: int = -1
+    reach: Reach | None = None
 
     def __len__(self) -> int:
         return int(self.src.shape[0])
@@ -278,6 +375,7 @@ class Batch:
             shared,
             self.topology,
             self.n_receivers,
+            None if self.reach is None else self.reach.take(keep),
         )
 
     # ------------------------------------------------------------------ who heard what
@@ -300,20 +398,81 @@ class Batch:
         if self.scope == "unicast":
             return np.arange(k, dtype=_I64), self.dst.copy()
         n_recv = self._n_recv()
+        if self.reach is not None:
+            return self._heard_reach(self.reach)
         if self.scope == "neighbours" and self.topology is not None and not self.topology.complete:
-            adj = self.topology.adjacency
-            deg = np.diff(adj.indptr).astype(_I64)[self.src]
-            msg = np.repeat(np.arange(k, dtype=_I64), deg)
-            starts = adj.indptr[self.src].astype(_I64)
-            pos = np.repeat(starts - np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
-            recv = adj.indices[pos + np.arange(int(deg.sum()), dtype=_I64)].astype(_I64)
-            return msg, recv
+            return _adjacent_pairs(self.topology, self.src, np.arange(k, dtype=_I64))
         msg = np.repeat(np.arange(k, dtype=_I64), n_recv)
         recv = np.tile(np.arange(n_recv, dtype=_I64), k)
         if self._same_kind() or self.scope == "neighbours":
             own = recv == np.repeat(self.src, n_recv)
             msg, recv = msg[~own], recv[~own]
         return msg, recv
+
+    def _heard_reach(self, reach: Reach) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        msgs, recvs = [], []
+        excl_self = self._same_kind() or self.scope == "neighbours"
+        for e in np.unique(reach.epoch).tolist():
+            ks = np.flatnonzero(reach.epoch == e).astype(_I64)
+            topo = reach.topologies[e]
+            rl = reach.recv_label(e)
+            if self.scope == "neighbours" and not topo.complete:
+                msg, recv = _adjacent_pairs(topo, self.src[ks], ks)
+                ok = rl[recv] >= 0
+                msg, recv = msg[ok], recv[ok]
+            else:
+                sl = reach.labels[e][reach.src_node[ks]]
+                order = np.argsort(rl, kind="stable")
+                srt = rl[order]
+                lo = np.searchsorted(srt, sl, side="left")
+                hi = np.searchsorted(srt, sl, side="right")
+                hi = np.where(sl >= 0, hi, lo)
+                cnt = hi - lo
+                msg = np.repeat(ks, cnt)
+                pos = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
+                recv = order[pos + np.arange(int(cnt.sum()), dtype=_I64)].astype(_I64)
+            if excl_self:
+                own = recv == self.src[msg]
+                msg, recv = msg[~own], recv[~own]
+            msgs.append(msg)
+            recvs.append(recv)
+        if not msgs:
+            return np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
+        msg, recv = np.concatenate(msgs), np.concatenate(recvs)
+        order = np.argsort(msg, kind="stable")
+        return msg[order], recv[order]
+
+    def _best_reach(self, reach: Reach, rank: NDArray[np.int64], n_recv: int) -> NDArray[np.int64]:
+        top = np.full(n_recv, -1, dtype=_I64)
+        excl_self = self._same_kind() or self.scope == "neighbours"
+        for e in np.unique(reach.epoch).tolist():
+            ks = np.flatnonzero(reach.epoch == e)
+            topo = reach.topologies[e]
+            rl = reach.recv_label(e)
+            src, rk = self.src[ks], rank[ks]
+            if self.scope == "neighbours" and not topo.complete:
+                t = _adjacent_best(topo, src, rk, n_recv)
+                t[rl < 0] = -1
+            else:
+                sl = reach.labels[e][reach.src_node[ks]]
+                n_lab = int(max(sl.max(initial=-1), rl.max(initial=-1))) + 1
+                first = np.full(n_lab + 1, -1, dtype=_I64)  # slot n_lab: label -1
+                np.maximum.at(first, sl, rk)
+                rl_i = np.where(rl >= 0, rl, n_lab)
+                t = first[rl_i]
+                if excl_self:
+                    # the best message's own sender hears the best from anyone else instead
+                    is_first = rk == first[sl]
+                    first_src = np.full(n_lab + 1, -1, dtype=_I64)
+                    first_src[sl[is_first]] = src[is_first]
+                    other = src != first_src[sl]
+                    second = np.full(n_lab + 1, -1, dtype=_I64)
+                    np.maximum.at(second, sl[other], rk[other])
+                    mine = np.arange(n_recv, dtype=_I64) == first_src[rl_i]
+                    t = np.where(mine, second[rl_i], t)
+                t[rl < 0] = -1
+            top = np.maximum(top, t)
+        return top
 
     def best_heard(self, key: ArrayLike) -> NDArray[np.int64]:
         """For every receiver, the index of the heard message with the largest ``key``.
@@ -347,6 +506,8 @@ class Batch:
         if self.scope == "unicast":
             top = np.full(n_recv, -1, dtype=_I64)
             np.maximum.at(top, self.dst, rank)
+        elif self.reach is not None:
+            top = self._best_reach(self.reach, rank, n_recv)
         else:
             excl_self = self._same_kind() or self.scope == "neighbours"
             sparse = (
@@ -357,16 +518,7 @@ class Batch:
             n_nodes = n_recv if excl_self else 0
             if sparse:
                 assert self.topology is not None
-                node = np.full(self.topology.n, -1, dtype=_I64)
-                np.maximum.at(node, self.src, rank)
-                adj = self.topology.adjacency
-                vals = node[adj.indices]
-                deg = np.diff(adj.indptr)
-                top = np.full(n_recv, -1, dtype=_I64)
-                has = deg > 0
-                if vals.size:
-                    red = np.maximum.reduceat(vals, adj.indptr[:-1][has])
-                    top[np.flatnonzero(has)] = red
+                top = _adjacent_best(self.topology, self.src, rank, n_recv)
             elif excl_self:
                 # everyone hears everyone but themselves: the best, or the second best for the
                 # best message's own sender
@@ -444,4 +596,7 @@ def concat_batches(parts: Sequence[Batch]) -> Batch:
         shared,
         first.topology,
         first.n_receivers,
+        _concat_reach([p.reach for p in parts if p.reach is not None])
+        if all(p.reach is not None for p in parts)
+        else None,
     )

@@ -39,6 +39,7 @@ scopes of one type in a round is an error, since the delivered batch has one sco
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from abc import ABC, abstractmethod
 from collections import defaultdict
@@ -53,12 +54,15 @@ from numpy.typing import ArrayLike, NDArray
 from coalform.network.batch import (
     Batch,
     Inbox,
+    Reach,
     Scope,
     SharedItems,
     _LazyItems,
     concat_batches,
 )
 from coalform.network.message import AgentKind, MessageType
+from coalform.network.model import Network
+from coalform.network.radio import RadioSpec, round_time
 from coalform.network.topology import Topology
 
 __all__ = ["Batch", "Channel", "CommStats", "Engine", "Inbox", "PerfectChannel", "SharedItems"]
@@ -85,9 +89,13 @@ class PerfectChannel(Channel):
 class CommStats:
     """Communication and time counters of one run.
 
-    ``bytes`` counts every transmission of every message (each hop of a relayed one);
-    ``bytes_by_kind`` splits it by the *sender's* agent kind; ``rounds`` counts
-    :meth:`Engine.deliver` calls; ``critical_path_s`` is the parallel-time estimate.
+    ``bytes`` counts every transmission of every message (each hop of a relayed one, up to the
+    hop where a lost one was lost); ``bytes_by_kind`` splits it by the *sender's* agent kind;
+    ``rounds`` counts :meth:`Engine.deliver` calls; ``critical_path_s`` is the parallel-time
+    estimate. ``messages_lost`` counts messages posted by an agent that was up but never
+    delivered (lost on the channel, no route, receiver down, sender down while queued);
+    ``network_time_s`` is the radio model's time (:mod:`coalform.network.radio`).
+    These are results for the harness: an algorithm must not read them to decide anything.
     """
 
     bytes: int
@@ -98,6 +106,8 @@ class CommStats:
     bytes_by_kind: Mapping[str, int]
     bytes_by_type: Mapping[str, int]
     messages_by_type: Mapping[str, int]
+    messages_lost: int = 0
+    network_time_s: float = 0.0
 
 
 @dataclass
@@ -108,6 +118,7 @@ class _Counters:
     bytes_by_kind: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     bytes_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     messages_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    messages_lost: int = 0
 
 
 class Engine:
@@ -120,7 +131,14 @@ class Engine:
     topology
         The network over the robots (default: fully connected).
     channel
-        Loss/delay model (default: :class:`PerfectChannel`).
+        A custom :class:`Channel` hook applied to what the network delivers (default:
+        :class:`PerfectChannel`; tests and tracing).
+    network
+        The imperfect network (:class:`~coalform.network.model.Network`: channel loss, bursts,
+        delay, rate, failures, mobility); ``None`` (default) is the perfect network, on which
+        the engine behaves exactly as before the network model existed.
+    radio
+        The radio model for ``network_time_s`` (default: 2 ms per hop, 250 kbit/s).
 
     Examples
     --------
@@ -141,16 +159,27 @@ class Engine:
         n_services: int,
         topology: Topology | None = None,
         channel: Channel | None = None,
+        network: Network | None = None,
+        radio: RadioSpec | None = None,
     ) -> None:
         self.sizes: dict[AgentKind, int] = {
             AgentKind.ROBOT: n_robots,
             AgentKind.TASK: n_tasks,
             AgentKind.SERVICE: n_services,
         }
-        self.topology = topology if topology is not None else Topology(n_robots)
-        if self.topology.n != n_robots:
-            raise ValueError(f"topology has {self.topology.n} nodes for {n_robots} robots")
+        self._topology = topology if topology is not None else Topology(n_robots)
+        if self._topology.n != n_robots:
+            raise ValueError(f"topology has {self._topology.n} nodes for {n_robots} robots")
+        if network is not None and network.base is not self._topology:
+            raise ValueError("network: built over another topology than the engine's")
         self.channel = channel if channel is not None else PerfectChannel()
+        self._net = network
+        self._radio = radio if radio is not None else RadioSpec()
+        self._outbox: list[Batch] = []
+        self._load_nodes: list[NDArray[np.int64]] = []
+        self._load_bytes: list[NDArray[np.int64]] = []
+        self._max_hops = 0
+        self._network_time = 0.0
         self._round = 0
         self._pending: dict[int, dict[str, list[Batch]]] = defaultdict(lambda: defaultdict(list))
         self._c = _Counters()
@@ -169,9 +198,42 @@ class Engine:
         """The current round (number of completed :meth:`deliver` calls)."""
         return self._round
 
+    @property
+    def topology(self) -> Topology:
+        """The links between the robots in the current round (what their radios show them):
+        the static topology, or with moving robots the geometric links of the current
+        positions. It says nothing of which robots are down."""
+        if self._net is not None and self._net.walk is not None:
+            return self._net.physical()
+        return self._topology
+
     def host(self, kind: AgentKind, index: ArrayLike) -> NDArray[np.int64]:
         """The robot node(s) hosting agents ``index`` of ``kind``."""
         return self._hosts[kind][np.asarray(index, dtype=_I64)]
+
+    def rehost(self, kind: AgentKind, index: ArrayLike, robot: ArrayLike) -> None:
+        """Move task or service agents ``index`` to robot(s) ``robot`` from now on.
+
+        An agent is up exactly when its host robot is; an algorithm that has detected (by
+        silence) that an agent's host went down re-hosts the agent on a robot it believes up,
+        and restores the agent's state itself (the engine moves no state). Later posts leave
+        from the new host, and messages still in flight to the agent are delivered to it there.
+
+        Examples
+        --------
+        >>> eng = Engine(n_robots=4, n_tasks=2, n_services=1)
+        >>> eng.rehost(AgentKind.TASK, [1], [3]); eng.host(AgentKind.TASK, [0, 1]).tolist()
+        [0, 3]
+        """
+        if kind is AgentKind.ROBOT:
+            raise ValueError("rehost: robots are their own hosts")
+        idx = np.asarray(index, dtype=_I64).reshape(-1)
+        to = np.broadcast_to(np.asarray(robot, dtype=_I64), idx.shape)
+        self._check_range("rehost", kind, idx)
+        self._check_range("rehost", AgentKind.ROBOT, to)
+        hosts = self._hosts[kind].copy()
+        hosts[idx] = to
+        self._hosts[kind] = hosts
 
     def observe(self, callback: Callable[[Batch, NDArray[np.int64]], None]) -> None:
         """Call ``callback(batch, transmissions)`` for every batch as it is counted.
@@ -202,11 +264,15 @@ class Engine:
         batch = self._make(mtype, "unicast", src_a, dst_a, fields, items, counts)
         if not len(batch):
             return
-        hops = self.topology.hops(
-            self.host(mtype.sender, batch.src), self.host(mtype.receiver, batch.dst)
-        )
-        self._count(batch, np.maximum(hops, 1))
-        self._queue(batch)
+        if self._net is not None:
+            self._post(batch)
+            return
+        src_node = self.host(mtype.sender, batch.src)
+        hops = self._topology.hops(src_node, self.host(mtype.receiver, batch.dst))
+        tx = np.maximum(hops, 1)
+        self._count(batch, tx)
+        self._note_radio(src_node, batch, int(hops.max(initial=0)))
+        self._queue(batch, self._round)
 
     def broadcast(
         self,
@@ -242,9 +308,16 @@ class Engine:
             batch = self._make(mtype, scope, src_a, dst, fields, items, counts)
         if not len(batch):
             return
-        per = 1 if scope == "neighbours" else self.topology.flood_transmissions()
+        if self._net is not None:
+            self._post(batch)
+            return
+        topo = self._topology
+        per = 1 if scope == "neighbours" else topo.flood_transmissions()
         self._count(batch, np.full(len(batch), per, dtype=_I64))
-        self._queue(batch)
+        flood = scope == "all" and not topo.complete
+        hops = topo.diameter_estimate() if flood else 1
+        self._note_radio(self.host(mtype.sender, batch.src), batch, hops)
+        self._queue(batch, self._round)
 
     def _fields(
         self, mtype: MessageType, k: int, fields: Mapping[str, ArrayLike] | None
@@ -365,23 +438,170 @@ class Engine:
         for observer in self._observers:
             observer(batch, transmissions)
 
-    def _queue(self, batch: Batch) -> None:
-        for when, delivered in self.channel.transmit(batch, self._round):
+    def _queue(self, batch: Batch, round: int) -> None:
+        for when, delivered in self.channel.transmit(batch, round):
             self._pending[max(when, self._round)][batch.type.name].append(delivered)
+
+    def _note_radio(self, src_node: NDArray[np.int64], batch: Batch, hops: int) -> None:
+        """Remember what each sender transmits this round, for the radio model."""
+        mtype = batch.type
+        self._load_nodes.append(src_node)
+        self._load_bytes.append(mtype.fixed_size + batch.counts * mtype.item_size)
+        self._max_hops = max(self._max_hops, hops)
+
+    # ------------------------------------------------------------------ the imperfect network
+    def _post(self, batch: Batch) -> None:
+        """Posting on the network model: senders down send nothing; the rest is transmitted
+        now, or queued behind the sender's rate limit."""
+        net = self._net
+        assert net is not None
+        src_node = self.host(batch.type.sender, batch.src)
+        up = ~net.down[src_node]
+        if not up.all():
+            batch = batch.select(up)
+            if not len(batch):
+                return
+        if net.credit is not None:
+            self._outbox.append(batch)
+        else:
+            self._transmit(batch)
+
+    def _transmit(self, batch: Batch) -> None:
+        """Put ``batch`` on the air this round: count it, lose some, delay the rest."""
+        net = self._net
+        assert net is not None
+        mtype = batch.type
+        k = len(batch)
+        src_node = self.host(mtype.sender, batch.src)
+        ep = net.epoch()
+        route = ep.topology
+        if batch.scope == "unicast":
+            dst_node = self.host(mtype.receiver, batch.dst)
+            hops = route.hops(src_node, dst_node)
+            hops = np.where(net.down[dst_node], -1, hops)
+            no_route = hops < 0
+            lost, tx = net.lose_unicast(src_node, np.maximum(hops, 0))
+            tx = np.where(no_route, 0, tx)
+            lost |= no_route
+            reach = None
+            max_hops = int(tx.max(initial=0))
+        else:
+            lost = net.lose_broadcast(src_node)
+            if batch.scope == "neighbours" or route.complete:
+                per = np.ones(k, dtype=_I64)
+            else:  # a flood: every robot up in the sender's component rebroadcasts once
+                sizes = np.bincount(ep.labels[ep.labels >= 0])
+                per = sizes[ep.labels[src_node]].astype(_I64)
+            tx = np.where(lost, 1, per)
+            reach = (
+                Reach(np.zeros(k, dtype=_I64), (route,), (ep.labels,), src_node)
+                if net.degrades
+                else None
+            )
+            flood = batch.scope == "all" and not route.complete
+            max_hops = route.diameter_estimate() if flood else 1
+        self._count(batch, tx)
+        self._note_radio(src_node, batch, max_hops)
+        sent = np.flatnonzero(~lost)
+        self._c.messages_lost += k - len(sent)
+        if not len(sent):
+            return
+        if route is not batch.topology or len(sent) < k:
+            batch = dataclasses.replace(batch.select(~lost), topology=route, reach=None)
+            if reach is not None:
+                batch = dataclasses.replace(batch, reach=reach.take(sent))
+        delay = net.delays(len(batch))
+        if not delay.any():
+            self._queue(batch, self._round)
+            return
+        for d in np.unique(delay).tolist():
+            self._queue(batch.select(delay == d), self._round + d)
+
+    def _drain_outbox(self) -> None:
+        """The rate limit: every robot transmits its queued messages in posting order while
+        its credit lasts (see :mod:`coalform.network.channel`)."""
+        net = self._net
+        assert net is not None and net.credit is not None
+        n = self.sizes[AgentKind.ROBOT]
+        ahead = np.zeros(n)
+        spent = np.zeros(n)
+        keep: list[Batch] = []
+        for batch in self._outbox:
+            mtype = batch.type
+            nodes = self.host(mtype.sender, batch.src)
+            up = ~net.down[nodes]
+            if not up.all():  # a sender that went down loses its queue
+                self._c.messages_lost += int((~up).sum())
+                batch, nodes = batch.select(up), nodes[up]
+                if not len(batch):
+                    continue
+            size = (mtype.fixed_size + batch.counts * mtype.item_size).astype(float)
+            order = np.argsort(nodes, kind="stable")
+            cum = np.cumsum(size[order])
+            sn = nodes[order]
+            start = np.flatnonzero(np.concatenate([[True], sn[1:] != sn[:-1]]))
+            base = np.repeat(cum[start] - size[order][start], np.diff(np.append(start, len(sn))))
+            before = np.empty(len(size))
+            before[order] = cum - size[order] - base
+            go = before + ahead[nodes] < net.credit[nodes]
+            ahead += np.bincount(nodes, weights=size, minlength=n)
+            spent += np.bincount(nodes[go], weights=size[go], minlength=n)
+            if go.any():
+                self._transmit(batch.select(go) if not go.all() else batch)
+            if not go.all():
+                keep.append(batch.select(~go))
+        net.credit = net.credit - spent
+        self._outbox = keep
+
+    def _arrive(self, parts: list[Batch]) -> Batch:
+        """What of ``parts`` reaches receivers up now (unicasts to a down host are lost)."""
+        net = self._net
+        if net is None:
+            return concat_batches(parts)
+        out = []
+        for b in parts:
+            kind = b.type.receiver
+            if b.scope == "unicast":
+                ok = ~net.down[self.host(kind, b.dst)]
+                if not ok.all():
+                    self._c.messages_lost += int((~ok).sum())
+                    b = b.select(ok)
+            elif b.reach is not None:
+                nodes = self._hosts[kind]
+                b = dataclasses.replace(b, reach=b.reach.receivers(nodes, ~net.down[nodes]))
+            out.append(b)
+        return concat_batches(out)
 
     # ------------------------------------------------------------------ rounds
     def deliver(self) -> Inbox:
         """End the current round: return what arrives now, start the next round."""
+        if self._net is not None and self._outbox:
+            self._drain_outbox()
         due = self._pending.pop(self._round, {})
-        batches = {name: concat_batches(parts) for name, parts in due.items()}
+        batches = {name: self._arrive(parts) for name, parts in due.items()}
         inbox = Inbox(self._round, batches, self.topology, self.sizes)
+        self._close_radio_round()
         self._round += 1
+        if self._net is not None:
+            self._net.begin(self._round)
         return inbox
+
+    def _open_round_time(self) -> float:
+        """The radio time of what the current (unfinished) round has transmitted so far."""
+        if not self._load_nodes:
+            return 0.0
+        nodes = np.concatenate(self._load_nodes)
+        load = np.bincount(nodes, weights=np.concatenate(self._load_bytes))
+        return round_time(self._radio, float(load.max()), self._max_hops)
+
+    def _close_radio_round(self) -> None:
+        self._network_time += self._open_round_time()
+        self._load_nodes, self._load_bytes, self._max_hops = [], [], 0
 
     @property
     def idle(self) -> bool:
-        """True when no message is in flight."""
-        return not self._pending
+        """True when no message is in flight (none queued, none delayed)."""
+        return not self._pending and not self._outbox
 
     # ------------------------------------------------------------------ compute time
     @contextmanager
@@ -432,4 +652,6 @@ class Engine:
             bytes_by_kind=dict(c.bytes_by_kind),
             bytes_by_type=dict(c.bytes_by_type),
             messages_by_type=dict(c.messages_by_type),
+            messages_lost=c.messages_lost,
+            network_time_s=self._network_time + self._open_round_time(),
         )

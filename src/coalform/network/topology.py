@@ -20,7 +20,7 @@ from coalform.errors import TopologyError
 if TYPE_CHECKING:  # networkx is imported lazily: the complete network never needs it
     import networkx as nx
 
-__all__ = ["Topology", "parse_topology"]
+__all__ = ["Topology", "geometric_adjacency", "parse_topology"]
 
 _CACHE_CELLS = 16_000_000
 """Distance entries (int32) the BFS-row cache may hold: about 64 MB."""
@@ -34,12 +34,21 @@ class Topology:
 
     ``graph`` is None for the fully connected network (the paper's assumption), where every
     message is one hop and a broadcast reaches everyone in one transmission.
+    ``positions`` (``(n, 2)`` in the unit square) is set for geometric networks.
+
+    :meth:`from_adjacency` builds a topology straight from a CSR adjacency (no networkx; used
+    for the links of moving robots and the links among the robots still up), which may be
+    disconnected: :meth:`hops` is then ``-1`` between nodes with no route.
     """
 
     n: int
     spec: str = "complete"
     graph: nx.Graph | None = None
+    positions: NDArray[np.float64] | None = field(default=None, repr=False)
+    radius: float | None = None
     _adj: sp.csr_array | None = field(default=None, repr=False)
+    _sparse: bool = field(default=False, repr=False)
+    _diameter_estimate: int | None = field(default=None, repr=False)
     _rows: dict[int, NDArray[np.int32]] = field(default_factory=dict, repr=False)
     _stacks: dict[bytes, tuple[NDArray[np.int64], NDArray[np.int32]]] = field(
         default_factory=dict, repr=False
@@ -48,6 +57,7 @@ class Topology:
     def __post_init__(self) -> None:
         if self.graph is None:
             return
+        self._sparse = True
         import networkx as nx
 
         g = self.graph
@@ -62,10 +72,58 @@ class Topology:
         self._adj = sp.csr_array(nx.to_scipy_sparse_array(g, nodelist=range(self.n), format="csr"))
         self._adj.data[:] = 1
 
+    @classmethod
+    def from_adjacency(
+        cls,
+        n: int,
+        adjacency: sp.csr_array,
+        spec: str,
+        *,
+        positions: NDArray[np.float64] | None = None,
+        radius: float | None = None,
+    ) -> Topology:
+        """A topology over ``n`` nodes with the given symmetric 0/1 CSR adjacency (may be
+        disconnected; ``graph`` is then built only if asked for).
+
+        Examples
+        --------
+        >>> adj = sp.csr_array(np.array([[0, 1, 0], [1, 0, 0], [0, 0, 0]]))
+        >>> Topology.from_adjacency(3, adj, "two-and-one").hops(np.array([0, 0]), np.array([1, 2]))
+        array([ 1, -1])
+        """
+        adj = sp.csr_array(adjacency)
+        if adj.shape != (n, n):
+            raise TopologyError(f"topology {spec}: adjacency of shape {adj.shape} for {n} nodes")
+        topo = cls(n, spec, None, positions, radius)
+        topo._adj = adj
+        topo._sparse = True
+        return topo
+
     @property
     def complete(self) -> bool:
         """True for the fully connected network."""
-        return self.graph is None
+        return not self._sparse
+
+    def networkx(self) -> nx.Graph:
+        """The graph as networkx (built from the adjacency when constructed without one)."""
+        import networkx as nx
+
+        if self.graph is None:
+            if self.complete:
+                return nx.complete_graph(self.n)
+            g = nx.from_scipy_sparse_array(self.adjacency)
+            g.add_nodes_from(range(self.n))
+            self.graph = g
+        return self.graph
+
+    def components(self) -> NDArray[np.int64]:
+        """Connected-component label of every node (all 0 on the complete network)."""
+        if self.complete:
+            return np.zeros(self.n, dtype=np.int64)
+        from scipy.sparse.csgraph import connected_components
+
+        _, labels = connected_components(self.adjacency, directed=False)
+        return np.asarray(labels, dtype=np.int64)
 
     @property
     def adjacency(self) -> sp.csr_array:
@@ -92,7 +150,8 @@ class Topology:
             return
         dist = shortest_path(self.adjacency, unweighted=True, indices=missing)
         for v, row in zip(missing, np.atleast_2d(dist), strict=True):
-            self._rows[v] = row.astype(np.int32)
+            # unreachable nodes (only on a disconnected topology) are -1
+            self._rows[v] = np.where(np.isfinite(row), row, -1).astype(np.int32)
         excess = len(self._rows) - max(self._row_budget(), len(nodes))
         if excess > 0:  # forget the oldest rows, never the ones just asked for
             wanted = set(nodes)
@@ -113,7 +172,7 @@ class Topology:
         return np.stack([self._rows[int(v)] for v in nodes])
 
     def hops(self, a: NDArray[np.int64], b: NDArray[np.int64]) -> NDArray[np.int64]:
-        """Hop counts between node arrays ``a`` and ``b`` (elementwise).
+        """Hop counts between node arrays ``a`` and ``b`` (elementwise; ``-1``: no route).
 
         BFS trees are computed from the side with fewer distinct nodes, a bounded number at a
         time, and cached (up to about 64 MB); memory stays ``O(pairs + cache)`` for any ``n``.
@@ -169,7 +228,20 @@ class Topology:
             return 1 if self.n > 1 else 0
         import networkx as nx
 
-        return int(nx.diameter(self.graph)) if self.n > 1 else 0
+        return int(nx.diameter(self.networkx())) if self.n > 1 else 0
+
+    def diameter_estimate(self) -> int:
+        """A cheap diameter estimate: the double sweep (the eccentricity of the node farthest
+        from node 0's farthest node; two breadth-first searches). Exact on trees and on the
+        complete network, a lower bound in general; on a disconnected topology, the largest
+        such sweep within a component is taken from node 0's component only."""
+        if self.complete or self.n < 2:
+            return 1 if self.n > 1 else 0
+        if self._diameter_estimate is None:
+            first = self.distances_from(np.array([0]))[0]
+            far = int(np.argmax(first))
+            self._diameter_estimate = int(self.distances_from(np.array([far]))[0].max())
+        return self._diameter_estimate
 
 
 def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) -> Topology:
@@ -216,7 +288,7 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
                 raise ValueError("radius must be > 0")
             pos = rng.random((n, 2))
             g = nx.random_geometric_graph(n, radius, pos=dict(enumerate(pos.tolist())))
-            return Topology(n, f"geometric:{radius:g}", g)
+            return Topology(n, f"geometric:{radius:g}", g, pos, radius)
         if name == "small-world":
             k_str, p_str = arg.split(",")
             k, p = int(k_str), float(p_str)
@@ -231,3 +303,25 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
         f"unknown topology {spec!r}; use complete, geometric:RADIUS, grid, ring, path or"
         " small-world:K,P"
     )
+
+
+def geometric_adjacency(positions: NDArray[np.float64], radius: float) -> sp.csr_array:
+    """The 0/1 CSR adjacency linking points within ``radius`` (Euclidean), by a k-d tree:
+    ``O(n log n + edges)``, no networkx (cheap enough to recompute every round).
+
+    Examples
+    --------
+    >>> pts = np.array([[0.0, 0.0], [0.05, 0.0], [0.5, 0.5]])
+    >>> geometric_adjacency(pts, 0.1).toarray().tolist()
+    [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
+    """
+    from scipy.spatial import cKDTree
+
+    n = len(positions)
+    pairs = cKDTree(positions).query_pairs(radius, output_type="ndarray")
+    rows = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int32)
+    cols = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int32)
+    data = np.ones(len(rows), dtype=np.int8)
+    adj = sp.csr_array((data, (rows, cols)), shape=(n, n))
+    adj.sort_indices()
+    return adj

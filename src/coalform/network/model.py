@@ -1,0 +1,238 @@
+"""The imperfect network of one run: channel, failures and mobility, with their random state.
+
+A :class:`Network` is built by the harness (:func:`coalform.solve`) from specs and the run's
+generators and handed to the :class:`~coalform.network.engine.Engine`, which consults it on
+every transmission and at every round's end. The harness keeps its own reference to read what
+happened (:meth:`Network.down_at`, :meth:`Network.failed_robots`); the engine exposes none of
+it to algorithms, which must detect failures by silence and timeouts.
+
+Routing: messages travel over the *routing topology*, the current links (moving robots: the
+geometric links of the current positions) among the robots that are up; a down robot relays
+nothing. A unicast with no route when it is transmitted is lost (counted, never sent); a
+broadcast reaches the receivers in its sender's connected component (``all``) or among its
+neighbours (``neighbours``) that are up when it is delivered.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from coalform.errors import InvalidParameterError
+from coalform.network.channel import ChannelSpec, GilbertElliott
+from coalform.network.failures import FailureSchedule
+from coalform.network.mobility import MobilitySpec, Waypoint
+from coalform.network.topology import Topology, geometric_adjacency
+
+__all__ = ["Network", "NetworkEpoch"]
+
+_I64 = np.int64
+
+
+@dataclass(frozen=True, eq=False)
+class NetworkEpoch:
+    """The network as it was when some messages were transmitted: the routing topology and
+    every node's connected-component label in it (``-1``: the robot was down)."""
+
+    topology: Topology
+    labels: NDArray[np.int64]
+
+
+class Network:
+    """Channel, failures and mobility of one run (see the module docstring).
+
+    Parameters
+    ----------
+    topology
+        The static topology (for mobility: a geometric one, giving the start positions and
+        the radius).
+    channel
+        Loss, bursts, delay and rate (default: perfect).
+    failures
+        Who goes down when (default: nobody).
+    mobility
+        Random waypoint speed (default: static).
+    channel_rng, mobility_rng
+        The run's ``channel`` and ``mobility`` streams (:func:`coalform.seeding`); required
+        when the channel loses or delays, or when robots move.
+
+    Examples
+    --------
+    >>> from coalform.network.failures import FailureSpec
+    >>> sched = FailureSchedule.draw(FailureSpec(0.5, at=(1, 1)), 4, np.random.default_rng(0))
+    >>> net = Network(Topology(4), failures=sched)
+    >>> int(net.down.sum())
+    0
+    >>> net.begin(1); int(net.down.sum())
+    2
+    """
+
+    def __init__(
+        self,
+        topology: Topology,
+        *,
+        channel: ChannelSpec | None = None,
+        failures: FailureSchedule | None = None,
+        mobility: MobilitySpec | None = None,
+        channel_rng: np.random.Generator | None = None,
+        mobility_rng: np.random.Generator | None = None,
+    ) -> None:
+        self.n = topology.n
+        self.base = topology
+        self.channel = channel if channel is not None else ChannelSpec()
+        self.failures = failures if failures is not None and len(failures.robots) else None
+        self.mobility = mobility if mobility is not None and not mobility.static else None
+        needs_rng = self.channel.loss > 0 or self.channel.delay != (0, 0)
+        if needs_rng and channel_rng is None:
+            raise InvalidParameterError("network: a lossy or delaying channel needs channel_rng")
+        self.rng = channel_rng if channel_rng is not None else np.random.default_rng(0)
+        self.burst = (
+            GilbertElliott(self.n, loss=self.channel.loss, burst=self.channel.burst, rng=self.rng)
+            if self.channel.burst is not None and self.channel.loss > 0
+            else None
+        )
+        self.walk: Waypoint | None = None
+        if self.mobility is not None:
+            if topology.positions is None or topology.radius is None:
+                raise InvalidParameterError(
+                    f"mobility {self.mobility} needs a geometric topology (geometric:R), got"
+                    f" {topology.spec!r}"
+                )
+            if mobility_rng is None:
+                raise InvalidParameterError("network: mobility needs mobility_rng")
+            self.walk = Waypoint(topology.positions, speed=self.mobility.speed, rng=mobility_rng)
+        self.round = 0
+        self.down: NDArray[np.bool_] = np.zeros(self.n, dtype=bool)
+        self._physical: Topology = topology
+        self._physical_round = 0
+        self._epoch: NetworkEpoch | None = None
+        self.credit: NDArray[np.float64] | None = (
+            np.full(self.n, float(self.channel.rate)) if self.channel.rate is not None else None
+        )
+        self.begin(0)
+
+    # ------------------------------------------------------------------ the round clock
+    @property
+    def degrades(self) -> bool:
+        """True when some robot can be down or a partition can appear (broadcasts then need
+        to know who could hear them)."""
+        return self.failures is not None or self.walk is not None
+
+    def begin(self, round: int) -> None:
+        """Start ``round`` (``>=`` the current one): robots move, radio states step and credit
+        grows once per round passed; failures take effect."""
+        if round < self.round:
+            raise ValueError(f"network: round {round} is before the current {self.round}")
+        for _ in range(round - self.round):
+            if self.walk is not None:
+                self.walk.step()
+                self._epoch = None
+            if self.burst is not None:
+                self.burst.step()
+            if self.credit is not None and self.channel.rate is not None:
+                rate = float(self.channel.rate)
+                self.credit = np.minimum(self.credit + rate, rate)
+        self.round = round
+        if self.failures is not None:
+            new = self.failures.down(round, self.n)
+            if not np.array_equal(new, self.down):
+                self.down = new
+                self._epoch = None
+
+    # ------------------------------------------------------------------ topology now
+    def physical(self) -> Topology:
+        """The links of the current round (recomputed from the positions when robots move)."""
+        if self.walk is not None and self._physical_round != self.round:
+            assert self.base.radius is not None
+            adj = geometric_adjacency(self.walk.positions, self.base.radius)
+            self._physical = Topology.from_adjacency(
+                self.n,
+                adj,
+                f"{self.base.spec}@{self.round}",
+                positions=self.walk.positions.copy(),
+                radius=self.base.radius,
+            )
+            self._physical_round = self.round
+        return self._physical
+
+    def epoch(self) -> NetworkEpoch:
+        """The routing topology of the current round (links among up robots) and its
+        component labels, built on first use in a round."""
+        if self._epoch is None:
+            phys = self.physical()
+            if not self.down.any():
+                route = phys
+                labels = phys.components()
+            elif phys.complete:
+                route = phys
+                labels = np.where(self.down, -1, 0).astype(_I64)
+            else:
+                up = sp.diags_array((~self.down).astype(np.int8))
+                adj = sp.csr_array(up @ phys.adjacency @ up)
+                adj.eliminate_zeros()
+                route = Topology.from_adjacency(
+                    self.n,
+                    adj,
+                    f"{phys.spec}-down{int(self.down.sum())}",
+                    positions=phys.positions,
+                    radius=phys.radius,
+                )
+                labels = np.where(self.down, -1, route.components()).astype(_I64)
+            self._epoch = NetworkEpoch(route, labels)
+        return self._epoch
+
+    def routing(self) -> Topology:
+        """The current routing topology (see :meth:`epoch`)."""
+        return self.epoch().topology
+
+    # ------------------------------------------------------------------ the channel
+    def lose_unicast(
+        self, src_node: NDArray[np.int64], hops: NDArray[np.int64]
+    ) -> tuple[NDArray[np.bool_], NDArray[np.int64]]:
+        """``(lost, transmissions)`` of unicasts routed over ``hops`` (``>= 0``) radio hops."""
+        k = len(hops)
+        tx = np.maximum(hops, 1)
+        p = self.channel.loss
+        if p == 0 or k == 0:
+            return np.zeros(k, dtype=bool), tx
+        radio = hops >= 1
+        if self.burst is not None:
+            first = self.burst.bad[src_node]
+        else:
+            first = self.rng.random(k) < p
+        # relay hops 2..h: the first lost one is hop 1 + Geometric(p)
+        fail_at = np.where(first, 1, 1 + self.rng.geometric(p, size=k))
+        lost = radio & (fail_at <= hops)
+        tx = np.where(lost, fail_at, tx)
+        return lost, tx.astype(_I64)
+
+    def lose_broadcast(self, src_node: NDArray[np.int64]) -> NDArray[np.bool_]:
+        """Which broadcasts are lost (their sender's one transmission)."""
+        k = len(src_node)
+        if self.channel.loss == 0 or k == 0:
+            return np.zeros(k, dtype=bool)
+        if self.burst is not None:
+            return self.burst.bad[src_node].copy()
+        return self.rng.random(k) < self.channel.loss
+
+    def delays(self, k: int) -> NDArray[np.int64]:
+        """Rounds of delay of ``k`` delivered messages (uniform in ``[A, B]``)."""
+        a, b = self.channel.delay
+        if b == 0:
+            return np.zeros(k, dtype=_I64)
+        return self.rng.integers(a, b + 1, size=k).astype(_I64)
+
+    # ------------------------------------------------------------------ for the harness
+    def down_at(self, round: int) -> NDArray[np.bool_]:
+        """Which robots are down during ``round`` (harness only: algorithms must not ask)."""
+        if self.failures is None:
+            return np.zeros(self.n, dtype=bool)
+        return self.failures.down(round, self.n)
+
+    def failed_robots(self, rounds: int) -> NDArray[np.int64]:
+        """Robot positions down in the last round of a run of ``rounds`` rounds (round 0 for
+        a run that delivered nothing): the robots the allocation may not use."""
+        return np.flatnonzero(self.down_at(max(rounds - 1, 0))).astype(_I64)
