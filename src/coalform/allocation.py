@@ -12,9 +12,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
-from coalform.errors import InvalidAllocationError, Issue
+from coalform.errors import InvalidAllocationError, InvalidParameterError, Issue
 from coalform.problem.model import Problem
 
 __all__ = ["UNASSIGNED", "Allocation", "CheckResult", "check"]
@@ -184,12 +184,16 @@ class CheckResult:
         return int(self.complete.sum())
 
 
-def check(problem: Problem, allocation: Allocation) -> CheckResult:
+def check(
+    problem: Problem, allocation: Allocation, *, failed: ArrayLike | None = None
+) -> CheckResult:
     """Check an allocation against a problem, independently of any algorithm.
 
     A robot may be assigned to at most one task (structural: one entry per robot) and only for a
     service it offers. A task is complete when, for every service, at least the required number
-    of robots perform it there; extra members are allowed but wasted.
+    of robots perform it there; extra members are allowed but wasted. ``failed`` lists the ids
+    of robots that crashed (down at the end of the run): an allocation that assigns any of them
+    is infeasible.
 
     Examples
     --------
@@ -199,6 +203,8 @@ def check(problem: Problem, allocation: Allocation) -> CheckResult:
     5
     >>> check(p, Allocation([0, 0], [1, 0])).violations
     ('robot 0 (index 0) does not offer service 1',)
+    >>> check(p, Allocation([0, 0], [0, 1]), failed=[1]).violations
+    ('robot 1 (index 1) crashed, so cannot be assigned',)
     """
     n, m, S = problem.n_robots, problem.n_tasks, problem.service_types
     none = np.zeros(m, dtype=bool)
@@ -214,6 +220,19 @@ def check(problem: Problem, allocation: Allocation) -> CheckResult:
     violations += _describe(problem, np.flatnonzero(bad_task), "is assigned to no valid task")
     violations += _describe(problem, np.flatnonzero(bad_service), "performs no valid service")
     violations += _describe(problem, np.flatnonzero(half), "has a task xor a service")
+    if failed is not None:
+        ids = np.asarray(failed, dtype=np.int64).reshape(-1)
+        index = problem.robot_index
+        unknown = [int(i) for i in ids.tolist() if int(i) not in index]
+        if unknown:
+            raise InvalidParameterError(
+                f"failed robots {unknown[:5]} are not robot ids of the problem"
+            )
+        down = np.zeros(n, dtype=bool)
+        down[[index[int(i)] for i in ids.tolist()]] = True
+        violations += _describe(
+            problem, np.flatnonzero(on & down), "crashed, so cannot be assigned"
+        )
     ok = on & ~bad_task & ~bad_service & ~half
     idx = np.flatnonzero(ok)
     lacks = idx[~problem.capability[idx, service[idx]]]

@@ -64,11 +64,22 @@ class Outcome:
     params: Mapping[str, Any] = field(default_factory=dict)
     bytes_by_kind: Mapping[str, int] = field(default_factory=dict)
     allocation: Allocation | None = None
+    network_time_s: float = 0.0
+    messages_lost: int = 0
+    failed_robots: tuple[int, ...] = ()
+    optimal_utility_survivors: float | None = None
+    optimal_survivors_proven: bool = True
+    optimal_survivors_s: float = 0.0
+    channel: str = "none"
+    failures: str = "none"
+    mobility: str = "none"
+    radio: str = "latency=2ms,rate=250kbps"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", Status(self.status))
         object.__setattr__(self, "params", FrozenMap(self.params))
         object.__setattr__(self, "bytes_by_kind", FrozenMap(self.bytes_by_kind))
+        object.__setattr__(self, "failed_robots", tuple(int(i) for i in self.failed_robots))
 
     @property
     def success(self) -> bool:
@@ -81,6 +92,18 @@ class Outcome:
         if not self.optimal_utility:
             return None
         return 100.0 * self.utility / self.optimal_utility
+
+    @property
+    def robots_failed(self) -> int:
+        """How many robots were down at the end of the run."""
+        return len(self.failed_robots)
+
+    @property
+    def percent_utility_survivors(self) -> float | None:
+        """``100 * utility / optimal_utility_survivors`` (None when unknown or zero)."""
+        if not self.optimal_utility_survivors:
+            return None
+        return 100.0 * self.utility / self.optimal_utility_survivors
 
     @property
     def communication_mb(self) -> float:

@@ -8,25 +8,40 @@ gives an outcome with status ``timeout`` or ``memory`` instead of an exception.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 import traceback
-from collections.abc import Mapping
+from collections import OrderedDict
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from typing import Any
+
+import numpy as np
 
 from coalform.algorithms.base import Algorithm, RunResult
 from coalform.algorithms.registry import create
 from coalform.allocation import check
-from coalform.errors import CoalformError
+from coalform.errors import CoalformError, InvalidParameterError
 from coalform.limits import run_limited
+from coalform.network.channel import ChannelSpec, parse_channel
 from coalform.network.engine import CommStats, Engine
+from coalform.network.failures import (
+    FailureSchedule,
+    FailureSpec,
+    default_window,
+    parse_failures,
+)
+from coalform.network.mobility import MobilitySpec, parse_mobility
+from coalform.network.model import Network
+from coalform.network.radio import RadioSpec, parse_radio
 from coalform.network.topology import Topology, parse_topology
 from coalform.optimal import optimal
 from coalform.outcome import Outcome, Status
 from coalform.problem.model import Problem
-from coalform.seeding import run_generators
+from coalform.seeding import network_generators, run_generators
 
-__all__ = ["optimal_utility", "solve"]
+__all__ = ["NetworkSpecs", "optimal_utility", "optimal_utility_survivors", "solve"]
 
 log = logging.getLogger(__name__)
 
@@ -37,25 +52,141 @@ def optimal_utility(problem: Problem, *, time_limit: float | None = 60.0) -> tup
     return (sol.utility if sol.proven else sol.bound), sol.proven
 
 
+_SURVIVORS: OrderedDict[tuple[str, bytes, float | None], tuple[float, bool]] = OrderedDict()
+_SURVIVORS_KEPT = 256
+
+
+def optimal_utility_survivors(
+    problem: Problem, failed: Sequence[int] | np.ndarray, *, time_limit: float | None = 60.0
+) -> tuple[float, bool]:
+    """``(value, proven)`` of the optimum over the robots not in ``failed`` (robot positions):
+    the exact optimum code (max-flow, else the MILP, whose bound is given when it is not
+    proven within ``time_limit``). Cached per process by problem and failed set, so every
+    algorithm facing one failure draw pays for it once.
+
+    Examples
+    --------
+    >>> from coalform.problem import generate
+    >>> p = generate(30, 10, 3, 1, seed=2)
+    >>> optimal_utility_survivors(p, [])[0] == optimal_utility(p)[0]
+    True
+    """
+    down = np.unique(np.asarray(failed, dtype=np.int64))
+    if not len(down):
+        return optimal_utility(problem, time_limit=time_limit)
+    key = (problem.fingerprint(), down.tobytes(), time_limit)
+    hit = _SURVIVORS.get(key)
+    if hit is not None:
+        _SURVIVORS.move_to_end(key)
+        return hit
+    keep = np.ones(problem.n_robots, dtype=bool)
+    keep[down] = False
+    if not keep.any():
+        value: tuple[float, bool] = (0.0, True)
+    else:
+        survivors = Problem.from_arrays(
+            problem.capability[keep], problem.requirements, problem.utilities
+        )
+        value = optimal_utility(survivors, time_limit=time_limit)
+    _SURVIVORS[key] = value
+    if len(_SURVIVORS) > _SURVIVORS_KEPT:
+        _SURVIVORS.popitem(last=False)
+    return value
+
+
+@dataclass(frozen=True)
+class NetworkSpecs:
+    """The network conditions of a run, parsed (see :mod:`coalform.network`).
+
+    ``off`` is True for the perfect network (no channel effect, no failures, no mobility):
+    the engine then runs exactly as it always has.
+    """
+
+    channel: ChannelSpec = field(default_factory=ChannelSpec)
+    failures: FailureSpec = field(default_factory=FailureSpec)
+    mobility: MobilitySpec = field(default_factory=MobilitySpec)
+    radio: RadioSpec = field(default_factory=RadioSpec)
+
+    @classmethod
+    def parse(
+        cls,
+        *,
+        channel: str | ChannelSpec | None = None,
+        failures: str | FailureSpec | None = None,
+        mobility: str | MobilitySpec | None = None,
+        radio: str | RadioSpec | None = None,
+    ) -> NetworkSpecs:
+        """Parse the four specs (:class:`InvalidParameterError` naming the bad one)."""
+        return cls(
+            parse_channel(channel),
+            parse_failures(failures),
+            parse_mobility(mobility),
+            parse_radio(radio),
+        )
+
+    @property
+    def off(self) -> bool:
+        """True on the perfect network."""
+        return self.channel.perfect and self.failures.none and self.mobility.static
+
+
+@dataclass(frozen=True)
+class _Executed:
+    result: RunResult
+    stats: CommStats
+    elapsed: float
+    spec: str
+    failed: np.ndarray
+
+
 def _execute(
-    problem: Problem, algorithm: Algorithm[Any], topology_spec: str | Topology, seed: int | None
-) -> tuple[RunResult, CommStats, float, str]:
+    problem: Problem,
+    algorithm: Algorithm[Any],
+    topology_spec: str | Topology,
+    seed: int | None,
+    specs: NetworkSpecs | None = None,
+    network_seed: int | None = None,
+    window: tuple[int, int] | None = None,
+) -> _Executed:
+    specs = specs if specs is not None else NetworkSpecs()
     gens = run_generators(seed)
     topology = (
         topology_spec
         if isinstance(topology_spec, Topology)
         else parse_topology(topology_spec, problem.n_robots, gens["topology"])
     )
+    network = None
+    if not specs.off:
+        ngens = network_generators(seed if network_seed is None else network_seed)
+        schedule = (
+            None
+            if specs.failures.none
+            else FailureSchedule.draw(
+                specs.failures, problem.n_robots, ngens["failures"], window=window
+            )
+        )
+        network = Network(
+            topology,
+            channel=specs.channel,
+            failures=schedule,
+            mobility=specs.mobility,
+            channel_rng=gens["channel"],
+            mobility_rng=ngens["mobility"],
+        )
     engine = Engine(
         n_robots=problem.n_robots,
         n_tasks=problem.n_tasks,
         n_services=problem.service_types,
         topology=topology,
+        network=network,
+        radio=specs.radio,
     )
     t0 = time.perf_counter()
     result = algorithm.run(problem, engine=engine, rng=gens["algorithm"])
     elapsed = time.perf_counter() - t0
-    return result, engine.stats(), elapsed, topology.spec
+    stats = engine.stats()
+    failed = network.failed_robots(stats.rounds) if network is not None else np.zeros(0, np.int64)
+    return _Executed(result, stats, elapsed, topology.spec, failed)
 
 
 def solve(
@@ -65,6 +196,12 @@ def solve(
     params: Mapping[str, Any] | None = None,
     seed: int | None = 0,
     topology: str | Topology = "complete",
+    channel: str | ChannelSpec | None = None,
+    failures: str | FailureSpec | None = None,
+    mobility: str | MobilitySpec | None = None,
+    radio: str | RadioSpec | None = None,
+    network_seed: int | None = None,
+    lossless_rounds: int | None = None,
     time_limit: float | None = None,
     memory_limit: int | None = None,
     optimal_value: float | None = None,
@@ -81,10 +218,23 @@ def solve(
     params
         Parameters by name when ``algorithm`` is a name (strings are converted).
     seed
-        The run's seed; split into independent streams (algorithm, topology, ...).
+        The run's seed; split into independent streams (algorithm, topology, channel, ...).
     topology
         ``"complete"`` (default), ``"geometric:R"``, ``"grid"``, ``"ring"``,
         ``"small-world:K,P"`` or a :class:`Topology`.
+    channel, failures, mobility, radio
+        The network conditions (:mod:`coalform.network`): ``"loss=P,burst=L,delay=A-B,
+        rate=BYTES"``, ``"crash=F,at=A-B,rejoin=T"``, ``"waypoint:V"`` (needs a geometric
+        topology), ``"latency=2ms,rate=250kbps"``. Default: the perfect network, on which every
+        result is exactly what it was before the network model existed. A bad spec raises
+        :class:`InvalidParameterError` before any work.
+    network_seed
+        Seed of the failure and mobility draws (default: ``seed``). Give every algorithm on one
+        instance the same network seed for a paired comparison.
+    lossless_rounds
+        The rounds of this algorithm's lossless run, for the default crash window (the first
+        half of them); when needed and not given, that run is made first (same problem, seed
+        and topology, perfect network), and its cost is not part of ``runtime_s``.
     time_limit, memory_limit
         Wall-clock seconds and bytes; when either is given the run happens in a child process.
     optimal_value, optimal_proven
@@ -96,7 +246,13 @@ def solve(
     >>> out = solve(generate(30, 10, 3, 1, seed=2), "optimal")
     >>> out.status.value, out.success, out.percent_utility
     ('ok', True, 100.0)
+    >>> lossy = solve(generate(30, 10, 3, 1, seed=2), "service-flow", channel="loss=0.2")
+    >>> lossy.messages_lost > 0
+    True
     """
+    specs = NetworkSpecs.parse(channel=channel, failures=failures, mobility=mobility, radio=radio)
+    if lossless_rounds is not None and lossless_rounds < 0:
+        raise InvalidParameterError(f"lossless_rounds must be >= 0, got {lossless_rounds}")
     algo = algorithm if isinstance(algorithm, Algorithm) else create(algorithm, dict(params or {}))
     if optimal_value is None:
         optimal_value, optimal_proven = optimal_utility(problem)
@@ -109,32 +265,39 @@ def solve(
         "topology": topology.spec if isinstance(topology, Topology) else topology,
         "seed": seed,
         "params": algo.param_dict(),
+        "channel": str(specs.channel),
+        "failures": str(specs.failures),
+        "mobility": str(specs.mobility),
+        "radio": str(specs.radio),
     }
     reason = algo.not_applicable(problem)
     if reason is not None:
         return Outcome(status=Status.NOT_APPLICABLE, message=reason, **base)
     algo.check_params(problem)  # InvalidParameterError before any work: bad input, not a row
 
-    if time_limit is None and memory_limit is None:
-        try:
-            result, stats, elapsed, spec = _execute(problem, algo, topology, seed)
-        except MemoryError:
-            return Outcome(status=Status.MEMORY, message="out of memory (MemoryError)", **base)
-        except CoalformError as exc:
-            return Outcome(status=Status.ERROR, message=f"{type(exc).__name__}: {exc}", **base)
-        except Exception as exc:  # an algorithm bug must become a row, not a crash
-            log.debug("algorithm %s raised", algo.name, exc_info=True)
-            tb = traceback.format_exc(limit=6)
-            return Outcome(
-                status=Status.ERROR, message=f"{type(exc).__name__}: {exc}\n{tb}", **base
-            )
-    else:
+    def run(specs_now: NetworkSpecs, window: tuple[int, int] | None) -> _Executed | Outcome:
+        if time_limit is None and memory_limit is None:
+            try:
+                return _execute(problem, algo, topology, seed, specs_now, network_seed, window)
+            except MemoryError:
+                return Outcome(status=Status.MEMORY, message="out of memory (MemoryError)", **base)
+            except CoalformError as exc:
+                return Outcome(status=Status.ERROR, message=f"{type(exc).__name__}: {exc}", **base)
+            except Exception as exc:  # an algorithm bug must become a row, not a crash
+                log.debug("algorithm %s raised", algo.name, exc_info=True)
+                tb = traceback.format_exc(limit=6)
+                return Outcome(
+                    status=Status.ERROR, message=f"{type(exc).__name__}: {exc}\n{tb}", **base
+                )
         limited = run_limited(
             _execute,
             problem,
             algo,
             topology,
             seed,
+            specs_now,
+            network_seed,
+            window,
             time_limit=time_limit,
             memory_limit=memory_limit,
         )
@@ -145,21 +308,50 @@ def solve(
                 runtime_s=limited.elapsed_s,
                 **base,
             )
-        result, stats, elapsed, spec = limited.value
-    base["topology"] = spec
+        value: _Executed = limited.value
+        return value
+
+    window = None
+    if not specs.failures.none and specs.failures.at is None:
+        if lossless_rounds is None:
+            reference = run(NetworkSpecs(radio=specs.radio), None)
+            if isinstance(reference, Outcome):
+                return dataclasses.replace(
+                    reference, message=f"lossless reference run: {reference.message}"
+                )
+            lossless_rounds = reference.stats.rounds
+        window = default_window(lossless_rounds)
+    executed = run(specs, window)
+    if isinstance(executed, Outcome):
+        return executed
+    result, stats = executed.result, executed.stats
+    base["topology"] = executed.spec
     if "optimal_proven" in result.extras and algo.name == "optimal":
         base["optimal_proven"] = bool(result.extras["optimal_proven"]) and optimal_proven
 
-    checked = check(problem, result.allocation)
+    failed = executed.failed
+    t0 = time.perf_counter()
+    if len(failed):
+        surv_value, surv_proven = optimal_utility_survivors(problem, failed)
+    else:
+        surv_value, surv_proven = optimal_value, base["optimal_proven"]
+    surv_s = time.perf_counter() - t0
+    checked = check(problem, result.allocation, failed=problem.robot_ids[failed])
     counters: dict[str, Any] = {
-        "runtime_s": elapsed,
+        "runtime_s": executed.elapsed,
         "critical_path_s": stats.critical_path_s,
+        "network_time_s": stats.network_time_s,
         "communication_bytes": stats.bytes,
         "messages": stats.messages,
+        "messages_lost": stats.messages_lost,
         "transmissions": stats.transmissions,
         "rounds": stats.rounds,
         "round_cap_hit": result.round_cap_hit,
         "bytes_by_kind": stats.bytes_by_kind,
+        "failed_robots": tuple(int(i) for i in problem.robot_ids[failed]),
+        "optimal_utility_survivors": surv_value,
+        "optimal_survivors_proven": surv_proven,
+        "optimal_survivors_s": surv_s,
     }
     if not checked.feasible:
         why = "; ".join(checked.violations[:5])

@@ -506,7 +506,7 @@ class Engine:
         self._c.messages_lost += k - len(sent)
         if not len(sent):
             return
-        if route is not batch.topology or len(sent) < k:
+        if reach is not None or route is not batch.topology or len(sent) < k:
             batch = dataclasses.replace(batch.select(~lost), topology=route, reach=None)
             if reach is not None:
                 batch = dataclasses.replace(batch, reach=reach.take(sent))

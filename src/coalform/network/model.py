@@ -170,7 +170,7 @@ class Network:
                 route = phys
                 labels = np.where(self.down, -1, 0).astype(_I64)
             else:
-                up = sp.diags_array((~self.down).astype(np.int8))
+                up = sp.diags_array((~self.down).astype(np.int8), dtype=np.int8)
                 adj = sp.csr_array(up @ phys.adjacency @ up)
                 adj.eliminate_zeros()
                 route = Topology.from_adjacency(

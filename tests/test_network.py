@@ -1,0 +1,616 @@
+"""The network model: channel (loss, bursts, delay, rate), failures, mobility, radio time.
+
+Exact checks where the model is deterministic, statistical ones (binomial bounds at about five
+standard deviations, so a correct model fails with negligible probability) where it draws.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+import networkx as nx
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from coalform.algorithms import create
+from coalform.allocation import Allocation, check
+from coalform.errors import InvalidParameterError
+from coalform.network import AgentKind, Engine, Topology, message_type, parse_topology
+from coalform.network.channel import ChannelSpec, GilbertElliott, parse_channel
+from coalform.network.failures import FailureSchedule, FailureSpec, parse_failures
+from coalform.network.mobility import MobilitySpec, Waypoint, parse_mobility
+from coalform.network.model import Network
+from coalform.network.radio import RadioSpec, parse_radio
+from coalform.network.topology import geometric_adjacency
+from coalform.problem import generate
+from coalform.seeding import run_generators
+from coalform.solve import solve
+
+R, T, S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
+PING = message_type("ping", R, R, fields={"x": "int"})  # 16 bytes
+TELL = message_type("tell", R, T, fields={"x": "int"})
+SAY = message_type("say", R, R, fields={"x": "int"})
+
+
+def within(count: int, n: int, p: float, sigmas: float = 5.0) -> bool:
+    """``count`` successes of ``n`` trials is plausible for probability ``p``."""
+    sd = max((n * p * (1 - p)) ** 0.5, 1.0)
+    return abs(count - n * p) <= sigmas * sd
+
+
+def path(n: int) -> Topology:
+    return Topology(n, "path", nx.path_graph(n))
+
+
+def net_engine(topology: Topology, *, m: int = 1, seed: int = 0, **kw: Any) -> Engine:
+    rng = np.random.default_rng(seed)
+    net = Network(topology, channel_rng=rng, mobility_rng=np.random.default_rng(seed + 1), **kw)
+    return Engine(n_robots=topology.n, n_tasks=m, n_services=1, topology=topology, network=net)
+
+
+# ---------------------------------------------------------------- spec parsers
+@pytest.mark.parametrize(
+    ("spec", "want"),
+    [
+        ("loss=0.1", ChannelSpec(loss=0.1)),
+        ("delay=1-3, loss=0.05", ChannelSpec(loss=0.05, delay=(1, 3))),
+        ("delay=2", ChannelSpec(delay=(2, 2))),
+        ("rate=500,burst=2,loss=0.2", ChannelSpec(loss=0.2, burst=2.0, rate=500)),
+        ("none", ChannelSpec()),
+        ("", ChannelSpec()),
+    ],
+)
+def test_channel_specs(spec: str, want: ChannelSpec) -> None:
+    assert parse_channel(spec) == want
+    assert parse_channel(str(want)) == want  # the canonical form parses back
+
+
+@pytest.mark.parametrize(
+    ("spec", "match"),
+    [
+        ("loss=1", r"loss must be in \[0, 1\)"),
+        ("loss=-0.1", "not a non-negative number"),
+        ("loss=x", "not a non-negative number"),
+        ("los=0.1", "unknown key 'los'"),
+        ("loss=0.1,loss=0.2", "loss given twice"),
+        ("loss", "not KEY=VALUE"),
+        ("loss=0.1,", "empty item"),
+        ("delay=3-1", "has A > B"),
+        ("delay=1.5", "not A-B"),
+        ("rate=0", "rate must be > 0"),
+        ("rate=1.5", "not a whole number"),
+        ("burst=0.5,loss=0.1", "burst .* must be >= 1"),
+        ("burst=1,loss=0.6", "needs bursts of at least"),
+    ],
+)
+def test_channel_spec_errors(spec: str, match: str) -> None:
+    with pytest.raises(InvalidParameterError, match=match):
+        parse_channel(spec)
+
+
+def test_failure_mobility_radio_specs() -> None:
+    assert parse_failures("crash=0.05") == FailureSpec(0.05)
+    assert parse_failures("rejoin=5,crash=0.1,at=0-9") == FailureSpec(0.1, (0, 9), 5)
+    assert parse_failures(str(FailureSpec(0.1, (0, 9), 5))) == FailureSpec(0.1, (0, 9), 5)
+    assert parse_mobility("waypoint:0.01") == MobilitySpec(0.01)
+    assert parse_mobility("none").static
+    assert parse_radio("latency=2ms,rate=250kbps") == RadioSpec()
+    assert parse_radio("rate=1Mbps") == RadioSpec(rate_bps=1e6)
+    assert parse_radio("latency=500us").latency_s == pytest.approx(5e-4)
+    for bad, match in [
+        ("crash=1.5", r"crash must be in \[0, 1\]"),
+        ("crash=0.1,rejoin=0", "rejoin must be >= 1"),
+        ("at=1-2", "crash=F is required"),
+        ("crash=0.1,when=3", "unknown key"),
+    ]:
+        with pytest.raises(InvalidParameterError, match=match):
+            parse_failures(bad)
+    for bad in ["waypoint", "waypoint:-1", "waypoint:fast", "brownian:0.1", "waypoint:3"]:
+        with pytest.raises(InvalidParameterError, match="mobility"):
+            parse_mobility(bad)
+    for bad in ["latency=2", "rate=250", "rate=250kbits", "latency=2ms,latency=3ms", "speed=1"]:
+        with pytest.raises(InvalidParameterError, match="radio"):
+            parse_radio(bad)
+
+
+def test_solve_rejects_bad_specs_before_any_work() -> None:
+    p = generate(10, 20, 2, 1, seed=0)
+    with pytest.raises(InvalidParameterError, match="channel"):
+        solve(p, "service-flow", channel="loss=2")
+    with pytest.raises(InvalidParameterError, match="failures"):
+        solve(p, "service-flow", failures="crash=2")
+    # mobility needs a geometric topology: a row, since the topology is built in the run
+    out = solve(p, "service-flow", mobility="waypoint:0.1")
+    assert out.status.value == "error" and "geometric" in out.message
+
+
+# ---------------------------------------------------------------- off by default
+ALGOS = [
+    ("service-flow", (60, 20, 4, 2)),
+    ("sda-m", (40, 20, 3, 2)),
+    ("rachna", (40, 20, 3, 2)),
+    ("rachna-dt", (40, 20, 3, 2)),
+    ("grape", (40, 20, 1, 1)),
+    ("sda-sco", (12, 30, 2, 1)),
+]
+
+
+def _run(
+    name: str, dims: tuple[int, int, int, int], topo: str, network: bool, far_crash: bool = False
+) -> tuple[Any, ...]:
+    p = generate(*dims, seed=3)
+    gens = run_generators(5)
+    topology = parse_topology(topo, p.n_robots, gens["topology"])
+    net = None
+    if network:
+        sched = None
+        if far_crash:  # a failure schedule nobody reaches: broadcasts carry reach information
+            sched = FailureSchedule.draw(
+                FailureSpec(0.5, at=(10**6, 10**6)), p.n_robots, np.random.default_rng(0)
+            )
+        net = Network(topology, channel=ChannelSpec(), failures=sched, channel_rng=gens["channel"])
+    eng = Engine(
+        n_robots=p.n_robots,
+        n_tasks=p.n_tasks,
+        n_services=p.service_types,
+        topology=topology,
+        network=net,
+    )
+    res = create(name).run(p, engine=eng, rng=gens["algorithm"])
+    st_ = eng.stats()
+    return (
+        res.allocation.task.tolist(),
+        res.allocation.service.tolist(),
+        st_.rounds,
+        st_.bytes,
+        st_.messages,
+        st_.transmissions,
+        dict(st_.bytes_by_type),
+        st_.messages_lost,
+    )
+
+
+@pytest.mark.parametrize(("name", "dims"), ALGOS, ids=[a for a, _ in ALGOS])
+@pytest.mark.parametrize("topo", ["complete", "geometric:0.5"])
+def test_a_perfect_network_model_changes_nothing(
+    name: str, dims: tuple[int, int, int, int], topo: str
+) -> None:
+    """The network path with a perfect channel (and a failure schedule that never strikes)
+    gives exactly the allocation, rounds and bytes of the engine without a network."""
+    today = _run(name, dims, topo, network=False)
+    assert _run(name, dims, topo, network=True) == today
+    assert _run(name, dims, topo, network=True, far_crash=True) == today
+
+
+def test_solve_with_lossless_specs_equals_solve_without() -> None:
+    p = generate(50, 20, 4, 2, seed=1)
+    a = solve(p, "service-flow", seed=2).to_row()
+    b = solve(p, "service-flow", seed=2, channel="loss=0", failures="crash=0").to_row()
+    a.pop("runtime_s"), b.pop("runtime_s")
+    a.pop("critical_path_s"), b.pop("critical_path_s")
+    assert a == b
+
+
+# ---------------------------------------------------------------- reproducibility
+def _lossy_key(seed: int) -> tuple[Any, ...]:
+    p = generate(60, 20, 4, 2, seed=4)
+    out = solve(
+        p,
+        "service-flow",
+        seed=seed,
+        topology="geometric:0.3",
+        channel="loss=0.1,burst=2,delay=0-2,rate=400",
+        failures="crash=0.1,at=1-4,rejoin=3",
+        mobility="waypoint:0.05",
+    )
+    row = out.to_row()
+    for k in ("runtime_s", "critical_path_s", "optimal_survivors_s"):
+        row.pop(k, None)
+    alloc = out.allocation
+    return (
+        tuple(sorted(row.items())),
+        out.failed_robots,
+        None if alloc is None else (alloc.task.tobytes(), alloc.service.tobytes()),
+    )
+
+
+@pytest.fixture(scope="module")
+def spawned() -> Iterator[ProcessPoolExecutor]:
+    from multiprocessing import resource_tracker
+
+    tracker = resource_tracker._resource_tracker
+    was_running = getattr(tracker, "_pid", None) is not None
+    ctx = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+        yield pool
+    if not was_running and hasattr(tracker, "_stop"):
+        tracker._stop()
+
+
+def test_seeded_networks_reproduce_also_in_a_spawned_process(
+    spawned: ProcessPoolExecutor,
+) -> None:
+    there = spawned.submit(_lossy_key, 7)
+    here = _lossy_key(7)
+    assert here == _lossy_key(7)
+    assert here != _lossy_key(8)
+    assert there.result(timeout=120) == here
+
+
+# ---------------------------------------------------------------- loss
+@pytest.mark.parametrize(("p", "hops"), [(0.1, 1), (0.1, 4), (0.3, 2)])
+def test_a_unicast_over_h_hops_arrives_with_probability_one_minus_p_to_the_h(
+    p: float, hops: int
+) -> None:
+    n, k = hops + 1, 4000
+    eng = net_engine(path(n), channel=ChannelSpec(loss=p))
+    eng.send(PING, src=np.zeros(k, dtype=int), dst=hops, fields={"x": np.arange(k)})
+    got = len(eng.deliver().get(PING))
+    assert within(got, k, (1 - p) ** hops)
+    st_ = eng.stats()
+    assert st_.messages == k and st_.messages_lost == k - got
+    # lost messages are counted up to the hop where they were lost
+    assert got * hops + (k - got) <= st_.transmissions <= k * hops
+    if hops > 1:
+        assert st_.transmissions < k * hops
+    assert st_.bytes == 16 * st_.transmissions
+
+
+def test_messages_between_agents_on_one_robot_are_never_lost() -> None:
+    eng = net_engine(Topology(2), channel=ChannelSpec(loss=0.9))
+    eng.send(TELL, src=np.zeros(500, dtype=int), dst=0, fields={"x": 0})  # task 0 on robot 0
+    assert len(eng.deliver().get(TELL)) == 500
+
+
+def test_bursts_keep_the_mean_loss_and_last_l_rounds_on_average() -> None:
+    p, burst = 0.2, 4.0
+    ge = GilbertElliott(400, loss=p, burst=burst, rng=np.random.default_rng(3))
+    states = []
+    for _ in range(500):
+        states.append(ge.bad.copy())
+        ge.step()
+    bad = np.array(states)  # rounds x robots
+    assert abs(bad.mean() - p) < 0.01
+    # mean length of the runs of bad rounds, per robot
+    padded = np.vstack([np.zeros((1, 400), bool), bad, np.zeros((1, 400), bool)]).astype(int)
+    starts = (np.diff(padded, axis=0) == 1).sum()
+    assert abs(bad.sum() / starts - burst) < 0.3
+
+
+def test_burst_losses_come_in_runs_through_the_engine() -> None:
+    """One message per round from each robot: losses are correlated in time (a sender's radio
+    stays bad for ``L`` rounds on average), independent losses are not."""
+
+    def runs(spec: ChannelSpec) -> tuple[float, float]:
+        eng = net_engine(Topology(50), channel=spec, seed=11)
+        lost = []
+        for _ in range(300):
+            eng.send(PING, src=np.arange(50), dst=(np.arange(50) + 1) % 50, fields={"x": 0})
+            got = np.zeros(50, bool)
+            got[eng.deliver().get(PING).src] = True
+            lost.append(~got)
+        arr = np.array(lost).astype(int)
+        padded = np.vstack([np.zeros((1, 50), int), arr, np.zeros((1, 50), int)])
+        return arr.mean(), arr.sum() / (np.diff(padded, axis=0) == 1).sum()
+
+    rate_b, mean_run_b = runs(ChannelSpec(loss=0.2, burst=5.0))
+    rate_i, mean_run_i = runs(ChannelSpec(loss=0.2))
+    assert abs(rate_b - 0.2) < 0.03 and abs(rate_i - 0.2) < 0.02
+    assert abs(mean_run_b - 5.0) < 0.8
+    assert abs(mean_run_i - 1.25) < 0.1  # independent: runs of 1 / (1 - p)
+
+
+# ---------------------------------------------------------------- delay
+def test_delays_are_uniform_in_a_b_and_reorder_messages() -> None:
+    eng = net_engine(Topology(3), channel=ChannelSpec(delay=(1, 3)))
+    k = 3000
+    eng.send(PING, src=np.zeros(k, dtype=int), dst=1, fields={"x": np.arange(k)})
+    arrivals = {}
+    for _ in range(6):
+        b = eng.deliver().get(PING)
+        arrivals[eng.round - 1] = b.fields["x"]
+    assert len(arrivals[0]) == 0 and sum(len(v) for v in arrivals.values()) == k
+    for r in (1, 2, 3):
+        assert within(len(arrivals[r]), k, 1 / 3)
+    order = np.concatenate([arrivals[r] for r in sorted(arrivals)])
+    assert not np.all(np.diff(order) > 0)  # out of posting order
+    assert eng.idle
+
+
+# ---------------------------------------------------------------- rate
+def test_rate_limit_queues_behind_a_token_bucket() -> None:
+    """16-byte messages, 40 bytes per round: credit 40 sends 3 (debt 8), then 32 sends 2, ..."""
+    eng = net_engine(Topology(2), channel=ChannelSpec(rate=40))
+    eng.send(PING, src=np.zeros(10, dtype=int), dst=1, fields={"x": np.arange(10)})
+    seen, bytes_after = [], []
+    for _ in range(5):
+        seen.append(eng.deliver().get(PING).fields["x"].tolist())
+        bytes_after.append(eng.stats().bytes)
+    assert seen == [[0, 1, 2], [3, 4], [5, 6, 7], [8, 9], []]
+    assert bytes_after == [48, 80, 128, 160, 160]  # counted when transmitted
+    assert eng.idle
+
+
+def test_rate_limit_is_per_robot_and_long_run_throughput_is_the_rate() -> None:
+    eng = net_engine(Topology(3), channel=ChannelSpec(rate=100))
+    eng.send(PING, src=np.repeat([0, 1], 100), dst=2, fields={"x": 0})
+    per_round = []
+    while not eng.idle:
+        b = eng.deliver().get(PING)
+        per_round.append(np.bincount(b.src, minlength=3)[:2].tolist())
+    assert all(a == b for a, b in per_round)  # the two robots share nothing
+    assert abs(len(per_round) - 100 * 16 / 100) <= 1
+
+
+# ---------------------------------------------------------------- failures
+def test_failure_schedule_draws() -> None:
+    rng = np.random.default_rng(0)
+    s = FailureSchedule.draw(FailureSpec(0.1, at=(5, 9)), 1000, rng)
+    assert len(s.robots) == 100 and len(np.unique(s.robots)) == 100
+    assert s.crash_round.min() >= 5 and s.crash_round.max() <= 9
+    for r in range(5, 10):
+        assert within(int((s.crash_round == r).sum()), 100, 0.2)
+    # the same draw with another window: same robots, crash rounds at the same fractions
+    t = FailureSchedule.draw(FailureSpec(0.1), 1000, np.random.default_rng(0), window=(0, 99))
+    assert np.array_equal(s.robots, t.robots)
+    assert np.array_equal(s.crash_round - 5, t.crash_round // 20)
+    with pytest.raises(InvalidParameterError, match="window"):
+        FailureSchedule.draw(FailureSpec(0.1), 10, rng)
+
+
+def test_a_down_robot_neither_sends_nor_receives_until_it_rejoins() -> None:
+    sched = FailureSchedule(
+        3, np.array([1]), np.array([1]), np.array([3])
+    )  # robot 1 down in rounds 1 and 2
+    eng = net_engine(Topology(3), failures=sched)
+    heard = []
+    for _ in range(4):
+        eng.send(PING, src=[0, 1], dst=[1, 0], fields={"x": [0, 1]})
+        eng.broadcast(SAY, [0], scope="all", fields={"x": 0})
+        inbox = eng.deliver()
+        _, recv = inbox.get(SAY).heard()
+        heard.append((inbox.get(PING).src.tolist(), sorted(recv.tolist())))
+    assert heard == [
+        ([0, 1], [1, 2]),
+        ([], [2]),  # robot 1's message never left; robot 0's to it was lost
+        ([], [2]),
+        ([0, 1], [1, 2]),
+    ]
+    st_ = eng.stats()
+    assert st_.messages == 4 + 2 * 2 + 2  # 2 unicasts + 1 broadcast a round, 1 fewer when down
+    assert st_.messages_lost == 2
+
+
+def test_agents_go_down_with_their_host_and_can_be_rehosted() -> None:
+    sched = FailureSchedule(4, np.array([2]), np.array([0]), np.array([-1]))
+    eng = net_engine(Topology(4), m=4, failures=sched)  # task j on robot j
+    eng.send(TELL, src=0, dst=[1, 2], fields={"x": [1, 2]})
+    assert eng.deliver().get(TELL).dst.tolist() == [1]
+    eng.rehost(T, [2], [3])
+    eng.send(TELL, src=0, dst=[1, 2], fields={"x": [1, 2]})
+    assert eng.deliver().get(TELL).dst.tolist() == [1, 2]
+    with pytest.raises(ValueError, match="robots are their own hosts"):
+        eng.rehost(R, [0], [1])
+
+
+def test_crashes_partition_a_path_and_routes_around_nothing() -> None:
+    sched = FailureSchedule(5, np.array([2]), np.array([0]), np.array([-1]))
+    eng = net_engine(path(5), failures=sched)
+    eng.send(PING, src=[0, 0, 3], dst=[1, 4, 4], fields={"x": 0})
+    eng.broadcast(SAY, [0], scope="all", fields={"x": 0})
+    inbox = eng.deliver()
+    assert inbox.get(PING).dst.tolist() == [1, 4]  # 0 -> 4 has no route
+    _, recv = inbox.get(SAY).heard()
+    assert recv.tolist() == [1]  # a flood stays in the sender's component
+    st_ = eng.stats()
+    assert st_.messages_lost == 1
+    assert st_.transmissions == 1 + 0 + 1 + 2  # the flood: the 2 robots up in its component
+
+
+def test_the_crash_schedule_is_paired_across_algorithms() -> None:
+    p = generate(80, 20, 1, 1, seed=2)
+    outs = [
+        solve(p, name, seed=s, network_seed=42, failures="crash=0.1,at=0-1")
+        for name, s in [("service-flow", 1), ("grape", 2), ("rachna", 3)]
+    ]
+    assert len(outs[0].failed_robots) == 8
+    assert all(o.failed_robots == outs[0].failed_robots for o in outs)
+    assert all(o.optimal_utility_survivors == outs[0].optimal_utility_survivors for o in outs)
+    other = solve(p, "service-flow", seed=1, network_seed=43, failures="crash=0.1,at=0-1")
+    assert other.failed_robots != outs[0].failed_robots
+
+
+def test_default_crash_window_is_the_first_half_of_the_lossless_run() -> None:
+    p = generate(80, 20, 4, 2, seed=2)
+    name = "sda-m"  # ends by its own rule under crashes
+    lossless = solve(p, name, seed=1)
+    given_ = solve(p, name, seed=1, failures="crash=0.1", lossless_rounds=lossless.rounds)
+    made = solve(p, name, seed=1, failures="crash=0.1")
+    assert given_.failed_robots == made.failed_robots and len(made.failed_robots) == 8
+    explicit = solve(p, name, seed=1, failures=f"crash=0.1,at=0-{(lossless.rounds + 1) // 2 - 1}")
+    assert explicit.to_row() == {**made.to_row(), **_timings(explicit)}
+    assert explicit.failed_robots == made.failed_robots
+
+
+def _timings(out: Any) -> dict[str, Any]:
+    row = out.to_row()
+    return {k: row[k] for k in ("runtime_s", "critical_path_s", "optimal_survivors_s") if k in row}
+
+
+def test_the_checker_rejects_an_allocation_using_a_crashed_robot() -> None:
+    p = generate(10, 20, 2, 1, seed=0)
+    alloc = solve(p, "optimal").allocation
+    assert alloc is not None
+    used = int(p.robot_ids[np.flatnonzero(alloc.task >= 0)[0]])
+    idle = [int(i) for i in p.robot_ids[alloc.task < 0]]
+    assert check(p, alloc, failed=idle).feasible
+    bad = check(p, alloc, failed=[used])
+    assert not bad.feasible and "crashed" in bad.violations[0]
+    with pytest.raises(InvalidParameterError, match="not robot ids"):
+        check(p, alloc, failed=[10**6])
+    assert check(p, Allocation.empty(p.n_robots), failed=list(p.robot_ids)).feasible
+
+
+def test_survivors_optimum_is_the_optimum_without_the_failed_robots() -> None:
+    from coalform.optimal import optimal
+    from coalform.problem import Problem
+    from coalform.solve import optimal_utility_survivors
+
+    p = generate(30, 20, 3, 2, seed=5)
+    failed = np.array([0, 3, 7, 11])
+    keep = np.setdiff1d(np.arange(30), failed)
+    direct = optimal(Problem.from_arrays(p.capability[keep], p.requirements, p.utilities))
+    assert optimal_utility_survivors(p, failed) == (direct.utility, direct.proven)
+    assert optimal_utility_survivors(p, np.arange(30)) == (0.0, True)
+
+
+# ---------------------------------------------------------------- who hears broadcasts
+@st.composite
+def degraded(draw: st.DrawFn) -> tuple[Topology, np.ndarray, np.ndarray, np.ndarray]:
+    n = draw(st.integers(2, 10))
+    complete = draw(st.booleans())
+    if complete:
+        topo = Topology(n)
+    else:
+        seed = draw(st.integers(0, 1000))
+        g = nx.connected_watts_strogatz_graph(n, 2 if n < 4 else 3, 0.5, seed=seed)
+        topo = Topology(n, "sw", g)
+    down = np.array(draw(st.lists(st.booleans(), min_size=n, max_size=n)))
+    senders = np.array(draw(st.lists(st.integers(0, n - 1), min_size=1, max_size=8)))
+    keys = np.array(draw(st.lists(st.integers(0, 3), min_size=len(senders), max_size=8)))
+    return topo, down, senders, keys[: len(senders)]
+
+
+@settings(max_examples=80, deadline=None)
+@given(degraded(), st.sampled_from(["all", "neighbours"]))
+def test_who_hears_a_broadcast_on_a_degraded_network(
+    case: tuple[Topology, np.ndarray, np.ndarray, np.ndarray], scope: str
+) -> None:
+    """``heard`` and ``best_heard`` agree with a brute-force reading of the rules."""
+    topo, down, senders, keys = case
+    n = topo.n
+    sched = FailureSchedule(
+        n,
+        np.flatnonzero(down),
+        np.zeros(int(down.sum()), np.int64),
+        np.full(int(down.sum()), -1, np.int64),
+    )
+    eng = net_engine(topo, failures=sched if down.any() else None)
+    if not down.any():  # force reach information through a schedule that never strikes
+        far = FailureSchedule(n, np.array([0]), np.array([10**6]), np.array([-1]))
+        eng = net_engine(topo, failures=far)
+    eng.broadcast(SAY, senders, scope=scope, fields={"x": keys})  # type: ignore[arg-type]
+    b = eng.deliver().get(SAY)
+    up = ~down
+    g = topo.networkx().subgraph(np.flatnonzero(up).tolist())
+    comp = {v: i for i, c in enumerate(nx.connected_components(g)) for v in c}
+    want = set()
+    kept = np.flatnonzero(up[senders])
+    for k, s in enumerate(senders[kept].tolist()):
+        for r in range(n):
+            if r == s or not up[r]:
+                continue
+            if scope == "all":
+                ok = comp[r] == comp[s]
+            else:
+                ok = topo.complete or topo.networkx().has_edge(s, r)
+            if ok:
+                want.add((k, r))
+    msg, recv = b.heard()
+    assert set(zip(msg.tolist(), recv.tolist(), strict=True)) == want
+    assert len(msg) == len(want)
+    best = b.best_heard(b.fields["x"].astype(float))
+    for r in range(n):
+        mine = [k for k, rr in want if rr == r]
+        if not mine:
+            assert best[r] == -1
+        else:
+            top = max(int(b.fields["x"][k]) for k in mine)
+            assert best[r] in mine and b.fields["x"][best[r]] == top
+            assert best[r] == min(k for k in mine if b.fields["x"][k] == top)
+
+
+# ---------------------------------------------------------------- mobility
+def test_waypoint_moves_at_speed_v_and_stays_in_the_square() -> None:
+    w = Waypoint(
+        np.random.default_rng(0).random((500, 2)), speed=0.02, rng=np.random.default_rng(1)
+    )
+    for _ in range(200):
+        before = w.positions.copy()
+        w.step()
+        step = np.linalg.norm(w.positions - before, axis=1)
+        assert np.all(step <= 0.02 + 1e-12)
+        assert np.mean(np.isclose(step, 0.02)) > 0.9
+        assert np.all((w.positions >= 0) & (w.positions <= 1))
+
+
+def test_geometric_adjacency_matches_networkx() -> None:
+    topo = parse_topology("geometric:0.2", 300, np.random.default_rng(4))
+    assert topo.positions is not None and topo.radius == 0.2
+    adj = geometric_adjacency(topo.positions, 0.2)
+    ours = {(int(i), int(j)) for i, j in zip(*adj.nonzero(), strict=True) if i < j}
+    assert ours == {(min(e), max(e)) for e in topo.graph.edges}
+
+
+def test_moving_robots_change_links_hops_and_partition() -> None:
+    topo = parse_topology("geometric:0.25", 40, np.random.default_rng(2))
+    eng = net_engine(topo, mobility=MobilitySpec(0.05), seed=3)
+    assert eng.topology is topo or eng.topology.adjacency.nnz == topo.adjacency.nnz
+    hop_sets, parts, lost = [], [], []
+    for _ in range(60):
+        now = eng.topology
+        hop_sets.append(now.hops(np.zeros(39, dtype=int), np.arange(1, 40)).tolist())
+        parts.append(len(np.unique(now.components())))
+        before = eng.stats().messages_lost
+        eng.send(PING, src=0, dst=np.arange(1, 40), fields={"x": 0})
+        got = len(eng.deliver().get(PING))
+        lost.append(eng.stats().messages_lost - before)
+        assert got + lost[-1] == 39
+        unreachable = sum(h < 0 for h in hop_sets[-1])
+        assert lost[-1] == unreachable  # a unicast with no route is lost, the rest arrive
+    assert len({tuple(h) for h in hop_sets}) > 30  # hop counts change
+    assert max(parts) > 1 and min(parts) == 1 or len(set(parts)) > 1  # partitions come and go
+    assert sum(lost) > 0
+
+
+def test_mobility_needs_a_geometric_topology() -> None:
+    with pytest.raises(InvalidParameterError, match="geometric"):
+        Network(Topology(5), mobility=MobilitySpec(0.1), mobility_rng=np.random.default_rng(0))
+
+
+# ---------------------------------------------------------------- radio time
+def test_network_time_follows_the_documented_formula() -> None:
+    radio = RadioSpec(latency_s=0.002, rate_bps=8000.0)  # 1 byte per ms
+    eng = Engine(n_robots=4, n_tasks=1, n_services=1, topology=path(4), radio=radio)
+    eng.send(PING, src=[0, 0, 1], dst=[3, 1, 2], fields={"x": 0})  # robot 0: 32 B; 3 hops
+    eng.deliver()
+    t1 = 32 * 8 / 8000 + 0.002 * 3
+    assert eng.stats().network_time_s == pytest.approx(t1)
+    eng.deliver()  # an empty round takes no time
+    eng.broadcast(SAY, [1], scope="neighbours", fields={"x": 0})
+    eng.deliver()
+    assert eng.stats().network_time_s == pytest.approx(t1 + 16 * 8 / 8000 + 0.002)
+    eng.broadcast(SAY, [1], scope="all", fields={"x": 0})  # a flood: the diameter, 3 hops
+    assert eng.stats().network_time_s == pytest.approx(
+        t1 + 16 * 8 / 8000 + 0.002 + 16 * 8 / 8000 + 0.006
+    )
+
+
+def test_outcome_reports_the_network_fields() -> None:
+    p = generate(60, 20, 4, 2, seed=1)
+    out = solve(p, "service-flow", channel="loss=0.1", failures="crash=0.1,at=0-2")
+    assert out.robots_failed == 6 and len(out.failed_robots) == 6
+    assert set(out.failed_robots) <= set(p.robot_ids.tolist())
+    assert out.messages_lost > 0 and out.network_time_s > 0
+    assert out.optimal_utility_survivors is not None
+    assert out.optimal_utility_survivors <= (out.optimal_utility or 0)
+    if out.status.value == "ok":
+        assert out.percent_utility_survivors == pytest.approx(
+            100 * out.utility / out.optimal_utility_survivors
+        )
+    assert out.channel == "loss=0.1" and out.failures == "crash=0.1,at=0-2"
