@@ -574,7 +574,8 @@ def test_moving_robots_change_links_hops_and_partition() -> None:
         unreachable = sum(h < 0 for h in hop_sets[-1])
         assert lost[-1] == unreachable  # a unicast with no route is lost, the rest arrive
     assert len({tuple(h) for h in hop_sets}) > 30  # hop counts change
-    assert max(parts) > 1 and min(parts) == 1 or len(set(parts)) > 1  # partitions come and go
+    split = [i for i, c in enumerate(parts) if c > 1]
+    assert split and 1 in parts[split[0] :]  # a partition appears, and later heals
     assert sum(lost) > 0
 
 
