@@ -37,7 +37,7 @@ from coalform.network.model import Network
 from coalform.network.radio import RadioSpec, parse_radio
 from coalform.network.topology import Topology, parse_topology
 from coalform.optimal import optimal
-from coalform.outcome import Outcome, Status
+from coalform.outcome import Outcome, Status, json_extras
 from coalform.problem.model import Problem
 from coalform.seeding import network_generators, run_generators
 
@@ -326,8 +326,17 @@ def solve(
         return executed
     result, stats = executed.result, executed.stats
     base["topology"] = executed.spec
-    if "optimal_proven" in result.extras and algo.name == "optimal":
-        base["optimal_proven"] = bool(result.extras["optimal_proven"]) and optimal_proven
+    if result.optimal_proven is not None:
+        base["optimal_proven"] = bool(result.optimal_proven) and optimal_proven
+    try:
+        extras = json_extras(result.extras)
+    except TypeError as exc:
+        return Outcome(
+            status=Status.ERROR,
+            message=f"RunResult.extras is not JSON-serialisable: {exc}",
+            allocation=result.allocation,
+            **base,
+        )
 
     failed = executed.failed
     t0 = time.perf_counter()
@@ -352,6 +361,7 @@ def solve(
         "optimal_utility_survivors": surv_value,
         "optimal_survivors_proven": surv_proven,
         "optimal_survivors_s": surv_s,
+        "extras": extras,
     }
     if not checked.feasible:
         why = "; ".join(checked.violations[:5])
