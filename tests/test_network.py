@@ -433,7 +433,8 @@ def test_default_crash_window_is_the_first_half_of_the_lossless_run() -> None:
     made = solve(p, name, seed=1, failures="crash=0.1")
     assert given_.failed_robots == made.failed_robots and len(made.failed_robots) == 8
     explicit = solve(p, name, seed=1, failures=f"crash=0.1,at=0-{(lossless.rounds + 1) // 2 - 1}")
-    assert explicit.to_row() == {**made.to_row(), **_timings(explicit)}
+    same = {**made.to_row(), **_timings(explicit), "failures": explicit.failures}
+    assert explicit.to_row() == same
     assert explicit.failed_robots == made.failed_robots
 
 

@@ -339,12 +339,11 @@ def solve(
         )
 
     failed = executed.failed
-    t0 = time.perf_counter()
+    surv_value, surv_proven, surv_s = optimal_value, base["optimal_proven"], 0.0
     if len(failed):
+        t0 = time.perf_counter()
         surv_value, surv_proven = optimal_utility_survivors(problem, failed)
-    else:
-        surv_value, surv_proven = optimal_value, base["optimal_proven"]
-    surv_s = time.perf_counter() - t0
+        surv_s = time.perf_counter() - t0
     checked = check(problem, result.allocation, failed=problem.robot_ids[failed])
     counters: dict[str, Any] = {
         "runtime_s": executed.elapsed,
