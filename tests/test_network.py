@@ -124,9 +124,56 @@ def test_solve_rejects_bad_specs_before_any_work() -> None:
         solve(p, "service-flow", channel="loss=2")
     with pytest.raises(InvalidParameterError, match="failures"):
         solve(p, "service-flow", failures="crash=2")
-    # mobility needs a geometric topology: a row, since the topology is built in the run
-    out = solve(p, "service-flow", mobility="waypoint:0.1")
-    assert out.status.value == "error" and "geometric" in out.message
+    with pytest.raises(InvalidParameterError, match="needs a geometric topology"):
+        solve(p, "service-flow", mobility="waypoint:0.1")
+
+
+@pytest.mark.parametrize(
+    ("option", "value"),
+    [
+        ("--channel", "loss=2"),
+        ("--failures", "crash=x"),
+        ("--mobility", "waypoint:0.1"),
+        ("--radio", "rate=9"),
+    ],
+)
+def test_cli_exits_2_on_a_bad_network_spec(tmp_path: Any, option: str, value: str) -> None:
+    from typer.testing import CliRunner
+
+    from coalform.cli import app
+    from coalform.problem.io import save_problem
+
+    f = tmp_path / "p.json"
+    save_problem(generate(10, 20, 2, 1, seed=0), f)
+    res = CliRunner().invoke(app, ["solve", str(f), "-a", "service-flow", option, value])
+    assert res.exit_code == 2, res.output
+
+
+def test_cli_solve_reports_the_network(tmp_path: Any) -> None:
+    import json
+
+    from typer.testing import CliRunner
+
+    from coalform.cli import app
+    from coalform.problem.io import save_problem
+
+    f = tmp_path / "p.json"
+    save_problem(generate(30, 20, 2, 1, seed=0), f)
+    args = ["solve", str(f), "-a", "sda-m", "--failures", "crash=0.1,at=0-0", "--json"]
+    res = CliRunner().invoke(app, [*args, "--channel", "loss=0.05", "--radio", "rate=1Mbps"])
+    doc = json.loads(res.stdout)
+    assert len(doc["failed_robots"]) == doc["robots_failed"] == 3
+    assert doc["channel"] == "loss=0.05" and doc["radio"] == "latency=2ms,rate=1000kbps"
+    for key in (
+        "messages_lost",
+        "network_time_s",
+        "optimal_utility_survivors",
+        "percent_utility_survivors",
+        "optimal_survivors_proven",
+    ):
+        assert key in doc
+    human = CliRunner().invoke(app, [*args[:-1]])
+    assert "survivors' optimum" in human.stdout and "network time" in human.stdout
 
 
 # ---------------------------------------------------------------- off by default

@@ -107,6 +107,22 @@ def solve(
         str,
         typer.Option(help="complete | geometric:RADIUS | grid | ring | small-world:K,P"),
     ] = "complete",
+    channel: Annotated[
+        str | None,
+        typer.Option(help="Channel: loss=P,burst=L,delay=A-B,rate=BYTES (default: perfect)."),
+    ] = None,
+    failures: Annotated[
+        str | None,
+        typer.Option(help="Robot failures: crash=F,at=A-B,rejoin=T (default: none)."),
+    ] = None,
+    mobility: Annotated[
+        str | None,
+        typer.Option(help="waypoint:V (speed per round; needs --topology geometric:R)."),
+    ] = None,
+    radio: Annotated[
+        str | None,
+        typer.Option(help="Radio for network_time_s: latency=2ms,rate=250kbps (the defaults)."),
+    ] = None,
     time_limit: Annotated[
         float | None, typer.Option("--time-limit", help="Wall-clock limit in seconds.")
     ] = None,
@@ -143,6 +159,10 @@ def solve(
             params=params,
             seed=seed,
             topology=topology,
+            channel=channel,
+            failures=failures,
+            mobility=mobility,
+            radio=radio,
             time_limit=time_limit,
             memory_limit=mem,
         )
@@ -182,6 +202,26 @@ def _print_outcome(outcome: Any) -> None:
         ("rounds", f"{outcome.rounds}{' (round cap hit)' if outcome.round_cap_hit else ''}"),
         ("topology", outcome.topology),
     ]
+    if outcome.channel != "none" or outcome.failures != "none" or outcome.mobility != "none":
+        surv = outcome.percent_utility_survivors
+        opt_s = outcome.optimal_utility_survivors
+        rows += [
+            (
+                "network",
+                f"channel {outcome.channel}; failures {outcome.failures};"
+                f" mobility {outcome.mobility}",
+            ),
+            ("messages lost", str(outcome.messages_lost)),
+            ("robots failed", str(outcome.robots_failed)),
+            (
+                "survivors' optimum",
+                ("?" if opt_s is None else f"{opt_s:g}")
+                + ("" if outcome.optimal_survivors_proven else " (upper bound)")
+                + ("" if surv is None else f" ({surv:.2f} % reached)")
+                + f" in {outcome.optimal_survivors_s:.3f} s",
+            ),
+        ]
+    rows.append(("network time", f"{outcome.network_time_s:.3f} s ({outcome.radio})"))
     if outcome.message:
         rows.append(("message", outcome.message))
     for k, v in rows:

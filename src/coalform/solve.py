@@ -251,6 +251,15 @@ def solve(
     True
     """
     specs = NetworkSpecs.parse(channel=channel, failures=failures, mobility=mobility, radio=radio)
+    if not specs.mobility.static and not (
+        topology.positions is not None
+        if isinstance(topology, Topology)
+        else topology.strip().lower().startswith("geometric:")
+    ):
+        raise InvalidParameterError(
+            f"mobility {specs.mobility} needs a geometric topology (geometric:R), got"
+            f" {topology if isinstance(topology, str) else topology.spec!r}"
+        )
     if lossless_rounds is not None and lossless_rounds < 0:
         raise InvalidParameterError(f"lossless_rounds must be >= 0, got {lossless_rounds}")
     algo = algorithm if isinstance(algorithm, Algorithm) else create(algorithm, dict(params or {}))
