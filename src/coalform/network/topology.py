@@ -322,6 +322,6 @@ def geometric_adjacency(positions: NDArray[np.float64], radius: float) -> sp.csr
     rows = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int32)
     cols = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int32)
     data = np.ones(len(rows), dtype=np.int8)
-    adj = sp.csr_array((data, (rows, cols)), shape=(n, n))
-    adj.sort_indices()
-    return adj
+    # coo -> csr is a counting sort (no duplicates to sum); column order within a row is left
+    # as the tree gives it (valid CSR, unsorted indices)
+    return sp.csr_array(sp.coo_array((data, (rows, cols)), shape=(n, n)).tocsr())
