@@ -15,6 +15,14 @@ algorithm's run seed appends the algorithm's *registry name* (variants of one al
 different parameters share their random streams: a paired comparison); a random topology's seed
 appends ``"topology"`` and its spec, so every algorithm sees the same network. Nothing depends
 on the order in which trials are scheduled.
+
+Network conditions (``channel``, ``failures``, ``mobility``, ``radio``; see docs/network.md)
+are dimensions too. A trial on a condition other than the default adds it to its key and to its
+run seed (the defaults leave keys, seeds and spec hashes exactly as they were); its *network
+seed* (who crashes when, how robots move) is ``derive_seed(base_seed, robots, percent_tasks,
+service_types, services_per_robot, instance, "network", topology)``, shared by every algorithm
+and every condition of an instance: a paired comparison, and nested crash sets across crash
+fractions. Mobility applies to geometric topologies only; other topologies run without it.
 """
 
 from __future__ import annotations
@@ -36,7 +44,17 @@ from typing import Any
 from coalform.errors import InvalidGridError, Issue
 from coalform.seeding import derive_seed
 
+DEFAULT_RADIO = "latency=2ms,rate=250kbps"
+"""The canonical radio spec of the defaults (:class:`coalform.network.radio.RadioSpec`)."""
+_NETWORK_DEFAULTS = {
+    "channel": "none",
+    "failures": "none",
+    "mobility": "none",
+    "radio": DEFAULT_RADIO,
+}
+
 __all__ = [
+    "DEFAULT_RADIO",
     "PROFILES",
     "TRIAL_FIELDS",
     "AlgorithmSpec",
@@ -173,13 +191,32 @@ class Trial:
     memory_limit_bytes: int | None
     optimum_time_limit_s: float
     plugins: tuple[str, ...] = field(default=(), compare=False)
+    channel: str = "none"
+    failures: str = "none"
+    mobility: str = "none"
+    radio: str = DEFAULT_RADIO
+    network_seed: int = 0
+
+    def network(self) -> dict[str, str]:
+        """The conditions that differ from the perfect network's defaults."""
+        out = {}
+        for name, value in (
+            ("channel", self.channel),
+            ("failures", self.failures),
+            ("mobility", self.mobility),
+            ("radio", self.radio),
+        ):
+            if value != _NETWORK_DEFAULTS[name]:
+                out[name] = value
+        return out
 
     @property
     def key(self) -> str:
         """The unique, human-readable trial key."""
+        net = "".join(f"|{k}={v}" for k, v in self.network().items())
         return (
             f"{self.algorithm}|n={self.robots}|p={self.percent_tasks}|S={self.service_types}"
-            f"|k={self.services_per_robot}|{self.topology}|i={self.instance}"
+            f"|k={self.services_per_robot}|{self.topology}{net}|i={self.instance}"
         )
 
     @property
@@ -201,6 +238,8 @@ class Trial:
             "memory_limit_bytes": self.memory_limit_bytes,
             "optimum_time_limit_s": self.optimum_time_limit_s,
         }
+        if self.network():
+            doc["network_seed"] = self.network_seed
         text = json.dumps(doc, sort_keys=True).encode()
         return hashlib.sha256(text).hexdigest()[:16]
 
@@ -235,6 +274,23 @@ class Grid:
     toml_text: str = field(default="", repr=False)
     skipped_algorithms: tuple[str, ...] = ()
     """Optional algorithms left out because they are not registered."""
+    channels: tuple[str, ...] = ("none",)
+    failures: tuple[str, ...] = ("none",)
+    mobilities: tuple[str, ...] = ("none",)
+    radios: tuple[str, ...] = (DEFAULT_RADIO,)
+    """The network conditions (canonical spec strings), dimensions of the grid."""
+
+    def networks(self, topology: str) -> list[dict[str, str]]:
+        """Every combination of network conditions run on ``topology`` (mobility only on a
+        geometric one)."""
+        geometric = topology.strip().lower().startswith("geometric:")
+        mobilities = [m for m in self.mobilities if geometric or m == "none"]
+        return [
+            {"channel": c, "failures": f, "mobility": m, "radio": r}
+            for c, f, m, r in itertools.product(
+                self.channels, self.failures, mobilities, self.radios
+            )
+        ]
 
     def combinations(self) -> list[dict[str, Any]]:
         """Every (robots, percent_tasks, service_types, services_per_robot) combination."""
@@ -304,7 +360,8 @@ class Grid:
                         runs[spec.label] = self.exclusion(spec, values) is None
                     if not runs[spec.label]:
                         continue
-                    for topo in self.topologies:
+                    for topo, net in ((t, c) for t in self.topologies for c in self.networks(t)):
+                        extra = tuple(v for k, v in net.items() if v != _NETWORK_DEFAULTS[k])
                         out.append(
                             Trial(
                                 grid=self.name,
@@ -317,7 +374,9 @@ class Grid:
                                 services_per_robot=k,
                                 instance=i,
                                 seed=seed,
-                                run_seed=derive_seed(self.base_seed, n, p, s, k, i, spec.name),
+                                run_seed=derive_seed(
+                                    self.base_seed, n, p, s, k, i, spec.name, *extra
+                                ),
                                 topology=topo,
                                 topology_seed=derive_seed(
                                     self.base_seed, n, p, s, k, i, "topology", topo
@@ -330,6 +389,10 @@ class Grid:
                                 ),
                                 optimum_time_limit_s=self.optimum_time_limit_s,
                                 plugins=self.plugins,
+                                network_seed=derive_seed(
+                                    self.base_seed, n, p, s, k, i, "network", topo
+                                ),
+                                **net,
                             )
                         )
         return out

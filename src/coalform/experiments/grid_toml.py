@@ -17,6 +17,10 @@ and ``[[algorithms]]`` is optional)::
     # service_types = [1, 5, 10]          #   these two lists, filtered by k <= S
     # services_per_robot = [1, 5]
     topology = "complete"                # or a list of topology specs
+    channel = "none"                     # or a list: "loss=0.1,delay=1-3", ... (network specs,
+    failures = "none"                    #   docs/network.md; each list is a dimension of the
+    mobility = "none"                    #   grid; mobility applies to geometric topologies,
+    radio = "latency=2ms,rate=250kbps"   #   other topologies run with mobility "none" only)
     time_limit = "10min"                 # seconds, or "90s", "10min", "12h"
     memory_limit = "8GB"                 # bytes or "512MiB", "8GB"; optional
     optimum_time_limit = 60              # the MILP's limit for unachievable missions
@@ -51,6 +55,7 @@ from typing import Any
 
 from coalform.errors import CoalformError, InvalidGridError, Issue
 from coalform.experiments.grid import (
+    DEFAULT_RADIO,
     TRIAL_FIELDS,
     AlgorithmSpec,
     Grid,
@@ -59,6 +64,10 @@ from coalform.experiments.grid import (
     parse_duration,
 )
 from coalform.limits import parse_memory
+from coalform.network.channel import parse_channel
+from coalform.network.failures import parse_failures
+from coalform.network.mobility import parse_mobility
+from coalform.network.radio import parse_radio
 
 __all__ = ["parse_grid"]
 
@@ -76,12 +85,22 @@ _TOP_KEYS = {
     "service_types",
     "services_per_robot",
     "topology",
+    "channel",
+    "failures",
+    "mobility",
+    "radio",
     "time_limit",
     "memory_limit",
     "optimum_time_limit",
     "plugins",
     "algorithms",
     "rules",
+}
+_NETWORK_PARSERS: dict[str, Any] = {
+    "channel": parse_channel,
+    "failures": parse_failures,
+    "mobility": parse_mobility,
+    "radio": parse_radio,
 }
 _ALGO_KEYS = {"name", "label", "params", "time_limit", "memory_limit", "optional"}
 _RULE_KEYS = {"algorithms", "when", "require", "reason"}
@@ -232,6 +251,33 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         else:
             topologies.append(t)
 
+    networks: dict[str, tuple[str, ...]] = {}
+    for key, parser in _NETWORK_PARSERS.items():
+        raw = doc.get(key, None)
+        if raw is None:
+            networks[key] = (str(parser(None)),)
+            continue
+        values = [raw] if isinstance(raw, str) else raw
+        if not isinstance(values, list) or not values:
+            bad(key, f"must be a {key} spec or a non-empty list of them")
+            continue
+        canon: list[str] = []
+        for i, v in enumerate(values):
+            where = key if isinstance(raw, str) else f"{key}[{i}]"
+            if not isinstance(v, str):
+                bad(where, f"must be a {key} spec string, got {v!r}")
+                continue
+            try:
+                c = str(parser(v))
+            except CoalformError as exc:
+                bad(where, str(exc))
+                continue
+            if c in canon:
+                bad(where, f"duplicate {key} {c!r}")
+            else:
+                canon.append(c)
+        networks[key] = tuple(canon)
+
     def duration(where: str, value: Any) -> float | None:
         try:
             return parse_duration(value)
@@ -295,6 +341,10 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         percent_tasks=tuple(percent),
         compositions=tuple(compositions),
         topologies=tuple(topologies),
+        channels=networks.get("channel", ("none",)),
+        failures=networks.get("failures", ("none",)),
+        mobilities=networks.get("mobility", ("none",)),
+        radios=networks.get("radio", (DEFAULT_RADIO,)),
         time_limit_s=time_limit,
         memory_limit_bytes=memory_limit,
         optimum_time_limit_s=optimum_limit,

@@ -68,6 +68,11 @@ TRIAL_COLUMNS: tuple[tuple[str, str], ...] = (
     ("params", "json"),
     ("run_seed", "int"),
     ("topology_seed", "int"),
+    ("channel", "text"),
+    ("failures", "text"),
+    ("mobility", "text"),
+    ("radio", "text"),
+    ("network_seed", "int"),
     ("time_limit_s", "real"),
     ("memory_limit_bytes", "int"),
 )
