@@ -57,6 +57,15 @@ class Outcome:
     ``extras`` holds the algorithm-specific values of :attr:`RunResult.extras
     <coalform.algorithms.base.RunResult.extras>` (JSON-compatible: see :func:`json_extras`;
     documented per algorithm in its docstring).
+
+    The network (:mod:`coalform.network`): ``channel``, ``failures``, ``mobility`` and
+    ``radio`` are the run's specs; ``network_time_s`` the radio model's time;
+    ``messages_lost`` the messages never delivered; ``failed_robots`` the ids of the robots
+    down at the end (``robots_failed`` of them), which the allocation may not use;
+    ``optimal_utility_survivors`` the optimum over the other robots (``optimal_survivors_proven``
+    False when it is the MILP's bound; computed in ``optimal_survivors_s`` seconds, apart from
+    ``runtime_s``), and ``percent_utility_survivors`` the utility against it. On the perfect
+    network it equals ``optimal_utility``.
     """
 
     algorithm: str
@@ -81,12 +90,23 @@ class Outcome:
     bytes_by_kind: Mapping[str, int] = field(default_factory=dict)
     extras: Mapping[str, Any] = field(default_factory=dict)
     allocation: Allocation | None = None
+    network_time_s: float = 0.0
+    messages_lost: int = 0
+    failed_robots: tuple[int, ...] = ()
+    optimal_utility_survivors: float | None = None
+    optimal_survivors_proven: bool = True
+    optimal_survivors_s: float = 0.0
+    channel: str = "none"
+    failures: str = "none"
+    mobility: str = "none"
+    radio: str = "latency=2ms,rate=250kbps"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", Status(self.status))
         object.__setattr__(self, "params", FrozenMap(self.params))
         object.__setattr__(self, "bytes_by_kind", FrozenMap(self.bytes_by_kind))
         object.__setattr__(self, "extras", FrozenMap(self.extras))
+        object.__setattr__(self, "failed_robots", tuple(int(i) for i in self.failed_robots))
 
     @property
     def success(self) -> bool:
@@ -99,6 +119,18 @@ class Outcome:
         if not self.optimal_utility:
             return None
         return 100.0 * self.utility / self.optimal_utility
+
+    @property
+    def robots_failed(self) -> int:
+        """How many robots were down at the end of the run."""
+        return len(self.failed_robots)
+
+    @property
+    def percent_utility_survivors(self) -> float | None:
+        """``100 * utility / optimal_utility_survivors`` (None when unknown or zero)."""
+        if not self.optimal_utility_survivors:
+            return None
+        return 100.0 * self.utility / self.optimal_utility_survivors
 
     @property
     def communication_mb(self) -> float:
@@ -132,6 +164,11 @@ class Outcome:
             return json.dumps(dict(self.bytes_by_kind), sort_keys=True)
         if name == "extras":
             return json.dumps(dict(self.extras), sort_keys=True)
+        if name == "failed_robots":
+            return json.dumps(list(self.failed_robots))
+        if name == "percent_utility_survivors":
+            pct = self.percent_utility_survivors
+            return None if pct is None or math.isnan(pct) else pct
         return getattr(self, name)
 
     def to_json(self, problem: Problem | None = None) -> dict[str, Any]:
@@ -155,6 +192,7 @@ class Outcome:
         out["params"] = {k: _finite(v) for k, v in self.params.items()}
         out["bytes_by_kind"] = dict(self.bytes_by_kind)
         out["extras"] = dict(self.extras)
+        out["failed_robots"] = list(self.failed_robots)
         if self.allocation is not None and problem is not None:
             out["allocation"] = self.allocation.to_records(problem)
         else:
@@ -224,8 +262,13 @@ IDENTITY_COLUMNS: tuple[tuple[str, str], ...] = (
     ("tasks", "int"),
     ("topology", "text"),
     ("seed", "int"),
+    ("channel", "text"),
+    ("failures", "text"),
+    ("mobility", "text"),
+    ("radio", "text"),
 )
-"""What was run (name, kind): the outcome's copy of its inputs."""
+"""What was run (name, kind): the outcome's copy of its inputs (network specs in their
+canonical form, ``none`` for the perfect network)."""
 
 RESULT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("status", "text"),
@@ -237,12 +280,20 @@ RESULT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("percent_utility", "real"),
     ("runtime_s", "real"),
     ("critical_path_s", "real"),
+    ("network_time_s", "real"),
     ("communication_bytes", "int"),
     ("messages", "int"),
+    ("messages_lost", "int"),
     ("transmissions", "int"),
     ("rounds", "int"),
     ("round_cap_hit", "bool"),
     ("tasks_complete", "int"),
+    ("robots_failed", "int"),
+    ("failed_robots", "json"),
+    ("optimal_utility_survivors", "real"),
+    ("optimal_survivors_proven", "bool"),
+    ("percent_utility_survivors", "real"),
+    ("optimal_survivors_s", "real"),
     ("bytes_by_kind", "json"),
     ("extras", "json"),
 )
