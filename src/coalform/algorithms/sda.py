@@ -28,9 +28,11 @@ from coalform.problem.model import Problem
 __all__ = [
     "MAX_SERVICE_TYPES",
     "MESSAGE_TYPES",
+    "END_RULES",
     "TIE_BREAKS",
     "SdaM",
     "SdaSco",
+    "EndRule",
     "TieBreak",
 ]
 
@@ -40,6 +42,9 @@ _I64 = np.int64
 _R, _T, _S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
 
 TieBreak = Literal["fewest-services", "random", "least-contended", "lowest-id"]
+EndRule = Literal["exhausted", "at-floor"]
+END_RULES: tuple[str, ...] = ("exhausted", "at-floor")
+"""How the auction ends at its floor salary (see the ``end`` parameter)."""
 TIE_BREAKS: tuple[str, ...] = ("fewest-services", "random", "least-contended", "lowest-id")
 """The tie-break policies that decide *which* robots a task takes among equally cheap bundles."""
 
@@ -188,6 +193,11 @@ _DOC_TIE = (
     "(lowest robot index)"
 )
 _DOC_ZERO = "hold a last round at salary 0, where every task can afford any bundle"
+_DOC_END = (
+    "when the auction ends at its floor salary (0, or the last positive salary with "
+    "bid_at_zero=false): exhausted (default; sub-rounds at the floor, every task re-planning "
+    "from the unsold robots, until no task bids) or at-floor (after one round at the floor)"
+)
 _DOC_TRACE = "record every round (price, bids, purchases) in RunResult.extras['trace']"
 
 
@@ -593,23 +603,33 @@ class _Auction(ABC):
         eps = float(params.eps_dec)
         umax = float(self.s_umax.max()) if self.S else 0.0
         cap_rounds = math.ceil((umax + eps) / eps) + 2
+        if params.end == "exhausted":
+            cap_rounds += self.m  # every floor sub-round with a bid staffs a task
         t = 0
+        floor_rounds = 0
         price = umax + eps
         last = False
         cap_hit = False
         ended = "no task to staff"
+        exhaust = params.end == "exhausted"
         while self.s_global_unsold.max(initial=0) > 0 and self.s_global_active.max(initial=0) > 0:
-            if t >= cap_rounds:  # pragma: no cover - the price reaches zero before this
+            if t >= cap_rounds:
                 cap_hit = True
                 ended = "round cap"
                 break
             t += 1
-            price = umax + eps - t * eps
-            if price <= eps * 1e-9:
-                if not params.bid_at_zero:
-                    ended = "salaries reached zero"
-                    break
-                price, last = 0.0, True
+            if last:
+                # end=exhausted: another sub-round at the floor salary
+                floor_rounds += 1
+            else:
+                price = umax + eps - t * eps
+                if price <= eps * 1e-9:
+                    if not params.bid_at_zero:
+                        ended = "salaries reached zero"
+                        break
+                    price, last = 0.0, True
+                elif not params.bid_at_zero and price - eps <= eps * 1e-9 and exhaust:
+                    last = True  # the last salary the auction holds: its floor
             rec: dict[str, Any] | None = None
             if self.trace is not None:
                 rec = {"round": t, "price": price, "affordable": [], "bought": {}}
@@ -621,8 +641,12 @@ class _Auction(ABC):
             self._recv_sync(eng.deliver())
             if self.trace is not None and rec is not None:
                 self.trace.append(rec)
-            if last:
-                ended = "salaries reached zero"
+            if last and (not exhaust or not bids):
+                ended = (
+                    "no task can form a bundle from the unsold robots at the floor salary"
+                    if exhaust
+                    else "salaries reached zero"
+                )
                 break
         else:
             if self.s_global_unsold.max(initial=0) == 0:
@@ -637,6 +661,7 @@ class _Auction(ABC):
         )
         extras: dict[str, Any] = {
             "auction_rounds": t,
+            "floor_rounds": floor_rounds,
             "final_salary": max(price, 0.0),
             "tasks_staffed": staffed,
             "tasks_stuck": stuck,
@@ -797,6 +822,7 @@ class _SdaParams:
     eps_dec: float = field(default=1.0, metadata={"doc": _DOC_EPS})
     tie_break: TieBreak = field(default="fewest-services", metadata={"doc": _DOC_TIE})
     bid_at_zero: bool = field(default=True, metadata={"doc": _DOC_ZERO})
+    end: EndRule = field(default="exhausted", metadata={"doc": _DOC_END})
     trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
 
     def __post_init__(self) -> None:
