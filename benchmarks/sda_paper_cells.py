@@ -51,7 +51,7 @@ def main() -> None:
     trials = select(args.algorithm, args.instances, args.max_robots, params)
     t0 = time.perf_counter()
     cells: dict[tuple[int, Any, int, int], list[dict[str, Any]]] = defaultdict(list)
-    sink = open(args.jsonl, "w") if args.jsonl else None  # noqa: SIM115 - closed below
+    sink = open(args.jsonl, "w") if args.jsonl else None
     with ProcessPoolExecutor(args.workers) as pool:
         for row in pool.map(run_trial, trials):
             key = (

@@ -4,8 +4,10 @@ enumeration and the matching against brute force, SDA_SCO == SDA_M, and checked 
 from __future__ import annotations
 
 import functools
+import json
 import math
 from itertools import combinations, permutations
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -16,6 +18,8 @@ from hypothesis import strategies as st
 from coalform.algorithms.bundles import cheapest_coalition, combination_blocks, matching_bundle
 from coalform.algorithms.registry import create
 from coalform.algorithms.sda import (
+    _ENGINE_ROUNDS_PER_AUCTION_ROUND,
+    _SETUP_ENGINE_ROUNDS,
     BID,
     BUY,
     CONFIRM,
@@ -33,7 +37,11 @@ from coalform.algorithms.sda import (
     TIE_BREAKS,
     WITHDRAW,
     SdaM,
+    SdaParams,
     SdaSco,
+    SdaScoParams,
+    descent_rounds,
+    min_engine_rounds,
 )
 from coalform.allocation import check
 from coalform.errors import InvalidParameterError
@@ -151,6 +159,9 @@ def test_eps_dec_and_the_zero_round() -> None:
         assert sorted(res.extras["trace"][-1]["bought"][0]) == [0, 1]
         res, _ = run(cheap, name, bid_at_zero=False)
         assert res.allocation.assigned.sum() == 0
+        assert res.extras["ended"].startswith("no task can buy a bundle")
+        res, _ = run(cheap, name, bid_at_zero=False, end="at-floor")
+        assert res.allocation.assigned.sum() == 0
         assert res.extras["ended"] == "salaries reached zero"
     out = solve(cheap, "sda-m", params={"bid_at_zero": "false"})
     assert out.status is Status.NO_ASSIGNMENT and not out.success
@@ -174,7 +185,9 @@ def test_round_bound_and_reproducibility() -> None:
     umax = int(problem.utilities.max())
     a, _ = run(problem, "sda-m", seed=5)
     b, _ = run(problem, "sda-m", seed=5)
-    assert a.extras["auction_rounds"] <= umax + 1
+    # the descent, then at most one floor sub-round per task (each staffs one)
+    assert a.extras["auction_rounds"] <= umax + 1 + a.extras["floor_rounds"]
+    assert a.extras["floor_rounds"] <= problem.n_tasks
     assert a.extras["trace"] == b.extras["trace"]
     assert a.allocation.task.tolist() == b.allocation.task.tolist()
 
@@ -189,6 +202,11 @@ def test_round_bound_and_reproducibility() -> None:
         ("sda-m", {"tie_break": "cheapest"}),
         ("sda-sco", {"max_coalitions": "0"}),
         ("sda-m", {"max_coalitions": "5"}),
+        ("sda-m", {"eps_dec": "nan"}),
+        ("sda-m", {"end": "never"}),
+        ("sda-m", {"max_rounds": "5"}),
+        ("sda-sco", {"max_rounds": "-1"}),
+        ("sda-m", {"max_rounds": "1.5"}),
     ],
 )
 def test_bad_parameters(name: str, options: dict[str, str]) -> None:
@@ -326,3 +344,217 @@ def test_sda_m_on_a_generated_mission_is_near_optimal() -> None:
     out = solve(generate(200, 50, 5, 2, seed=4), "sda-m")
     assert out.status is Status.OK
     assert out.percent_utility > 90
+
+
+# ---------------------------------------------------------------------------- the end rule
+@pytest.mark.parametrize("name", ALGOS)
+def test_floor_sub_rounds_staff_the_tasks_that_lost_at_salary_zero(name: str) -> None:
+    """Two tasks of two robots, utility 1 each: only affordable at salary 0, where both want
+    the same robots (lowest-id). One wins; at-floor ends there, exhausted clears once more."""
+    problem = Problem.from_arrays(np.ones((4, 1), bool), np.array([[2], [2]]), [1, 1])
+    old, _ = run(problem, name, tie_break="lowest-id", end="at-floor")
+    assert old.extras["ended"] == "salaries reached zero"
+    assert old.extras["tasks_staffed"] == 1 and old.extras["floor_rounds"] == 0
+    new, _ = run(problem, name, tie_break="lowest-id")
+    rounds = auction_rounds(new)
+    last = max(rounds)
+    # round last - 1 at salary 0: both bid robots 0, 1; the loser re-plans from robots 2, 3
+    zero = rounds[last - 1]
+    assert zero["price"] == 0 and zero["bids"] == {0: [0, 1], 1: [0, 1]}
+    (winner,) = zero["bought"]
+    assert zero["lost"] == [1 - winner]
+    assert rounds[last]["price"] == 0 and rounds[last]["bids"] == {1 - winner: [2, 3]}
+    assert rounds[last]["bought"] == {1 - winner: [2, 3]}
+    assert new.extras["floor_rounds"] == 1 and new.extras["tasks_staffed"] == 2
+    assert new.extras["ended"] == "all robots bought"
+    assert check(problem, new.allocation).utility == 2
+
+
+def test_floor_sub_rounds_end_when_no_task_can_form_a_bundle() -> None:
+    # three robots, two tasks of two: after one purchase a single robot is left
+    problem = Problem.from_arrays(np.ones((3, 1), bool), np.array([[2], [2]]), [1, 1])
+    res, engine = run(problem, "sda-m", tie_break="lowest-id")
+    rounds = auction_rounds(res)
+    assert rounds[max(rounds)]["stuck"] and rounds[max(rounds)]["bids"] == {}
+    assert res.extras["tasks_staffed"] == 1 and res.extras["tasks_stuck"] == 1
+    # every sub-round's messages go through the engine: a price round's worth at least
+    assert engine.stats().rounds >= _SETUP_ENGINE_ROUNDS + 4 * res.extras["auction_rounds"]
+
+
+@st.composite
+def homogeneous_missions(draw: st.DrawFn) -> Problem:
+    """Achievable missions in which every robot offers every service: any robot fits any slot."""
+    S = draw(st.integers(1, 3))
+    m = draw(st.integers(1, 6))
+    req = np.array(
+        draw(st.lists(st.lists(st.integers(0, 3), min_size=S, max_size=S), min_size=m, max_size=m))
+    )
+    req[req.sum(axis=1) == 0, 0] = 1
+    spare = draw(st.integers(0, 3))
+    n = int(req.sum()) + spare
+    utilities = draw(st.lists(st.integers(1, 50), min_size=m, max_size=m))
+    return Problem.from_arrays(np.ones((n, S), bool), req, utilities)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    homogeneous_missions(),
+    st.sampled_from(TIE_BREAKS),
+    st.sampled_from([1.0, 0.5, 3.0, 60.0]),
+    st.integers(0, 99),
+)
+def test_sda_m_staffs_every_task_of_a_homogeneous_achievable_mission(
+    problem: Problem, policy: str, eps: float, seed: int
+) -> None:
+    out = solve(problem, "sda-m", params={"tie_break": policy, "eps_dec": eps}, seed=seed)
+    assert out.status is Status.OK, out.message
+    assert out.tasks_complete == problem.n_tasks, out.message
+    assert out.percent_utility == 100
+
+
+@settings(max_examples=20, deadline=None)
+@given(st.integers(0, 10_000), st.sampled_from([(25, 10, 5, 5), (50, 10, 1, 1), (100, 1, 1, 1)]))
+def test_sda_m_on_generated_homogeneous_missions_is_optimal(seed: int, cell: tuple) -> None:
+    out = solve(generate(*cell, seed=seed), "sda-m", seed=seed)
+    assert out.percent_utility == 100, out.message
+
+
+# ---------------------------------------------------------------------------- before/after
+_BASELINE = Path(__file__).parent / "data" / "sda_at_floor_baseline.json"
+
+
+def _baseline_cases() -> list[dict[str, Any]]:
+    # recorded at 08476b7 (before end=exhausted and the template); the slow enumeration at 25
+    # robots, coalition size 10, is left out to keep the test fast
+    cases = json.loads(_BASELINE.read_text())
+    return [c for c in cases if not (c["algorithm"] == "sda-sco" and c["n"] == 25)]
+
+
+def test_end_at_floor_is_the_recorded_behaviour() -> None:
+    for c in _baseline_cases():
+        problem = generate(c["n"], c["p"], c["S"], c["k"], seed=c["seed"])
+        params = {"tie_break": c["tie_break"], "bid_at_zero": c["bid_at_zero"], "end": "at-floor"}
+        algo = create(c["algorithm"], params)
+        engine = Engine(
+            n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
+        )
+        res = algo.run(problem, engine=engine, rng=np.random.default_rng(c["seed"] + 7))
+        stats = engine.stats()
+        where = f"{c['algorithm']} {c['n']},{c['p']},{c['S']},{c['k']} seed {c['seed']}"
+        assert res.allocation.task.tolist() == c["task"], where
+        assert res.allocation.service.tolist() == c["service"], where
+        assert (stats.rounds, stats.bytes, stats.messages) == (
+            c["rounds"],
+            c["bytes"],
+            c["messages"],
+        ), where
+        assert res.extras["auction_rounds"] == c["auction_rounds"], where
+        assert res.message == c["message"], where
+
+
+# ---------------------------------------------------------------------------- the clearing
+def reference_clearing(
+    bids: dict[int, list[int]], prio: dict[int, tuple[float, float, float]]
+) -> tuple[dict[int, list[int]], list[int]]:
+    """The clearing agent by agent, in plain Python: every robot's home agent keeps the live
+    requests on its robot and names the best (surplus, utility, key, then lower task); a task
+    named at every robot of its bundle buys it; a sale kills the other requests on the robot,
+    and their tasks withdraw their whole bundle. Returns the purchases and the losers."""
+    requests: dict[int, set[int]] = {}
+    for j, robots in bids.items():
+        for r in robots:
+            requests.setdefault(r, set()).add(j)
+    live = set(bids)
+    bought: dict[int, list[int]] = {}
+    lost: set[int] = set()
+    while live:
+        top = {
+            r: max(tasks, key=lambda j: (*prio[j], -j)) for r, tasks in requests.items() if tasks
+        }
+        winners = [j for j in sorted(live) if all(top.get(r) == j for r in bids[j])]
+        assert winners, "the best live bid is always top at all its robots"
+        for j in winners:
+            bought[j] = bids[j]
+            for r in bids[j]:
+                lost |= requests[r] - {j}
+        for j in {*winners, *lost} & live:
+            live.discard(j)
+            for r in bids[j]:
+                requests[r].discard(j)
+    return bought, sorted(lost)
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    any_problem(),
+    st.sampled_from(["lowest-id", "random", "fewest-services"]),
+    st.sampled_from(["exhausted", "at-floor"]),
+    st.integers(0, 99),
+)
+def test_fast_clearing_agrees_with_the_reference(
+    problem: Problem, policy: str, end: str, seed: int
+) -> None:
+    res, _ = run(problem, "sda-m", seed=seed, tie_break=policy, end=end)
+    for rec in res.extras["trace"]:
+        price = rec["price"]
+        prio = {}
+        for j, robots in rec["bids"].items():
+            cost = float(np.full(len(robots), price).sum())
+            u = float(problem.utilities[j])
+            prio[j] = (u - cost, u, rec["keys"][j])
+        bought, lost = reference_clearing(rec["bids"], prio)
+        assert rec["bought"] == bought
+        assert rec["lost"] == lost
+
+
+# ---------------------------------------------------------------------------- round cap
+def test_eps_dec_that_needs_more_rounds_than_the_cap_is_refused() -> None:
+    problem = generate(30, 10, 2, 1, seed=1)
+    for name in ALGOS:
+        with pytest.raises(InvalidParameterError, match="max_rounds"):
+            solve(problem, name, params={"eps_dec": "1e-300"})
+        # the same eps fits once the cap allows the descent
+        umax = float(problem.utilities.max())
+        need = min_engine_rounds(umax, SdaParams(eps_dec=0.01))
+        with pytest.raises(InvalidParameterError, match="engine rounds"):
+            solve(problem, name, params={"eps_dec": 0.01, "max_rounds": need - 1})
+    out = solve(problem, "sda-m", params={"eps_dec": 0.01, "max_rounds": need})
+    assert out.status is Status.OK
+
+
+def test_max_rounds_caps_engine_rounds() -> None:
+    problem = generate(40, 10, 3, 2, seed=2)
+    full, efull = run(problem, "sda-m")
+    cap = 40
+    res, engine = run(problem, "sda-m", max_rounds=cap)
+    assert res.round_cap_hit and "round cap" in res.extras["ended"]
+    assert res.extras["auction_rounds"] < full.extras["auction_rounds"]
+    # checked between auction rounds: it stopped because another round would not fit
+    assert cap - _ENGINE_ROUNDS_PER_AUCTION_ROUND < engine.stats().rounds < efull.stats().rounds
+    assert check(problem, res.allocation).feasible
+
+
+def test_descent_rounds_is_what_the_auction_holds() -> None:
+    assert descent_rounds(50, 1) == 51
+    assert descent_rounds(50, 1, bid_at_zero=False) == 50
+    assert descent_rounds(1e300, 1e-300) == 2**63
+    for umax, eps in [(4, 1), (4, 0.5), (4, 3), (7, 10), (50, 0.3)]:
+        # T1 (1,000 robots, utility 1) can afford a bundle only at salary 0, so the auction
+        # descends all the way whatever T0 does
+        problem = Problem.from_arrays(np.ones((2, 1), bool), np.array([[1], [1000]]), [umax, 1])
+        for bid_at_zero in (True, False):
+            res, engine = run(
+                problem, "sda-m", eps_dec=eps, end="at-floor", bid_at_zero=bid_at_zero
+            )
+            assert res.extras["ended"] == "salaries reached zero"
+            held = len(res.extras["trace"])
+            assert held == descent_rounds(umax, eps, bid_at_zero=bid_at_zero)
+            params = SdaParams(eps_dec=eps, bid_at_zero=bid_at_zero)
+            assert engine.stats().rounds >= min_engine_rounds(umax, params)
+
+
+def test_params_classes() -> None:
+    assert SdaM.Params is SdaParams and SdaSco.Params is SdaScoParams
+    assert issubclass(SdaScoParams, SdaParams)
+    assert SdaParams().end == "exhausted"
+    assert "max_coalitions" not in SdaM.describe()["params"]

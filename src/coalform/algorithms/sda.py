@@ -11,29 +11,34 @@ from __future__ import annotations
 import logging
 import math
 import time
-from abc import ABC, abstractmethod
+from abc import abstractmethod
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import Any, Literal, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
 
-from coalform.algorithms.base import Algorithm, RunResult
+from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.algorithms.bundles import cheapest_coalition, matching_bundle, staffing_roles
 from coalform.allocation import UNASSIGNED, Allocation
+from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind, message_type
 from coalform.problem.model import Problem
 
 __all__ = [
+    "END_RULES",
     "MAX_SERVICE_TYPES",
     "MESSAGE_TYPES",
-    "END_RULES",
     "TIE_BREAKS",
-    "SdaM",
-    "SdaSco",
     "EndRule",
+    "SdaM",
+    "SdaParams",
+    "SdaSco",
+    "SdaScoParams",
     "TieBreak",
+    "descent_rounds",
+    "min_engine_rounds",
 ]
 
 log = logging.getLogger(__name__)
@@ -175,16 +180,14 @@ MESSAGE_TYPES = (
 
 _ACTIVE, _STAFFED, _STUCK = 0, 1, 2
 
+_SETUP_ENGINE_ROUNDS = 2
+"""Engine rounds before the first auction round: registrations and needs, then listings."""
+_ENGINE_ROUNDS_PER_AUCTION_ROUND = 4
+"""The fewest engine rounds one auction round takes: salaries, bids, one clearing step, sync."""
+
 
 # ---------------------------------------------------------------------------- parameters
-def _check_common(eps_dec: float, tie_break: str) -> None:
-    if not (isinstance(eps_dec, int | float) and math.isfinite(eps_dec) and eps_dec > 0):
-        raise ValueError(f"eps_dec must be a finite number > 0, got {eps_dec!r}")
-    if tie_break not in TIE_BREAKS:
-        raise ValueError(f"tie_break must be one of {', '.join(TIE_BREAKS)}, got {tie_break!r}")
-
-
-_DOC_EPS = "salary decrement per round (the paper: 1)"
+_DOC_EPS = "salary decrement per round, finite and > 0 (the paper: 1)"
 _DOC_TIE = (
     "which robots a task takes among equally cheap bundles (every task ranks robots and takes "
     "the staffable bundle of least total rank): fewest-services (fewer services first, then the "
@@ -194,11 +197,92 @@ _DOC_TIE = (
 )
 _DOC_ZERO = "hold a last round at salary 0, where every task can afford any bundle"
 _DOC_END = (
-    "when the auction ends at its floor salary (0, or the last positive salary with "
-    "bid_at_zero=false): exhausted (default; sub-rounds at the floor, every task re-planning "
-    "from the unsold robots, until no task bids) or at-floor (after one round at the floor)"
+    "how the auction ends at its floor salary (0, or the last positive salary with "
+    "bid_at_zero=false): exhausted (default; further sub-rounds at the floor, every task "
+    "re-planning from the unsold robots, until no task bids) or at-floor (after one round at the "
+    "floor, the rule before issue 11)"
+)
+_DOC_MAX_ROUNDS = (
+    "safety cap on engine rounds, an integer >= 6 (checked between auction rounds; parameters "
+    "whose descent to the floor needs more are refused before the run)"
 )
 _DOC_TRACE = "record every round (price, bids, purchases) in RunResult.extras['trace']"
+_DOC_MAX_COAL = (
+    "safety valve: coalitions examined per search at most, an integer >= 1 (None: all; with a "
+    "cap the search is no longer exact)"
+)
+
+
+@dataclass(frozen=True)
+class SdaParams:
+    """Parameters of ``sda-m`` (and the ones ``sda-sco`` shares).
+
+    Ranges: ``eps_dec`` finite and > 0; ``max_rounds`` an integer >= 6 (setup and one
+    auction round). :meth:`SdaM.check_params` also refuses an ``eps_dec`` whose descent from
+    ``u_max + eps_dec`` to the floor salary needs more engine rounds than ``max_rounds``.
+    """
+
+    eps_dec: float = field(default=1.0, metadata={"doc": _DOC_EPS})
+    tie_break: TieBreak = field(default="fewest-services", metadata={"doc": _DOC_TIE})
+    bid_at_zero: bool = field(default=True, metadata={"doc": _DOC_ZERO})
+    end: EndRule = field(default="exhausted", metadata={"doc": _DOC_END})
+    max_rounds: int = field(default=1_000_000, metadata={"doc": _DOC_MAX_ROUNDS})
+    trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
+
+    def __post_init__(self) -> None:
+        eps = self.eps_dec
+        if isinstance(eps, bool) or not (
+            isinstance(eps, int | float) and math.isfinite(eps) and eps > 0
+        ):
+            raise ValueError(f"eps_dec must be a finite number > 0, got {eps!r}")
+        if self.tie_break not in TIE_BREAKS:
+            raise ValueError(
+                f"tie_break must be one of {', '.join(TIE_BREAKS)}, got {self.tie_break!r}"
+            )
+        if self.end not in END_RULES:
+            raise ValueError(f"end must be one of {', '.join(END_RULES)}, got {self.end!r}")
+        floor = _SETUP_ENGINE_ROUNDS + _ENGINE_ROUNDS_PER_AUCTION_ROUND
+        if isinstance(self.max_rounds, bool) or not isinstance(self.max_rounds, int):
+            raise ValueError(f"max_rounds must be an integer, got {self.max_rounds!r}")
+        if self.max_rounds < floor:
+            raise ValueError(f"max_rounds must be >= {floor}, got {self.max_rounds}")
+
+
+@dataclass(frozen=True)
+class SdaScoParams(SdaParams):
+    """Parameters of ``sda-sco``: those of ``sda-m`` and the enumeration's safety valve."""
+
+    max_coalitions: int | None = field(default=None, metadata={"doc": _DOC_MAX_COAL})
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.max_coalitions is not None and self.max_coalitions < 1:
+            raise ValueError(f"max_coalitions must be >= 1, got {self.max_coalitions}")
+
+
+def descent_rounds(u_max: float, eps_dec: float, *, bid_at_zero: bool = True) -> int:
+    """Auction rounds from the first salary ``u_max + eps_dec`` down to the floor salary.
+
+    The salary of round ``t`` is ``u_max + eps_dec - t * eps_dec``; the rounds at a positive
+    salary, plus the round at salary 0 with ``bid_at_zero`` (the paper's ``u_max / eps_dec``
+    iterations, rounded up).
+
+    Examples
+    --------
+    >>> descent_rounds(50, 1), descent_rounds(50, 1, bid_at_zero=False), descent_rounds(4, 0.5)
+    (51, 50, 9)
+    """
+    steps = (u_max + eps_dec) / eps_dec
+    if not math.isfinite(steps):
+        return 2**63
+    positive = max(math.ceil(steps * (1 - 1e-12)) - 1, 0)
+    return positive + int(bid_at_zero)
+
+
+def min_engine_rounds(u_max: float, params: SdaParams) -> int:
+    """The fewest engine rounds an auction that descends to its floor salary takes."""
+    rounds = descent_rounds(u_max, params.eps_dec, bid_at_zero=params.bid_at_zero)
+    return _SETUP_ENGINE_ROUNDS + _ENGINE_ROUNDS_PER_AUCTION_ROUND * rounds
 
 
 # ---------------------------------------------------------------------------- the auction
@@ -210,55 +294,64 @@ class _Bid:
     cost: float
 
 
-class _Auction(ABC):
-    """One run of the auction. State is kept per agent kind (``r_`` robots, ``s_`` service
-    agents, ``t_`` task agents); each step reads only its own kind's arrays and its inbox."""
+class _SdaRun(RunState[SdaParams]):
+    """One run of the auction, one method per agent kind and phase (``_r_`` robots, ``_s_``
+    service agents, ``_t_`` task agents); each reads only its own kind's arrays and its inbox.
+    The two variants differ only in the task agents' bundle search (:meth:`_t_find`)."""
 
     def __init__(
-        self, problem: Problem, engine: Engine, rng: np.random.Generator, params: Any
+        self, problem: Problem, params: SdaParams, *, engine: Engine, rng: np.random.Generator
     ) -> None:
-        self.p, self.eng, self.rng, self.params = problem, engine, rng, params
+        super().__init__(problem, params, engine=engine, rng=rng)
         self.n, self.m, self.S = problem.n_robots, problem.n_tasks, problem.service_types
         self.trace: list[dict[str, Any]] | None = [] if params.trace else None
         self.stats: dict[str, int] = {"bundle_searches": 0, "bids": 0, "lost_bids": 0}
 
     # ------------------------------------------------------------------ bundle search
     @abstractmethod
-    def find(
+    def _t_find(
         self, j: int, cand: NDArray[np.int64], salary: float
     ) -> tuple[NDArray[np.int64] | None, bool, float]:
         """Task ``j``'s chosen bundle among ranked candidates: ``(bundle, capped, work)``."""
 
-    def needs_search(self, j: int, afford: bool) -> bool:
+    def _t_needs_search(self, j: int, afford: bool) -> bool:
         """Whether task ``j`` runs its bundle search this round."""
         return afford
 
+    def extra_stats(self) -> dict[str, Any]:
+        """Variant-specific entries of ``RunResult.extras``."""
+        return {}
+
     # ------------------------------------------------------------------ setup
-    def _setup(self) -> None:
-        p, eng, n, m, S = self.p, self.eng, self.n, self.m, self.S
-        # robots: own services
-        cap = p.capability
-        self.r_mask = (cap.astype(_I64) << np.arange(S, dtype=_I64)).sum(axis=1)
+    def _r_register(self) -> None:
+        cap = self.problem.capability
+        self.r_mask = (cap.astype(_I64) << np.arange(self.S, dtype=_I64)).sum(axis=1)
         self.r_cap = cap
-        self.r_task = np.full(n, UNASSIGNED, dtype=_I64)
-        self.r_service = np.full(n, UNASSIGNED, dtype=_I64)
-        self.r_salary = np.full(n, np.nan)
-        # tasks: own requirements and utility
+        self.r_task = np.full(self.n, UNASSIGNED, dtype=_I64)
+        self.r_service = np.full(self.n, UNASSIGNED, dtype=_I64)
+        self.r_salary = np.full(self.n, np.nan)
+        rr, ss = np.nonzero(cap)
+        self.engine.send(REGISTER, rr, ss, fields={"services": self.r_mask[rr]})
+
+    def _t_announce_needs(self) -> None:
+        p, m, S = self.problem, self.m, self.S
         self.t_req = p.requirements
         self.t_util = p.utilities.astype(float)
         self.t_size = p.task_sizes
         self.t_state = np.full(m, _ACTIVE, dtype=np.int8)
         self.t_price = np.full(m, np.nan)
         self.t_scarcity = np.zeros((m, S))
-        rr, ss = np.nonzero(cap)
-        eng.send(REGISTER, rr, ss, fields={"services": self.r_mask[rr]})
         jj = np.repeat(np.arange(m, dtype=_I64), S)
         sj = np.tile(np.arange(S, dtype=_I64), m)
-        eng.send(NEED, jj, sj, fields={"count": self.t_req.reshape(-1), "utility": self.t_util[jj]})
-        inbox = eng.deliver()
+        self.engine.send(
+            NEED, jj, sj, fields={"count": self.t_req.reshape(-1), "utility": self.t_util[jj]}
+        )
 
-        # service agents: their robots and the tasks' needs. Copies of one robot's registration
-        # held by its several agents are identical, so one array stores them (s_listed says who).
+    def _s_list(self, inbox: Inbox) -> None:
+        """Service agents: store registrations and needs, list their robots to the tasks."""
+        n, m, S = self.n, self.m, self.S
+        # copies of one robot's registration held by its several agents are identical, so one
+        # array stores them (s_listed says who holds it)
         reg = inbox.get(REGISTER)
         self.s_listed = np.zeros((S, n), dtype=bool)
         self.s_listed[reg.dst, reg.src] = True
@@ -275,27 +368,22 @@ class _Auction(ABC):
         self.s_util[need.dst, need.src] = need.fields["utility"]
         self.s_done = np.zeros((S, m), dtype=bool)
         self.s_umax = self.s_util.max(axis=1) if m else np.zeros(S)
-
-        # listings: service agent s -> every task agent needing s
         ps, pj = np.nonzero(self.s_need > 0)
         lists = [np.flatnonzero(self.s_listed[s]) for s in range(S)]
         counts = np.array([len(lists[s]) for s in ps], dtype=_I64)
         robots = np.concatenate([lists[s] for s in ps]) if len(ps) else np.zeros(0, _I64)
-        eng.send(
+        self.engine.send(
             LISTING,
             ps,
             pj,
-            items={
-                "robot": robots,
-                "services": self.s_robot_mask[robots],
-            },
+            items={"robot": robots, "services": self.s_robot_mask[robots]},
             counts=counts,
         )
-        self._post_sync()
-        inbox = eng.deliver()
 
-        # task agents: the robots they were listed. All copies of a robot's listing are
-        # identical, so the robot's data is stored once; t_known says which tasks hold it.
+    def _t_listed(self, inbox: Inbox) -> None:
+        """Task agents: the robots they were listed (all copies of a robot's listing are
+        identical, so the robot's data is stored once; t_known says which tasks hold it)."""
+        n, m, S = self.n, self.m, self.S
         lst = inbox.get(LISTING)
         self.t_known = np.zeros((m, n), dtype=bool)
         who = lst.dst[lst.item_message()]
@@ -312,31 +400,50 @@ class _Auction(ABC):
         # each task agent draws a random salt once; its random order of the robots is a
         # scrambling hash of (salt, robot), so no per-robot table is kept
         self.t_salt = self.rng.integers(0, 2**64, size=m, dtype=np.uint64, endpoint=False)
-        self._recv_sync(inbox)
+
+    def _setup(self) -> None:
+        self._r_register()
+        self._t_announce_needs()
+        inbox = self.engine.deliver()
+        self._s_list(inbox)
+        self._s_post_sync()
+        inbox = self.engine.deliver()
+        self._t_listed(inbox)
+        self._s_recv_sync(inbox)
 
     # ------------------------------------------------------------------ service agents
-    def _post_sync(self) -> None:
+    def _s_post_sync(self) -> None:
         S = self.S
         homes = np.zeros(S, dtype=_I64)
         unsold = ~self.s_sold & self.s_listed.any(axis=0)
         np.add.at(homes, self.s_home[unsold], 1)
         active = (~self.s_done).sum(axis=1)
-        self.eng.broadcast(
+        self.engine.broadcast(
             SYNC, np.arange(S, dtype=_I64), fields={"unsold": homes, "active": active}
         )
-        self._own_sync = (homes, active)
+        self._s_own_sync = (homes, active)
 
-    def _recv_sync(self, inbox: Inbox) -> None:
+    def _s_recv_sync(self, inbox: Inbox) -> None:
         # every agent adds the others' reports (the broadcast skips the sender) to its own
         b = inbox.get(SYNC)
-        homes, active = self._own_sync
+        homes, active = self._s_own_sync
         total = np.zeros(self.S, dtype=_I64)
         for k in range(len(b)):
             total[np.arange(self.S) != b.src[k]] += b.fields["unsold"][k]
         self.s_global_unsold = total + homes
         self.s_global_active = active  # identical views: every task tells every agent
 
-    def _service_inbox(self, inbox: Inbox) -> None:
+    def _s_announce(self, price: float) -> None:
+        """Service agents: the salary to every active task (with demand/supply) and robot."""
+        active = ~self.s_done
+        demand = (self.s_need * active).sum(axis=1)
+        scarcity = demand / np.maximum(self.s_supply, 1)
+        ss, jj = np.nonzero(active)
+        self.engine.send(PRICE, ss, jj, fields={"price": price, "scarcity": scarcity[ss]})
+        homed = np.flatnonzero(~self.s_sold & self.s_listed.any(axis=0))
+        self.engine.send(SALARY, self.s_home[homed], homed, fields={"salary": price})
+
+    def _s_inbox(self, inbox: Inbox) -> None:
         done = inbox.get(DONE)
         self.s_done[done.dst, done.src] = True
         leave = inbox.get(LEAVE)
@@ -344,29 +451,97 @@ class _Auction(ABC):
             self.s_listed[leave.dst, leave.src] = False
             np.subtract.at(self.s_supply, leave.dst, 1)
 
-    # ------------------------------------------------------------------ one round
-    def _price_phase(self, price: float) -> None:
-        eng = self.eng
-        with eng.compute(_S):
-            active = ~self.s_done
-            demand = (self.s_need * active).sum(axis=1)
-            scarcity = demand / np.maximum(self.s_supply, 1)
-            ss, jj = np.nonzero(active)
-            eng.send(PRICE, ss, jj, fields={"price": price, "scarcity": scarcity[ss]})
-            homed = np.flatnonzero(~self.s_sold & self.s_listed.any(axis=0))
-            eng.send(SALARY, self.s_home[homed], homed, fields={"salary": price})
-        inbox = eng.deliver()
+    def _s_open_requests(self, inbox: Inbox) -> None:
+        """Home agents: the table of this round's purchase requests on their robots."""
+        b = inbox.get(BID)
+        self.s_req_task = b.src.copy()
+        self.s_req_home = b.dst.copy()
+        self.s_req_robot = b.fields["robot"].astype(_I64)
+        self.s_req_prio = (b.fields["surplus"], b.fields["utility"], b.fields["key"])
+        self.s_req_live = np.ones(len(b), dtype=bool)
+        self.s_req_told = np.zeros(len(b), dtype=bool)
+
+    def _s_clear(self, inbox: Inbox) -> None:
+        """Home agents, one clearing step: withdrawals and purchases, then ``top`` notices."""
+        self._s_inbox(inbox)
+        n = self.n
+        q_task, q_robot, q_home = self.s_req_task, self.s_req_robot, self.s_req_home
+        wd = inbox.get(WITHDRAW)
+        if len(wd):
+            gone = np.isin(q_task * n + q_robot, wd.src * n + wd.fields["robot"])
+            self.s_req_live &= ~gone
+        buy = inbox.get(BUY)
+        if len(buy):
+            rob = buy.fields["robot"].astype(_I64)
+            self.s_sold[rob] = True
+            np.subtract.at(self.s_supply, buy.dst, 1)
+            self.s_listed[buy.dst, rob] = False
+            self.engine.send(
+                CONFIRM, buy.dst, rob, fields={"task": buy.src, "service": buy.fields["service"]}
+            )
+            self.engine.broadcast(SOLD, buy.dst, fields={"robot": rob})
+            on_sold = self.s_req_live & np.isin(q_robot, rob)
+            mine = on_sold & np.isin(q_task * n + q_robot, buy.src * n + rob)
+            lost = on_sold & ~mine
+            if lost.any():
+                self.engine.send(
+                    STATUS,
+                    q_home[lost],
+                    q_task[lost],
+                    fields={"robot": q_robot[lost], "top": False},
+                )
+            self.s_req_live &= ~on_sold
+        live = np.flatnonzero(self.s_req_live)
+        if live.size:
+            prio = self.s_req_prio
+            o = live[
+                np.lexsort(
+                    (
+                        q_task[live],
+                        -prio[2][live],
+                        -prio[1][live],
+                        -prio[0][live],
+                        q_robot[live],
+                    )
+                )
+            ]
+            first_of = np.ones(len(o), dtype=bool)
+            first_of[1:] = q_robot[o][1:] != q_robot[o][:-1]
+            top = o[first_of]
+            new = top[~self.s_req_told[top]]
+            if new.size:
+                self.s_req_told[new] = True
+                self.engine.send(
+                    STATUS, q_home[new], q_task[new], fields={"robot": q_robot[new], "top": True}
+                )
+
+    # ------------------------------------------------------------------ robots
+    def _r_hear_salary(self, inbox: Inbox) -> None:
         sal = inbox.get(SALARY)
         self.r_salary[sal.dst] = sal.fields["salary"]
+
+    def _r_confirm(self, inbox: Inbox) -> None:
+        """Robots bought this step: record the task and tell their other service agents."""
+        conf = inbox.get(CONFIRM)
+        if len(conf):
+            r = conf.dst
+            self.r_task[r] = conf.fields["task"]
+            self.r_service[r] = conf.fields["service"]
+            others = self.r_cap[r].copy()
+            others[np.arange(len(r)), _lowest_bit(self.r_mask[r])] = False
+            rr, ss = np.nonzero(others)
+            self.engine.send(LEAVE, r[rr], ss)
+
+    # ------------------------------------------------------------------ task agents
+    def _t_hear_price(self, inbox: Inbox) -> None:
         pr = inbox.get(PRICE)
         self.t_price[pr.dst] = pr.fields["price"]
         self.t_scarcity[pr.dst, pr.src] = pr.fields["scarcity"]
 
-    def _rank(self) -> None:
+    def _t_rank(self) -> None:
         """The policy's robot scores, from each task agent's own data: the listings and the
         announced scarcities (identical for all active task agents, so computed once)."""
-        policy = self.params.tie_break
-        if policy == "least-contended":
+        if self.params.tie_break == "least-contended":
             active = np.flatnonzero(self.t_state == _ACTIVE)
             scar = self.t_scarcity[active[0]] if len(active) else np.zeros(self.S)
             score = self.t_robot_cap.astype(float) @ scar
@@ -374,7 +549,7 @@ class _Auction(ABC):
                 self.t_score = score
                 self.t_order_version += 1
 
-    def _order(self, j: int, cand: NDArray[np.int64]) -> NDArray[np.int64]:
+    def _t_order(self, j: int, cand: NDArray[np.int64]) -> NDArray[np.int64]:
         """Task ``j``'s ranking of its candidates (best first) under the tie-break policy."""
         policy = self.params.tie_break
         if policy == "lowest-id":
@@ -388,42 +563,50 @@ class _Auction(ABC):
             keys = (tag, self.t_robot_nserv[cand], self.t_score[cand])
         return cand[np.lexsort(keys)]
 
-    def _bid_phase(self, price: float, rec: dict[str, Any] | None) -> list[_Bid]:
-        eng, m = self.eng, self.m
+    def _t_plan(
+        self, rec: dict[str, Any] | None, work: NDArray[np.float64]
+    ) -> tuple[list[_Bid], list[int]]:
+        """Task agents: who can afford a bundle, and its bundle; the tasks that found none.
+        ``work[j]`` gets task ``j``'s search time."""
         bids: list[_Bid] = []
         stuck: list[int] = []
-        work = np.zeros(m)
-        with eng.compute(_T, work=work):
-            self._rank()
-            for j in np.flatnonzero(self.t_state == _ACTIVE).tolist():
-                salary = float(self.t_price[j])
-                k = int(self.t_size[j])
-                # a minimal bundle costs k salaries (all unsold robots share one price)
-                afford = salary * k <= self.t_util[j] * (1 + 1e-12) + 1e-12
-                if not self.needs_search(j, afford):
-                    continue
-                t0 = time.perf_counter()
-                cand = np.flatnonzero(self.t_known[j] & ~self.t_heard_sold)
-                cand = self._order(j, cand)
-                bundle, capped, _ = self.find(j, cand, salary)
-                work[j] = time.perf_counter() - t0
-                if not afford:
-                    continue
-                if rec is not None:
-                    rec["affordable"].append(j)
-                if bundle is None:
-                    if not capped:  # robots only leave: no bundle now means none ever
-                        stuck.append(j)
-                    continue
-                cost = float(np.full(k, salary).sum())
-                if cost > self.t_util[j]:
-                    continue
-                need = self.t_req[j]
-                R = np.flatnonzero(need)
-                roles = staffing_roles(self.t_robot_cap[bundle][:, R], need[R])
-                if roles is None:  # pragma: no cover - the search only returns staffable sets
-                    raise RuntimeError(f"task {j}: bundle without a role assignment")
-                bids.append(_Bid(j, bundle, R[roles], cost))
+        self._t_rank()
+        for j in np.flatnonzero(self.t_state == _ACTIVE).tolist():
+            salary = float(self.t_price[j])
+            k = int(self.t_size[j])
+            # a minimal bundle costs k salaries (all unsold robots share one price)
+            afford = salary * k <= self.t_util[j] * (1 + 1e-12) + 1e-12
+            if not self._t_needs_search(j, afford):
+                continue
+            t0 = time.perf_counter()
+            cand = np.flatnonzero(self.t_known[j] & ~self.t_heard_sold)
+            cand = self._t_order(j, cand)
+            bundle, capped, _ = self._t_find(j, cand, salary)
+            work[j] = time.perf_counter() - t0
+            if not afford:
+                continue
+            if rec is not None:
+                rec["affordable"].append(j)
+            if bundle is None:
+                if not capped:  # robots only leave: no bundle now means none ever
+                    stuck.append(j)
+                continue
+            cost = float(np.full(k, salary).sum())
+            if cost > self.t_util[j]:
+                continue
+            need = self.t_req[j]
+            R = np.flatnonzero(need)
+            roles = staffing_roles(self.t_robot_cap[bundle][:, R], need[R])
+            if roles is None:  # pragma: no cover - the search only returns staffable sets
+                raise RuntimeError(f"task {j}: bundle without a role assignment")
+            bids.append(_Bid(j, bundle, R[roles], cost))
+        return bids, stuck
+
+    def _t_bid(self, rec: dict[str, Any] | None) -> list[_Bid]:
+        """Task agents: plan, then send one purchase request per robot of every bundle."""
+        work = np.zeros(self.m)
+        with self.engine.compute(_T, work=work):
+            bids, stuck = self._t_plan(rec, work)
         keys = self.rng.random(len(bids))
         if bids:
             task = np.concatenate([np.full(len(b.robots), b.task, dtype=_I64) for b in bids])
@@ -433,7 +616,7 @@ class _Auction(ABC):
                 [np.full(len(b.robots), self.t_util[b.task] - b.cost) for b in bids]
             )
             key = np.repeat(keys, [len(b.robots) for b in bids])
-            eng.send(
+            self.engine.send(
                 BID,
                 task,
                 _lowest_bit(self.t_robot_mask[robots]),
@@ -448,7 +631,7 @@ class _Auction(ABC):
         if stuck:
             st = np.array(stuck, dtype=_I64)
             self.t_state[st] = _STUCK
-            eng.send(
+            self.engine.send(
                 DONE,
                 np.repeat(st, self.S),
                 np.tile(np.arange(self.S, dtype=_I64), len(st)),
@@ -459,168 +642,122 @@ class _Auction(ABC):
             rec["bids"] = {b.task: b.robots.tolist() for b in bids}
             rec["keys"] = {b.task: float(x) for b, x in zip(bids, keys, strict=True)}
             rec["stuck"] = stuck
+        self.t_bid = {b.task: b for b in bids}
+        self.t_tops = np.zeros(self.m, dtype=_I64)
+        self.t_dead = np.zeros(self.m, dtype=bool)
         return bids
 
-    def _clearing(self, bids: list[_Bid], rec: dict[str, Any] | None) -> None:
+    def _t_clear(self, inbox: Inbox, rec: dict[str, Any] | None) -> None:
+        """Task agents, one clearing step: sold notices, statuses; withdraw a lost bundle's
+        other requests, buy a bundle top at every robot."""
+        sold = inbox.get(SOLD)
+        self.t_heard_sold[sold.fields["robot"].astype(_I64)] = True
+        st = inbox.get(STATUS)
+        with self.engine.compute(_T):
+            if len(st):
+                top = st.fields["top"].astype(bool)
+                lost_tasks = np.unique(st.dst[~top])
+                lost_pairs = set(
+                    zip(st.dst[~top].tolist(), st.fields["robot"][~top].tolist(), strict=True)
+                )
+                for j in lost_tasks.tolist():
+                    if self.t_dead[j] or self.t_state[j] != _ACTIVE:
+                        continue
+                    self.t_dead[j] = True
+                    self.stats["lost_bids"] += 1
+                    keep = [r for r in self.t_bid[j].robots.tolist() if (j, r) not in lost_pairs]
+                    if keep:
+                        kr = np.array(keep, dtype=_I64)
+                        self.engine.send(
+                            WITHDRAW, j, _lowest_bit(self.t_robot_mask[kr]), fields={"robot": kr}
+                        )
+                np.add.at(self.t_tops, st.dst[top], 1)
+                ready = np.flatnonzero((self.t_tops > 0) & ~self.t_dead & (self.t_state == _ACTIVE))
+                for j in ready.tolist():
+                    bid = self.t_bid[j]
+                    if self.t_tops[j] < len(bid.robots):
+                        continue
+                    self.t_state[j] = _STAFFED
+                    self.engine.send(
+                        BUY,
+                        j,
+                        _lowest_bit(self.t_robot_mask[bid.robots]),
+                        fields={"robot": bid.robots, "service": bid.services},
+                    )
+                    self.engine.send(
+                        DONE, j, np.arange(self.S, dtype=_I64), fields={"staffed": True}
+                    )
+                    if rec is not None:
+                        rec["bought"][j] = bid.robots.tolist()
+
+    # ------------------------------------------------------------------ one round
+    def _clearing(self, rec: dict[str, Any] | None) -> None:
         """Resolve the round's bids: greedy by (surplus, utility, random key), computed
         distributedly: a request that is the best live one at its robot is told ``top``; a
         task top at all its robots buys; a robot's sale kills the other requests on it and
         their tasks withdraw their remaining requests. This converges to the sequential greedy
         (iterated local maxima of a fixed priority)."""
-        eng = self.eng
-        # task side: the open bid of every task, how many of its requests are top
-        t_bid = {b.task: b for b in bids}
-        t_tops = np.zeros(self.m, dtype=_I64)
-        t_dead = np.zeros(self.m, dtype=bool)
-        inbox = eng.deliver()
-        # service side: every home agent's table of the requests on its robots
-        b = inbox.get(BID)
-        q_task = b.src.copy()
-        q_home = b.dst.copy()
-        q_robot = b.fields["robot"].astype(_I64)
-        q_prio = (b.fields["surplus"], b.fields["utility"], b.fields["key"])
-        q_live = np.ones(len(b), dtype=bool)
-        q_told = np.zeros(len(b), dtype=bool)
+        inbox = self.engine.deliver()
+        self._s_open_requests(inbox)
         while True:
-            # ---- service agents (home sellers)
-            with eng.compute(_S):
-                self._service_inbox(inbox)
-                wd = inbox.get(WITHDRAW)
-                if len(wd):
-                    gone = np.isin(q_task * self.n + q_robot, wd.src * self.n + wd.fields["robot"])
-                    q_live &= ~gone
-                buy = inbox.get(BUY)
-                if len(buy):
-                    rob = buy.fields["robot"].astype(_I64)
-                    self.s_sold[rob] = True
-                    np.subtract.at(self.s_supply, buy.dst, 1)
-                    self.s_listed[buy.dst, rob] = False
-                    eng.send(
-                        CONFIRM,
-                        buy.dst,
-                        rob,
-                        fields={"task": buy.src, "service": buy.fields["service"]},
-                    )
-                    eng.broadcast(SOLD, buy.dst, fields={"robot": rob})
-                    on_sold = q_live & np.isin(q_robot, rob)
-                    mine = on_sold & np.isin(q_task * self.n + q_robot, buy.src * self.n + rob)
-                    lost = on_sold & ~mine
-                    if lost.any():
-                        eng.send(
-                            STATUS,
-                            q_home[lost],
-                            q_task[lost],
-                            fields={"robot": q_robot[lost], "top": False},
-                        )
-                    q_live &= ~on_sold
-                live = np.flatnonzero(q_live)
-                if live.size:
-                    o = live[
-                        np.lexsort(
-                            (
-                                q_task[live],
-                                -q_prio[2][live],
-                                -q_prio[1][live],
-                                -q_prio[0][live],
-                                q_robot[live],
-                            )
-                        )
-                    ]
-                    first_of = np.ones(len(o), dtype=bool)
-                    first_of[1:] = q_robot[o][1:] != q_robot[o][:-1]
-                    top = o[first_of]
-                    new = top[~q_told[top]]
-                    if new.size:
-                        q_told[new] = True
-                        eng.send(
-                            STATUS,
-                            q_home[new],
-                            q_task[new],
-                            fields={"robot": q_robot[new], "top": True},
-                        )
-            inbox = eng.deliver()
-            # ---- robots: confirmations
-            conf = inbox.get(CONFIRM)
-            if len(conf):
-                r = conf.dst
-                self.r_task[r] = conf.fields["task"]
-                self.r_service[r] = conf.fields["service"]
-                others = self.r_cap[r].copy()
-                others[np.arange(len(r)), _lowest_bit(self.r_mask[r])] = False
-                rr, ss = np.nonzero(others)
-                eng.send(LEAVE, r[rr], ss)
-            # ---- task agents: sold notices, statuses
-            sold = inbox.get(SOLD)
-            self.t_heard_sold[sold.fields["robot"].astype(_I64)] = True
-            st = inbox.get(STATUS)
-            with eng.compute(_T):
-                if len(st):
-                    top = st.fields["top"].astype(bool)
-                    lost_tasks = np.unique(st.dst[~top])
-                    lost_pairs = set(
-                        zip(st.dst[~top].tolist(), st.fields["robot"][~top].tolist(), strict=True)
-                    )
-                    for j in lost_tasks.tolist():
-                        if t_dead[j] or self.t_state[j] != _ACTIVE:
-                            continue
-                        t_dead[j] = True
-                        self.stats["lost_bids"] += 1
-                        keep = [r for r in t_bid[j].robots.tolist() if (j, r) not in lost_pairs]
-                        if keep:
-                            kr = np.array(keep, dtype=_I64)
-                            eng.send(
-                                WITHDRAW,
-                                j,
-                                _lowest_bit(self.t_robot_mask[kr]),
-                                fields={"robot": kr},
-                            )
-                    np.add.at(t_tops, st.dst[top], 1)
-                    ready = np.flatnonzero((t_tops > 0) & ~t_dead & (self.t_state == _ACTIVE))
-                    for j in ready.tolist():
-                        bid = t_bid[j]
-                        if t_tops[j] < len(bid.robots):
-                            continue
-                        self.t_state[j] = _STAFFED
-                        eng.send(
-                            BUY,
-                            j,
-                            _lowest_bit(self.t_robot_mask[bid.robots]),
-                            fields={"robot": bid.robots, "service": bid.services},
-                        )
-                        eng.send(DONE, j, np.arange(self.S, dtype=_I64), fields={"staffed": True})
-                        if rec is not None:
-                            rec["bought"][j] = bid.robots.tolist()
-            if eng.idle:
+            with self.engine.compute(_S):
+                self._s_clear(inbox)
+            inbox = self.engine.deliver()
+            self._r_confirm(inbox)
+            self._t_clear(inbox, rec)
+            if self.engine.idle:
                 break
-            inbox = eng.deliver()
+            inbox = self.engine.deliver()
         if rec is not None:
-            rec["lost"] = sorted(int(j) for j in np.flatnonzero(t_dead))
+            rec["lost"] = sorted(int(j) for j in np.flatnonzero(self.t_dead))
+
+    def _auction_round(self, price: float, rec: dict[str, Any] | None) -> list[_Bid]:
+        """One auction round at salary ``price``: announce, bid, clear, synchronise."""
+        with self.engine.compute(_S):
+            self._s_announce(price)
+        inbox = self.engine.deliver()
+        self._r_hear_salary(inbox)
+        self._t_hear_price(inbox)
+        bids = self._t_bid(rec)
+        self._clearing(rec)
+        with self.engine.compute(_S):
+            self._s_post_sync()
+        self._s_recv_sync(self.engine.deliver())
+        return bids
 
     # ------------------------------------------------------------------ main loop
+    def _running(self) -> bool:
+        return bool(
+            self.s_global_unsold.max(initial=0) > 0 and self.s_global_active.max(initial=0) > 0
+        )
+
     def run(self) -> RunResult:
-        eng, params = self.eng, self.params
+        params = self.params
         self._setup()
         eps = float(params.eps_dec)
         umax = float(self.s_umax.max()) if self.S else 0.0
-        cap_rounds = math.ceil((umax + eps) / eps) + 2
-        if params.end == "exhausted":
-            cap_rounds += self.m  # every floor sub-round with a bid staffs a task
+        exhaust = params.end == "exhausted"
+        # the auction's own bound: the descent, plus one floor sub-round per staffed task
+        bound = descent_rounds(umax, eps, bid_at_zero=params.bid_at_zero) + 2
+        bound += self.m if exhaust else 0
         t = 0
         floor_rounds = 0
         price = umax + eps
         last = False
         cap_hit = False
         ended = "no task to staff"
-        exhaust = params.end == "exhausted"
-        while self.s_global_unsold.max(initial=0) > 0 and self.s_global_active.max(initial=0) > 0:
-            if t >= cap_rounds:
+        while self._running():
+            if self.engine.round + _ENGINE_ROUNDS_PER_AUCTION_ROUND > params.max_rounds:
                 cap_hit = True
-                ended = "round cap"
+                ended = f"round cap: max_rounds={params.max_rounds} engine rounds"
+                break
+            if t >= bound:  # pragma: no cover - the auction's own rule ends it before this
+                cap_hit = True
+                ended = "auction round bound"
                 break
             t += 1
             if last:
-                # end=exhausted: another sub-round at the floor salary
-                floor_rounds += 1
+                floor_rounds += 1  # end=exhausted: another sub-round at the floor salary
             else:
                 price = umax + eps - t * eps
                 if price <= eps * 1e-9:
@@ -628,22 +765,17 @@ class _Auction(ABC):
                         ended = "salaries reached zero"
                         break
                     price, last = 0.0, True
-                elif not params.bid_at_zero and price - eps <= eps * 1e-9 and exhaust:
-                    last = True  # the last salary the auction holds: its floor
+                elif exhaust and not params.bid_at_zero and price - eps <= eps * 1e-9:
+                    last = True  # the last positive salary is this auction's floor
             rec: dict[str, Any] | None = None
             if self.trace is not None:
                 rec = {"round": t, "price": price, "affordable": [], "bought": {}}
-            self._price_phase(price)
-            bids = self._bid_phase(price, rec)
-            self._clearing(bids, rec)
-            with eng.compute(_S):
-                self._post_sync()
-            self._recv_sync(eng.deliver())
+            bids = self._auction_round(price, rec)
             if self.trace is not None and rec is not None:
                 self.trace.append(rec)
             if last and (not exhaust or not bids):
                 ended = (
-                    "no task can form a bundle from the unsold robots at the floor salary"
+                    "no task can buy a bundle from the unsold robots at the floor salary"
                     if exhaust
                     else "salaries reached zero"
                 )
@@ -676,12 +808,11 @@ class _Auction(ABC):
         alloc = Allocation(self.r_task, np.where(self.r_task >= 0, self.r_service, UNASSIGNED))
         return RunResult(alloc, round_cap_hit=cap_hit, message=message, extras=extras)
 
-    def extra_stats(self) -> dict[str, Any]:
-        return {}
 
+class _MatchingRun(_SdaRun):
+    """SDA_M's run: bundles by weighted bipartite matching."""
 
-class _MatchingAuction(_Auction):
-    def find(
+    def _t_find(
         self, j: int, cand: NDArray[np.int64], salary: float
     ) -> tuple[NDArray[np.int64] | None, bool, float]:
         self.stats["bundle_searches"] += 1
@@ -691,28 +822,34 @@ class _MatchingAuction(_Auction):
         return (None if chosen is None else cand[chosen]), False, 0.0
 
 
-class _EnumerationAuction(_Auction):
-    def __init__(self, *args: Any) -> None:
-        super().__init__(*args)
-        self._cache: dict[int, tuple[tuple[int, int], NDArray[np.int64] | None, bool]] = {}
+class _EnumerationRun(_SdaRun):
+    """SDA_SCO's run: bundles by enumerating every coalition."""
+
+    params: SdaScoParams
+
+    def __init__(
+        self, problem: Problem, params: SdaParams, *, engine: Engine, rng: np.random.Generator
+    ) -> None:
+        super().__init__(problem, params, engine=engine, rng=rng)
+        self.t_cache: dict[int, tuple[tuple[int, int], NDArray[np.int64] | None, bool]] = {}
         self.coalitions = 0
         self.cap_hits = 0
 
-    def _cache_key(self, j: int) -> tuple[int, int]:
+    def _t_cache_key(self, j: int) -> tuple[int, int]:
         # known robots only ever leave, so how many have left identifies the available set
         return int((self.t_known[j] & self.t_heard_sold).sum()), self.t_order_version
 
-    def needs_search(self, j: int, afford: bool) -> bool:
+    def _t_needs_search(self, j: int, afford: bool) -> bool:
         # SDA_SCO searches every round its view changed, affordable or not (the paper's
         # O(m n^k) per round); an unchanged view gives the same coalition
-        hit = self._cache.get(j)
-        return afford or hit is None or hit[0] != self._cache_key(j)
+        hit = self.t_cache.get(j)
+        return afford or hit is None or hit[0] != self._t_cache_key(j)
 
-    def find(
+    def _t_find(
         self, j: int, cand: NDArray[np.int64], salary: float
     ) -> tuple[NDArray[np.int64] | None, bool, float]:
-        key = self._cache_key(j)
-        hit = self._cache.get(j)
+        key = self._t_cache_key(j)
+        hit = self.t_cache.get(j)
         if hit is not None and hit[0] == key:
             return hit[1], hit[2], 0.0
         self.stats["bundle_searches"] += 1
@@ -727,7 +864,7 @@ class _EnumerationAuction(_Auction):
         self.coalitions += examined
         self.cap_hits += int(capped)
         bundle = None if members is None else cand[members]
-        self._cache[j] = (key, bundle, capped)
+        self.t_cache[j] = (key, bundle, capped)
         return bundle, capped, float(examined)
 
     def extra_stats(self) -> dict[str, Any]:
@@ -799,9 +936,12 @@ _DOCSTRING_COMMON = """
     """
 
 
-class _SdaBase(Algorithm[Any]):
+_P = TypeVar("_P", bound=SdaParams)
+
+
+class _SdaBase(Algorithm[_P]):
     source = "Service, Sen & Adams 2014 (simultaneous descending auction), as in the paper"
-    _variant: ClassVar[type[_Auction]]
+    applies_to = f"any services-model problem with at most {MAX_SERVICE_TYPES} service types"
 
     def not_applicable(self, problem: Problem) -> str | None:
         if problem.service_types > MAX_SERVICE_TYPES:
@@ -811,25 +951,23 @@ class _SdaBase(Algorithm[Any]):
             )
         return None
 
-    def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
-        return self._variant(problem, engine, rng, self.params).run()
+    def check_params(self, problem: Problem) -> None:
+        """Refuse an ``eps_dec`` whose descent to the floor salary needs more engine rounds
+        than ``max_rounds`` allows (e.g. ``eps_dec=1e-300`` would never end)."""
+        p = self.params
+        umax = float(problem.utilities.max()) if problem.n_tasks else 0.0
+        rounds = descent_rounds(umax, p.eps_dec, bid_at_zero=p.bid_at_zero)
+        need = min_engine_rounds(umax, p)
+        if need > p.max_rounds:
+            raise InvalidParameterError(
+                f"{self.name}: eps_dec={p.eps_dec:g} needs {rounds:,} auction rounds to descend "
+                f"from u_max + eps_dec = {umax + p.eps_dec:g} to the floor salary, at least "
+                f"{need:,} engine rounds, but max_rounds={p.max_rounds:,}: raise eps_dec or "
+                "max_rounds"
+            )
 
 
-@dataclass(frozen=True)
-class _SdaParams:
-    """The parameters both variants share."""
-
-    eps_dec: float = field(default=1.0, metadata={"doc": _DOC_EPS})
-    tie_break: TieBreak = field(default="fewest-services", metadata={"doc": _DOC_TIE})
-    bid_at_zero: bool = field(default=True, metadata={"doc": _DOC_ZERO})
-    end: EndRule = field(default="exhausted", metadata={"doc": _DOC_END})
-    trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
-
-    def __post_init__(self) -> None:
-        _check_common(self.eps_dec, self.tie_break)
-
-
-class SdaM(_SdaBase):
+class SdaM(_SdaBase[SdaParams]):
     __doc__ = (
         """SDA_M: the simultaneous descending auction, bundles by weighted bipartite matching.
 
@@ -849,17 +987,13 @@ class SdaM(_SdaBase):
     """
     )
 
-    @dataclass(frozen=True)
-    class Params(_SdaParams):
-        """Parameters of ``sda-m``."""
-
+    Params = SdaParams
+    State = _MatchingRun
     name = "sda-m"
     summary = "Simultaneous descending auction, bundles by weighted bipartite matching (SDA_M)."
-    applies_to = f"any services-model problem with at most {MAX_SERVICE_TYPES} service types"
-    _variant = _MatchingAuction
 
 
-class SdaSco(_SdaBase):
+class SdaSco(_SdaBase[SdaScoParams]):
     __doc__ = (
         """SDA_SCO: the simultaneous descending auction, bundles by enumerating coalitions.
 
@@ -883,27 +1017,11 @@ class SdaSco(_SdaBase):
     """
     )
 
-    @dataclass(frozen=True)
-    class Params(_SdaParams):
-        """Parameters of ``sda-sco``."""
-
-        max_coalitions: int | None = field(
-            default=None,
-            metadata={
-                "doc": "safety valve: coalitions examined per search at most (None: all; "
-                "with a cap the search is no longer exact)"
-            },
-        )
-
-        def __post_init__(self) -> None:
-            super().__post_init__()
-            if self.max_coalitions is not None and self.max_coalitions < 1:
-                raise ValueError(f"max_coalitions must be >= 1, got {self.max_coalitions}")
-
+    Params = SdaScoParams
+    State = _EnumerationRun
     name = "sda-sco"
     summary = "Simultaneous descending auction, bundles by enumerating all coalitions (SDA_SCO)."
     applies_to = (
         f"any services-model problem with at most {MAX_SERVICE_TYPES} service types "
         "(exponential in coalition size: the paper ran it up to 50 robots)"
     )
-    _variant = _EnumerationAuction
