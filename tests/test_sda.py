@@ -414,7 +414,7 @@ def test_sda_m_staffs_every_task_of_a_homogeneous_achievable_mission(
 
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 10_000), st.sampled_from([(25, 10, 5, 5), (50, 10, 1, 1), (100, 1, 1, 1)]))
-def test_sda_m_on_generated_homogeneous_missions_is_optimal(seed: int, cell: tuple) -> None:
+def test_sda_m_on_generated_homogeneous_missions_is_optimal(seed: int, cell: tuple[int, int, int, int]) -> None:
     out = solve(generate(*cell, seed=seed), "sda-m", seed=seed)
     assert out.percent_utility == 100, out.message
 
