@@ -18,22 +18,36 @@ import dataclasses
 import json
 import statistics
 import time
-from collections import defaultdict
+from collections import Counter, defaultdict
 from concurrent.futures import ProcessPoolExecutor
+from math import nan
 from typing import Any
 
 from coalform.experiments.grid import Trial, load_grid
 from coalform.experiments.runner import run_trial
 
 
-def select(algorithm: str, instances: int, max_robots: int, params: dict[str, str]) -> list[Trial]:
-    """The paper grid's trials of ``algorithm``, with ``params`` added to the grid's own."""
+def select(
+    algorithm: str,
+    instances: int,
+    max_robots: int,
+    params: dict[str, str],
+    time_limit: float | None = None,
+    memory_gb: float | None = None,
+) -> list[Trial]:
+    """The paper grid's trials of ``algorithm``, with ``params`` added to the grid's own (and
+    the per-trial limits replaced when given)."""
     out = []
     for t in load_grid("paper").trials():
         if t.algorithm != algorithm or t.robots > max_robots or t.instance >= instances:
             continue
         merged = {**dict(t.params), **params}
-        out.append(dataclasses.replace(t, params=tuple(sorted(merged.items()))))
+        t = dataclasses.replace(t, params=tuple(sorted(merged.items())))
+        if time_limit is not None:
+            t = dataclasses.replace(t, time_limit_s=time_limit)
+        if memory_gb is not None:
+            t = dataclasses.replace(t, memory_limit_bytes=int(memory_gb * 2**30))
+        out.append(t)
     # the largest cells first, so the pool's tail is short
     return sorted(out, key=lambda t: -t.robots)
 
@@ -46,9 +60,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--param", action="append", default=[], help="NAME=VALUE, repeatable")
     ap.add_argument("--jsonl", help="also write every row here")
+    ap.add_argument("--time-limit", type=float, help="seconds per trial (default: the grid's)")
+    ap.add_argument("--memory-gb", type=float, help="memory per trial (default: the grid's)")
     args = ap.parse_args()
     params = dict(p.split("=", 1) for p in args.param)
-    trials = select(args.algorithm, args.instances, args.max_robots, params)
+    trials = select(
+        args.algorithm, args.instances, args.max_robots, params, args.time_limit, args.memory_gb
+    )
     t0 = time.perf_counter()
     cells: dict[tuple[int, Any, int, int], list[dict[str, Any]]] = defaultdict(list)
     sink = open(args.jsonl, "w") if args.jsonl else None
@@ -72,20 +90,23 @@ def main() -> None:
     )
     print(
         "| robots | % tasks | S, k | trials | success | optimal | median % | min % | "
-        "median MB | median engine rounds |"
+        "median MB (successful) | median engine rounds | statuses |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for key in sorted(cells):
         rows = cells[key]
-        pct = [r["percent_utility"] for r in rows if r["percent_utility"] is not None]
-        ok = sum(bool(r["success"]) for r in rows)
+        done = [r for r in rows if r["success"]]
+        pct = [r["percent_utility"] for r in done if r["percent_utility"] is not None]
         optimal = sum(p >= 100 - 1e-9 for p in pct)
-        mb = statistics.median(r["communication_bytes"] / 1e6 for r in rows)
-        rounds = statistics.median(r["rounds"] for r in rows)
+        mb = statistics.median(r["communication_bytes"] / 1e6 for r in done) if done else nan
+        rounds = statistics.median(r["rounds"] for r in done) if done else nan
+        statuses = ", ".join(
+            f"{s} {c}" for s, c in sorted(Counter(r["status"] for r in rows).items())
+        )
         print(
-            f"| {key[0]} | {key[1]} | {key[2]}, {key[3]} | {len(rows)} | {ok} | {optimal} | "
-            f"{statistics.median(pct) if pct else float('nan'):.2f} | "
-            f"{min(pct) if pct else float('nan'):.2f} | {mb:.2f} | {rounds:g} |"
+            f"| {key[0]} | {key[1]} | {key[2]}, {key[3]} | {len(rows)} | {len(done)} | {optimal} | "
+            f"{statistics.median(pct) if pct else nan:.2f} | {min(pct) if pct else nan:.2f} | "
+            f"{mb:.3g} | {rounds:g} | {statuses} |"
         )
 
 

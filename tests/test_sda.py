@@ -22,6 +22,7 @@ from coalform.algorithms.sda import (
     _SETUP_ENGINE_ROUNDS,
     BID,
     BUY,
+    COALITION,
     CONFIRM,
     DONE,
     LEAVE,
@@ -414,7 +415,9 @@ def test_sda_m_staffs_every_task_of_a_homogeneous_achievable_mission(
 
 @settings(max_examples=20, deadline=None)
 @given(st.integers(0, 10_000), st.sampled_from([(25, 10, 5, 5), (50, 10, 1, 1), (100, 1, 1, 1)]))
-def test_sda_m_on_generated_homogeneous_missions_is_optimal(seed: int, cell: tuple[int, int, int, int]) -> None:
+def test_sda_m_on_generated_homogeneous_missions_is_optimal(
+    seed: int, cell: tuple[int, int, int, int]
+) -> None:
     out = solve(generate(*cell, seed=seed), "sda-m", seed=seed)
     assert out.percent_utility == 100, out.message
 
@@ -558,3 +561,60 @@ def test_params_classes() -> None:
     assert issubclass(SdaScoParams, SdaParams)
     assert SdaParams().end == "exhausted"
     assert "max_coalitions" not in SdaM.describe()["params"]
+
+
+# ---------------------------------------------------------------------------- coalition bids
+def _evaluated_by_hand(problem: Problem, trace: list[dict[str, Any]]) -> tuple[int, int]:
+    """Coalitions the active tasks evaluate over the trace, and their bytes, from the problem:
+    ``C(c_j, n_j)`` per round for every task not yet staffed or stuck, ``c_j`` the unsold
+    robots offering a service the task needs."""
+    sold: set[int] = set()
+    done: set[int] = set()
+    count = nbytes = 0
+    for rec in trace:
+        for j in range(problem.n_tasks):
+            if j in done:
+                continue
+            needs = np.flatnonzero(problem.requirements[j])
+            c = sum(
+                1
+                for r in range(problem.n_robots)
+                if r not in sold and problem.capability[r, needs].any()
+            )
+            k = int(problem.requirements[j].sum())
+            combos = math.comb(c, k) if k <= c else 0
+            count += combos
+            nbytes += combos * (COALITION.size() + k * COALITION.item_size)
+        for j, robots in rec["bought"].items():
+            sold.update(robots)
+            done.add(j)
+        done.update(rec["stuck"])
+    return count, nbytes
+
+
+@settings(max_examples=25, deadline=None)
+@given(small_missions(), st.sampled_from(["exhausted", "at-floor"]))
+def test_evaluated_coalitions_travel_and_change_nothing_else(
+    case: tuple[Problem, str, int], end: str
+) -> None:
+    problem, policy, seed = case
+    a, ea = run(problem, "sda-sco", seed=seed, tie_break=policy, end=end)
+    b, eb = run(
+        problem, "sda-sco", seed=seed, tie_break=policy, end=end, coalition_bids="evaluated"
+    )
+    assert a.extras["trace"] == b.extras["trace"]
+    assert a.allocation.task.tolist() == b.allocation.task.tolist()
+    assert ea.stats().rounds == eb.stats().rounds
+    count, nbytes = _evaluated_by_hand(problem, b.extras["trace"])
+    assert b.extras["coalitions_sent"] == count
+    assert eb.stats().messages_by_type.get(COALITION.name, 0) == count
+    assert eb.stats().bytes == ea.stats().bytes + nbytes
+    assert a.extras["coalitions_sent"] == 0
+
+
+def test_evaluated_coalitions_respect_max_coalitions() -> None:
+    problem = generate(14, 15, 2, 1, seed=1)
+    res, engine = run(problem, "sda-sco", max_coalitions=3, coalition_bids="evaluated")
+    searches = res.extras["auction_rounds"] * problem.n_tasks
+    assert 0 < res.extras["coalitions_sent"] <= 3 * searches
+    assert engine.stats().messages_by_type[COALITION.name] == res.extras["coalitions_sent"]

@@ -19,7 +19,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coalform.algorithms.base import Algorithm, RunResult, RunState
-from coalform.algorithms.bundles import cheapest_coalition, matching_bundle, staffing_roles
+from coalform.algorithms.bundles import (
+    cheapest_coalition,
+    combination_blocks,
+    matching_bundle,
+    staffing_roles,
+)
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
@@ -27,10 +32,12 @@ from coalform.network.message import AgentKind, message_type
 from coalform.problem.model import Problem
 
 __all__ = [
+    "COALITION_BIDS",
     "END_RULES",
     "MAX_SERVICE_TYPES",
     "MESSAGE_TYPES",
     "TIE_BREAKS",
+    "CoalitionBids",
     "EndRule",
     "SdaM",
     "SdaParams",
@@ -48,6 +55,9 @@ _R, _T, _S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
 
 TieBreak = Literal["fewest-services", "random", "least-contended", "lowest-id"]
 EndRule = Literal["exhausted", "at-floor"]
+CoalitionBids = Literal["bundle", "evaluated"]
+COALITION_BIDS: tuple[str, ...] = ("bundle", "evaluated")
+"""What an ``sda-sco`` task agent sends about the coalitions it enumerates (``coalition_bids``)."""
 END_RULES: tuple[str, ...] = ("exhausted", "at-floor")
 """How the auction ends at its floor salary (see the ``end`` parameter)."""
 TIE_BREAKS: tuple[str, ...] = ("fewest-services", "random", "least-contended", "lowest-id")
@@ -160,6 +170,14 @@ SOLD = message_type(
     fields={"robot": "int"},
     doc="Home agent -> all task agents (one broadcast): this robot is no longer available.",
 )
+COALITION = message_type(
+    "sda.coalition",
+    _T,
+    _S,
+    items={"robot": "int"},
+    doc="sda-sco with coalition_bids=evaluated only: one coalition the task agent evaluated this "
+    "round (its robots), to the service agent of the task's first required service.",
+)
 MESSAGE_TYPES = (
     REGISTER,
     NEED,
@@ -175,6 +193,7 @@ MESSAGE_TYPES = (
     CONFIRM,
     LEAVE,
     SOLD,
+    COALITION,
 )
 """Every message type of the auction, in protocol order."""
 
@@ -207,6 +226,12 @@ _DOC_MAX_ROUNDS = (
     "whose descent to the floor needs more are refused before the run)"
 )
 _DOC_TRACE = "record every round (price, bids, purchases) in RunResult.extras['trace']"
+_DOC_COAL_BIDS = (
+    "what a task agent sends about the coalitions it enumerates: bundle (default; only its "
+    "chosen bundle, as purchase requests, the paper's O((m+n)|S|) per round) or evaluated (also "
+    "every coalition it evaluated, one sda.coalition message each, every round it is active; a "
+    "model of the paper's measured SDA_SCO communication, docs/sda.md)"
+)
 _DOC_MAX_COAL = (
     "safety valve: coalitions examined per search at most, an integer >= 1 (None: all; with a "
     "cap the search is no longer exact)"
@@ -253,9 +278,15 @@ class SdaScoParams(SdaParams):
     """Parameters of ``sda-sco``: those of ``sda-m`` and the enumeration's safety valve."""
 
     max_coalitions: int | None = field(default=None, metadata={"doc": _DOC_MAX_COAL})
+    coalition_bids: CoalitionBids = field(default="bundle", metadata={"doc": _DOC_COAL_BIDS})
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if self.coalition_bids not in COALITION_BIDS:
+            raise ValueError(
+                f"coalition_bids must be one of {', '.join(COALITION_BIDS)}, "
+                f"got {self.coalition_bids!r}"
+            )
         if self.max_coalitions is not None and self.max_coalitions < 1:
             raise ValueError(f"max_coalitions must be >= 1, got {self.max_coalitions}")
 
@@ -834,6 +865,8 @@ class _EnumerationRun(_SdaRun):
         self.t_cache: dict[int, tuple[tuple[int, int], NDArray[np.int64] | None, bool]] = {}
         self.coalitions = 0
         self.cap_hits = 0
+        self.coalitions_sent = 0
+        self.send_evaluated = self.params.coalition_bids == "evaluated"
 
     def _t_cache_key(self, j: int) -> tuple[int, int]:
         # known robots only ever leave, so how many have left identifies the available set
@@ -841,13 +874,39 @@ class _EnumerationRun(_SdaRun):
 
     def _t_needs_search(self, j: int, afford: bool) -> bool:
         # SDA_SCO searches every round its view changed, affordable or not (the paper's
-        # O(m n^k) per round); an unchanged view gives the same coalition
+        # O(m n^k) per round); an unchanged view gives the same coalition. Sending what it
+        # evaluated, it evaluates every round it is active.
+        if self.send_evaluated:
+            return True
         hit = self.t_cache.get(j)
         return afford or hit is None or hit[0] != self._t_cache_key(j)
+
+    def _t_send_evaluated(self, j: int, cand: NDArray[np.int64]) -> None:
+        """coalition_bids=evaluated: every coalition task ``j`` evaluates this round travels,
+        one message each (the same coalitions, in the same order, as the search examines)."""
+        k = int(self.t_size[j])
+        lead = int(np.flatnonzero(self.t_req[j])[0])
+        limit = self.params.max_coalitions
+        sent = 0
+        for block in combination_blocks(len(cand), k):
+            rows = block if limit is None else block[: max(limit - sent, 0)]
+            if not len(rows):
+                break
+            self.engine.send(
+                COALITION,
+                np.full(len(rows), j, dtype=_I64),
+                lead,
+                items={"robot": cand[rows].reshape(-1)},
+                counts=np.full(len(rows), k, dtype=_I64),
+            )
+            sent += len(rows)
+        self.coalitions_sent += sent
 
     def _t_find(
         self, j: int, cand: NDArray[np.int64], salary: float
     ) -> tuple[NDArray[np.int64] | None, bool, float]:
+        if self.send_evaluated:
+            self._t_send_evaluated(j, cand)
         key = self._t_cache_key(j)
         hit = self.t_cache.get(j)
         if hit is not None and hit[0] == key:
@@ -868,7 +927,11 @@ class _EnumerationRun(_SdaRun):
         return bundle, capped, float(examined)
 
     def extra_stats(self) -> dict[str, Any]:
-        return {"coalitions_enumerated": self.coalitions, "coalition_cap_hits": self.cap_hits}
+        return {
+            "coalitions_enumerated": self.coalitions,
+            "coalition_cap_hits": self.cap_hits,
+            "coalitions_sent": self.coalitions_sent,
+        }
 
 
 _GOLDEN = np.uint64(0x9E3779B97F4A7C15)
