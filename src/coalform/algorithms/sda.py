@@ -18,6 +18,7 @@ from typing import Any, Literal, TypeVar
 import numpy as np
 from numpy.typing import NDArray
 
+from coalform.algorithms.arrays import first_of_runs, segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.algorithms.bundles import (
     cheapest_coalition,
@@ -536,9 +537,7 @@ class _SdaRun(RunState[SdaParams]):
                     )
                 )
             ]
-            first_of = np.ones(len(o), dtype=bool)
-            first_of[1:] = q_robot[o][1:] != q_robot[o][:-1]
-            top = o[first_of]
+            top = o[first_of_runs(q_robot[o])]
             new = top[~self.s_req_told[top]]
             if new.size:
                 self.s_req_told[new] = True
@@ -640,13 +639,14 @@ class _SdaRun(RunState[SdaParams]):
             bids, stuck = self._t_plan(rec, work)
         keys = self.rng.random(len(bids))
         if bids:
-            task = np.concatenate([np.full(len(b.robots), b.task, dtype=_I64) for b in bids])
+            # one request per robot of every bundle: the bid's values repeated over its robots
+            of_bid = segment_ids([len(b.robots) for b in bids])
+            bidder = np.array([b.task for b in bids], dtype=_I64)
+            task = bidder[of_bid]
             robots = np.concatenate([b.robots for b in bids])
             services = np.concatenate([b.services for b in bids])
-            surplus = np.concatenate(
-                [np.full(len(b.robots), self.t_util[b.task] - b.cost) for b in bids]
-            )
-            key = np.repeat(keys, [len(b.robots) for b in bids])
+            surplus = (self.t_util[bidder] - np.array([b.cost for b in bids]))[of_bid]
+            key = keys[of_bid]
             self.engine.send(
                 BID,
                 task,
