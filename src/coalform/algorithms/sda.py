@@ -975,9 +975,22 @@ _DOCSTRING_COMMON = """
        bundle and bid again next round. This is the sequential greedy, run distributedly.
     4. Bought robots are confirmed to the robot (which tells its other service agents) and
        announced to all task agents by one broadcast; service agents exchange their unsold and
-       active counts. The auction ends when all robots are bought, after the round at salary
-       0 (``bid_at_zero``; otherwise before it), or (our addition, which changes nothing)
-       when no task agent is still bidding.
+       active counts. The auction ends when all robots are bought, when no task agent is
+       still bidding (our addition, which changes nothing), or at the floor salary (0 with
+       ``bid_at_zero``, otherwise the last positive salary) by the ``end`` rule.
+
+    End rule (DECIDE, ``end``): the paper stops "when all robots have been purchased or all
+    salaries are zero" and says nothing of a task that loses a conflict in that last round.
+    ``exhausted`` (default) holds further sub-rounds at the floor salary, each a full auction
+    round through the engine in which every task re-plans its bundle from the unsold robots,
+    until a sub-round without a bid (no active task can form, or afford, a complete bundle);
+    each sub-round with a bid staffs a task, so there are at most ``m``
+    (``extras['floor_rounds']``). ``at-floor`` stops after one round at the floor (the rule
+    before issue 11). **The paper's results need** ``exhausted``: at 1 % tasks a bundle is
+    affordable only at salary 0, every task bids in that one round, and ``at-floor`` leaves
+    most of them unstaffed (500 robots, (10,5): median 35 % of the optimum, against the
+    paper's 100 % success and near-optimal utility); in a homogeneous achievable mission
+    ``exhausted`` staffs every task (docs/sda.md has both measured on the paper grid).
 
     Tie-break inside the bundle (DECIDE, ``tie_break``): every task agent ranks the robots by
     the policy (a strict order: its own random tags, drawn once from the rng, break the
@@ -993,9 +1006,12 @@ _DOCSTRING_COMMON = """
     ``bought`` (task -> robots), ``lost`` (tasks that lost a conflict and bid again next round)
     and ``stuck`` (tasks that found no bundle and withdrew); tasks and robots by position.
 
-    Rounds are at most ``ceil(u_max / eps_dec) + 1``; the engine counts a few sub-rounds per
-    auction round (``extras['auction_rounds']`` has the auction's own count). Everything marked
-    DECIDE is a reconstruction: the original paper was not available to us.
+    Auction rounds are at most ``ceil(u_max / eps_dec) + 1`` plus the floor sub-rounds; each
+    takes at least 4 engine rounds (``extras['auction_rounds']`` has the auction's own count).
+    ``max_rounds`` caps engine rounds (checked between auction rounds); ``check_params``
+    refuses an ``eps_dec`` whose descent would need more. Parameter ranges: ``eps_dec`` finite
+    and > 0, ``max_rounds`` an integer >= 6. Everything marked DECIDE is a reconstruction: the
+    original paper was not available to us.
     """
 
 
@@ -1066,8 +1082,18 @@ class SdaSco(_SdaBase[SdaScoParams]):
     search, exponential in the coalition size by design (the paper: O(m n^k) per round). It
     searches in every round its view (available robots, ranking) changed. Run it under
     ``coalform solve --time-limit S --memory-limit SIZE``: a search past the limits ends as a
-    ``timeout`` or ``memory`` outcome. ``max_coalitions`` is a safety valve, not part of the
-    algorithm: with it a search stops early and takes the best coalition found so far."""
+    ``timeout`` or ``memory`` outcome. ``max_coalitions`` (None or >= 1) is a safety valve, not
+    part of the algorithm: with it a search stops early and takes the best coalition found so
+    far.
+
+    What travels about the coalitions (DECIDE, ``coalition_bids``): ``bundle`` (default) sends
+    only the chosen bundle's purchase requests, so ``sda-sco`` and ``sda-m`` send identical
+    messages, as the paper's text says (the same O((m+n)|S|) per round for both). The paper's
+    *measured* SDA_SCO communication (tens of MB at 25 robots, hundreds at 50) is far larger;
+    ``evaluated`` is the model that reproduces those magnitudes: every round, every active task
+    agent evaluates its coalitions and sends each as one ``sda.coalition`` message (its robot
+    list) to the service agent of its first required service. Allocation and rounds are
+    unchanged; ``extras['coalitions_sent']`` counts them (docs/sda.md)."""
         + _DOCSTRING_COMMON
         + """
     Examples
