@@ -2,7 +2,8 @@
 
 1. ``sda-m`` at 1,000 robots, 10 service types, 5 services per robot, 10 % tasks: wall time of
    the whole ``coalform solve`` process (subprocess), medians over instances and repeats.
-2. The tie-break policies: median percent utility of ``sda-m`` per policy and cell.
+2. The tie-break policies: median percent utility of ``sda-m`` per policy and cell, and the end
+   rules (``end=exhausted``, the default, against ``end=at-floor``).
 3. ``sda-sco``'s growth with coalition size: 25/50 robots at 50 % and 10 % tasks under a time
    limit (whole process), and a sweep of the planted coalition size at a fixed collective.
 
@@ -88,6 +89,25 @@ def bench_policies(instances: int) -> None:
         print(f"| {cell} | " + " | ".join(row) + " |")
 
 
+def bench_end(instances: int) -> None:
+    cells = [(1000, 10, 10, 5), (500, 1, 10, 5), (500, 10, 5, 5), (100, 10, 1, 1)]
+    ends = ["exhausted", "at-floor"]
+    print("\n## end rule: median (min) percent utility of sda-m, engine rounds\n")
+    print("| robots, % tasks, S, k | " + " | ".join(ends) + " |")
+    print("|---|" + "---|" * len(ends))
+    for cell in cells:
+        row = []
+        for end in ends:
+            outs = [
+                solve(generate(*cell, seed=seed), "sda-m", params={"end": end}, seed=seed)
+                for seed in range(instances)
+            ]
+            pct = [o.percent_utility for o in outs]
+            rounds = statistics.median(o.rounds for o in outs)
+            row.append(f"{statistics.median(pct):.1f} ({min(pct):.1f}), {rounds:g} rounds")
+        print(f"| {cell} | " + " | ".join(row) + " |")
+
+
 def _run_sco(problem: Any) -> dict[str, Any]:
     algo = create("sda-sco")
     engine = Engine(
@@ -150,6 +170,7 @@ def main() -> None:
         tmp = Path(d)
         bench_sda_m(tmp, instances, repeats)
         bench_policies(3 if args.quick else 5)
+        bench_end(3 if args.quick else 5)
         if args.skip_sco:
             return
         bench_sco_cells(tmp, args.sco_limit, 1 if args.quick else 2)

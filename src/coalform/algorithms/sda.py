@@ -947,6 +947,11 @@ def _scramble(x: NDArray[np.uint64]) -> NDArray[np.uint64]:
     return x ^ (x >> np.uint64(31))
 
 
+def _count(x: int) -> str:
+    """A round count for a message: ``1,234`` or, when huge, ``5e+301``."""
+    return f"{x:,}" if x < 10**12 else f"{float(x):.3g}"
+
+
 def _lowest_bit(mask: NDArray[np.int64]) -> NDArray[np.int64]:
     """Index of the lowest set bit of every mask (the robot's home service agent)."""
     mask = np.asarray(mask, dtype=_I64)
@@ -1039,10 +1044,10 @@ class _SdaBase(Algorithm[_P]):
         need = min_engine_rounds(umax, p)
         if need > p.max_rounds:
             raise InvalidParameterError(
-                f"{self.name}: eps_dec={p.eps_dec:g} needs {rounds:,} auction rounds to descend "
-                f"from u_max + eps_dec = {umax + p.eps_dec:g} to the floor salary, at least "
-                f"{need:,} engine rounds, but max_rounds={p.max_rounds:,}: raise eps_dec or "
-                "max_rounds"
+                f"{self.name}: eps_dec={p.eps_dec:g} needs {_count(rounds)} auction rounds to "
+                f"descend from u_max + eps_dec = {umax + p.eps_dec:g} to the floor salary, at "
+                f"least {_count(need)} engine rounds, but max_rounds={p.max_rounds:,}: raise "
+                "eps_dec or max_rounds"
             )
 
 
