@@ -57,6 +57,7 @@ def main() -> None:
     ap.add_argument("--algorithm", default="sda-m")
     ap.add_argument("--instances", type=int, default=5)
     ap.add_argument("--max-robots", type=int, default=500)
+    ap.add_argument("--min-robots", type=int, default=0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--param", action="append", default=[], help="NAME=VALUE, repeatable")
     ap.add_argument("--jsonl", help="also write every row here")
@@ -67,6 +68,7 @@ def main() -> None:
     trials = select(
         args.algorithm, args.instances, args.max_robots, params, args.time_limit, args.memory_gb
     )
+    trials = [t for t in trials if t.robots >= args.min_robots]
     t0 = time.perf_counter()
     cells: dict[tuple[int, Any, int, int], list[dict[str, Any]]] = defaultdict(list)
     sink = open(args.jsonl, "w") if args.jsonl else None
