@@ -84,8 +84,7 @@ def main() -> None:
         count = statistics.median(r[1] for r in rows)
         model = statistics.median(r[2] for r in rows)
         print(
-            f"| {key[0]} | {key[1]} | {key[2]}, {key[3]} | {ours:.3f} | {count:.3g} | "
-            f"{model:.3g} |"
+            f"| {key[0]} | {key[1]} | {key[2]}, {key[3]} | {ours:.3f} | {count:.3g} | {model:.3g} |"
         )
 
 
