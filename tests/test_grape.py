@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from coalform.algorithms import create
-from coalform.algorithms.grape import STATE, Grape, _Versions
+from coalform.algorithms.grape import STATE, Grape, GrapeParams, _GrapeRun
 from coalform.cli import app
 from coalform.errors import InvalidParameterError
 from coalform.network import Engine, parse_topology
@@ -143,6 +143,21 @@ def test_seeded_runs_reproduce() -> None:
 
 
 # ---------------------------------------------------------------- the decision step
+def decide_on(
+    problem: Problem, params: GrapeParams, shared: np.ndarray, own: np.ndarray
+) -> np.ndarray:
+    """One decision step of a run whose robots all share the version ``shared`` of the
+    partition, robot ``i``'s own entry being ``own[i]``."""
+    n = problem.n_robots
+    eng = Engine(n_robots=n, n_tasks=problem.n_tasks, n_services=1)
+    state = _GrapeRun(problem, params, engine=eng, rng=np.random.default_rng(0))
+    vid = state.store.add(shared.astype(np.int64))
+    state.r_ver[:] = vid
+    state.r_counted[:] = shared
+    state.r_own[:] = own
+    return state.decide()
+
+
 @settings(max_examples=30, deadline=None)
 @given(
     n=st.integers(2, 25),
@@ -159,13 +174,8 @@ def test_decision_moves_exactly_the_robots_with_a_profitable_deviation(
     p = one_service(sizes.tolist(), rng.integers(1, 51, m).tolist(), n)
     belief = rng.integers(-1, m, n)
     join, reward = policy
-    algo = Grape(Grape.Params(join=join, reward=reward))  # type: ignore[arg-type]
-    store = _Versions(m)
-    vid = store.add(belief.astype(np.int64))
-    ver = np.full(n, vid, dtype=np.int64)
-    eng = Engine(n_robots=n, n_tasks=m, n_services=1)
-    util, size = p.utilities.astype(float), p.task_sizes.astype(float)
-    choice = algo._decide(store, ver, belief.copy(), belief.copy(), util, size, p.task_sizes, eng)
+    params = GrapeParams(join=join, reward=reward)  # type: ignore[arg-type]
+    choice = decide_on(p, params, belief, belief)
     devs = {d.robot: d for d in nash_deviations(p, belief, reward=reward, join=join)}
     assert set(np.flatnonzero(choice != belief).tolist()) == set(devs)
     counts = np.bincount(belief[belief >= 0], minlength=m)
@@ -186,7 +196,7 @@ def test_decision_moves_exactly_the_robots_with_a_profitable_deviation(
     j, moved_to = int(rng.integers(n)), int(rng.integers(-1, m))
     own = belief.copy()
     own[j] = moved_to
-    choice = algo._decide(store, ver, belief.copy(), own, util, size, p.task_sizes, eng)
+    choice = decide_on(p, params, belief, own)
     patched = belief.copy()
     patched[j] = moved_to
     wants = {d.robot for d in nash_deviations(p, patched, reward=reward, join=join)}

@@ -65,19 +65,20 @@ robot joins once and no robot ever moves twice, so the run takes ``n + 1`` round
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Literal, get_args
 
 import numpy as np
 from numpy.typing import NDArray
 
-from coalform.algorithms.base import Algorithm, RunResult
+from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import Allocation
 from coalform.network.engine import Batch, Engine, SharedItems
 from coalform.network.message import AgentKind, message_type
 from coalform.problem.model import Problem
 
-__all__ = ["STATE", "Grape", "coalition_reward"]
+__all__ = ["STATE", "Grape", "GrapePaper", "GrapePaperParams", "GrapeParams", "coalition_reward"]
 
 log = logging.getLogger(__name__)
 
@@ -95,6 +96,8 @@ STATE = message_type(
 
 JoinPolicy = Literal["any", "open"]
 RewardPolicy = Literal["equal-share", "marginal"]
+_JOINS: tuple[str, ...] = get_args(JoinPolicy)
+_REWARDS: tuple[str, ...] = get_args(RewardPolicy)
 
 
 def coalition_reward(
@@ -173,120 +176,105 @@ class _Versions:
             del self.counts[vid]
 
 
-class Grape(Algorithm[Any]):
-    """GRAPE: anonymous hedonic game with a distributed mutex (one service type only)."""
+@dataclass(frozen=True)
+class GrapeParams:
+    """Parameters of ``grape`` (eq. 1 as printed: any coalition may be joined, equal shares)."""
 
-    @dataclass(frozen=True)
-    class Params:
-        """Parameters of ``grape``."""
-
-        join: JoinPolicy = field(
-            default="any",
-            metadata={"doc": "any: join any coalition (eq. 1); open: only under-sized ones"},
-        )
-        reward: RewardPolicy = field(
-            default="equal-share",
-            metadata={"doc": "equal-share: eq. 1; marginal: change in coalition peaked reward"},
-        )
-        max_rounds: int | None = field(
-            default=None,
-            metadata={"doc": "round cap (None: 4 n^2 ecc + 100, ecc >= diameter / 2)"},
-        )
-        tolerance: float = field(
-            default=1e-9, metadata={"doc": "a move needs a gain above tolerance x max(1, |v|)"}
-        )
-
-        def __post_init__(self) -> None:
-            if self.max_rounds is not None and self.max_rounds < 1:
-                raise ValueError(f"max_rounds must be >= 1, got {self.max_rounds}")
-            if not self.tolerance >= 0:
-                raise ValueError(f"tolerance must be >= 0, got {self.tolerance}")
-
-    name = "grape"
-    summary = "GRAPE: distributed anonymous hedonic game, peaked reward, evolution-number mutex."
-    source = (
-        "Jang, Shin & Tsourdos, Anonymous hedonic game for task allocation in a large-scale "
-        "multiple agent system, IEEE T-RO 34(6), 2018"
+    join: JoinPolicy = field(
+        default="any",
+        metadata={"doc": "any: join any coalition (eq. 1); open: only under-sized ones"},
     )
-    applies_to = "problems with one service type (GRAPE has no services model)"
+    reward: RewardPolicy = field(
+        default="equal-share",
+        metadata={"doc": "equal-share: eq. 1; marginal: change in coalition peaked reward"},
+    )
+    max_rounds: int | None = field(
+        default=None,
+        metadata={"doc": "engine round cap (None: 4 n^2 ecc + 100, ecc >= diameter / 2)"},
+    )
+    tolerance: float = field(
+        default=1e-9,
+        metadata={"doc": "a move needs a gain above tolerance x max(1, |v|); 0 <= tolerance < 1"},
+    )
 
-    def not_applicable(self, problem: Problem) -> str | None:
-        if problem.service_types != 1:
-            return (
-                f"GRAPE has no services model: it applies only to problems with one service "
-                f"type, this one has {problem.service_types}"
-            )
-        return None
+    def __post_init__(self) -> None:
+        if self.join not in _JOINS:
+            raise ValueError(f"join must be one of {', '.join(_JOINS)}, got {self.join!r}")
+        if self.reward not in _REWARDS:
+            raise ValueError(f"reward must be one of {', '.join(_REWARDS)}, got {self.reward!r}")
+        if self.max_rounds is not None and (
+            isinstance(self.max_rounds, bool)
+            or not isinstance(self.max_rounds, int)
+            or self.max_rounds < 1
+        ):
+            raise ValueError(f"max_rounds must be an integer >= 1, got {self.max_rounds!r}")
+        if isinstance(self.tolerance, bool) or not isinstance(self.tolerance, int | float):
+            raise ValueError(f"tolerance must be a number, got {self.tolerance!r}")
+        if not (math.isfinite(self.tolerance) and 0.0 <= self.tolerance < 1.0):
+            raise ValueError(f"tolerance must be finite and in [0, 1), got {self.tolerance}")
 
-    # ------------------------------------------------------------------ the run
-    def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
-        p = self.params
+
+@dataclass(frozen=True)
+class GrapePaperParams(GrapeParams):
+    """Parameters of ``grape-paper``: as ``grape`` but ``join="open"`` by default."""
+
+    join: JoinPolicy = field(
+        default="open",
+        metadata={"doc": "open (default here): only under-sized coalitions; any: eq. 1 as printed"},
+    )
+
+
+class _GrapeRun(RunState[GrapeParams]):
+    """One run: every robot's copy-on-write belief, evolution number, stamp and flag.
+
+    Robot ``i``'s belief ``Pi_i`` is version ``r_ver[i]`` of :attr:`store` with its own entry
+    replaced by ``r_own[i]``; ``r_counted[i]`` is that version's entry for robot ``i`` (where the
+    version counts it, which may be stale after a move).
+    """
+
+    def __init__(
+        self, problem: Problem, params: GrapeParams, *, engine: Engine, rng: np.random.Generator
+    ) -> None:
+        super().__init__(problem, params, engine=engine, rng=rng)
         n, m = problem.n_robots, problem.n_tasks
+        self.n, self.m = n, m
         # Task data every robot knows (the mission: utilities and required sizes).
-        util = problem.utilities.astype(float)
-        size = problem.task_sizes.astype(float)
-        size_i = problem.task_sizes.astype(np.int64)
-        cap = p.max_rounds if p.max_rounds is not None else _default_cap(engine, n)
+        self.t_util = problem.utilities.astype(float)
+        self.t_size = problem.task_sizes.astype(float)
+        self.t_size_i = problem.task_sizes.astype(np.int64)
+        self.cap = params.max_rounds if params.max_rounds is not None else _default_cap(engine, n)
+        self.store = _Versions(m)
+        v0 = self.store.add(np.full(n, VOID, dtype=np.int64))
+        self.r_ver = np.full(n, v0, dtype=np.int64)
+        self.r_own = np.full(n, VOID, dtype=np.int64)
+        self.r_counted = np.full(n, VOID, dtype=np.int64)
+        self.r_evo = np.zeros(n, dtype=np.int64)
+        self.r_stamp = rng.random(n) if m and n else np.zeros(n)
+        self.r_satisfied = np.zeros(n, dtype=bool)
+        self.robots = np.arange(n, dtype=np.int64)
+        self.max_versions = 1
+
+    def run(self) -> RunResult:
+        n, m, engine = self.n, self.m, self.engine
         if m == 0 or n == 0:
             return RunResult(Allocation.empty(n), message="no tasks: every robot stays void")
-
-        store = _Versions(m)
-        v0 = store.add(np.full(n, VOID, dtype=np.int64))
-        # Robot state, one entry per robot: belief = version ver[i] with entry i := own[i].
-        ver = np.full(n, v0, dtype=np.int64)
-        own = np.full(n, VOID, dtype=np.int64)
-        # counted[i] = version ver[i]'s entry for robot i (where that belief counts robot i)
-        counted = np.full(n, VOID, dtype=np.int64)
-        evo = np.zeros(n, dtype=np.int64)
-        stamp = rng.random(n)
-        satisfied = np.zeros(n, dtype=bool)
-        robots = np.arange(n, dtype=np.int64)
-
         moves_total = 0
-        max_versions = 1
         stopped = False
-        while engine.round < cap:
-            # 1. decision: every robot on its own belief (grouped by shared version)
-            move_to = self._decide(store, ver, counted, own, util, size, size_i, engine)
-            movers = np.flatnonzero(move_to != own)
-            moves_total += len(movers)
-            own[movers] = move_to[movers]
-            evo[movers] += 1
-            stamp[movers] = rng.random(len(movers))
-            satisfied[:] = True
-
-            # 2. broadcast {r_i, s_i, Pi_i} to neighbours (payloads by reference)
-            if ver.min() == ver.max():
-                uniq, local = ver[:1], np.zeros(n, dtype=np.int64)
-            else:
-                uniq, local = np.unique(ver, return_inverse=True)
-            max_versions = max(max_versions, len(uniq))
-            shared = SharedItems(
-                tuple({"task": store.arrays[int(v)]} for v in uniq),
-                ref=local.reshape(-1),
-                patch_at=robots,
-                patch={"task": own},
-            )
-            engine.broadcast(
-                STATE,
-                robots,
-                scope="neighbours",
-                fields={"evolution": evo, "stamp": stamp},
-                shared=shared,
-            )
-            batch = engine.deliver().get(STATE)
-
-            # 3. mutex: adopt the best heard (r, s) when it beats one's own pre-step state
-            self._mutex(batch, store, ver, counted, own, evo, stamp, satisfied, engine)
-            store.prune(ver)
-            if len(movers) == 0 and satisfied.all():
+        while engine.round < self.cap:
+            moved = self.decide_and_move()
+            moves_total += moved
+            batch = self.broadcast()
+            self.mutex(batch)
+            self.store.prune(self.r_ver)
+            if moved == 0 and self.r_satisfied.all():
                 stopped = True
                 break
 
+        cap = self.cap
         cap_hit = not stopped
         if cap_hit:
             log.warning("grape: round cap %d reached before Nash stability", cap)
-        task = own.copy()
+        task = self.r_own.copy()
         service = np.where(task != VOID, 0, VOID)
         msg = "Nash stable" if stopped else f"round cap {cap} reached (not known to be stable)"
         return RunResult(
@@ -296,29 +284,30 @@ class Grape(Algorithm[Any]):
             extras={
                 "moves_attempted": moves_total,
                 "round_cap": cap,
-                "max_distinct_beliefs": max_versions,
+                "max_distinct_beliefs": self.max_versions,
                 "void_robots": int((task == VOID).sum()),
             },
         )
 
-    # ------------------------------------------------------------------ steps
-    def _decide(
-        self,
-        store: _Versions,
-        ver: NDArray[np.int64],
-        counted: NDArray[np.int64],
-        own: NDArray[np.int64],
-        util: NDArray[np.float64],
-        size: NDArray[np.float64],
-        size_i: NDArray[np.int64],
-        engine: Engine,
-    ) -> NDArray[np.int64]:
+    # ------------------------------------------------------------------ 1. decision
+    def decide_and_move(self) -> int:
+        """Every robot decides on its own belief and moves; returns the number of movers."""
+        move_to = self.decide()
+        movers = np.flatnonzero(move_to != self.r_own)
+        self.r_own[movers] = move_to[movers]
+        self.r_evo[movers] += 1
+        self.r_stamp[movers] = self.rng.random(len(movers))
+        self.r_satisfied[:] = True
+        return len(movers)
+
+    def decide(self) -> NDArray[np.int64]:
         """Every robot's choice (its own task when it does not move), from its own belief."""
         p = self.params
-        uniq, row = _distinct(ver)
-        cnt = np.stack([store.counts[int(v)] for v in uniq])  # (V, m) coalition sizes
+        util, size, size_i = self.t_util, self.t_size, self.t_size_i
+        uniq, row = _distinct(self.r_ver)
+        cnt = np.stack([self.store.counts[int(v)] for v in uniq])  # (V, m) coalition sizes
         # One value table per distinct belief (each robot computes the table of its own).
-        with engine.compute(AgentKind.ROBOT, work=np.ones(len(uniq))):
+        with self.engine.compute(AgentKind.ROBOT, work=np.ones(len(uniq))):
             # joining task j (not counted there yet) makes a coalition of cnt_j + 1 ...
             val0 = coalition_reward(util, size, cnt + 1.0, p.reward)
             if p.join == "open":
@@ -327,26 +316,23 @@ class Grape(Algorithm[Any]):
             val1 = coalition_reward(util, size, cnt.astype(float), p.reward)
             open1 = (cnt - 1) < size_i
             top = np.argsort(-val0, axis=1, kind="stable")[:, : min(3, len(util))]
-        with engine.compute(AgentKind.ROBOT):
-            return self._choose(row, counted, own, cnt, val0, val1, open1, top, size, util)
+        with self.engine.compute(AgentKind.ROBOT):
+            return self._choose(row, cnt, val0, val1, open1, top)
 
     def _choose(
         self,
         row: NDArray[np.int64],
-        counted: NDArray[np.int64],
-        own: NDArray[np.int64],
         cnt: NDArray[np.int64],
         val0: NDArray[np.float64],
         val1: NDArray[np.float64],
         open1: NDArray[np.bool_],
         top: NDArray[np.int64],
-        size: NDArray[np.float64],
-        util: NDArray[np.float64],
     ) -> NDArray[np.int64]:
         # Each robot i, from its own belief only (table row[i]): a = where the belief counts i,
         # o = its own current task; the others' coalition sizes are cnt minus i at a.
         p = self.params
-        a, o = counted, own
+        util, size = self.t_util, self.t_size
+        a, o = self.r_counted, self.r_own
         o_safe = np.where(o == VOID, 0, o)
         others_o = cnt[row, o_safe] - (a == o)
         cur = np.where(
@@ -380,19 +366,37 @@ class Grape(Algorithm[Any]):
         moves = np.isfinite(best_v) & (gain > p.tolerance * np.maximum(1.0, np.abs(cur)))
         return np.where(moves, best_j, o)
 
-    def _mutex(
-        self,
-        batch: Batch,
-        store: _Versions,
-        ver: NDArray[np.int64],
-        counted: NDArray[np.int64],
-        own: NDArray[np.int64],
-        evo: NDArray[np.int64],
-        stamp: NDArray[np.float64],
-        satisfied: NDArray[np.bool_],
-        engine: Engine,
-    ) -> None:
+    # ------------------------------------------------------------------ 2. broadcast
+    def broadcast(self) -> Batch:
+        """Every robot broadcasts ``{r_i, s_i, Pi_i}`` to its neighbours (beliefs by reference)."""
+        n, engine = self.n, self.engine
+        ver = self.r_ver
+        if ver.min() == ver.max():
+            uniq, local = ver[:1], np.zeros(n, dtype=np.int64)
+        else:
+            uniq, local = np.unique(ver, return_inverse=True)
+        self.max_versions = max(self.max_versions, len(uniq))
+        shared = SharedItems(
+            tuple({"task": self.store.arrays[int(v)]} for v in uniq),
+            ref=local.reshape(-1),
+            patch_at=self.robots,
+            patch={"task": self.r_own},
+        )
+        engine.broadcast(
+            STATE,
+            self.robots,
+            scope="neighbours",
+            fields={"evolution": self.r_evo, "stamp": self.r_stamp},
+            shared=shared,
+        )
+        return engine.deliver().get(STATE)
+
+    # ------------------------------------------------------------------ 3. mutex
+    def mutex(self, batch: Batch) -> None:
         """Adopt the best heard state where it beats one's own pre-step state."""
+        engine, store = self.engine, self.store
+        ver, counted, own = self.r_ver, self.r_counted, self.r_own
+        evo, stamp = self.r_evo, self.r_stamp
         sh = batch.shared
         assert sh is not None and sh.patch is not None
         patch = sh.patch["task"]
@@ -442,7 +446,57 @@ class Grape(Algorithm[Any]):
             own[adopters] = new_own
             evo[adopters] = r_msg[best[adopters]]
             stamp[adopters] = s_msg[best[adopters]]
-            satisfied[adopters[differs]] = False
+            self.r_satisfied[adopters[differs]] = False
+
+    def belief(self, i: int) -> NDArray[np.int64]:
+        """Robot ``i``'s belief ``Pi_i`` as a plain array (a copy)."""
+        out = self.store.arrays[int(self.r_ver[i])].copy()
+        out[i] = self.r_own[i]
+        return out
+
+
+class Grape(Algorithm[GrapeParams]):
+    """GRAPE: anonymous hedonic game with a distributed mutex (one service type only).
+
+    ``join="any"``, ``reward="equal-share"`` by default: eq. 1 as printed. See
+    :class:`GrapePaper` for the variant that reproduces the paper's reported results.
+    """
+
+    Params = GrapeParams
+    State = _GrapeRun
+
+    name = "grape"
+    summary = "GRAPE: distributed anonymous hedonic game, peaked reward, evolution-number mutex."
+    source = (
+        "Jang, Shin & Tsourdos, Anonymous hedonic game for task allocation in a large-scale "
+        "multiple agent system, IEEE T-RO 34(6), 2018"
+    )
+    applies_to = "problems with one service type (GRAPE has no services model)"
+
+    def not_applicable(self, problem: Problem) -> str | None:
+        if problem.service_types != 1:
+            return (
+                f"GRAPE has no services model: it applies only to problems with one service "
+                f"type, this one has {problem.service_types}"
+            )
+        return None
+
+
+class GrapePaper(Grape):
+    """GRAPE as the paper's results need it: eq. 1's reward, joining only open coalitions.
+
+    The same algorithm as :class:`Grape` with ``join="open"`` by default (see the module
+    docstring and ``docs/grape.md`` for the evidence and why ``open`` rather than
+    ``marginal``).
+    """
+
+    Params = GrapePaperParams
+
+    name = "grape-paper"
+    summary = (
+        "GRAPE with join=open (eq. 1's reward, only under-sized coalitions): the paper's "
+        "reported optimality in about n rounds."
+    )
 
 
 def _distinct(keys: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

@@ -19,6 +19,7 @@ _BUILTIN: dict[str, str] = {
     "optimal": "coalform.optimal:Optimal",
     "service-flow": "coalform.algorithms.service_flow:ServiceFlow",
     "grape": "coalform.algorithms.grape:Grape",
+    "grape-paper": "coalform.algorithms.grape:GrapePaper",
     "rachna": "coalform.algorithms.rachna:Rachna",
     "rachna-dt": "coalform.algorithms.rachna:RachnaDT",
     "sda-sco": "coalform.algorithms.sda:SdaSco",
