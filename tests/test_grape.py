@@ -332,3 +332,41 @@ def test_fast_grape_equals_the_literal_reference(spec: str, join: str, reward: s
         res = algo.run(p, engine=eng, rng=np.random.default_rng(seed))
         assert res.allocation.task.tolist() == want_task
         assert eng.stats().rounds == want_rounds
+
+
+# ---------------------------------------------------------------- declared work
+class _WorkSpy(Engine):
+    """An engine that records the work every compute block declares."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(**kwargs)  # type: ignore[arg-type]
+        self.declared: list[np.ndarray | None] = []
+
+    def compute(self, kind, work=None):  # type: ignore[no-untyped-def, override]
+        self.declared.append(None if work is None else np.asarray(work, dtype=float))
+        return super().compute(kind, work)
+
+
+@pytest.mark.parametrize("spec", ["complete", "ring"])
+def test_work_is_declared_per_acting_robot(spec: str) -> None:
+    """Decision and scan: one entry per robot (the scan weighted by its degree); adoption: one
+    per adopter, however many distinct beliefs the simulation computed."""
+    p = generate(30, 20, 1, 1, seed=5)
+    topo = parse_topology(spec, 30, np.random.default_rng(0))
+    eng = _WorkSpy(n_robots=30, n_tasks=p.n_tasks, n_services=1, topology=topo)
+    state = _GrapeRun(p, GrapeParams(), engine=eng, rng=np.random.default_rng(0))
+    for _ in range(4):
+        eng.declared.clear()
+        state.decide_and_move()
+        assert [len(w) for w in eng.declared if w is not None] == [30, 30]
+        assert all(w is not None and (w == 1).all() for w in eng.declared)
+        batch = state.broadcast()
+        before = (state.r_evo.copy(), state.r_stamp.copy())
+        eng.declared.clear()
+        state.mutex(batch)
+        adopters = int(((state.r_evo != before[0]) | (state.r_stamp != before[1])).sum())
+        scan = eng.declared[0]
+        assert scan is not None and scan.tolist() == topo.degree().tolist()
+        assert [len(w) for w in eng.declared[1:] if w is not None] == (
+            [adopters] if adopters else []
+        )

@@ -40,22 +40,39 @@ reward the potential is the total peaked reward), the mutex accepts at most one 
 moves, and the partition space is finite. ``max_rounds`` is a safeguard.
 
 Implementation (speed without changing what any robot computes): beliefs are references to a
-few immutable partition versions (copy-on-write). Robot ``i``'s belief is version ``ver[i]``
-with its own entry replaced by ``own[i]``; robots sharing a version share its coalition sizes,
-so each distinct version's value table is computed once and every robot then decides from the
-table of its own belief. Broadcasts carry the versions by reference through the engine
+few immutable partition versions (copy-on-write). Robot ``i``'s belief is version ``r_ver[i]``
+with its own entry replaced by ``r_own[i]``; robots sharing a version share its coalition
+sizes, so each distinct version's value table is computed once and every robot then decides
+from the table of its own belief. Broadcasts carry the versions by reference through the engine
 (:class:`~coalform.network.engine.SharedItems`), counted as full ``n``-entry messages.
-Critical path: a value table is computed once per distinct belief, so that phase's wall time is
-apportioned over the distinct beliefs (each robot computes one table); the per-robot choice is
-spread over all robots; the mutex scan on the complete network costs one robot ``O(n)``, the
-whole vectorised step, and on other topologies it is apportioned by degree.
+Critical path: work is declared per acting agent as a real collective does it, whatever the
+simulation shares: every robot computes the value table of its own belief and its choice (one
+unit each), scans the states it heard (its degree) and, when it adopts, copies one partition
+(one unit per adopter). The engine apportions each phase's simulated wall time by those shares,
+so ``critical_path_s`` is the simulation's time divided as the collective would divide it.
 
-Policy effect on achievable missions (``sum_j n_j = n``): under ``join="open"`` or
-``reward="marginal"`` a Nash-stable partition staffs every task exactly (an over-full coalition
-implies an under-full one, and a member of the first strictly gains by moving), so those
-policies reach the optimum; ``equal-share`` with ``any`` lets robots crowd high-utility tasks
-(medians of 69-90 % of the optimum, minimum 51.5 %, over 3 instances at each of six cells
-from 100 to 1,000 robots).
+Policy effect on achievable missions (``sum_j n_j <= n``; the generator's have ``= n``):
+
+* ``reward="marginal"`` (either join rule): *every* Nash-stable partition staffs each task
+  exactly. A member of an over-full coalition earns ``R_j(c) - R_j(c - 1) < 0`` and strictly
+  prefers the void; with no over-full coalition, an under-full one leaves a robot void, and
+  that robot strictly gains ``R_j(c + 1) - R_j(c) > 0`` by joining it.
+* ``join="open"`` with ``equal-share``: *not* every Nash-stable partition is exact (an
+  over-full coalition on a high ``u_j / n_j`` task can be stable: its members gain nothing by
+  moving to an under-full low-value task, and under ``open`` nobody may join a full one). The
+  run reaches an exact partition anyway because of the path it takes from the void: every move
+  is made on a partition, to a coalition below its size, so no belief ever holds an over-full
+  coalition; at the end an under-full coalition would leave a void robot that gains by
+  joining it. So ``open`` staffs every task exactly *from GRAPE's start*, on every topology.
+* ``equal-share`` with ``any`` (eq. 1 as printed, ``grape``) lets robots crowd high-utility
+  tasks: a median of about 86 % of the optimum over the paper's 300 single-service trials;
+  the authors' own code gives the same coalition sizes (``docs/grape.md``).
+
+``grape-paper`` (:class:`GrapePaper`) is GRAPE with ``join="open"``: it keeps eq. 1's reward
+(the paper: the peaked reward "divided evenly among coalition members") and reproduces the
+paper's reported results (optimal in every trial, about ``n`` iterations: exactly ``n + 1``
+engine rounds on the complete network, one accepted join per round). ``marginal`` reaches
+the optimum too, but replaces the reward the paper states; ``docs/grape.md`` has the evidence.
 
 Measured (``benchmarks/bench_grape.py``): at 1,000 robots and 500 tasks, fully connected, every
 robot joins once and no robot ever moves twice, so the run takes ``n + 1`` rounds and
@@ -306,8 +323,9 @@ class _GrapeRun(RunState[GrapeParams]):
         util, size, size_i = self.t_util, self.t_size, self.t_size_i
         uniq, row = _distinct(self.r_ver)
         cnt = np.stack([self.store.counts[int(v)] for v in uniq])  # (V, m) coalition sizes
-        # One value table per distinct belief (each robot computes the table of its own).
-        with self.engine.compute(AgentKind.ROBOT, work=np.ones(len(uniq))):
+        # The simulation computes one value table per distinct belief; in a collective every
+        # robot computes the table of its own belief, so the work is declared per robot.
+        with self.engine.compute(AgentKind.ROBOT, work=np.ones(self.n)):
             # joining task j (not counted there yet) makes a coalition of cnt_j + 1 ...
             val0 = coalition_reward(util, size, cnt + 1.0, p.reward)
             if p.join == "open":
@@ -316,7 +334,7 @@ class _GrapeRun(RunState[GrapeParams]):
             val1 = coalition_reward(util, size, cnt.astype(float), p.reward)
             open1 = (cnt - 1) < size_i
             top = np.argsort(-val0, axis=1, kind="stable")[:, : min(3, len(util))]
-        with self.engine.compute(AgentKind.ROBOT):
+        with self.engine.compute(AgentKind.ROBOT, work=np.ones(self.n)):
             return self._choose(row, cnt, val0, val1, open1, top)
 
     def _choose(
@@ -402,9 +420,8 @@ class _GrapeRun(RunState[GrapeParams]):
         patch = sh.patch["task"]
         r_msg = batch.fields["evolution"]
         s_msg = batch.fields["stamp"]
-        topo = engine.topology
-        work = np.ones(1) if topo.complete else topo.degree().astype(float)
-        with engine.compute(AgentKind.ROBOT, work=work):
+        # every robot scans the states it heard (its degree), however the simulation shares
+        with engine.compute(AgentKind.ROBOT, work=engine.topology.degree().astype(float)):
             # exact lexicographic rank of (r, s) per message
             order = np.lexsort((s_msg, r_msg))
             rank = np.empty(len(order), dtype=np.int64)
@@ -419,8 +436,9 @@ class _GrapeRun(RunState[GrapeParams]):
             return
         msgs, q = np.unique(best[adopters], return_inverse=True)
         q = q.reshape(-1)
-        # every adopter copies the partition it received: one copy per distinct message
-        with engine.compute(AgentKind.ROBOT, work=np.ones(len(msgs))):
+        # every adopter copies the partition it received (the simulation makes one copy per
+        # distinct message; the work is each adopter's)
+        with engine.compute(AgentKind.ROBOT, work=np.ones(len(adopters))):
             senders = batch.src[msgs]
             received = np.stack([sh.payloads[int(sh.ref[k])]["task"] for k in msgs])
             received[np.arange(len(msgs)), senders] = patch[msgs]
