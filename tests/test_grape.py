@@ -370,3 +370,133 @@ def test_work_is_declared_per_acting_robot(spec: str) -> None:
         assert [len(w) for w in eng.declared[1:] if w is not None] == (
             [adopters] if adopters else []
         )
+
+
+# ---------------------------------------------------------------- copy-on-write beliefs
+def cow_state(
+    problem: Problem, topo_spec: str, data: st.DataObject, params: GrapeParams
+) -> tuple[_GrapeRun, Engine]:
+    """A run state whose robots hold random beliefs spread over a few shared versions, with
+    their own entries patched (as after a decision step), random (r, s)."""
+    n, m = problem.n_robots, problem.n_tasks
+    topo = parse_topology(topo_spec, n, np.random.default_rng(0))
+    eng = Engine(n_robots=n, n_tasks=m, n_services=1, topology=topo)
+    state = _GrapeRun(problem, params, engine=eng, rng=np.random.default_rng(0))
+    # few distinct task values make coincident beliefs (the sharing cases) frequent
+    task = st.integers(-1, data.draw(st.integers(0, m - 1), label="tasks used"))
+    versions = data.draw(
+        st.lists(st.lists(task, min_size=n, max_size=n), min_size=1, max_size=4), label="versions"
+    )
+    vids = [state.store.add(np.array(v, dtype=np.int64)) for v in versions]
+    which = data.draw(st.lists(st.integers(0, len(vids) - 1), min_size=n, max_size=n))
+    state.r_ver[:] = [vids[k] for k in which]
+    state.r_counted[:] = [versions[k][i] for i, k in enumerate(which)]
+    moved = data.draw(st.lists(st.booleans(), min_size=n, max_size=n), label="moved")
+    own = data.draw(st.lists(task, min_size=n, max_size=n), label="own")
+    state.r_own[:] = np.where(moved, own, state.r_counted)
+    # robots that adopted another's belief (then maybe moved): the sharing cases of a real run
+    robot = st.integers(0, n - 1)
+    for j, i, moves in data.draw(st.lists(st.tuples(robot, robot, st.booleans())), label="copies"):
+        arr = state.belief(j)
+        state.r_ver[i] = state.store.add(arr)
+        state.r_counted[i] = arr[i]
+        state.r_own[i] = data.draw(task) if moves else arr[i]
+    state.r_evo[:] = data.draw(st.lists(st.integers(0, 3), min_size=n, max_size=n), label="r")
+    state.r_stamp[:] = np.random.default_rng(data.draw(st.integers(0, 99))).random(n)
+    state.r_satisfied[:] = True
+    return state, eng
+
+
+def plain_mutex(
+    beliefs: list[list[int]], r: list[int], s: list[float], neighbours: list[list[int]]
+) -> tuple[list[list[int]], list[int], list[float], list[bool]]:
+    """Step 3 on full belief copies: adopt the best heard (r, s) if it beats one's own."""
+    sent = [(r[i], s[i], list(beliefs[i])) for i in range(len(r))]
+    out_b, out_r, out_s = [list(b) for b in beliefs], list(r), list(s)
+    satisfied = [True] * len(r)
+    for i, nbrs in enumerate(neighbours):
+        if not nbrs:
+            continue
+        top = max((sent[k] for k in nbrs), key=lambda msg: (msg[0], msg[1]))
+        if (top[0], top[1]) > (sent[i][0], sent[i][1]):
+            satisfied[i] = top[2] == beliefs[i]
+            out_r[i], out_s[i], out_b[i] = top[0], top[1], list(top[2])
+    return out_b, out_r, out_s, satisfied
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(2, 14),
+    m=st.integers(1, 5),
+    topo_spec=st.sampled_from(["complete", "ring", "path", "grid"]),
+    data=st.data(),
+)
+def test_copy_on_write_mutex_equals_plain_belief_copies(
+    n: int, m: int, topo_spec: str, data: st.DataObject
+) -> None:
+    p = one_service([1] * m, list(range(1, m + 1)), n)
+    state, eng = cow_state(p, topo_spec, data, GrapeParams())
+    beliefs = [state.belief(i).tolist() for i in range(n)]
+    topo = eng.topology
+    nbrs = [
+        [k for k in range(n) if k != i] if topo.complete else sorted(topo.graph.neighbors(i))
+        for i in range(n)
+    ]
+    want_b, want_r, want_s, want_sat = plain_mutex(
+        beliefs, state.r_evo.tolist(), state.r_stamp.tolist(), nbrs
+    )
+    state.mutex(state.broadcast())
+    state.store.prune(state.r_ver)
+    assert [state.belief(i).tolist() for i in range(n)] == want_b
+    assert state.r_evo.tolist() == want_r and state.r_stamp.tolist() == want_s
+    assert state.r_satisfied.tolist() == want_sat
+    # the invariant the decision step relies on: counted[i] is robot i's entry in its version
+    for i in range(n):
+        assert state.r_counted[i] == state.store.arrays[int(state.r_ver[i])][i]
+        assert (
+            state.store.counts[int(state.r_ver[i])].tolist()
+            == np.bincount(state.store.arrays[int(state.r_ver[i])] + 1, minlength=m + 1)[
+                1:
+            ].tolist()
+        )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(2, 14),
+    m=st.integers(1, 5),
+    policy=st.sampled_from(POLICIES),
+    data=st.data(),
+)
+def test_copy_on_write_decision_equals_each_robots_own_belief(
+    n: int, m: int, policy: tuple[str, str], data: st.DataObject
+) -> None:
+    """With beliefs spread over several versions and stale own entries, every robot decides
+    exactly as the independent checker says it should on its own plain belief."""
+    sizes = data.draw(st.lists(st.integers(1, 4), min_size=m, max_size=m), label="sizes")
+    utils = data.draw(st.lists(st.integers(1, 50), min_size=m, max_size=m), label="utils")
+    p = one_service(sizes, utils, n)
+    join, reward = policy
+    params = GrapeParams(join=join, reward=reward)  # type: ignore[arg-type]
+    state, _ = cow_state(p, "complete", data, params)
+    choice = state.decide()
+    for i in range(n):
+        belief = state.belief(i)
+        dev = [
+            d
+            for d in nash_deviations(p, belief, reward=reward, join=join)  # type: ignore[arg-type]
+            if d.robot == i
+        ]
+        assert (choice[i] != belief[i]) == bool(dev)
+        if dev:
+            counts = np.bincount(belief[belief >= 0], minlength=m)
+            here, there = int(belief[i]), int(choice[i])
+            cur = (
+                0.0 if here == -1 else member_reward(utils[here], sizes[here], counts[here], reward)
+            )  # type: ignore[arg-type]
+            new = (
+                0.0
+                if there == -1
+                else member_reward(utils[there], sizes[there], counts[there] + 1, reward)  # type: ignore[arg-type]
+            )
+            assert math.isclose(new - cur, dev[0].gain, rel_tol=1e-9, abs_tol=1e-9)
