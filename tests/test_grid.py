@@ -22,6 +22,7 @@ from coalform.experiments.grid import PROFILES, load_grid, parse_duration, profi
 from coalform.seeding import derive_seed
 
 PAPER_ALGOS = ("grape", "rachna", "rachna-dt", "sda-sco", "sda-m")
+PROFILE_ALGOS = (*PAPER_ALGOS, "grape-paper")  # the paper-grid profiles also run grape-paper
 
 
 @register
@@ -49,7 +50,7 @@ def write(tmp_path: Path, text: str, name: str = "g.toml") -> Path:
 def paper_with_stand_ins(tmp_path: Path, profile: str) -> Path:
     """The profile's TOML with each paper algorithm replaced by a stand-in of the same label."""
     text = re.sub(r"^params = .*$", "", profile_path(profile).read_text(), flags=re.M)
-    for algo in PAPER_ALGOS:
+    for algo in PROFILE_ALGOS:
         text = re.sub(
             rf'^name = "{re.escape(algo)}"(.*)$',
             rf'name = "test-grid-stand-in"\nlabel = "{algo}"\1',
@@ -59,7 +60,7 @@ def paper_with_stand_ins(tmp_path: Path, profile: str) -> Path:
     return write(tmp_path, text, f"{profile}.toml")
 
 
-@pytest.mark.parametrize("profile", ["paper", "viability"])
+@pytest.mark.parametrize("profile", ["paper", "viability", "reproduction"])
 def test_paper_grid_expands_as_in_the_paper(tmp_path: Path, profile: str) -> None:
     grid = load_grid(paper_with_stand_ins(tmp_path, profile))
     trials = grid.trials()
@@ -69,16 +70,18 @@ def test_paper_grid_expands_as_in_the_paper(tmp_path: Path, profile: str) -> Non
     assert sorted(grid.compositions) == [(1, 1), (5, 1), (5, 5), (10, 1), (10, 5)]
     assert counts == {
         "grape": 12 * 25,  # one service type only
+        "grape-paper": 12 * 25,
         "rachna": 60 * 25,
         "rachna-dt": 60 * 25,
         "sda-m": 60 * 25,
         "sda-sco": 4 * 5 * 25,  # 25 and 50 robots, 10 and 50 %
     }
-    assert len(trials) == 5300 and len({t.key for t in trials}) == 5300
+    assert len(trials) == 5600 and len({t.key for t in trials}) == 5600
     assert not any(t.percent_tasks == 1 and t.robots <= 100 for t in trials)
-    assert all(t.service_types == 1 for t in trials if t.algorithm == "grape")
+    assert all(t.service_types == 1 for t in trials if t.algorithm.startswith("grape"))
     assert all(t.robots <= 50 for t in trials if t.algorithm == "sda-sco")
-    assert grid.time_limit_s == {"paper": 12 * 3600.0, "viability": 600.0}[profile]
+    limit = {"paper": 12 * 3600.0, "viability": 600.0, "reproduction": 600.0}[profile]
+    assert grid.time_limit_s == limit
     assert grid.instances == 25 and grid.robots == (25, 50, 100, 500, 1000)
     assert grid.percent_tasks == (1, 10, 50) and grid.topologies == ("complete",)
     excluded = {
@@ -87,8 +90,25 @@ def test_paper_grid_expands_as_in_the_paper(tmp_path: Path, profile: str) -> Non
     assert ("sda-sco", 100, 10) in excluded and ("rachna", 25, 1) in excluded
 
 
+def test_reproduction_profile_is_the_paper_grid_with_sda_sco_at_60_s(tmp_path: Path) -> None:
+    paper = load_grid(paper_with_stand_ins(tmp_path, "paper")).trials()
+    repro = load_grid(paper_with_stand_ins(tmp_path, "reproduction")).trials()
+    cells = ("algorithm", "robots", "percent_tasks", "service_types", "services_per_robot")
+
+    def cell(t: object) -> tuple[object, ...]:
+        return tuple(getattr(t, f) for f in (*cells, "instance", "seed"))
+
+    assert sorted(map(cell, repro)) == sorted(map(cell, paper))  # the very same problems
+    assert {t.time_limit_s for t in repro if t.algorithm == "sda-sco"} == {60.0}
+    assert {t.time_limit_s for t in repro if t.algorithm != "sda-sco"} == {600.0}
+    real = {a.label: a for a in load_grid("reproduction").algorithms}
+    assert real["grape-paper"].name == "grape-paper" and real["sda-m"].params_dict == {
+        "eps_dec": 1.0
+    }
+
+
 def test_builtin_profiles_load() -> None:
-    expected = {"paper": 5300, "viability": 5300}
+    expected = {"paper": 5600, "viability": 5600, "reproduction": 5600}
     for profile in PROFILES:
         grid = load_grid(profile)
         assert grid.name == profile and grid.source == str(profile_path(profile))
