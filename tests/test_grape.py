@@ -1,5 +1,7 @@
 """GRAPE: Nash stability under every policy (independent checker), hand-checked tiny cases,
-the mutex, multi-hop runs, applicability; and the stability checker itself."""
+the mutex, multi-hop runs, applicability, the copy-on-write beliefs against plain copies, what
+each policy guarantees (marginal: stable means exact; open: exact from the void), grape-paper,
+the parameters' ranges, the declared work; and the stability checker itself."""
 
 from __future__ import annotations
 
@@ -500,3 +502,100 @@ def test_copy_on_write_decision_equals_each_robots_own_belief(
                 else member_reward(utils[there], sizes[there], counts[there] + 1, reward)  # type: ignore[arg-type]
             )
             assert math.isclose(new - cur, dev[0].gain, rel_tol=1e-9, abs_tol=1e-9)
+
+
+# ---------------------------------------------------------------- what each policy guarantees
+@st.composite
+def achievable_partition(draw: st.DrawFn) -> tuple[Problem, np.ndarray]:
+    """A one-service mission with sum n_j <= n and an arbitrary partition of its robots."""
+    sizes = draw(st.lists(st.integers(1, 4), min_size=1, max_size=5), label="sizes")
+    n = sum(sizes) + draw(st.integers(0, 3), label="surplus")
+    utils = draw(st.lists(st.integers(1, 50), min_size=len(sizes), max_size=len(sizes)))
+    tasks = draw(st.lists(st.integers(-1, len(sizes) - 1), min_size=n, max_size=n))
+    return one_service(sizes, utils, n), np.array(tasks)
+
+
+def exact(problem: Problem, task: np.ndarray) -> bool:
+    counts = np.bincount(task[task >= 0], minlength=problem.n_tasks)
+    return bool((counts == problem.task_sizes).all())
+
+
+@settings(max_examples=150, deadline=None)
+@given(case=achievable_partition(), join=st.sampled_from(["any", "open"]))
+def test_marginal_every_nash_stable_partition_staffs_every_task_exactly(
+    case: tuple[Problem, np.ndarray], join: str
+) -> None:
+    problem, task = case
+    stable = is_nash_stable(problem, task, reward="marginal", join=join)  # type: ignore[arg-type]
+    assert not stable or exact(problem, task)
+
+
+def test_open_with_equal_share_has_stable_partitions_that_are_not_exact() -> None:
+    """The claim the docs used to make is false: under open + equal-share an over-full
+    coalition can be Nash stable. GRAPE from the void still never builds one."""
+    p = one_service([1, 1], [50, 2], 2)
+    assert 50 * math.exp(1 - 2) > 2  # sharing task 0 beats task 1 alone
+    assert is_nash_stable(p, [0, 0], join="open") and not exact(p, np.array([0, 0]))
+    assert not is_nash_stable(p, [0, 0], reward="marginal", join="open")
+    out = solve(p, "grape-paper")
+    assert sorted(out.allocation.task.tolist()) == [0, 1] and out.percent_utility == 100
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    n=st.integers(10, 40),
+    percent=st.sampled_from([10, 25, 50]),
+    gen_seed=st.integers(0, 10_000),
+    topology=st.sampled_from(["complete", "ring", "grid", "small-world:4,0.3"]),
+    reward=st.sampled_from(["equal-share", "marginal"]),
+)
+def test_open_from_the_void_staffs_every_task_exactly_on_any_topology(
+    n: int, percent: int, gen_seed: int, topology: str, reward: str
+) -> None:
+    problem = generate(n, percent, 1, 1, seed=gen_seed)
+    out = run(problem, topology, seed=gen_seed, join="open", reward=reward)
+    assert out.message == "Nash stable" and exact(problem, out.allocation.task)
+    assert out.percent_utility == 100
+
+
+def test_grape_paper_is_grape_with_join_open() -> None:
+    algo = create("grape-paper")
+    assert algo.name == "grape-paper" and isinstance(algo, Grape)
+    assert (algo.params.join, algo.params.reward) == ("open", "equal-share")
+    assert create("grape").params.join == "any"
+    assert create("grape-paper", {"join": "any"}).params.join == "any"
+    assert algo.describe()["params"]["join"]["default"] == "open"
+    for seed in range(3):
+        p = generate(60, [10, 50, 25][seed], 1, 1, seed=seed)
+        a = solve(p, "grape-paper", seed=seed)
+        b = run(p, seed=seed, join="open")
+        assert a.allocation.task.tolist() == b.allocation.task.tolist()
+        assert (a.rounds, a.communication_bytes) == (b.rounds, b.communication_bytes)
+        assert a.percent_utility == 100 and a.rounds <= 1.1 * p.n_robots + 1
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"tolerance": "nan"}, "tolerance"),
+        ({"tolerance": "inf"}, "tolerance"),
+        ({"tolerance": "-1e-9"}, "tolerance"),
+        ({"tolerance": "1"}, "tolerance"),
+        ({"max_rounds": "-3"}, "max_rounds"),
+        ({"max_rounds": "2.5"}, "max_rounds"),
+    ],
+)
+def test_numeric_parameters_are_finite_and_in_range(options: dict[str, str], match: str) -> None:
+    for name in ("grape", "grape-paper"):
+        with pytest.raises(InvalidParameterError, match=match):
+            create(name, options)
+
+
+def test_params_are_checked_when_built_directly() -> None:
+    with pytest.raises(ValueError, match="join"):
+        GrapeParams(join="closed")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="max_rounds"):
+        GrapeParams(max_rounds=True)
+    with pytest.raises(ValueError, match="tolerance"):
+        GrapeParams(tolerance=float("nan"))
+    assert GrapeParams(tolerance=0).tolerance == 0
