@@ -6,6 +6,7 @@ fully connected network. Every message is delivered and counted by the engine as
     python benchmarks/bench_grape.py                      # target cell, 5 runs
     python benchmarks/bench_grape.py --robots 200 --percent 10 --param join=open --repeats 3
     python benchmarks/bench_grape.py --policies           # every policy combination
+    python benchmarks/bench_grape.py --algorithm grape-paper --repeats 3
 
 Prints one line per configuration: median whole-process wall time (min-max), the algorithm's
 own runtime_s, rounds, communication in MB, messages and percent utility.
@@ -50,8 +51,11 @@ def generate(robots: int, percent: float, seed: int, out: Path) -> None:
     subprocess.run(cmd, check=True, capture_output=True)
 
 
-def solve(path: Path, params: list[str], topology: str) -> tuple[float, dict[str, object]]:
-    cmd = ["coalform", "solve", str(path), "--algorithm", "grape", "--json", "--topology", topology]
+def solve(
+    path: Path, params: list[str], topology: str, algorithm: str = "grape"
+) -> tuple[float, dict[str, object]]:
+    cmd = ["coalform", "solve", str(path), "--algorithm", algorithm, "--json"]
+    cmd += ["--topology", topology]
     for p in params:
         cmd += ["--param", p]
     t0 = time.perf_counter()
@@ -60,16 +64,16 @@ def solve(path: Path, params: list[str], topology: str) -> tuple[float, dict[str
     return wall, json.loads(res.stdout)
 
 
-def bench(path: Path, params: list[str], topology: str, repeats: int) -> str:
+def bench(path: Path, params: list[str], topology: str, repeats: int, algorithm: str) -> str:
     walls, outs = [], []
     for _ in range(repeats):
-        wall, out = solve(path, params, topology)
+        wall, out = solve(path, params, topology, algorithm)
         walls.append(wall)
         outs.append(out)
     last = outs[-1]
     runtime = statistics.median(float(o["runtime_s"]) for o in outs)
     pct = last["percent_utility"]
-    label = " ".join(params) or "defaults"
+    label = " ".join([algorithm, *params])
     wall = statistics.median(walls)
     return (
         f"{label:32s} {topology:14s} wall {wall:6.2f} s ({min(walls):.2f}-{max(walls):.2f})"
@@ -87,6 +91,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--topology", default="complete")
+    ap.add_argument("--algorithm", default="grape", help="grape or grape-paper")
     ap.add_argument("--param", action="append", default=[], help="key=value, repeatable")
     ap.add_argument("--policies", action="store_true", help="run every join x reward policy")
     args = ap.parse_args()
@@ -102,7 +107,7 @@ def main() -> None:
             [[f"join={j}", f"reward={r}"] for j, r in POLICIES] if args.policies else [args.param]
         )
         for params in configs:
-            print(bench(path, params, args.topology, args.repeats), flush=True)
+            print(bench(path, params, args.topology, args.repeats, args.algorithm), flush=True)
 
 
 if __name__ == "__main__":

@@ -89,6 +89,7 @@ from typing import Literal, get_args
 import numpy as np
 from numpy.typing import NDArray
 
+from coalform.algorithms.arrays import segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import Allocation
 from coalform.network.engine import Batch, Engine, SharedItems
@@ -171,8 +172,9 @@ class _Versions:
     def add_rows(self, rows: NDArray[np.int64]) -> NDArray[np.int64]:
         """Add every row of ``rows`` (a fresh matrix) as a version; returns their ids."""
         rows.flags.writeable = False
-        k = rows.shape[0]
-        flat = (np.arange(k)[:, None] * (self.m + 1) + (rows + 1)).reshape(-1)
+        k, n = rows.shape
+        # one bincount over every row at once: row r's tasks (void shifted to 0) at r (m + 1) + t
+        flat = segment_ids(np.full(k, n)) * (self.m + 1) + (rows + 1).reshape(-1)
         counts = np.bincount(flat, minlength=k * (self.m + 1)).reshape(k, self.m + 1)[:, 1:]
         ids = np.arange(self._next, self._next + k, dtype=np.int64)
         self._next += k
