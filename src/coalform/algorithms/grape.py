@@ -70,9 +70,15 @@ Policy effect on achievable missions (``sum_j n_j <= n``; the generator's have `
 
 ``grape-paper`` (:class:`GrapePaper`) is GRAPE with ``join="open"``: it keeps eq. 1's reward
 (the paper: the peaked reward "divided evenly among coalition members") and reproduces the
-paper's reported results (optimal in every trial, about ``n`` iterations: exactly ``n + 1``
-engine rounds on the complete network, one accepted join per round). ``marginal`` reaches
-the optimum too, but replaces the reward the paper states; ``docs/grape.md`` has the evidence.
+paper's reported results (optimal in all of the paper's 300 single-service trials, each in
+exactly ``n + 1`` engine rounds on the complete network: one accepted join per round, the
+paper's "about n iterations"). ``marginal`` does as well there, but replaces the reward the
+paper states; ``docs/grape.md`` has the evidence.
+
+Outcome extras: ``moves_attempted`` (decisions to move, summed over rounds, including moves the
+mutex later overrode), ``round_cap`` (the engine-round cap in force), ``max_distinct_beliefs``
+(the most distinct partition versions held at once: 1 or 2 on the complete network) and
+``void_robots`` (robots in no coalition at the end).
 
 Measured (``benchmarks/bench_grape.py``): at 1,000 robots and 500 tasks, fully connected, every
 robot joins once and no robot ever moves twice, so the run takes ``n + 1`` rounds and
