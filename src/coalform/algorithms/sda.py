@@ -223,7 +223,8 @@ _DOC_END = (
     "floor, the rule before issue 11)"
 )
 _DOC_MAX_ROUNDS = (
-    "safety cap on engine rounds, an integer >= 6 (checked between auction rounds; parameters "
+    "safety cap on engine rounds, an integer >= 6 (strict; a bundle is bought whole or not at "
+    "all; parameters "
     "whose descent to the floor needs more are refused before the run)"
 )
 _DOC_TRACE = "record every round (price, bids, purchases) in RunResult.extras['trace']"
@@ -362,8 +363,9 @@ class _SdaRun(RunState[SdaParams]):
         self.r_task = np.full(self.n, UNASSIGNED, dtype=_I64)
         self.r_service = np.full(self.n, UNASSIGNED, dtype=_I64)
         self.r_salary = np.full(self.n, np.nan)
-        rr, ss = np.nonzero(cap)
-        self.engine.send(REGISTER, rr, ss, fields={"services": self.r_mask[rr]})
+        with self.engine.compute(_R):
+            rr, ss = np.nonzero(cap)
+            self.engine.send(REGISTER, rr, ss, fields={"services": self.r_mask[rr]})
 
     def _t_announce_needs(self) -> None:
         p, m, S = self.problem, self.m, self.S
@@ -554,13 +556,14 @@ class _SdaRun(RunState[SdaParams]):
         """Robots bought this step: record the task and tell their other service agents."""
         conf = inbox.get(CONFIRM)
         if len(conf):
-            r = conf.dst
-            self.r_task[r] = conf.fields["task"]
-            self.r_service[r] = conf.fields["service"]
-            others = self.r_cap[r].copy()
-            others[np.arange(len(r)), _lowest_bit(self.r_mask[r])] = False
-            rr, ss = np.nonzero(others)
-            self.engine.send(LEAVE, r[rr], ss)
+            with self.engine.compute(_R, work=np.ones(len(conf))):
+                r = conf.dst
+                self.r_task[r] = conf.fields["task"]
+                self.r_service[r] = conf.fields["service"]
+                others = self.r_cap[r].copy()
+                others[np.arange(len(r)), _lowest_bit(self.r_mask[r])] = False
+                rr, ss = np.nonzero(others)
+                self.engine.send(LEAVE, r[rr], ss)
 
     # ------------------------------------------------------------------ task agents
     def _t_hear_price(self, inbox: Inbox) -> None:
@@ -678,9 +681,10 @@ class _SdaRun(RunState[SdaParams]):
         self.t_dead = np.zeros(self.m, dtype=bool)
         return bids
 
-    def _t_clear(self, inbox: Inbox, rec: dict[str, Any] | None) -> None:
+    def _t_clear(self, inbox: Inbox, rec: dict[str, Any] | None, may_buy: bool = True) -> None:
         """Task agents, one clearing step: sold notices, statuses; withdraw a lost bundle's
-        other requests, buy a bundle top at every robot."""
+        other requests, buy a bundle top at every robot (only when ``may_buy``: the round cap
+        leaves room for the purchase to complete)."""
         sold = inbox.get(SOLD)
         self.t_heard_sold[sold.fields["robot"].astype(_I64)] = True
         st = inbox.get(STATUS)
@@ -704,7 +708,7 @@ class _SdaRun(RunState[SdaParams]):
                         )
                 np.add.at(self.t_tops, st.dst[top], 1)
                 ready = np.flatnonzero((self.t_tops > 0) & ~self.t_dead & (self.t_state == _ACTIVE))
-                for j in ready.tolist():
+                for j in ready.tolist() if may_buy else []:
                     bid = self.t_bid[j]
                     if self.t_tops[j] < len(bid.robots):
                         continue
@@ -722,12 +726,19 @@ class _SdaRun(RunState[SdaParams]):
                         rec["bought"][j] = bid.robots.tolist()
 
     # ------------------------------------------------------------------ one round
-    def _clearing(self, rec: dict[str, Any] | None) -> None:
+    def _clearing(self, rec: dict[str, Any] | None) -> bool:
         """Resolve the round's bids: greedy by (surplus, utility, random key), computed
         distributedly: a request that is the best live one at its robot is told ``top``; a
         task top at all its robots buys; a robot's sale kills the other requests on it and
         their tasks withdraw their remaining requests. This converges to the sequential greedy
-        (iterated local maxima of a fixed priority)."""
+        (iterated local maxima of a fixed priority).
+
+        The engine-round cap is strict: a task buys only when two engine rounds remain for its
+        purchase to reach the home agents and their confirmations to reach the robots (all of a
+        bundle's in the same round), and a clearing step starts only when it can complete, so
+        a capped run never leaves a bundle half bought. Returns False when the cap stopped the
+        clearing."""
+        cap = self.params.max_rounds
         inbox = self.engine.deliver()
         self._s_open_requests(inbox)
         while True:
@@ -735,26 +746,31 @@ class _SdaRun(RunState[SdaParams]):
                 self._s_clear(inbox)
             inbox = self.engine.deliver()
             self._r_confirm(inbox)
-            self._t_clear(inbox, rec)
+            self._t_clear(inbox, rec, may_buy=self.engine.round + 2 <= cap)
             if self.engine.idle:
                 break
+            if self.engine.round + 2 > cap:
+                return False
             inbox = self.engine.deliver()
         if rec is not None:
             rec["lost"] = sorted(int(j) for j in np.flatnonzero(self.t_dead))
+        return True
 
-    def _auction_round(self, price: float, rec: dict[str, Any] | None) -> list[_Bid]:
-        """One auction round at salary ``price``: announce, bid, clear, synchronise."""
+    def _auction_round(self, price: float, rec: dict[str, Any] | None) -> tuple[list[_Bid], bool]:
+        """One auction round at salary ``price``: announce, bid, clear, synchronise. Returns
+        the bids and False when the engine-round cap stopped the round."""
         with self.engine.compute(_S):
             self._s_announce(price)
         inbox = self.engine.deliver()
         self._r_hear_salary(inbox)
         self._t_hear_price(inbox)
         bids = self._t_bid(rec)
-        self._clearing(rec)
+        if not self._clearing(rec) or self.engine.round + 1 > self.params.max_rounds:
+            return bids, False
         with self.engine.compute(_S):
             self._s_post_sync()
         self._s_recv_sync(self.engine.deliver())
-        return bids
+        return bids, True
 
     # ------------------------------------------------------------------ main loop
     def _running(self) -> bool:
@@ -801,9 +817,13 @@ class _SdaRun(RunState[SdaParams]):
             rec: dict[str, Any] | None = None
             if self.trace is not None:
                 rec = {"round": t, "price": price, "affordable": [], "bought": {}}
-            bids = self._auction_round(price, rec)
+            bids, finished = self._auction_round(price, rec)
             if self.trace is not None and rec is not None:
                 self.trace.append(rec)
+            if not finished:
+                cap_hit = True
+                ended = f"round cap: max_rounds={params.max_rounds} engine rounds"
+                break
             if last and (not exhaust or not bids):
                 ended = (
                     "no task can buy a bundle from the unsold robots at the floor salary"
@@ -1013,7 +1033,8 @@ _DOCSTRING_COMMON = """
 
     Auction rounds are at most ``ceil(u_max / eps_dec) + 1`` plus the floor sub-rounds; each
     takes at least 4 engine rounds (``extras['auction_rounds']`` has the auction's own count).
-    ``max_rounds`` caps engine rounds (checked between auction rounds); ``check_params``
+    ``max_rounds`` caps engine rounds strictly (a purchase starts only when the rounds it needs
+    remain, so no bundle is left half bought); ``check_params``
     refuses an ``eps_dec`` whose descent would need more. Parameter ranges: ``eps_dec`` finite
     and > 0, ``max_rounds`` an integer >= 6. Everything marked DECIDE is a reconstruction: the
     original paper was not available to us.

@@ -207,6 +207,15 @@ class Engine:
             return self._net.physical()
         return self._topology
 
+    @property
+    def reliable(self) -> bool:
+        """True on the perfect network (the paper's simulator: nothing is lost, delayed or
+        queued, no robot fails or moves). A fact of the deployment, like the topology, that an
+        algorithm may use to skip recovery it cannot need there (a final roll call); it says
+        nothing of what happened in the run (which robots are down, which messages were lost):
+        detect that by silence and timeouts."""
+        return self._net is None
+
     def host(self, kind: AgentKind, index: ArrayLike) -> NDArray[np.int64]:
         """The robot node(s) hosting agents ``index`` of ``kind``."""
         return self._hosts[kind][np.asarray(index, dtype=_I64)]
