@@ -26,6 +26,7 @@ from coalform.algorithms.bundles import (
     matching_bundle,
     staffing_roles,
 )
+from coalform.algorithms.recovery import Recovery, check_recovery, gather, roll_call
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
@@ -171,6 +172,20 @@ SOLD = message_type(
     fields={"robot": "int"},
     doc="Home agent -> all task agents (one broadcast): this robot is no longer available.",
 )
+POLL = message_type(
+    "sda.poll",
+    _T,
+    _R,
+    fields={"service": "int"},
+    doc="Roll call (unreliable networks, recovery != none): task agent -> each robot it bought, "
+    "for this service: are you there?",
+)
+READY = message_type(
+    "sda.ready",
+    _R,
+    _T,
+    doc="Roll call: robot -> the task agent that polled it: here, and serving you.",
+)
 COALITION = message_type(
     "sda.coalition",
     _T,
@@ -194,6 +209,8 @@ MESSAGE_TYPES = (
     CONFIRM,
     LEAVE,
     SOLD,
+    POLL,
+    READY,
     COALITION,
 )
 """Every message type of the auction, in protocol order."""
@@ -234,6 +251,18 @@ _DOC_COAL_BIDS = (
     "every coalition it evaluated, one sda.coalition message each, every round it is active; a "
     "model of the paper's measured SDA_SCO communication, docs/sda.md)"
 )
+_DOC_RECOVERY = (
+    "what the auction does about lost, late and silent messages: retransmit (default: phases "
+    "wait up to `timeout` rounds for late replies, a task presumes a robot gone after `timeout` "
+    "unanswered bids on it, and on an unreliable network the run ends with a roll call that "
+    "polls silent members up to `retries` times), timeout (the same with a single poll), none "
+    "(the published auction: nothing; a crashed robot stays in the allocation)"
+)
+_DOC_TIMEOUT = (
+    "engine rounds a phase waits for late replies, and unanswered bids before a task presumes "
+    "a robot gone; an integer >= 1"
+)
+_DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; an integer >= 1"
 _DOC_MAX_COAL = (
     "safety valve: coalitions examined per search at most, an integer >= 1 (None: all; with a "
     "cap the search is no longer exact)"
@@ -255,8 +284,12 @@ class SdaParams:
     end: EndRule = field(default="exhausted", metadata={"doc": _DOC_END})
     max_rounds: int = field(default=1_000_000, metadata={"doc": _DOC_MAX_ROUNDS})
     trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
+    recovery: Recovery = field(default="retransmit", metadata={"doc": _DOC_RECOVERY})
+    timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
+    retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
 
     def __post_init__(self) -> None:
+        check_recovery(self.recovery, self.timeout, self.retries)
         eps = self.eps_dec
         if isinstance(eps, bool) or not (
             isinstance(eps, int | float) and math.isfinite(eps) and eps > 0
@@ -339,6 +372,23 @@ class _SdaRun(RunState[SdaParams]):
         self.n, self.m, self.S = problem.n_robots, problem.n_tasks, problem.service_types
         self.trace: list[dict[str, Any]] | None = [] if params.trace else None
         self.stats: dict[str, int] = {"bundle_searches": 0, "bids": 0, "lost_bids": 0}
+        # recovery (module docstring of coalform.algorithms.recovery): inert on the perfect
+        # network, where every phase's replies arrive in its round and every bid is answered
+        self.recover = params.recovery != "none"
+        self.wait = params.timeout if self.recover else 0
+        self.t_silent: dict[int, int] = {}
+        self.t_members: dict[int, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
+        self.t_forgot = np.zeros(self.m, dtype=_I64)
+        self.s_bids_received = 0
+        self.robots_timed_out = 0
+        self._t_answered: set[tuple[int, int]] = set()
+        self._t_top_seen: set[tuple[int, int]] = set()
+
+    def _deliver(self) -> Inbox:
+        """End the round; with recovery, wait (at most ``timeout`` rounds, within the round
+        cap) for the replies still in flight."""
+        room = min(self.wait, self.params.max_rounds - self.engine.round - 1)
+        return gather(self.engine, room)
 
     # ------------------------------------------------------------------ bundle search
     @abstractmethod
@@ -438,10 +488,10 @@ class _SdaRun(RunState[SdaParams]):
     def _setup(self) -> None:
         self._r_register()
         self._t_announce_needs()
-        inbox = self.engine.deliver()
+        inbox = self._deliver()
         self._s_list(inbox)
         self._s_post_sync()
-        inbox = self.engine.deliver()
+        inbox = self._deliver()
         self._t_listed(inbox)
         self._s_recv_sync(inbox)
 
@@ -462,7 +512,9 @@ class _SdaRun(RunState[SdaParams]):
         b = inbox.get(SYNC)
         homes, active = self._s_own_sync
         total = np.zeros(self.S, dtype=_I64)
-        for k in range(len(b)):
+        # the latest report of each agent (late ones may arrive together with newer ones)
+        last = np.unique(b.src[::-1], return_index=True)[1]
+        for k in (len(b) - 1 - last).tolist():
             total[np.arange(self.S) != b.src[k]] += b.fields["unsold"][k]
         self.s_global_unsold = total + homes
         self.s_global_active = active  # identical views: every task tells every agent
@@ -488,6 +540,7 @@ class _SdaRun(RunState[SdaParams]):
     def _s_open_requests(self, inbox: Inbox) -> None:
         """Home agents: the table of this round's purchase requests on their robots."""
         b = inbox.get(BID)
+        self.s_bids_received = len(b)
         self.s_req_task = b.src.copy()
         self.s_req_home = b.dst.copy()
         self.s_req_robot = b.fields["robot"].astype(_I64)
@@ -505,6 +558,13 @@ class _SdaRun(RunState[SdaParams]):
             gone = np.isin(q_task * n + q_robot, wd.src * n + wd.fields["robot"])
             self.s_req_live &= ~gone
         buy = inbox.get(BUY)
+        if len(buy) and self.recover:
+            # a late purchase request on a robot already sold (only a delayed status can cause
+            # one) is refused: the robot stays with its first buyer
+            rob = buy.fields["robot"].astype(_I64)
+            first = np.zeros(len(rob), dtype=bool)
+            first[np.unique(rob, return_index=True)[1]] = True
+            buy = buy.select(first & ~self.s_sold[rob])
         if len(buy):
             rob = buy.fields["robot"].astype(_I64)
             self.s_sold[rob] = True
@@ -678,6 +738,8 @@ class _SdaRun(RunState[SdaParams]):
             rec["stuck"] = stuck
         self.t_bid = {b.task: b for b in bids}
         self.t_tops = np.zeros(self.m, dtype=_I64)
+        self._t_answered = set()
+        self._t_top_seen = set()
         self.t_dead = np.zeros(self.m, dtype=bool)
         return bids
 
@@ -706,13 +768,17 @@ class _SdaRun(RunState[SdaParams]):
                         self.engine.send(
                             WITHDRAW, j, _lowest_bit(self.t_robot_mask[kr]), fields={"robot": kr}
                         )
-                np.add.at(self.t_tops, st.dst[top], 1)
+                if self.recover:
+                    self._t_count_tops(st, top)
+                else:
+                    np.add.at(self.t_tops, st.dst[top], 1)
                 ready = np.flatnonzero((self.t_tops > 0) & ~self.t_dead & (self.t_state == _ACTIVE))
                 for j in ready.tolist() if may_buy else []:
                     bid = self.t_bid[j]
                     if self.t_tops[j] < len(bid.robots):
                         continue
                     self.t_state[j] = _STAFFED
+                    self.t_members[j] = (bid.robots.copy(), bid.services.copy())
                     self.engine.send(
                         BUY,
                         j,
@@ -724,6 +790,80 @@ class _SdaRun(RunState[SdaParams]):
                     )
                     if rec is not None:
                         rec["bought"][j] = bid.robots.tolist()
+
+    def _t_count_tops(self, st: Any, top: NDArray[np.bool_]) -> None:
+        """With recovery: a task counts each robot of its current bid once, however many
+        (possibly late) ``top`` statuses name it; every status answers its request."""
+        robots = st.fields["robot"].astype(_I64)
+        self._t_answered.update(zip(st.dst.tolist(), robots.tolist(), strict=True))
+        for j, r in zip(st.dst[top].tolist(), robots[top].tolist(), strict=True):
+            bid = self.t_bid.get(j)
+            if bid is None or (j, r) in self._t_top_seen or not (bid.robots == r).any():
+                continue
+            self._t_top_seen.add((j, r))
+            self.t_tops[j] += 1
+
+    def _t_time_out_silent(self) -> None:
+        """With recovery, after a clearing: an active task whose bid was neither bought nor
+        lost waited on silence (a request or status lost, or a robot's home agent down). A
+        robot that has not answered ``timeout`` bids in a row is presumed gone: the task forgets
+        it. On the perfect network every request of such a task is answered (the highest live
+        request overall is top everywhere and buys), so this never fires."""
+        limit = self.params.timeout
+        for j, bid in self.t_bid.items():
+            if self.t_state[j] != _ACTIVE or self.t_dead[j]:
+                continue
+            for r in bid.robots.tolist():
+                key = j * self.n + r
+                if (j, r) in self._t_answered or self.t_heard_sold[r]:
+                    self.t_silent.pop(key, None)
+                    continue
+                count = self.t_silent.get(key, 0) + 1
+                if count >= limit:
+                    self.t_silent.pop(key, None)
+                    self.t_known[j, r] = False
+                    self.t_forgot[j] += 1
+                    self.robots_timed_out += 1
+                else:
+                    self.t_silent[key] = count
+
+    def _roll_call(self) -> tuple[Allocation, list[int], int]:
+        """Unreliable network, recovery != none: every task agent polls the robots it bought
+        (:func:`~coalform.algorithms.recovery.roll_call`); a task keeps its bundle only if every
+        robot answers. Returns the allocation, the tasks lost to presumed crashes (bought, by
+        their agent's or their robots' record, but not whole now) and the polls made."""
+        n = self.n
+        items = sorted(self.t_members.items())
+        none = [np.zeros(0, _I64)]
+        task = np.concatenate([np.full(len(r), j, _I64) for j, (r, _) in items] or none)
+        robot = np.concatenate([r for _, (r, _) in items] or none)
+        service = np.concatenate([s for _, (_, s) in items] or none)
+        p = self.params
+        rc = roll_call(
+            self.engine,
+            POLL,
+            READY,
+            task=task,
+            robot=robot,
+            service=service,
+            robot_task=self.r_task,
+            robot_service=self.r_service,
+            tries=p.retries if p.recovery == "retransmit" else 1,
+            wait=p.timeout,
+            cap=p.max_rounds,
+        )
+        missing = np.bincount(task[~rc.confirmed], minlength=self.m)
+        whole = np.zeros(self.m, dtype=bool)
+        whole[task] = True
+        whole &= missing == 0
+        keep = rc.confirmed & whole[task]
+        a_task = np.full(n, UNASSIGNED, dtype=_I64)
+        a_service = np.full(n, UNASSIGNED, dtype=_I64)
+        a_task[robot[keep]] = task[keep]
+        a_service[robot[keep]] = service[keep]
+        believed = set(task.tolist()) | set(self.r_task[self.r_task >= 0].tolist())
+        lost = sorted(j for j in believed if not whole[j])
+        return Allocation(a_task, a_service), lost, rc.tries
 
     # ------------------------------------------------------------------ one round
     def _clearing(self, rec: dict[str, Any] | None) -> bool:
@@ -739,38 +879,40 @@ class _SdaRun(RunState[SdaParams]):
         a capped run never leaves a bundle half bought. Returns False when the cap stopped the
         clearing."""
         cap = self.params.max_rounds
-        inbox = self.engine.deliver()
+        inbox = self._deliver()
         self._s_open_requests(inbox)
         while True:
             with self.engine.compute(_S):
                 self._s_clear(inbox)
-            inbox = self.engine.deliver()
+            inbox = self._deliver()
             self._r_confirm(inbox)
             self._t_clear(inbox, rec, may_buy=self.engine.round + 2 <= cap)
             if self.engine.idle:
                 break
             if self.engine.round + 2 > cap:
                 return False
-            inbox = self.engine.deliver()
+            inbox = self._deliver()
         if rec is not None:
             rec["lost"] = sorted(int(j) for j in np.flatnonzero(self.t_dead))
+        if self.recover:
+            self._t_time_out_silent()
         return True
 
-    def _auction_round(self, price: float, rec: dict[str, Any] | None) -> tuple[list[_Bid], bool]:
+    def _auction_round(self, price: float, rec: dict[str, Any] | None) -> bool:
         """One auction round at salary ``price``: announce, bid, clear, synchronise. Returns
-        the bids and False when the engine-round cap stopped the round."""
+        False when the engine-round cap stopped the round."""
         with self.engine.compute(_S):
             self._s_announce(price)
-        inbox = self.engine.deliver()
+        inbox = self._deliver()
         self._r_hear_salary(inbox)
         self._t_hear_price(inbox)
-        bids = self._t_bid(rec)
+        self._t_bid(rec)
         if not self._clearing(rec) or self.engine.round + 1 > self.params.max_rounds:
-            return bids, False
+            return False
         with self.engine.compute(_S):
             self._s_post_sync()
-        self._s_recv_sync(self.engine.deliver())
-        return bids, True
+        self._s_recv_sync(self._deliver())
+        return True
 
     # ------------------------------------------------------------------ main loop
     def _running(self) -> bool:
@@ -787,6 +929,8 @@ class _SdaRun(RunState[SdaParams]):
         # the auction's own bound: the descent, plus one floor sub-round per staffed task
         bound = descent_rounds(umax, eps, bid_at_zero=params.bid_at_zero) + 2
         bound += self.m if exhaust else 0
+        if self.recover:  # each presumed-gone robot costs a task up to `timeout` sub-rounds
+            bound += params.timeout * (self.n + self.m)
         t = 0
         floor_rounds = 0
         price = umax + eps
@@ -817,14 +961,16 @@ class _SdaRun(RunState[SdaParams]):
             rec: dict[str, Any] | None = None
             if self.trace is not None:
                 rec = {"round": t, "price": price, "affordable": [], "bought": {}}
-            bids, finished = self._auction_round(price, rec)
+            finished = self._auction_round(price, rec)
             if self.trace is not None and rec is not None:
                 self.trace.append(rec)
             if not finished:
                 cap_hit = True
                 ended = f"round cap: max_rounds={params.max_rounds} engine rounds"
                 break
-            if last and (not exhaust or not bids):
+            # the end rule reads what the service agents received (bids of a crashed task agent,
+            # or lost on the way, never arrive); on the perfect network the same as `not bids`
+            if last and (not exhaust or not self.s_bids_received):
                 ended = (
                     "no task can buy a bundle from the unsold robots at the floor salary"
                     if exhaust
@@ -836,6 +982,11 @@ class _SdaRun(RunState[SdaParams]):
                 ended = "all robots bought"
             elif t:
                 ended = "no task agent is still bidding"
+        alloc = Allocation(self.r_task, np.where(self.r_task >= 0, self.r_service, UNASSIGNED))
+        lost_to_crash: list[int] = []
+        polls = 0
+        if self.recover and not self.engine.reliable:
+            alloc, lost_to_crash, polls = self._roll_call()
         staffed = int((self.t_state == _STAFFED).sum())
         stuck = int((self.t_state == _STUCK).sum())
         message = (
@@ -849,6 +1000,9 @@ class _SdaRun(RunState[SdaParams]):
             "tasks_staffed": staffed,
             "tasks_stuck": stuck,
             "ended": ended,
+            "tasks_lost_to_crash": lost_to_crash,
+            "robots_timed_out": self.robots_timed_out,
+            "roll_call_polls": polls,
             **self.stats,
             **self.extra_stats(),
         }
@@ -856,7 +1010,8 @@ class _SdaRun(RunState[SdaParams]):
             extras["trace"] = self.trace
         if extras.get("coalition_cap_hits"):
             message += f"; max_coalitions reached {extras['coalition_cap_hits']} times (inexact)"
-        alloc = Allocation(self.r_task, np.where(self.r_task >= 0, self.r_service, UNASSIGNED))
+        if lost_to_crash:
+            message += f"; {len(lost_to_crash)} lost to presumed crashes"
         return RunResult(alloc, round_cap_hit=cap_hit, message=message, extras=extras)
 
 
@@ -890,7 +1045,9 @@ class _EnumerationRun(_SdaRun):
 
     def _t_cache_key(self, j: int) -> tuple[int, int]:
         # known robots only ever leave, so how many have left identifies the available set
-        return int((self.t_known[j] & self.t_heard_sold).sum()), self.t_order_version
+        # (and how many it forgot as presumed gone, with recovery)
+        known_gone = int((self.t_known[j] & self.t_heard_sold).sum()) + int(self.t_forgot[j])
+        return known_gone, self.t_order_version
 
     def _t_needs_search(self, j: int, afford: bool) -> bool:
         # SDA_SCO searches every round its view changed, affordable or not (the paper's

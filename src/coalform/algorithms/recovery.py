@@ -1,0 +1,172 @@
+"""Recovery from an imperfect network, shared by the auctions (``rachna*``, ``sda*``): the named
+policy ``recovery=none|timeout|retransmit``, phases that wait for late replies, and the final
+roll call that keeps crashed robots out of an allocation.
+
+The published auctions are lockstep protocols on a perfect network: a message that is lost, or
+arrives after the phase that reads it, is simply missing (``recovery="none"``). The two other
+policies add the least each auction needs to end by its own rule and return an allocation of
+robots that are up (see each algorithm's docstring for its own timeouts):
+
+``timeout``
+    every phase waits for its replies while messages are still in flight, at most
+    ``timeout`` more engine rounds (:func:`gather`); silent partners are presumed failed
+    after ``timeout`` unanswered attempts; on an unreliable deployment
+    (:attr:`Engine.reliable <coalform.network.engine.Engine.reliable>` False) the run ends
+    with one roll call (:func:`roll_call`): every task agent polls its members and keeps those
+    that answer.
+``retransmit``
+    as ``timeout``, and what was lost is sent again: the roll call polls silent members up to
+    ``retries`` times (and each algorithm re-sends the state its partners need).
+
+On the perfect network no phase waits (the engine is idle after every delivery), no partner is
+ever silent and the roll call is skipped, so every policy gives exactly the published result.
+A robot that crashes after answering the roll call (in the run's last few rounds) cannot be
+detected by any protocol; the harness's default crash window (the first half of the lossless
+run) ends long before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal, get_args
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coalform.allocation import UNASSIGNED
+from coalform.network.batch import Inbox, concat_batches
+from coalform.network.engine import Batch, Engine
+from coalform.network.message import AgentKind, MessageType
+
+__all__ = [
+    "RECOVERIES",
+    "Recovery",
+    "RollCall",
+    "check_recovery",
+    "gather",
+    "roll_call",
+]
+
+Recovery = Literal["none", "timeout", "retransmit"]
+"""What an algorithm does about lost, late and silent messages (see the module docstring)."""
+RECOVERIES: tuple[str, ...] = get_args(Recovery)
+
+_I64 = np.int64
+
+
+def check_recovery(recovery: str, timeout: int, retries: int) -> None:
+    """Raise :class:`ValueError` for a recovery policy or bound out of range."""
+    if recovery not in RECOVERIES:
+        raise ValueError(f"recovery must be one of {', '.join(RECOVERIES)}, got {recovery!r}")
+    for name, value in (("timeout", timeout), ("retries", retries)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
+def gather(engine: Engine, wait: int) -> Inbox:
+    """End the round (:meth:`Engine.deliver`); then, while messages are still in flight, keep
+    delivering for at most ``wait`` more rounds, and return everything delivered as one inbox.
+
+    With ``wait=0``, or when nothing is in flight (always on the perfect network), this is
+    exactly ``engine.deliver()``. Messages that arrive later still are the next phase's (they
+    are stale there and ignored, like lost ones).
+
+    Examples
+    --------
+    >>> from coalform.network.message import message_type
+    >>> hi = message_type("hi", AgentKind.ROBOT, AgentKind.ROBOT, fields={"x": "int"})
+    >>> eng = Engine(n_robots=2, n_tasks=0, n_services=0)
+    >>> eng.send(hi, src=0, dst=1, fields={"x": [7]})
+    >>> gather(eng, 3).get(hi).fields["x"].tolist(), eng.round
+    ([7], 1)
+    """
+    inbox = engine.deliver()
+    if wait <= 0 or engine.idle:
+        return inbox
+    parts: dict[str, list[Batch]] = {name: [b] for name, b in inbox.batches.items()}
+    last = inbox
+    for _ in range(wait):
+        if engine.idle:
+            break
+        last = engine.deliver()
+        for name, b in last.batches.items():
+            parts.setdefault(name, []).append(b)
+    merged = {name: concat_batches(bs) for name, bs in parts.items()}
+    return Inbox(last.round, merged, last.topology, last.sizes)
+
+
+@dataclass(frozen=True)
+class RollCall:
+    """The outcome of :func:`roll_call`.
+
+    ``confirmed[k]``: member ``k`` answered its task agent. ``robot_task``/``robot_service``:
+    each robot's assignment as it knows it after the roll call (a robot that missed its
+    confirmation learns it from the poll). ``polled[r]``: robot ``r`` heard a poll from the
+    task it believes it serves.
+    """
+
+    confirmed: NDArray[np.bool_]
+    robot_task: NDArray[np.int64]
+    robot_service: NDArray[np.int64]
+    polled: NDArray[np.bool_]
+    tries: int
+
+
+def roll_call(
+    engine: Engine,
+    poll: MessageType,
+    ready: MessageType,
+    *,
+    task: NDArray[np.int64],
+    robot: NDArray[np.int64],
+    service: NDArray[np.int64],
+    robot_task: NDArray[np.int64],
+    robot_service: NDArray[np.int64],
+    tries: int,
+    wait: int,
+    cap: int | None = None,
+) -> RollCall:
+    """Every task agent polls its members ``(task[k], robot[k])``; a robot answers the task it
+    serves (or, if it believes it serves none, the first task that polls it, whose service it
+    takes from the poll); a task agent confirms the members that answer.
+
+    Up to ``tries`` polls of the members still silent, each followed by :func:`gather` for the
+    polls and for the answers (so at least 2 engine rounds per try); ``cap`` (an engine-round
+    cap) is never exceeded: a try starts only when its 2 rounds fit, and waits less. ``poll``
+    (task -> robot) carries a ``service`` field, ``ready`` (robot -> task) none. Agents that
+    are down send and hear nothing: their members stay unconfirmed.
+    """
+    n = len(robot_task)
+    r_task = robot_task.copy()
+    r_service = robot_service.copy()
+    polled = np.zeros(n, dtype=bool)
+    confirmed = np.zeros(len(task), dtype=bool)
+    done = 0
+    for _ in range(tries):
+        if not (~confirmed).any() or (cap is not None and engine.round + 2 > cap):
+            break
+        done += 1
+        room = wait if cap is None else min(wait, cap - engine.round - 2)
+        ask = np.flatnonzero(~confirmed)
+        with engine.compute(AgentKind.TASK):
+            engine.send(poll, src=task[ask], dst=robot[ask], fields={"service": service[ask]})
+        got = gather(engine, room).get(poll)
+        with engine.compute(AgentKind.ROBOT, work=np.ones(len(got))):
+            # each robot answers once per poll it heard from the task it serves; one that
+            # believes it serves none takes the first poll (lowest task) it heard
+            order = np.lexsort((got.src, got.dst))
+            src, dst = got.src[order], got.dst[order]
+            svc = got.fields["service"][order]
+            free = r_task[dst] == UNASSIGNED
+            first = np.concatenate([[True], dst[1:] != dst[:-1]]) if len(dst) else free
+            take = free & first
+            r_task[dst[take]] = src[take]
+            r_service[dst[take]] = svc[take]
+            mine = r_task[dst] == src
+            polled[dst[mine]] = True
+            engine.send(ready, src=dst[mine], dst=src[mine])
+        room = wait if cap is None else min(wait, cap - engine.round - 1)
+        answers = gather(engine, room).get(ready)
+        with engine.compute(AgentKind.TASK):
+            confirmed |= np.isin(task * n + robot, answers.dst * n + answers.src)
+    return RollCall(confirmed, r_task, r_service, polled, done)
