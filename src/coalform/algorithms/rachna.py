@@ -49,6 +49,7 @@ from numpy.typing import NDArray
 from coalform.algorithms.arrays import first_of_runs, ranges, rank_within_runs, segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.algorithms.bundles import matching_assignment
+from coalform.algorithms.recovery import Recovery, check_recovery, gather, roll_call
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Batch, Engine
@@ -166,6 +167,16 @@ SALARY = message_type(
 RELEASE = message_type(
     "rachna.release", _T, _R, doc="Task -> member robot: the task withdrew; the robot is free."
 )
+POLL = message_type(
+    "rachna.poll",
+    _T,
+    _R,
+    fields={"service": "int"},
+    doc="Roll call (unreliable networks, recovery != none): task -> member: are you there?",
+)
+READY = message_type(
+    "rachna.ready", _R, _T, doc="Roll call: member -> the task that polled it: here, serving you."
+)
 MESSAGE_TYPES = (
     REGISTER,
     REQUEST,
@@ -179,6 +190,8 @@ MESSAGE_TYPES = (
     JOINED,
     LEFT,
     SALARY,
+    POLL,
+    READY,
 )
 """Every message type RACHNA sends, in the order of a round."""
 
@@ -289,6 +302,16 @@ _DOC_END = (
     "no-bids: at the first round with no bid"
 )
 _DOC_TRACE = "record every round's requests, bids, decisions and hires in extras['trace']"
+_DOC_RECOVERY = (
+    "what the auction does about lost, late and silent messages: retransmit (default: phases "
+    "wait up to `timeout` rounds for late replies; a task missing a listing waits, and after "
+    "`timeout` rounds presumes that service agent gone; the auction ends after `timeout` quiet "
+    "rounds; a robot offered less than its salary re-sends its salary; on an unreliable network "
+    "a final roll call polls silent members up to `retries` times), timeout (the same without "
+    "the re-sent salaries and with a single poll), none (the published auction)"
+)
+_DOC_TIMEOUT = "engine rounds a phase waits, and auction rounds of silence or quiet; >= 1"
+_DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; >= 1"
 
 
 @dataclass(frozen=True)
@@ -304,8 +327,12 @@ class RachnaParams:
     max_auction_rounds: int | None = field(default=None, metadata={"doc": _DOC_AUCTION_CAP})
     max_rounds: int | None = field(default=None, metadata={"doc": _DOC_CAP})
     trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
+    recovery: Recovery = field(default="retransmit", metadata={"doc": _DOC_RECOVERY})
+    timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
+    retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
 
     def __post_init__(self) -> None:
+        check_recovery(self.recovery, self.timeout, self.retries)
         eps = self.eps_inc
         if eps is not None and not (math.isfinite(eps) and eps > 0):
             raise ValueError(f"eps_inc must be a finite number > 0, got {eps}")
@@ -490,7 +517,23 @@ class Auction(RunState[RachnaParams]):
         self.t_role = np.full(n, UNASSIGNED, dtype=_I64)
         self.t_paid = np.zeros(n, dtype=_I64)
         self._picked = np.zeros(m * n, dtype=bool)
+        # recovery (coalform.algorithms.recovery): inert on the perfect network
+        self.recover = params.recovery != "none"
+        self.wait = params.timeout if self.recover else 0
+        self.t_wait = np.zeros(m, dtype=_I64)
+        self.quiet = 0
+        self.salaries_resent = 0
+        self.robots_timed_out = 0
+        self.s_silent = np.zeros((S, n), dtype=np.int32) if self.recover else np.zeros((0, 0))
+        self._stale = np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
         self._register()
+
+    def _deliver(self) -> Any:
+        """End the round; with recovery, wait (at most ``timeout`` rounds, within the round
+        cap) for the replies still in flight."""
+        cap = self.params.max_rounds
+        room = self.wait if cap is None else min(self.wait, cap - self.engine.round - 1)
+        return gather(self.engine, room)
 
     # ------------------------------------------------------------------ setup
     def _register(self) -> None:
@@ -504,7 +547,7 @@ class Auction(RunState[RachnaParams]):
                 dst=ss,
                 fields={"services": self.r_nserv[rr], "salary": self.r_ticks[rr] * self.eps},
             )
-        b = eng.deliver().get(REGISTER)
+        b = self._deliver().get(REGISTER)
         with eng.compute(_S):
             # each service agent s stores what its own registrations said
             self.s_known[b.dst, b.src] = True
@@ -562,17 +605,20 @@ class Auction(RunState[RachnaParams]):
             tr["requests"] = tuple(
                 (int(j), int(s), int(need[j, s])) for j, s in zip(tj, ts, strict=True)
             )
-        req = eng.deliver().get(REQUEST)
+        req = self._deliver().get(REQUEST)
 
         # 2. listings: each service agent answers its requests from its own ranking -----------
         with eng.compute(_S):
             self._post_listings(req.src, req.dst, req.fields["limit"])
-        lst = eng.deliver().get(LISTING)
+        lst = self._deliver().get(LISTING)
 
         # 3. bids, withdrawals, retirements: each task agent on its own listings and state ----
         with eng.compute(_T):
-            n_bids, n_withdrawn = self._bid(lst, need, tr)
-        inbox = eng.deliver()
+            self._bid(lst, need, tr)
+        inbox = self._deliver()
+        # the end rule reads what arrived (a crashed task agent's bids never do); on the
+        # perfect network the bids and withdrawals sent
+        n_bids, n_withdrawn = len(inbox.get(BID)), len(inbox.get(RELEASE))
 
         # 4. robots obey releases; service agents resolve the bids they received -------------
         rel = inbox.get(RELEASE)
@@ -582,7 +628,7 @@ class Auction(RunState[RachnaParams]):
             self.r_service[rel.dst[mine]] = UNASSIGNED
         with eng.compute(_S):
             self._resolve(inbox.get(BID), tr)
-        offers = eng.deliver().get(HIRE)
+        offers = self._deliver().get(HIRE)
 
         # 5.-7. robots take (or reserve, and on commit take) their best offer ----------------
         with eng.compute(_R):
@@ -590,24 +636,33 @@ class Auction(RunState[RachnaParams]):
         if self.params.acceptance == "atomic":
             with eng.compute(_R):
                 self._reserve(offers, best)
-            reservations = eng.deliver().get(RESERVE)
+            reservations = self._deliver().get(RESERVE)
             with eng.compute(_T):
                 self._commit_or_cancel(reservations, tr)
-            decisions = eng.deliver()
+            decisions = self._deliver()
             with eng.compute(_R):
                 best = self._committed(offers, best, decisions.get(COMMIT))
         with eng.compute(_R):
             self._join(offers, best, tr)
-        inbox = eng.deliver()
+        inbox = self._deliver()
         with eng.compute(_T):
             self._task_notices(inbox.get(LEFT), inbox.get(JOINED))
         with eng.compute(_S):
             sal = inbox.get(SALARY)
             self.s_ticks[sal.dst, sal.src] = np.rint(sal.fields["salary"] / eps).astype(_I64)
             self._dirty[np.unique(sal.dst)] = True
+            if self._unreliable:  # a robot that speaks is up: listed again, silence forgiven
+                self.s_known[sal.dst, sal.src] = True
+                self.s_silent[sal.dst, sal.src] = 0
 
         if n_bids == 0 and (n_withdrawn == 0 or self.params.end == "no-bids"):
-            self.finished = True
+            # with recovery on an unreliable network, `timeout` quiet rounds in a row (a round
+            # can be quiet because its bids were lost)
+            self.quiet += 1
+            if self.quiet >= (self.params.timeout if self._unreliable else 1):
+                self.finished = True
+        else:
+            self.quiet = 0
         if not self.params.trace:
             return None
         record = RoundTrace(
@@ -639,9 +694,70 @@ class Auction(RunState[RachnaParams]):
             "retired": int(self.t_retired.sum()),
             "max_salary": float(self.salaries.max(initial=0.0)),
         }
+        alloc = self.allocation()
+        lost: list[int] = []
+        polls = 0
+        if self._unreliable:
+            alloc, lost, polls = self._roll_call()
+        extras["tasks_lost_to_crash"] = lost
+        extras["roll_call_polls"] = polls
+        extras["salaries_resent"] = self.salaries_resent
+        extras["robots_timed_out"] = self.robots_timed_out
         if self.params.trace:
             extras["trace"] = [dataclasses.asdict(t) for t in self.history]
-        return RunResult(self.allocation(), self.round_cap_hit, self.cap_reason, extras)
+        message = self.cap_reason
+        if lost:
+            message = "; ".join(m for m in (message, f"{len(lost)} lost to presumed crashes") if m)
+        return RunResult(alloc, self.round_cap_hit, message, extras)
+
+    def _s_time_out_silent(self, svc: NDArray[np.int64], robot: NDArray[np.int64]) -> None:
+        """Service agents on an unreliable network: a robot offered a job in `timeout` auction
+        rounds in a row without a salary notice from it (it joined nothing) is presumed down
+        and no longer listed, until it speaks again. Armed only there: on a perfect network a
+        contended robot may stay silent for long, and must stay listed."""
+        self.s_silent[svc, robot] += 1
+        gone = self.s_silent[svc, robot] >= self.params.timeout
+        if gone.any():
+            self.s_known[svc[gone], robot[gone]] = False
+            self.s_silent[svc[gone], robot[gone]] = 0
+            self._dirty[np.unique(svc[gone])] = True
+            self.robots_timed_out += int(gone.sum())
+
+    @property
+    def _unreliable(self) -> bool:
+        return self.recover and not self.engine.reliable
+
+    def _roll_call(self) -> tuple[Allocation, list[int], int]:
+        """Unreliable network, recovery != none: every task agent polls its members
+        (:func:`~coalform.algorithms.recovery.roll_call`); a task stays staffed only if the
+        members that answer still staff it. Returns the allocation, the tasks lost to presumed
+        crashes (staffed in their agent's view before, not now) and the polls made."""
+        robot = np.flatnonzero(self.t_holder >= 0)
+        task, service = self.t_holder[robot], self.t_role[robot]
+        p = self.params
+        rc = roll_call(
+            self.engine,
+            POLL,
+            READY,
+            task=task,
+            robot=robot,
+            service=service,
+            robot_task=self.r_task,
+            robot_service=self.r_service,
+            tries=p.retries if p.recovery == "retransmit" else 1,
+            wait=p.timeout,
+            cap=p.max_rounds,
+        )
+        count = np.zeros((self.m, self.S), dtype=_I64)
+        np.add.at(count, (task[rc.confirmed], service[rc.confirmed]), 1)
+        whole = np.all(count >= self.t_req, axis=1)
+        keep = rc.confirmed & whole[task]
+        a_task = np.full(self.n, UNASSIGNED, dtype=_I64)
+        a_service = np.full(self.n, UNASSIGNED, dtype=_I64)
+        a_task[robot[keep]] = task[keep]
+        a_service[robot[keep]] = service[keep]
+        lost = [int(j) for j in np.flatnonzero(self.complete & ~whole)]
+        return Allocation(a_task, a_service), lost, rc.tries
 
     # ------------------------------------------------------------------ phase 2
     def _post_listings(
@@ -834,6 +950,15 @@ class Auction(RunState[RachnaParams]):
         affordable = self.t_committed + price <= self.t_budget
         bidding = asking & found & affordable
         failing = asking & ~bidding
+        if self.recover:
+            # a task that misses a listing it asked for waits (its request or the listing was
+            # lost, or arrived late); after `timeout` such rounds in a row it presumes that
+            # service agent gone and gives up as if no bundle existed
+            got = np.zeros((self.m, self.S), dtype=bool)
+            got[lst.dst, lst.src] = True
+            short = ((need > 0) & ~got).any(axis=1)
+            self.t_wait = np.where(short, self.t_wait + 1, 0)
+            failing = (failing & ~short) | (short & (self.t_wait >= self.params.timeout))
         holds = self.t_count.sum(axis=1) > 0
         withdraw = failing & holds
         retire = failing & ~holds
@@ -927,6 +1052,8 @@ class Auction(RunState[RachnaParams]):
             alive &= ~win & ~clash
         acc_rec = accepted[msg]
         t = bids.src[msg[acc_rec]]
+        if self._unreliable:
+            self._s_time_out_silent(rsvc[acc_rec], robot[acc_rec].astype(_I64))
         self.engine.send(
             HIRE,
             src=rsvc[acc_rec],
@@ -958,7 +1085,12 @@ class Auction(RunState[RachnaParams]):
         order = np.lexsort((f["order"], -surplus, r))
         best = order[first_of_runs(r[order])]
         ticks = np.rint(f["price"][best] / self.eps).astype(_I64)
-        best = best[ticks >= self.r_ticks[r[best]] + 1]  # the robot's own check of the offer
+        fresh = ticks >= self.r_ticks[r[best]] + 1  # the robot's own check of the offer
+        if self.params.recovery == "retransmit":
+            # an offer below the robot's salary means its service agent missed a salary
+            # message: the robot re-sends it (with its join notices); never on a perfect network
+            self._stale = r[best[~fresh]], f["service"][best[~fresh]].astype(_I64)
+        best = best[fresh]
         if self.params.trace:
             lost = np.ones(len(r), dtype=bool)
             lost[best] = False
@@ -1020,6 +1152,12 @@ class Auction(RunState[RachnaParams]):
         eng.send(LEFT, src=robots[moved], dst=old[moved])
         rr, ss = np.nonzero(self.r_cap[robots])
         eng.send(SALARY, src=robots[rr], dst=ss, fields={"salary": ticks[rr] * eps})
+        stale_r, stale_s = self._stale
+        if len(stale_r):
+            salary = self.r_ticks[stale_r] * eps
+            eng.send(SALARY, src=stale_r, dst=stale_s, fields={"salary": salary})
+            self.salaries_resent += len(stale_r)
+            self._stale = np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
         if self.params.trace:
             tr["hires"] = tuple(
                 HireTrace(int(a), int(b), int(c), float(d) * eps, int(e))
