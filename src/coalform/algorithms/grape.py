@@ -120,8 +120,10 @@ STATE = message_type(
 
 JoinPolicy = Literal["any", "open"]
 RewardPolicy = Literal["equal-share", "marginal"]
+GrapeRecovery = Literal["timeout", "none"]
 _JOINS: tuple[str, ...] = get_args(JoinPolicy)
 _REWARDS: tuple[str, ...] = get_args(RewardPolicy)
+_RECOVERIES: tuple[str, ...] = get_args(GrapeRecovery)
 
 
 def coalition_reward(
@@ -221,8 +223,27 @@ class GrapeParams:
         default=1e-9,
         metadata={"doc": "a move needs a gain above tolerance x max(1, |v|); 0 <= tolerance < 1"},
     )
+    recovery: GrapeRecovery = field(
+        default="timeout",
+        metadata={
+            "doc": "timeout (default): a robot presumes a neighbour silent for `timeout` rounds "
+            "failed and moves it to the void in its belief; once a silence was heard the run "
+            "stops after timeout + 1 quiet rounds; none: GRAPE as published (a crashed robot "
+            "keeps its place)"
+        },
+    )
+    timeout: int = field(
+        default=10,
+        metadata={"doc": "rounds of silence before a neighbour is presumed failed; >= 1"},
+    )
 
     def __post_init__(self) -> None:
+        if self.recovery not in _RECOVERIES:
+            raise ValueError(
+                f"recovery must be one of {', '.join(_RECOVERIES)}, got {self.recovery!r}"
+            )
+        if isinstance(self.timeout, bool) or not isinstance(self.timeout, int) or self.timeout < 1:
+            raise ValueError(f"timeout must be an integer >= 1, got {self.timeout!r}")
         if self.join not in _JOINS:
             raise ValueError(f"join must be one of {', '.join(_JOINS)}, got {self.join!r}")
         if self.reward not in _REWARDS:
@@ -278,6 +299,15 @@ class _GrapeRun(RunState[GrapeParams]):
         self.r_satisfied = np.zeros(n, dtype=bool)
         self.robots = np.arange(n, dtype=np.int64)
         self.max_versions = 1
+        # recovery=timeout: rounds since each robot was last heard by anyone (the allocation's
+        # test), and per listener: on the complete network a broadcast is heard by every robot
+        # up or by none, so one count per sender; elsewhere one per (listener, neighbour)
+        self.recover = params.recovery == "timeout"
+        self.r_unheard = np.zeros(n, dtype=np.int64)
+        self.pair_silent: NDArray[np.int32] | None = None
+        self.silence_seen = False
+        self.presumed_failed = 0
+        self.t_lost_members = np.zeros(m, dtype=bool)
 
     def run(self) -> RunResult:
         n, m, engine = self.n, self.m, self.engine
@@ -285,21 +315,33 @@ class _GrapeRun(RunState[GrapeParams]):
             return RunResult(Allocation.empty(n), message="no tasks: every robot stays void")
         moves_total = 0
         stopped = False
+        quiet = 0
         while engine.round < self.cap:
             moved = self.decide_and_move()
             moves_total += moved
             batch = self.broadcast()
             self.mutex(batch)
+            if self.recover:
+                moved += self.watch(batch)
             self.store.prune(self.r_ver)
             if moved == 0 and self.r_satisfied.all():
-                stopped = True
-                break
+                # the published stop test (the simulator's global check); once a robot has
+                # missed a broadcast, timeout + 1 quiet rounds, so that a robot that crashed
+                # just before is presumed failed (a move) before the run stops
+                quiet += 1
+                if quiet >= (self.params.timeout + 1 if self.silence_seen else 1):
+                    stopped = True
+                    break
+            else:
+                quiet = 0
 
         cap = self.cap
         cap_hit = not stopped
         if cap_hit:
             log.warning("grape: round cap %d reached before Nash stability", cap)
         task = self.r_own.copy()
+        if self.recover and self.silence_seen:
+            task = self._survivors_partition(task)
         service = np.where(task != VOID, 0, VOID)
         msg = "Nash stable" if stopped else f"round cap {cap} reached (not known to be stable)"
         return RunResult(
@@ -311,6 +353,8 @@ class _GrapeRun(RunState[GrapeParams]):
                 "round_cap": cap,
                 "max_distinct_beliefs": self.max_versions,
                 "void_robots": int((task == VOID).sum()),
+                "presumed_failed": self.presumed_failed,
+                "tasks_lost_to_crash": self._tasks_lost(task),
             },
         )
 
@@ -423,6 +467,8 @@ class _GrapeRun(RunState[GrapeParams]):
         engine, store = self.engine, self.store
         ver, counted, own = self.r_ver, self.r_counted, self.r_own
         evo, stamp = self.r_evo, self.r_stamp
+        if not len(batch):  # everything lost or still delayed: nobody adopts
+            return
         sh = batch.shared
         assert sh is not None and sh.patch is not None
         patch = sh.patch["task"]
@@ -473,6 +519,93 @@ class _GrapeRun(RunState[GrapeParams]):
             evo[adopters] = r_msg[best[adopters]]
             stamp[adopters] = s_msg[best[adopters]]
             self.r_satisfied[adopters[differs]] = False
+
+    # ------------------------------------------------------------------ 4. recovery
+    def watch(self, batch: Batch) -> int:
+        """recovery=timeout: count each neighbour's silence; a robot that has not heard a
+        neighbour (in its radio range) for ``timeout`` rounds presumes it failed and moves it to
+        the void in its own belief, as a move (evolution number up, new stamp), so the mutex
+        spreads the change. A robot never presumes itself failed; a presumed robot that speaks
+        again adopts the newer partition, finds itself void and re-decides. Returns the number
+        of robots that changed their belief this way."""
+        n, limit = self.n, self.params.timeout
+        heard = np.zeros(n, dtype=bool)
+        heard[batch.src] = True
+        self.r_unheard = np.where(heard, 0, self.r_unheard + 1)
+        topo = self.engine.topology
+        if topo.complete:
+            self.silence_seen |= not heard.all()
+            gone = np.flatnonzero(self.r_unheard == limit)
+            if not len(gone):
+                return 0
+            listeners = np.setdiff1d(self.robots, gone)
+            pairs_i = np.repeat(listeners, len(gone))
+            pairs_j = np.tile(gone, len(listeners))
+        else:
+            if self.pair_silent is None:
+                self.pair_silent = np.zeros((n, n), dtype=np.int32)
+            adj = topo.adjacency.tocoo()
+            ii, jj = adj.row.astype(np.int64), adj.col.astype(np.int64)
+            msg, recv = batch.heard()
+            got = np.zeros(len(ii), dtype=bool)
+            if len(msg):
+                key = np.unique(recv * n + batch.src[msg])
+                got = np.isin(ii * n + jj, key)
+            sil = self.pair_silent
+            sil[ii[got], jj[got]] = 0
+            sil[ii[~got], jj[~got]] += 1
+            self.silence_seen |= bool((~got).any())
+            hit = ~got & (sil[ii, jj] == limit)
+            pairs_i, pairs_j = ii[hit], jj[hit]
+        return self._presume_failed(pairs_i, pairs_j)
+
+    def _presume_failed(self, who: NDArray[np.int64], whom: NDArray[np.int64]) -> int:
+        """Listener ``who[k]`` moves ``whom[k]`` to the void in its belief, where it counts it."""
+        store = self.store
+        counted = (
+            np.array(
+                [store.arrays[int(v)][j] for v, j in zip(self.r_ver[who], whom, strict=True)],
+                dtype=np.int64,
+            )
+            if len(who)
+            else np.zeros(0, dtype=np.int64)
+        )
+        live = counted != VOID
+        who, whom, counted = who[live], whom[live], counted[live]
+        if not len(who):
+            return 0
+        self.t_lost_members[counted] = True
+        self.presumed_failed += len(np.unique(whom))
+        # one new version per (listener's version, set of robots it voids): usually one
+        groups: dict[tuple[int, tuple[int, ...]], list[int]] = {}
+        for i in np.unique(who).tolist():
+            key = (int(self.r_ver[i]), tuple(sorted(whom[who == i].tolist())))
+            groups.setdefault(key, []).append(i)
+        with self.engine.compute(AgentKind.ROBOT, work=np.ones(len(np.unique(who)))):
+            for (v, js), members in groups.items():
+                arr = store.arrays[v].copy()
+                arr[list(js)] = VOID
+                vid = store.add(arr)
+                idx = np.array(members, dtype=np.int64)
+                self.r_ver[idx] = vid
+                self.r_evo[idx] += 1
+                self.r_stamp[idx] = self.rng.random(len(idx))
+                self.r_satisfied[idx] = False
+        return len(np.unique(who))
+
+    def _survivors_partition(self, task: NDArray[np.int64]) -> NDArray[np.int64]:
+        """The allocation once silences were heard: a robot counts where it believes it
+        works only if it was heard within ``timeout`` rounds and the partition most robots hold
+        puts it there too (its peers know it); a crashed robot is neither."""
+        vals, counts = np.unique(self.r_ver, return_counts=True)
+        common = self.store.arrays[int(vals[np.argmax(counts)])]
+        ok = (self.r_unheard < self.params.timeout) & (common == task)
+        return np.where(ok, task, VOID)
+
+    def _tasks_lost(self, task: NDArray[np.int64]) -> list[int]:
+        """Tasks that had a member presumed failed and end below their required size."""
+        size = np.bincount(task[task != VOID], minlength=self.m)
+        return [int(j) for j in np.flatnonzero(self.t_lost_members & (size < self.t_size_i))]
 
     def belief(self, i: int) -> NDArray[np.int64]:
         """Robot ``i``'s belief ``Pi_i`` as a plain array (a copy)."""
