@@ -75,10 +75,33 @@ exactly ``n + 1`` engine rounds on the complete network: one accepted join per r
 paper's "about n iterations"). ``marginal`` does as well there, but replaces the reward the
 paper states; ``docs/grape.md`` has the evidence.
 
+Imperfect networks (``recovery``, issue 13). The mutex is already robust to loss and delay:
+a lost or late state is stale and loses to a newer one (higher evolution number), and every
+robot re-broadcasts its whole state every round, so there is nothing to retransmit. What GRAPE
+as published lacks is any notion of a robot that stops: a crashed robot keeps its place in
+every belief (its coalition looks staffed), and its last choice stays in the allocation,
+which the checker then rejects (``recovery="none"``). The stop test stays the simulator's
+global check (every robot satisfied, none moved); a crashed robot is frozen, so it never blocks
+it. ``recovery="timeout"`` (default) adds: a robot that hears nothing from a radio neighbour
+for ``timeout`` rounds (default 10: with loss ``p`` a live neighbour is missed that long with
+probability ``p^10``) presumes it failed and moves it to the void in its own belief, as a move
+(new evolution number and stamp), so the mutex spreads it and the robots re-decide (another
+robot can take the free place); a presumed robot that speaks again adopts the newer partition,
+finds itself void and re-decides. Once any robot has missed a broadcast, the run stops only
+after ``timeout + 1`` quiet rounds, so a robot that crashes during them is presumed failed
+first (a robot that crashes less than ``timeout`` rounds before the stop can remain: no
+protocol detects it in time; the harness's crash window, the first half of the lossless run,
+keeps crashes far from the end). The allocation is then the survivors' partition: each robot
+heard within ``timeout`` rounds, where the partition most robots hold puts it. On the perfect
+network nothing is ever missed, so every result is the published one. (GRAPE has no task
+or service agents.)
+
 Outcome extras: ``moves_attempted`` (decisions to move, summed over rounds, including moves the
 mutex later overrode), ``round_cap`` (the engine-round cap in force), ``max_distinct_beliefs``
 (the most distinct partition versions held at once: 1 or 2 on the complete network) and
-``void_robots`` (robots in no coalition at the end).
+``void_robots`` (robots in no coalition at the end), ``presumed_failed`` (robots some neighbour
+presumed failed) and ``tasks_lost_to_crash`` (tasks that had a member presumed failed and end
+below their size).
 
 Measured (``benchmarks/bench_grape.py``): at 1,000 robots and 500 tasks, fully connected, every
 robot joins once and no robot ever moves twice, so the run takes ``n + 1`` rounds and
@@ -532,9 +555,10 @@ class _GrapeRun(RunState[GrapeParams]):
         heard = np.zeros(n, dtype=bool)
         heard[batch.src] = True
         self.r_unheard = np.where(heard, 0, self.r_unheard + 1)
+        # a robot nobody heard (lost, or down: a crashed robot out of everyone's range too)
+        self.silence_seen |= not heard.all()
         topo = self.engine.topology
         if topo.complete:
-            self.silence_seen |= not heard.all()
             gone = np.flatnonzero(self.r_unheard == limit)
             if not len(gone):
                 return 0

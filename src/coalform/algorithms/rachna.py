@@ -31,6 +31,24 @@ parameter of :class:`RachnaParams` or a documented fixed rule (``docs/policies.m
   engine rounds;
 * only fully staffed tasks count; robots of incomplete tasks are reported unassigned.
 
+Imperfect networks (``recovery``, issue 13; :mod:`coalform.algorithms.recovery`). The published
+auction is lockstep: a lost or late message is missing from its phase, and a crashed robot that
+had joined a task stays in the allocation (``recovery="none"``). ``retransmit`` (default) adds
+the least it needs to end by its own rule with robots that are up: every phase waits up to
+``timeout`` rounds for messages still in flight; a task missing a listing it asked for waits
+and, after ``timeout`` rounds, presumes that service agent gone; the end rule reads the bids
+and releases that arrived (a crashed task agent's never do) and, on an unreliable network,
+needs ``timeout`` quiet rounds in a row; a robot offered less than its salary (its agent missed
+a salary notice) re-sends it; a service agent stops listing a robot offered a job ``timeout``
+rounds in a row without a salary notice (presumed down, listed again when it speaks); and the
+run ends with a roll call (task agents poll their members; a task keeps them only if the
+answering members staff it). ``timeout`` is the same with one poll and no re-sent salaries.
+Task and service agents are not re-hosted: a crashed task agent's task is lost (its members are
+never polled), a crashed service agent sells nobody. ``extras``: ``tasks_lost_to_crash``,
+``roll_call_polls``, ``salaries_resent``, ``robots_timed_out``. On the perfect network no
+timeout fires and no roll call is made: every policy gives the published result (tested
+against recorded values).
+
 The paper's results (RACHNA_dt staffs every task of every achievable mission it reports) need
 ``pick="matching"``: with the greedy pick RACHNA_dt fails on tight missions (issue #17).
 """

@@ -1188,6 +1188,21 @@ _DOCSTRING_COMMON = """
     ``bought`` (task -> robots), ``lost`` (tasks that lost a conflict and bid again next round)
     and ``stuck`` (tasks that found no bundle and withdrew); tasks and robots by position.
 
+    Imperfect networks (DECIDE, ``recovery``; :mod:`coalform.algorithms.recovery`): the
+    published auction (``none``) does nothing about a lost or late message, and a robot that
+    crashes after its purchase stays in the allocation. ``retransmit`` (default): every phase
+    waits up to ``timeout`` engine rounds for messages in flight; a task that bid and was
+    neither told ``top`` nor ``sold`` on a robot in ``timeout`` bids in a row forgets it
+    (presumed gone: lost requests, or its home agent down); at the floor the end rule reads the
+    bids that arrived (a crashed task agent's never do); a late purchase of an already sold
+    robot is refused; and on an unreliable network the run ends with a roll call: every task
+    agent polls the robots it bought (up to ``retries`` times; ``timeout``: once) and keeps its
+    bundle only if all answer. Agents are not re-hosted: a crashed task agent's task is lost, a
+    crashed service agent's robots cannot be sold. ``extras['tasks_lost_to_crash']`` lists the
+    bought tasks the roll call found short, ``robots_timed_out`` and ``roll_call_polls`` count
+    the rest. On the perfect network nothing of this fires: every policy gives the published
+    result.
+
     Auction rounds are at most ``ceil(u_max / eps_dec) + 1`` plus the floor sub-rounds; each
     takes at least 4 engine rounds (``extras['auction_rounds']`` has the auction's own count).
     ``max_rounds`` caps engine rounds strictly (a purchase starts only when the rounds it needs
