@@ -15,7 +15,8 @@ from typing import Any
 
 import griffe
 
-_ROLE = re.compile(r":(?:py:)?(mod|func|class|meth|attr|data|exc|obj|const):`(~?)([^`<]+?)`")
+_ROLE = re.compile(r":(?:py:)?(mod|func|class|meth|attr|data|exc|obj|const):`(~?)([^`]+?)`")
+_TITLED = re.compile(r"(.+?)\s*<([^>]+)>$")
 
 
 def _public(path: str) -> bool:
@@ -45,9 +46,13 @@ def _walk(obj: griffe.Object) -> Any:
 
 
 def _link(obj: griffe.Object, collection: Any, tilde: str, target: str) -> str:
-    name = target.rstrip("()")
-    shown = name.rsplit(".", 1)[-1] if tilde else name
-    suffix = "()" if target.endswith("()") else ""
+    titled = _TITLED.match(target)
+    if titled:
+        shown, name, suffix = titled.group(1), titled.group(2).strip(), ""
+    else:
+        name = target.rstrip("()")
+        shown = name.rsplit(".", 1)[-1] if tilde else name
+        suffix = "()" if target.endswith("()") else ""
     path = _resolve(obj, collection, name)
     if path is None or not _public(path):
         return f"`{shown}{suffix}`"
