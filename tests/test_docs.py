@@ -1,0 +1,99 @@
+"""The documentation stays true to the code: its Python examples run, the generated
+registered-algorithms page covers the registry, Sphinx roles in docstrings become links, every
+page is in the site's navigation.
+
+The site itself is built with ``mkdocs build --strict`` in ``.ci/run`` (which also executes the
+worked-example notebook); these tests are the parts that run with the test extra alone.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import re
+from pathlib import Path
+from types import ModuleType
+
+import pytest
+
+from coalform.algorithms import available, get
+
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
+SKIP = "<!-- no-test -->"
+_BLOCK = re.compile(r"(?P<before>[^\n]*)\n```python\n(?P<code>.*?)\n```", re.DOTALL)
+
+
+def _python_blocks() -> list[tuple[str, str]]:
+    blocks = []
+    for page in [ROOT / "README.md", *sorted(DOCS.rglob("*.md"))]:
+        text = page.read_text(encoding="utf-8")
+        for i, m in enumerate(_BLOCK.finditer("\n" + text)):
+            if m.group("before").strip() != SKIP:
+                blocks.append((f"{page.relative_to(ROOT)}#{i}", m.group("code")))
+    return blocks
+
+
+def _load(name: str) -> ModuleType:
+    spec = importlib.util.spec_from_file_location(name, DOCS / "hooks" / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.parametrize(("where", "code"), _python_blocks(), ids=[w for w, _ in _python_blocks()])
+def test_python_examples_in_the_docs_run(
+    where: str, code: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    exec(compile(code, where, "exec"), {"__name__": "__docs__"})
+
+
+def test_the_docs_have_python_examples() -> None:
+    assert len(_python_blocks()) >= 2
+
+
+def test_registered_algorithms_page_covers_every_algorithm_and_parameter() -> None:
+    hook = _load("algorithms_page")
+    page = hook.on_page_markdown(f"# t\n\n{hook.MARKER}\n")
+    assert hook.MARKER not in page
+    for name in available():
+        described = get(name).describe()
+        assert f"## `{name}` {{ #{name} }}" in page
+        section = page.split(f"## `{name}` {{ #{name} }}", 1)[1].split("\n## ", 1)[0]
+        for pname, p in described["params"].items():
+            assert f"| `{pname}` | `{json.dumps(p['default'])}` |" in section, (name, pname)
+    assert hook.on_page_markdown("no marker") == "no marker"
+
+
+def test_sphinx_roles_become_links_or_code() -> None:
+    griffe = pytest.importorskip("griffe")
+    roles = _load("sphinx_roles")
+    loader = griffe.GriffeLoader(
+        extensions=griffe.load_extensions(roles.SphinxRoles()), search_paths=[str(ROOT / "src")]
+    )
+    pkg = loader.load("coalform.solve")
+    loader.resolve_aliases(implicit=False, external=False)
+    roles.SphinxRoles().on_package(pkg=pkg, loader=loader)
+    text = " ".join(obj.docstring.value for obj in roles._walk(pkg) if obj.docstring is not None)
+    assert ":class:`" not in text and ":func:`" not in text
+    assert "[`Algorithm`][coalform.algorithms.base.Algorithm]" in text
+
+
+def test_every_page_is_in_the_navigation() -> None:
+    nav = (ROOT / "mkdocs.yml").read_text(encoding="utf-8").split("\nnav:", 1)[1]
+    listed = set(re.findall(r"([\w./-]+\.(?:md|ipynb))\s*$", nav, re.MULTILINE))
+    pages = {
+        str(p.relative_to(DOCS))
+        for p in [*DOCS.rglob("*.md"), *DOCS.rglob("*.ipynb")]
+        if "hooks" not in p.parts and ".ipynb_checkpoints" not in p.parts
+    }
+    assert pages <= listed, sorted(pages - listed)
+    assert listed <= pages, sorted(listed - pages)
+
+
+def test_the_notebook_is_committed_without_outputs() -> None:
+    nb = json.loads((DOCS / "examples" / "worked-example.ipynb").read_text(encoding="utf-8"))
+    code = [c for c in nb["cells"] if c["cell_type"] == "code"]
+    assert code and all(not c["outputs"] and c["execution_count"] is None for c in code)
