@@ -231,3 +231,47 @@ def test_report_lists_not_applicable_cases_as_skipped() -> None:
 def test_cases_are_json_describable() -> None:
     doc = [dataclasses.asdict(c) | {"given": None} for c in testing.CASES]
     assert json.loads(json.dumps(doc))[0]["name"] == "one-service"
+
+
+def _window_run(steps: list[tuple[str, Any]]) -> list[str]:
+    """Drive an observed engine by hand: ("phase", (kind, work)), ("send", robots), "deliver"."""
+    eng = testing._ObservedEngine(n_robots=10, n_tasks=2, n_services=1)
+    for step in steps:
+        if step == "deliver":
+            eng.deliver()
+            continue
+        what, arg = step
+        if what == "phase":
+            kind, work = arg
+            with eng.compute(kind, work=work):
+                pass
+        else:
+            eng.send(HELLO, arg, 0, fields={"x": 0})
+    return testing.check_work_per_agent(eng)
+
+
+R, T = AgentKind.ROBOT, AgentKind.TASK
+ALL = np.arange(10)
+
+
+@pytest.mark.parametrize(
+    ("steps", "ok"),
+    [
+        ([("phase", (R, np.ones(3))), ("send", ALL[:3])], True),
+        ([("phase", (R, np.ones(3))), ("send", ALL)], False),
+        ([("phase", (R, np.ones(10))), ("send", ALL)], True),
+        ([("phase", (R, np.zeros(10))), ("send", ALL)], True),  # full length: always passes
+        ([("phase", (R, None)), ("send", ALL)], True),
+        # a later phase without work names no actors: the short window stays open
+        ([("phase", (R, np.ones(3))), ("phase", (R, None)), ("send", ALL)], False),
+        # ... one with explicit work ends it (the documented way to declare a second phase)
+        ([("phase", (R, np.ones(3))), ("phase", (R, np.ones(10))), ("send", ALL)], True),
+        # the window ends with the round
+        ([("phase", (R, np.ones(3))), "deliver", ("send", ALL)], True),
+        # only senders of the phase's own kind count
+        ([("phase", (T, np.ones(1))), ("send", ALL)], True),
+    ],
+)
+def test_the_work_window_rule(steps: list[tuple[str, Any]], ok: bool) -> None:
+    problems = _window_run(steps)
+    assert (not problems) is ok, problems
