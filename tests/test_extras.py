@@ -153,3 +153,15 @@ def test_an_old_database_gains_the_extras_column_on_open(tmp_path: Path) -> None
         row.update(key="another", extras='{"x": 1}')
         assert reopened.record(row)
         assert json.loads(reopened.frame()["extras"].iloc[1]) == {"x": 1}
+
+
+def test_a_grid_parameter_trace_reaches_the_row(tmp_path: Path) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(
+        'name = "t"\nrobots = [8]\npercent_tasks = [50]\ncompositions = [[2, 1]]\n'
+        'time_limit = "30s"\n[[algorithms]]\nname = "sda-m"\nparams = { trace = true }\n'
+    )
+    row = run_trial(load_grid(grid).trials()[0])
+    assert row["status"] == "ok"
+    trace = json.loads(row["extras"])["trace"]
+    assert isinstance(trace, list) and trace and "price" in trace[0]
