@@ -33,8 +33,6 @@ ALGORITHMS = available()
 # Known failures of algorithms owned elsewhere, each fixed (or to be fixed) on its own branch.
 _KNOWN: dict[tuple[str, str], str] = {
     ("grape", "work-per-agent"): "fixed on branch grape",
-    ("rachna", "max-rounds"): "fixed on branch rachna (max_rounds in engine rounds)",
-    ("rachna-dt", "max-rounds"): "fixed on branch rachna (max_rounds in engine rounds)",
     ("sda-m", "compute"): "sda robots post register/leave without engine.compute (for sda)",
     ("sda-sco", "compute"): "sda robots post register/leave without engine.compute (for sda)",
 }
