@@ -94,8 +94,12 @@ nav:
       - Command line: guide/cli.md
       - Algorithms: guide/algorithms.md
       - Registered algorithms: guide/registered-algorithms.md
-      - Policies: policies.md
+      - GRAPE: grape.md
+      - Simultaneous descending auction: sda.md
       - service-flow: service-flow.md
+      - Policies: policies.md
+      - The network model: network.md
+      - Adding an algorithm: adding-an-algorithm.md
       - Experiments: guide/experiments.md
       - Slurm: slurm.md
       - The report: guide/report.md
@@ -112,4 +116,5 @@ nav:
       - coalform.network: api/network.md
       - coalform.experiments: api/experiments.md
       - coalform.analysis: api/analysis.md
+      - coalform.testing: api/testing.md
       - Errors, seeds, limits: api/support.md
