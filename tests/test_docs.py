@@ -26,7 +26,9 @@ _BLOCK = re.compile(r"(?P<before>[^\n]*)\n```python\n(?P<code>.*?)\n```", re.DOT
 
 def _python_blocks() -> list[tuple[str, str]]:
     blocks = []
-    for page in [ROOT / "README.md", *sorted(DOCS.rglob("*.md"))]:
+    # the README and the user guide; the design notes (grape.md, adding-an-algorithm.md, ...)
+    # show fragments of larger code that are not meant to run on their own
+    for page in [ROOT / "README.md", DOCS / "index.md", *sorted((DOCS / "guide").glob("*.md"))]:
         text = page.read_text(encoding="utf-8")
         for i, m in enumerate(_BLOCK.finditer("\n" + text)):
             if m.group("before").strip() != SKIP:
