@@ -68,6 +68,8 @@ plugins:
   - mkdocs-jupyter:
       execute: true
       allow_errors: false
+      # always execute against the current code (a cached render would hide a broken cell)
+      cache: false
       include_source: true
       include: ["examples/*.ipynb"]
 
