@@ -99,3 +99,12 @@ def test_the_notebook_is_committed_without_outputs() -> None:
     nb = json.loads((DOCS / "examples" / "worked-example.ipynb").read_text(encoding="utf-8"))
     code = [c for c in nb["cells"] if c["cell_type"] == "code"]
     assert code and all(not c["outputs"] and c["execution_count"] is None for c in code)
+
+
+def test_rst_literal_blocks_become_fenced_code() -> None:
+    roles = _load("sphinx_roles")
+    text = "Intro.\n\nFormat::\n\n    a = 1\n      b\n\n    c\n\nAfter."
+    assert roles._literal_blocks(text) == (
+        "Intro.\n\nFormat:\n\n```\na = 1\n  b\n\nc\n```\n\nAfter."
+    )
+    assert roles._literal_blocks("No block::\nhere") == "No block::\nhere"

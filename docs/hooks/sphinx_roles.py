@@ -5,7 +5,8 @@ because the report renders some module docstrings with docutils. mkdocstrings re
 so each role becomes a cross-reference ``[`solve`][coalform.solve.solve]`` when its target
 resolves to a public object of the package (autorefs then links it, and ``mkdocs build
 --strict`` fails if the page that should hold it does not), and plain code otherwise
-(private names, third-party objects).
+(private names, third-party objects). A reStructuredText literal block (a paragraph ending in
+``::`` followed by an indented block) becomes a fenced code block.
 """
 
 from __future__ import annotations
@@ -31,10 +32,43 @@ class SphinxRoles(griffe.Extension):
         for obj in _walk(pkg):
             if obj.docstring is None or ":" not in obj.docstring.value:
                 continue
+            obj.docstring.value = _literal_blocks(obj.docstring.value)
             obj.docstring.value = _ROLE.sub(
                 lambda m, obj=obj: _link(obj, collection, m.group(2), m.group(3).strip()),
                 obj.docstring.value,
             )
+
+
+def _literal_blocks(text: str) -> str:
+    """``para::`` + blank line + indented block -> ``para:`` + a fenced block (dedented)."""
+    lines = text.split("\n")
+    out: list[str] = []
+    i = 0
+    while i < len(lines):
+        line = lines[i]
+        if line.rstrip().endswith("::") and i + 2 < len(lines) and not lines[i + 1].strip():
+            indent = len(line) - len(line.lstrip())
+            j = i + 2
+            block: list[str] = []
+            while j < len(lines) and (
+                not lines[j].strip() or len(lines[j]) - len(lines[j].lstrip()) > indent
+            ):
+                block.append(lines[j])
+                j += 1
+            while block and not block[-1].strip():
+                block.pop()
+                j -= 1
+            if block:
+                strip = min(len(b) - len(b.lstrip()) for b in block if b.strip())
+                head = line.rstrip()[:-2].rstrip()
+                pad = " " * indent
+                out.append(head + ":" if head.strip() else "")
+                out += ["", pad + "```", *(pad + b[strip:] for b in block), pad + "```"]
+                i = j
+                continue
+        out.append(line)
+        i += 1
+    return "\n".join(out)
 
 
 def _walk(obj: griffe.Object) -> Any:
