@@ -219,7 +219,7 @@ def test_cli_status_export_show_and_errors(ran: tuple[Path, Path], tmp_path: Pat
     res = cli.invoke(app, ["experiment", "show", str(grid_path)])
     assert res.exit_code == 0 and "4 trials" in res.stdout
     res = cli.invoke(app, ["experiment", "status", "--db", str(tmp_path / "none.db")])
-    assert res.exit_code == 2 and "no such results database" in res.stderr
+    assert res.exit_code == 2 and "results database not found" in res.stderr
     bad = tmp_path / "bad.toml"
     bad.write_text(
         'name = "b"\nrobots = [5]\npercent_tasks = [20]\ncompositions = [[1, 1]]\n'

@@ -16,7 +16,6 @@ import logging
 import os
 import platform
 import sqlite3
-import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import asdict, dataclass
 from datetime import UTC, datetime
@@ -84,18 +83,9 @@ class Report:
 
 
 def _write_bytes(path: Path, data: bytes) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    from coalform.output import write_output
+
+    write_output(path, data)
 
 
 def _write_text(path: Path, text: str) -> None:
@@ -118,22 +108,18 @@ def load_results(db: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str, An
     coalform.analysis.stats.InvalidResultsError: no-such-results.db: results database not found
     """
     path = Path(db)
-    if not path.is_file():
-        raise InvalidResultsError(f"{path}: results database not found")
     try:
         from coalform.experiments.store import ResultStore
     except ImportError as exc:  # the harness is an optional part of a partial checkout
         raise InvalidResultsError(f"{path}: the experiment store is not available: {exc}") from exc
     try:
-        store = ResultStore(path)
-        frame = store.frame()
-        metadata = dict(store.metadata() or {})
-    except (sqlite3.Error, CoalformError, KeyError, ValueError) as exc:
+        with ResultStore.open_readonly(path) as store:  # never changes the file
+            frame = store.frame()
+            metadata = dict(store.metadata() or {})
+    except CoalformError as exc:  # its message names the file and the reason
+        raise InvalidResultsError(str(exc)) from exc
+    except (sqlite3.Error, KeyError, ValueError) as exc:
         raise InvalidResultsError(f"{path}: not a readable results database: {exc}") from exc
-    finally:
-        close = getattr(locals().get("store"), "close", None)
-        if callable(close):
-            close()
     if len(frame) == 0:
         raise InvalidResultsError(f"{path}: the database holds no trials")
     return frame, metadata

@@ -5,6 +5,7 @@ Heavy imports happen inside the commands, so ``coalform --help`` stays fast.
 
 from __future__ import annotations
 
+import sqlite3
 from pathlib import Path
 from typing import Annotated
 
@@ -34,11 +35,6 @@ def _grid(spec: str):  # type: ignore[no-untyped-def]
     except CoalformError as exc:
         _fail(str(exc))
     return grid  # optional algorithms that are not registered were logged as warnings
-
-
-def _existing_db(db: Path) -> None:
-    if not db.is_file():
-        _fail(f"{db}: no such results database")
 
 
 @experiment_app.command("run")
@@ -96,13 +92,14 @@ def status(
     from coalform.errors import CoalformError
     from coalform.experiments.store import ResultStore
 
-    _existing_db(db)
     try:
-        with ResultStore(db) as store:
+        with ResultStore.open_readonly(db) as store:
             summary = store.summary()
             meta = store.metadata()
     except CoalformError as exc:
         _fail(str(exc))
+    except sqlite3.Error as exc:
+        _fail(f"{db}: not a readable results database: {exc}")
     runs = meta["runs"]
     last = runs[-1] if runs else {}
     if last.get("state") == "running" and not _locked(db):
@@ -126,16 +123,22 @@ def status(
 
 
 def _locked(db: Path) -> bool:
-    """Whether a runner currently holds the database's lock."""
-    from coalform.errors import CoalformError
-    from coalform.experiments.runner import _Lock
+    """Whether a runner currently holds the database's lock (creates nothing)."""
+    import fcntl
+    import os
 
     try:
-        _Lock(db).release()
-    except CoalformError:
+        fd = os.open(db.with_name(db.name + ".lock"), os.O_RDONLY)
+    except OSError:
+        return False  # no lock file: no runner ever held it here
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
         return True
     except OSError:
         return False
+    finally:
+        os.close(fd)
     return False
 
 
@@ -148,17 +151,16 @@ def export(
     from coalform.errors import CoalformError
     from coalform.experiments.store import ResultStore
 
-    _existing_db(db)
     if output.suffix.lower() not in (".csv", ".parquet", ".pq"):
         _fail(f"{output}: the output must end in .csv or .parquet")
     try:
-        with ResultStore(db) as store:
+        with ResultStore.open_readonly(db) as store:
             store.export(output)
             n = store.count()
     except CoalformError as exc:
         _fail(str(exc))
-    except OSError as exc:
-        _fail(f"{output}: cannot write: {exc.strerror or exc}")
+    except sqlite3.Error as exc:
+        _fail(f"{db}: not a readable results database: {exc}")
     _err.print(f"wrote {n} rows to {output}")
 
 

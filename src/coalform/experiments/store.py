@@ -18,14 +18,18 @@ database for it.
 from __future__ import annotations
 
 import json
+import os
 import sqlite3
+import stat
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
+from urllib.parse import quote
 
 from coalform.errors import CoalformError
+from coalform.output import open_output
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -101,7 +105,7 @@ EXPORT_FIRST: tuple[str, ...] = (
     "messages",
     "rounds",
 )
-"""The issue's columns, which every export starts with."""
+"""The columns every export starts with: the trial's cell, its status and its measurements."""
 
 _BOOL_COLUMNS = ("success", "round_cap_hit", "optimal_proven", "homogeneous")
 _NAMES = tuple(name for name, _ in COLUMNS)
@@ -123,6 +127,39 @@ class _Plan:
     algorithm: str
 
 
+def _open_readonly(path: Path) -> sqlite3.Connection:
+    """A read-only connection to an existing SQLite file (see :meth:`ResultStore.open_readonly`)."""
+    try:
+        st = path.stat()
+    except FileNotFoundError:
+        raise StoreError(f"{path}: results database not found") from None
+    except OSError as exc:
+        raise StoreError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise StoreError(f"{path}: is a directory, not a results database")
+    if not stat.S_ISREG(st.st_mode):
+        raise StoreError(f"{path}: not a regular file, not a results database")
+    if st.st_size == 0:
+        raise StoreError(f"{path}: an empty file, not a results database")
+    try:
+        with open(path, "rb") as fh:
+            header = fh.read(16)
+    except OSError as exc:
+        raise StoreError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if header != b"SQLite format 3\x00":
+        raise StoreError(f"{path}: not a results database (not an SQLite file)")
+    folder = path.absolute().parent
+    side_files = any(path.with_name(path.name + suffix).exists() for suffix in ("-wal", "-journal"))
+    immutable = not os.access(folder, os.W_OK) or not side_files
+    uri = f"file:{quote(str(path.absolute()))}?mode=ro" + ("&immutable=1" if immutable else "")
+    try:
+        db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
+        db.execute("PRAGMA query_only=1")
+    except sqlite3.Error as exc:
+        raise StoreError(f"{path}: cannot open the results database: {exc}") from exc
+    return db
+
+
 def _now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
 
@@ -140,8 +177,20 @@ class ResultStore:
     >>> store.close()
     """
 
-    def __init__(self, path: str | Path) -> None:
+    def __init__(self, path: str | Path, *, readonly: bool = False) -> None:
         self.path = Path(path)
+        self.readonly = readonly
+        if readonly:
+            self._db = _open_readonly(self.path)
+            try:
+                self._verify()
+            except sqlite3.DatabaseError as exc:
+                self._db.close()
+                raise StoreError(f"{self.path}: not a usable results database: {exc}") from exc
+            except BaseException:
+                self._db.close()
+                raise
+            return
         try:
             self._db = sqlite3.connect(str(self.path), timeout=60, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
@@ -150,6 +199,51 @@ class ResultStore:
             self._create()
         except sqlite3.DatabaseError as exc:
             raise StoreError(f"{self.path}: not a usable results database: {exc}") from exc
+
+    @classmethod
+    def open_readonly(cls, path: str | Path) -> ResultStore:
+        """Open an existing results database for reading only; the file is never changed.
+
+        The connection is SQLite's ``mode=ro``, and ``immutable=1`` when the directory is
+        not writable (read-only storage) or no writer left a ``-wal`` or ``-journal`` file
+        beside it (so reading creates no files either). Raises :class:`StoreError` when the
+        path is missing, a directory, empty, not SQLite, or a database of another schema.
+        """
+        return cls(path, readonly=True)
+
+    def _verify(self) -> None:
+        """Refuse (with :class:`StoreError`) a database that is not a coalform results db."""
+        tables = {
+            r[0] for r in self._db.execute("SELECT name FROM sqlite_master WHERE type='table'")
+        }
+        missing = {"meta", "trials", "plan", "runs"} - tables
+        if missing:
+            shown = ", ".join(sorted(tables)) or "none"
+            raise StoreError(
+                f"{self.path}: an SQLite database, but not a coalform results database "
+                f"(tables: {shown})"
+            )
+        row = self._db.execute("SELECT value FROM meta WHERE key='schema_version'").fetchone()
+        if row is None or not str(row[0]).isdigit():
+            raise StoreError(
+                f"{self.path}: an SQLite database, but not a coalform results database "
+                "(no schema version)"
+            )
+        if int(row[0]) > SCHEMA_VERSION:
+            raise StoreError(
+                f"{self.path}: schema version {row[0]} is newer than this coalform's "
+                f"({SCHEMA_VERSION}); upgrade coalform"
+            )
+        have = {r[1] for r in self._db.execute("PRAGMA table_info(trials)")}
+        lacking = [c for c in (*EXPORT_FIRST, "key") if c not in have]
+        if lacking:
+            raise StoreError(
+                f"{self.path}: not a usable results database: the trials table lacks "
+                f"{', '.join(lacking)}"
+            )
+
+    def _trial_columns(self) -> set[str]:
+        return {r[1] for r in self._db.execute("PRAGMA table_info(trials)")}
 
     # -- schema -----------------------------------------------------------------------------
     def _create(self) -> None:
@@ -334,8 +428,15 @@ class ResultStore:
         """
         import pandas as pd
 
-        cur = self._db.execute(f"SELECT {_QUOTED} FROM trials ORDER BY rowid")
-        df = pd.DataFrame(cur.fetchall(), columns=list(_NAMES))
+        have = self._trial_columns()
+        present = [n for n in _NAMES if n in have]  # a column added later reads as None
+        quoted = ", ".join(f'"{n}"' for n in present)
+        cur = self._db.execute(f"SELECT {quoted} FROM trials ORDER BY rowid")
+        df = pd.DataFrame(cur.fetchall(), columns=present)
+        for name in _NAMES:
+            if name not in have:
+                df[name] = None
+        df = df[list(_NAMES)]
         for name in _BOOL_COLUMNS:
             df[name] = df[name].astype(bool)
         pct = df["percent_tasks"]
@@ -428,9 +529,11 @@ class ResultStore:
         df = df[list(EXPORT_FIRST) + rest]
         suffix = out.suffix.lower()
         if suffix == ".csv":
-            df.to_csv(out, index=False)
+            with open_output(out, "w") as fh:
+                df.to_csv(fh, index=False)
         elif suffix in (".parquet", ".pq"):
-            df.to_parquet(out, index=False)
+            with open_output(out, "wb") as fb:
+                df.to_parquet(fb, index=False)
         else:
             raise StoreError(f"{out}: export to .csv or .parquet")
         return out

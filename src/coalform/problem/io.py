@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -409,19 +408,15 @@ def dump_problem(problem: Problem) -> str:
 
 
 def write_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file in the same folder, then rename)."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``text`` to ``path`` the way every coalform output is written.
+
+    See :func:`coalform.output.write_output`: atomic for a regular file, through a symlink to
+    its target, into a FIFO or standard stream directly, the umask respected; raises
+    :class:`~coalform.output.OutputError` for a path that cannot be written.
+    """
+    from coalform.output import write_output
+
+    write_output(path, text)
 
 
 def save_problem(problem: Problem, path: str | os.PathLike[str]) -> None:
