@@ -55,7 +55,7 @@ def test_generate_bad_arguments(tmp_path: Path) -> None:
     base = ["generate", "-n", "100", "-p", "10", "-S", "5", "-k", "2", "-o", str(tmp_path / "x")]
     bad_k = [*base[:7], "-k", "6", *base[9:]]
     assert_bad_input(run(*bad_k), "services_per_robot", "1..service_types=5")
-    assert_bad_input(run(*base, "--seed", "-4"), "seed: must be >= 0")
+    assert_bad_input(run(*base, "--seed", "-4"), "--seed: must be an integer >= 0")
     assert_bad_input(run("generate", "-n", "5", "-p", "10", "-S", "2", "-k", "1"), "0 tasks")
     assert_bad_input(run(*base[:-1], str(tmp_path)), "cannot write")
     assert_bad_input(run(*base[:2], "lots"), "Invalid value for '--robots'")
@@ -170,7 +170,7 @@ def test_unreadable_inputs(mission: Path, tmp_path: Path) -> None:
 @pytest.mark.parametrize(
     ("args", "fragments"),
     [
-        (["--param", "time_limit"], ["--param 'time_limit': use key=value"]),
+        (["--param", "time_limit"], ["--param 'time_limit': use KEY=VALUE"]),
         (
             ["--param", "speed=3"],
             ["unknown parameter 'speed'", "valid parameters: method, time_limit"],
@@ -182,7 +182,7 @@ def test_unreadable_inputs(mission: Path, tmp_path: Path) -> None:
         (["--time-limit", "0"], ["--time-limit: must be > 0"]),
         (["--memory-limit", "lots"], ["--memory-limit"]),
         (["--topology", "torus"], ["unknown topology 'torus'"]),
-        (["--topology", "geometric:-1"], ["radius must be > 0"]),
+        (["--topology", "geometric:-1"], ["the radius must be in (0, 1.4142]"]),
     ],
 )
 def test_bad_solve_options(mission: Path, args: list[str], fragments: list[str]) -> None:

@@ -198,7 +198,7 @@ def _cli_solve(path: Path, *limits: str) -> dict:
         text=True,
         timeout=120,
     )
-    assert res.returncode == 0, res.stderr
+    assert res.returncode == 3, res.stderr  # the documented status of a limit reached
     return json.loads(res.stdout)
 
 

@@ -1,32 +1,92 @@
 """The ``coalform`` command line (typer; human output through rich, machine output as JSON).
 
-Exit status: 0 on success, 2 on bad input (file, field and reason printed on stderr, never a
-traceback), 1 when a check finds an infeasible allocation.
+Exit status: 0 solved (the allocation is valid according to the independent checker), 1 an
+infeasible allocation or an algorithm error, 2 bad input or usage (file, field and reason on
+stderr, never a traceback), 3 the time or memory limit reached, 4 the algorithm does not apply
+to the problem.
+
+Every command imports what it needs when it runs, so ``coalform --help`` loads neither numpy
+nor scipy. Every file written goes through :mod:`coalform.output`.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import sys
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.markup import escape
-from rich.table import Table
 
-from coalform.console import err, fail, out
+from coalform import __version__
+from coalform.algorithms.registry import available
+from coalform.console import (
+    EXIT_CODES_HELP,
+    EXIT_ERROR,
+    EXIT_LIMIT,
+    EXIT_NOT_APPLICABLE,
+    EXIT_OK,
+    err,
+    fail,
+    out,
+    plural,
+)
 from coalform.errors import CoalformError
+
+if TYPE_CHECKING:
+    from coalform.outcome import Outcome
+
+__all__ = ["app", "main"]
+
+CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
+"""Every command takes ``-h``; help is wrapped to the terminal, at most 100 columns."""
+
+MAX_SEED = 2**63 - 1
+"""Seeds are integers in ``0..MAX_SEED`` (they are stored as SQLite integers)."""
+MAX_TIME_LIMIT_S = 366 * 24 * 3600.0
+"""The longest time limit accepted: a (leap) year, in seconds."""
+DEFAULT_TIME_LIMIT = "3600"
+"""``solve``'s default time limit (seconds): no run goes on for ever by accident."""
 
 app = typer.Typer(
     name="coalform",
-    help="Coalition formation for robotic collectives: generate, solve, check, experiment, report.",
+    help=(
+        "Coalition formation for robotic collectives: generate, solve, check, experiment, "
+        f"report.\n\n{EXIT_CODES_HELP}"
+    ),
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    context_settings=CONTEXT,
 )
 
 
+def _version(value: bool) -> None:
+    if value:
+        sys.stdout.write(f"coalform {__version__}\n")
+        raise typer.Exit(0)
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version",
+            "-V",
+            callback=_version,
+            is_eager=True,
+            metavar="",
+            help="Print the version and exit.",
+        ),
+    ] = False,
+) -> None:
+    """Coalition formation for robotic collectives."""
+
+
+# -- option parsing shared by the commands ----------------------------------------------------
 def _print_json(doc: Any, *, indent: int | None = 2) -> None:
     # indent=None keeps json's C encoder: 10,000 allocation records print 5x faster.
     sys.stdout.write(json.dumps(doc, indent=indent, default=_json_default) + "\n")
@@ -44,43 +104,119 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def _parse_params(pairs: list[str]) -> dict[str, str]:
-    params: dict[str, str] = {}
+def parse_pairs(pairs: list[str], option: str) -> dict[str, str]:
+    """``["a=1", "b=x"]`` -> ``{"a": "1", "b": "x"}``; a malformed or repeated key fails (2)."""
+    parsed: dict[str, str] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            fail(f"--param {pair!r}: use key=value")
-        params[key.strip()] = value.strip()
-    return params
+        key = key.strip()
+        if not sep or not key:
+            fail(f"{option} {pair!r}: use KEY=VALUE")
+        if key in parsed:
+            fail(f"{option} {key}: given more than once ({parsed[key]!r} and {value.strip()!r})")
+        parsed[key] = value.strip()
+    return parsed
 
 
+def check_seed_option(seed: int, option: str = "--seed") -> int:
+    """A seed in ``0..MAX_SEED``, or exit 2."""
+    if not 0 <= seed <= MAX_SEED:
+        fail(f"{option}: must be an integer >= 0 and < 2**63, got {seed}")
+    return seed
+
+
+def parse_time_limit(text: str, option: str = "--time-limit") -> float | None:
+    """Seconds in ``(0, MAX_TIME_LIMIT_S]``, or None for ``none``; else exit 2."""
+    if text.strip().lower() in ("none", "off"):
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        fail(f"{option}: {text!r} is not a number of seconds (or 'none')")
+    if not math.isfinite(value) or not 0 < value <= MAX_TIME_LIMIT_S:
+        fail(
+            f"{option}: must be > 0 seconds and at most {MAX_TIME_LIMIT_S:.0f} (a year), "
+            f"got {text!r}; 'none' lifts the limit"
+        )
+    return value
+
+
+def parse_memory_limit(text: str | None, option: str = "--memory-limit") -> int | None:
+    """Bytes from ``4GB``, ``512MiB`` (at most 1 EiB), or None for ``none``; else exit 2."""
+    from coalform.limits import parse_memory
+
+    if text is None or text.strip().lower() in ("none", "off"):
+        return None
+    try:
+        return parse_memory(text)
+    except ValueError as exc:
+        fail(f"{option}: {exc}")
+
+
+def finite(value: float, option: str, *, low: float, high: float, low_open: bool) -> float:
+    """``value`` if finite and in ``(low, high]`` (``[low, high]`` when not ``low_open``)."""
+    above = value > low if low_open else value >= low
+    if not (math.isfinite(value) and above and value <= high):
+        bracket = "(" if low_open else "["
+        fail(f"{option}: must be a number in {bracket}{low:g}, {high:g}], got {value!r}")
+    return value
+
+
+def _complete_algorithm(incomplete: str) -> list[str]:
+    return [name for name in available() if name.startswith(incomplete)]
+
+
+def _output_path(text: str, option: str) -> Path:
+    if not text:
+        fail(f"{option}: the path is empty; give a file name")
+    return Path(text)
+
+
+# -- commands ---------------------------------------------------------------------------------
 @app.command()
 def generate(
-    robots: Annotated[int, typer.Option("--robots", "-n", help="Collective size n.")],
-    percent_tasks: Annotated[float, typer.Option("--percent-tasks", "-p", help="Tasks as % of n.")],
-    service_types: Annotated[int, typer.Option("--service-types", "-S", help="Service types S.")],
-    services_per_robot: Annotated[
-        int, typer.Option("--services-per-robot", "-k", help="Services per robot k (1..S).")
+    robots: Annotated[
+        int,
+        typer.Option("--robots", "-n", metavar="N", min=1, max=10**9, help="Collective size n."),
     ],
-    seed: Annotated[int, typer.Option(help="Random seed.")] = 0,
-    output: Annotated[Path, typer.Option("--output", "-o", help="Problem file to write.")] = Path(
-        "problem.json"
-    ),
+    percent_tasks: Annotated[
+        float,
+        typer.Option("--percent-tasks", "-p", metavar="P", help="Tasks as % of n, in (0, 100]."),
+    ],
+    service_types: Annotated[
+        int,
+        typer.Option(
+            "--service-types", "-S", metavar="S", min=1, max=1000, help="Service types S."
+        ),
+    ],
+    services_per_robot: Annotated[
+        int,
+        typer.Option(
+            "--services-per-robot", "-k", metavar="K", help="Services per robot k, in 1..S."
+        ),
+    ],
+    seed: Annotated[int, typer.Option(metavar="SEED", help="Random seed, in 0..2**63-1.")] = 0,
+    output: Annotated[
+        str, typer.Option("--output", "-o", metavar="FILE", help="Problem file to write.")
+    ] = "problem.json",
 ) -> None:
     """Generate a random achievable mission (the paper's procedure) as a JSON problem file."""
     from coalform.problem.generate import generate as gen
     from coalform.problem.io import save_problem
 
+    finite(percent_tasks, "--percent-tasks", low=0, high=100, low_open=True)
+    check_seed_option(seed)
+    path = _output_path(output, "--output")
     try:
         problem = gen(robots, percent_tasks, service_types, services_per_robot, seed)
-        save_problem(problem, output)
+        save_problem(problem, path)
     except CoalformError as exc:
         fail(str(exc))
-    except OSError as exc:
-        fail(f"{output}: cannot write: {exc.strerror or exc}")
     err.print(
-        f"wrote {output}: {problem.n_robots} robots, {problem.n_tasks} tasks, "
-        f"{problem.service_types} service types"
+        f"wrote {output}: {plural(problem.n_robots, 'robot')}, "
+        f"{plural(problem.n_tasks, 'task')}, {plural(problem.service_types, 'service type')}",
+        markup=False,
+        soft_wrap=True,
     )
 
 
@@ -93,49 +229,77 @@ def _load(path: Path) -> Any:
         fail(str(exc))
 
 
-@app.command()
+_ALGORITHM_HELP = "Registered algorithm: " + ", ".join(available()) + "."
+_TOPOLOGY_HELP = (
+    "Network: complete, geometric:RADIUS (0 < RADIUS <= 1.414), grid, ring, path, "
+    "small-world:K,P (even K >= 2, 0 <= P <= 1)."
+)
+
+
+@app.command(epilog=EXIT_CODES_HELP)
 def solve(
-    problem_file: Annotated[Path, typer.Argument(help="Problem JSON file.")],
-    algorithm: Annotated[str, typer.Option("--algorithm", "-a", help="Registered name.")] = (
-        "optimal"
-    ),
-    seed: Annotated[int, typer.Option(help="Seed of the run.")] = 0,
-    param: Annotated[
-        list[str] | None, typer.Option("--param", help="Algorithm parameter key=value (repeat).")
-    ] = None,
-    topology: Annotated[
+    problem_file: Annotated[
+        Path, typer.Argument(metavar="PROBLEM", help="Problem JSON file.", show_default=False)
+    ],
+    algorithm: Annotated[
         str,
-        typer.Option(help="complete | geometric:RADIUS | grid | ring | small-world:K,P"),
-    ] = "complete",
+        typer.Option(
+            "--algorithm",
+            "-a",
+            metavar="NAME",
+            help=_ALGORITHM_HELP,
+            autocompletion=_complete_algorithm,
+        ),
+    ] = "optimal",
+    seed: Annotated[int, typer.Option(metavar="SEED", help="Seed of the run, 0..2**63-1.")] = 0,
+    param: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--param",
+            metavar="KEY=VALUE",
+            help="Algorithm parameter (repeat for several; `coalform algorithms` lists them).",
+        ),
+    ] = None,
+    topology: Annotated[str, typer.Option(metavar="SPEC", help=_TOPOLOGY_HELP)] = "complete",
     time_limit: Annotated[
-        float | None, typer.Option("--time-limit", help="Wall-clock limit in seconds.")
-    ] = None,
+        str,
+        typer.Option(
+            "--time-limit",
+            metavar="SECONDS",
+            help="Wall-clock limit, at most a year; 'none' lifts it.",
+        ),
+    ] = DEFAULT_TIME_LIMIT,
     memory_limit: Annotated[
-        str | None, typer.Option("--memory-limit", help="Memory limit, e.g. 4GB or 512MiB.")
+        str | None,
+        typer.Option(
+            "--memory-limit", metavar="SIZE", help="Memory limit, e.g. 4GB or 512MiB (<= 1 EiB)."
+        ),
     ] = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the outcome as JSON.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", metavar="", help="Print the outcome as JSON.")
+    ] = False,
     allocation_out: Annotated[
-        Path | None, typer.Option("--allocation-out", help="Also write the allocation JSON.")
+        str | None,
+        typer.Option("--allocation-out", metavar="FILE", help="Also write the allocation JSON."),
     ] = None,
 ) -> None:
     """Run an algorithm on a problem file; the allocation is checked independently."""
-    from coalform.limits import parse_memory
+    from coalform.network.topology import check_topology_spec
     from coalform.problem.io import write_atomic
-    from coalform.seeding import check_seed
     from coalform.solve import solve as run
 
-    problem = _load(problem_file)
-    params = _parse_params(param or [])
+    check_seed_option(seed)
+    limit_s = parse_time_limit(time_limit)
+    mem = parse_memory_limit(memory_limit)
+    params = parse_pairs(param or [], "--param")
+    alloc_path = (
+        None if allocation_out is None else _output_path(allocation_out, "--allocation-out")
+    )
     try:
-        check_seed(seed, name="--seed")
+        check_topology_spec(topology)
     except CoalformError as exc:
-        fail(str(exc))
-    try:
-        mem = parse_memory(memory_limit) if memory_limit is not None else None
-    except ValueError as exc:
-        fail(f"--memory-limit: {exc}")
-    if time_limit is not None and time_limit <= 0:
-        fail("--time-limit: must be > 0 seconds")
+        fail(f"--topology: {exc}")
+    problem = _load(problem_file)
     try:
         outcome = run(
             problem,
@@ -143,28 +307,43 @@ def solve(
             params=params,
             seed=seed,
             topology=topology,
-            time_limit=time_limit,
+            time_limit=limit_s,
             memory_limit=mem,
         )
     except CoalformError as exc:
         fail(str(exc))
     if outcome.status.value == "error" and outcome.message.startswith("TopologyError: "):
-        fail(outcome.message.removeprefix("TopologyError: "))  # --topology is input, too
+        # --topology is input, too (the child's traceback, if any, is not for the user)
+        fail(outcome.message.removeprefix("TopologyError: ").splitlines()[0])
     doc = outcome.to_json(problem)
-    if allocation_out is not None:
+    if alloc_path is not None:
         try:
-            write_atomic(allocation_out, json.dumps(doc["allocation"] or [], indent=1) + "\n")
-        except OSError as exc:
-            fail(f"{allocation_out}: cannot write: {exc.strerror or exc}")
+            write_atomic(alloc_path, json.dumps(doc["allocation"] or [], indent=1) + "\n")
+        except CoalformError as exc:
+            fail(str(exc))
     if as_json:
         _print_json(doc, indent=None)
     else:
         _print_outcome(outcome)
-    if outcome.status.value == "error":
-        raise typer.Exit(1)
+    raise typer.Exit(exit_status(outcome))
 
 
-def _print_outcome(outcome: Any) -> None:
+def exit_status(outcome: Outcome) -> int:
+    """The documented exit status of a run (see the module docstring)."""
+    status = outcome.status.value
+    if status in ("ok", "no_assignment"):
+        return EXIT_OK
+    if status in ("timeout", "memory"):
+        return EXIT_LIMIT
+    if status == "not_applicable":
+        return EXIT_NOT_APPLICABLE
+    return EXIT_ERROR
+
+
+def _print_outcome(outcome: Outcome) -> None:
+    from rich.markup import escape
+    from rich.table import Table
+
     table = Table(title=f"{outcome.algorithm}: {outcome.status.value}", show_header=False)
     pct = outcome.percent_utility
     rows = [
@@ -178,7 +357,10 @@ def _print_outcome(outcome: Any) -> None:
         ("percent utility", "-" if pct is None else f"{pct:.2f} %"),
         ("tasks complete", f"{outcome.tasks_complete} / {outcome.tasks}"),
         ("runtime", f"{outcome.runtime_s:.3f} s (critical path {outcome.critical_path_s:.3f} s)"),
-        ("communication", f"{outcome.communication_mb:.3f} MB in {outcome.messages} messages"),
+        (
+            "communication",
+            f"{outcome.communication_mb:.3f} MB in {plural(outcome.messages, 'message')}",
+        ),
         ("rounds", f"{outcome.rounds}{' (round cap hit)' if outcome.round_cap_hit else ''}"),
         ("topology", outcome.topology),
     ]
@@ -189,13 +371,19 @@ def _print_outcome(outcome: Any) -> None:
     out.print(table)
 
 
-@app.command()
+@app.command(epilog="Exit status: 0 feasible, 1 infeasible, 2 bad input or usage.")
 def check(
-    problem_file: Annotated[Path, typer.Argument(help="Problem JSON file.")],
-    allocation_file: Annotated[Path, typer.Argument(help="Allocation JSON file.")],
-    as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    problem_file: Annotated[Path, typer.Argument(metavar="PROBLEM", help="Problem JSON file.")],
+    allocation_file: Annotated[
+        Path, typer.Argument(metavar="ALLOCATION", help="Allocation JSON file.")
+    ],
+    as_json: Annotated[
+        bool, typer.Option("--json", metavar="", help="Print the result as JSON.")
+    ] = False,
 ) -> None:
     """Check an allocation independently: feasibility, complete tasks, utility."""
+    from rich.markup import escape
+
     from coalform.allocation import Allocation
     from coalform.allocation import check as run_check
     from coalform.problem.io import read_json
@@ -224,36 +412,72 @@ def check(
     elif result.feasible:
         out.print(
             f"feasible: {result.tasks_complete}/{problem.n_tasks} tasks complete, "
-            f"utility {result.utility}, {result.robots_assigned} robots assigned"
+            f"utility {result.utility}, {plural(result.robots_assigned, 'robot')} assigned",
+            markup=False,
         )
     else:
         err.print(f"[bold red]infeasible:[/] {escape(str(allocation_file))}", markup=True)
         for v in result.violations:
             err.print(f"  {v}", markup=False, soft_wrap=True)
     if not result.feasible:
-        raise typer.Exit(1)
+        raise typer.Exit(EXIT_ERROR)
+
+
+def _param_lines(params: dict[str, Any]) -> str:
+    if not params:
+        return "-"
+    lines = []
+    for name, spec in params.items():
+        default = spec["default"]
+        if default is None:
+            shown = "none"
+        elif isinstance(default, bool):
+            shown = str(default).lower()
+        else:
+            shown = str(default)
+        lines.append(f"{name}={shown}")
+    return "\n".join(lines)
 
 
 @app.command("algorithms")
 def list_algorithms(
-    as_json: Annotated[bool, typer.Option("--json", help="Print as JSON.")] = False,
+    as_json: Annotated[
+        bool,
+        typer.Option("--json", metavar="", help="Print as JSON (with each parameter's doc)."),
+    ] = False,
+    wide: Annotated[
+        bool, typer.Option("--wide", metavar="", help="Add the source (citation) column.")
+    ] = False,
 ) -> None:
-    """List the registered algorithms."""
-    from coalform.algorithms.registry import available, get
+    """List the registered algorithms with their parameters and defaults."""
+    from coalform.algorithms.registry import get
 
     described = [get(name).describe() for name in available()]
     if as_json:
         _print_json(described)
         return
-    table = Table(title="coalform algorithms")
-    for col in ("name", "summary", "applies to", "source"):
-        table.add_column(col)
+    from rich.table import Table
+
+    table = Table(title="coalform algorithms", show_lines=True, expand=False)
+    table.add_column("name", no_wrap=True, style="bold")
+    table.add_column("summary (applies to)", ratio=3, overflow="fold")
+    table.add_column("parameters=default", ratio=2, overflow="fold")
+    if wide:
+        table.add_column("source", ratio=2, overflow="fold")
     for d in described:
-        table.add_row(d["name"], d["summary"], d["applies_to"], d["source"])
-    out.print(table)
+        cells = [d["name"], f"{d['summary']}\n({d['applies_to']})", _param_lines(d["params"])]
+        if wide:
+            cells.append(d["source"])
+        table.add_row(*cells)
+    out.print(table, markup=False)
+    if not wide:
+        err.print(
+            "`coalform algorithms --wide` adds the sources; `--json` each parameter's meaning.",
+            markup=False,
+        )
 
 
-from coalform.experiments.cli import experiment_app  # noqa: E402 - cheap: typer and rich only
+from coalform.experiments.cli import experiment_app  # noqa: E402 - cheap: typer only
 
 app.add_typer(experiment_app, name="experiment")
 __import__("coalform.analysis.cli", fromlist=["register"]).register(app)  # report, demo
@@ -272,13 +496,15 @@ def main() -> None:
     except Exception as exc:
         if os.environ.get("COALFORM_DEBUG"):
             raise
+        from rich.markup import escape
+
         err.print(
             f"[bold red]internal error:[/] {escape(f'{type(exc).__name__}: {exc}')} "
             "(set COALFORM_DEBUG=1 for the traceback)",
             markup=True,
             soft_wrap=True,
         )
-        sys.exit(1)
+        sys.exit(EXIT_ERROR)
 
 
 if __name__ == "__main__":

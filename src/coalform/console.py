@@ -1,24 +1,85 @@
-"""The command line's two consoles and its one way to fail (shared by every sub-command).
+"""The command line's two consoles, its one way to fail, and its exit statuses.
 
 Human output goes to ``out`` (stdout), messages and errors to ``err`` (stderr); ``fail`` prints
 an error with its text escaped (so ``[0, 1]`` in a JSON path is not taken for markup) and exits.
+The consoles are created on first use, so a command that prints nothing never imports rich.
 """
 
 from __future__ import annotations
 
-from typing import NoReturn
+from typing import TYPE_CHECKING, Any, NoReturn
 
 import typer
-from rich.console import Console
-from rich.markup import escape
 
-__all__ = ["err", "fail", "out"]
+if TYPE_CHECKING:
+    from rich.console import Console
 
-out = Console(highlight=False)
-err = Console(stderr=True, highlight=False)
+__all__ = [
+    "EXIT_CODES_HELP",
+    "EXIT_ERROR",
+    "EXIT_LIMIT",
+    "EXIT_NOT_APPLICABLE",
+    "EXIT_OK",
+    "EXIT_USAGE",
+    "err",
+    "fail",
+    "out",
+    "plural",
+]
+
+EXIT_OK = 0
+"""Solved: the allocation is valid according to the independent checker."""
+EXIT_ERROR = 1
+"""An infeasible allocation, or the algorithm failed."""
+EXIT_USAGE = 2
+"""Bad input or usage: a file, an option or a value (the message says which and why)."""
+EXIT_LIMIT = 3
+"""The time or memory limit was reached."""
+EXIT_NOT_APPLICABLE = 4
+"""The algorithm does not apply to the problem."""
+
+EXIT_CODES_HELP = (
+    "Exit status: 0 solved (the allocation is valid), 1 infeasible allocation or algorithm "
+    "error, 2 bad input or usage, 3 time or memory limit reached, 4 algorithm not applicable."
+)
 
 
-def fail(message: str, code: int = 2) -> NoReturn:
+class _LazyConsole:
+    """A rich ``Console`` made on first use (importing rich costs start-up time)."""
+
+    def __init__(self, **options: Any) -> None:
+        self._options = options
+        self._console: Console | None = None
+
+    def __getattr__(self, name: str) -> Any:
+        if self._console is None:
+            from rich.console import Console
+
+            self._console = Console(**self._options)
+        return getattr(self._console, name)
+
+
+out: Console = _LazyConsole(highlight=False)  # type: ignore[assignment]
+err: Console = _LazyConsole(stderr=True, highlight=False)  # type: ignore[assignment]
+
+
+def fail(message: str, code: int = EXIT_USAGE) -> NoReturn:
     """Print ``error: message`` on stderr and exit with ``code`` (2: bad input)."""
+    from rich.markup import escape
+
     err.print(f"[bold red]error:[/] {escape(message)}", markup=True, soft_wrap=True)
     raise typer.Exit(code)
+
+
+def plural(count: int, singular: str, plural_form: str | None = None) -> str:
+    """``"1 service type"``, ``"3 service types"``: a count and its noun, in English.
+
+    Examples
+    --------
+    >>> plural(1, "service type"), plural(2, "service type"), plural(0, "run")
+    ('1 service type', '2 service types', '0 runs')
+    >>> plural(1, "process", "processes"), plural(4, "process", "processes")
+    ('1 process', '4 processes')
+    """
+    word = singular if count == 1 else (plural_form or singular + "s")
+    return f"{count} {word}"

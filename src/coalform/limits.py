@@ -9,6 +9,7 @@ the child does, :func:`run_limited` returns a :class:`Limited` record.
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import os
 import re
@@ -19,7 +20,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-__all__ = ["Limited", "parse_memory", "run_limited"]
+__all__ = ["MAX_MEMORY", "Limited", "parse_memory", "run_limited"]
+
+MAX_MEMORY = 2**60
+"""The largest memory limit accepted (1 EiB): the address-space limit must fit the OS's."""
 
 LimitStatus = Literal["ok", "timeout", "memory", "error"]
 
@@ -50,12 +54,15 @@ def parse_memory(text: str | int | float) -> int:
     (4000000000, 536870912, 1000)
     """
     if isinstance(text, int | float):
-        value = int(text)
+        amount = float(text)
     else:
         match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([A-Za-z]*)\s*", text)
         if not match or match.group(2).upper() not in _UNITS:
             raise ValueError(f"memory size {text!r}: use a number with B, KB, MB, GB, MiB, GiB...")
-        value = int(float(match.group(1)) * _UNITS[match.group(2).upper()])
+        amount = float(match.group(1)) * _UNITS[match.group(2).upper()]
+    if not math.isfinite(amount) or amount > MAX_MEMORY:
+        raise ValueError(f"memory size {text!r} is too large: at most {MAX_MEMORY} bytes (1 EiB)")
+    value = int(amount)
     if value <= 0:
         raise ValueError(f"memory size {text!r} must be positive")
     return value

@@ -225,11 +225,12 @@ def write_output(path: str | os.PathLike[str], data: str | bytes) -> None:
             fb.write(data)
 
 
-def output_dir(path: str | os.PathLike[str]) -> Path:
+def output_dir(path: str | os.PathLike[str], *, create: bool = True) -> Path:
     """Create (with parents) the directory ``path`` unless it exists; return it.
 
     A symlink to a directory is used as that directory. Raises :class:`OutputError` when
-    ``path`` is empty, exists and is not a directory, or cannot be created.
+    ``path`` is empty, exists and is not a directory, or cannot be created. With
+    ``create=False`` only the checks are made (the files written later create it).
     """
     shown = os.fspath(path)
     if not shown:
@@ -242,6 +243,8 @@ def output_dir(path: str | os.PathLike[str]) -> Path:
             kind = "not a directory"
         kind = "a regular file" if target.is_file() else kind
         raise OutputError(f"{shown}: is {kind}, not a directory")
+    if not create:
+        return target
     try:
         target.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -203,8 +203,19 @@ def _type_name(hint: Any) -> str:
 def parse_param_value(raw: Any, hint: Any) -> Any:
     """Convert ``raw`` (often a string) to the annotated type ``hint``.
 
-    Supports ``int``, ``float`` (also ``1/n``-free decimal and ``inf``), ``bool``, ``str``,
-    ``Literal[...]`` and ``X | None``.
+    Supports ``int`` (within int64: ``|x| < 2**63``), ``float`` (finite: ``nan`` and ``inf``
+    are refused, as is a decimal that overflows, like ``1e400``), ``bool``, ``str``,
+    ``Literal[...]`` and ``X | None`` (``none``, ``null`` or empty for None). Ranges beyond
+    these are each parameter's own rule (its dataclass's ``__post_init__``).
+
+    Examples
+    --------
+    >>> parse_param_value("2.5", float), parse_param_value("none", int | None)
+    (2.5, None)
+    >>> parse_param_value("inf", float)
+    Traceback (most recent call last):
+    ...
+    ValueError: must be a finite number, got 'inf'
     """
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
@@ -227,15 +238,36 @@ def parse_param_value(raw: Any, hint: Any) -> Any:
             return False
         raise ValueError(f"must be true or false, got {raw!r}")
     if hint is int:
-        if isinstance(raw, bool):
-            raise ValueError("must be an integer")
+        if isinstance(raw, bool) or isinstance(raw, float):
+            raise ValueError(f"must be an integer, got {raw!r}")
         if isinstance(raw, int):
-            return raw
-        return int(str(raw).strip())
+            value = raw
+        else:
+            text = str(raw).strip()
+            if len(text) > 40:
+                raise ValueError(f"must be an integer of at most 19 digits, got {text[:20]!r}...")
+            try:
+                value = int(text)
+            except ValueError:
+                raise ValueError(f"must be an integer, got {raw!r}") from None
+        if not -(2**63) < value < 2**63:
+            raise ValueError(f"must be an integer with |x| < 2**63, got {value}")
+        return value
     if hint is float:
-        value = float(str(raw).strip()) if not isinstance(raw, int | float) else float(raw)
-        if math.isnan(value):
-            raise ValueError("must be a number")
+        if isinstance(raw, bool):
+            raise ValueError(f"must be a number, got {raw!r}")
+        if isinstance(raw, int | float):
+            try:
+                value = float(raw)
+            except OverflowError:
+                raise ValueError(f"must be a finite number, got {raw!r}") from None
+        else:
+            try:
+                value = float(str(raw).strip())
+            except ValueError:
+                raise ValueError(f"must be a number, got {raw!r}") from None
+        if not math.isfinite(value):
+            raise ValueError(f"must be a finite number, got {raw!r}")
         return value
     if hint is str:
         return str(raw)

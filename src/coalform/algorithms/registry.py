@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import importlib
 from importlib.metadata import entry_points
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from coalform.algorithms.base import Algorithm
 from coalform.errors import UnknownAlgorithmError
+
+if TYPE_CHECKING:  # the base classes load numpy and the engine: not needed to list names
+    from coalform.algorithms.base import Algorithm
 
 __all__ = ["available", "create", "get", "register"]
 
@@ -30,6 +32,8 @@ _ENTRY_POINTS_READ = False
 
 def register(cls: type[Algorithm[Any]]) -> type[Algorithm[Any]]:
     """Register an algorithm class under ``cls.name`` (usable as a class decorator)."""
+    from coalform.algorithms.base import Algorithm
+
     if not (isinstance(cls, type) and issubclass(cls, Algorithm)):
         raise TypeError(f"{cls!r} is not an Algorithm subclass")
     existing = _LOADED.get(cls.name)

@@ -6,9 +6,9 @@ bad input (missing or empty database, bad threshold), never a traceback.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import fields
-from pathlib import Path
 from typing import Annotated, Any
 
 import typer
@@ -16,8 +16,19 @@ import typer
 from coalform.console import err as _err
 from coalform.console import fail as _fail
 from coalform.console import out as _out
+from coalform.console import plural
 
 __all__ = ["demo", "register", "report"]
+
+MAX_THRESHOLD = 1e12
+"""The largest runtime (s) or communication (MB) threshold accepted."""
+
+
+def _threshold_range(name: str) -> tuple[float, float, bool]:
+    """``(low, high, low_open)``: percentages in [0, 100], seconds and MB in (0, 1e12]."""
+    if "percent" in name:
+        return 0.0, 100.0, False
+    return 0.0, MAX_THRESHOLD, True
 
 
 def _thresholds(pairs: list[str]) -> Any:
@@ -33,10 +44,20 @@ def _thresholds(pairs: list[str]) -> Any:
             _fail(
                 f"--threshold {pair!r}: use NAME=VALUE with NAME one of {', '.join(sorted(names))}"
             )
+        if key in values:
+            _fail(f"--threshold {key}: given more than once")
         try:
-            values[key] = float(value)
+            number = float(value)
         except ValueError:
             _fail(f"--threshold {pair!r}: {value!r} is not a number")
+        low, high, low_open = _threshold_range(key)
+        above = number > low if low_open else number >= low
+        if not (math.isfinite(number) and above and number <= high):
+            bracket = "(" if low_open else "["
+            _fail(
+                f"--threshold {key}: must be a number in {bracket}{low:g}, {high:g}], got {value!r}"
+            )
+        values[key] = number
     try:
         return Thresholds(**values)
     except CoalformError as exc:
@@ -44,56 +65,82 @@ def _thresholds(pairs: list[str]) -> Any:
 
 
 def report(
-    db: Annotated[Path, typer.Option("--db", help="Results database (from `experiment run`).")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="Report directory.")],
+    db: Annotated[
+        str,
+        typer.Option(
+            "--db", metavar="FILE", help="Results database (from `experiment run`); only read."
+        ),
+    ],
+    output: Annotated[
+        str, typer.Option("--output", "-o", metavar="DIR", help="Report directory (created).")
+    ],
     threshold: Annotated[
         list[str] | None,
         typer.Option(
             "--threshold",
-            help="Viability threshold NAME=VALUE (repeat), e.g. runtime_s=60.",
+            metavar="NAME=VALUE",
+            help=(
+                "Viability threshold (repeat for several), e.g. runtime_s=60; percentages in "
+                "[0, 100], seconds and MB in (0, 1e12]."
+            ),
         ),
     ] = None,
 ) -> None:
-    """Write DIR/index.html (self-contained) plus tables (CSV, Markdown) and figures (PNG, SVG)."""
+    """Write DIR/index.html (self-contained) plus tables (CSV, Markdown) and figures (PNG, SVG).
+
+    The results database is opened read-only and never changed.
+    """
     from coalform.analysis.report import report_from_db
     from coalform.errors import CoalformError
+    from coalform.output import output_dir
 
+    if not db:
+        _fail("--db: the path is empty; give the results database's file name")
     th = _thresholds(threshold or [])
     try:
-        result = report_from_db(db, output, thresholds=th)
+        out_dir = output_dir(output, create=False)  # refused before the database is read
+        result = report_from_db(db, out_dir, thresholds=th)
     except CoalformError as exc:
         _fail(str(exc))
     except OSError as exc:
         _fail(f"{output}: cannot write the report: {exc.strerror or exc}")
-    _err.print(f"report: {len(result.files)} files in {output}", markup=False)
+    _err.print(f"report: {plural(len(result.files), 'file')} in {output}", markup=False)
     _out.print(str(result.index.resolve()), soft_wrap=True, markup=False)
 
 
 def demo(
-    out: Annotated[
-        Path, typer.Option("--out", help="Output directory (results.db and report/).")
-    ] = Path("coalform-demo"),
+    out_text: Annotated[
+        str,
+        typer.Option("--out", metavar="DIR", help="Output directory (results.db and report/)."),
+    ] = "coalform-demo",
     workers: Annotated[
-        int | None, typer.Option("--workers", "-w", help="Worker processes (default: cores).")
+        int | None,
+        typer.Option(
+            "--workers",
+            "-w",
+            metavar="N",
+            min=1,
+            max=1024,
+            help="Worker processes, 1..1024 (default: the number of cores).",
+        ),
     ] = None,
-    progress: Annotated[bool, typer.Option("--progress/--no-progress", help="Progress bar.")] = (
-        True
-    ),
+    progress: Annotated[
+        bool, typer.Option("--progress/--no-progress", metavar="", help="Progress bar.")
+    ] = True,
 ) -> None:
     """Run the `quick` experiment profile and write its report (rerun to resume)."""
     from coalform.analysis.report import report_from_db
     from coalform.errors import CoalformError
     from coalform.experiments.grid import load_grid
     from coalform.experiments.runner import run_experiment
+    from coalform.output import output_dir
 
-    if workers is not None and workers < 1:
-        _fail("--workers: must be >= 1")
     t0 = time.perf_counter()
-    db = out / "results.db"
     try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        _fail(f"{out}: cannot create: {exc.strerror or exc}")
+        out = output_dir(out_text)
+    except CoalformError as exc:
+        _fail(str(exc))
+    db = out / "results.db"
     try:
         grid = load_grid("quick")
         summary = run_experiment(grid, db, workers=workers, progress=progress)
@@ -103,12 +150,12 @@ def demo(
         _fail("interrupted: rerun `coalform demo` to resume", code=130)
     statuses = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_status.items())) or "none"
     _err.print(
-        f"quick: {summary.completed} trial(s) run ({statuses}), {summary.skipped} already done "
-        f"in {summary.wall_s:.1f} s -> {db}",
+        f"quick: {plural(summary.completed, 'trial')} run ({statuses}), {summary.skipped} already "
+        f"done in {summary.wall_s:.1f} s -> {db}",
         markup=False,
     )
     if summary.failed:
-        _err.print(f"[yellow]warning:[/] {summary.failed} trial(s) could not be recorded")
+        _err.print(f"[yellow]warning:[/] {plural(summary.failed, 'trial')} could not be recorded")
     try:
         result = report_from_db(db, out / "report")
     except CoalformError as exc:
@@ -121,5 +168,5 @@ def demo(
 
 def register(app: typer.Typer) -> None:
     """Add ``report`` and ``demo`` to the main ``coalform`` app."""
-    app.command("report")(report)
+    app.command("report", epilog="Exit status: 0 written, 2 bad input or usage.")(report)
     app.command("demo")(demo)

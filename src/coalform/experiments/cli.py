@@ -1,6 +1,7 @@
 """``coalform experiment run | status | export | show``: the harness's command line.
 
-Heavy imports happen inside the commands, so ``coalform --help`` stays fast.
+Heavy imports happen inside the commands, so ``coalform --help`` stays fast. ``status`` and
+``export`` open the database read-only (it is never changed, and may be on read-only storage).
 """
 
 from __future__ import annotations
@@ -10,11 +11,18 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
-from rich.table import Table
 
 from coalform.console import err as _err
 from coalform.console import fail as _fail
 from coalform.console import out as _out
+from coalform.console import plural
+
+MAX_WORKERS = 1024
+"""The most local worker processes ``--workers`` accepts."""
+MAX_RETRIES = 100
+"""The most retries ``--retries`` accepts."""
+
+_CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 __all__ = ["experiment_app"]
 
@@ -23,6 +31,8 @@ experiment_app = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,
+    context_settings=_CONTEXT,
 )
 
 
@@ -37,61 +47,96 @@ def _grid(spec: str):  # type: ignore[no-untyped-def]
     return grid  # optional algorithms that are not registered were logged as warnings
 
 
+def _db_path(text: str) -> Path:
+    if not text:
+        _fail("--db: the path is empty; give the results database's file name")
+    return Path(text)
+
+
+_GRID_HELP = "A profile (paper, viability, quick) or a GRID.toml file."
+
+
 @experiment_app.command("run")
 def run(
-    grid: Annotated[str, typer.Argument(help="A profile (paper, viability, quick) or GRID.toml.")],
-    db: Annotated[Path, typer.Option("--db", help="Results database (SQLite; resumed).")],
+    grid: Annotated[str, typer.Argument(metavar="GRID", help=_GRID_HELP)],
+    db: Annotated[
+        str, typer.Option("--db", metavar="FILE", help="Results database (SQLite; resumed).")
+    ],
     workers: Annotated[
-        int | None, typer.Option("--workers", "-w", help="Local worker processes (default: cores).")
+        int | None,
+        typer.Option(
+            "--workers",
+            "-w",
+            metavar="N",
+            min=1,
+            max=MAX_WORKERS,
+            help=f"Local worker processes, 1..{MAX_WORKERS} (default: the number of cores).",
+        ),
     ] = None,
     scheduler: Annotated[
         str | None,
-        typer.Option("--scheduler", help="Run on an existing Dask cluster: tcp://HOST:PORT."),
+        typer.Option(
+            "--scheduler",
+            metavar="ADDRESS",
+            help="Run on an existing Dask cluster: tcp://HOST:PORT.",
+        ),
     ] = None,
     retries: Annotated[
-        int, typer.Option(help="Retries of a trial whose worker died (not of trial failures).")
+        int,
+        typer.Option(
+            metavar="N",
+            min=0,
+            max=MAX_RETRIES,
+            help="Retries of a trial whose worker died (not of a failed trial).",
+        ),
     ] = 2,
     progress: Annotated[
-        bool, typer.Option("--progress/--no-progress", help="Progress bar.")
+        bool, typer.Option("--progress/--no-progress", metavar="", help="Progress bar.")
     ] = True,
 ) -> None:
     """Run every trial of a grid not yet in the database (rerun to resume)."""
     from coalform.errors import CoalformError
     from coalform.experiments.runner import run_experiment
 
+    path = _db_path(db)
     g = _grid(grid)
-    if workers is not None and workers < 1:
-        _fail("--workers: must be >= 1")
     try:
         summary = run_experiment(
-            g, db, workers=workers, scheduler=scheduler, progress=progress, retries=retries
+            g, path, workers=workers, scheduler=scheduler, progress=progress, retries=retries
         )
     except CoalformError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
         _fail("interrupted: rerun the same command to resume", code=130)
     statuses = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_status.items())) or "none"
-    where = summary.scheduler or f"{summary.workers} local worker(s)"
+    where = summary.scheduler or plural(summary.workers, "local worker")
     _err.print(
-        f"{summary.grid}: {summary.completed} trial(s) run ({statuses}), {summary.skipped} "
-        f"already done, {summary.remaining} remaining, in {summary.wall_s:.1f} s on {where}"
-        f" -> {summary.db}"
+        f"{summary.grid}: {plural(summary.completed, 'trial')} run ({statuses}), "
+        f"{summary.skipped} already done, {summary.remaining} remaining, in "
+        f"{summary.wall_s:.1f} s on {where} -> {summary.db}",
+        markup=False,
+        soft_wrap=True,
     )
     if summary.failed:
         _fail(
-            f"{summary.failed} trial(s) lost to worker failures (not recorded): rerun to retry",
+            f"{plural(summary.failed, 'trial')} lost to worker failures (not recorded): "
+            "rerun to retry",
             code=1,
         )
 
 
 @experiment_app.command("status")
 def status(
-    db: Annotated[Path, typer.Option("--db", help="Results database.")],
+    db_text: Annotated[str, typer.Option("--db", metavar="FILE", help="Results database.")],
 ) -> None:
-    """Summarise what is done and what remains, by algorithm and status."""
+    """Summarise what is done and what remains, by algorithm and status (read-only)."""
+    from rich.markup import escape
+    from rich.table import Table
+
     from coalform.errors import CoalformError
     from coalform.experiments.store import ResultStore
 
+    db = _db_path(db_text)
     try:
         with ResultStore.open_readonly(db) as store:
             summary = store.summary()
@@ -105,8 +150,9 @@ def status(
     if last.get("state") == "running" and not _locked(db):
         last["state"] = "killed (no runner holds the database)"
     _out.print(
-        f"[bold]{db}[/]: grid {meta['grid']!r}, {meta['finished']} of {meta['planned']} trials "
-        f"done; {len(runs)} run(s), last {last.get('state', '-')} "
+        f"[bold]{escape(str(db))}[/]: grid {escape(repr(meta['grid']))}, {meta['finished']} of "
+        f"{plural(meta['planned'], 'trial')} done; {plural(len(runs), 'run')}, last "
+        f"{last.get('state', '-')} "
         f"(started {last.get('started_at', '-')}, finished {last.get('finished_at') or '-'}), "
         f"coalform {meta['version']} commit {str(meta['commit'])[:10]}",
         markup=True,
@@ -144,13 +190,23 @@ def _locked(db: Path) -> bool:
 
 @experiment_app.command("export")
 def export(
-    db: Annotated[Path, typer.Option("--db", help="Results database.")],
-    output: Annotated[Path, typer.Option("--output", "-o", help="results.csv or .parquet")],
+    db_text: Annotated[str, typer.Option("--db", metavar="FILE", help="Results database.")],
+    output_text: Annotated[
+        str,
+        typer.Option(
+            "--output", "-o", metavar="FILE", help="The table to write: FILE.csv or FILE.parquet."
+        ),
+    ],
 ) -> None:
-    """Export every trial row to CSV or Parquet (the issue's columns first)."""
+    """Export every trial row to CSV or Parquet: the trial's cell, status and measurements
+    first, then its settings and provenance. The database is only read."""
     from coalform.errors import CoalformError
     from coalform.experiments.store import ResultStore
 
+    db = _db_path(db_text)
+    if not output_text:
+        _fail("--output: the path is empty; give a FILE.csv or FILE.parquet")
+    output = Path(output_text)
     if output.suffix.lower() not in (".csv", ".parquet", ".pq"):
         _fail(f"{output}: the output must end in .csv or .parquet")
     try:
@@ -161,22 +217,25 @@ def export(
         _fail(str(exc))
     except sqlite3.Error as exc:
         _fail(f"{db}: not a readable results database: {exc}")
-    _err.print(f"wrote {n} rows to {output}")
+    _err.print(f"wrote {plural(n, 'row')} to {output}", markup=False, soft_wrap=True)
 
 
 @experiment_app.command("show")
 def show(
-    grid: Annotated[str, typer.Argument(help="A profile (paper, viability, quick) or GRID.toml.")],
+    grid: Annotated[str, typer.Argument(metavar="GRID", help=_GRID_HELP)],
 ) -> None:
     """Show a grid's size: trials by algorithm, and the combinations its rules exclude."""
     from collections import Counter
+
+    from rich.markup import escape
+    from rich.table import Table
 
     g = _grid(grid)
     trials = g.trials()
     by_algo = Counter(t.algorithm for t in trials)
     _out.print(
-        f"[bold]{g.name}[/] ({g.source}): {len(trials)} trials, "
-        f"{len(g.combinations())} combinations x {g.instances} instances, "
+        f"[bold]{escape(g.name)}[/] ({escape(str(g.source))}): {plural(len(trials), 'trial')}, "
+        f"{plural(len(g.combinations()), 'combination')} x {plural(g.instances, 'instance')}, "
         f"time limit {g.time_limit_s:g} s, memory limit "
         f"{g.memory_limit_bytes if g.memory_limit_bytes is not None else 'none'}",
         markup=True,

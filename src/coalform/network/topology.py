@@ -7,6 +7,7 @@ counts between agents are hop counts between their hosts' nodes.
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
@@ -20,7 +21,13 @@ from coalform.errors import TopologyError
 if TYPE_CHECKING:  # networkx is imported lazily: the complete network never needs it
     import networkx as nx
 
-__all__ = ["Topology", "parse_topology"]
+__all__ = [
+    "TOPOLOGY_FORMS",
+    "TOPOLOGY_NAMES",
+    "Topology",
+    "check_topology_spec",
+    "parse_topology",
+]
 
 _CACHE_CELLS = 16_000_000
 """Distance entries (int32) the BFS-row cache may hold: about 64 MB."""
@@ -172,14 +179,82 @@ class Topology:
         return int(nx.diameter(self.graph)) if self.n > 1 else 0
 
 
+TOPOLOGY_NAMES: tuple[str, ...] = ("complete", "geometric", "grid", "ring", "path", "small-world")
+"""Every topology name (``line`` is accepted as another name for ``path``); the grid loader
+checks against this list too."""
+
+TOPOLOGY_FORMS = "complete, geometric:RADIUS, grid, ring, path or small-world:K,P"
+"""The spec forms, for messages and help texts."""
+
+_MAX_RADIUS = math.sqrt(2.0)
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]{1,3})?")
+
+
+def check_topology_spec(spec: object) -> tuple[str, tuple[float, ...]]:
+    """Parse a topology spec strictly, without building it: ``(name, arguments)``.
+
+    ``complete``, ``grid``, ``ring`` and ``path`` take no argument; ``geometric:RADIUS``
+    needs ``0 < RADIUS <= sqrt(2)`` (the unit square's diagonal: at sqrt(2) every robot
+    reaches every other); ``small-world:K,P`` needs an even integer ``K >= 2`` (K/2
+    neighbours on either side of the ring) and ``0 <= P <= 1``. Raises
+    :class:`TopologyError` with the reason.
+
+    Examples
+    --------
+    >>> check_topology_spec("small-world:4,0.1")
+    ('small-world', (4, 0.1))
+    >>> check_topology_spec("grid:5")
+    Traceback (most recent call last):
+    ...
+    coalform.errors.TopologyError: topology 'grid:5': grid takes no argument (write 'grid')
+    """
+    if not isinstance(spec, str):
+        raise TopologyError(f"topology {spec!r}: must be a string ({TOPOLOGY_FORMS})")
+    name, colon, arg = spec.strip().partition(":")
+    name = name.strip().lower()
+    arg = arg.strip()
+    name = "path" if name == "line" else name
+    if name not in TOPOLOGY_NAMES:
+        raise TopologyError(f"unknown topology {spec!r}; use {TOPOLOGY_FORMS}")
+
+    def bad(why: str) -> TopologyError:
+        return TopologyError(f"topology {spec!r}: {why}")
+
+    if name in ("complete", "grid", "ring", "path"):
+        if colon:
+            raise bad(f"{name} takes no argument (write {name!r})")
+        return name, ()
+    if name == "geometric":
+        if not _DECIMAL.fullmatch(arg):
+            if arg.lower().lstrip("+-") in ("nan", "inf", "infinity"):
+                raise bad(f"the radius must be a finite number, got {arg!r}")
+            raise bad("write geometric:RADIUS with RADIUS a number, e.g. geometric:0.3")
+        radius = float(arg)
+        if not 0 < radius <= _MAX_RADIUS:
+            raise bad(
+                f"the radius must be in (0, {_MAX_RADIUS:.4f}] (the unit square's diagonal), "
+                f"got {radius:g}"
+            )
+        return name, (radius,)
+    parts = [a.strip() for a in arg.split(",")] if colon else []
+    if len(parts) != 2 or not parts[0].isdigit() or not _DECIMAL.fullmatch(parts[1]):
+        raise bad("write small-world:K,P with K an even integer and P a probability, e.g. 4,0.1")
+    k, p = int(parts[0]), float(parts[1])
+    if k < 2 or k % 2:
+        raise bad(f"K must be an even integer >= 2 (K/2 neighbours either side), got {k}")
+    if not 0 <= p <= 1:
+        raise bad(f"P is a rewiring probability and must be in [0, 1], got {p:g}")
+    return name, (k, p)
+
+
 def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) -> Topology:
-    """Build a topology from a spec string.
+    """Build a topology from a spec string (checked by :func:`check_topology_spec`).
 
     ``complete``; ``geometric:RADIUS`` (robots uniform in the unit square, linked within
     RADIUS); ``grid`` (a near-square 4-neighbour grid, row by row); ``ring``; ``path`` (a line,
     robot ``i`` linked to ``i + 1``: the worst-case diameter);
-    ``small-world:K,P`` (connected Watts-Strogatz, K neighbours, rewiring probability P).
-    Random topologies draw from ``rng``.
+    ``small-world:K,P`` (connected Watts-Strogatz, K neighbours, rewiring probability P;
+    ``K < n``). Random topologies draw from ``rng``.
 
     Examples
     --------
@@ -188,46 +263,43 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
     >>> parse_topology("complete", 5).complete
     True
     """
-    name, _, arg = spec.partition(":")
-    name = name.strip().lower()
+    name, args = check_topology_spec(spec)
     rng = rng if rng is not None else np.random.default_rng(0)
     if name == "complete":
         return Topology(n, "complete")
     import networkx as nx
 
+    if name == "ring":
+        return Topology(n, "ring", nx.cycle_graph(n))
+    if name == "path":
+        return Topology(n, "path", nx.path_graph(n))
+    if name == "grid":
+        cols = max(1, math.ceil(math.sqrt(n)))
+        g = nx.Graph()
+        g.add_nodes_from(range(n))
+        for i in range(n):
+            if (i + 1) % cols and i + 1 < n:
+                g.add_edge(i, i + 1)
+            if i + cols < n:
+                g.add_edge(i, i + cols)
+        return Topology(n, "grid", g)
+    if name == "geometric":
+        radius = args[0]
+        pos = rng.random((n, 2))
+        g = nx.random_geometric_graph(n, radius, pos=dict(enumerate(pos.tolist())))
+        return Topology(n, f"geometric:{radius:g}", g)
+    k, p = int(args[0]), args[1]
+    canonical = f"small-world:{k},{p:g}"
+    if k >= n:
+        raise TopologyError(
+            f"topology {spec!r}: K must be below the number of robots ({n}), got {k}"
+        )
+    seed = int(rng.integers(0, 2**31 - 1))
     try:
-        if name == "ring":
-            return Topology(n, "ring", nx.cycle_graph(n))
-        if name in ("path", "line"):
-            return Topology(n, "path", nx.path_graph(n))
-        if name == "grid":
-            cols = max(1, math.ceil(math.sqrt(n)))
-            g = nx.Graph()
-            g.add_nodes_from(range(n))
-            for i in range(n):
-                if (i + 1) % cols and i + 1 < n:
-                    g.add_edge(i, i + 1)
-                if i + cols < n:
-                    g.add_edge(i, i + cols)
-            return Topology(n, "grid", g)
-        if name == "geometric":
-            radius = float(arg)
-            if radius <= 0:
-                raise ValueError("radius must be > 0")
-            pos = rng.random((n, 2))
-            g = nx.random_geometric_graph(n, radius, pos=dict(enumerate(pos.tolist())))
-            return Topology(n, f"geometric:{radius:g}", g)
-        if name == "small-world":
-            k_str, p_str = arg.split(",")
-            k, p = int(k_str), float(p_str)
-            seed = int(rng.integers(0, 2**31 - 1))
-            g = nx.connected_watts_strogatz_graph(n, k, p, tries=100, seed=seed)
-            return Topology(n, f"small-world:{k},{p:g}", g)
-    except TopologyError:
-        raise
-    except (ValueError, nx.NetworkXError) as exc:
-        raise TopologyError(f"topology {spec!r}: {exc}") from exc
-    raise TopologyError(
-        f"unknown topology {spec!r}; use complete, geometric:RADIUS, grid, ring, path or"
-        " small-world:K,P"
-    )
+        g = nx.connected_watts_strogatz_graph(n, k, p, tries=100, seed=seed)
+    except nx.NetworkXError:
+        raise TopologyError(
+            f"topology {spec!r}: no connected small-world graph over {n} robots in 100 draws;"
+            " raise K or lower P"
+        ) from None
+    return Topology(n, canonical, g)
