@@ -460,12 +460,13 @@ def list_algorithms(
 
     table = Table(title="coalform algorithms", show_lines=True, expand=False)
     table.add_column("name", no_wrap=True, style="bold")
-    table.add_column("summary (applies to)", ratio=3, overflow="fold")
+    table.add_column("summary; applies to", ratio=3, overflow="fold")
     table.add_column("parameters=default", ratio=2, overflow="fold")
     if wide:
         table.add_column("source", ratio=2, overflow="fold")
     for d in described:
-        cells = [d["name"], f"{d['summary']}\n({d['applies_to']})", _param_lines(d["params"])]
+        summary = f"{d['summary']}\napplies to: {d['applies_to']}"
+        cells = [d["name"], summary, _param_lines(d["params"])]
         if wide:
             cells.append(d["source"])
         table.add_row(*cells)

@@ -13,7 +13,6 @@ from itertools import chain, combinations, islice
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import linear_sum_assignment
 
 __all__ = ["cheapest_coalition", "combination_blocks", "matching_bundle", "staffing_roles"]
 
@@ -198,6 +197,8 @@ def matching_bundle(cap: NDArray[np.bool_], need: NDArray[np.int64]) -> NDArray[
     ok = cap[cols][:, slots].T  # (slots, candidates)
     big = float(cap.shape[0]) * (k + 1)
     cost = np.where(ok, cols[None, :].astype(float), big)
+    from scipy.optimize import linear_sum_assignment  # lazily: `coalform algorithms` is fast
+
     rows, chosen = linear_sum_assignment(cost)
     if not ok[rows, chosen].all():
         return None
@@ -208,6 +209,8 @@ def staffing_roles(cap: NDArray[np.bool_], need: NDArray[np.int64]) -> NDArray[n
     """For a bundle (rows of ``cap``), the required-service index each member performs."""
     slots = np.repeat(np.arange(len(need)), need)
     ok = cap[:, slots]
+    from scipy.optimize import linear_sum_assignment
+
     rows, cols = linear_sum_assignment((~ok).astype(float))
     if not ok[rows, cols].all():
         return None

@@ -6,7 +6,6 @@ Heavy imports happen inside the commands, so ``coalform --help`` stays fast. ``s
 
 from __future__ import annotations
 
-import sqlite3
 from pathlib import Path
 from typing import Annotated
 
@@ -133,6 +132,8 @@ def status(
     from rich.markup import escape
     from rich.table import Table
 
+    import sqlite3
+
     from coalform.errors import CoalformError
     from coalform.experiments.store import ResultStore
 
@@ -200,6 +201,8 @@ def export(
 ) -> None:
     """Export every trial row to CSV or Parquet: the trial's cell, status and measurements
     first, then its settings and provenance. The database is only read."""
+    import sqlite3
+
     from coalform.errors import CoalformError
     from coalform.experiments.store import ResultStore
 
