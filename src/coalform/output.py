@@ -108,9 +108,7 @@ def _target(path: str | os.PathLike[str]) -> tuple[str, Path, os.stat_result | N
     if shown.endswith(os.sep) and (st is None or not stat.S_ISDIR(st.st_mode)):
         raise OutputError(f"{shown}: cannot write: a file name cannot end in {os.sep!r}")
     if st is not None and not stat.S_ISREG(st.st_mode) and not _direct(st):
-        raise OutputError(
-            f"{shown}: cannot write: it is {_kind(st.st_mode)}, not a regular file"
-        )
+        raise OutputError(f"{shown}: cannot write: it is {_kind(st.st_mode)}, not a regular file")
     return shown, target, st
 
 

@@ -129,10 +129,10 @@ def status(
     db_text: Annotated[str, typer.Option("--db", metavar="FILE", help="Results database.")],
 ) -> None:
     """Summarise what is done and what remains, by algorithm and status (read-only)."""
+    import sqlite3
+
     from rich.markup import escape
     from rich.table import Table
-
-    import sqlite3
 
     from coalform.errors import CoalformError
     from coalform.experiments.store import ResultStore
