@@ -166,10 +166,11 @@ def _complete_algorithm(incomplete: str) -> list[str]:
     return [name for name in available() if name.startswith(incomplete)]
 
 
-def _output_path(text: str, option: str) -> Path:
+def _output_path(text: str, option: str) -> str:
+    # kept a string: Path("") is "." and Path("dir/") drops the slash the writer checks
     if not text:
         fail(f"{option}: the path is empty; give a file name")
-    return Path(text)
+    return text
 
 
 # -- commands ---------------------------------------------------------------------------------
@@ -298,7 +299,7 @@ def solve(
     try:
         check_topology_spec(topology)
     except CoalformError as exc:
-        fail(f"--topology: {exc}")
+        fail(str(exc))
     problem = _load(problem_file)
     try:
         outcome = run(

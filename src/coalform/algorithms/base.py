@@ -251,8 +251,8 @@ def parse_param_value(raw: Any, hint: Any) -> Any:
             value = raw
         else:
             text = str(raw).strip()
-            if len(text) > 40:
-                raise ValueError(f"must be an integer of at most 19 digits, got {text[:20]!r}...")
+            if len(text.lstrip("+-")) > 19:  # beyond int64 (and no huge int parsing)
+                raise ValueError(f"must be an integer with |x| < 2**63, got {text[:24]!r}...")
             try:
                 value = int(text)
             except ValueError:
