@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from coalform.algorithms import Algorithm, RunResult, register
+from coalform.algorithms import Algorithm, RunResult
 from coalform.algorithms.base import parse_param_value
 from coalform.allocation import Allocation
 from coalform.cli import app
