@@ -287,7 +287,8 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
                 elif s in listed:
                     issues.append(Issue(spath, f"service {s} listed twice"))
                     ok = False
-                listed.add(s)
+                else:  # only integers: a list there is unhashable
+                    listed.add(s)
         if ok:
             robots.append(Robot(rid, frozenset(services)))
     return robots
