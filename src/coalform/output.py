@@ -141,7 +141,7 @@ def open_output(
     """
     if mode not in ("w", "wb"):
         raise ValueError(f"mode must be 'w' or 'wb', not {mode!r}")
-    return _open_output(path, mode)
+    return _open_output(path, mode)  # type: ignore[return-value]
 
 
 @contextlib.contextmanager

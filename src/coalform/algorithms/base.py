@@ -265,17 +265,17 @@ def parse_param_value(raw: Any, hint: Any) -> Any:
             raise ValueError(f"must be a number, got {raw!r}")
         if isinstance(raw, int | float):
             try:
-                value = float(raw)
+                number = float(raw)
             except OverflowError:
                 raise ValueError(f"must be a finite number, got {raw!r}") from None
         else:
             try:
-                value = float(str(raw).strip())
+                number = float(str(raw).strip())
             except ValueError:
                 raise ValueError(f"must be a number, got {raw!r}") from None
-        if not math.isfinite(value):
+        if not math.isfinite(number):
             raise ValueError(f"must be a finite number, got {raw!r}")
-        return value
+        return number
     if hint is str:
         return str(raw)
     raise TypeError(f"unsupported parameter type {hint!r}")

@@ -108,7 +108,7 @@ def run(
     except KeyboardInterrupt:
         _fail("interrupted: rerun the same command to resume", code=130)
     statuses = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_status.items())) or "none"
-    where = summary.scheduler or plural(summary.workers, "local worker")
+    where = summary.scheduler or plural(summary.workers or 0, "local worker")
     _err.print(
         f"{summary.grid}: {plural(summary.completed, 'trial')} run ({statuses}), "
         f"{summary.skipped} already done, {summary.remaining} remaining, in "
