@@ -760,3 +760,21 @@ def test_start_up_loads_no_heavy_module() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[]"
+
+
+def test_the_lazy_package_keeps_its_public_functions() -> None:
+    code = (
+        "import coalform.solve, coalform.optimal, coalform; import sys;"
+        "assert 'numpy' in sys.modules;"
+        "assert callable(coalform.solve) and callable(coalform.optimal);"
+        "from coalform import Problem, generate, solve, check, __version__;"
+        "print(solve.__module__, coalform.optimal.__module__)"
+    )
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.split() == ["coalform.solve", "coalform.optimal"]
+    proc = subprocess.run(
+        [sys.executable, "-c", "import coalform, sys; print('numpy' in sys.modules)"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.stdout.strip() == "False"

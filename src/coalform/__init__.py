@@ -12,6 +12,8 @@ line start without loading numpy, scipy or networkx.
 from __future__ import annotations
 
 import importlib
+import sys
+import types
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -67,6 +69,20 @@ __all__ = [
     "register",
     "solve",
 ]
+
+
+class _Package(types.ModuleType):
+    """``coalform``: importing the submodules ``coalform.solve`` or ``coalform.optimal`` must not
+    replace the functions of the same name (the import system sets a package attribute per
+    submodule)."""
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        if name in _LAZY and isinstance(value, types.ModuleType):
+            return
+        super().__setattr__(name, value)
+
+
+sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str) -> Any:
