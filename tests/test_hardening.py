@@ -695,12 +695,18 @@ def test_version_and_h_everywhere() -> None:
 
 
 def test_algorithm_help_lists_every_name_and_completes_them() -> None:
-    from coalform.algorithms.registry import available
     from coalform.cli import _complete_algorithm
 
-    flat = " ".join(run("solve", "-h").stdout.split())
-    for name in available():
-        assert name in flat.replace("- ", "-"), name
+    # a fresh process: other tests register fake algorithms in this one
+    code = "from coalform.algorithms.registry import available; print(' '.join(available()))"
+    names = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    shown = subprocess.run(
+        [sys.executable, "-m", "coalform.cli", "solve", "-h"], capture_output=True, text=True
+    )
+    flat = " ".join(shown.stdout.split()).replace("- ", "-")
+    assert set(names.stdout.split()) >= {"optimal", "sda-m", "service-flow"}
+    for name in names.stdout.split():
+        assert name in flat, name
     assert _complete_algorithm("sda") == ["sda-m", "sda-sco"]
     env = {
         **os.environ,
