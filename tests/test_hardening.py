@@ -784,3 +784,11 @@ def test_the_lazy_package_keeps_its_public_functions() -> None:
         capture_output=True, text=True,
     )  # fmt: skip
     assert proc.stdout.strip() == "False"
+
+
+def test_experiment_run_refuses_a_non_file_database(tmp_path: Path) -> None:
+    fifo = tmp_path / "f.db"
+    os.mkfifo(fifo)
+    assert_exit(run("experiment", "run", "quick", "--db", tmp_path), 2, "is a directory")
+    assert_exit(run("experiment", "run", "quick", "--db", fifo), 2, "not a regular file")
+    assert listing(tmp_path) == ["f.db"]  # no lock file either

@@ -98,6 +98,9 @@ def run(
     from coalform.experiments.runner import run_experiment
 
     path = _db_path(db)
+    if path.exists() and not path.is_file():  # a directory, FIFO, device: never a database
+        kind = "a directory" if path.is_dir() else "not a regular file"
+        _fail(f"{path}: is {kind}, not a results database")
     g = _grid(grid)
     try:
         summary = run_experiment(
