@@ -766,6 +766,18 @@ def test_start_up_loads_no_heavy_module() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
     assert proc.stdout.strip() == "[]"
+    heavy = "('numpy', 'scipy', 'networkx', 'matplotlib', 'pandas', 'rich', 'pydantic')"
+    # typer 0.29 converts a sub-command's parameters with pydantic: `solve -h` loads it
+    for argv in (["--help"], ["--version"], ["solve", "-h"]):
+        if argv[0] == "solve":
+            heavy = heavy.replace(", 'pydantic'", "")
+        code = (
+            f"import sys; sys.argv = ['coalform', *{argv!r}]; from coalform.cli import main\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            f"print('LOADED', sorted(m for m in {heavy} if m in sys.modules))"
+        )
+        proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+        assert proc.stdout.splitlines()[-1] == "LOADED []", (argv, proc.stdout[-300:])
 
 
 def test_the_lazy_package_keeps_its_public_functions() -> None:
