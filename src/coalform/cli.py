@@ -104,18 +104,14 @@ def _json_default(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
-def parse_pairs(pairs: list[str], option: str) -> dict[str, str]:
-    """``["a=1", "b=x"]`` -> ``{"a": "1", "b": "x"}``; a malformed or repeated key fails (2)."""
-    parsed: dict[str, str] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            fail(f"{option} {pair!r}: use KEY=VALUE")
-        if key in parsed:
-            fail(f"{option} {key}: given more than once ({parsed[key]!r} and {value.strip()!r})")
-        parsed[key] = value.strip()
-    return parsed
+def _parse_params(pairs: list[str]) -> dict[str, str]:
+    from coalform.algorithms.base import parse_param_pairs
+    from coalform.errors import InvalidParameterError
+
+    try:
+        return parse_param_pairs(pairs)
+    except InvalidParameterError as exc:
+        fail(str(exc))
 
 
 def check_seed_option(seed: int, option: str = "--seed") -> int:
@@ -292,7 +288,7 @@ def solve(
     check_seed_option(seed)
     limit_s = parse_time_limit(time_limit)
     mem = parse_memory_limit(memory_limit)
-    params = parse_pairs(param or [], "--param")
+    params = _parse_params(param or [])
     alloc_path = (
         None if allocation_out is None else _output_path(allocation_out, "--allocation-out")
     )
