@@ -722,9 +722,12 @@ def test_algorithm_help_lists_every_name_and_completes_them() -> None:
 
 
 def test_the_algorithms_table_fits_80_columns() -> None:
-    from coalform.algorithms.registry import available, get
-
     env = {**os.environ, "COLUMNS": "80"}
+    listed = subprocess.run(  # a fresh process: other tests register fakes in this one
+        [sys.executable, "-m", "coalform.cli", "algorithms", "--json"],
+        capture_output=True, text=True, env=env, timeout=120,
+    )  # fmt: skip
+    described = {d["name"]: d for d in json.loads(listed.stdout)}
     proc = subprocess.run(
         [sys.executable, "-m", "coalform.cli", "algorithms"],
         capture_output=True, text=True, env=env, timeout=120,
@@ -734,9 +737,9 @@ def test_the_algorithms_table_fits_80_columns() -> None:
     assert max(len(line) for line in lines) <= 80
     assert "…" not in proc.stdout
     flat = proc.stdout.replace("│", " ")
-    for name in available():
+    for name, entry in described.items():
         assert name in flat
-        for param, spec in get(name).describe()["params"].items():
+        for param, spec in entry["params"].items():
             assert param in flat, (name, param)
             default = spec["default"]
             shown = "none" if default is None else str(default).lower()
