@@ -230,6 +230,8 @@ PARAMS = ["time_limit=nan", "time_limit=5", "method=milp", "method=x", "=", "a",
           "max_rounds=50", "max_rounds=-1", "max_rounds=1e3", "eps_inc=nan", "eps_dec=2",
           "trace=maybe", "eps_inc=0", "tolerance=inf"]  # fmt: skip
 MEMORY = ["lots", "0", "99999999999999999999GB", "2GB", "", "1e300GB", "none"]
+NETWORK = ["loss=nan", "loss=0.1", "x", "crash=2", "crash=0.2,at=1-3", "waypoint:1",
+           "rate=-1", "loss=1e300", "", "none", "latency=2ms,rate=250kbps"]  # fmt: skip
 ALGORITHMS = ["optimal", "grape", "rachna", "rachna-dt", "sda-m", "service-flow", "nope", ""]
 
 
@@ -260,6 +262,9 @@ def solve_args(draw: st.DrawFn, ws: Workspace) -> list[str]:
         args += ["--seed", draw(st.sampled_from(NUMBERS))]
     if draw(st.booleans()):
         args += ["--memory-limit", draw(st.sampled_from(MEMORY))]
+    if draw(st.booleans()):
+        option = draw(st.sampled_from(["--channel", "--failures", "--mobility", "--radio"]))
+        args += [option, draw(st.sampled_from(NETWORK))]
     if draw(st.booleans()):
         args += ["--allocation-out", draw(st.sampled_from([ws.fresh(), "", str(ws.folder)]))]
     if draw(st.booleans()):
