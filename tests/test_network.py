@@ -663,3 +663,20 @@ def test_outcome_reports_the_network_fields() -> None:
             100 * out.utility / out.optimal_utility_survivors
         )
     assert out.channel == "loss=0.1" and out.failures == "crash=0.1,at=0-2"
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.floats(0.05, 0.5))
+def test_the_survivors_fast_path_equals_the_exact_milp(seed: int, fraction: float) -> None:
+    from coalform.optimal import optimal
+    from coalform.problem import Problem
+    from coalform.survivors import greedy_lower_bound, lp_upper_bound, survivors_optimum
+
+    p = generate(24, 50, 3, 2, seed=seed)
+    rng = np.random.default_rng(seed)
+    keep = rng.random(24) >= fraction
+    sub = Problem.from_arrays(p.capability[keep], p.requirements, p.utilities)
+    exact = optimal(sub, method="milp", time_limit=None, cache=False)
+    value, proven, _ = survivors_optimum(sub)
+    assert proven and value == exact.utility
+    assert greedy_lower_bound(sub) <= exact.utility <= lp_upper_bound(sub) + 1e-6

@@ -40,6 +40,7 @@ from coalform.optimal import optimal
 from coalform.outcome import Outcome, Status, json_extras
 from coalform.problem.model import Problem
 from coalform.seeding import network_generators, run_generators
+from coalform.survivors import survivors_optimum
 
 __all__ = ["NetworkSpecs", "optimal_utility", "optimal_utility_survivors", "solve"]
 
@@ -60,9 +61,10 @@ def optimal_utility_survivors(
     problem: Problem, failed: Sequence[int] | np.ndarray, *, time_limit: float | None = 60.0
 ) -> tuple[float, bool]:
     """``(value, proven)`` of the optimum over the robots not in ``failed`` (robot positions):
-    the exact optimum code (max-flow, else the MILP, whose bound is given when it is not
-    proven within ``time_limit``). Cached per process by problem and failed set, so every
-    algorithm facing one failure draw pays for it once.
+    :func:`coalform.survivors.survivors_optimum` (max-flow; else a greedy lower bound meeting
+    the LP bound; else the exact MILP, whose bound is given when it is not proven within
+    ``time_limit``). Cached per process by problem and failed set, so every algorithm facing
+    one failure draw pays for it once.
 
     Examples
     --------
@@ -87,7 +89,8 @@ def optimal_utility_survivors(
         survivors = Problem.from_arrays(
             problem.capability[keep], problem.requirements, problem.utilities
         )
-        value = optimal_utility(survivors, time_limit=time_limit)
+        v, proven, _ = survivors_optimum(survivors, time_limit=time_limit)
+        value = (v, proven)
     _SURVIVORS[key] = value
     if len(_SURVIVORS) > _SURVIVORS_KEPT:
         _SURVIVORS.popitem(last=False)
