@@ -42,7 +42,7 @@ from coalform.problem.model import Problem
 from coalform.seeding import network_generators, run_generators
 from coalform.survivors import survivors_optimum
 
-__all__ = ["NetworkSpecs", "optimal_utility", "optimal_utility_survivors", "solve"]
+__all__ = ["NetworkSpecs", "optimal_utility", "optimal_utility_survivors", "setup_run", "solve"]
 
 log = logging.getLogger(__name__)
 
@@ -142,21 +142,21 @@ class _Executed:
     failed: np.ndarray
 
 
-def _execute(
+def _setup(
     problem: Problem,
-    algorithm: Algorithm[Any],
-    topology_spec: str | Topology,
+    topology: str | Topology,
     seed: int | None,
     specs: NetworkSpecs | None = None,
     network_seed: int | None = None,
     window: tuple[int, int] | None = None,
-) -> _Executed:
+    engine_type: type[Engine] = Engine,
+) -> tuple[Engine, np.random.Generator, Network | None]:
     specs = specs if specs is not None else NetworkSpecs()
     gens = run_generators(seed)
-    topology = (
-        topology_spec
-        if isinstance(topology_spec, Topology)
-        else parse_topology(topology_spec, problem.n_robots, gens["topology"])
+    topo = (
+        topology
+        if isinstance(topology, Topology)
+        else parse_topology(topology, problem.n_robots, gens["topology"])
     )
     network = None
     if not specs.off:
@@ -169,27 +169,74 @@ def _execute(
             )
         )
         network = Network(
-            topology,
+            topo,
             channel=specs.channel,
             failures=schedule,
             mobility=specs.mobility,
             channel_rng=gens["channel"],
             mobility_rng=ngens["mobility"],
         )
-    engine = Engine(
+    engine = engine_type(
         n_robots=problem.n_robots,
         n_tasks=problem.n_tasks,
         n_services=problem.service_types,
-        topology=topology,
+        topology=topo,
         network=network,
         radio=specs.radio,
     )
+    return engine, gens["algorithm"], network
+
+
+def setup_run(
+    problem: Problem,
+    *,
+    topology: str | Topology = "complete",
+    seed: int | None = 0,
+    engine_type: type[Engine] = Engine,
+    channel: str | ChannelSpec | None = None,
+    failures: str | FailureSpec | None = None,
+    mobility: str | MobilitySpec | None = None,
+    radio: str | RadioSpec | None = None,
+    network_seed: int | None = None,
+    crash_window: tuple[int, int] | None = None,
+) -> tuple[Engine, np.random.Generator]:
+    """The engine and the algorithm's generator of one run, exactly as :func:`solve` makes them.
+
+    ``seed`` is split into independent streams (:func:`coalform.seeding.run_generators`): a
+    random topology spec is drawn from the ``topology`` stream, the algorithm gets the
+    ``algorithm`` stream. ``engine_type`` lets the conformance suite
+    (:mod:`coalform.testing`) observe a run through an :class:`Engine` subclass. The network
+    options are :func:`solve`'s; a failures spec without ``at`` needs ``crash_window``.
+
+    Examples
+    --------
+    >>> from coalform.problem import generate
+    >>> engine, rng = setup_run(generate(10, 50, 2, 1, seed=0), topology="ring", seed=3)
+    >>> engine.topology.spec, engine.topology.n, float(rng.random()) == float(rng.random())
+    ('ring', 10, False)
+    """
+    specs = NetworkSpecs.parse(channel=channel, failures=failures, mobility=mobility, radio=radio)
+    engine, rng, _ = _setup(problem, topology, seed, specs, network_seed, crash_window, engine_type)
+    return engine, rng
+
+
+def _execute(
+    problem: Problem,
+    algorithm: Algorithm[Any],
+    topology_spec: str | Topology,
+    seed: int | None,
+    specs: NetworkSpecs | None = None,
+    network_seed: int | None = None,
+    window: tuple[int, int] | None = None,
+) -> _Executed:
+    engine, rng, network = _setup(problem, topology_spec, seed, specs, network_seed, window)
     t0 = time.perf_counter()
-    result = algorithm.run(problem, engine=engine, rng=gens["algorithm"])
+    result = algorithm.run(problem, engine=engine, rng=rng)
     elapsed = time.perf_counter() - t0
     stats = engine.stats()
     failed = network.failed_robots(stats.rounds) if network is not None else np.zeros(0, np.int64)
-    return _Executed(result, stats, elapsed, topology.spec, failed)
+    spec = (network.base if network is not None else engine.topology).spec
+    return _Executed(result, stats, elapsed, spec, failed)
 
 
 def solve(
