@@ -15,18 +15,19 @@ import logging
 import math
 import weakref
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import maximum_flow
 
 from coalform.algorithms.arrays import group_by
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError, NotApplicableError
 from coalform.problem.model import Problem
+
+if TYPE_CHECKING:
+    pass
 
 __all__ = ["Optimal", "OptimalParams", "OptimalSolution", "optimal", "type_service_flow"]
 
@@ -84,6 +85,9 @@ def type_service_flow(problem: Problem) -> tuple[int, NDArray[np.int64]]:
     >>> value, f.tolist()
     (2, [[1, 0], [0, 1]])
     """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import maximum_flow
+
     types, _, counts = problem.robot_types
     T, S = types.shape
     n = int(counts.sum())
@@ -125,6 +129,7 @@ def _allocate_from_type_flow(problem: Problem, f: NDArray[np.int64]) -> Allocati
 
 def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
     """The integer program over robot types; see the module docstring."""
+    import scipy.sparse as sp
     from scipy.optimize import Bounds, LinearConstraint
 
     types, type_of, counts = problem.robot_types

@@ -18,7 +18,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from coalform.errors import InvalidParameterError
@@ -161,6 +160,8 @@ class Network:
     def epoch(self) -> NetworkEpoch:
         """The routing topology of the current round (links among up robots) and its
         component labels, built on first use in a round."""
+        import scipy.sparse as sp
+
         if self._epoch is None:
             phys = self.physical()
             if not self.down.any():

@@ -12,14 +12,13 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
 import numpy as np
-import scipy.sparse as sp
 from numpy.typing import NDArray
-from scipy.sparse.csgraph import shortest_path
 
 from coalform.errors import TopologyError
 
-if TYPE_CHECKING:  # networkx is imported lazily: the complete network never needs it
+if TYPE_CHECKING:  # imported lazily: `coalform --help` and the complete network need neither
     import networkx as nx
+    import scipy.sparse as sp
 
 __all__ = [
     "TOPOLOGY_FORMS",
@@ -63,6 +62,8 @@ class Topology:
     )
 
     def __post_init__(self) -> None:
+        import scipy.sparse as sp
+
         if self.graph is None:
             return
         self._sparse = True
@@ -99,6 +100,8 @@ class Topology:
         >>> Topology.from_adjacency(3, adj, "two-and-one").hops(np.array([0, 0]), np.array([1, 2]))
         array([ 1, -1])
         """
+        import scipy.sparse as sp
+
         adj = sp.csr_array(adjacency)
         if adj.shape != (n, n):
             raise TopologyError(f"topology {spec}: adjacency of shape {adj.shape} for {n} nodes")
@@ -136,6 +139,8 @@ class Topology:
     @property
     def adjacency(self) -> sp.csr_array:
         """``(n, n)`` 0/1 CSR adjacency (built on demand for the complete network)."""
+        import scipy.sparse as sp
+
         if self._adj is None:
             full = np.ones((self.n, self.n), dtype=np.int8)
             np.fill_diagonal(full, 0)
@@ -153,6 +158,8 @@ class Topology:
         return max(64, _CACHE_CELLS // max(self.n, 1))
 
     def _ensure_rows(self, nodes: list[int]) -> None:
+        from scipy.sparse.csgraph import shortest_path
+
         missing = [v for v in nodes if v not in self._rows]
         if not missing:
             return
@@ -388,6 +395,7 @@ def geometric_adjacency(positions: NDArray[np.float64], radius: float) -> sp.csr
     >>> geometric_adjacency(pts, 0.1).toarray().tolist()
     [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
     """
+    import scipy.sparse as sp
     from scipy.spatial import cKDTree
 
     n = len(positions)
