@@ -96,6 +96,7 @@ class Topology:
 
         Examples
         --------
+        >>> import scipy.sparse as sp
         >>> adj = sp.csr_array(np.array([[0, 1, 0], [1, 0, 0], [0, 0, 0]]))
         >>> Topology.from_adjacency(3, adj, "two-and-one").hops(np.array([0, 0]), np.array([1, 2]))
         array([ 1, -1])
