@@ -115,8 +115,9 @@ nav:
       - coalform.allocation: api/allocation.md
       - coalform.optimal: api/optimal.md
       - coalform.algorithms: api/algorithms.md
+      - Built-in algorithms: api/builtin-algorithms.md
       - coalform.network: api/network.md
       - coalform.experiments: api/experiments.md
       - coalform.analysis: api/analysis.md
       - coalform.testing: api/testing.md
-      - Errors, seeds, limits: api/support.md
+      - Errors, seeds, limits, outputs: api/support.md

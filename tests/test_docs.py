@@ -108,3 +108,17 @@ def test_rst_literal_blocks_become_fenced_code() -> None:
         "Intro.\n\nFormat:\n\n```\na = 1\n  b\n\nc\n```\n\nAfter."
     )
     assert roles._literal_blocks("No block::\nhere") == "No block::\nhere"
+
+
+def test_every_module_has_an_api_page() -> None:
+    src = ROOT / "src"
+    modules = {
+        ".".join(p.relative_to(src).with_suffix("").parts).removesuffix(".__init__")
+        for p in (src / "coalform").rglob("*.py")
+    }
+    # the command line is documented by `coalform --help` and the guide, not as an API
+    modules = {m for m in modules if m.rsplit(".", 1)[-1] not in {"cli", "console"}}
+    documented = set()
+    for page in (DOCS / "api").glob("*.md"):
+        documented |= set(re.findall(r"^::: ([\w.]+)", page.read_text(encoding="utf-8"), re.M))
+    assert modules <= documented, sorted(modules - documented)
