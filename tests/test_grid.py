@@ -451,3 +451,12 @@ def test_parse_duration() -> None:
     for bad in ("0s", "-1", "ten", True, "5 weeks"):
         with pytest.raises(ValueError):
             parse_duration(bad)  # type: ignore[arg-type]
+
+
+def test_parse_duration_refuses_more_than_a_year() -> None:
+    from coalform.limits import MAX_TIME_LIMIT_S
+
+    assert parse_duration(MAX_TIME_LIMIT_S) == MAX_TIME_LIMIT_S
+    for bad in (1e300, "400d", MAX_TIME_LIMIT_S * 2):
+        with pytest.raises(ValueError, match="longer than a year"):
+            parse_duration(bad)

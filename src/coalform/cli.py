@@ -33,6 +33,7 @@ from coalform.console import (
     plural,
 )
 from coalform.errors import CoalformError
+from coalform.limits import MAX_TIME_LIMIT_S
 
 if TYPE_CHECKING:
     from coalform.outcome import Outcome
@@ -44,8 +45,6 @@ CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
 MAX_SEED = 2**63 - 1
 """Seeds are integers in ``0..MAX_SEED`` (they are stored as SQLite integers)."""
-MAX_TIME_LIMIT_S = 366 * 24 * 3600.0
-"""The longest time limit accepted: a (leap) year, in seconds."""
 DEFAULT_TIME_LIMIT = "3600"
 """``solve``'s default time limit (seconds): no run goes on for ever by accident."""
 

@@ -22,6 +22,9 @@ from typing import Any, Literal
 
 __all__ = ["MAX_MEMORY", "Limited", "parse_memory", "run_limited"]
 
+MAX_TIME_LIMIT_S = 366 * 24 * 3600.0
+"""The largest wall-clock limit anything accepts (a year): beyond it ``poll`` would overflow."""
+
 MAX_MEMORY = 2**60
 """The largest memory limit accepted (1 EiB): the address-space limit must fit the OS's."""
 

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from coalform.errors import InvalidGridError, Issue
+from coalform.limits import MAX_TIME_LIMIT_S
 from coalform.seeding import derive_seed
 
 DEFAULT_RADIO = "latency=2ms,rate=250kbps"
@@ -103,6 +104,8 @@ def parse_duration(value: str | int | float) -> float:
         seconds = float(match.group(1)) * _DURATION_UNITS[match.group(2).lower()]
     if not math.isfinite(seconds) or seconds <= 0:
         raise ValueError(f"{value!r} must be a positive duration")
+    if seconds > MAX_TIME_LIMIT_S:
+        raise ValueError(f"{value!r} is longer than a year ({MAX_TIME_LIMIT_S:.0f} s)")
     return seconds
 
 
