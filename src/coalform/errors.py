@@ -41,12 +41,18 @@ class Issue:
 class _IssuesError(CoalformError):
     """An error that carries every issue found in one input, not just the first."""
 
-    def __init__(self, issues: Sequence[Issue], *, source: str | None = None) -> None:
+    def __init__(
+        self, issues: Sequence[Issue], *, source: str | None = None, more: str | None = None
+    ) -> None:
         self.issues: tuple[Issue, ...] = tuple(issues)
         self.source = source
+        self.more = more
+        """When the report was capped: what was left out (``"... and 12 more"``), else None."""
         where = f"{source}: " if source else ""
         lines = "\n".join(f"  {issue}" for issue in self.issues)
-        super().__init__(f"{where}{len(self.issues)} problem(s) found\n{lines}")
+        count = f"{len(self.issues)}" if more is None else f"more than {len(self.issues)}"
+        tail = "" if more is None else f"\n  {more}"
+        super().__init__(f"{where}{count} problem(s) found\n{lines}{tail}")
 
 
 class InvalidProblemError(_IssuesError):

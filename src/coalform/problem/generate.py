@@ -34,7 +34,7 @@ import numpy as np
 from coalform.errors import InvalidParameterError
 from coalform.problem.model import MAX_SERVICE_TYPES, Problem
 
-__all__ = ["UTILITY_RANGE", "GeneratorParams", "generate"]
+__all__ = ["UTILITY_RANGE", "GeneratorParams", "check_memory", "generate", "memory_needed"]
 
 UTILITY_RANGE = (1, 50)
 """Inclusive range of task utilities (the paper's experimental design)."""
@@ -130,18 +130,71 @@ def generate(
     """
     params = GeneratorParams(robots, percent_tasks, service_types, services_per_robot, seed)
     n, S, k, m = robots, service_types, services_per_robot, params.n_tasks
+    check_memory(params)
     rng = np.random.default_rng(seed)
-    keys = rng.random((n, S))
-    services = np.argsort(keys, axis=1, kind="stable")[:, :k]
+    # Step 2 in blocks of rows: rng.random fills C order, so consecutive blocks draw exactly
+    # the keys of one (n, S) draw, without holding n * S keys and their argsort at once.
+    small = np.int16 if S <= np.iinfo(np.int16).max else np.int64
+    services = np.empty((n, k), dtype=small)
+    block = max(1, _BLOCK_KEYS // S)
+    for lo in range(0, n, block):
+        keys = rng.random((min(block, n - lo), S))
+        services[lo : lo + len(keys)] = np.argsort(keys, axis=1, kind="stable")[:, :k]
     capability = np.zeros((n, S), dtype=bool)
     np.put_along_axis(capability, services, True, axis=1)
     planted_service = np.take_along_axis(services, rng.integers(0, k, n)[:, None], axis=1)[:, 0]
+    del services
     order = rng.permutation(n)
     planted_task = np.empty(n, dtype=np.int64)
     planted_task[order[:m]] = np.arange(m)
     planted_task[order[m:]] = rng.integers(0, m, n - m)
-    requirements = np.zeros((m, S), dtype=np.int64)
-    np.add.at(requirements, (planted_task, planted_service), 1)
+    del order
+    requirements = np.bincount(
+        planted_task * S + planted_service.astype(np.int64), minlength=m * S
+    ).reshape(m, S)
     lo, hi = UTILITY_RANGE
     utilities = rng.integers(lo, hi + 1, m)
     return Problem.from_arrays(capability, requirements, utilities, generator=params.to_dict())
+
+
+_BLOCK_KEYS = 1 << 22
+"""Random keys drawn per block in step 2 (32 MiB of doubles)."""
+
+
+def memory_needed(params: GeneratorParams) -> int:
+    """Bytes ``generate`` and writing its JSON need at their peak, estimated from the sizes.
+
+    Per robot: the capability row (``S`` bytes), the planted services (``2k``), the planted
+    task, permutation and id columns (8 each), the JSON line and its Python string (~3 times the
+    line, ~``20 + 3k`` characters); per task: the requirement row (``8S``, twice while checked)
+    and its line; plus the key block.
+    """
+    n, S, k, m = params.robots, params.service_types, params.services_per_robot, params.n_tasks
+    line = 24 + 3 * k + len(str(n))
+    per_robot = S + 2 * k + 8 * 4 + 3 * line + 64
+    per_task = 16 * S + 8 * 3 + 3 * (40 + 8 * min(S, k * max(1, n // m))) + 64
+    return n * per_robot + m * per_task + 3 * 8 * _BLOCK_KEYS
+
+
+def check_memory(params: GeneratorParams, available: int | None = None) -> None:
+    """Refuse, with :class:`InvalidParameterError`, a problem that would not fit in memory.
+
+    ``available`` defaults to what the machine has available now (``psutil``).
+
+    Examples
+    --------
+    >>> check_memory(GeneratorParams(10**9, 10, 10, 5, 0), available=16 * 2**30)
+    Traceback (most recent call last):
+    ...
+    coalform.errors.InvalidParameterError: generator: robots: 1000000000 robots need about ...
+    """
+    if available is None:
+        import psutil
+
+        available = int(psutil.virtual_memory().available)
+    need = memory_needed(params)
+    if need > available:
+        raise InvalidParameterError(
+            f"generator: robots: {params.robots} robots need about {need / 2**30:.1f} GiB of "
+            f"memory, {available / 2**30:.1f} GiB available"
+        )

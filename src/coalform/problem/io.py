@@ -1,9 +1,18 @@
 """Problem files: JSON of format ``coalform.problem/1``, validated completely on load.
 
-Loading reports *every* problem found, each with its JSON path and reason, in one
-:class:`~coalform.errors.InvalidProblemError`. Files are data only (``json``; no pickle, no
-eval). Saving is atomic (write to a temporary file, then rename), so an existing file is never
-left half-written, and deterministic (same problem, same bytes).
+Loading reports the problems found, each with its JSON path and reason, in one
+:class:`~coalform.errors.InvalidProblemError`: every one of them, up to :data:`MAX_ISSUES`; past
+that cap the report says how many more (or where checking stopped: a list stops being checked
+once the cap is passed). Files are data only (JSON; no pickle, no eval), and no bigger than
+``max_bytes`` (:data:`MAX_INPUT_BYTES` by default), refused before they are read whole. Saving is
+atomic (write to a temporary file, then rename), so an existing file is never left half-written,
+and deterministic (same problem, same bytes).
+
+Speed: a well-formed file is decoded by orjson and validated column by column with numpy (every
+rule of the diagnosing path, as array operations); any file the fast path does not accept in
+full is decoded again by the standard library's strict decoder and validated entry by entry,
+which finds and words every issue. Both paths accept exactly the same files. The ``.parquet``
+suffix selects the columnar encoding of the same format (see :mod:`coalform.problem.columnar`).
 """
 
 from __future__ import annotations
@@ -11,10 +20,16 @@ from __future__ import annotations
 import json
 import os
 import re
+import stat
 import tempfile
 from collections.abc import Mapping
+from itertools import chain
+from operator import itemgetter
 from pathlib import Path
 from typing import Any
+
+import numpy as np
+import orjson
 
 from coalform.errors import InvalidProblemError, Issue
 from coalform.problem.model import (
@@ -29,16 +44,24 @@ from coalform.problem.model import (
 
 __all__ = [
     "FORMAT",
+    "MAX_INPUT_BYTES",
+    "MAX_ISSUES",
     "dump_problem",
     "load_problem",
     "problem_from_dict",
     "problem_to_dict",
+    "read_bounded",
     "read_json",
     "save_problem",
     "write_atomic",
 ]
 
 FORMAT = "coalform.problem/1"
+
+MAX_INPUT_BYTES = 2 * 1024**3
+"""Default input size limit (2 GiB): a 10-million-robot problem of 10 service types is 0.6 GB."""
+MAX_ISSUES = 50
+"""Issues listed one by one in a report; the rest are counted (or checking stops)."""
 
 _SERVICE_KEY = re.compile(r"0|[1-9][0-9]{0,8}")
 
@@ -76,12 +99,76 @@ def _duplicates(obj: Any, path: str) -> list[Issue]:
     return [Issue(f"{where}{key}", "key given more than once") for key in dict.fromkeys(keys)]
 
 
-def read_json(path: str | os.PathLike[str], *, what: str = "file") -> Any:
+def read_bounded(
+    path: str | os.PathLike[str], *, what: str = "file", max_bytes: int = MAX_INPUT_BYTES
+) -> bytes:
+    """The bytes of ``path``, refused beyond ``max_bytes`` before they are read whole.
+
+    A regular file is measured first; a stream (a FIFO, ``/dev/stdin``, a device) is read in
+    chunks and refused as soon as it passes the limit or shows a NUL byte (which no JSON text
+    contains), so ``/dev/zero`` fails at once instead of filling the memory. Raises
+    :class:`InvalidProblemError` with path ``$``.
+
+    Examples
+    --------
+    >>> read_bounded("/dev/zero")
+    Traceback (most recent call last):
+    ...
+    coalform.errors.InvalidProblemError: /dev/zero: 1 problem(s) found
+      $: not JSON: a NUL byte at byte 0 (is this a device?)
+    """
+    source = str(path)
+
+    def fail(reason: str) -> InvalidProblemError:
+        return InvalidProblemError([Issue("$", reason)], source=source)
+
+    def too_big(size: str) -> InvalidProblemError:
+        return fail(
+            f"larger than the input limit: {size} > {max_bytes} bytes "
+            "(raise it with --max-input-bytes)"
+        )
+
+    try:
+        with open(path, "rb") as fh:
+            info = os.fstat(fh.fileno())
+            if stat.S_ISDIR(info.st_mode):
+                raise IsADirectoryError
+            if stat.S_ISREG(info.st_mode):
+                if info.st_size > max_bytes:
+                    raise too_big(f"{info.st_size}")
+                data = fh.read(max_bytes + 1)
+                if len(data) > max_bytes:  # grew while being read
+                    raise too_big(f"more than {max_bytes}")
+                return data
+            chunks: list[bytes] = []
+            size = 0
+            while chunk := fh.read(min(1 << 20, max_bytes + 1 - size) or 1):
+                if (nul := chunk.find(b"\0")) >= 0:
+                    raise fail(f"not JSON: a NUL byte at byte {size + nul} (is this a device?)")
+                chunks.append(chunk)
+                size += len(chunk)
+                if size > max_bytes:
+                    raise too_big(f"more than {max_bytes}")
+            return b"".join(chunks)
+    except FileNotFoundError:
+        raise fail(f"{what} not found") from None
+    except IsADirectoryError:
+        raise fail(f"is a directory, not a {what.split()[-1]}") from None
+    except PermissionError:
+        raise fail("permission denied") from None
+    except OSError as exc:
+        raise fail(f"cannot read: {exc.strerror or exc}") from None
+
+
+def read_json(
+    path: str | os.PathLike[str], *, what: str = "file", max_bytes: int = MAX_INPUT_BYTES
+) -> Any:
     """Read and decode a JSON file, strictly (duplicate keys are kept for the validators).
 
     Raises :class:`InvalidProblemError` with path ``$`` and a readable reason when the file is
-    missing, a directory, unreadable, not UTF-8 or not JSON (``NaN`` and ``Infinity`` included).
-    Callers that load something other than a problem re-raise the issues as their own error.
+    missing, a directory, unreadable, larger than ``max_bytes``, not UTF-8 or not JSON (``NaN``
+    and ``Infinity`` included). Callers that load something other than a problem re-raise the
+    issues as their own error.
 
     Examples
     --------
@@ -91,22 +178,15 @@ def read_json(path: str | os.PathLike[str], *, what: str = "file") -> Any:
     coalform.errors.InvalidProblemError: /nonexistent.json: 1 problem(s) found
       $: file not found
     """
-    source = str(path)
+    return _decode_strict(read_bounded(path, what=what, max_bytes=max_bytes), str(path))
+
+
+def _decode_strict(data: bytes, source: str) -> Any:
+    """The standard library's strict decoding, with every duplicate key remembered."""
 
     def fail(reason: str) -> InvalidProblemError:
         return InvalidProblemError([Issue("$", reason)], source=source)
 
-    target = Path(path)
-    try:
-        data = target.read_bytes()
-    except FileNotFoundError:
-        raise fail(f"{what} not found") from None
-    except IsADirectoryError:
-        raise fail(f"is a directory, not a {what.split()[-1]}") from None
-    except PermissionError:
-        raise fail("permission denied") from None
-    except OSError as exc:
-        raise fail(f"cannot read: {exc.strerror or exc}") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
@@ -179,6 +259,176 @@ def _check_id(
     return True
 
 
+_STOPPED = "\0checking stopped here"
+"""Reason of the marker issue that records where a list stopped being checked."""
+
+
+def _capped(issues: list[Issue], source: str | None) -> InvalidProblemError:
+    """The error for ``issues``: the first :data:`MAX_ISSUES`, then what was left out."""
+    stops = [i.path for i in issues if i.reason == _STOPPED]
+    found = [i for i in issues if i.reason != _STOPPED]
+    if len(found) <= MAX_ISSUES and not stops:
+        return InvalidProblemError(found, source=source)
+    shown, rest = found[:MAX_ISSUES], len(found) - MAX_ISSUES
+    more = f"... and {rest} more"
+    if stops:
+        more += f"; checking stopped at {', '.join(stops)} (the report was full)"
+    return InvalidProblemError(shown, source=source, more=more)
+
+
+def _ints(values: list[Any]) -> np.ndarray[Any, np.dtype[np.int64]] | None:
+    """``values`` as int64 when every one is a (non-bool) int that fits, else None."""
+    if values and set(map(type, values)) != {int}:
+        return None
+    try:
+        return np.array(values, dtype=np.int64)
+    except OverflowError:
+        return None
+
+
+def _unique(ids: np.ndarray[Any, np.dtype[np.int64]]) -> bool:
+    if len(ids) < 2 or bool((ids[1:] > ids[:-1]).all()):
+        return True
+    ordered = np.sort(ids)
+    return bool((ordered[1:] != ordered[:-1]).all())
+
+
+def _fast_problem(doc: Any) -> Problem | None:
+    """The problem, when ``doc`` is a well-formed problem of plain dicts and lists; else None.
+
+    Every rule of the diagnosing path is checked, on columns: this either builds exactly the
+    problem the diagnosing path would, or declines (None) and leaves the words to it. Documents
+    decoded with duplicate-key tracking (``_Object``) always decline: only the caller knows
+    whether an orjson document had duplicate keys (:func:`_colons` tells).
+    """
+    if type(doc) is not dict:
+        return None
+    S, raw_robots, raw_tasks = doc.get("service_types"), doc.get("robots"), doc.get("tasks")
+    generator = doc.get("generator")
+    if (
+        doc.get("format") != FORMAT
+        or type(S) is not int
+        or not 1 <= S <= MAX_SERVICE_TYPES
+        or type(raw_robots) is not list
+        or not raw_robots
+        or type(raw_tasks) is not list
+        or not raw_tasks
+        or not (generator is None or type(generator) is dict)
+        or set(map(type, raw_robots)) != {dict}
+        or set(map(type, raw_tasks)) != {dict}
+    ):
+        return None
+    n, m = len(raw_robots), len(raw_tasks)
+    try:
+        rids = _ints(list(map(itemgetter("id"), raw_robots)))
+        services = list(map(itemgetter("services"), raw_robots))
+        tids = _ints(list(map(itemgetter("id"), raw_tasks)))
+        utils = _ints(list(map(itemgetter("utility"), raw_tasks)))
+        reqs = list(map(itemgetter("requirements"), raw_tasks))
+    except KeyError:
+        return None
+    if rids is None or tids is None or utils is None:
+        return None
+    if set(map(type, services)) != {list} or set(map(type, reqs)) != {dict}:
+        return None
+    s_len = np.fromiter(map(len, services), np.int64, n)
+    r_len = np.fromiter(map(len, reqs), np.int64, m)
+    if s_len.min() < 1 or r_len.min() < 1:
+        return None
+    flat = _ints(list(chain.from_iterable(services)))
+    counts = _ints(list(chain.from_iterable(map(dict.values, reqs))))
+    if flat is None or counts is None:
+        return None
+    keys = list(chain.from_iterable(reqs))
+    lut: dict[Any, int] = {}
+    for key in set(keys):
+        if type(key) is not str or not _SERVICE_KEY.fullmatch(key) or int(key) >= S:
+            return None
+        lut[key] = int(key)
+    cols = np.fromiter(map(lut.__getitem__, keys), np.int64, len(keys))
+    if (
+        rids.min() < 0
+        or tids.min() < 0
+        or flat.min() < 0
+        or flat.max() >= S
+        or utils.min() < 1
+        or utils.max() > MAX_UTILITY
+        or counts.min() < 1
+        or counts.max() > MAX_COUNT
+        or not _unique(rids)
+        or not _unique(tids)
+    ):
+        return None
+    capability = np.zeros((n, S), dtype=bool)
+    capability[np.repeat(np.arange(n), s_len), flat] = True
+    if not np.array_equal(np.count_nonzero(capability, axis=1), s_len):
+        return None  # a service listed twice
+    requirements = np.zeros((m, S), dtype=np.int64)
+    # Keys are distinct within an object and canonical, so services are distinct within a task.
+    requirements[np.repeat(np.arange(m), r_len), cols] = counts
+    return Problem._from_columns(S, rids, capability, tids, requirements, utils, generator)
+
+
+def _colons(obj: Any) -> int | None:
+    """The ``:`` that ``obj`` had in JSON text (one per key, plus those inside strings).
+
+    Equal to the text's count exactly when no object repeated a key (a repeated key's colon,
+    and everything in the value it lost, are gone from the decoded document). None for a value
+    orjson decodes differently from the standard library (an integer beyond 64 bits, which it
+    turns into a float), so that the caller falls back.
+    """
+    kind = type(obj)
+    if kind is dict:
+        total = len(obj)
+        for key, value in obj.items():
+            sub = _colons(value)
+            if sub is None:
+                return None
+            total += key.count(":") + sub
+        return total
+    if kind is list:
+        total = 0
+        for value in obj:
+            sub = _colons(value)
+            if sub is None:
+                return None
+            total += sub
+        return total
+    if kind is str:
+        return obj.count(":")
+    if kind is float and abs(obj) >= 2.0**63:
+        return None
+    return 0
+
+
+def _doc_colons(doc: dict[str, Any]) -> int | None:
+    """:func:`_colons` of a document :func:`_fast_problem` accepted, fast on its lists."""
+    total = len(doc)
+    for key, value in doc.items():
+        total += key.count(":")
+        if key in ("robots", "tasks"):
+            known = ("id", "services") if key == "robots" else ("id", "utility", "requirements")
+            plain = len(known)
+            total += sum(map(len, value))  # keys (validated: no colons in the known ones)
+            if key == "tasks":
+                total += sum(len(t["requirements"]) for t in value)
+            for item in value:
+                if len(item) > plain:  # extra fields: count them in full
+                    for k, v in item.items():
+                        if k in known:
+                            continue
+                        sub = _colons(v)
+                        if sub is None:
+                            return None
+                        total += k.count(":") + sub
+            continue
+        sub = _colons(value)
+        if sub is None:
+            return None
+        total += sub
+    return total
+
+
 def problem_from_dict(doc: Any, *, source: str | None = None) -> Problem:
     """Validate a decoded JSON document and build the problem.
 
@@ -197,6 +447,9 @@ def problem_from_dict(doc: Any, *, source: str | None = None) -> Problem:
       tasks[0].utility: must be in 1..1000000000, got 0
       tasks[0].requirements.2: unknown service type 2 (service_types is 2)
     """
+    fast = _fast_problem(doc)
+    if fast is not None:
+        return fast
     issues: list[Issue] = []
     if not isinstance(doc, Mapping):
         raise InvalidProblemError([Issue("$", "the document must be a JSON object")], source=source)
@@ -223,7 +476,7 @@ def problem_from_dict(doc: Any, *, source: str | None = None) -> Problem:
         else:
             issues += _duplicates(generator, "generator")
     if issues:
-        raise InvalidProblemError(issues, source=source)
+        raise _capped(issues, source)
     # Every field was validated above, as Problem would: build without validating twice.
     assert isinstance(S, int)  # no issue, so service_types was valid
     return Problem._trusted(S, tuple(robots), tuple(tasks), generator)
@@ -243,6 +496,9 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
     rid: Any
     services: Any
     for i, r in enumerate(raw_robots):
+        if len(issues) > MAX_ISSUES:
+            issues.append(Issue(f"robots[{i}]", _STOPPED))
+            break
         # Fast path for a well-formed robot; anything else takes the diagnosing path below.
         if type(r) is _Object and not r.duplicates:
             rid, services = r.get("id"), r.get("services")
@@ -279,6 +535,8 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
             listed: set[int] = set()
             for k, s in enumerate(services):
                 spath = f"{path}.services[{k}]"
+                if len(issues) > MAX_ISSUES:
+                    break  # the robots loop records where checking stopped
                 if not _is_int(s):
                     issues.append(Issue(spath, f"must be an integer, got {s!r}"))
                     ok = False
@@ -309,6 +567,9 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
     u: Any
     req: Any
     for j, t in enumerate(raw_tasks):
+        if len(issues) > MAX_ISSUES:
+            issues.append(Issue(f"tasks[{j}]", _STOPPED))
+            break
         # Fast path for a well-formed task; anything else takes the diagnosing path below.
         if type(t) is _Object and not t.duplicates:
             tid, u, req = t.get("id"), t.get("utility"), t.get("requirements")
@@ -366,6 +627,8 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
             ok = ok and not dups
             for key, count in req.items():
                 kpath = f"{path}.requirements.{key}"
+                if len(issues) > MAX_ISSUES:
+                    break  # the tasks loop records where checking stopped
                 if not (isinstance(key, str) and _SERVICE_KEY.fullmatch(key)):
                     issues.append(Issue(kpath, f"service key {key!r} is not an integer"))
                     ok = False
@@ -388,34 +651,57 @@ def _tasks(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[T
 
 
 def dump_problem(problem: Problem) -> str:
-    """Deterministic JSON text of a problem (one robot or task per line)."""
-    doc = problem_to_dict(problem)
+    """Deterministic JSON text of a problem (one robot or task per line).
+
+    Built from the problem's columns: robots with the same services share one suffix text,
+    so a million robots cost one short f-string each.
+    """
     lines = [
         "{",
-        f'  "format": {json.dumps(doc["format"])},',
-        f'  "service_types": {doc["service_types"]},',
+        f'  "format": {json.dumps(FORMAT)},',
+        f'  "service_types": {problem.service_types},',
     ]
-    if "generator" in doc:
-        lines.append(f'  "generator": {json.dumps(doc["generator"], sort_keys=True)},')
-    for key in ("robots", "tasks"):
-        items = doc[key]
-        lines.append(f'  "{key}": [')
-        lines += [
-            f"    {json.dumps(x)}{',' if k < len(items) - 1 else ''}" for k, x in enumerate(items)
-        ]
-        lines.append("  ]," if key == "robots" else "  ]")
+    if problem.generator is not None:
+        lines.append(f'  "generator": {json.dumps(dict(problem.generator), sort_keys=True)},')
+    types, type_of, _ = problem.robot_types
+    suffix = [
+        f', "services": {json.dumps(np.flatnonzero(row).tolist())}}},' for row in types
+    ]
+    lines.append('  "robots": [')
+    lines += [
+        f'    {{"id": {rid}{suffix[t]}'
+        for rid, t in zip(problem.robot_ids.tolist(), type_of.tolist(), strict=True)
+    ]
+    lines[-1] = lines[-1][:-1]
+    lines.append("  ],")
+    req = problem.requirements
+    rows, cols = np.nonzero(req)
+    splits = np.cumsum(np.bincount(rows, minlength=req.shape[0]))[:-1].tolist()
+    entries = [f'"{c}": {k}' for c, k in zip(cols.tolist(), req[rows, cols].tolist(), strict=True)]
+    bounds = [0, *splits, len(entries)]
+    lines.append('  "tasks": [')
+    lines += [
+        f'    {{"id": {tid}, "utility": {u}, "requirements": {{{", ".join(entries[a:b])}}}}},'
+        for tid, u, a, b in zip(
+            problem.task_ids.tolist(), problem.utilities.tolist(), bounds[:-1], bounds[1:], strict=True
+        )
+    ]
+    lines[-1] = lines[-1][:-1]
+    lines.append("  ]")
     lines.append("}")
     return "\n".join(lines) + "\n"
 
 
-def write_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file in the same folder, then rename)."""
+def write_atomic(path: str | os.PathLike[str], text: str | bytes) -> None:
+    """Write ``text`` (str as UTF-8, or bytes) to ``path`` atomically (temporary file in the
+    same folder, then rename)."""
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
+    data = text.encode("utf-8") if isinstance(text, str) else text
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
@@ -425,12 +711,38 @@ def write_atomic(path: str | os.PathLike[str], text: str) -> None:
 
 
 def save_problem(problem: Problem, path: str | os.PathLike[str]) -> None:
-    """Save a problem as JSON (atomically)."""
-    write_atomic(path, dump_problem(problem))
+    """Save a problem (atomically): JSON, or the columnar encoding for a ``.parquet`` path."""
+    if _is_parquet(path):
+        from coalform.problem.columnar import problem_to_parquet
+
+        write_atomic(path, problem_to_parquet(problem))
+    else:
+        write_atomic(path, dump_problem(problem))
 
 
-def load_problem(path: str | os.PathLike[str]) -> Problem:
+def _is_parquet(path: str | os.PathLike[str]) -> bool:
+    return Path(path).suffix.lower() == ".parquet"
+
+
+def problem_from_bytes(data: bytes, *, source: str | None = None) -> Problem:
+    """Decode and validate the bytes of a JSON problem file (see :func:`load_problem`)."""
+    try:
+        doc = orjson.loads(data)
+    except orjson.JSONDecodeError:
+        doc = None  # the strict decoder below words the reason
+    if doc is not None:
+        fast = _fast_problem(doc)
+        if fast is not None and _doc_colons(doc) == data.count(b":"):
+            return fast
+        del doc, fast  # free the first decoding before the second
+    return problem_from_dict(_decode_strict(data, source or "$"), source=source)
+
+
+def load_problem(path: str | os.PathLike[str], *, max_bytes: int = MAX_INPUT_BYTES) -> Problem:
     """Load and validate a problem file; every issue is reported with its JSON path.
+
+    A ``.parquet`` path is read as the columnar encoding, anything else as JSON. Files larger
+    than ``max_bytes`` are refused before they are read.
 
     Examples
     --------
@@ -442,4 +754,9 @@ def load_problem(path: str | os.PathLike[str]) -> Problem:
     ...     load_problem(f)
     Problem(service_types=3, robots=20, tasks=2)
     """
-    return problem_from_dict(read_json(path, what="problem file"), source=str(path))
+    if _is_parquet(path):
+        from coalform.problem.columnar import load_parquet_problem
+
+        return load_parquet_problem(path, max_bytes=max_bytes)
+    data = read_bounded(path, what="problem file", max_bytes=max_bytes)
+    return problem_from_bytes(data, source=str(path))

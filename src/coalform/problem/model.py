@@ -7,7 +7,7 @@ A :class:`Problem` is immutable. Algorithms read it through read-only numpy view
 from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import FrozenInstanceError, dataclass
 from functools import cached_property
 from itertools import chain
 from typing import Any, TypeVar
@@ -153,7 +153,6 @@ class Task:
         return sum(self.requirements.values())
 
 
-@dataclass(frozen=True, eq=False)
 class Problem:
     """A coalition formation problem of the services model.
 
@@ -177,18 +176,80 @@ class Problem:
     """
 
     service_types: int
-    robots: tuple[Robot, ...]
-    tasks: tuple[Task, ...]
-    generator: Mapping[str, Any] | None = field(default=None)
+    generator: Mapping[str, Any] | None
 
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "robots", tuple(self.robots))
-        object.__setattr__(self, "tasks", tuple(self.tasks))
-        if self.generator is not None:
-            object.__setattr__(self, "generator", FrozenMap(self.generator))
+    # Storage is columnar: a problem built from arrays (generated, or loaded from a file) keeps
+    # only its numpy views, and builds the Robot and Task objects on first use, so a million
+    # robots cost a few arrays, not a million objects. A problem built from objects keeps them
+    # and derives the views from them. Instances are frozen; cached values go to __dict__.
+
+    def __init__(
+        self,
+        service_types: int,
+        robots: Sequence[Robot],
+        tasks: Sequence[Task],
+        generator: Mapping[str, Any] | None = None,
+    ) -> None:
+        d = self.__dict__
+        d["service_types"] = service_types
+        d["robots"] = tuple(robots)
+        d["tasks"] = tuple(tasks)
+        d["generator"] = None if generator is None else FrozenMap(generator)
         issues = self._validate()
         if issues:
             raise InvalidProblemError(issues)
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise FrozenInstanceError(f"cannot assign to field {name!r}")
+
+    def __delattr__(self, name: str) -> None:
+        raise FrozenInstanceError(f"cannot delete field {name!r}")
+
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Columns only: compact, and the objects are rebuilt on demand by the receiver.
+        return (
+            Problem._from_columns,
+            (
+                self.service_types,
+                self.robot_ids,
+                self.capability,
+                self.task_ids,
+                self.requirements,
+                self.utilities,
+                None if self.generator is None else dict(self.generator),
+            ),
+        )
+
+    @cached_property
+    def robots(self) -> tuple[Robot, ...]:
+        """The robots, by position (built from the views on first use)."""
+        cap = self.capability
+        r_rows, r_cols = np.nonzero(cap)
+        splits = np.cumsum(np.bincount(r_rows, minlength=cap.shape[0]))[:-1].tolist()
+        cols = np.split(r_cols, splits) if len(cap) else []
+        return tuple(
+            Robot(rid, frozenset(c.tolist()))
+            for rid, c in zip(self.robot_ids.tolist(), cols, strict=True)
+        )
+
+    @cached_property
+    def tasks(self) -> tuple[Task, ...]:
+        """The tasks, by position (built from the views on first use)."""
+        req = self.requirements
+        t_rows, t_cols = np.nonzero(req)
+        splits = np.cumsum(np.bincount(t_rows, minlength=req.shape[0]))[:-1].tolist()
+        col_lists = np.split(t_cols, splits) if len(req) else []
+        count_lists = np.split(req[t_rows, t_cols], splits) if len(req) else []
+        return tuple(
+            Task(tid, u, dict(zip(c.tolist(), k.tolist(), strict=True)))
+            for tid, u, c, k in zip(
+                self.task_ids.tolist(),
+                self.utilities.tolist(),
+                col_lists,
+                count_lists,
+                strict=True,
+            )
+        )
 
     def _validate(self) -> list[Issue]:
         issues: list[Issue] = []
@@ -267,13 +328,36 @@ class Problem:
         """Build without re-validating: only for callers that have validated every field
         already (the JSON loader), where validating twice would double the load time."""
         problem = object.__new__(cls)
-        for name, value in (
-            ("service_types", service_types),
-            ("robots", tuple(robots)),
-            ("tasks", tuple(tasks)),
-            ("generator", None if generator is None else FrozenMap(generator)),
-        ):
-            object.__setattr__(problem, name, value)
+        d = problem.__dict__
+        d["service_types"] = service_types
+        d["robots"] = tuple(robots)
+        d["tasks"] = tuple(tasks)
+        d["generator"] = None if generator is None else FrozenMap(generator)
+        return problem
+
+    @classmethod
+    def _from_columns(
+        cls,
+        service_types: int,
+        robot_ids: NDArray[np.int64],
+        capability: NDArray[np.bool_],
+        task_ids: NDArray[np.int64],
+        requirements: NDArray[np.int64],
+        utilities: NDArray[np.int64],
+        generator: Mapping[str, Any] | None = None,
+    ) -> Problem:
+        """Build from validated columns without copying or re-validating: only for callers
+        that have checked every rule of :meth:`_validate` on the arrays (the loaders,
+        :meth:`from_arrays`). The arrays are made read-only and kept as the views."""
+        problem = object.__new__(cls)
+        d = problem.__dict__
+        d["service_types"] = int(service_types)
+        d["generator"] = None if generator is None else FrozenMap(generator)
+        d["robot_ids"] = _readonly(np.asarray(robot_ids, dtype=np.int64))
+        d["capability"] = _readonly(np.asarray(capability, dtype=bool))
+        d["task_ids"] = _readonly(np.asarray(task_ids, dtype=np.int64))
+        d["requirements"] = _readonly(np.asarray(requirements, dtype=np.int64))
+        d["utilities"] = _readonly(np.asarray(utilities, dtype=np.int64))
         return problem
 
     @classmethod
@@ -331,41 +415,29 @@ class Problem:
         issues += _array_issues(cap, req, util)
         if issues:
             raise InvalidProblemError(issues)
-        # Validated as arrays above (the same rules as _validate): build the objects row by row
-        # from one nonzero() per matrix, without validating them a second time.
-        r_rows, r_cols = np.nonzero(cap)
-        r_splits = np.cumsum(np.bincount(r_rows, minlength=cap.shape[0]))[:-1]
-        robots = tuple(
-            Robot(i, frozenset(cols.tolist()))
-            for i, cols in enumerate(np.split(r_cols, r_splits.tolist()) if len(cap) else [])
+        # Validated as arrays above (the same rules as _validate): the objects are built from
+        # the views on first use.
+        n, m = cap.shape[0], req.shape[0]
+        return cls._from_columns(
+            S,
+            np.arange(n, dtype=np.int64),
+            cap.copy(),
+            np.arange(m, dtype=np.int64),
+            req.copy(),
+            util.copy(),
+            generator,
         )
-        t_rows, t_cols = np.nonzero(req)
-        t_splits = np.cumsum(np.bincount(t_rows, minlength=req.shape[0]))[:-1].tolist()
-        col_lists = np.split(t_cols, t_splits) if len(req) else []
-        count_lists = np.split(req[t_rows, t_cols], t_splits) if len(req) else []
-        tasks = tuple(
-            Task(j, u, dict(zip(cols.tolist(), counts.tolist(), strict=True)))
-            for j, (cols, counts, u) in enumerate(
-                zip(col_lists, count_lists, util.tolist(), strict=True)
-            )
-        )
-        problem = cls._trusted(S, robots, tasks, generator)
-        # The matrices are already at hand: seed the cached views instead of rebuilding them.
-        problem.__dict__["capability"] = _readonly(cap.copy())
-        problem.__dict__["requirements"] = _readonly(req.copy())
-        problem.__dict__["utilities"] = _readonly(util.copy())
-        return problem
 
     # ------------------------------------------------------------------ sizes
     @property
     def n_robots(self) -> int:
         """``n``, the number of robots."""
-        return len(self.robots)
+        return int(self.robot_ids.shape[0])
 
     @property
     def n_tasks(self) -> int:
         """``m``, the number of tasks."""
-        return len(self.tasks)
+        return int(self.task_ids.shape[0])
 
     @property
     def homogeneous(self) -> bool:
@@ -420,12 +492,12 @@ class Problem:
     @cached_property
     def robot_index(self) -> Mapping[int, int]:
         """Robot id -> position."""
-        return {int(r): i for i, r in enumerate(self.robot_ids)}
+        return dict(zip(self.robot_ids.tolist(), range(self.n_robots), strict=True))
 
     @cached_property
     def task_index(self) -> Mapping[int, int]:
         """Task id -> position."""
-        return {int(t): j for j, t in enumerate(self.task_ids)}
+        return dict(zip(self.task_ids.tolist(), range(self.n_tasks), strict=True))
 
     @cached_property
     def robot_types(self) -> tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.int64]]:
