@@ -22,6 +22,7 @@ import os
 import re
 import stat
 import tempfile
+import warnings
 from collections.abc import Mapping
 from itertools import chain
 from operator import itemgetter
@@ -293,13 +294,134 @@ def _unique(ids: np.ndarray[Any, np.dtype[np.int64]]) -> bool:
     return bool((ordered[1:] != ordered[:-1]).all())
 
 
-def _fast_problem(doc: Any) -> Problem | None:
+_Columns = tuple[np.ndarray[Any, np.dtype[np.int64]], np.ndarray[Any, np.dtype[np.bool_]]]
+"""A robot list's validated columns: ids and the capability matrix."""
+
+
+def _robot_columns(
+    rids: np.ndarray[Any, np.dtype[np.int64]],
+    s_len: np.ndarray[Any, np.dtype[np.int64]],
+    flat: np.ndarray[Any, np.dtype[np.int64]],
+    S: int,
+) -> _Columns | None:
+    """Ids, service counts and the services of all robots in turn, checked as the diagnosing
+    path checks them (ids in range and unique, services known and not repeated)."""
+    n = len(rids)
+    if (
+        s_len.min() < 1
+        or rids.min() < 0
+        or flat.min() < 0
+        or flat.max() >= S
+        or not _unique(rids)
+    ):
+        return None
+    capability = np.zeros((n, S), dtype=bool)
+    capability[np.repeat(np.arange(n), s_len), flat] = True
+    if not np.array_equal(np.count_nonzero(capability, axis=1), s_len):
+        return None  # a service listed twice
+    return rids, capability
+
+
+def _fast_robots(raw: list[Any], S: int) -> _Columns | None:
+    """:func:`_robot_columns` of a decoded robot list, or None where it is not plain."""
+    if set(map(type, raw)) != {dict}:
+        return None
+    try:
+        rids = _ints(list(map(itemgetter("id"), raw)))
+        services = list(map(itemgetter("services"), raw))
+    except KeyError:
+        return None
+    if rids is None or set(map(type, services)) != {list}:
+        return None
+    s_len = np.fromiter(map(len, services), np.int64, len(raw))
+    flat = _ints(list(chain.from_iterable(services)))
+    if flat is None or not len(flat):
+        return None
+    return _robot_columns(rids, s_len, flat, S)
+
+
+_ROBOTS_OPEN = b'\n  "robots": [\n'
+_ROBOTS_CLOSE = b"\n  ],\n"
+_DIGITS = b"0123456789"
+_TO_SPACES = bytes(c if c in _DIGITS else 32 for c in range(256))
+_HEAD = b'    {"id": |'
+_TAIL = b"]}"
+
+
+def _scan_robots(block: bytes, S: int) -> _Columns | None:
+    """The robots of a block of :func:`dump_problem` lines, read straight from the bytes.
+
+    Only the exact layout the writer produces is accepted (``    {"id": 3, "services":
+    [0, 2]}``, one per line, comma-separated, integers without sign or leading zeros, below
+    10**18); anything else returns None and the general decoder takes the file. The text with
+    its digits deleted must be exactly the layout's, and the digits, read as numbers, must be
+    as many as the layout has places for (so no place is empty).
+    """
+    skeleton = block.translate(None, _DIGITS).replace(b', "services": [', b"|")
+    lines = skeleton.count(b"\n") + 1
+    if skeleton.replace(b", ", b"") != (_HEAD + _TAIL + b",\n") * (lines - 1) + _HEAD + _TAIL:
+        return None
+    spaced = block.translate(_TO_SPACES)
+    if spaced.count(b" 0") != spaced.count(b" 0 ") + spaced.endswith(b" 0"):
+        return None  # a leading zero
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        values = np.fromstring(spaced, dtype=np.int64, sep=" ")  # saturates at 2**63-1
+    del spaced
+    # Line i of the skeleton is _HEAD, then ", " per service after the first, then _TAIL.
+    ends = np.flatnonzero(np.frombuffer(skeleton, dtype=np.uint8) == 10)
+    widths = np.diff(np.concatenate(([-1], ends, [len(skeleton)]))) - 1
+    widths[:-1] -= 1  # the comma after every line but the last
+    per_line = (widths - len(_HEAD) - len(_TAIL)) // 2 + 2  # the id and the services
+    if len(values) != int(per_line.sum()) or (len(values) and int(values.max()) >= 10**18):
+        return None
+    first = np.cumsum(per_line) - per_line
+    is_id = np.zeros(len(values), dtype=bool)
+    is_id[first] = True
+    return _robot_columns(values[first], per_line - 1, values[~is_id], S)
+
+
+def _scan_problem(data: bytes) -> Problem | None:
+    """The problem of a file in :func:`dump_problem`'s layout, with its robots scanned from
+    the bytes (:func:`_scan_robots`) and the rest decoded by orjson; None otherwise."""
+    head = data.find(_ROBOTS_OPEN)
+    if head < 0:
+        return None
+    start = head + len(_ROBOTS_OPEN)
+    stop = data.find(_ROBOTS_CLOSE, start)
+    if stop < 0:
+        return None
+    # The robots' place is marked with a string the file does not contain, so that the rest
+    # is known to have put it at the top level's "robots" and nowhere else.
+    sentinel = b'"\\u0000robots-' + os.urandom(8).hex().encode() + b'"'
+    if data.find(sentinel) >= 0:
+        return None
+    rest = data[:head] + b'\n  "robots": ' + sentinel + data[stop + 4 :]
+    try:
+        doc = orjson.loads(rest)
+    except orjson.JSONDecodeError:
+        return None
+    if type(doc) is not dict or doc.get("robots") != orjson.loads(sentinel):
+        return None
+    S = doc.get("service_types")
+    if type(S) is not int or not 1 <= S <= MAX_SERVICE_TYPES:
+        return None
+    if _doc_colons(doc) != rest.count(b":"):
+        return None
+    robots = _scan_robots(data[start:stop], S)
+    if robots is None:
+        return None
+    return _fast_problem(doc, robots)
+
+
+def _fast_problem(doc: Any, robots: _Columns | None = None) -> Problem | None:
     """The problem, when ``doc`` is a well-formed problem of plain dicts and lists; else None.
 
     Every rule of the diagnosing path is checked, on columns: this either builds exactly the
     problem the diagnosing path would, or declines (None) and leaves the words to it. Documents
     decoded with duplicate-key tracking (``_Object``) always decline: only the caller knows
-    whether an orjson document had duplicate keys (:func:`_colons` tells).
+    whether an orjson document had duplicate keys (:func:`_colons` tells). ``robots``, when
+    given, are the robots' validated columns (ids, capability), and ``doc["robots"]`` is ignored.
     """
     if type(doc) is not dict:
         return None
@@ -309,35 +431,32 @@ def _fast_problem(doc: Any) -> Problem | None:
         doc.get("format") != FORMAT
         or type(S) is not int
         or not 1 <= S <= MAX_SERVICE_TYPES
-        or type(raw_robots) is not list
-        or not raw_robots
         or type(raw_tasks) is not list
         or not raw_tasks
         or not (generator is None or type(generator) is dict)
-        or set(map(type, raw_robots)) != {dict}
         or set(map(type, raw_tasks)) != {dict}
     ):
         return None
-    n, m = len(raw_robots), len(raw_tasks)
+    if robots is None:
+        if type(raw_robots) is not list or not raw_robots:
+            return None
+        robots = _fast_robots(raw_robots, S)
+        if robots is None:
+            return None
+    m = len(raw_tasks)
     try:
-        rids = _ints(list(map(itemgetter("id"), raw_robots)))
-        services = list(map(itemgetter("services"), raw_robots))
         tids = _ints(list(map(itemgetter("id"), raw_tasks)))
         utils = _ints(list(map(itemgetter("utility"), raw_tasks)))
         reqs = list(map(itemgetter("requirements"), raw_tasks))
     except KeyError:
         return None
-    if rids is None or tids is None or utils is None:
+    if tids is None or utils is None or set(map(type, reqs)) != {dict}:
         return None
-    if set(map(type, services)) != {list} or set(map(type, reqs)) != {dict}:
-        return None
-    s_len = np.fromiter(map(len, services), np.int64, n)
     r_len = np.fromiter(map(len, reqs), np.int64, m)
-    if s_len.min() < 1 or r_len.min() < 1:
+    if r_len.min() < 1:
         return None
-    flat = _ints(list(chain.from_iterable(services)))
     counts = _ints(list(chain.from_iterable(map(dict.values, reqs))))
-    if flat is None or counts is None:
+    if counts is None:
         return None
     keys = list(chain.from_iterable(reqs))
     lut: dict[Any, int] = {}
@@ -347,22 +466,15 @@ def _fast_problem(doc: Any) -> Problem | None:
         lut[key] = int(key)
     cols = np.fromiter(map(lut.__getitem__, keys), np.int64, len(keys))
     if (
-        rids.min() < 0
-        or tids.min() < 0
-        or flat.min() < 0
-        or flat.max() >= S
+        tids.min() < 0
         or utils.min() < 1
         or utils.max() > MAX_UTILITY
         or counts.min() < 1
         or counts.max() > MAX_COUNT
-        or not _unique(rids)
         or not _unique(tids)
     ):
         return None
-    capability = np.zeros((n, S), dtype=bool)
-    capability[np.repeat(np.arange(n), s_len), flat] = True
-    if not np.array_equal(np.count_nonzero(capability, axis=1), s_len):
-        return None  # a service listed twice
+    rids, capability = robots
     requirements = np.zeros((m, S), dtype=np.int64)
     # Keys are distinct within an object and canonical, so services are distinct within a task.
     requirements[np.repeat(np.arange(m), r_len), cols] = counts
@@ -406,7 +518,7 @@ def _doc_colons(doc: dict[str, Any]) -> int | None:
     total = len(doc)
     for key, value in doc.items():
         total += key.count(":")
-        if key in ("robots", "tasks"):
+        if key in ("robots", "tasks") and type(value) is list:
             known = ("id", "services") if key == "robots" else ("id", "utility", "requirements")
             plain = len(known)
             total += sum(map(len, value))  # keys (validated: no colons in the known ones)
@@ -726,6 +838,9 @@ def _is_parquet(path: str | os.PathLike[str]) -> bool:
 
 def problem_from_bytes(data: bytes, *, source: str | None = None) -> Problem:
     """Decode and validate the bytes of a JSON problem file (see :func:`load_problem`)."""
+    scanned = _scan_problem(data)
+    if scanned is not None:
+        return scanned
     try:
         doc = orjson.loads(data)
     except orjson.JSONDecodeError:
