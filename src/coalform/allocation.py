@@ -3,21 +3,50 @@
 The checker shares no code with any algorithm: it counts, per task and service, the robots that
 an allocation says perform that service there, and compares with the requirements. Every
 algorithm's result passes through :func:`check` before it is reported.
+
+Allocation files come in three forms, all read by :func:`load_allocation` (and so by
+``coalform check``): a JSON list of ``{"robot", "task", "service"}`` records (or an object with
+that list under ``"allocation"``, as ``solve --json`` prints it); the compact JSON form of
+parallel arrays, ``{"format": "coalform.allocation/1", "robot": [...], "task": [...],
+"service": [...]}`` (also under ``"allocation"``); and the same three columns as a Parquet
+file (``.parquet`` suffix). Ids, not positions, in every form; unlisted robots are unassigned.
 """
 
 from __future__ import annotations
 
+import io as _io
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from operator import itemgetter
+from pathlib import Path
+from typing import Any, Literal
 
 import numpy as np
+import orjson
 from numpy.typing import NDArray
 
-from coalform.errors import InvalidAllocationError, Issue
+from coalform.errors import InvalidAllocationError, InvalidProblemError, Issue
 from coalform.problem.model import Problem
 
-__all__ = ["UNASSIGNED", "Allocation", "CheckResult", "check"]
+__all__ = [
+    "ALLOCATION_FORMAT",
+    "FORMS",
+    "UNASSIGNED",
+    "Allocation",
+    "CheckResult",
+    "allocation_document",
+    "check",
+    "dump_allocation",
+    "load_allocation",
+]
+
+ALLOCATION_FORMAT = "coalform.allocation/1"
+"""``format`` of the compact (parallel arrays) JSON form."""
+FORMS = ("records", "columns")
+"""Allocation JSON forms: a list of records, or the compact parallel arrays."""
+_MAX_ISSUES = 50
+"""Issues listed one by one in a report; past it a list stops being checked."""
 
 UNASSIGNED = -1
 """Task and service value of a robot that is not assigned."""
@@ -111,6 +140,12 @@ class Allocation:
         prefix = ""
         if isinstance(records, Mapping) and "allocation" in records:
             records, prefix = records["allocation"], "allocation"
+        if isinstance(records, Mapping) and records.get("format") == ALLOCATION_FORMAT:
+            return cls._from_columns(problem, records, prefix, source)
+        if type(records) is list:
+            fast = _fast_records(problem, records)
+            if fast is not None:
+                return cls(*fast)
         if not isinstance(records, list):
             raise InvalidAllocationError(
                 [Issue(prefix or "$", "must be a list of {robot, task, service} objects")],
@@ -120,8 +155,12 @@ class Allocation:
         task = np.full(n, UNASSIGNED, dtype=np.int64)
         service = np.full(n, UNASSIGNED, dtype=np.int64)
         issues: list[Issue] = []
+        more = None
         for k, rec in enumerate(records):
             path = f"{prefix}[{k}]"
+            if len(issues) >= _MAX_ISSUES:
+                more = f"... and more: checking stopped at {path} (the report was full)"
+                break
             if not isinstance(rec, Mapping):
                 issues.append(Issue(path, "must be an object"))
                 continue
@@ -158,8 +197,46 @@ class Allocation:
                 continue
             task[i], service[i] = j, values["service"]
         if issues:
-            raise InvalidAllocationError(issues, source=source)
+            raise InvalidAllocationError(issues[:_MAX_ISSUES], source=source, more=more)
         return cls(task, service)
+
+    @classmethod
+    def _from_columns(
+        cls, problem: Problem, doc: Mapping[str, Any], prefix: str, source: str | None
+    ) -> Allocation:
+        """The compact form: the three arrays, read as the records they stand for."""
+        where = f"{prefix}." if prefix else ""
+        issues: list[Issue] = []
+        columns: list[list[Any]] = []
+        for key in ("robot", "task", "service"):
+            value = doc.get(key)
+            if key not in doc:
+                issues.append(Issue(f"{where}{key}", "missing"))
+            elif not isinstance(value, list):
+                issues.append(Issue(f"{where}{key}", "must be a list of integers"))
+            else:
+                columns.append(value)
+        if not issues and len({len(c) for c in columns}) != 1:
+            sizes = ", ".join(f"{k} {len(c)}" for k, c in zip(("robot", "task", "service"), columns, strict=True))
+            issues.append(Issue(prefix or "$", f"the arrays differ in length ({sizes})"))
+        if issues:
+            raise InvalidAllocationError(issues, source=source)
+        fast = _fast_columns(problem, *columns)
+        if fast is not None:
+            return cls(*fast)
+        # Something is wrong: word it per entry, as the records it stands for.
+        records = [
+            {"robot": r, "task": t, "service": v} for r, t, v in zip(*columns, strict=True)
+        ]
+        try:
+            cls.from_records(problem, records, source=source)
+        except InvalidAllocationError as exc:
+            raise InvalidAllocationError(
+                [Issue(_column_path(where, i.path), i.reason) for i in exc.issues],
+                source=source,
+                more=exc.more,
+            ) from None
+        raise AssertionError("the fast path declined a valid compact allocation")
 
 
 @dataclass(frozen=True, eq=False)
@@ -225,8 +302,7 @@ def check(problem: Problem, allocation: Allocation) -> CheckResult:
         violations.append(f"... and {len(lacks) - _SHOWN} more robots without their service")
     if violations:
         return CheckResult(False, tuple(violations), none, 0, int(on.sum()), 0)
-    staffed = np.zeros((m, S), dtype=np.int64)
-    np.add.at(staffed, (task[idx], service[idx]), 1)
+    staffed = np.bincount(task[idx] * S + service[idx], minlength=m * S).reshape(m, S)
     complete = np.all(staffed >= problem.requirements, axis=1)
     complete.flags.writeable = False
     utility = int(problem.utilities[complete].sum())
@@ -243,3 +319,203 @@ def _describe(problem: Problem, idx: NDArray[np.intp], what: str) -> list[str]:
     if len(idx) > _SHOWN:
         out.append(f"... and {len(idx) - _SHOWN} more such robots ({what})")
     return out
+
+
+def _column_path(where: str, path: str) -> str:
+    """``[3].robot`` (a record's path) as the compact form's ``robot[3]``."""
+    index, _, key = path.partition("].")
+    if not key:
+        return f"{where.rstrip('.') or '$'}{path}"
+    return f"{where}{key}{index}]"
+
+
+def _positions(
+    ids: NDArray[np.int64], known: NDArray[np.int64]
+) -> NDArray[np.int64] | None:
+    """Positions of ``ids`` among ``known`` (distinct), or None when one is not known."""
+    if not len(ids):
+        return ids
+    n = len(known)
+    if n and known[0] == 0 and known[-1] == n - 1 and bool((np.diff(known) == 1).all()):
+        ok = (ids >= 0) & (ids < n)
+        return ids if bool(ok.all()) else None
+    order = np.argsort(known, kind="stable")
+    at = np.searchsorted(known[order], ids).clip(0, max(n - 1, 0))
+    if not n or not bool((known[order][at] == ids).all()):
+        return None
+    return order[at].astype(np.int64)
+
+
+def _fast_columns(
+    problem: Problem, robots: list[Any], tasks: list[Any], services: list[Any]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """Task and service arrays of well-formed id columns; None when any entry is not."""
+
+    def ints(values: list[Any]) -> NDArray[np.int64] | None:
+        if values and set(map(type, values)) != {int}:
+            return None
+        try:
+            return np.array(values, dtype=np.int64)
+        except OverflowError:
+            return None
+
+    rid, tid, svc = ints(robots), ints(tasks), ints(services)
+    if rid is None or tid is None or svc is None:
+        return None
+    i = _positions(rid, problem.robot_ids)
+    j = _positions(tid, problem.task_ids)
+    if i is None or j is None:
+        return None
+    if len(svc) and (svc.min() < 0 or svc.max() >= problem.service_types):
+        return None
+    n = problem.n_robots
+    if len(i) and int(np.bincount(i, minlength=n).max()) > 1:
+        return None  # a robot listed twice
+    task = np.full(n, UNASSIGNED, dtype=np.int64)
+    service = np.full(n, UNASSIGNED, dtype=np.int64)
+    task[i], service[i] = j, svc
+    return task, service
+
+
+def _fast_records(
+    problem: Problem, records: list[Any]
+) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """:func:`_fast_columns` of a list of plain record dicts; None when any is not plain."""
+    if not records:
+        return None
+    if set(map(type, records)) != {dict}:
+        return None
+    try:
+        columns = [list(map(itemgetter(key), records)) for key in ("robot", "task", "service")]
+    except KeyError:
+        return None
+    return _fast_columns(problem, *columns)
+
+
+def allocation_document(
+    problem: Problem, allocation: Allocation, form: str = "records"
+) -> list[dict[str, int]] | dict[str, Any]:
+    """The JSON form of an allocation: ``"records"`` or ``"columns"`` (see the module).
+
+    Examples
+    --------
+    >>> p = Problem.from_arrays(np.array([[1, 0], [1, 1]], bool), np.array([[1, 1]]), [5])
+    >>> allocation_document(p, Allocation([0, 0], [0, 1]), "columns")["service"]
+    [0, 1]
+    """
+    if form == "records":
+        return allocation.to_records(problem)
+    if form != "columns":
+        raise ValueError(f"unknown allocation form {form!r}; expected one of {FORMS}")
+    idx = np.flatnonzero(allocation.assigned)
+    return {
+        "format": ALLOCATION_FORMAT,
+        "robot": problem.robot_ids[idx].tolist(),
+        "task": problem.task_ids[allocation.task[idx]].tolist(),
+        "service": allocation.service[idx].tolist(),
+    }
+
+
+def dump_allocation(
+    problem: Problem,
+    allocation: Allocation,
+    form: Literal["records", "columns", "parquet"] = "records",
+) -> bytes:
+    """The bytes of an allocation file in ``form`` (``"parquet"``: the three columns).
+
+    The records form keeps the established layout (one record per line).
+    """
+    if form == "parquet":
+        import pyarrow as pa
+        import pyarrow.parquet as pq
+
+        idx = np.flatnonzero(allocation.assigned)
+        table = pa.table(
+            {
+                "robot": pa.array(problem.robot_ids[idx]),
+                "task": pa.array(problem.task_ids[allocation.task[idx]]),
+                "service": pa.array(allocation.service[idx]),
+            },
+            metadata={"format": ALLOCATION_FORMAT},
+        )
+        sink = _io.BytesIO()
+        pq.write_table(table, sink)
+        return sink.getvalue()
+    doc = allocation_document(problem, allocation, form)
+    if form == "columns":
+        return orjson.dumps(doc) + b"\n"
+    lines = [orjson.dumps(r) for r in doc]
+    if not lines:
+        return b"[]\n"
+    return b"[\n " + b",\n ".join(lines) + b"\n]\n"
+
+
+def load_allocation(
+    problem: Problem, path: str | os.PathLike[str], *, max_bytes: int | None = None
+) -> Allocation:
+    """Read an allocation file in any form ``solve`` writes (see the module docstring).
+
+    Raises :class:`InvalidAllocationError` naming the file, the entry and the reason.
+    """
+    from coalform.problem.io import MAX_INPUT_BYTES, _decode_strict, read_bounded
+
+    source = str(path)
+    limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
+    try:
+        data = read_bounded(path, what="allocation file", max_bytes=limit)
+    except InvalidProblemError as exc:
+        raise InvalidAllocationError(exc.issues, source=source) from None
+    if Path(path).suffix.lower() == ".parquet":
+        return _parquet_allocation(problem, data, source)
+    try:
+        doc = orjson.loads(data)
+    except orjson.JSONDecodeError:
+        doc = None
+    if doc is not None:
+        inner = doc.get("allocation", doc) if type(doc) is dict else doc
+        fast: tuple[NDArray[np.int64], NDArray[np.int64]] | None = None
+        if type(inner) is list:
+            fast = _fast_records(problem, inner)
+        elif type(inner) is dict and inner.get("format") == ALLOCATION_FORMAT:
+            cols = [inner.get(k) for k in ("robot", "task", "service")]
+            if all(type(c) is list for c in cols) and len({len(c) for c in cols}) == 1:
+                fast = _fast_columns(problem, *cols)
+        if fast is not None:
+            return Allocation(*fast)
+        del doc
+    try:
+        strict = _decode_strict(data, source)
+    except InvalidProblemError as exc:
+        raise InvalidAllocationError(exc.issues, source=source) from None
+    return Allocation.from_records(problem, strict, source=source)
+
+
+def _parquet_allocation(problem: Problem, data: bytes, source: str) -> Allocation:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        table = pq.read_table(pa.BufferReader(data))
+    except (pa.ArrowException, OSError) as exc:
+        raise InvalidAllocationError([Issue("$", f"not a Parquet file: {exc}")], source=source) from None
+    issues = [
+        Issue(key, "missing")
+        for key in ("robot", "task", "service")
+        if key not in table.column_names
+    ]
+    for key in ("robot", "task", "service"):
+        if key in table.column_names:
+            column = table.column(key)
+            if not pa.types.is_integer(column.type):
+                issues.append(Issue(key, f"must be integers, got {column.type}"))
+            elif column.null_count:
+                issues.append(Issue(key, f"{column.null_count} missing values"))
+    if issues:
+        raise InvalidAllocationError(issues, source=source)
+    doc: dict[str, Any] = {"format": ALLOCATION_FORMAT}
+    for key in ("robot", "task", "service"):
+        column = table.column(key)
+        # uint64 beyond int64 must stay exact (and be reported as unknown), not wrap around.
+        wide = pa.types.is_uint64(column.type)
+        doc[key] = column.to_pylist() if wide else column.to_numpy().tolist()
+    return Allocation.from_records(problem, doc, source=source)

@@ -84,13 +84,23 @@ def generate(
     )
 
 
-def _load(path: Path) -> Any:
-    from coalform.problem.io import load_problem
+def _load(path: Path, max_input_bytes: int | None = None) -> Any:
+    from coalform.problem.io import MAX_INPUT_BYTES, load_problem
 
+    limit = MAX_INPUT_BYTES if max_input_bytes is None else max_input_bytes
+    if limit < 1:
+        fail("--max-input-bytes: must be >= 1")
     try:
-        return load_problem(path)
+        return load_problem(path, max_bytes=limit)
     except CoalformError as exc:
         fail(str(exc))
+
+
+_MAX_INPUT_HELP = "Refuse input files larger than this many bytes (default 2 GiB)."
+_ALLOCATION_FORMAT_HELP = (
+    "Allocation form for --allocation-out and --json: records (a list of objects) or "
+    "columns (compact parallel arrays); a .parquet --allocation-out writes Parquet."
+)
 
 
 @app.command()
@@ -117,6 +127,12 @@ def solve(
     allocation_out: Annotated[
         Path | None, typer.Option("--allocation-out", help="Also write the allocation JSON.")
     ] = None,
+    allocation_format: Annotated[
+        str, typer.Option("--allocation-format", help=_ALLOCATION_FORMAT_HELP)
+    ] = "records",
+    max_input_bytes: Annotated[
+        int | None, typer.Option("--max-input-bytes", help=_MAX_INPUT_HELP)
+    ] = None,
 ) -> None:
     """Run an algorithm on a problem file; the allocation is checked independently."""
     from coalform.limits import parse_memory
@@ -124,7 +140,11 @@ def solve(
     from coalform.seeding import check_seed
     from coalform.solve import solve as run
 
-    problem = _load(problem_file)
+    from coalform.allocation import FORMS
+
+    if allocation_format not in FORMS:
+        fail(f"--allocation-format: expected one of {', '.join(FORMS)}, got {allocation_format!r}")
+    problem = _load(problem_file, max_input_bytes)
     params = _parse_params(param or [])
     try:
         check_seed(seed, name="--seed")
@@ -150,18 +170,38 @@ def solve(
         fail(str(exc))
     if outcome.status.value == "error" and outcome.message.startswith("TopologyError: "):
         fail(outcome.message.removeprefix("TopologyError: "))  # --topology is input, too
-    doc = outcome.to_json(problem)
     if allocation_out is not None:
+        from coalform.allocation import Allocation, dump_allocation
+
+        parquet = allocation_out.suffix.lower() == ".parquet"
+        alloc = outcome.allocation or Allocation.empty(problem.n_robots)
         try:
-            write_atomic(allocation_out, json.dumps(doc["allocation"] or [], indent=1) + "\n")
+            write_atomic(
+                allocation_out,
+                dump_allocation(problem, alloc, "parquet" if parquet else allocation_format),  # type: ignore[arg-type]
+            )
         except OSError as exc:
             fail(f"{allocation_out}: cannot write: {exc.strerror or exc}")
     if as_json:
-        _print_json(doc, indent=None)
+        _print_outcome_json(outcome, problem, allocation_format)
     else:
         _print_outcome(outcome)
     if outcome.status.value == "error":
         raise typer.Exit(1)
+
+
+def _print_outcome_json(outcome: Any, problem: Any, form: str) -> None:
+    """``solve --json``: the outcome, its allocation in ``form``, encoded by orjson."""
+    import orjson
+
+    from coalform.allocation import allocation_document
+
+    doc = outcome.to_json(None)
+    if outcome.allocation is not None:
+        doc["allocation"] = allocation_document(problem, outcome.allocation, form)
+    opts = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+    sys.stdout.buffer.write(orjson.dumps(doc, default=_json_default, option=opts) + b"\n")
+    sys.stdout.flush()
 
 
 def _print_outcome(outcome: Any) -> None:
@@ -192,21 +232,21 @@ def _print_outcome(outcome: Any) -> None:
 @app.command()
 def check(
     problem_file: Annotated[Path, typer.Argument(help="Problem JSON file.")],
-    allocation_file: Annotated[Path, typer.Argument(help="Allocation JSON file.")],
+    allocation_file: Annotated[
+        Path, typer.Argument(help="Allocation file: any form solve writes (JSON or Parquet).")
+    ],
     as_json: Annotated[bool, typer.Option("--json", help="Print the result as JSON.")] = False,
+    max_input_bytes: Annotated[
+        int | None, typer.Option("--max-input-bytes", help=_MAX_INPUT_HELP)
+    ] = None,
 ) -> None:
     """Check an allocation independently: feasibility, complete tasks, utility."""
-    from coalform.allocation import Allocation
     from coalform.allocation import check as run_check
-    from coalform.problem.io import read_json
+    from coalform.allocation import load_allocation
 
-    problem = _load(problem_file)
+    problem = _load(problem_file, max_input_bytes)
     try:
-        doc = read_json(allocation_file, what="allocation file")
-    except CoalformError as exc:
-        fail(str(exc))
-    try:
-        allocation = Allocation.from_records(problem, doc, source=str(allocation_file))
+        allocation = load_allocation(problem, allocation_file, max_bytes=max_input_bytes)
     except CoalformError as exc:
         fail(str(exc))
     result = run_check(problem, allocation)
