@@ -274,6 +274,25 @@ def check(
         raise typer.Exit(1)
 
 
+@app.command()
+def convert(
+    source: Annotated[Path, typer.Argument(help="Problem file to read (.json or .parquet).")],
+    target: Annotated[Path, typer.Argument(help="Problem file to write (.json or .parquet).")],
+    max_input_bytes: Annotated[
+        int | None, typer.Option("--max-input-bytes", help=_MAX_INPUT_HELP)
+    ] = None,
+) -> None:
+    """Convert a problem between its encodings (chosen by suffix: .parquet, else JSON)."""
+    from coalform.problem.io import save_problem
+
+    problem = _load(source, max_input_bytes)
+    try:
+        save_problem(problem, target)
+    except OSError as exc:
+        fail(f"{target}: cannot write: {exc.strerror or exc}")
+    err.print(f"wrote {target}: {problem.n_robots} robots, {problem.n_tasks} tasks")
+
+
 @app.command("algorithms")
 def list_algorithms(
     as_json: Annotated[bool, typer.Option("--json", help="Print as JSON.")] = False,
