@@ -321,3 +321,173 @@ def test_no_code_is_executed(tmp_path: Path) -> None:
     assert file_issues(path)[1][0].startswith("$: not")
     path.write_text("__import__('os').system('false')")
     assert file_issues(path)[1][0].startswith("$: not JSON")
+
+
+# ---------------------------------------------------------------- fast paths, bounds, Parquet
+from coalform.problem import io as problem_io  # noqa: E402
+from coalform.problem.io import MAX_ISSUES, problem_from_bytes, read_bounded  # noqa: E402
+from strategies import arbitrary_problems  # noqa: E402
+
+
+def strict(data: bytes) -> Problem | str:
+    """The reference: the standard library's strict decoder and the entry-by-entry checks."""
+    try:
+        return problem_from_dict(problem_io._decode_strict(data, "f"), source="f")
+    except InvalidProblemError as exc:
+        return str(exc)
+
+
+def fast(data: bytes) -> Problem | str:
+    try:
+        return problem_from_bytes(data, source="f")
+    except InvalidProblemError as exc:
+        return str(exc)
+
+
+def same(a: Problem | str, b: Problem | str) -> bool:
+    if isinstance(a, str) or isinstance(b, str):
+        return a == b
+    return a.fingerprint() == b.fingerprint() and a.generator == b.generator
+
+
+@settings(max_examples=60, deadline=None)
+@given(arbitrary_problems(max_robots=12, max_services=12, max_tasks=6, max_count=3))
+def test_the_writers_layout_is_scanned_from_the_bytes(p: Problem) -> None:
+    data = dump_problem(p).encode()
+    scanned = problem_io._scan_problem(data)
+    assert scanned is not None
+    assert same(scanned, p) and same(strict(data), p)
+
+
+MUTATIONS = st.sampled_from(list(b'0123456789 ,:[]{}"-\n.e') + [b"", b'"id": 0, ', b", 0"])
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    arbitrary_problems(max_robots=6, max_services=4, max_tasks=3),
+    st.lists(st.tuples(st.floats(0, 1), MUTATIONS), min_size=1, max_size=3),
+)
+def test_every_fast_path_agrees_with_the_strict_decoder(p: Problem, edits: list[Any]) -> None:
+    """Mutated files (bytes replaced, dropped or inserted): the fast paths accept a file only
+    when the strict path accepts it, build the same problem, and word errors identically."""
+    data = bytearray(dump_problem(p).encode())
+    for where, what in edits:
+        k = int(where * (len(data) - 1))
+        if isinstance(what, int):
+            data[k] = what
+        else:
+            data[k:k] = what
+    blob = bytes(data)
+    assert same(fast(blob), strict(blob)), blob
+
+
+def test_duplicate_keys_in_the_writers_layout_are_found() -> None:
+    p = generate(30, 10, 3, 2, seed=1)
+    text = dump_problem(p)
+    twice = text.replace('{"id": 4, ', '{"id": 4, "id": 4, ', 1)
+    assert fast(twice.encode()) == strict(twice.encode())
+    assert "robots[4].id: key given more than once" in str(fast(twice.encode()))
+    nested = text.replace('"seed": 1', '"seed": 1, "seed": 1')
+    assert "generator.seed: key given more than once" in str(fast(nested.encode()))
+
+
+def test_extra_fields_and_other_layouts_load_the_same() -> None:
+    p = generate(40, 10, 4, 2, seed=2)
+    doc = problem_to_dict(p)
+    doc["robots"][3]["note"] = "a: b"
+    doc["tasks"][0]["x"] = {"y": [1, "z:"]}
+    for text in (json.dumps(doc), json.dumps(doc, indent=3), json.dumps(doc, separators=(",", ":"))):
+        assert same(fast(text.encode()), p)
+
+
+def test_issue_reports_are_capped_and_lists_stop_being_checked() -> None:
+    doc = copy.deepcopy(ISSUE_EXAMPLE)
+    doc["robots"] = [{"id": i, "services": [9]} for i in range(10_000)]
+    with pytest.raises(InvalidProblemError) as info:
+        problem_from_dict(doc)
+    assert len(info.value.issues) == MAX_ISSUES
+    lines = str(info.value).splitlines()
+    assert lines[0] == f"more than {MAX_ISSUES} problem(s) found"
+    assert len(lines) == MAX_ISSUES + 2
+    assert lines[-1] == "  ... and 1 more; checking stopped at robots[51], tasks[0] (the report was full)"
+    # A few issues past the cap, none stopped: counted exactly.
+    doc["robots"] = [{"id": 0, "services": [0]}]
+    doc["tasks"] = [{"id": j, "utility": 0, "requirements": {"0": 1}} for j in range(MAX_ISSUES)]
+    doc["format"] = "x"
+    with pytest.raises(InvalidProblemError) as info:
+        problem_from_dict(doc)
+    assert str(info.value).splitlines()[-1] == "  ... and 1 more"
+
+
+def test_one_robot_with_a_million_bad_services_is_bounded() -> None:
+    doc = copy.deepcopy(ISSUE_EXAMPLE)
+    doc["robots"] = [{"id": 0, "services": [99] * 1_000_000}]
+    with pytest.raises(InvalidProblemError) as info:
+        problem_from_dict(doc)
+    assert len(str(info.value).splitlines()) <= MAX_ISSUES + 2
+
+
+def test_inputs_beyond_the_limit_are_refused_before_reading(tmp_path: Path) -> None:
+    path = tmp_path / "p.json"
+    save_problem(generate(50, 10, 3, 2, seed=0), path)
+    size = path.stat().st_size
+    assert load_problem(path, max_bytes=size).n_robots == 50
+    with pytest.raises(InvalidProblemError, match=f"larger than the input limit: {size} >"):
+        load_problem(path, max_bytes=size - 1)
+    with pytest.raises(InvalidProblemError, match="a NUL byte at byte 0"):
+        read_bounded("/dev/zero")
+
+
+def test_a_stream_is_refused_once_it_passes_the_limit(tmp_path: Path) -> None:
+    import threading
+
+    fifo = tmp_path / "f"
+    os.mkfifo(fifo)
+
+    def feed() -> None:
+        with open(fifo, "wb") as fh:
+            try:
+                fh.write(b" " * 100_000)
+            except BrokenPipeError:
+                pass
+
+    thread = threading.Thread(target=feed)
+    thread.start()
+    with pytest.raises(InvalidProblemError, match="more than 1000"):
+        read_bounded(fifo, max_bytes=1000)
+    thread.join(timeout=10)
+
+
+@settings(max_examples=25, deadline=None)
+@given(arbitrary_problems(max_robots=10, max_services=5, max_tasks=4))
+def test_parquet_round_trip(tmp_path_factory: Any, p: Problem) -> None:
+    path = tmp_path_factory.mktemp("pq") / "p.parquet"
+    save_problem(p, path)
+    back = load_problem(path)
+    assert same(back, p) and dump_problem(back) == dump_problem(p)
+
+
+def test_parquet_defects_get_the_json_messages(tmp_path: Path) -> None:
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    p = generate(20, 10, 3, 2, seed=4)
+    save_problem(p, tmp_path / "p.parquet")
+    table = pq.read_table(tmp_path / "p.parquet")
+    services = table.column("services").to_pylist()
+    services[1], services[2] = [0, 0], [7]
+    ids = table.column("id").to_pylist()
+    ids[3] = None
+    ids[20] = 0  # task 0 twice
+    bad = table.set_column(2, "services", pa.array(services, pa.list_(pa.int16())))
+    bad = bad.set_column(1, "id", pa.array(ids, pa.int64()))
+    pq.write_table(bad, tmp_path / "bad.parquet")
+    _, found = file_issues(tmp_path / "bad.parquet")
+    assert found == [
+        "robots[1].services[1]: service 0 listed twice",
+        "robots[2].services[0]: unknown service type 7 (service_types is 3)",
+        "robots[3].id: missing",
+        "tasks[1].id: duplicate task id 0 (also tasks[0])",
+    ]
+    (tmp_path / "junk.parquet").write_text("{}")
+    assert file_issues(tmp_path / "junk.parquet")[1][0].startswith("$: not a Parquet file")

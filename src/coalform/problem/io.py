@@ -406,12 +406,13 @@ def _scan_problem(data: bytes) -> Problem | None:
     S = doc.get("service_types")
     if type(S) is not int or not 1 <= S <= MAX_SERVICE_TYPES:
         return None
-    if _doc_colons(doc) != rest.count(b":"):
-        return None
     robots = _scan_robots(data[start:stop], S)
     if robots is None:
         return None
-    return _fast_problem(doc, robots)
+    problem = _fast_problem(doc, robots)
+    if problem is None or _doc_colons(doc) != rest.count(b":"):
+        return None
+    return problem
 
 
 def _fast_problem(doc: Any, robots: _Columns | None = None) -> Problem | None:
