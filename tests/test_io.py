@@ -478,7 +478,7 @@ def test_parquet_defects_get_the_json_messages(tmp_path: Path) -> None:
     services[1], services[2] = [0, 0], [7]
     ids = table.column("id").to_pylist()
     ids[3] = None
-    ids[20] = 0  # task 0 twice
+    ids[21] = 0  # task id 0 twice
     bad = table.set_column(2, "services", pa.array(services, pa.list_(pa.int16())))
     bad = bad.set_column(1, "id", pa.array(ids, pa.int64()))
     pq.write_table(bad, tmp_path / "bad.parquet")
