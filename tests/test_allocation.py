@@ -208,3 +208,98 @@ def test_checker_utility_matches_a_plain_recount(case) -> None:
     assert result.feasible
     assert result.utility == reference_utility(p, task, service)
     assert result.robots_assigned == sum(t != U for t in task)
+
+
+# ---------------------------------------------------------------- forms, fast paths, bounds
+from coalform.allocation import (  # noqa: E402
+    ALLOCATION_FORMAT,
+    allocation_document,
+    dump_allocation,
+    load_allocation,
+)
+
+
+@pytest.mark.parametrize("form", ["records", "columns", "parquet"])
+def test_every_form_round_trips_through_a_file(tmp_path, form: str) -> None:
+    p = hand_problem()
+    a = Allocation([0, U, 0, 1, 2, 2], [0, U, 1, 2, 0, 2])
+    path = tmp_path / ("a.parquet" if form == "parquet" else "a.json")
+    path.write_bytes(dump_allocation(p, a, form))  # type: ignore[arg-type]
+    back = load_allocation(p, path)
+    assert back.task.tolist() == a.task.tolist() and back.service.tolist() == a.service.tolist()
+    if form != "parquet":
+        doc = {"status": "ok", "allocation": allocation_document(p, a, form)}  # solve --json
+        path.write_text(__import__("json").dumps(doc))
+        assert load_allocation(p, path).task.tolist() == a.task.tolist()
+
+
+def test_the_compact_form_reports_with_its_own_paths() -> None:
+    p = hand_problem()
+    doc = {
+        "format": ALLOCATION_FORMAT,
+        "robot": [100, 100, 999, 101],
+        "task": [7, 8, 7, 7],
+        "service": [0, 2, 0, "x"],
+    }
+    with pytest.raises(InvalidAllocationError) as info:
+        Allocation.from_records(p, {"allocation": doc})
+    assert [str(i) for i in info.value.issues] == [
+        "allocation.robot[1]: robot 100 listed twice",
+        "allocation.robot[2]: unknown robot id 999",
+        "allocation.service[3]: must be an integer, got 'x'",
+    ]
+    with pytest.raises(InvalidAllocationError, match="differ in length"):
+        Allocation.from_records(p, {**doc, "task": [7]})
+    with pytest.raises(InvalidAllocationError, match="task: missing"):
+        Allocation.from_records(p, {"format": ALLOCATION_FORMAT, "robot": [], "service": []})
+
+
+@st.composite
+def records_for(draw: st.DrawFn) -> tuple[Problem, list]:
+    p = hand_problem()
+    value = st.one_of(
+        st.integers(-2, 110), st.sampled_from([100, 105, 7, 9, 0, 2]), st.just("1"),
+        st.just(True), st.just(2**70),
+    )
+    rec = st.dictionaries(st.sampled_from(["robot", "task", "service"]), value)
+    records = draw(st.lists(st.one_of(rec, st.just(5)), max_size=8))
+    return p, records
+
+
+@given(records_for())
+def test_the_fast_path_agrees_with_the_record_by_record_path(case) -> None:
+    from coalform import allocation as mod
+
+    p, records = case
+
+    def outcome(fn):
+        try:
+            a = fn()
+            return (a.task.tolist(), a.service.tolist())
+        except InvalidAllocationError as exc:
+            return str(exc)
+
+    fast = mod._fast_records(p, records)
+    slow = outcome(lambda: Allocation.from_records(p, [*records, *([] if records else [])]))
+    if fast is not None:
+        assert slow == (fast[0].tolist(), fast[1].tolist())
+    assert outcome(lambda: Allocation.from_records(p, records)) == slow
+
+
+def test_allocation_reports_are_capped() -> None:
+    p = hand_problem()
+    with pytest.raises(InvalidAllocationError) as info:
+        Allocation.from_records(p, [{"robot": 5}] * 10_000)
+    assert len(info.value.issues) == 50
+    assert str(info.value).splitlines()[-1].startswith("  ... and more: checking stopped at [")
+
+
+def test_load_allocation_refuses_big_files_and_bad_parquet(tmp_path) -> None:
+    p = hand_problem()
+    path = tmp_path / "a.json"
+    path.write_text("[]" + " " * 100)
+    with pytest.raises(InvalidAllocationError, match="larger than the input limit"):
+        load_allocation(p, path, max_bytes=10)
+    (tmp_path / "a.parquet").write_text("no")
+    with pytest.raises(InvalidAllocationError, match="not a Parquet file"):
+        load_allocation(p, tmp_path / "a.parquet")

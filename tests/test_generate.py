@@ -200,3 +200,25 @@ def test_decimal_percentages_floor_exactly() -> None:
     assert generate(1000, 0.1, 2, 1, 0).n_tasks == 1
     assert generate(100, 29, 2, 1, 0).n_tasks == 29
     assert generate(100, 0.29 * 100, 2, 1, 0).n_tasks in (28, 29)
+
+
+def test_keys_drawn_in_blocks_equal_one_draw(monkeypatch) -> None:
+    import importlib
+
+    mod = importlib.import_module("coalform.problem.generate")
+    whole = generate(300, 10, 7, 3, seed=5)
+    monkeypatch.setattr(mod, "_BLOCK_KEYS", 50)  # 7 rows a block
+    blocked = generate(300, 10, 7, 3, seed=5)
+    assert blocked.fingerprint() == whole.fingerprint()
+
+
+def test_problems_beyond_the_memory_are_refused() -> None:
+    from coalform.errors import InvalidParameterError
+    from coalform.problem.generate import GeneratorParams, check_memory, memory_needed
+
+    params = GeneratorParams(10**6, 10, 10, 5, 0)
+    need = memory_needed(params)
+    assert 2**28 < need < 2**31  # hundreds of MB for a million robots
+    check_memory(params, available=need)
+    with pytest.raises(InvalidParameterError, match="GiB of memory"):
+        check_memory(params, available=need - 1)

@@ -491,3 +491,65 @@ def test_parquet_defects_get_the_json_messages(tmp_path: Path) -> None:
     ]
     (tmp_path / "junk.parquet").write_text("{}")
     assert file_issues(tmp_path / "junk.parquet")[1][0].startswith("$: not a Parquet file")
+
+
+# ---------------------------------------------------------------- the commands
+def cli(*args: Any) -> Any:
+    from typer.testing import CliRunner
+
+    from coalform.cli import app
+
+    return CliRunner().invoke(app, [str(a) for a in args])
+
+
+def test_convert_round_trips_between_the_encodings(tmp_path: Path) -> None:
+    src = tmp_path / "p.json"
+    save_problem(generate(200, 10, 5, 3, seed=9), src)
+    assert cli("convert", src, tmp_path / "p.parquet").exit_code == 0
+    assert cli("convert", tmp_path / "p.parquet", tmp_path / "q.json").exit_code == 0
+    assert (tmp_path / "q.json").read_bytes() == src.read_bytes()
+    result = cli("convert", tmp_path / "missing.json", tmp_path / "r.json")
+    assert result.exit_code == 2 and "problem file not found" in result.output
+
+
+def test_check_accepts_every_allocation_solve_writes(tmp_path: Path) -> None:
+    prob = tmp_path / "p.parquet"
+    save_problem(generate(60, 10, 4, 2, seed=3), prob)
+    outs = []
+    for form, name in (("records", "r.json"), ("columns", "c.json"), ("records", "a.parquet")):
+        out = tmp_path / name
+        result = cli("solve", prob, "-a", "optimal", "--allocation-format", form,
+                     "--allocation-out", out, "--json")
+        assert result.exit_code == 0, result.output
+        outs.append(out)
+        printed = tmp_path / f"printed-{form}-{name}.json"
+        printed.write_text(result.stdout)
+        outs.append(printed)
+    for out in outs:
+        result = cli("check", prob, out)
+        assert result.exit_code == 0 and "feasible: 6/6 tasks complete" in result.output, out
+    bad = cli("solve", prob, "--allocation-format", "xml")
+    assert bad.exit_code == 2 and "--allocation-format" in bad.output
+
+
+def test_size_limits_and_devices_exit_2(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+    import time
+
+    prob = tmp_path / "p.json"
+    save_problem(generate(60, 10, 4, 2, seed=3), prob)
+    for cmd in (("solve", prob), ("check", prob, prob), ("convert", prob, tmp_path / "x.json")):
+        result = cli(*cmd, "--max-input-bytes", 100)
+        assert result.exit_code == 2 and "larger than the input limit" in result.output
+    assert cli("solve", prob, "--max-input-bytes", 0).exit_code == 2
+    start = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-m", "coalform.cli", "solve", "/dev/zero"],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert done.returncode == 2 and "NUL byte" in done.stderr
+    assert time.monotonic() - start < 60
+    result = cli("generate", "-n", 10**9, "-p", 10, "-S", 10, "-k", 5, "-o", tmp_path / "g.json")
+    assert result.exit_code == 2 and "GiB of memory" in result.output
+    assert not (tmp_path / "g.json").exists()

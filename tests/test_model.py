@@ -217,3 +217,18 @@ def test_from_arrays_applies_the_model_rules() -> None:
     assert all(type(s) is int for s in p.robots[0].services)
     assert all(type(k) is int and type(v) is int for k, v in p.tasks[0].requirements.items())
     assert type(p.tasks[0].utility) is int
+
+
+def test_columnar_problems_build_their_objects_on_demand_and_stay_frozen() -> None:
+    import dataclasses
+
+    p = Problem.from_arrays(np.array([[1, 0], [1, 1]], bool), np.array([[1, 1]]), [5])
+    assert "robots" not in p.__dict__  # not built yet
+    q = pickle.loads(pickle.dumps(p))
+    assert "robots" not in q.__dict__ and q.fingerprint() == p.fingerprint()
+    assert p.robots == (Robot(0, frozenset({0})), Robot(1, frozenset({0, 1})))
+    assert p.tasks == (Task(0, 5, {0: 1, 1: 1}),)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        p.service_types = 3  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        del p.generator
