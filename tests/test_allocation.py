@@ -258,12 +258,19 @@ def test_the_compact_form_reports_with_its_own_paths() -> None:
 def records_for(draw: st.DrawFn) -> tuple[Problem, list]:
     p = hand_problem()
     value = st.one_of(
-        st.integers(-2, 110), st.sampled_from([100, 105, 7, 9, 0, 2]), st.just("1"),
-        st.just(True), st.just(2**70),
+        st.integers(-2, 110),
+        st.sampled_from([100, 105, 7, 9, 0, 2]),
+        st.just("1"),
+        st.just(True),
+        st.just(2**70),
     )
     rec = st.dictionaries(st.sampled_from(["robot", "task", "service"]), value)
     records = draw(st.lists(st.one_of(rec, st.just(5)), max_size=8))
     return p, records
+
+
+class _NotPlain(list):  # type: ignore[type-arg]
+    """A list the fast path does not take (it takes exactly ``list``)."""
 
 
 @given(records_for())
@@ -280,7 +287,7 @@ def test_the_fast_path_agrees_with_the_record_by_record_path(case) -> None:
             return str(exc)
 
     fast = mod._fast_records(p, records)
-    slow = outcome(lambda: Allocation.from_records(p, [*records, *([] if records else [])]))
+    slow = outcome(lambda: Allocation.from_records(p, _NotPlain(records)))  # record by record
     if fast is not None:
         assert slow == (fast[0].tolist(), fast[1].tolist())
     assert outcome(lambda: Allocation.from_records(p, records)) == slow

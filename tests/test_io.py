@@ -359,7 +359,7 @@ def test_the_writers_layout_is_scanned_from_the_bytes(p: Problem) -> None:
     assert same(scanned, p) and same(strict(data), p)
 
 
-MUTATIONS = st.sampled_from(list(b'0123456789 ,:[]{}"-\n.e') + [b"", b'"id": 0, ', b", 0"])
+MUTATIONS = st.sampled_from([*b'0123456789 ,:[]{}"-\n.e', b"", b'"id": 0, ', b", 0"])
 
 
 @settings(max_examples=300, deadline=None)
@@ -396,7 +396,11 @@ def test_extra_fields_and_other_layouts_load_the_same() -> None:
     doc = problem_to_dict(p)
     doc["robots"][3]["note"] = "a: b"
     doc["tasks"][0]["x"] = {"y": [1, "z:"]}
-    for text in (json.dumps(doc), json.dumps(doc, indent=3), json.dumps(doc, separators=(",", ":"))):
+    for text in (
+        json.dumps(doc),
+        json.dumps(doc, indent=3),
+        json.dumps(doc, separators=(",", ":")),
+    ):
         assert same(fast(text.encode()), p)
 
 
@@ -409,7 +413,10 @@ def test_issue_reports_are_capped_and_lists_stop_being_checked() -> None:
     lines = str(info.value).splitlines()
     assert lines[0] == f"more than {MAX_ISSUES} problem(s) found"
     assert len(lines) == MAX_ISSUES + 2
-    assert lines[-1] == "  ... and 1 more; checking stopped at robots[51], tasks[0] (the report was full)"
+    assert (
+        lines[-1]
+        == "  ... and 1 more; checking stopped at robots[51], tasks[0] (the report was full)"
+    )
     # A few issues past the cap, none stopped: counted exactly.
     doc["robots"] = [{"id": 0, "services": [0]}]
     doc["tasks"] = [{"id": j, "utility": 0, "requirements": {"0": 1}} for j in range(MAX_ISSUES)]
@@ -518,8 +525,17 @@ def test_check_accepts_every_allocation_solve_writes(tmp_path: Path) -> None:
     outs = []
     for form, name in (("records", "r.json"), ("columns", "c.json"), ("records", "a.parquet")):
         out = tmp_path / name
-        result = cli("solve", prob, "-a", "optimal", "--allocation-format", form,
-                     "--allocation-out", out, "--json")
+        result = cli(
+            "solve",
+            prob,
+            "-a",
+            "optimal",
+            "--allocation-format",
+            form,
+            "--allocation-out",
+            out,
+            "--json",
+        )
         assert result.exit_code == 0, result.output
         outs.append(out)
         printed = tmp_path / f"printed-{form}-{name}.json"
@@ -546,7 +562,9 @@ def test_size_limits_and_devices_exit_2(tmp_path: Path) -> None:
     start = time.monotonic()
     done = subprocess.run(
         [sys.executable, "-m", "coalform.cli", "solve", "/dev/zero"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert done.returncode == 2 and "NUL byte" in done.stderr
     assert time.monotonic() - start < 60

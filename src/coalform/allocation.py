@@ -217,7 +217,9 @@ class Allocation:
             else:
                 columns.append(value)
         if not issues and len({len(c) for c in columns}) != 1:
-            sizes = ", ".join(f"{k} {len(c)}" for k, c in zip(("robot", "task", "service"), columns, strict=True))
+            sizes = ", ".join(
+                f"{k} {len(c)}" for k, c in zip(("robot", "task", "service"), columns, strict=True)
+            )
             issues.append(Issue(prefix or "$", f"the arrays differ in length ({sizes})"))
         if issues:
             raise InvalidAllocationError(issues, source=source)
@@ -225,9 +227,7 @@ class Allocation:
         if fast is not None:
             return cls(*fast)
         # Something is wrong: word it per entry, as the records it stands for.
-        records = [
-            {"robot": r, "task": t, "service": v} for r, t, v in zip(*columns, strict=True)
-        ]
+        records = [{"robot": r, "task": t, "service": v} for r, t, v in zip(*columns, strict=True)]
         try:
             cls.from_records(problem, records, source=source)
         except InvalidAllocationError as exc:
@@ -329,9 +329,7 @@ def _column_path(where: str, path: str) -> str:
     return f"{where}{key}{index}]"
 
 
-def _positions(
-    ids: NDArray[np.int64], known: NDArray[np.int64]
-) -> NDArray[np.int64] | None:
+def _positions(ids: NDArray[np.int64], known: NDArray[np.int64]) -> NDArray[np.int64] | None:
     """Positions of ``ids`` among ``known`` (distinct), or None when one is not known."""
     if not len(ids):
         return ids
@@ -343,7 +341,8 @@ def _positions(
     at = np.searchsorted(known[order], ids).clip(0, max(n - 1, 0))
     if not n or not bool((known[order][at] == ids).all()):
         return None
-    return order[at].astype(np.int64)
+    found: NDArray[np.int64] = order[at].astype(np.int64)
+    return found
 
 
 def _fast_columns(
@@ -477,9 +476,9 @@ def load_allocation(
         if type(inner) is list:
             fast = _fast_records(problem, inner)
         elif type(inner) is dict and inner.get("format") == ALLOCATION_FORMAT:
-            cols = [inner.get(k) for k in ("robot", "task", "service")]
+            cols: list[Any] = [inner.get(k) for k in ("robot", "task", "service")]
             if all(type(c) is list for c in cols) and len({len(c) for c in cols}) == 1:
-                fast = _fast_columns(problem, *cols)
+                fast = _fast_columns(problem, cols[0], cols[1], cols[2])
         if fast is not None:
             return Allocation(*fast)
         del doc
@@ -497,7 +496,9 @@ def _parquet_allocation(problem: Problem, data: bytes, source: str) -> Allocatio
     try:
         table = pq.read_table(pa.BufferReader(data))
     except (pa.ArrowException, OSError) as exc:
-        raise InvalidAllocationError([Issue("$", f"not a Parquet file: {exc}")], source=source) from None
+        raise InvalidAllocationError(
+            [Issue("$", f"not a Parquet file: {exc}")], source=source
+        ) from None
     issues = [
         Issue(key, "missing")
         for key in ("robot", "task", "service")

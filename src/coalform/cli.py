@@ -135,12 +135,11 @@ def solve(
     ] = None,
 ) -> None:
     """Run an algorithm on a problem file; the allocation is checked independently."""
+    from coalform.allocation import FORMS
     from coalform.limits import parse_memory
     from coalform.problem.io import write_atomic
     from coalform.seeding import check_seed
     from coalform.solve import solve as run
-
-    from coalform.allocation import FORMS
 
     if allocation_format not in FORMS:
         fail(f"--allocation-format: expected one of {', '.join(FORMS)}, got {allocation_format!r}")

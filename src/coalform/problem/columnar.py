@@ -195,7 +195,13 @@ def _task_records(table: Any, start: int) -> list[dict[str, Any]] | None:
     for tid, u, s, c in zip(ids, utils, services, counts, strict=True):
         if s is None or c is None or len(s) != len(c) or None in s or len(set(s)) != len(s):
             return None
-        out.append({"id": tid, "utility": u, "requirements": {str(k): v for k, v in zip(s, c)}})
+        out.append(
+            {
+                "id": tid,
+                "utility": u,
+                "requirements": {str(k): v for k, v in zip(s, c, strict=True)},
+            }
+        )
     return out
 
 

@@ -307,13 +307,7 @@ def _robot_columns(
     """Ids, service counts and the services of all robots in turn, checked as the diagnosing
     path checks them (ids in range and unique, services known and not repeated)."""
     n = len(rids)
-    if (
-        s_len.min() < 1
-        or rids.min() < 0
-        or flat.min() < 0
-        or flat.max() >= S
-        or not _unique(rids)
-    ):
+    if s_len.min() < 1 or rids.min() < 0 or flat.min() < 0 or flat.max() >= S or not _unique(rids):
         return None
     capability = np.zeros((n, S), dtype=bool)
     capability[np.repeat(np.arange(n), s_len), flat] = True
@@ -508,7 +502,7 @@ def _colons(obj: Any) -> int | None:
             total += sub
         return total
     if kind is str:
-        return obj.count(":")
+        return int(obj.count(":"))
     if kind is float and abs(obj) >= 2.0**63:
         return None
     return 0
@@ -777,9 +771,7 @@ def dump_problem(problem: Problem) -> str:
     if problem.generator is not None:
         lines.append(f'  "generator": {json.dumps(dict(problem.generator), sort_keys=True)},')
     types, type_of, _ = problem.robot_types
-    suffix = [
-        f', "services": {json.dumps(np.flatnonzero(row).tolist())}}},' for row in types
-    ]
+    suffix = [f', "services": {json.dumps(np.flatnonzero(row).tolist())}}},' for row in types]
     lines.append('  "robots": [')
     lines += [
         f'    {{"id": {rid}{suffix[t]}'
@@ -796,7 +788,11 @@ def dump_problem(problem: Problem) -> str:
     lines += [
         f'    {{"id": {tid}, "utility": {u}, "requirements": {{{", ".join(entries[a:b])}}}}},'
         for tid, u, a, b in zip(
-            problem.task_ids.tolist(), problem.utilities.tolist(), bounds[:-1], bounds[1:], strict=True
+            problem.task_ids.tolist(),
+            problem.utilities.tolist(),
+            bounds[:-1],
+            bounds[1:],
+            strict=True,
         )
     ]
     lines[-1] = lines[-1][:-1]
