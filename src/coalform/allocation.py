@@ -440,13 +440,24 @@ def dump_allocation(
         sink = _io.BytesIO()
         pq.write_table(table, sink)
         return sink.getvalue()
-    doc = allocation_document(problem, allocation, form)
     if form == "columns":
-        return orjson.dumps(doc) + b"\n"
-    lines = [orjson.dumps(r) for r in doc]
-    if not lines:
+        return orjson.dumps(allocation_document(problem, allocation, form)) + b"\n"
+    if form != "records":
+        raise ValueError(f"unknown allocation form {form!r}; expected one of {FORMS} or parquet")
+    idx = np.flatnonzero(allocation.assigned)
+    if not len(idx):
         return b"[]\n"
-    return b"[\n " + b",\n ".join(lines) + b"\n]\n"
+    # One record per line, written from the columns (no dict per robot).
+    lines = [
+        f'{{"robot": {r}, "task": {t}, "service": {v}}}'
+        for r, t, v in zip(
+            problem.robot_ids[idx].tolist(),
+            problem.task_ids[allocation.task[idx]].tolist(),
+            allocation.service[idx].tolist(),
+            strict=True,
+        )
+    ]
+    return ("[\n " + ",\n ".join(lines) + "\n]\n").encode()
 
 
 def load_allocation(
