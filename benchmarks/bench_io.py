@@ -60,8 +60,12 @@ outcome = solve(problem, "service-flow")
 t["algorithm"] = time.perf_counter() - t0
 t0 = time.perf_counter()
 pio.save_problem(problem, out_dir / "copy.json")
-records = outcome.allocation.to_records(problem)
-pio.write_atomic(alloc_path, json.dumps(records, indent=1) + "\n")
+try:  # what each version's solve --allocation-out does
+    from coalform.allocation import dump_allocation
+    pio.write_atomic(alloc_path, dump_allocation(problem, outcome.allocation, "records"))
+except ImportError:
+    records = outcome.allocation.to_records(problem)
+    pio.write_atomic(alloc_path, json.dumps(records, indent=1) + "\n")
 t["write"] = time.perf_counter() - t0
 t0 = time.perf_counter()
 try:
