@@ -511,9 +511,11 @@ class Problem:
             # Rows as integers, column 0 most significant: the same (lexicographic) order as
             # np.unique(axis=0), several times faster.
             weights = np.left_shift(1, np.arange(self.service_types - 1, -1, -1, dtype=np.int64))
-            codes, inverse, counts = np.unique(
-                cap.astype(np.int64) @ weights, return_inverse=True, return_counts=True
-            )
+            # Column by column: no (n, S) int64 temporary (800 MB at ten million robots).
+            row_codes = np.zeros(cap.shape[0], dtype=np.int64)
+            for s, w in enumerate(weights.tolist()):
+                np.bitwise_or(row_codes, w, out=row_codes, where=cap[:, s])
+            codes, inverse, counts = np.unique(row_codes, return_inverse=True, return_counts=True)
             types = (codes[:, None] & weights[None, :]) != 0
         else:
             types, inverse, counts = np.unique(cap, axis=0, return_inverse=True, return_counts=True)
