@@ -1,5 +1,7 @@
 """GRAPE: Nash stability under every policy (independent checker), hand-checked tiny cases,
-the mutex, multi-hop runs, applicability; and the stability checker itself."""
+the mutex, multi-hop runs, applicability, the copy-on-write beliefs against plain copies, what
+each policy guarantees (marginal: stable means exact; open: exact from the void), grape-paper,
+the parameters' ranges, the declared work; and the stability checker itself."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from coalform.algorithms import create
-from coalform.algorithms.grape import STATE, Grape, _Versions
+from coalform.algorithms.grape import STATE, Grape, GrapeParams, _GrapeRun
 from coalform.cli import app
 from coalform.errors import InvalidParameterError
 from coalform.network import Engine, parse_topology
@@ -143,6 +145,21 @@ def test_seeded_runs_reproduce() -> None:
 
 
 # ---------------------------------------------------------------- the decision step
+def decide_on(
+    problem: Problem, params: GrapeParams, shared: np.ndarray, own: np.ndarray
+) -> np.ndarray:
+    """One decision step of a run whose robots all share the version ``shared`` of the
+    partition, robot ``i``'s own entry being ``own[i]``."""
+    n = problem.n_robots
+    eng = Engine(n_robots=n, n_tasks=problem.n_tasks, n_services=1)
+    state = _GrapeRun(problem, params, engine=eng, rng=np.random.default_rng(0))
+    vid = state.store.add(shared.astype(np.int64))
+    state.r_ver[:] = vid
+    state.r_counted[:] = shared
+    state.r_own[:] = own
+    return state.decide()
+
+
 @settings(max_examples=30, deadline=None)
 @given(
     n=st.integers(2, 25),
@@ -159,13 +176,8 @@ def test_decision_moves_exactly_the_robots_with_a_profitable_deviation(
     p = one_service(sizes.tolist(), rng.integers(1, 51, m).tolist(), n)
     belief = rng.integers(-1, m, n)
     join, reward = policy
-    algo = Grape(Grape.Params(join=join, reward=reward))  # type: ignore[arg-type]
-    store = _Versions(m)
-    vid = store.add(belief.astype(np.int64))
-    ver = np.full(n, vid, dtype=np.int64)
-    eng = Engine(n_robots=n, n_tasks=m, n_services=1)
-    util, size = p.utilities.astype(float), p.task_sizes.astype(float)
-    choice = algo._decide(store, ver, belief.copy(), belief.copy(), util, size, p.task_sizes, eng)
+    params = GrapeParams(join=join, reward=reward)  # type: ignore[arg-type]
+    choice = decide_on(p, params, belief, belief)
     devs = {d.robot: d for d in nash_deviations(p, belief, reward=reward, join=join)}
     assert set(np.flatnonzero(choice != belief).tolist()) == set(devs)
     counts = np.bincount(belief[belief >= 0], minlength=m)
@@ -186,7 +198,7 @@ def test_decision_moves_exactly_the_robots_with_a_profitable_deviation(
     j, moved_to = int(rng.integers(n)), int(rng.integers(-1, m))
     own = belief.copy()
     own[j] = moved_to
-    choice = algo._decide(store, ver, belief.copy(), own, util, size, p.task_sizes, eng)
+    choice = decide_on(p, params, belief, own)
     patched = belief.copy()
     patched[j] = moved_to
     wants = {d.robot for d in nash_deviations(p, patched, reward=reward, join=join)}
@@ -322,3 +334,268 @@ def test_fast_grape_equals_the_literal_reference(spec: str, join: str, reward: s
         res = algo.run(p, engine=eng, rng=np.random.default_rng(seed))
         assert res.allocation.task.tolist() == want_task
         assert eng.stats().rounds == want_rounds
+
+
+# ---------------------------------------------------------------- declared work
+class _WorkSpy(Engine):
+    """An engine that records the work every compute block declares."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(**kwargs)  # type: ignore[arg-type]
+        self.declared: list[np.ndarray | None] = []
+
+    def compute(self, kind, work=None):  # type: ignore[no-untyped-def, override]
+        self.declared.append(None if work is None else np.asarray(work, dtype=float))
+        return super().compute(kind, work)
+
+
+@pytest.mark.parametrize("spec", ["complete", "ring"])
+def test_work_is_declared_per_acting_robot(spec: str) -> None:
+    """Decision and scan: one entry per robot (the scan weighted by its degree); adoption: one
+    per adopter, however many distinct beliefs the simulation computed."""
+    p = generate(30, 20, 1, 1, seed=5)
+    topo = parse_topology(spec, 30, np.random.default_rng(0))
+    eng = _WorkSpy(n_robots=30, n_tasks=p.n_tasks, n_services=1, topology=topo)
+    state = _GrapeRun(p, GrapeParams(), engine=eng, rng=np.random.default_rng(0))
+    for _ in range(4):
+        eng.declared.clear()
+        state.decide_and_move()
+        assert [len(w) for w in eng.declared if w is not None] == [30, 30]
+        assert all(w is not None and (w == 1).all() for w in eng.declared)
+        batch = state.broadcast()
+        before = (state.r_evo.copy(), state.r_stamp.copy())
+        eng.declared.clear()
+        state.mutex(batch)
+        adopters = int(((state.r_evo != before[0]) | (state.r_stamp != before[1])).sum())
+        scan = eng.declared[0]
+        assert scan is not None and scan.tolist() == topo.degree().tolist()
+        assert [len(w) for w in eng.declared[1:] if w is not None] == (
+            [adopters] if adopters else []
+        )
+
+
+# ---------------------------------------------------------------- copy-on-write beliefs
+def cow_state(
+    problem: Problem, topo_spec: str, data: st.DataObject, params: GrapeParams
+) -> tuple[_GrapeRun, Engine]:
+    """A run state whose robots hold random beliefs spread over a few shared versions, with
+    their own entries patched (as after a decision step), random (r, s)."""
+    n, m = problem.n_robots, problem.n_tasks
+    topo = parse_topology(topo_spec, n, np.random.default_rng(0))
+    eng = Engine(n_robots=n, n_tasks=m, n_services=1, topology=topo)
+    state = _GrapeRun(problem, params, engine=eng, rng=np.random.default_rng(0))
+    # few distinct task values make coincident beliefs (the sharing cases) frequent
+    task = st.integers(-1, data.draw(st.integers(0, m - 1), label="tasks used"))
+    versions = data.draw(
+        st.lists(st.lists(task, min_size=n, max_size=n), min_size=1, max_size=4), label="versions"
+    )
+    vids = [state.store.add(np.array(v, dtype=np.int64)) for v in versions]
+    which = data.draw(st.lists(st.integers(0, len(vids) - 1), min_size=n, max_size=n))
+    state.r_ver[:] = [vids[k] for k in which]
+    state.r_counted[:] = [versions[k][i] for i, k in enumerate(which)]
+    moved = data.draw(st.lists(st.booleans(), min_size=n, max_size=n), label="moved")
+    own = data.draw(st.lists(task, min_size=n, max_size=n), label="own")
+    state.r_own[:] = np.where(moved, own, state.r_counted)
+    # robots that adopted another's belief (then maybe moved): the sharing cases of a real run
+    robot = st.integers(0, n - 1)
+    for j, i, moves in data.draw(st.lists(st.tuples(robot, robot, st.booleans())), label="copies"):
+        arr = state.belief(j)
+        state.r_ver[i] = state.store.add(arr)
+        state.r_counted[i] = arr[i]
+        state.r_own[i] = data.draw(task) if moves else arr[i]
+    state.r_evo[:] = data.draw(st.lists(st.integers(0, 3), min_size=n, max_size=n), label="r")
+    state.r_stamp[:] = np.random.default_rng(data.draw(st.integers(0, 99))).random(n)
+    state.r_satisfied[:] = True
+    return state, eng
+
+
+def plain_mutex(
+    beliefs: list[list[int]], r: list[int], s: list[float], neighbours: list[list[int]]
+) -> tuple[list[list[int]], list[int], list[float], list[bool]]:
+    """Step 3 on full belief copies: adopt the best heard (r, s) if it beats one's own."""
+    sent = [(r[i], s[i], list(beliefs[i])) for i in range(len(r))]
+    out_b, out_r, out_s = [list(b) for b in beliefs], list(r), list(s)
+    satisfied = [True] * len(r)
+    for i, nbrs in enumerate(neighbours):
+        if not nbrs:
+            continue
+        top = max((sent[k] for k in nbrs), key=lambda msg: (msg[0], msg[1]))
+        if (top[0], top[1]) > (sent[i][0], sent[i][1]):
+            satisfied[i] = top[2] == beliefs[i]
+            out_r[i], out_s[i], out_b[i] = top[0], top[1], list(top[2])
+    return out_b, out_r, out_s, satisfied
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    n=st.integers(2, 14),
+    m=st.integers(1, 5),
+    topo_spec=st.sampled_from(["complete", "ring", "path", "grid"]),
+    data=st.data(),
+)
+def test_copy_on_write_mutex_equals_plain_belief_copies(
+    n: int, m: int, topo_spec: str, data: st.DataObject
+) -> None:
+    p = one_service([1] * m, list(range(1, m + 1)), n)
+    state, eng = cow_state(p, topo_spec, data, GrapeParams())
+    beliefs = [state.belief(i).tolist() for i in range(n)]
+    topo = eng.topology
+    nbrs = [
+        [k for k in range(n) if k != i] if topo.complete else sorted(topo.graph.neighbors(i))
+        for i in range(n)
+    ]
+    want_b, want_r, want_s, want_sat = plain_mutex(
+        beliefs, state.r_evo.tolist(), state.r_stamp.tolist(), nbrs
+    )
+    state.mutex(state.broadcast())
+    state.store.prune(state.r_ver)
+    assert [state.belief(i).tolist() for i in range(n)] == want_b
+    assert state.r_evo.tolist() == want_r and state.r_stamp.tolist() == want_s
+    assert state.r_satisfied.tolist() == want_sat
+    # the invariant the decision step relies on: counted[i] is robot i's entry in its version
+    for i in range(n):
+        assert state.r_counted[i] == state.store.arrays[int(state.r_ver[i])][i]
+        assert (
+            state.store.counts[int(state.r_ver[i])].tolist()
+            == np.bincount(state.store.arrays[int(state.r_ver[i])] + 1, minlength=m + 1)[
+                1:
+            ].tolist()
+        )
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    n=st.integers(2, 14),
+    m=st.integers(1, 5),
+    policy=st.sampled_from(POLICIES),
+    data=st.data(),
+)
+def test_copy_on_write_decision_equals_each_robots_own_belief(
+    n: int, m: int, policy: tuple[str, str], data: st.DataObject
+) -> None:
+    """With beliefs spread over several versions and stale own entries, every robot decides
+    exactly as the independent checker says it should on its own plain belief."""
+    sizes = data.draw(st.lists(st.integers(1, 4), min_size=m, max_size=m), label="sizes")
+    utils = data.draw(st.lists(st.integers(1, 50), min_size=m, max_size=m), label="utils")
+    p = one_service(sizes, utils, n)
+    join, reward = policy
+    params = GrapeParams(join=join, reward=reward)  # type: ignore[arg-type]
+    state, _ = cow_state(p, "complete", data, params)
+    choice = state.decide()
+    for i in range(n):
+        belief = state.belief(i)
+        dev = [
+            d
+            for d in nash_deviations(p, belief, reward=reward, join=join)  # type: ignore[arg-type]
+            if d.robot == i
+        ]
+        assert (choice[i] != belief[i]) == bool(dev)
+        if dev:
+            counts = np.bincount(belief[belief >= 0], minlength=m)
+            here, there = int(belief[i]), int(choice[i])
+            cur = (
+                0.0 if here == -1 else member_reward(utils[here], sizes[here], counts[here], reward)
+            )  # type: ignore[arg-type]
+            new = (
+                0.0
+                if there == -1
+                else member_reward(utils[there], sizes[there], counts[there] + 1, reward)  # type: ignore[arg-type]
+            )
+            assert math.isclose(new - cur, dev[0].gain, rel_tol=1e-9, abs_tol=1e-9)
+
+
+# ---------------------------------------------------------------- what each policy guarantees
+@st.composite
+def achievable_partition(draw: st.DrawFn) -> tuple[Problem, np.ndarray]:
+    """A one-service mission with sum n_j <= n and an arbitrary partition of its robots."""
+    sizes = draw(st.lists(st.integers(1, 4), min_size=1, max_size=5), label="sizes")
+    n = sum(sizes) + draw(st.integers(0, 3), label="surplus")
+    utils = draw(st.lists(st.integers(1, 50), min_size=len(sizes), max_size=len(sizes)))
+    tasks = draw(st.lists(st.integers(-1, len(sizes) - 1), min_size=n, max_size=n))
+    return one_service(sizes, utils, n), np.array(tasks)
+
+
+def exact(problem: Problem, task: np.ndarray) -> bool:
+    counts = np.bincount(task[task >= 0], minlength=problem.n_tasks)
+    return bool((counts == problem.task_sizes).all())
+
+
+@settings(max_examples=150, deadline=None)
+@given(case=achievable_partition(), join=st.sampled_from(["any", "open"]))
+def test_marginal_every_nash_stable_partition_staffs_every_task_exactly(
+    case: tuple[Problem, np.ndarray], join: str
+) -> None:
+    problem, task = case
+    stable = is_nash_stable(problem, task, reward="marginal", join=join)  # type: ignore[arg-type]
+    assert not stable or exact(problem, task)
+
+
+def test_open_with_equal_share_has_stable_partitions_that_are_not_exact() -> None:
+    """The claim the docs used to make is false: under open + equal-share an over-full
+    coalition can be Nash stable. GRAPE from the void still never builds one."""
+    p = one_service([1, 1], [50, 2], 2)
+    assert 50 * math.exp(1 - 2) > 2  # sharing task 0 beats task 1 alone
+    assert is_nash_stable(p, [0, 0], join="open") and not exact(p, np.array([0, 0]))
+    assert not is_nash_stable(p, [0, 0], reward="marginal", join="open")
+    out = solve(p, "grape-paper")
+    assert sorted(out.allocation.task.tolist()) == [0, 1] and out.percent_utility == 100
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    n=st.integers(10, 40),
+    percent=st.sampled_from([10, 25, 50]),
+    gen_seed=st.integers(0, 10_000),
+    topology=st.sampled_from(["complete", "ring", "grid", "small-world:4,0.3"]),
+    reward=st.sampled_from(["equal-share", "marginal"]),
+)
+def test_open_from_the_void_staffs_every_task_exactly_on_any_topology(
+    n: int, percent: int, gen_seed: int, topology: str, reward: str
+) -> None:
+    problem = generate(n, percent, 1, 1, seed=gen_seed)
+    out = run(problem, topology, seed=gen_seed, join="open", reward=reward)
+    assert out.message == "Nash stable" and exact(problem, out.allocation.task)
+    assert out.percent_utility == 100
+
+
+def test_grape_paper_is_grape_with_join_open() -> None:
+    algo = create("grape-paper")
+    assert algo.name == "grape-paper" and isinstance(algo, Grape)
+    assert (algo.params.join, algo.params.reward) == ("open", "equal-share")
+    assert create("grape").params.join == "any"
+    assert create("grape-paper", {"join": "any"}).params.join == "any"
+    assert algo.describe()["params"]["join"]["default"] == "open"
+    for seed in range(3):
+        p = generate(60, [10, 50, 25][seed], 1, 1, seed=seed)
+        a = solve(p, "grape-paper", seed=seed)
+        b = run(p, seed=seed, join="open")
+        assert a.allocation.task.tolist() == b.allocation.task.tolist()
+        assert (a.rounds, a.communication_bytes) == (b.rounds, b.communication_bytes)
+        assert a.percent_utility == 100 and a.rounds <= 1.1 * p.n_robots + 1
+
+
+@pytest.mark.parametrize(
+    ("options", "match"),
+    [
+        ({"tolerance": "nan"}, "tolerance"),
+        ({"tolerance": "inf"}, "tolerance"),
+        ({"tolerance": "-1e-9"}, "tolerance"),
+        ({"tolerance": "1"}, "tolerance"),
+        ({"max_rounds": "-3"}, "max_rounds"),
+        ({"max_rounds": "2.5"}, "max_rounds"),
+    ],
+)
+def test_numeric_parameters_are_finite_and_in_range(options: dict[str, str], match: str) -> None:
+    for name in ("grape", "grape-paper"):
+        with pytest.raises(InvalidParameterError, match=match):
+            create(name, options)
+
+
+def test_params_are_checked_when_built_directly() -> None:
+    with pytest.raises(ValueError, match="join"):
+        GrapeParams(join="closed")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match="max_rounds"):
+        GrapeParams(max_rounds=True)
+    with pytest.raises(ValueError, match="tolerance"):
+        GrapeParams(tolerance=float("nan"))
+    assert GrapeParams(tolerance=0).tolerance == 0

@@ -45,13 +45,13 @@ def _json_default(obj: Any) -> Any:
 
 
 def _parse_params(pairs: list[str]) -> dict[str, str]:
-    params: dict[str, str] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            fail(f"--param {pair!r}: use key=value")
-        params[key.strip()] = value.strip()
-    return params
+    from coalform.algorithms.base import parse_param_pairs
+    from coalform.errors import InvalidParameterError
+
+    try:
+        return parse_param_pairs(pairs)
+    except InvalidParameterError as exc:
+        fail(str(exc))
 
 
 @app.command()
@@ -117,6 +117,22 @@ def solve(
         str,
         typer.Option(help="complete | geometric:RADIUS | grid | ring | small-world:K,P"),
     ] = "complete",
+    channel: Annotated[
+        str | None,
+        typer.Option(help="Channel: loss=P,burst=L,delay=A-B,rate=BYTES (default: perfect)."),
+    ] = None,
+    failures: Annotated[
+        str | None,
+        typer.Option(help="Robot failures: crash=F,at=A-B,rejoin=T (default: none)."),
+    ] = None,
+    mobility: Annotated[
+        str | None,
+        typer.Option(help="waypoint:V (speed per round; needs --topology geometric:R)."),
+    ] = None,
+    radio: Annotated[
+        str | None,
+        typer.Option(help="Radio for network_time_s: latency=2ms,rate=250kbps (the defaults)."),
+    ] = None,
     time_limit: Annotated[
         float | None, typer.Option("--time-limit", help="Wall-clock limit in seconds.")
     ] = None,
@@ -162,6 +178,10 @@ def solve(
             params=params,
             seed=seed,
             topology=topology,
+            channel=channel,
+            failures=failures,
+            mobility=mobility,
+            radio=radio,
             time_limit=time_limit,
             memory_limit=mem,
         )
@@ -221,6 +241,26 @@ def _print_outcome(outcome: Any) -> None:
         ("rounds", f"{outcome.rounds}{' (round cap hit)' if outcome.round_cap_hit else ''}"),
         ("topology", outcome.topology),
     ]
+    if outcome.channel != "none" or outcome.failures != "none" or outcome.mobility != "none":
+        surv = outcome.percent_utility_survivors
+        opt_s = outcome.optimal_utility_survivors
+        rows += [
+            (
+                "network",
+                f"channel {outcome.channel}; failures {outcome.failures};"
+                f" mobility {outcome.mobility}",
+            ),
+            ("messages lost", str(outcome.messages_lost)),
+            ("robots failed", str(outcome.robots_failed)),
+            (
+                "survivors' optimum",
+                ("?" if opt_s is None else f"{opt_s:g}")
+                + ("" if outcome.optimal_survivors_proven else " (upper bound)")
+                + ("" if surv is None else f" ({surv:.2f} % reached)")
+                + f" in {outcome.optimal_survivors_s:.3f} s",
+            ),
+        ]
+    rows.append(("network time", f"{outcome.network_time_s:.3f} s ({outcome.radio})"))
     if outcome.message:
         rows.append(("message", outcome.message))
     for k, v in rows:

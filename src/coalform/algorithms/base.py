@@ -35,7 +35,7 @@ import math
 import types
 import typing
 from abc import ABC, abstractmethod
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Generic, TypeVar
 
@@ -46,7 +46,14 @@ from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
 from coalform.problem.model import Problem
 
-__all__ = ["Algorithm", "NoParams", "RunResult", "RunState", "parse_param_value"]
+__all__ = [
+    "Algorithm",
+    "NoParams",
+    "RunResult",
+    "RunState",
+    "parse_param_pairs",
+    "parse_param_value",
+]
 
 P = TypeVar("P")
 """The type of an algorithm's parameters (a frozen dataclass)."""
@@ -63,13 +70,20 @@ class RunResult:
 
     ``round_cap_hit`` is True when the algorithm stopped at its safety round cap rather than by
     its own termination rule; ``extras`` carries algorithm-specific, JSON-serialisable values
-    for the outcome (documented per algorithm in its docstring).
+    (plain int/float/str/bool/None, lists and string-keyed dicts; documented per algorithm in
+    its docstring): :func:`coalform.solve.solve` copies them into
+    :attr:`Outcome.extras <coalform.outcome.Outcome.extras>`, hence into the results database
+    and its exports. ``optimal_proven`` is for exact algorithms only: ``False`` says the
+    algorithm could not prove its own allocation optimal (e.g. its MILP stopped at a time
+    limit), which makes the outcome's ``optimal_proven`` False as well; ``None`` (heuristics)
+    says nothing about the optimum.
     """
 
     allocation: Allocation
     round_cap_hit: bool = False
     message: str = ""
     extras: Mapping[str, Any] = field(default_factory=dict)
+    optimal_proven: bool | None = None
 
 
 class RunState(ABC, Generic[P]):
@@ -198,6 +212,27 @@ def _type_name(hint: Any) -> str:
     if hint is type(None):
         return "None"
     return str(getattr(hint, "__name__", hint))
+
+
+def parse_param_pairs(pairs: Sequence[str]) -> dict[str, str]:
+    """``["key=value", ...]`` (the CLI's repeated ``--param``) as ``{key: value}``, stripped.
+
+    Examples
+    --------
+    >>> parse_param_pairs(["eps_inc = 2", "trace=true"])
+    {'eps_inc': '2', 'trace': 'true'}
+    >>> parse_param_pairs(["oops"])
+    Traceback (most recent call last):
+    ...
+    coalform.errors.InvalidParameterError: --param 'oops': use key=value
+    """
+    params: dict[str, str] = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key.strip():
+            raise InvalidParameterError(f"--param {pair!r}: use key=value")
+        params[key.strip()] = value.strip()
+    return params
 
 
 def parse_param_value(raw: Any, hint: Any) -> Any:

@@ -24,10 +24,8 @@ can be added without touching the algorithms; :class:`PerfectChannel` delivers e
 the end of the round it was posted in. Counting happens at posting (what was transmitted), so a
 lossy channel still counts what it loses.
 
-Who hears a message: a unicast, its receiver; a ``neighbours`` broadcast, the sender's topology
-neighbours (never non-neighbours); an ``all`` broadcast, every agent of the receiving kind but
-the sender itself. :meth:`Batch.heard` lists these deliveries and :meth:`Batch.best_heard` finds,
-for every receiver, the heard message with the largest key without listing them.
+Batches, shared payloads and who hears what live in :mod:`coalform.network.batch` (re-exported
+here).
 
 Shared payloads: when many messages carry the same long record list (a belief vector that
 only a few agents changed), :meth:`Engine.broadcast` accepts ``shared=SharedItems(...)``: the
@@ -41,10 +39,11 @@ scopes of one type in a round is an error, since the delivered batch has one sco
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from abc import ABC, abstractmethod
 from collections import defaultdict
-from collections.abc import Callable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -52,395 +51,23 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from coalform.network.batch import (
+    Batch,
+    Inbox,
+    Reach,
+    Scope,
+    SharedItems,
+    _LazyItems,
+    concat_batches,
+)
 from coalform.network.message import AgentKind, MessageType
+from coalform.network.model import Network
+from coalform.network.radio import RadioSpec, round_time
 from coalform.network.topology import Topology
 
 __all__ = ["Batch", "Channel", "CommStats", "Engine", "Inbox", "PerfectChannel", "SharedItems"]
 
-Scope = Literal["unicast", "neighbours", "all"]
 _I64 = np.int64
-_DTYPES: Mapping[str, type] = {"int": np.int64, "float": np.float64, "bool": np.bool_}
-
-
-@dataclass(frozen=True, eq=False)
-class SharedItems:
-    """Record lists of many messages, given by reference to a few distinct immutable payloads.
-
-    Message ``k`` carries the records ``payloads[ref[k]]`` (a mapping from item field name to
-    an array, all of one length), with, when ``patch_at[k] >= 0``, the record at position
-    ``patch_at[k]`` replaced by ``patch[name][k]``. The engine marks payload arrays read-only
-    when they are posted (copy-on-write: make a new array to change one).
-
-    Examples
-    --------
-    >>> sh = SharedItems(({"t": np.array([5, 6, 7])},), ref=[0, 0], patch_at=[-1, 2],
-    ...                  patch={"t": [0, 9]})
-    >>> sh.counts.tolist(), sh.records(1)["t"].tolist()
-    ([3, 3], [5, 6, 9])
-    """
-
-    payloads: Sequence[Mapping[str, NDArray[Any]]]
-    ref: NDArray[np.int64]
-    patch_at: NDArray[np.int64] | None = None
-    patch: Mapping[str, NDArray[Any]] | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "payloads", tuple(self.payloads))
-        ref = np.array(self.ref, dtype=_I64, copy=True).reshape(-1)
-        object.__setattr__(self, "ref", ref)
-        lengths = []
-        for p in self.payloads:
-            sizes = {np.shape(v)[0] for v in p.values()}
-            if len(sizes) > 1:
-                raise ValueError(f"shared payload item arrays differ in length: {sorted(sizes)}")
-            lengths.append(sizes.pop() if sizes else 0)
-        object.__setattr__(self, "_lengths", np.array(lengths, dtype=_I64))
-        if len(ref) and (ref.min() < 0 or ref.max() >= len(self.payloads)):
-            raise ValueError("shared payload reference out of range")
-        if self.patch_at is not None:
-            at = np.array(self.patch_at, dtype=_I64, copy=True).reshape(-1)
-            if at.shape != ref.shape:
-                raise ValueError("patch_at needs one position per message")
-            if np.any(at >= self.counts):
-                raise ValueError("patch position beyond the payload's length")
-            patch = {k: np.array(v, copy=True).reshape(-1) for k, v in (self.patch or {}).items()}
-            if any(v.shape != ref.shape for v in patch.values()):
-                raise ValueError("patch needs one value per message and item field")
-            object.__setattr__(self, "patch_at", at)
-            object.__setattr__(self, "patch", patch)
-
-    def __len__(self) -> int:
-        return int(self.ref.shape[0])
-
-    @property
-    def names(self) -> tuple[str, ...]:
-        """Item field names (those of the first payload)."""
-        return tuple(self.payloads[0]) if self.payloads else ()
-
-    @property
-    def counts(self) -> NDArray[np.int64]:
-        """Records per message."""
-        return self._lengths[self.ref]  # type: ignore[attr-defined,no-any-return]
-
-    def records(self, k: int) -> dict[str, NDArray[Any]]:
-        """Message ``k``'s records (a fresh copy when patched, else a read-only view)."""
-        base = self.payloads[int(self.ref[k])]
-        at = -1 if self.patch_at is None else int(self.patch_at[k])
-        if at < 0:
-            return dict(base)
-        out = {name: np.array(v, copy=True) for name, v in base.items()}
-        assert self.patch is not None
-        for name, v in out.items():
-            v[at] = self.patch[name][k]
-        return out
-
-    def take(self, keep: NDArray[np.int64]) -> SharedItems:
-        """The messages ``keep`` (same payloads)."""
-        return SharedItems(
-            self.payloads,
-            self.ref[keep],
-            None if self.patch_at is None else self.patch_at[keep],
-            None if self.patch is None else {k: v[keep] for k, v in self.patch.items()},
-        )
-
-    def materialise(self) -> dict[str, NDArray[Any]]:
-        """Every message's records concatenated (what a plain batch's ``items`` holds)."""
-        out: dict[str, NDArray[Any]] = {}
-        counts = self.counts
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(_I64)
-        for name in self.names:
-            parts = [self.payloads[int(r)][name] for r in self.ref]
-            flat = (
-                np.concatenate(parts)
-                if parts
-                else np.zeros(0, dtype=self.payloads[0][name].dtype if self.payloads else float)
-            )
-            if self.patch_at is not None and self.patch is not None:
-                on = self.patch_at >= 0
-                flat[starts[on] + self.patch_at[on]] = self.patch[name][on]
-            out[name] = flat
-        return out
-
-    def freeze(self) -> None:
-        """Mark every payload array read-only (called by the engine at posting)."""
-        for p in self.payloads:
-            for v in p.values():
-                if isinstance(v, np.ndarray):
-                    v.flags.writeable = False
-
-
-def _concat_shared(parts: Sequence[SharedItems]) -> SharedItems:
-    payloads: list[Mapping[str, NDArray[Any]]] = []
-    refs, ats, patches = [], [], []
-    names = next((p.names for p in parts if p.names), ())
-    any_patch = any(p.patch_at is not None for p in parts)
-    for p in parts:
-        refs.append(p.ref + len(payloads))
-        payloads.extend(p.payloads)
-        if any_patch:
-            k = len(p)
-            ats.append(p.patch_at if p.patch_at is not None else np.full(k, -1, dtype=_I64))
-            patches.append(
-                p.patch
-                if p.patch is not None and p.patch_at is not None
-                else {n: np.zeros(k, dtype=p.payloads[0][n].dtype) for n in names}
-                if p.payloads
-                else {n: np.zeros(k, dtype=_I64) for n in names}
-            )
-    return SharedItems(
-        payloads,
-        np.concatenate(refs),
-        np.concatenate(ats) if any_patch else None,
-        {n: np.concatenate([q[n] for q in patches]) for n in names} if any_patch else None,
-    )
-
-
-class _LazyItems(Mapping[str, NDArray[Any]]):
-    """``Batch.items`` of a shared batch: materialised on first access, then cached."""
-
-    def __init__(self, shared: SharedItems) -> None:
-        self._shared = shared
-        self._cache: dict[str, NDArray[Any]] | None = None
-
-    def _get(self) -> dict[str, NDArray[Any]]:
-        if self._cache is None:
-            self._cache = self._shared.materialise()
-        return self._cache
-
-    def __getitem__(self, key: str) -> NDArray[Any]:
-        return self._get()[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self._shared.names)
-
-    def __len__(self) -> int:
-        return len(self._shared.names)
-
-
-@dataclass(frozen=True, eq=False)
-class Batch:
-    """Messages of one type delivered in one round.
-
-    ``src`` and ``dst`` are agent indices within the type's sender and receiver kinds (``dst``
-    is ``-1`` for broadcasts; see ``scope``). ``fields[name][k]`` is message ``k``'s field;
-    records of message ``k`` are ``items[name][offsets[k]:offsets[k + 1]]``.
-
-    ``shared`` is set when the records travel by reference (:class:`SharedItems`); ``items``
-    then materialises them on first access (costly: prefer ``shared`` or :meth:`records`).
-    ``topology`` and ``n_receivers`` (set by the engine) tell who heard a broadcast.
-    """
-
-    type: MessageType
-    scope: Scope
-    src: NDArray[np.int64]
-    dst: NDArray[np.int64]
-    fields: Mapping[str, NDArray[Any]]
-    items: Mapping[str, NDArray[Any]]
-    offsets: NDArray[np.int64]
-    shared: SharedItems | None = None
-    topology: Topology | None = None
-    n_receivers: int = -1
-
-    def __len__(self) -> int:
-        return int(self.src.shape[0])
-
-    @property
-    def counts(self) -> NDArray[np.int64]:
-        """Records per message."""
-        return np.diff(self.offsets)
-
-    def item_message(self) -> NDArray[np.int64]:
-        """For every record, the index of the message that carries it."""
-        return np.repeat(np.arange(len(self), dtype=_I64), self.counts)
-
-    def records(self, k: int) -> dict[str, NDArray[Any]]:
-        """The records of message ``k`` by item field name."""
-        if self.shared is not None:
-            return self.shared.records(k)
-        a, b = int(self.offsets[k]), int(self.offsets[k + 1])
-        return {name: v[a:b] for name, v in self.items.items()}
-
-    @classmethod
-    def empty(
-        cls,
-        mtype: MessageType,
-        scope: Scope = "unicast",
-        *,
-        topology: Topology | None = None,
-        n_receivers: int = -1,
-    ) -> Batch:
-        """A batch with no messages (what the inbox returns for a type nobody sent)."""
-        z = np.zeros(0, dtype=_I64)
-        return cls(
-            mtype,
-            scope,
-            z,
-            z,
-            {f.name: np.zeros(0, dtype=_DTYPES[f.kind]) for f in mtype.fields},
-            {f.name: np.zeros(0, dtype=_DTYPES[f.kind]) for f in mtype.items},
-            np.zeros(1, dtype=_I64),
-            None,
-            topology,
-            n_receivers,
-        )
-
-    def select(self, mask: NDArray[np.bool_]) -> Batch:
-        """The messages where ``mask`` is true (used by channels that lose messages)."""
-        keep = np.flatnonzero(mask)
-        counts = self.counts[keep]
-        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(_I64)
-        if self.shared is not None:
-            shared: SharedItems | None = self.shared.take(keep)
-            items: Mapping[str, NDArray[Any]] = _LazyItems(shared)  # type: ignore[arg-type]
-        else:
-            shared = None
-            starts = self.offsets[keep]
-            # positions of the kept records: a ramp per kept message, built without a loop
-            item_keep = np.repeat(starts - offsets[:-1], counts) + np.arange(
-                int(offsets[-1]), dtype=_I64
-            )
-            items = {k: v[item_keep] for k, v in self.items.items()}
-        return Batch(
-            self.type,
-            self.scope,
-            self.src[keep],
-            self.dst[keep],
-            {k: v[keep] for k, v in self.fields.items()},
-            items,
-            offsets,
-            shared,
-            self.topology,
-            self.n_receivers,
-        )
-
-    # ------------------------------------------------------------------ who heard what
-    def _n_recv(self) -> int:
-        if self.n_receivers >= 0:
-            return self.n_receivers
-        return int(self.dst.max()) + 1 if len(self) and self.scope == "unicast" else 0
-
-    def _same_kind(self) -> bool:
-        return self.type.sender is self.type.receiver
-
-    def heard(self) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
-        """Every delivery as ``(message index, receiver index)`` pairs.
-
-        Unicast: the addressee; ``neighbours``: the sender's topology neighbours; ``all``: every
-        agent of the receiving kind except the sender itself. (On the complete network a
-        broadcast is heard by ``n - 1`` robots: prefer :meth:`best_heard` at scale.)
-        """
-        k = len(self)
-        if self.scope == "unicast":
-            return np.arange(k, dtype=_I64), self.dst.copy()
-        n_recv = self._n_recv()
-        if self.scope == "neighbours" and self.topology is not None and not self.topology.complete:
-            adj = self.topology.adjacency
-            deg = np.diff(adj.indptr).astype(_I64)[self.src]
-            msg = np.repeat(np.arange(k, dtype=_I64), deg)
-            starts = adj.indptr[self.src].astype(_I64)
-            pos = np.repeat(starts - np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
-            recv = adj.indices[pos + np.arange(int(deg.sum()), dtype=_I64)].astype(_I64)
-            return msg, recv
-        msg = np.repeat(np.arange(k, dtype=_I64), n_recv)
-        recv = np.tile(np.arange(n_recv, dtype=_I64), k)
-        if self._same_kind() or self.scope == "neighbours":
-            own = recv == np.repeat(self.src, n_recv)
-            msg, recv = msg[~own], recv[~own]
-        return msg, recv
-
-    def best_heard(self, key: ArrayLike) -> NDArray[np.int64]:
-        """For every receiver, the index of the heard message with the largest ``key``.
-
-        ``key`` has one number per message (ties: the lower message index wins); the result has
-        one entry per agent of the receiving kind, ``-1`` where nothing was heard. Costs
-        ``O(messages + receivers)`` on the complete network and ``O(edges)`` elsewhere.
-
-        Examples
-        --------
-        >>> from coalform.network.message import message_type
-        >>> t = message_type("t", AgentKind.ROBOT, AgentKind.ROBOT, fields={"x": "int"})
-        >>> eng = Engine(n_robots=3, n_tasks=0, n_services=0)
-        >>> eng.broadcast(t, [0, 2], scope="neighbours", fields={"x": [1, 2]})
-        >>> eng.deliver().get(t).best_heard([1.0, 2.0]).tolist()
-        [1, 1, 0]
-        """
-        k = len(self)
-        n_recv = self._n_recv()
-        best = np.full(n_recv, -1, dtype=_I64)
-        if k == 0 or n_recv == 0:
-            return best
-        key_a = np.asarray(key, dtype=float).reshape(-1)
-        if key_a.shape[0] != k:
-            raise ValueError(f"best_heard: {key_a.shape[0]} keys for {k} messages")
-        # rank: 0..k-1, larger key first-class; among equal keys the lower index ranks higher
-        order = np.lexsort((-np.arange(k), key_a))
-        rank = np.empty(k, dtype=_I64)
-        rank[order] = np.arange(k, dtype=_I64)
-        if self.scope == "unicast":
-            top = np.full(n_recv, -1, dtype=_I64)
-            np.maximum.at(top, self.dst, rank)
-        else:
-            excl_self = self._same_kind() or self.scope == "neighbours"
-            sparse = (
-                self.scope == "neighbours"
-                and self.topology is not None
-                and not self.topology.complete
-            )
-            n_nodes = n_recv if excl_self else 0
-            if sparse:
-                assert self.topology is not None
-                node = np.full(self.topology.n, -1, dtype=_I64)
-                np.maximum.at(node, self.src, rank)
-                adj = self.topology.adjacency
-                vals = node[adj.indices]
-                deg = np.diff(adj.indptr)
-                top = np.full(n_recv, -1, dtype=_I64)
-                has = deg > 0
-                if vals.size:
-                    red = np.maximum.reduceat(vals, adj.indptr[:-1][has])
-                    top[np.flatnonzero(has)] = red
-            elif excl_self:
-                # everyone hears everyone but themselves: the best, or the second best for the
-                # best message's own sender
-                node = np.full(max(n_nodes, int(self.src.max()) + 1), -1, dtype=_I64)
-                np.maximum.at(node, self.src, rank)
-                node = node[:n_nodes]
-                first = int(np.argmax(node))
-                second_vals = node.copy()
-                second_vals[first] = -1
-                top = np.full(n_recv, node[first], dtype=_I64)
-                top[first] = second_vals.max() if n_recv > 1 else -1
-            else:
-                top = np.full(n_recv, rank.max(), dtype=_I64)
-        ok = top >= 0
-        best[ok] = order[top[ok]]
-        return best
-
-
-@dataclass(frozen=True, eq=False)
-class Inbox:
-    """Everything delivered at the end of one round, by message type name."""
-
-    round: int
-    batches: Mapping[str, Batch]
-    topology: Topology | None = None
-    sizes: Mapping[AgentKind, int] | None = None
-
-    def get(self, mtype: MessageType) -> Batch:
-        """The batch of ``mtype`` (an empty batch when none was delivered)."""
-        batch = self.batches.get(mtype.name)
-        if batch is not None:
-            return batch
-        n_recv = self.sizes[mtype.receiver] if self.sizes is not None else -1
-        return Batch.empty(mtype, topology=self.topology, n_receivers=n_recv)
-
-    def __contains__(self, mtype: object) -> bool:
-        return isinstance(mtype, MessageType) and mtype.name in self.batches
-
-    @property
-    def empty(self) -> bool:
-        """True when nothing was delivered."""
-        return not any(len(b) for b in self.batches.values())
 
 
 class Channel(ABC):
@@ -462,9 +89,13 @@ class PerfectChannel(Channel):
 class CommStats:
     """Communication and time counters of one run.
 
-    ``bytes`` counts every transmission of every message (each hop of a relayed one);
-    ``bytes_by_kind`` splits it by the *sender's* agent kind; ``rounds`` counts
-    :meth:`Engine.deliver` calls; ``critical_path_s`` is the parallel-time estimate.
+    ``bytes`` counts every transmission of every message (each hop of a relayed one, up to the
+    hop where a lost one was lost); ``bytes_by_kind`` splits it by the *sender's* agent kind;
+    ``rounds`` counts :meth:`Engine.deliver` calls; ``critical_path_s`` is the parallel-time
+    estimate. ``messages_lost`` counts messages posted by an agent that was up but never
+    delivered (lost on the channel, no route, receiver down, sender down while queued);
+    ``network_time_s`` is the radio model's time (:mod:`coalform.network.radio`).
+    These are results for the harness: an algorithm must not read them to decide anything.
     """
 
     bytes: int
@@ -475,6 +106,8 @@ class CommStats:
     bytes_by_kind: Mapping[str, int]
     bytes_by_type: Mapping[str, int]
     messages_by_type: Mapping[str, int]
+    messages_lost: int = 0
+    network_time_s: float = 0.0
 
 
 @dataclass
@@ -485,6 +118,7 @@ class _Counters:
     bytes_by_kind: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     bytes_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     messages_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    messages_lost: int = 0
 
 
 class Engine:
@@ -497,7 +131,14 @@ class Engine:
     topology
         The network over the robots (default: fully connected).
     channel
-        Loss/delay model (default: :class:`PerfectChannel`).
+        A custom :class:`Channel` hook applied to what the network delivers (default:
+        :class:`PerfectChannel`; tests and tracing).
+    network
+        The imperfect network (:class:`~coalform.network.model.Network`: channel loss, bursts,
+        delay, rate, failures, mobility); ``None`` (default) is the perfect network, on which
+        the engine behaves exactly as before the network model existed.
+    radio
+        The radio model for ``network_time_s`` (default: 2 ms per hop, 250 kbit/s).
 
     Examples
     --------
@@ -518,16 +159,27 @@ class Engine:
         n_services: int,
         topology: Topology | None = None,
         channel: Channel | None = None,
+        network: Network | None = None,
+        radio: RadioSpec | None = None,
     ) -> None:
         self.sizes: dict[AgentKind, int] = {
             AgentKind.ROBOT: n_robots,
             AgentKind.TASK: n_tasks,
             AgentKind.SERVICE: n_services,
         }
-        self.topology = topology if topology is not None else Topology(n_robots)
-        if self.topology.n != n_robots:
-            raise ValueError(f"topology has {self.topology.n} nodes for {n_robots} robots")
+        self._topology = topology if topology is not None else Topology(n_robots)
+        if self._topology.n != n_robots:
+            raise ValueError(f"topology has {self._topology.n} nodes for {n_robots} robots")
+        if network is not None and network.base is not self._topology:
+            raise ValueError("network: built over another topology than the engine's")
         self.channel = channel if channel is not None else PerfectChannel()
+        self._net = network
+        self._radio = radio if radio is not None else RadioSpec()
+        self._outbox: list[Batch] = []
+        self._load_nodes: list[NDArray[np.int64]] = []
+        self._load_bytes: list[NDArray[np.int64]] = []
+        self._max_hops = 0
+        self._network_time = 0.0
         self._round = 0
         self._pending: dict[int, dict[str, list[Batch]]] = defaultdict(lambda: defaultdict(list))
         self._c = _Counters()
@@ -546,9 +198,42 @@ class Engine:
         """The current round (number of completed :meth:`deliver` calls)."""
         return self._round
 
+    @property
+    def topology(self) -> Topology:
+        """The links between the robots in the current round (what their radios show them):
+        the static topology, or with moving robots the geometric links of the current
+        positions. It says nothing of which robots are down."""
+        if self._net is not None and self._net.walk is not None:
+            return self._net.physical()
+        return self._topology
+
     def host(self, kind: AgentKind, index: ArrayLike) -> NDArray[np.int64]:
         """The robot node(s) hosting agents ``index`` of ``kind``."""
         return self._hosts[kind][np.asarray(index, dtype=_I64)]
+
+    def rehost(self, kind: AgentKind, index: ArrayLike, robot: ArrayLike) -> None:
+        """Move task or service agents ``index`` to robot(s) ``robot`` from now on.
+
+        An agent is up exactly when its host robot is; an algorithm that has detected (by
+        silence) that an agent's host went down re-hosts the agent on a robot it believes up,
+        and restores the agent's state itself (the engine moves no state). Later posts leave
+        from the new host, and messages still in flight to the agent are delivered to it there.
+
+        Examples
+        --------
+        >>> eng = Engine(n_robots=4, n_tasks=2, n_services=1)
+        >>> eng.rehost(AgentKind.TASK, [1], [3]); eng.host(AgentKind.TASK, [0, 1]).tolist()
+        [0, 3]
+        """
+        if kind is AgentKind.ROBOT:
+            raise ValueError("rehost: robots are their own hosts")
+        idx = np.asarray(index, dtype=_I64).reshape(-1)
+        to = np.broadcast_to(np.asarray(robot, dtype=_I64), idx.shape)
+        self._check_range("rehost", kind, idx)
+        self._check_range("rehost", AgentKind.ROBOT, to)
+        hosts = self._hosts[kind].copy()
+        hosts[idx] = to
+        self._hosts[kind] = hosts
 
     def observe(self, callback: Callable[[Batch, NDArray[np.int64]], None]) -> None:
         """Call ``callback(batch, transmissions)`` for every batch as it is counted.
@@ -579,11 +264,15 @@ class Engine:
         batch = self._make(mtype, "unicast", src_a, dst_a, fields, items, counts)
         if not len(batch):
             return
-        hops = self.topology.hops(
-            self.host(mtype.sender, batch.src), self.host(mtype.receiver, batch.dst)
-        )
-        self._count(batch, np.maximum(hops, 1))
-        self._queue(batch)
+        if self._net is not None:
+            self._post(batch)
+            return
+        src_node = self.host(mtype.sender, batch.src)
+        hops = self._topology.hops(src_node, self.host(mtype.receiver, batch.dst))
+        tx = np.maximum(hops, 1)
+        self._count(batch, tx)
+        self._note_radio(src_node, batch, int(hops.max(initial=0)))
+        self._queue(batch, self._round)
 
     def broadcast(
         self,
@@ -619,9 +308,16 @@ class Engine:
             batch = self._make(mtype, scope, src_a, dst, fields, items, counts)
         if not len(batch):
             return
-        per = 1 if scope == "neighbours" else self.topology.flood_transmissions()
+        if self._net is not None:
+            self._post(batch)
+            return
+        topo = self._topology
+        per = 1 if scope == "neighbours" else topo.flood_transmissions()
         self._count(batch, np.full(len(batch), per, dtype=_I64))
-        self._queue(batch)
+        flood = scope == "all" and not topo.complete
+        hops = topo.diameter_estimate() if flood else 1
+        self._note_radio(self.host(mtype.sender, batch.src), batch, hops)
+        self._queue(batch, self._round)
 
     def _fields(
         self, mtype: MessageType, k: int, fields: Mapping[str, ArrayLike] | None
@@ -742,23 +438,170 @@ class Engine:
         for observer in self._observers:
             observer(batch, transmissions)
 
-    def _queue(self, batch: Batch) -> None:
-        for when, delivered in self.channel.transmit(batch, self._round):
+    def _queue(self, batch: Batch, round: int) -> None:
+        for when, delivered in self.channel.transmit(batch, round):
             self._pending[max(when, self._round)][batch.type.name].append(delivered)
+
+    def _note_radio(self, src_node: NDArray[np.int64], batch: Batch, hops: int) -> None:
+        """Remember what each sender transmits this round, for the radio model."""
+        mtype = batch.type
+        self._load_nodes.append(src_node)
+        self._load_bytes.append(mtype.fixed_size + batch.counts * mtype.item_size)
+        self._max_hops = max(self._max_hops, hops)
+
+    # ------------------------------------------------------------------ the imperfect network
+    def _post(self, batch: Batch) -> None:
+        """Posting on the network model: senders down send nothing; the rest is transmitted
+        now, or queued behind the sender's rate limit."""
+        net = self._net
+        assert net is not None
+        src_node = self.host(batch.type.sender, batch.src)
+        up = ~net.down[src_node]
+        if not up.all():
+            batch = batch.select(up)
+            if not len(batch):
+                return
+        if net.credit is not None:
+            self._outbox.append(batch)
+        else:
+            self._transmit(batch)
+
+    def _transmit(self, batch: Batch) -> None:
+        """Put ``batch`` on the air this round: count it, lose some, delay the rest."""
+        net = self._net
+        assert net is not None
+        mtype = batch.type
+        k = len(batch)
+        src_node = self.host(mtype.sender, batch.src)
+        ep = net.epoch()
+        route = ep.topology
+        if batch.scope == "unicast":
+            dst_node = self.host(mtype.receiver, batch.dst)
+            hops = route.hops(src_node, dst_node)
+            hops = np.where(net.down[dst_node], -1, hops)
+            no_route = hops < 0
+            lost, tx = net.lose_unicast(src_node, np.maximum(hops, 0))
+            tx = np.where(no_route, 0, tx)
+            lost |= no_route
+            reach = None
+            max_hops = int(tx.max(initial=0))
+        else:
+            lost = net.lose_broadcast(src_node)
+            if batch.scope == "neighbours" or route.complete:
+                per = np.ones(k, dtype=_I64)
+            else:  # a flood: every robot up in the sender's component rebroadcasts once
+                sizes = np.bincount(ep.labels[ep.labels >= 0])
+                per = sizes[ep.labels[src_node]].astype(_I64)
+            tx = np.where(lost, 1, per)
+            reach = (
+                Reach(np.zeros(k, dtype=_I64), (route,), (ep.labels,), src_node)
+                if net.degrades
+                else None
+            )
+            flood = batch.scope == "all" and not route.complete
+            max_hops = route.diameter_estimate() if flood else 1
+        self._count(batch, tx)
+        self._note_radio(src_node, batch, max_hops)
+        sent = np.flatnonzero(~lost)
+        self._c.messages_lost += k - len(sent)
+        if not len(sent):
+            return
+        if reach is not None or route is not batch.topology or len(sent) < k:
+            batch = dataclasses.replace(batch.select(~lost), topology=route, reach=None)
+            if reach is not None:
+                batch = dataclasses.replace(batch, reach=reach.take(sent))
+        delay = net.delays(len(batch))
+        if not delay.any():
+            self._queue(batch, self._round)
+            return
+        for d in np.unique(delay).tolist():
+            self._queue(batch.select(delay == d), self._round + d)
+
+    def _drain_outbox(self) -> None:
+        """The rate limit: every robot transmits its queued messages in posting order while
+        its credit lasts (see :mod:`coalform.network.channel`)."""
+        net = self._net
+        assert net is not None and net.credit is not None
+        n = self.sizes[AgentKind.ROBOT]
+        ahead = np.zeros(n)
+        spent = np.zeros(n)
+        keep: list[Batch] = []
+        for batch in self._outbox:
+            mtype = batch.type
+            nodes = self.host(mtype.sender, batch.src)
+            up = ~net.down[nodes]
+            if not up.all():  # a sender that went down loses its queue
+                self._c.messages_lost += int((~up).sum())
+                batch, nodes = batch.select(up), nodes[up]
+                if not len(batch):
+                    continue
+            size = (mtype.fixed_size + batch.counts * mtype.item_size).astype(float)
+            order = np.argsort(nodes, kind="stable")
+            cum = np.cumsum(size[order])
+            sn = nodes[order]
+            start = np.flatnonzero(np.concatenate([[True], sn[1:] != sn[:-1]]))
+            base = np.repeat(cum[start] - size[order][start], np.diff(np.append(start, len(sn))))
+            before = np.empty(len(size))
+            before[order] = cum - size[order] - base
+            go = before + ahead[nodes] < net.credit[nodes]
+            ahead += np.bincount(nodes, weights=size, minlength=n)
+            spent += np.bincount(nodes[go], weights=size[go], minlength=n)
+            if go.any():
+                self._transmit(batch.select(go) if not go.all() else batch)
+            if not go.all():
+                keep.append(batch.select(~go))
+        net.credit = net.credit - spent
+        self._outbox = keep
+
+    def _arrive(self, parts: list[Batch]) -> Batch:
+        """What of ``parts`` reaches receivers up now (unicasts to a down host are lost)."""
+        net = self._net
+        if net is None:
+            return concat_batches(parts)
+        out = []
+        for b in parts:
+            kind = b.type.receiver
+            if b.scope == "unicast":
+                ok = ~net.down[self.host(kind, b.dst)]
+                if not ok.all():
+                    self._c.messages_lost += int((~ok).sum())
+                    b = b.select(ok)
+            elif b.reach is not None:
+                nodes = self._hosts[kind]
+                b = dataclasses.replace(b, reach=b.reach.receivers(nodes, ~net.down[nodes]))
+            out.append(b)
+        return concat_batches(out)
 
     # ------------------------------------------------------------------ rounds
     def deliver(self) -> Inbox:
         """End the current round: return what arrives now, start the next round."""
+        if self._net is not None and self._outbox:
+            self._drain_outbox()
         due = self._pending.pop(self._round, {})
-        batches = {name: _concat(parts) for name, parts in due.items()}
+        batches = {name: self._arrive(parts) for name, parts in due.items()}
         inbox = Inbox(self._round, batches, self.topology, self.sizes)
+        self._close_radio_round()
         self._round += 1
+        if self._net is not None:
+            self._net.begin(self._round)
         return inbox
+
+    def _open_round_time(self) -> float:
+        """The radio time of what the current (unfinished) round has transmitted so far."""
+        if not self._load_nodes:
+            return 0.0
+        nodes = np.concatenate(self._load_nodes)
+        load = np.bincount(nodes, weights=np.concatenate(self._load_bytes))
+        return round_time(self._radio, float(load.max()), self._max_hops)
+
+    def _close_radio_round(self) -> None:
+        self._network_time += self._open_round_time()
+        self._load_nodes, self._load_bytes, self._max_hops = [], [], 0
 
     @property
     def idle(self) -> bool:
-        """True when no message is in flight."""
-        return not self._pending
+        """True when no message is in flight (none queued, none delayed)."""
+        return not self._pending and not self._outbox
 
     # ------------------------------------------------------------------ compute time
     @contextmanager
@@ -766,7 +609,22 @@ class Engine:
         """Time one phase of computation by agents of ``kind``.
 
         ``work`` (optional, one non-negative number per acting agent) apportions the phase's
-        wall time; without it the work is taken as spread evenly over all agents of ``kind``.
+        wall time: the phase adds ``wall * max(work) / sum(work)`` to the critical path. Without
+        it the work is taken as spread evenly over all agents of ``kind``.
+
+        Contract: ``work`` is read when the block *ends*, not when it starts, so a phase that
+        learns its work while it runs may pass an array and fill it in inside the block (as
+        SDA's bid phase does); the values it holds at exit are what counts. Pass a fresh array
+        per phase (or a copy): mutating it after the block has no effect.
+
+        Examples
+        --------
+        >>> eng = Engine(n_robots=2, n_tasks=0, n_services=0)
+        >>> work = np.zeros(2)
+        >>> with eng.compute(AgentKind.ROBOT, work=work):
+        ...     work[0] = 1.0  # only robot 0 turned out to act: all the time is its own
+        >>> eng.stats().critical_path_s > 0
+        True
         """
         t0 = time.perf_counter()
         try:
@@ -794,39 +652,6 @@ class Engine:
             bytes_by_kind=dict(c.bytes_by_kind),
             bytes_by_type=dict(c.bytes_by_type),
             messages_by_type=dict(c.messages_by_type),
+            messages_lost=c.messages_lost,
+            network_time_s=self._network_time + self._open_round_time(),
         )
-
-
-def _concat(parts: list[Batch]) -> Batch:
-    if len(parts) == 1:
-        return parts[0]
-    first = parts[0]
-    scopes = {p.scope for p in parts}
-    if len(scopes) > 1:
-        raise ValueError(
-            f"{first.type.name}: posted with scopes {sorted(scopes)} in one round; use one"
-            " message type per scope"
-        )
-    offsets = [np.zeros(1, dtype=_I64)]
-    base = 0
-    for p in parts:
-        offsets.append(p.offsets[1:] + base)
-        base += int(p.offsets[-1])
-    shared: SharedItems | None = None
-    if all(p.shared is not None for p in parts):
-        shared = _concat_shared([p.shared for p in parts if p.shared is not None])
-        items: Mapping[str, NDArray[Any]] = _LazyItems(shared)
-    else:
-        items = {k: np.concatenate([p.items[k] for p in parts]) for k in first.items}
-    return Batch(
-        first.type,
-        first.scope,
-        np.concatenate([p.src for p in parts]),
-        np.concatenate([p.dst for p in parts]),
-        {k: np.concatenate([p.fields[k] for p in parts]) for k in first.fields},
-        items,
-        np.concatenate(offsets),
-        shared,
-        first.topology,
-        first.n_receivers,
-    )
