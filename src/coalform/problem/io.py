@@ -21,7 +21,6 @@ import json
 import os
 import re
 import stat
-import tempfile
 import warnings
 from collections.abc import Mapping
 from itertools import chain
@@ -653,7 +652,8 @@ def _robots(doc: Mapping[str, Any], S: int | None, issues: list[Issue]) -> list[
                 elif s in listed:
                     issues.append(Issue(spath, f"service {s} listed twice"))
                     ok = False
-                listed.add(s)
+                else:  # only integers: a list there is unhashable
+                    listed.add(s)
         if ok:
             robots.append(Robot(rid, frozenset(services)))
     return robots
@@ -802,21 +802,16 @@ def dump_problem(problem: Problem) -> str:
 
 
 def write_atomic(path: str | os.PathLike[str], text: str | bytes) -> None:
-    """Write ``text`` (str as UTF-8, or bytes) to ``path`` atomically (temporary file in the
-    same folder, then rename)."""
-    target = Path(path)
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", dir=target.parent)
-    data = text.encode("utf-8") if isinstance(text, str) else text
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write ``text`` (str as UTF-8, or bytes) to ``path`` the way every coalform output is
+    written.
+
+    See :func:`coalform.output.write_output`: atomic for a regular file, through a symlink to
+    its target, into a FIFO or standard stream directly, the umask respected; raises
+    :class:`~coalform.output.OutputError` for a path that cannot be written.
+    """
+    from coalform.output import write_output
+
+    write_output(path, text)
 
 
 def save_problem(problem: Problem, path: str | os.PathLike[str]) -> None:
