@@ -658,8 +658,9 @@ def test_exit_statuses_are_documented() -> None:
         for fragment in ("0 solved", "1 infeasible allocation or algorithm error", "2 bad input",
                          "3 time or memory limit", "4 algorithm not applicable"):  # fmt: skip
             assert fragment in flat, fragment
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
-    assert "**Exit status**" in readme and "| 3 | the time or memory limit" in readme
+    # the command-line guide of the documentation site (moved there from the README)
+    guide = (Path(__file__).parents[1] / "docs" / "guide" / "cli.md").read_text()
+    assert "**Exit status**" in guide and "| 3 | the time or memory limit" in guide
 
 
 # =============================================================================== conventions
