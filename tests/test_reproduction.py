@@ -310,3 +310,22 @@ def test_malformed_findings_are_rejected() -> None:
         load_findings(base + 'algorithm = "a"\n' + base + 'algorithm = "a"\n')
     with pytest.raises(InvalidResultsError, match="frobnicate"):
         load_findings(base + 'algorithm = "a"\nfrobnicate = 1\n')
+
+
+def test_sda_sco_communication_is_checked_per_policy_label() -> None:
+    """The default sends SDA_M's bytes (a documented difference); a grid's
+    ``sda-sco-evaluated`` label (coalition_bids=evaluated) is checked on its own rows, on the
+    median over all finished trials of one size (one small cell does not decide it)."""
+    rows = []
+    for n, mb in ((25, (0.5, 15.0, 20.0)), (50, (19.0, 176.0, 529.0))):
+        for i, v in enumerate(mb):
+            rows.append(_row("sda-sco", n, 50, i, communication_bytes=40_000))
+            rows.append(_row("sda-sco-evaluated", n, 50, i, communication_bytes=int(v * 1e6)))
+    by_id = {e.finding.id: e for e in evaluate(prepare(pd.DataFrame(rows)))}
+    for size in (25, 50):
+        assert by_id[f"sda-sco-communication-{size}"].status is Status.DIFFERS
+        assert by_id[f"sda-sco-evaluated-communication-{size}"].status is Status.REPRODUCED
+    assert by_id["sda-sco-evaluated-communication-25"].ours == "sda-sco-evaluated: 15 (3 trials)"
+    rows = [r for r in rows if r["algorithm"] == "sda-sco"]
+    by_id = {e.finding.id: e for e in evaluate(prepare(pd.DataFrame(rows)))}
+    assert by_id["sda-sco-evaluated-communication-50"].status is Status.NOT_COVERED
