@@ -216,13 +216,23 @@ def generate(
     )
 
 
-def _load(path: Path) -> Any:
-    from coalform.problem.io import load_problem
+def _load(path: Path, max_input_bytes: int | None = None) -> Any:
+    from coalform.problem.io import MAX_INPUT_BYTES, load_problem
 
+    limit = MAX_INPUT_BYTES if max_input_bytes is None else max_input_bytes
+    if limit < 1:
+        fail("--max-input-bytes: must be >= 1")
     try:
-        return load_problem(path)
+        return load_problem(path, max_bytes=limit)
     except CoalformError as exc:
         fail(str(exc))
+
+
+_MAX_INPUT_HELP = "Refuse input files larger than this many bytes (default 2 GiB)."
+_ALLOCATION_FORMAT_HELP = (
+    "Allocation form for --allocation-out and --json: records (a list of objects) or "
+    "columns (compact parallel arrays); a .parquet --allocation-out writes Parquet."
+)
 
 
 _ALGORITHM_HELP = "Registered algorithm: " + ", ".join(available()) + "."
@@ -303,12 +313,21 @@ def solve(
         str | None,
         typer.Option("--allocation-out", metavar="FILE", help="Also write the allocation JSON."),
     ] = None,
+    allocation_format: Annotated[
+        str, typer.Option("--allocation-format", metavar="FORM", help=_ALLOCATION_FORMAT_HELP)
+    ] = "records",
+    max_input_bytes: Annotated[
+        int | None, typer.Option("--max-input-bytes", metavar="N", help=_MAX_INPUT_HELP)
+    ] = None,
 ) -> None:
     """Run an algorithm on a problem file; the allocation is checked independently."""
+    from coalform.allocation import FORMS
     from coalform.network.topology import check_topology_spec
     from coalform.problem.io import write_atomic
     from coalform.solve import solve as run
 
+    if allocation_format not in FORMS:
+        fail(f"--allocation-format: expected one of {', '.join(FORMS)}, got {allocation_format!r}")
     check_seed_option(seed)
     limit_s = parse_time_limit(time_limit)
     mem = parse_memory_limit(memory_limit)
@@ -320,7 +339,7 @@ def solve(
         check_topology_spec(topology)
     except CoalformError as exc:
         fail(str(exc))
-    problem = _load(problem_file)
+    problem = _load(problem_file, max_input_bytes)
     try:
         outcome = run(
             problem,
@@ -340,17 +359,34 @@ def solve(
     if outcome.status.value == "error" and outcome.message.startswith("TopologyError: "):
         # --topology is input, too (the child's traceback, if any, is not for the user)
         fail(outcome.message.removeprefix("TopologyError: ").splitlines()[0])
-    doc = outcome.to_json(problem)
     if alloc_path is not None:
+        from coalform.allocation import Allocation, dump_allocation
+
+        form = "parquet" if alloc_path.lower().endswith(".parquet") else allocation_format
+        alloc = outcome.allocation or Allocation.empty(problem.n_robots)
         try:
-            write_atomic(alloc_path, json.dumps(doc["allocation"] or [], indent=1) + "\n")
+            write_atomic(alloc_path, dump_allocation(problem, alloc, form))  # type: ignore[arg-type]
         except CoalformError as exc:
             fail(str(exc))
     if as_json:
-        _print_json(doc, indent=None)
+        _print_outcome_json(outcome, problem, allocation_format)
     else:
         _print_outcome(outcome)
     raise typer.Exit(exit_status(outcome))
+
+
+def _print_outcome_json(outcome: Any, problem: Any, form: str) -> None:
+    """``solve --json``: the outcome, its allocation in ``form``, encoded by orjson."""
+    import orjson
+
+    from coalform.allocation import allocation_document
+
+    doc = outcome.to_json(None)
+    if outcome.allocation is not None:
+        doc["allocation"] = allocation_document(problem, outcome.allocation, form)
+    opts = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NON_STR_KEYS
+    sys.stdout.buffer.write(orjson.dumps(doc, default=_json_default, option=opts) + b"\n")
+    sys.stdout.flush()
 
 
 def exit_status(outcome: Outcome) -> int:
@@ -420,26 +456,27 @@ def _print_outcome(outcome: Outcome) -> None:
 def check(
     problem_file: Annotated[Path, typer.Argument(metavar="PROBLEM", help="Problem JSON file.")],
     allocation_file: Annotated[
-        Path, typer.Argument(metavar="ALLOCATION", help="Allocation JSON file.")
+        Path,
+        typer.Argument(
+            metavar="ALLOCATION", help="Allocation file: any form solve writes (JSON or Parquet)."
+        ),
     ],
     as_json: Annotated[
         bool, typer.Option("--json", metavar="", help="Print the result as JSON.")
     ] = False,
+    max_input_bytes: Annotated[
+        int | None, typer.Option("--max-input-bytes", metavar="N", help=_MAX_INPUT_HELP)
+    ] = None,
 ) -> None:
     """Check an allocation independently: feasibility, complete tasks, utility."""
     from rich.markup import escape
 
-    from coalform.allocation import Allocation
     from coalform.allocation import check as run_check
-    from coalform.problem.io import read_json
+    from coalform.allocation import load_allocation
 
-    problem = _load(problem_file)
+    problem = _load(problem_file, max_input_bytes)
     try:
-        doc = read_json(allocation_file, what="allocation file")
-    except CoalformError as exc:
-        fail(str(exc))
-    try:
-        allocation = Allocation.from_records(problem, doc, source=str(allocation_file))
+        allocation = load_allocation(problem, allocation_file, max_bytes=max_input_bytes)
     except CoalformError as exc:
         fail(str(exc))
     result = run_check(problem, allocation)
@@ -482,6 +519,30 @@ def _param_lines(params: dict[str, Any]) -> str:
             shown = str(default)
         lines.append(f"{name}={shown}")
     return "\n".join(lines)
+
+
+@app.command()
+def convert(
+    source: Annotated[
+        Path, typer.Argument(metavar="IN", help="Problem file to read (.json or .parquet).")
+    ],
+    target: Annotated[
+        str, typer.Argument(metavar="OUT", help="Problem file to write (.json or .parquet).")
+    ],
+    max_input_bytes: Annotated[
+        int | None, typer.Option("--max-input-bytes", metavar="N", help=_MAX_INPUT_HELP)
+    ] = None,
+) -> None:
+    """Convert a problem between its encodings (chosen by suffix: .parquet, else JSON)."""
+    from coalform.problem.io import save_problem
+
+    path = _output_path(target, "OUT")
+    problem = _load(source, max_input_bytes)
+    try:
+        save_problem(problem, path)
+    except CoalformError as exc:
+        fail(str(exc))
+    err.print(f"wrote {target}: {problem.n_robots} robots, {problem.n_tasks} tasks", markup=False)
 
 
 @app.command("algorithms")
