@@ -195,7 +195,7 @@ def _tiny(second_robot_services: list[int]) -> Problem:
 
 def test_message_counts_by_hand_without_push():
     # robot 0 offers {0}, robot 1 offers {1}; one task needs one of each: no choice, no push
-    result, stats = _run(_tiny([1]))
+    result, stats = _run(_tiny([1]), recovery="none")
     # demand 2 x 16, open 2 x 16 (one broadcast transmission each), join 2 x 16,
     # assign 2 x 16, roster 2 x (16 + 4); no status: no service has excess or a new height
     assert stats.bytes == 32 + 32 + 32 + 32 + 40
@@ -211,7 +211,7 @@ def test_message_counts_by_hand_with_push():
     # service relabels to height 1 and pushes it to service 1 (one handover of one record)
     seen = set()
     for seed in range(20):
-        result, stats = _run(_tiny([0, 1]), seed=seed)
+        result, stats = _run(_tiny([0, 1]), seed=seed, recovery="none")
         assert result.allocation.service.tolist() == [0, 1]
         pushed = result.extras["pushed_registrations"]
         seen.add(pushed)
@@ -240,7 +240,7 @@ def test_message_sizes_follow_the_size_model():
 
 def test_many_service_types_use_several_mask_words():
     problem = generate(120, 10, 40, 7, seed=3)
-    result, stats = _run(problem)
+    result, stats = _run(problem, recovery="none")
     _only_complete_tasks(problem, result)
     assert check(problem, result.allocation).utility == optimal(problem).utility
     assert stats.bytes_by_type["sf-join"] == 120 * message_types(2)["join"].size()
@@ -248,14 +248,16 @@ def test_many_service_types_use_several_mask_words():
 
 def test_multi_hop_path_counts_every_hop():
     problem = _tiny([1])
-    _, stats = _run(problem, topology="path")
+    _, stats = _run(problem, topology="path", recovery="none")
     # hosts: task 0 and service 0 on robot 0, service 1 on robot 1 (a path of two robots):
     # every unicast is one transmission, each open broadcast floods to 2 robots
     assert stats.bytes == 32 + 2 * 2 * 16 + 32 + 32 + 40
     # path 0-1-2-3; robots {0}, {1}, {1}, {1}; one task needing s0: 1, s1: 3.
     # hosts: task 0 and service 0 on robot 0, service 1 on robot floor(1 * 4 / 2) = 2
     cap = np.array([[1, 0], [0, 1], [0, 1], [0, 1]], bool)
-    _, st4 = _run(Problem.from_arrays(cap, np.array([[1, 3]]), [9]), topology="path")
+    _, st4 = _run(
+        Problem.from_arrays(cap, np.array([[1, 3]]), [9]), topology="path", recovery="none"
+    )
     demand = 16 * (1 + 2)  # t0 -> s0 on the same robot (1 transmission), t0 -> s1: 2 hops
     open_ = 2 * 4 * 16  # two open broadcasts, each flooded to 4 robots
     join = 16 * (1 + 1 + 1 + 1)  # r0 -> s0: 0 hops; r1, r3 -> s1: 1 hop; r2 -> s1: 0 hops
@@ -282,7 +284,16 @@ def test_reproducible_and_registered():
     assert sa.bytes == sb.bytes and sa.rounds == sb.rounds
     info = get("service-flow").describe()
     assert info["source"] == "coalform"
-    assert set(info["params"]) == {"max_rounds", "initial", "drop", "readmit"}
+    assert set(info["params"]) == {
+        "max_rounds",
+        "initial",
+        "drop",
+        "readmit",
+        "recovery",
+        "rto",
+        "retries",
+        "repeats",
+    }
 
 
 def test_budget_at_1000_robots():

@@ -34,6 +34,7 @@ from coalform.algorithms.arrays import weighted_choice
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
+from coalform.network.batch import Batch, concat_batches
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind, FieldKind, MessageType, message_type
 from coalform.problem.model import Problem
@@ -53,16 +54,67 @@ _DROP_ROUNDS = 5  # shortage, bid, candidate, drop, withdraw
 _READMIT_ROUNDS = 5  # candidate, readmit, reinstate, recall, join
 
 
-@functools.lru_cache(maxsize=8)
-def message_types(mask_words: int = 1) -> dict[str, MessageType]:
+_ACK_PAIRS = ((_R, _S), (_S, _R), (_S, _S), (_T, _S), (_S, _T), (_T, _R), (_R, _T))
+
+
+def _ack_name(sender: AgentKind, receiver: AgentKind) -> str:
+    return f"ack-{sender.value[0]}{receiver.value[0]}"
+
+
+@functools.lru_cache(maxsize=16)
+def message_types(mask_words: int = 1, reliable: bool = False) -> dict[str, MessageType]:
     """The protocol's message types; service sets travel as ``mask_words`` 4-byte bitmasks.
+
+    ``reliable`` (``recovery=retransmit``): every type carries a ``step`` number (4 bytes) that
+    makes duplicates and late copies recognisable, and ``ack-xy`` types acknowledge a message
+    of kind ``x`` to kind ``y`` by its ``step`` and type ``code``.
 
     Examples
     --------
     >>> mt = message_types(1)
     >>> mt["join"].size(), mt["handover"].size(3), mt["assign"].size()
     (16, 40, 16)
+    >>> ft = message_types(1, reliable=True)
+    >>> ft["join"].size(), ft["ack-sr"].size()
+    (20, 20)
     """
+    base = _message_types(mask_words)
+    if not reliable:
+        return base
+    out: dict[str, MessageType] = {}
+    for key, t in base.items():
+        fields: dict[str, FieldKind] = {f.name: f.kind for f in t.fields}
+        items: dict[str, FieldKind] = {f.name: f.kind for f in t.items}
+        out[key] = message_type(
+            t.name,
+            t.sender,
+            t.receiver,
+            fields={**fields, "step": "int"},
+            items=items or None,
+            doc=t.doc + " (+ step number)",
+        )
+    out["restart"] = message_type(
+        "sf-restart",
+        _S,
+        _S,
+        fields={"service": "int", "step": "int"},
+        doc="service -> services: a peer service went silent (declared failed); re-host it "
+        "and start a new epoch",
+    )
+    for a, b in _ACK_PAIRS:
+        name = _ack_name(a, b)
+        out[name] = message_type(
+            f"sf-{name}",
+            a,
+            b,
+            fields={"step": "int", "code": "int"},
+            doc=f"{a.value} -> {b.value}: acknowledges a message by its step and type code",
+        )
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _message_types(mask_words: int = 1) -> dict[str, MessageType]:
     masks: dict[str, FieldKind] = {f"mask{w}": "int" for w in range(mask_words)}
     specs = [
         message_type(
@@ -200,7 +252,37 @@ class ServiceFlowParams:
         },
     )
 
+    recovery: Literal["none", "timeout", "retransmit"] = field(
+        default="retransmit",
+        metadata={
+            "doc": "fault tolerance: 'retransmit' (default) acknowledges every message, resends "
+            "it every rto rounds up to retries times, declares a silent agent failed, repairs "
+            "and re-hosts (docs/service-flow.md); 'timeout' the same without resending; 'none' "
+            "the lossless protocol exactly as it was (it relies on a perfect network)"
+        },
+    )
+    rto: int = field(
+        default=4,
+        metadata={"doc": "recovery: rounds a sender waits for an acknowledgement before resending"},
+    )
+    retries: int = field(
+        default=40,
+        metadata={
+            "doc": "recovery=retransmit: resends of an unacknowledged message before its "
+            "receiver is declared failed"
+        },
+    )
+    repeats: int = field(
+        default=3,
+        metadata={"doc": "recovery: rounds in which each broadcast (open, recall) is repeated"},
+    )
+
     def __post_init__(self) -> None:
+        for name in ("rto", "repeats"):
+            if getattr(self, name) < 1:
+                raise InvalidParameterError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.retries < 0:
+            raise InvalidParameterError(f"retries must be >= 0, got {self.retries}")
         floor = _SETUP_ROUNDS + _FINISH_ROUNDS
         if self.max_rounds < floor:
             raise InvalidParameterError(f"max_rounds must be >= {floor}, got {self.max_rounds}")
@@ -228,7 +310,26 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         n, m, S = problem.n_robots, problem.n_tasks, problem.service_types
         self.n, self.m, self.S = n, m, S
         self.words = max(1, math.ceil(S / MASK_BITS))
-        self.mt = message_types(self.words)
+        self.ft = params.recovery != "none"
+        self.mt = message_types(self.words, reliable=self.ft)
+        self.codes = {t.name: c for c, t in enumerate(self.mt.values())}
+        self.by_code = list(self.mt.values())
+        self.retries = params.retries if params.recovery == "retransmit" else 0
+        # the reliable layer (recovery != none): logical messages of the current step
+        self.step = 0
+        self._out: list[tuple[MessageType, dict[str, Any]]] = []
+        self._bout: list[tuple[MessageType, NDArray[np.int64], dict[str, Any]]] = []
+        self.gave_up: dict[str, tuple[NDArray[np.int64], NDArray[np.int64]]] = {}
+        self.resent = 0
+        self.deadline = params.max_rounds  # no step of the reliable layer runs past it
+        self.rtt = 0  # the longest round trip timed so far (rounds)
+        self.ss_heard = np.zeros((S, S), dtype=bool)  # [s, p]: s heard p in the last step
+        self.full_status = False  # the last status exchange came from every service
+        self.restarts = 0
+        self.repaired = 0
+        self.r_heard_own = np.zeros((n, S), dtype=_I64)  # per robot: the open demands it heard
+        self.s_conf = np.full(n, UNASSIGNED, dtype=_I64)  # robot -> task its service confirmed
+        self.declared_failed = np.zeros(n, dtype=bool)  # robots some service found silent
         self.complete_net = engine.topology.complete
         # robots: own services (local knowledge), what they hear and what they are told
         self.r_caps = np.asarray(problem.capability)
@@ -265,6 +366,189 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self.readmitted = 0
         self.attempts = 0
 
+    # ------------------------------------------------------------------ the reliable layer
+    def _send(
+        self,
+        mt: MessageType,
+        src: Any,
+        dst: Any,
+        *,
+        fields: Mapping[str, Any] | None = None,
+        items: Mapping[str, Any] | None = None,
+        counts: Any = None,
+    ) -> None:
+        """Post unicasts: straight to the engine (recovery=none), else as logical messages of
+        the current step, sent reliably by :meth:`_deliver`."""
+        if not self.ft:
+            self.engine.send(mt, src, dst, fields=fields, items=items, counts=counts)
+            return
+        src_a, dst_a = np.broadcast_arrays(np.asarray(src, dtype=_I64), np.asarray(dst, _I64))
+        src_a, dst_a = src_a.reshape(-1).copy(), dst_a.reshape(-1).copy()
+        k = len(src_a)
+        if not k:
+            return
+        f = {
+            name: np.array(np.broadcast_to(np.asarray(v), (k,)))
+            for name, v in (fields or {}).items()
+        }
+        rec: dict[str, Any] = {"src": src_a, "dst": dst_a, "fields": f}
+        if items is not None:
+            cnt = np.broadcast_to(np.asarray(counts, dtype=_I64), (k,)).copy()
+            rec["items"] = {name: np.asarray(v).reshape(-1) for name, v in items.items()}
+            rec["counts"] = cnt
+        self._out.append((mt, rec))
+
+    def _bcast(self, mt: MessageType, src: Any, *, fields: Mapping[str, Any]) -> None:
+        """Post ``all`` broadcasts (repeated ``repeats`` times under recovery)."""
+        if not self.ft:
+            self.engine.broadcast(mt, src, scope="all", fields=fields)
+            return
+        src_a = np.asarray(src, dtype=_I64).reshape(-1)
+        if len(src_a):
+            self._bout.append((mt, src_a, {k: np.asarray(v) for k, v in fields.items()}))
+
+    def _deliver(self) -> Inbox:
+        """End the step: one round on the lossless protocol; under recovery, rounds until
+        every unicast of the step is acknowledged or its sender gave up (``gave_up``: the
+        unacknowledged ones, by type), each broadcast repeated ``repeats`` times. Receivers
+        acknowledge every copy and keep the first (duplicates and late copies of older steps,
+        recognised by their step number, are harmless); the inbox holds the first copies."""
+        eng = self.engine
+        if not self.ft:
+            return eng.deliver()
+        self.step += 1
+        step, retries = self.step, self.retries
+        rto = max(self.params.rto, self.rtt + 1)  # adaptive: never below the slowest answer
+        outs, bouts = self._out, self._bout
+        self._out, self._bout = [], []
+        state: list[dict[str, Any]] = []
+        for mt, rec in outs:
+            k = len(rec["src"])
+            state.append(
+                {
+                    "acked": np.zeros(k, dtype=bool),
+                    "att": np.zeros(k, dtype=_I64),
+                    "due": np.full(k, eng.round, dtype=_I64),
+                    "sent": np.zeros(k, dtype=_I64),
+                    "code": self.codes[mt.name],
+                }
+            )
+        got: dict[str, list[Batch]] = {}
+        seen: dict[str, NDArray[np.int64]] = {}
+        self.ss_heard[:] = False
+        # open broadcasts go once (a robot that hears none still joins, or keeps its state);
+        # recalls are repeated: a robot that misses every copy stays out of the flow
+        reps = 1 if bouts and bouts[0][0] is self.mt["open"] else self.params.repeats
+        sizes = eng.sizes
+        sent_b = 0
+        while True:
+            now = eng.round
+            if now >= self.deadline:  # the round cap: whatever is unacknowledged is given up
+                break
+            for (mt, rec), st in zip(outs, state, strict=True):
+                go = ~st["acked"] & (st["att"] <= retries) & (st["due"] <= now)
+                if not go.any():
+                    continue
+                self.resent += int((go & (st["att"] > 0)).sum())
+                st["att"][go] += 1
+                st["due"][go] = now + rto
+                st["sent"][go] = now
+                f = {k: v[go] for k, v in rec["fields"].items()}
+                f["step"] = np.full(int(go.sum()), step, dtype=_I64)
+                if "items" in rec:
+                    per = np.repeat(go, rec["counts"])
+                    eng.send(
+                        mt,
+                        rec["src"][go],
+                        rec["dst"][go],
+                        fields=f,
+                        items={k: v[per] for k, v in rec["items"].items()},
+                        counts=rec["counts"][go],
+                    )
+                else:
+                    eng.send(mt, rec["src"][go], rec["dst"][go], fields=f)
+            if sent_b < reps:
+                for mt, src, f in bouts:
+                    eng.broadcast(
+                        mt, src, scope="all", fields={**f, "step": np.full(len(src), step)}
+                    )
+                sent_b += 1
+            inbox = eng.deliver()
+            for name, b in inbox.batches.items():
+                if not len(b):
+                    continue
+                b = b.select(b.fields["step"] == step)
+                if not len(b):
+                    continue
+                mt = b.type
+                if mt.sender is _S and mt.receiver is _S:
+                    self.ss_heard[b.dst, b.src] = True
+                if name.startswith("sf-ack-"):
+                    for (omt, rec), st in zip(outs, state, strict=True):
+                        mine = b.fields["code"] == st["code"]
+                        if not mine.any() or omt.sender is not mt.receiver:
+                            continue
+                        keys = rec["src"] * sizes[omt.receiver] + rec["dst"]
+                        akeys = b.dst[mine] * sizes[omt.receiver] + b.src[mine]
+                        new = np.isin(keys, akeys) & ~st["acked"]
+                        first = new & (st["att"] == 1)  # Karn: time only unrepeated sends
+                        if first.any():
+                            self.rtt = max(self.rtt, int(eng.round - st["sent"][first].min()))
+                        st["acked"] |= new
+                    continue
+                if b.scope == "unicast":
+                    ack = self.mt[_ack_name(mt.receiver, mt.sender)]
+                    eng.send(
+                        ack,
+                        b.dst,
+                        b.src,
+                        fields={"step": step, "code": self.codes[name]},
+                    )
+                    keys = b.src * sizes[mt.receiver] + b.dst
+                    _, first = np.unique(keys, return_index=True)
+                    fresh = np.zeros(len(b), dtype=bool)
+                    fresh[first] = True
+                    old = seen.get(name)
+                    if old is not None:
+                        fresh &= ~np.isin(keys, old)
+                    seen[name] = keys[fresh] if old is None else np.concatenate([old, keys[fresh]])
+                    b = b.select(fresh)
+                    if not len(b):
+                        continue
+                got.setdefault(name, []).append(b)
+            done = not bouts or sent_b >= (
+                1 if bouts[0][0] is self.mt["open"] else self.params.repeats
+            )
+            for st in state:
+                done = done and bool(
+                    (st["acked"] | ((st["att"] > retries) & (st["due"] <= eng.round))).all()
+                )
+            if done:
+                break
+        self.gave_up = {}
+        for (mt, rec), st in zip(outs, state, strict=True):
+            lost = ~st["acked"]
+            if lost.any():
+                prev = self.gave_up.get(mt.name)
+                pair = (rec["src"][lost], rec["dst"][lost])
+                self.gave_up[mt.name] = (
+                    pair
+                    if prev is None
+                    else (np.concatenate([prev[0], pair[0]]), np.concatenate([prev[1], pair[1]]))
+                )
+        return Inbox(
+            eng.round,
+            {name: concat_batches(parts) for name, parts in got.items()},
+            eng.topology,
+            eng.sizes,
+        )
+
+    def _unacked(self, mt: MessageType) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """``(src, dst)`` of the messages of ``mt`` in the last step that were never
+        acknowledged (their receivers are presumed failed)."""
+        e = np.zeros(0, dtype=_I64)
+        return self.gave_up.get(mt.name, (e, e))
+
     # ------------------------------------------------------------------ helpers
     def _to_peers(
         self, st: MessageType, senders: NDArray[np.int64], f: Mapping[str, NDArray[Any]]
@@ -272,14 +556,14 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         """Every sender tells every other service agent."""
         if not len(senders):
             return
-        if self.complete_net:  # one shared-medium transmission reaches every service
+        if self.complete_net and not self.ft:  # one transmission reaches every service
             self.engine.broadcast(st, senders, scope="all", fields=f)
         else:  # flooding would cost n transmissions: unicast to the S - 1 peers instead
             peers = np.arange(self.S, dtype=_I64)
             src = np.repeat(senders, self.S)
             dst = np.tile(peers, len(senders))
             keep = src != dst
-            self.engine.send(
+            self._send(
                 st,
                 src[keep],
                 dst[keep],
@@ -308,8 +592,8 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         # round 0 -- each task agent, from its own requirements: one demand per service needed
         with eng.compute(_T, work=(self.t_req > 0).sum(1)):
             tj, ts = np.nonzero(self.t_req)
-        eng.send(mt["demand"], tj, ts, fields={"count": self.t_req[tj, ts]})
-        b = eng.deliver().get(mt["demand"])
+        self._send(mt["demand"], tj, ts, fields={"count": self.t_req[tj, ts]})
+        b = self._deliver().get(mt["demand"])
         # round 1 -- each service agent sums the counts it received and broadcasts D_s
         with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
             self.s_rec_task, self.s_rec_svc = b.src.astype(_I64), b.dst.astype(_I64)
@@ -322,21 +606,39 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 self.s_rec_svc, weights=self.s_rec_count, minlength=S
             ).astype(_I64)
             open_s = np.flatnonzero(self.s_demand > 0)
-        eng.broadcast(mt["open"], open_s, scope="all", fields={"demand": self.s_demand[open_s]})
-        b = eng.deliver().get(mt["open"])
+        self._bcast(mt["open"], open_s, fields={"demand": self.s_demand[open_s]})
+        b = self._deliver().get(mt["open"])
         # round 2 -- each robot draws one of its own services among those in demand, from what
         # it heard, and registers there with its service set
         with eng.compute(_R):
-            self.r_heard[b.src] = b.fields["demand"]
-            weight = self.r_caps * (
-                self.r_heard if self.params.initial == "demand" else (self.r_heard > 0)
-            ).astype(float)
+            if self.ft:  # each robot from what it heard itself; one that heard no open
+                # broadcast (all its copies lost) draws among all its services in the first
+                # epoch (a service without demand releases it), and keeps its state in a later
+                # one (it does not know that a new epoch began)
+                msg, recv = b.heard()
+                heard_r = np.zeros((self.n, S), dtype=_I64)
+                heard_r[recv, b.src[msg]] = b.fields["demand"][msg]
+                told = heard_r.any(axis=1)
+                self.r_heard_own[told] = heard_r[told]
+                self.r_service[told] = UNASSIGNED
+                self.r_task[told] = UNASSIGNED
+                src = heard_r if self.params.initial == "demand" else (heard_r > 0)
+                weight = (self.r_caps * src).astype(float)
+                fallback = ~told & (self.restarts == 0)
+                weight[fallback] = self.r_caps[fallback]
+                weight[~told & ~fallback] = 0.0
+            else:
+                self.r_heard[b.src] = b.fields["demand"]
+                weight = self.r_caps * (
+                    self.r_heard if self.params.initial == "demand" else (self.r_heard > 0)
+                ).astype(float)
             choice = weighted_choice(self.rng, weight)
             joins = np.flatnonzero(choice >= 0)
             choice = choice[joins]
             self.r_service[joins] = choice
-        eng.send(mt["join"], joins, choice, fields=_encode(self.r_caps[joins], self.words))
-        inbox = eng.deliver()
+        self._send(mt["join"], joins, choice, fields=_encode(self.r_caps[joins], self.words))
+        inbox = self._deliver()
+        self._joins_unacked()
         b = inbox.get(mt["join"])
         with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
             self.s_member[b.src] = b.dst
@@ -363,9 +665,10 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 self.s_rec_live[rec] = False
                 np.subtract.at(self.s_demand, self.s_rec_svc[rec], self.s_rec_count[rec])
 
-    def _relabel_round(self) -> None:
+    def _relabel_round(self, full: bool = False) -> None:
         """Every active service (more registrations than demand) without an admissible edge
-        relabels; one that can reach no short service releases its excess; statuses go out."""
+        relabels; one that can reach no short service releases its excess; statuses go out
+        (``full``, recovery only: from every service, a heartbeat)."""
         eng, S = self.engine, self.S
         with eng.compute(_S, work=self._members() + 1):
             members = self._members()
@@ -377,6 +680,15 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             reach = np.where(cnt > 0, self.s_view_h, np.iinfo(_I64).max // 2).min(axis=1)
             new_h = np.where(stuck, np.minimum(reach + 1, S), self.s_height)
             new_h = np.where(active & (self.s_height >= S), S, new_h)
+            if (
+                self.ft and S > 1
+            ):  # gap rule: no service at some height k < h_u cuts u off every sink
+                present = np.zeros((S, S + 2), dtype=bool)
+                present[np.arange(S)[:, None], np.minimum(self.s_view_h, S + 1)] = True
+                present[np.arange(S), np.minimum(new_h, S + 1)] = True
+                gaps = ~present[:, 1:S]
+                first_gap = np.where(gaps.any(axis=1), gaps.argmax(axis=1) + 1, S)
+                new_h = np.where(active & (new_h > first_gap), S, new_h)
             changed = new_h != self.s_height
             self.relabels += int(changed.sum())
             self.s_height = new_h
@@ -388,19 +700,24 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 self.s_member[out] = -1
                 rel.append(out)
                 excess[u] = 0
-            senders = np.flatnonzero((excess != 0) | changed)
+            senders = (
+                np.arange(S, dtype=_I64)  # a heartbeat: silence reveals a failed service
+                if full
+                else np.flatnonzero((excess != 0) | changed)
+            )
+            self.full_status = full
             self.s_excess = excess
         if rel:
             robots = np.concatenate(rel)
             src = np.repeat(dead, [len(r) for r in rel])
             self.released += len(robots)
-            eng.send(self.mt["release"], src, robots)
+            self._send(self.mt["release"], src, robots)
         self._to_peers(
             self.mt["status"],
             senders,
             {"height": self.s_height[senders], "excess": excess[senders]},
         )
-        inbox = eng.deliver()
+        inbox = self._deliver()
         self._hear_status(inbox)
         rb = inbox.get(self.mt["release"])
         with eng.compute(_R):
@@ -423,6 +740,12 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         pos = (self.s_view_x > 0).any(axis=1)
         neg = (self.s_view_x < 0).any(axis=1)
         modes = np.where(pos, 2, np.where(neg, 1, 0))
+        if self.ft and modes.min() != modes.max():
+            # only a failed (not yet detected) service can disagree: it hears nothing, so its
+            # view is stale; the sim follows the view most services hold (the live ones agree,
+            # every status having been acknowledged)
+            votes = np.bincount(modes, minlength=3)
+            return ("assign", "drop", "push")[int(np.flatnonzero(votes == votes.max())[-1])]
         if modes.min() != modes.max():
             raise RuntimeError("service agents disagree on the phase: statuses were lost")
         return ("assign", "drop", "push")[int(modes[0])]
@@ -460,8 +783,10 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 self.pushed += len(robots)
         if rob_l:
             items = {"robot": robots, **_encode(self.s_caps[robots], self.words)}
-            eng.send(self.mt["handover"], src_l, dst_l, items=items, counts=[len(r) for r in rob_l])
-        return eng.deliver()
+            self._send(
+                self.mt["handover"], src_l, dst_l, items=items, counts=[len(r) for r in rob_l]
+            )
+        return self._deliver()
 
     def _drop_phase(self) -> Inbox:
         """Short services learn their tasks' utilities (asked once) and drop tasks: the single
@@ -474,12 +799,12 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             rec = np.flatnonzero(
                 self.s_rec_live & (short[self.s_rec_svc] > 0) & np.isnan(self.s_rec_util)
             )
-        eng.send(mt["shortage"], self.s_rec_svc[rec], self.s_rec_task[rec])
-        b = eng.deliver().get(mt["shortage"])
+        self._send(mt["shortage"], self.s_rec_svc[rec], self.s_rec_task[rec])
+        b = self._deliver().get(mt["shortage"])
         with eng.compute(_T):  # each asked task answers with its own utility
             util = self.t_util[b.dst]
-        eng.send(mt["bid"], b.dst, b.src, fields={"utility": util})
-        b = eng.deliver().get(mt["bid"])
+        self._send(mt["bid"], b.dst, b.src, fields={"utility": util})
+        b = self._deliver().get(mt["bid"])
         with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
             self.s_rec_util[self.s_rec_index[b.dst, b.src]] = b.fields["utility"]
             cand_s, cand_t, cand_x, drop_src, drop_dst = [], [], [], [], []
@@ -500,7 +825,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             src = np.asarray(cand_s, dtype=_I64)
             f = {"task": np.asarray(cand_t, dtype=_I64), "score": np.asarray(cand_x)}
             self._to_peers(mt["candidate"], src, f)
-            b = eng.deliver().get(mt["candidate"])
+            b = self._deliver().get(mt["candidate"])
             with eng.compute(_S):  # every service hears every candidate (and knows its own)
                 tasks = np.concatenate([b.fields["task"], f["task"]])
                 scores = np.concatenate([b.fields["score"], f["score"]])
@@ -514,9 +839,11 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             recs = self.s_rec_index[dsrc, ddst]
             self.s_rec_live[recs] = False
             self.s_rec_dropped_here[recs] = True
+            if self.ft:  # dropped anew (after a repair): worth trying again
+                self.s_tried[ddst] = False
             np.subtract.at(self.s_demand, dsrc, self.s_rec_count[recs])
-        eng.send(mt["drop"], dsrc, ddst)
-        b = eng.deliver().get(mt["drop"])
+        self._send(mt["drop"], dsrc, ddst)
+        b = self._deliver().get(mt["drop"])
         with eng.compute(_T):  # a dropped task tells its other services to forget it
             new = np.unique(b.dst[~self.t_dropped[b.dst]])
             self.t_dropped[new] = True
@@ -526,8 +853,8 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             told[b.dst, b.src] = True
             need &= ~told[new]
             wj, ws = np.nonzero(need)
-        eng.send(mt["withdraw"], new[wj], ws)
-        return eng.deliver()
+        self._send(mt["withdraw"], new[wj], ws)
+        return self._deliver()
 
     def _readmit_phase(self) -> tuple[int, Inbox]:
         """Try one dropped task again (the one of highest utility not tried yet): its services
@@ -550,7 +877,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             f = {"task": np.asarray(tasks, dtype=_I64), "score": np.asarray(utils, dtype=float)}
             src_a = np.asarray(src, dtype=_I64)
         self._to_peers(mt["candidate"], src_a, f)
-        inbox = eng.deliver()
+        inbox = self._deliver()
         b = inbox.get(mt["candidate"])
         with eng.compute(_S):  # every service hears every proposal and knows its own
             all_t = np.concatenate([b.fields["task"], f["task"]])
@@ -565,26 +892,34 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             self.s_rec_live[recs] = True
             self.s_rec_dropped_here[recs] = False
             np.add.at(self.s_demand, mine, self.s_rec_count[recs])
-        eng.send(mt["readmit"], mine, chosen)
-        b = eng.deliver().get(mt["readmit"])
+        self._send(mt["readmit"], mine, chosen)
+        b = self._deliver().get(mt["readmit"])
         with eng.compute(_T):  # the task asks its other services to take it back
             told = np.zeros(S, dtype=bool)
             told[b.src] = True
             self.t_dropped[chosen] = False
             others = np.flatnonzero((self.t_req[chosen] > 0) & ~told)
-        eng.send(mt["reinstate"], chosen, others)
-        b = eng.deliver().get(mt["reinstate"])
+        self._send(mt["reinstate"], chosen, others)
+        b = self._deliver().get(mt["reinstate"])
         with eng.compute(_S):
             recs = self.s_rec_index[b.dst, b.src]
             self.s_rec_live[recs] = True
             np.add.at(self.s_demand, b.dst, self.s_rec_count[recs])
-            # a new flow problem: heights 0 everywhere are a valid labelling again
+        return chosen, self._recall()
+
+    def _recall(self) -> Inbox:
+        """A new flow problem: heights 0 everywhere, the short services recall the idle robots,
+        and every idle robot offering a service in demand registers again. Returns the inbox
+        holding the registrations."""
+        eng, mt, S = self.engine, self.mt, self.S
+        with eng.compute(_S):
+            # heights 0 everywhere are a valid labelling again
             self.s_height[:] = 0
             self.s_view_h[:] = 0
             short = self.s_demand - self._members()
             calling = np.flatnonzero(short > 0)
-        eng.broadcast(mt["recall"], calling, scope="all", fields={"demand": short[calling]})
-        b = eng.deliver().get(mt["recall"])
+        self._bcast(mt["recall"], calling, fields={"demand": short[calling]})
+        b = self._deliver().get(mt["recall"])
         # each idle robot, from its own services and what it heard (this recall and the open
         # broadcasts of the setup): every idle robot offering a service in demand registers
         # again, not only those offering a recalling service. The reset heights are a valid
@@ -594,19 +929,35 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         # shortfall; any other joins one of its open services, in proportion to D_s heard at
         # the setup (the flow pushes it on, or releases it again at height S).
         with eng.compute(_R):
-            heard = np.zeros(S)
-            heard[b.src] = b.fields["demand"]
             idle = np.flatnonzero(self.r_service == UNASSIGNED)
-            recalled = self.r_caps[idle] * heard
-            opened = self.r_caps[idle] * self.r_heard.astype(float)
+            if self.ft:  # each robot from what it heard itself
+                msg, recv = b.heard()
+                heard_r = np.zeros((self.n, S))
+                heard_r[recv, b.src[msg]] = b.fields["demand"][msg]
+                recalled = self.r_caps[idle] * heard_r[idle]
+                opened = self.r_caps[idle] * self.r_heard_own[idle].astype(float)
+            else:
+                heard = np.zeros(S)
+                heard[b.src] = b.fields["demand"]
+                recalled = self.r_caps[idle] * heard
+                opened = self.r_caps[idle] * self.r_heard.astype(float)
             direct = recalled.sum(axis=1) > 0
             weight = np.where(direct[:, None], recalled, opened)
             choice = weighted_choice(self.rng, weight)
             go = choice >= 0
             joins, choice = idle[go], choice[go]
             self.r_service[joins] = choice
-        eng.send(mt["join"], joins, choice, fields=_encode(self.r_caps[joins], self.words))
-        return chosen, eng.deliver()
+        self._send(mt["join"], joins, choice, fields=_encode(self.r_caps[joins], self.words))
+        inbox = self._deliver()
+        self._joins_unacked()
+        return inbox
+
+    def _joins_unacked(self) -> None:
+        """Robots whose registration was never acknowledged know they are not registered."""
+        if self.ft:
+            robots, _ = self._unacked(self.mt["join"])
+            with self.engine.compute(_R):
+                self.r_service[robots] = UNASSIGNED
 
     def _forced_drop(self, task: int) -> Inbox:
         """The task being tried cannot be staffed with the rest: every service forgets it (all
@@ -617,8 +968,8 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             self.s_rec_live[recs] = False
             self.s_rec_dropped_here[recs[:1]] = True
             np.subtract.at(self.s_demand, self.s_rec_svc[recs], self.s_rec_count[recs])
-        eng.send(self.mt["drop"], self.s_rec_svc[recs[:1]], task)
-        b = eng.deliver().get(self.mt["drop"])
+        self._send(self.mt["drop"], self.s_rec_svc[recs[:1]], task)
+        b = self._deliver().get(self.mt["drop"])
         with eng.compute(_T):
             self.t_dropped[b.dst] = True
         return Inbox(eng.round, {})
@@ -647,12 +998,12 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 x_src.append(np.full(len(extra), s, dtype=_I64))
                 x_dst.append(extra)
         cat = np.concatenate
-        eng.send(mt["assign"], cat(a_src), cat(a_dst), fields={"task": cat(a_task)})
-        eng.send(
+        self._send(mt["assign"], cat(a_src), cat(a_dst), fields={"task": cat(a_task)})
+        self._send(
             mt["roster"], cat(r_src), cat(r_dst), items={"robot": cat(r_rob)}, counts=cat(r_cnt)
         )
-        eng.send(mt["release"], cat(x_src), cat(x_dst))
-        inbox = eng.deliver()
+        self._send(mt["release"], cat(x_src), cat(x_dst))
+        inbox = self._deliver()
         a, ro, rel = inbox.get(mt["assign"]), inbox.get(mt["roster"]), inbox.get(mt["release"])
         with eng.compute(_R):  # each robot learns its task; the service is the sender
             self.r_task[a.dst] = a.fields["task"]
@@ -665,14 +1016,271 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             self.t_roster[robots] = owner
             complete = (self.t_got == self.t_req).all(axis=1) & ~self.t_dropped
             bad = ~complete[owner]
-        eng.send(mt["dismiss"], owner[bad], robots[bad])
-        b = eng.deliver().get(mt["dismiss"])
+        self._send(mt["dismiss"], owner[bad], robots[bad])
+        b = self._deliver().get(mt["dismiss"])
         with eng.compute(_R):
             self.r_task[b.dst] = UNASSIGNED
             self.r_service[b.dst] = UNASSIGNED
 
+    # ------------------------------------------------------------------ recovery
+    def _restart_needed(self) -> bool:
+        """After a status exchange: services whose status a peer never acknowledged declare
+        that peer failed and tell every service (themselves included). A delivered
+        ``restart`` re-hosts the failed services (with their task agents) on the robot of the
+        lowest service not declared failed, and the run starts a new epoch."""
+        eng, mt = self.engine, self.mt
+        src, dst = self._unacked(mt["status"])
+        silent = ~self.ss_heard[src, dst]  # heard nothing at all from it in the whole step
+        src, dst = src[silent], dst[silent]
+        if not len(src):
+            return False
+        pairs = np.unique(src * self.S + dst)
+        dsrc, ddead = pairs // self.S, pairs % self.S
+        peers = np.arange(self.S, dtype=_I64)
+        self._send(
+            mt["restart"],
+            np.repeat(dsrc, self.S),
+            np.tile(peers, len(dsrc)),
+            fields={"service": np.repeat(ddead, self.S)},
+        )
+        b = self._deliver().get(mt["restart"])
+        if not len(b):  # every declarer was down itself: nobody heard
+            return False
+        with eng.compute(_S):
+            dead = np.unique(b.fields["service"])
+            alive = np.setdiff1d(np.arange(self.S, dtype=_I64), dead)
+            if not len(alive):
+                return False
+            new_host = int(eng.host(_S, alive[:1])[0])
+            eng.rehost(_S, dead, new_host)
+            moved = np.flatnonzero(np.isin(np.arange(self.m) % self.S, dead))
+            eng.rehost(_T, moved, new_host)
+        self.restarts += 1
+        self._reset_epoch()
+        return True
+
+    def _reset_epoch(self) -> None:
+        """A new epoch: every service and task agent starts again from its definition (the
+        mission); robots restart when they hear the new epoch's open broadcasts."""
+        n, m, S = self.n, self.m, self.S
+        self.t_dropped[:] = False
+        self.t_got[:] = 0
+        self.t_roster[:] = UNASSIGNED
+        self.s_tried[:] = False
+        self.s_rec_index[:] = -1
+        self.s_height[:] = 0
+        self.s_view_h[:] = 0
+        self.s_view_x[:] = 0
+        self.s_member[:] = -1
+        self.s_caps[:] = False
+        self.s_excess[:] = 0
+        self.s_conf[:] = UNASSIGNED
+        self.drop_phases = 0
+        assert self.s_member.shape == (n,) and self.t_dropped.shape == (m,) and S > 0
+
+    def _assign_ft(self) -> tuple[bool, bool]:
+        """Recovery's finish step: every service staffs its live tasks (whole tasks only) from
+        its registrations, keeping the robots it already confirmed where they are, and tells
+        only the robots whose task changes (``assign``) or that it no longer needs
+        (``release``). A robot that never acknowledges its assignment is declared failed and
+        leaves the registry (its task is then short and is repaired).
+
+        Returns ``(stable, failed)``: nothing needed telling, and some robot was found silent.
+        """
+        eng, mt, S = self.engine, self.mt, self.S
+        with eng.compute(_S, work=self._members() + 1):
+            a_src, a_dst, a_task, x_src, x_dst = ([] for _ in range(5))
+            for s in range(S):
+                mem = np.flatnonzero(self.s_member == s)
+                recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
+                counts = self.s_rec_count[recs]
+                fits = np.cumsum(counts) <= len(mem)
+                recs, counts = recs[fits], counts[fits]
+                quota = np.zeros(self.m, dtype=_I64)
+                quota[self.s_rec_task[recs]] = counts
+                conf = self.s_conf[mem]
+                stay = np.zeros(len(mem), dtype=bool)
+                ok = conf >= 0
+                if ok.any():  # confirmed robots keep their task while it has room
+                    idx = np.flatnonzero(ok)
+                    order = idx[np.argsort(conf[idx], kind="stable")]
+                    ct = conf[order]
+                    start = np.searchsorted(ct, ct, side="left")
+                    rank = np.arange(len(order)) - start
+                    stay[order[rank < quota[ct]]] = True
+                    np.subtract.at(quota, conf[stay], 1)
+                free = self.rng.permutation(mem[~stay])
+                slots = np.repeat(np.arange(self.m, dtype=_I64), quota)
+                used = free[: len(slots)]
+                a_src.append(np.full(len(used), s, dtype=_I64))
+                a_dst.append(used)
+                a_task.append(slots[: len(used)])
+                extra = free[len(slots) :]
+                x_src.append(np.full(len(extra), s, dtype=_I64))
+                x_dst.append(extra)
+        cat = np.concatenate
+        asrc, adst, atask, xsrc, xdst = cat(a_src), cat(a_dst), cat(a_task), cat(x_src), cat(x_dst)
+        if not len(adst) and not len(xdst):
+            return True, False
+        self._send(mt["assign"], asrc, adst, fields={"task": atask})
+        self._send(mt["release"], xsrc, xdst)
+        inbox = self._deliver()
+        a, rel = inbox.get(mt["assign"]), inbox.get(mt["release"])
+        with eng.compute(_R):
+            self.r_task[a.dst] = a.fields["task"]
+            self.r_service[a.dst] = a.src
+            self.r_task[rel.dst] = UNASSIGNED
+            self.r_service[rel.dst] = UNASSIGNED
+        with eng.compute(_S):
+            self.s_conf[adst] = atask
+            self.s_conf[xdst] = UNASSIGNED
+            self.s_member[xdst] = -1  # released: idle, until a recall
+            lost = self._unacked(mt["assign"])[1]
+            self.s_member[lost] = -1
+            self.s_conf[lost] = UNASSIGNED
+            self.declared_failed[lost] = True
+            self.repaired += len(lost)
+        return False, bool(len(lost))
+
+    def _roster_ft(self, cap: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+        """Recovery's last steps: every service sends each of its tasks the robots it confirmed
+        there; a task whose rosters do not add up to its requirements (only at the round cap)
+        dismisses its robots. Returns the allocation: per robot its task and service, from the
+        task agents' rosters."""
+        eng, mt, S = self.engine, self.mt, self.S
+        with eng.compute(_S):
+            held = np.flatnonzero((self.s_member >= 0) & (self.s_conf >= 0))
+            svc, task = self.s_member[held], self.s_conf[held]
+            order = np.lexsort((held, task, svc))
+            held, svc, task = held[order], svc[order], task[order]
+            key = svc * self.m + task
+            uk, cnt = np.unique(key, return_counts=True)
+        self._send(
+            mt["roster"],
+            uk // self.m,
+            uk % self.m,
+            items={"robot": held},
+            counts=cnt,
+        )
+        ro = self._deliver().get(mt["roster"])
+        self.deadline = cap
+        with eng.compute(_T):
+            robots = np.asarray(ro.items["robot"], dtype=_I64)
+            msg = ro.item_message()
+            owner, via = ro.dst[msg], ro.src[msg]
+            got = np.zeros((self.m, S), dtype=_I64)
+            np.add.at(got, (ro.dst, ro.src), ro.counts)
+            complete = (got == self.t_req).all(axis=1) & ~self.t_dropped
+            bad = ~complete[owner]
+        self._send(mt["dismiss"], owner[bad], robots[bad])
+        b = self._deliver().get(mt["dismiss"])
+        with eng.compute(_R):
+            self.r_task[b.dst] = UNASSIGNED
+            self.r_service[b.dst] = UNASSIGNED
+        task_of = np.full(self.n, UNASSIGNED, dtype=_I64)
+        svc_of = np.full(self.n, UNASSIGNED, dtype=_I64)
+        task_of[robots[~bad]] = owner[~bad]
+        svc_of[robots[~bad]] = via[~bad]
+        return task_of, svc_of
+
+    def _run_ft(self) -> RunResult:
+        """The fault-tolerant protocol (recovery != none): the same phases over the reliable
+        layer, plus failure detection, repair, re-hosting and epochs (docs/service-flow.md)."""
+        eng, cap = self.engine, self.params.max_rounds
+        step_max = (self.retries + 1) * self.params.rto + 2
+        reserve = min(3 * step_max, cap // 2)  # kept for the finish (assign, roster, dismiss)
+        self.deadline = cap - reserve
+        # task agents live with the service agents (task j with service j mod S), so a service
+        # agent's failure detection covers them and they move with it
+        eng.rehost(_T, np.arange(self.m), eng.host(_S, np.arange(self.m) % self.S))
+        self._setup()
+        inbox = Inbox(eng.round, {})
+        cap_hit = False
+        trying = -1
+        while True:
+            self._absorb(inbox)
+            inbox = Inbox(eng.round, {})
+            if eng.round >= self.deadline:
+                cap_hit = True
+                break
+            self._relabel_round()
+            if self._restart_needed():
+                trying = -1
+                self._setup()
+                continue
+            mode = self._mode()
+            if mode == "push":
+                inbox = self._push_round()
+                continue
+            if mode == "drop" and trying >= 0:
+                inbox = self._forced_drop(trying)
+                trying = -1
+                continue
+            if mode == "drop":
+                inbox = self._drop_phase()
+                continue
+            if trying >= 0:
+                self.readmitted += 1
+            trying = -1
+            if self.params.readmit and self.drop_phases:
+                trying, inbox = self._readmit_phase()
+                if trying >= 0:
+                    continue
+            if not self.full_status:  # before staffing: a heartbeat from every service
+                self._relabel_round(full=True)
+                if self._restart_needed():
+                    self._setup()
+                    continue
+            stable, failed = self._assign_ft()
+            if stable:
+                break
+            if failed:
+                inbox = self._recall()
+        if cap_hit:
+            self.deadline = cap - 2 * reserve // 3
+            self._assign_ft()
+        self.deadline = cap - reserve // 3
+        task, service = self._roster_ft(cap)
+        return self._result(task, service, cap_hit)
+
+    def _result(
+        self, task: NDArray[np.int64], service: NDArray[np.int64], cap_hit: bool
+    ) -> RunResult:
+        cap = self.params.max_rounds
+        if cap_hit:
+            log.info("service-flow stopped at the round cap (%d rounds)", cap)
+        message = (
+            f"round cap {cap} reached"
+            if cap_hit
+            else f"dropped {int(self.t_dropped.sum())} task(s)"
+            if self.t_dropped.any()
+            else ""
+        )
+        extras: dict[str, Any] = {
+            "relabels": self.relabels,
+            "pushed_registrations": self.pushed,
+            "released_robots": self.released,
+            "dropped_tasks": int(self.t_dropped.sum()),
+            "drop_phases": self.drop_phases,
+            "readmit_attempts": self.attempts,
+            "readmitted_tasks": self.readmitted,
+        }
+        if self.ft:
+            extras.update(
+                {
+                    "recovery": self.params.recovery,
+                    "resent_messages": self.resent,
+                    "restarts": self.restarts,
+                    "robots_declared_failed": int(self.declared_failed.sum()),
+                    "repaired_slots": self.repaired,
+                }
+            )
+        return RunResult(Allocation(task, service), cap_hit, message, extras)
+
     # ------------------------------------------------------------------ driver
     def run(self) -> RunResult:
+        if self.ft:
+            return self._run_ft()
         eng, cap = self.engine, self.params.max_rounds
         self._setup()
         inbox = Inbox(eng.round, {})
@@ -710,25 +1318,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self._finish()
         task = self.r_task.copy()
         service = np.where(task >= 0, self.r_service, UNASSIGNED)
-        if cap_hit:
-            log.info("service-flow stopped at the round cap (%d rounds)", cap)
-        message = (
-            f"round cap {cap} reached"
-            if cap_hit
-            else f"dropped {int(self.t_dropped.sum())} task(s)"
-            if self.t_dropped.any()
-            else ""
-        )
-        extras = {
-            "relabels": self.relabels,
-            "pushed_registrations": self.pushed,
-            "released_robots": self.released,
-            "dropped_tasks": int(self.t_dropped.sum()),
-            "drop_phases": self.drop_phases,
-            "readmit_attempts": self.attempts,
-            "readmitted_tasks": self.readmitted,
-        }
-        return RunResult(Allocation(task, service), cap_hit, message, extras)
+        return self._result(task, service, cap_hit)
 
 
 class ServiceFlow(Algorithm[ServiceFlowParams]):
