@@ -89,7 +89,7 @@ def message_types(mask_words: int = 1, reliable: bool = False) -> dict[str, Mess
             t.name,
             t.sender,
             t.receiver,
-            fields={**fields, "step": "int"},
+            fields={**fields, **({"utility": "float"} if key == "demand" else {}), "step": "int"},
             items=items or None,
             doc=t.doc + " (+ step number)",
         )
@@ -439,6 +439,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         # open broadcasts go once (a robot that hears none still joins, or keeps its state);
         # recalls are repeated: a robot that misses every copy stays out of the flow
         reps = 1 if bouts and bouts[0][0] is self.mt["open"] else self.params.repeats
+        last_b = 0
         sizes = eng.sizes
         sent_b = 0
         while True:
@@ -516,9 +517,11 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                     if not len(b):
                         continue
                 got.setdefault(name, []).append(b)
-            done = not bouts or sent_b >= (
-                1 if bouts[0][0] is self.mt["open"] else self.params.repeats
-            )
+            if sent_b == reps and bouts:
+                last_b = eng.round - 1
+                sent_b += 1
+            # a broadcast step lasts until delayed copies of its last repeat are in
+            done = not bouts or (sent_b > reps and eng.round > last_b + (self.rtt + 1) // 2)
             for st in state:
                 done = done and bool(
                     (st["acked"] | ((st["att"] > retries) & (st["due"] <= eng.round))).all()
@@ -592,14 +595,19 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         # round 0 -- each task agent, from its own requirements: one demand per service needed
         with eng.compute(_T, work=(self.t_req > 0).sum(1)):
             tj, ts = np.nonzero(self.t_req)
-        self._send(mt["demand"], tj, ts, fields={"count": self.t_req[tj, ts]})
+        f: dict[str, Any] = {"count": self.t_req[tj, ts]}
+        if self.ft:  # recovery: the utility travels with the demand (no shortage/bid steps)
+            f["utility"] = self.t_util[tj]
+        self._send(mt["demand"], tj, ts, fields=f)
         b = self._deliver().get(mt["demand"])
         # round 1 -- each service agent sums the counts it received and broadcasts D_s
         with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
             self.s_rec_task, self.s_rec_svc = b.src.astype(_I64), b.dst.astype(_I64)
             self.s_rec_count = b.fields["count"].astype(_I64)
             self.s_rec_live = np.ones(len(b), dtype=bool)
-            self.s_rec_util = np.full(len(b), np.nan)
+            self.s_rec_util = (
+                b.fields["utility"].astype(float) if self.ft else np.full(len(b), np.nan)
+            )
             self.s_rec_dropped_here = np.zeros(len(b), dtype=bool)
             self.s_rec_index[self.s_rec_svc, self.s_rec_task] = np.arange(len(b), dtype=_I64)
             self.s_demand = np.bincount(
@@ -1183,6 +1191,29 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         svc_of[robots[~bad]] = via[~bad]
         return task_of, svc_of
 
+    def _place(self) -> None:
+        """Recovery's placement, fixed at deployment from the links then: on a multi-hop
+        network the service agents go to a central robot and the robots nearest to it (one
+        agent per robot), so that the services' own exchanges travel few lossy hops and every
+        robot is about half a diameter from them; task ``j`` lives with service ``j mod S``,
+        so a service agent's failure detection covers the task agents and they move with it."""
+        eng, S = self.engine, self.S
+        topo = eng.topology
+        if not topo.complete and self.n > S:
+            d0 = topo.distances_from(np.array([0]))[0].astype(np.int64)
+            d0 = np.where(d0 < 0, -1, d0)
+            a = int(np.argmax(d0))
+            da = topo.distances_from(np.array([a]))[0].astype(np.int64)
+            b = int(np.argmax(da))
+            db = topo.distances_from(np.array([b]))[0].astype(np.int64)
+            far = np.where((da < 0) | (db < 0), np.iinfo(np.int64).max, np.maximum(da, db))
+            c = int(np.argmin(far))
+            dc = topo.distances_from(np.array([c]))[0].astype(np.int64)
+            dc = np.where(dc < 0, np.iinfo(np.int64).max, dc)
+            hosts = np.lexsort((np.arange(self.n), dc))[:S]
+            eng.rehost(_S, np.arange(S), hosts)
+        eng.rehost(_T, np.arange(self.m), eng.host(_S, np.arange(self.m) % S))
+
     def _run_ft(self) -> RunResult:
         """The fault-tolerant protocol (recovery != none): the same phases over the reliable
         layer, plus failure detection, repair, re-hosting and epochs (docs/service-flow.md)."""
@@ -1190,9 +1221,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         step_max = (self.retries + 1) * self.params.rto + 2
         reserve = min(3 * step_max, cap // 2)  # kept for the finish (assign, roster, dismiss)
         self.deadline = cap - reserve
-        # task agents live with the service agents (task j with service j mod S), so a service
-        # agent's failure detection covers them and they move with it
-        eng.rehost(_T, np.arange(self.m), eng.host(_S, np.arange(self.m) % self.S))
+        self._place()
         self._setup()
         inbox = Inbox(eng.round, {})
         cap_hit = False
