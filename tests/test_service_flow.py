@@ -8,7 +8,7 @@ import functools
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from coalform.algorithms.registry import create, get
@@ -323,3 +323,139 @@ def test_long_augmenting_chain():
         result, _ = _run(problem, seed=seed)
         assert not result.round_cap_hit
         assert check(problem, result.allocation).utility == sum(range(1, S + 1))
+
+
+# ---------------------------------------------------------------------- fault tolerance
+def _fits(problem: Problem, tasks: np.ndarray, alive: np.ndarray) -> bool:
+    """Independent check (max-flow by networkx, not coalform.optimal): can the robots
+    ``alive`` staff every task of ``tasks`` at once?"""
+    import networkx as nx
+
+    need = np.asarray(problem.requirements)[tasks].sum(axis=0)
+    if need.sum() == 0:
+        return True
+    g = nx.DiGraph()
+    for i in np.flatnonzero(alive):
+        g.add_edge("src", ("r", int(i)), capacity=1)
+        for s in np.flatnonzero(np.asarray(problem.capability)[i]):
+            g.add_edge(("r", int(i)), ("s", int(s)), capacity=1)
+    for s in np.flatnonzero(need):
+        g.add_edge(("s", int(s)), "dst", capacity=int(need[s]))
+    if "src" not in g:
+        return False
+    return bool(nx.maximum_flow_value(g, "src", "dst") == need.sum())
+
+
+faulty_networks = st.tuples(
+    st.sampled_from(["none", "loss=0.1", "loss=0.3,delay=1-3", "delay=0-2", "burst=3,loss=0.2"]),
+    st.sampled_from(["none", "crash=0.1", "crash=0.3", "crash=0.2,at=0-4"]),
+    st.integers(0, 1_000),
+)
+
+
+def _faulty(problem: Problem, channel: str, failures: str, seed: int, **kw: object):
+    return solve(problem, "service-flow", seed=seed, channel=channel, failures=failures, **kw)
+
+
+def _valid_without_crashed(problem: Problem, out) -> np.ndarray:
+    """The outcome is checker-valid and uses no crashed robot; returns the alive mask."""
+    assert out.status.value in ("ok", "no_assignment"), (out.status, out.message)
+    assert not out.round_cap_hit
+    failed = np.asarray(out.failed_robots, dtype=np.int64)
+    checked = check(problem, out.allocation, failed=failed)
+    assert checked.feasible, checked.violations
+    task = out.allocation.task
+    assert (task[failed] < 0).all()
+    assigned = task >= 0
+    assert checked.complete[task[assigned]].all()
+    alive = np.ones(problem.n_robots, dtype=bool)
+    alive[failed] = False
+    return alive
+
+
+@settings(max_examples=40, deadline=None)
+@given(arbitrary_problems(max_robots=12, max_services=3, max_tasks=4), faulty_networks)
+def test_faults_valid_and_optimal_or_maximal_on_survivors(problem, net):
+    channel, failures, seed = net
+    out = _faulty(problem, channel, failures, seed)
+    alive = _valid_without_crashed(problem, out)
+    S, n = problem.service_types, problem.n_robots
+    if not alive[np.arange(S) * n // S].any():
+        return  # every service agent's robot crashed: no agent is left to detect it (documented)
+    kept = np.unique(out.allocation.task[out.allocation.task >= 0])
+    everything = np.arange(problem.n_tasks)
+    if _fits(problem, everything, alive):
+        # the survivors can staff every task: nothing less than the survivors' optimum
+        assert out.utility == pytest.approx(out.optimal_utility_survivors)
+        assert len(kept) == problem.n_tasks
+    else:  # maximal: no dropped task fits beside the kept ones
+        for j in np.setdiff1d(everything, kept):
+            if np.asarray(problem.requirements)[j].sum() == 0:
+                continue
+            assert not _fits(problem, np.append(kept, j), alive), (j, kept)
+
+
+@settings(max_examples=15, deadline=None)
+@given(
+    arbitrary_problems(max_robots=15, max_services=3, max_tasks=4),
+    faulty_networks,
+    st.sampled_from(["waypoint:0.02", "waypoint:0.1"]),
+)
+def test_faults_with_mobility_terminate_valid(problem, net, mobility):
+    channel, failures, seed = net
+    out = _faulty(problem, channel, failures, seed, mobility=mobility, topology="geometric:0.6")
+    assume(not (out.status.value == "error" and "disconnected" in out.message))
+    _valid_without_crashed(problem, out)
+
+
+def test_faults_seeded_runs_reproduce_exactly():
+    problem = generate(150, 10, 10, 5, seed=3)
+    kw = {"channel": "loss=0.1,delay=1-3", "failures": "crash=0.05", "seed": 4}
+    a = solve(problem, "service-flow", **kw)
+    b = solve(problem, "service-flow", **kw)
+    assert a.allocation.task.tolist() == b.allocation.task.tolist()
+    assert (a.communication_bytes, a.rounds, a.failed_robots) == (
+        b.communication_bytes,
+        b.rounds,
+        b.failed_robots,
+    )
+    assert a.extras == b.extras
+
+
+@pytest.mark.parametrize("topology", ["complete", "geometric:0.25"])
+def test_faults_at_scale_stay_near_the_survivors_optimum(topology):
+    problem = generate(300, 10, 10, 5, seed=5)
+    out = solve(
+        problem,
+        "service-flow",
+        seed=1,
+        topology=topology,
+        channel="loss=0.1,delay=1-3",
+        failures="crash=0.05",
+    )
+    _valid_without_crashed(problem, out)
+    assert out.robots_failed > 0
+    assert out.percent_utility_survivors >= 97.0
+
+
+def test_recovery_none_is_the_lossless_protocol_and_default_matches_its_allocation():
+    problem = generate(300, 10, 10, 5, seed=8)
+    none, s_none = _run(problem, seed=5, recovery="none")
+    ft, s_ft = _run(problem, seed=5)
+    assert check(problem, none.allocation).utility == check(problem, ft.allocation).utility
+    assert s_none.rounds < s_ft.rounds
+    assert "sf-ack-rs" not in s_none.bytes_by_type and "sf-ack-rs" in s_ft.bytes_by_type
+    assert ft.extras["resent_messages"] == 0 and ft.extras["restarts"] == 0
+
+
+def test_timeout_policy_gives_up_without_resending():
+    problem = generate(100, 10, 10, 5, seed=2)
+    out = solve(
+        problem,
+        "service-flow",
+        seed=3,
+        channel="loss=0.2",
+        params={"recovery": "timeout"},
+    )
+    _valid_without_crashed(problem, out)
+    assert out.extras["resent_messages"] == 0
