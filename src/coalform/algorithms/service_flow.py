@@ -221,7 +221,7 @@ class ServiceFlowParams:
     """Parameters of ``service-flow``."""
 
     max_rounds: int = field(
-        default=20_000,
+        default=100_000,
         metadata={
             "doc": "safety round cap (engine rounds); at the cap the services staff what they "
             "hold, incomplete tasks release their robots, and round_cap_hit is reported"
