@@ -439,7 +439,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         # open broadcasts go once (a robot that hears none still joins, or keeps its state);
         # recalls are repeated: a robot that misses every copy stays out of the flow
         reps = 1 if bouts and bouts[0][0] is self.mt["open"] else self.params.repeats
-        last_b = 0
+        last_b = next_b = 0
         sizes = eng.sizes
         sent_b = 0
         while True:
@@ -468,12 +468,15 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                     )
                 else:
                     eng.send(mt, rec["src"][go], rec["dst"][go], fields=f)
-            if sent_b < reps:
+            if sent_b < reps and now >= next_b:  # repeats spaced by the timeout: a loss
+                # burst at the sender's radio does not swallow them all
                 for mt, src, f in bouts:
                     eng.broadcast(
                         mt, src, scope="all", fields={**f, "step": np.full(len(src), step)}
                     )
                 sent_b += 1
+                next_b = now + rto
+                last_b = now
             inbox = eng.deliver()
             for name, b in inbox.batches.items():
                 if not len(b):
@@ -517,11 +520,8 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                     if not len(b):
                         continue
                 got.setdefault(name, []).append(b)
-            if sent_b == reps and bouts:
-                last_b = eng.round - 1
-                sent_b += 1
             # a broadcast step lasts until delayed copies of its last repeat are in
-            done = not bouts or (sent_b > reps and eng.round > last_b + (self.rtt + 1) // 2)
+            done = not bouts or (sent_b >= reps and eng.round > last_b + (self.rtt + 1) // 2)
             for st in state:
                 done = done and bool(
                     (st["acked"] | ((st["att"] > retries) & (st["due"] <= eng.round))).all()
@@ -1263,7 +1263,9 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             stable, failed = self._assign_ft()
             if stable:
                 break
-            if failed:
+            if failed:  # a repair: a kept task may now be dropped, freeing robots, so every
+                # dropped task is worth one more try (repairs are finite: robots are)
+                self.s_tried[:] = False
                 inbox = self._recall()
         if cap_hit:
             self.deadline = cap - 2 * reserve // 3
