@@ -224,22 +224,42 @@ def parse_param_pairs(pairs: Sequence[str]) -> dict[str, str]:
     >>> parse_param_pairs(["oops"])
     Traceback (most recent call last):
     ...
-    coalform.errors.InvalidParameterError: --param 'oops': use key=value
+    coalform.errors.InvalidParameterError: --param 'oops': use KEY=VALUE
+    >>> parse_param_pairs(["a=1", "a=2"])
+    Traceback (most recent call last):
+    ...
+    coalform.errors.InvalidParameterError: --param a: given more than once ('1' and '2')
     """
     params: dict[str, str] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
-            raise InvalidParameterError(f"--param {pair!r}: use key=value")
-        params[key.strip()] = value.strip()
+        key = key.strip()
+        if not sep or not key:
+            raise InvalidParameterError(f"--param {pair!r}: use KEY=VALUE")
+        if key in params:  # silently keeping the last one hides a typo
+            raise InvalidParameterError(
+                f"--param {key}: given more than once ({params[key]!r} and {value.strip()!r})"
+            )
+        params[key] = value.strip()
     return params
 
 
 def parse_param_value(raw: Any, hint: Any) -> Any:
     """Convert ``raw`` (often a string) to the annotated type ``hint``.
 
-    Supports ``int``, ``float`` (also ``1/n``-free decimal and ``inf``), ``bool``, ``str``,
-    ``Literal[...]`` and ``X | None``.
+    Supports ``int`` (within int64: ``|x| < 2**63``), ``float`` (finite: ``nan`` and ``inf``
+    are refused, as is a decimal that overflows, like ``1e400``), ``bool``, ``str``,
+    ``Literal[...]`` and ``X | None`` (``none``, ``null`` or empty for None). Ranges beyond
+    these are each parameter's own rule (its dataclass's ``__post_init__``).
+
+    Examples
+    --------
+    >>> parse_param_value("2.5", float), parse_param_value("none", int | None)
+    (2.5, None)
+    >>> parse_param_value("inf", float)
+    Traceback (most recent call last):
+    ...
+    ValueError: must be a finite number, got 'inf'
     """
     origin = typing.get_origin(hint)
     if origin in (typing.Union, types.UnionType):
@@ -262,16 +282,37 @@ def parse_param_value(raw: Any, hint: Any) -> Any:
             return False
         raise ValueError(f"must be true or false, got {raw!r}")
     if hint is int:
-        if isinstance(raw, bool):
-            raise ValueError("must be an integer")
+        if isinstance(raw, bool) or isinstance(raw, float):
+            raise ValueError(f"must be an integer, got {raw!r}")
         if isinstance(raw, int):
-            return raw
-        return int(str(raw).strip())
-    if hint is float:
-        value = float(str(raw).strip()) if not isinstance(raw, int | float) else float(raw)
-        if math.isnan(value):
-            raise ValueError("must be a number")
+            value = raw
+        else:
+            text = str(raw).strip()
+            if len(text.lstrip("+-")) > 19:  # beyond int64 (and no huge int parsing)
+                raise ValueError(f"must be an integer with |x| < 2**63, got {text[:24]!r}...")
+            try:
+                value = int(text)
+            except ValueError:
+                raise ValueError(f"must be an integer, got {raw!r}") from None
+        if not -(2**63) < value < 2**63:
+            raise ValueError(f"must be an integer with |x| < 2**63, got {value}")
         return value
+    if hint is float:
+        if isinstance(raw, bool):
+            raise ValueError(f"must be a number, got {raw!r}")
+        if isinstance(raw, int | float):
+            try:
+                number = float(raw)
+            except OverflowError:
+                raise ValueError(f"must be a finite number, got {raw!r}") from None
+        else:
+            try:
+                number = float(str(raw).strip())
+            except ValueError:
+                raise ValueError(f"must be a number, got {raw!r}") from None
+        if not math.isfinite(number):
+            raise ValueError(f"must be a finite number, got {raw!r}")
+        return number
     if hint is str:
         return str(raw)
     raise TypeError(f"unsupported parameter type {hint!r}")
