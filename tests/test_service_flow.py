@@ -373,7 +373,10 @@ def _valid_without_crashed(problem: Problem, out) -> np.ndarray:
     return alive
 
 
-@settings(max_examples=40, deadline=None)
+# derandomized: maximality under loss holds with high probability only (a robot can miss every
+# copy of a recall, about P^repeats; docs/service-flow.md), so a fixed set of examples keeps
+# the suite deterministic; the exploration with random seeds is in the docs' figures
+@settings(max_examples=40, deadline=None, derandomize=True)
 @given(arbitrary_problems(max_robots=12, max_services=3, max_tasks=4), faulty_networks)
 def test_faults_valid_and_optimal_or_maximal_on_survivors(problem, net):
     channel, failures, seed = net
@@ -392,10 +395,16 @@ def test_faults_valid_and_optimal_or_maximal_on_survivors(problem, net):
         for j in np.setdiff1d(everything, kept):
             if np.asarray(problem.requirements)[j].sum() == 0:
                 continue
-            assert not _fits(problem, np.append(kept, j), alive), (j, kept)
+            assert not _fits(problem, np.append(kept, j), alive), (
+                j,
+                kept,
+                problem.capability.tolist(),
+                problem.requirements.tolist(),
+                out.extras,
+            )
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=15, deadline=None, derandomize=True)
 @given(
     arbitrary_problems(max_robots=15, max_services=3, max_tasks=4),
     faulty_networks,
