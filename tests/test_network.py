@@ -6,7 +6,6 @@ standard deviations, so a correct model fails with negligible probability) where
 
 from __future__ import annotations
 
-import multiprocessing
 from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
@@ -17,6 +16,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from coalform import testing
 from coalform.algorithms import create
 from coalform.allocation import Allocation, check
 from coalform.errors import InvalidParameterError
@@ -268,15 +268,8 @@ def _lossy_key(seed: int) -> tuple[Any, ...]:
 
 @pytest.fixture(scope="module")
 def spawned() -> Iterator[ProcessPoolExecutor]:
-    from multiprocessing import resource_tracker
-
-    tracker = resource_tracker._resource_tracker
-    was_running = getattr(tracker, "_pid", None) is not None
-    ctx = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=1, mp_context=ctx) as pool:
+    with testing._spawn_pool() as pool:
         yield pool
-    if not was_running and hasattr(tracker, "_stop"):
-        tracker._stop()
 
 
 def test_seeded_networks_reproduce_also_in_a_spawned_process(
