@@ -25,7 +25,7 @@ import re
 import stat
 import sys
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import IO, Literal, overload
 
@@ -154,27 +154,15 @@ def _open_output(path: str | os.PathLike[str], mode: str) -> Iterator[IO[str] | 
             sys.stdout.flush()
         elif fd_no == 2:
             sys.stderr.flush()
-        try:
-            stream = os.fdopen(os.dup(fd_no), mode, encoding="utf-8" if text else None)
-        except OSError as exc:
-            raise OutputError(f"{shown}: cannot write: {_why(exc)}") from None
-        try:
-            with stream:
-                yield stream
-        except OSError as exc:
-            raise OutputError(f"{shown}: cannot write: {_why(exc)}") from None
+        yield from _write_in_place(
+            shown, lambda: os.fdopen(os.dup(fd_no), mode, encoding="utf-8" if text else None)
+        )
         return
     shown, target, st = _target(path)
     if st is not None and not stat.S_ISREG(st.st_mode):  # a FIFO, /dev/null, a terminal
-        try:
-            stream = open(target, mode, encoding="utf-8" if text else None)
-        except OSError as exc:
-            raise OutputError(f"{shown}: cannot write: {_why(exc)}") from None
-        try:
-            with stream:
-                yield stream
-        except OSError as exc:
-            raise OutputError(f"{shown}: cannot write: {_why(exc)}") from None
+        yield from _write_in_place(
+            shown, lambda: open(target, mode, encoding="utf-8" if text else None)
+        )
         return
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
@@ -200,6 +188,24 @@ def _open_output(path: str | os.PathLike[str], mode: str) -> Iterator[IO[str] | 
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _write_in_place(
+    shown: str, opener: Callable[[], IO[str] | IO[bytes]]
+) -> Iterator[IO[str] | IO[bytes]]:
+    """Yield the stream ``opener`` opens, for a file written into directly (never replaced).
+
+    An :class:`OSError` from opening, writing or closing becomes :class:`OutputError`.
+    """
+    try:
+        stream = opener()
+    except OSError as exc:
+        raise OutputError(f"{shown}: cannot write: {_why(exc)}") from None
+    try:
+        with stream:
+            yield stream
+    except OSError as exc:
+        raise OutputError(f"{shown}: cannot write: {_why(exc)}") from None
 
 
 def write_output(path: str | os.PathLike[str], data: str | bytes) -> None:
