@@ -526,14 +526,10 @@ def load_allocation(
 
 def _parquet_allocation(problem: Problem, data: bytes, source: str) -> Allocation:
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    try:
-        table = pq.read_table(pa.BufferReader(data))
-    except (pa.ArrowException, OSError) as exc:
-        raise InvalidAllocationError(
-            [Issue("$", f"not a Parquet file: {exc}")], source=source
-        ) from None
+    from coalform.problem.columnar import _read_table
+
+    table = _read_table(data, source, InvalidAllocationError)
     issues = [
         Issue(key, "missing")
         for key in ("robot", "task", "service")

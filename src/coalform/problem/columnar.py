@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from coalform.errors import InvalidProblemError, Issue
+from coalform.errors import InvalidAllocationError, InvalidProblemError, Issue
 from coalform.problem.model import MAX_SERVICE_TYPES, Problem
 
 __all__ = ["load_parquet_problem", "problem_to_parquet"]
@@ -89,19 +89,11 @@ def problem_to_parquet(problem: Problem) -> bytes:
 
 def load_parquet_problem(path: str | os.PathLike[str], *, max_bytes: int) -> Problem:
     """Load and validate a ``.parquet`` problem file (see the module docstring)."""
-    import pyarrow as pa
-    import pyarrow.parquet as pq
-
     from coalform.problem.io import _fast_problem, problem_from_dict, read_bounded
 
     source = str(path)
     data = read_bounded(path, what="problem file", max_bytes=max_bytes)
-    try:
-        table = pq.read_table(pa.BufferReader(data))
-    except (pa.ArrowException, OSError) as exc:
-        raise InvalidProblemError(
-            [Issue("$", f"not a Parquet file: {exc}")], source=source
-        ) from None
+    table = _read_table(data, source, InvalidProblemError)
     meta = table.schema.metadata or {}
     header: dict[str, Any] = {}
     for key in ("format", "service_types", "generator"):
@@ -129,6 +121,19 @@ def load_parquet_problem(path: str | os.PathLike[str], *, max_bytes: int) -> Pro
         if problem is not None:
             return problem
     return problem_from_dict(_as_document(table, header), source=source)
+
+
+def _read_table(
+    data: bytes, source: str, error: type[InvalidProblemError | InvalidAllocationError]
+) -> Any:
+    """The Arrow table in the Parquet bytes ``data``; ``error`` (an issues error) if it is none."""
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    try:
+        return pq.read_table(pa.BufferReader(data))
+    except (pa.ArrowException, OSError) as exc:
+        raise error([Issue("$", f"not a Parquet file: {exc}")], source=source) from None
 
 
 def _kinds(table: Any) -> Any:
