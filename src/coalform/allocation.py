@@ -373,16 +373,9 @@ def _fast_columns(
     problem: Problem, robots: list[Any], tasks: list[Any], services: list[Any]
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
     """Task and service arrays of well-formed id columns; None when any entry is not."""
+    from coalform.problem.io import _ints
 
-    def ints(values: list[Any]) -> NDArray[np.int64] | None:
-        if values and set(map(type, values)) != {int}:
-            return None
-        try:
-            return np.array(values, dtype=np.int64)
-        except OverflowError:
-            return None
-
-    rid, tid, svc = ints(robots), ints(tasks), ints(services)
+    rid, tid, svc = _ints(robots), _ints(tasks), _ints(services)
     if rid is None or tid is None or svc is None:
         return None
     i = _positions(rid, problem.robot_ids)
