@@ -123,6 +123,11 @@ def load() -> str:
     return " ".join(f"{x:.2f}" for x in os.getloadavg())
 
 
+def generate_cmd(cli: list[str], n: int, out: Path) -> list[str]:
+    """`coalform generate` of the benchmarked problem: n robots, 10 % tasks, S=10, k=5."""
+    return [*cli, "generate", "-n", str(n), "-p", "10", "-S", "10", "-k", "5", "-o", str(out)]
+
+
 def median(values: list[float]) -> float:
     return statistics.median(values) if values else float("nan")
 
@@ -164,20 +169,7 @@ def main() -> None:
         for n in sizes:
             prob = tmp / f"p{n}.json"
             subprocess.run(
-                [
-                    *cli,
-                    "generate",
-                    "-n",
-                    str(n),
-                    "-p",
-                    "10",
-                    "-S",
-                    "10",
-                    "-k",
-                    "5",
-                    "-o",
-                    str(prob),
-                ],
+                generate_cmd(cli, n, prob),
                 env=env_for(codes["new"]),
                 check=True,
                 capture_output=True,
@@ -200,20 +192,7 @@ def main() -> None:
                         continue
                     alloc = tmp / f"alloc-{name}.json"
                     commands = {
-                        "generate": [
-                            *cli,
-                            "generate",
-                            "-n",
-                            str(n),
-                            "-p",
-                            "10",
-                            "-S",
-                            "10",
-                            "-k",
-                            "5",
-                            "-o",
-                            str(tmp / f"g-{name}.json"),
-                        ],
+                        "generate": generate_cmd(cli, n, tmp / f"g-{name}.json"),
                         "solve service-flow": [
                             *cli,
                             "solve",
