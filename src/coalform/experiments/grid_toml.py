@@ -50,6 +50,7 @@ import logging
 import math
 import re
 import tomllib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -141,8 +142,7 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
     def bad(where: str, why: str) -> None:
         issues.append(Issue(where, why))
 
-    for key in sorted(set(doc) - _TOP_KEYS):
-        bad(key, f"unknown field; valid fields: {', '.join(sorted(_TOP_KEYS))}")
+    _unknown_fields("", doc, _TOP_KEYS, bad)
 
     name = doc.get("name")
     if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9_.\-]+", name or ""):
@@ -371,6 +371,27 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
     return grid
 
 
+def _unknown_fields(prefix: str, table: dict[str, Any], valid: set[str], bad: Any) -> None:
+    """Report each key of ``table`` outside ``valid``, at ``prefix.key`` (``key`` if no prefix)."""
+    for key in sorted(set(table) - valid):
+        where = f"{prefix}.{key}" if prefix else key
+        bad(where, f"unknown field; valid fields: {', '.join(sorted(valid))}")
+
+
+def _tables(
+    raw: list[Any], section: str, valid: set[str], bad: Any, shape: str
+) -> Iterator[tuple[str, dict[str, Any]]]:
+    """``(where, entry)`` for each table of the array ``section``, after reporting its unknown
+    fields; an entry that is not a table is reported (``must be <shape>``) and skipped."""
+    for i, entry in enumerate(raw):
+        where = f"{section}[{i}]"
+        if not isinstance(entry, dict):
+            bad(where, f"must be {shape}")
+            continue
+        _unknown_fields(where, entry, valid, bad)
+        yield where, entry
+
+
 def _parse_algorithms(
     raw: Any, bad: Any, duration: Any, memory: Any
 ) -> tuple[list[AlgorithmSpec], list[str]]:
@@ -381,13 +402,7 @@ def _parse_algorithms(
         return [], []
     specs: list[AlgorithmSpec] = []
     skipped: list[str] = []
-    for i, entry in enumerate(raw):
-        where = f"algorithms[{i}]"
-        if not isinstance(entry, dict):
-            bad(where, "must be a table with at least a name")
-            continue
-        for key in sorted(set(entry) - _ALGO_KEYS):
-            bad(f"{where}.{key}", f"unknown field; valid fields: {', '.join(sorted(_ALGO_KEYS))}")
+    for where, entry in _tables(raw, "algorithms", _ALGO_KEYS, bad, "a table with at least a name"):
         name = entry.get("name")
         if not isinstance(name, str):
             bad(f"{where}.name", "required: a registered algorithm name")
@@ -469,13 +484,7 @@ def _parse_rules(raw: Any, bad: Any) -> list[Rule]:
         bad("rules", "must be a list of [[rules]] tables")
         return []
     rules: list[Rule] = []
-    for i, entry in enumerate(raw):
-        where = f"rules[{i}]"
-        if not isinstance(entry, dict):
-            bad(where, "must be a table")
-            continue
-        for key in sorted(set(entry) - _RULE_KEYS):
-            bad(f"{where}.{key}", f"unknown field; valid fields: {', '.join(sorted(_RULE_KEYS))}")
+    for where, entry in _tables(raw, "rules", _RULE_KEYS, bad, "a table"):
         algos = entry.get("algorithms", [])
         if isinstance(algos, str):
             algos = [algos]
