@@ -21,10 +21,12 @@ __all__ = [
     "EXIT_NOT_APPLICABLE",
     "EXIT_OK",
     "EXIT_USAGE",
+    "MAX_WORKERS",
     "err",
     "fail",
     "out",
     "plural",
+    "workers_option",
 ]
 
 EXIT_OK = 0
@@ -83,3 +85,23 @@ def plural(count: int, singular: str, plural_form: str | None = None) -> str:
     """
     word = singular if count == 1 else (plural_form or singular + "s")
     return f"{count} {word}"
+
+
+MAX_WORKERS = 1024
+"""The most local worker processes ``--workers`` accepts."""
+
+
+def workers_option(what: str) -> Any:
+    """The ``--workers``/``-w N`` option, 1..MAX_WORKERS; ``what`` begins its help text.
+
+    For ``Annotated[int | None, workers_option("Worker processes")] = None`` (None: the
+    number of cores).
+    """
+    return typer.Option(
+        "--workers",
+        "-w",
+        metavar="N",
+        min=1,
+        max=MAX_WORKERS,
+        help=f"{what}, 1..{MAX_WORKERS} (default: the number of cores).",
+    )

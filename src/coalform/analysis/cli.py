@@ -16,7 +16,7 @@ import typer
 from coalform.console import err as _err
 from coalform.console import fail as _fail
 from coalform.console import out as _out
-from coalform.console import plural
+from coalform.console import plural, workers_option
 
 __all__ = ["demo", "register", "report"]
 
@@ -113,17 +113,7 @@ def demo(
         str,
         typer.Option("--out", metavar="DIR", help="Output directory (results.db and report/)."),
     ] = "coalform-demo",
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            "--workers",
-            "-w",
-            metavar="N",
-            min=1,
-            max=1024,
-            help="Worker processes, 1..1024 (default: the number of cores).",
-        ),
-    ] = None,
+    workers: Annotated[int | None, workers_option("Worker processes")] = None,
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", metavar="", help="Progress bar.")
     ] = True,

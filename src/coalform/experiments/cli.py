@@ -14,10 +14,8 @@ import typer
 from coalform.console import err as _err
 from coalform.console import fail as _fail
 from coalform.console import out as _out
-from coalform.console import plural
+from coalform.console import plural, workers_option
 
-MAX_WORKERS = 1024
-"""The most local worker processes ``--workers`` accepts."""
 MAX_RETRIES = 100
 """The most retries ``--retries`` accepts."""
 
@@ -61,17 +59,7 @@ def run(
     db: Annotated[
         str, typer.Option("--db", metavar="FILE", help="Results database (SQLite; resumed).")
     ],
-    workers: Annotated[
-        int | None,
-        typer.Option(
-            "--workers",
-            "-w",
-            metavar="N",
-            min=1,
-            max=MAX_WORKERS,
-            help=f"Local worker processes, 1..{MAX_WORKERS} (default: the number of cores).",
-        ),
-    ] = None,
+    workers: Annotated[int | None, workers_option("Local worker processes")] = None,
     scheduler: Annotated[
         str | None,
         typer.Option(
