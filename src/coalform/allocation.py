@@ -373,16 +373,9 @@ def _fast_columns(
     problem: Problem, robots: list[Any], tasks: list[Any], services: list[Any]
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
     """Task and service arrays of well-formed id columns; None when any entry is not."""
+    from coalform.problem.io import _ints
 
-    def ints(values: list[Any]) -> NDArray[np.int64] | None:
-        if values and set(map(type, values)) != {int}:
-            return None
-        try:
-            return np.array(values, dtype=np.int64)
-        except OverflowError:
-            return None
-
-    rid, tid, svc = ints(robots), ints(tasks), ints(services)
+    rid, tid, svc = _ints(robots), _ints(tasks), _ints(services)
     if rid is None or tid is None or svc is None:
         return None
     i = _positions(rid, problem.robot_ids)
@@ -526,14 +519,10 @@ def load_allocation(
 
 def _parquet_allocation(problem: Problem, data: bytes, source: str) -> Allocation:
     import pyarrow as pa
-    import pyarrow.parquet as pq
 
-    try:
-        table = pq.read_table(pa.BufferReader(data))
-    except (pa.ArrowException, OSError) as exc:
-        raise InvalidAllocationError(
-            [Issue("$", f"not a Parquet file: {exc}")], source=source
-        ) from None
+    from coalform.problem.columnar import _read_table
+
+    table = _read_table(data, source, InvalidAllocationError)
     issues = [
         Issue(key, "missing")
         for key in ("robot", "task", "service")
