@@ -468,3 +468,21 @@ def test_timeout_policy_gives_up_without_resending():
     )
     _valid_without_crashed(problem, out)
     assert out.extras["resent_messages"] == 0
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 70), st.integers(0, 40), st.integers(0, 2**32 - 1))
+def test_mask_encoding_matches_the_padded_reference(s: int, k: int, seed: int) -> None:
+    """The bitmask fields equal the plain padded shift-and-sum, and decode back exactly."""
+    from coalform.algorithms.service_flow import MASK_BITS, _decode, _encode
+
+    caps = np.random.default_rng(seed).random((k, s)) < 0.4
+    words = -(-s // MASK_BITS)
+    padded = np.zeros((k, words * MASK_BITS), dtype=np.int64)
+    padded[:, :s] = caps
+    ref = (padded.reshape(k, words, MASK_BITS) << np.arange(MASK_BITS, dtype=np.int64)).sum(2)
+    got = _encode(caps, words)
+    for w in range(words):
+        assert got[f"mask{w}"].dtype == np.int64
+        assert np.array_equal(got[f"mask{w}"], ref[:, w])
+    assert np.array_equal(_decode(got, s, words), caps)
