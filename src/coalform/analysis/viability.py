@@ -18,7 +18,7 @@ import pandas as pd
 
 from coalform.analysis.stats import VARIABLES, InvalidResultsError
 
-__all__ = ["CRITERIA", "Thresholds", "Verdict", "classify", "summarize"]
+__all__ = ["CRITERIA", "Thresholds", "Verdict", "cell_verdicts", "classify", "summarize"]
 
 
 class Verdict(enum.StrEnum):
@@ -115,8 +115,22 @@ def _verdict(met: bool, close: bool) -> Verdict:
     return Verdict.CLOSE if close else Verdict.NOT_MET
 
 
-def _cell_verdicts(rows: pd.DataFrame, th: Thresholds) -> dict[str, tuple[Verdict, float]]:
-    """Verdict and deciding value per criterion for one algorithm x combination (applicable)."""
+def cell_verdicts(
+    rows: pd.DataFrame, th: Thresholds, *, utility: str = "percent_utility"
+) -> dict[str, tuple[Verdict, float]]:
+    """Verdict and deciding value per criterion for the applicable trials of one cell.
+
+    ``utility`` names the percent-utility column judged (the Networks section judges
+    ``percent_utility_survivors``, the utility against the survivors' optimum).
+
+    Examples
+    --------
+    >>> rows = pd.DataFrame({"success": [True, False], "runtime_s": [1.0, 2.0],
+    ...     "communication_mb": [1.0, 1.0], "pu": [99.0, 0.0]})
+    >>> v = cell_verdicts(rows, Thresholds(), utility="pu")
+    >>> v["success"][0].value, v["utility"][0].value, v["all"][0].value
+    ('not met', 'met', 'not met')
+    """
     rate = 100.0 * float(rows["success"].mean())
     relaxed = th.success_relaxed_percent
     out: dict[str, tuple[Verdict, float]] = {
@@ -135,7 +149,7 @@ def _cell_verdicts(rows: pd.DataFrame, th: Thresholds) -> dict[str, tuple[Verdic
     else:
         rt = ok["runtime_s"].to_numpy(float)
         mb = ok["communication_mb"].to_numpy(float)
-        pu = ok["percent_utility"].to_numpy(float)
+        pu = ok[utility].to_numpy(float)
         # NaN compares False, so a missing measurement never meets a criterion
         worst_rt = float(np.max(rt)) if not np.isnan(rt).any() else nan
         worst_mb = float(np.max(mb)) if not np.isnan(mb).any() else nan
@@ -238,7 +252,7 @@ def classify(
                         }
                     )
                 continue
-            for crit, (verdict, value) in _cell_verdicts(grp, th).items():
+            for crit, (verdict, value) in cell_verdicts(grp, th).items():
                 rows.append(
                     {
                         "algorithm": algorithm,

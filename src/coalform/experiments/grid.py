@@ -67,7 +67,7 @@ __all__ = [
     "profile_path",
 ]
 
-PROFILES: tuple[str, ...] = ("paper", "viability", "quick", "reproduction")
+PROFILES: tuple[str, ...] = ("paper", "viability", "quick", "reproduction", "robustness")
 """The built-in profiles (``src/coalform/experiments/profiles/NAME.toml``)."""
 
 TRIAL_FIELDS: tuple[str, ...] = (
@@ -447,7 +447,7 @@ def load_grid(name_or_path: str | Path) -> Grid:
     Traceback (most recent call last):
     ...
     coalform.errors.InvalidGridError: no-such-profile: 1 problem(s) found
-      $: not a file and not a built-in profile (paper, viability, quick, reproduction)
+      $: not a file and not a built-in profile (paper, viability, quick, reproduction, robustness)
     """
     text_name = str(name_or_path)
     path = Path(name_or_path)

@@ -1,0 +1,149 @@
+"""Estimate the wall time of the ``robustness`` profile from a measured sample.
+
+Runs the first ``--instances`` instances of every cell of the profile (algorithm x composition
+x topology x channel x failures; the very same problems and network draws: seeds derive from
+the combination, the instance index and the conditions) under a per-trial cap ``--cap``, then
+extrapolates each cell's mean trial wall time (generation, optimum, the crash trials' lossless
+reference run and the algorithm's child process) to the profile's instances and divides by the
+workers (perfect packing: a lower bound on the wall time for that load).
+
+For every candidate per-trial limit ``L`` of ``--limits`` (each at most the cap) it also says
+what the profile would cost under that limit: a sampled trial that took longer than ``L`` would
+have been a timeout costing ``L`` (plus its fixed cost: generation, optimum, reference run).
+A trial that hit the cap is known only to need at least the cap. Say the load when quoting it.
+
+    python benchmarks/robustness_estimate.py --db /tmp/robustness-sample.db --instances 1 \\
+        --cap 15s --workers 2 --limits 5 10 15
+
+The sample database is resumable like any other (rerun the same command; a larger
+``--instances`` extends it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from coalform.experiments.grid import load_grid, parse_duration, profile_path
+from coalform.experiments.runner import run_experiment
+from coalform.experiments.store import ResultStore
+
+CELL = [
+    "algorithm",
+    "service_types",
+    "services_per_robot",
+    "topology",
+    "channel",
+    "failures",
+]
+
+
+def sample_grid(profile: str, instances: int, cap: str, out_dir: Path) -> Path:
+    """The profile with fewer instances and the top-level limit replaced by ``cap``."""
+    text = profile_path(profile).read_text()
+    text = re.sub(r"^name = .*$", f'name = "{profile}-sample"', text, count=1, flags=re.M)
+    text = re.sub(r"^instances = .*$", f"instances = {instances}", text, count=1, flags=re.M)
+    text = re.sub(r"^time_limit = .*$", f'time_limit = "{cap}"', text, count=1, flags=re.M)
+    path = out_dir / f"{profile}-sample.toml"
+    path.write_text(text)
+    return path
+
+
+def trial_cost(frame: pd.DataFrame, limit: float | None) -> pd.Series:
+    """Each sampled trial's wall time, had it run under ``limit`` seconds (None: as measured).
+
+    The algorithm's own time is ``runtime_s`` (a timeout's is its elapsed time); what the
+    trial spends besides it (generation, optimum, reference run, process start) is kept.
+    """
+    wall = frame["trial_wall_s"].astype(float)
+    if limit is None:
+        return wall
+    rt = pd.to_numeric(frame["runtime_s"], errors="coerce").fillna(0.0).astype(float)
+    fixed = (wall - rt).clip(lower=0.0)
+    return fixed + np.minimum(rt, limit)
+
+
+def estimate(
+    profile: str, frame: pd.DataFrame, workers: int, limit: float | None
+) -> tuple[pd.DataFrame, pd.DataFrame, float]:
+    """Per-cell and per-algorithm core-hours of the full profile, and its wall hours."""
+    full = load_grid(profile)
+    keys = [tuple(getattr(t, f) for f in CELL) for t in full.trials()]
+    planned = pd.Series(1, index=pd.MultiIndex.from_tuples(keys, names=CELL))
+    planned = planned.groupby(level=CELL).sum()
+    df = frame.assign(cost=trial_cost(frame, limit))
+    df["slow"] = (df["status"] == "timeout") | (
+        limit is not None and (pd.to_numeric(df["runtime_s"], errors="coerce") > limit)
+    )
+    per = df.groupby(CELL).agg(
+        sampled=("key", "count"),
+        wall=("cost", "mean"),
+        timeouts=("slow", "mean"),
+    )
+    per = per.reindex(planned.index)
+    if per["sampled"].isna().any():
+        missing = per.index[per["sampled"].isna()].tolist()
+        raise SystemExit(f"cells without a sampled trial: {missing[:5]} ...")
+    per["trials"] = planned
+    per["core_s"] = per["wall"] * planned
+    by = per.groupby(["algorithm", "service_types"]).agg(
+        cells=("sampled", "count"),
+        trials=("trials", "sum"),
+        timeout_share=("timeouts", "mean"),
+        core_h=("core_s", lambda s: s.sum() / 3600),
+    )
+    return per, by, float(by["core_h"].sum()) / workers
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--profile", default="robustness")
+    ap.add_argument("--db", type=Path, default=Path("robustness-sample.db"))
+    ap.add_argument("--instances", type=int, default=1)
+    ap.add_argument("--cap", default="15s", help="per-trial limit of the sample")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--limits", type=float, nargs="*", default=[], help="candidate limits (s)")
+    ap.add_argument("--no-run", action="store_true", help="only analyse the database")
+    args = ap.parse_args()
+    cap = parse_duration(args.cap)
+    if not args.no_run:
+        grid = load_grid(
+            sample_grid(args.profile, args.instances, args.cap, Path(tempfile.mkdtemp()))
+        )
+        run_experiment(grid, args.db, workers=args.workers, progress=sys.stderr.isatty())
+    frame = ResultStore(args.db).frame()
+    profile_limit = load_grid(args.profile).time_limit_s
+    print(f"sample: {len(frame)} trials, cap {cap:g} s; the profile's limit {profile_limit:g} s")
+    per, by, wall_h = estimate(args.profile, frame, args.workers, None)
+    print(by.round(3).to_string())
+    print(
+        f"\nas sampled (timeouts at the {cap:g} s cap): {int(by['trials'].sum())} trials, "
+        f"{by['core_h'].sum():.2f} core-hours, about {wall_h:.2f} h on {args.workers} workers"
+    )
+    top = per.sort_values("core_s", ascending=False).head(8)
+    print("\ncells that dominate (core-hours of the full profile):")
+    print(
+        (top[["trials", "wall", "timeouts", "core_s"]].assign(core_s=top.core_s / 3600))
+        .rename(columns={"core_s": "core_h"})
+        .round(3)
+        .to_string()
+    )
+    for limit in args.limits:
+        if limit > cap:
+            print(f"\nlimit {limit:g} s > cap {cap:g} s: a lower bound only")
+        _, by_l, wall_l = estimate(args.profile, frame, args.workers, min(limit, cap))
+        print(
+            f"limit {limit:g} s: {by_l['core_h'].sum():.2f} core-hours, about {wall_l:.2f} h on "
+            f"{args.workers} workers"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
