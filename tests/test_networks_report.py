@@ -3,8 +3,24 @@
 from __future__ import annotations
 
 from collections import Counter
+from pathlib import Path
 
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from coalform.analysis.networks import (
+    NETWORK_METRICS,
+    has_networks,
+    network_frame,
+    network_viability,
+    viability_by_level,
+)
+from coalform.analysis.report import build_report, load_results
+from coalform.analysis.stats import prepare
+from coalform.cli import app
 from coalform.experiments.grid import PROFILES, load_grid
+from coalform.experiments.runner import run_experiment
 
 LOSS = ("none", "loss=0.01", "loss=0.05", "loss=0.1", "loss=0.2")
 CRASH = ("none", "crash=0.01", "crash=0.05")
@@ -48,3 +64,174 @@ def test_robustness_profile_loads_and_expands_to_the_issue_grid() -> None:
     for t in trials:
         assert t.seed == viability[(1000, 10, t.service_types, t.services_per_robot, t.instance)]
     assert {t.time_limit_s for t in trials} == {grid.time_limit_s}
+
+
+# -- the report's Networks section ------------------------------------------------------------
+NET_GRID = """
+name = "tiny-net"
+base_seed = 5
+instances = 2
+robots = [12]
+percent_tasks = [50]
+compositions = [[2, 1]]
+channel = ["none", "loss=0.1"]
+failures = ["none", "crash=0.2"]
+time_limit = "30s"
+optimum_time_limit = 10
+
+[[algorithms]]
+name = "service-flow"
+[[algorithms]]
+name = "sda-m"
+[[algorithms]]
+name = "rachna"
+"""
+
+
+@pytest.fixture(scope="module")
+def net_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    root = tmp_path_factory.mktemp("net")
+    (root / "net.toml").write_text(NET_GRID, encoding="utf-8")
+    db = root / "results.db"
+    summary = run_experiment(load_grid(root / "net.toml"), db, workers=2, progress=False)
+    assert summary.failed == 0 and summary.completed == 3 * 2 * 4
+    return db
+
+
+@pytest.fixture(scope="module")
+def net_report(net_db: Path) -> Path:
+    out = net_db.parent / "report"
+    result = CliRunner().invoke(app, ["report", "--db", str(net_db), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    return out
+
+
+def test_networks_section_has_its_tables_figures_and_link(net_report: Path) -> None:
+    page = (net_report / "index.html").read_text(encoding="utf-8")
+    assert '<section id="networks">' in page and 'href="#networks"' in page
+    for table in ("table-network-levels", "table-network-viability", "table-network-cells"):
+        assert f'id="{table}"' in page
+    for name in ("network_cells", "network_viability", "network_viability_cells", "timing"):
+        assert (net_report / "tables" / f"{name}.csv").is_file()
+        assert (net_report / "tables" / f"{name}.md").is_file()
+    figs = sorted(p.stem for p in (net_report / "figures").glob("network_*.png"))
+    assert figs == sorted(f"network_{m}_by_{x}" for m in NETWORK_METRICS for x in ("loss", "crash"))
+    for stem in figs:
+        assert f'id="fig-{stem}"' in page
+    # the status table reports the radio time next to the simulation's and the parallel one
+    assert "median network_time_s" in page and "median critical_path_s" in page
+
+
+def test_network_viability_levels_agree_with_the_trials(net_db: Path, net_report: Path) -> None:
+    frame, _ = load_results(net_db)
+    levels = pd.read_csv(net_report / "tables" / "network_viability.csv")
+    assert set(levels["criterion"]) == {"success", "runtime", "communication", "utility", "all"}
+    assert set(zip(levels["loss"], levels["crash"], strict=True)) == {
+        (0.0, 0.0),
+        (0.1, 0.0),
+        (0.0, 0.2),
+        (0.1, 0.2),
+    }
+    df = prepare(frame)
+    df["pus"] = pd.to_numeric(df["percent_utility_survivors"], errors="coerce")
+    for rec in levels[levels["criterion"] != "all"].to_dict("records"):
+        chan = "none" if rec["loss"] == 0 else f"loss={rec['loss']:g}"
+        fail = "none" if rec["crash"] == 0 else f"crash={rec['crash']:g}"
+        rows = df[
+            (df["algorithm"] == rec["algorithm"])
+            & (df["channel"] == chan)
+            & (df["failures"] == fail)
+        ]
+        assert len(rows) == rec["trials"] == 2
+        ok = rows[rows["success"]]
+        if rec["criterion"] == "success":
+            assert rec["value"] == pytest.approx(100 * len(ok) / len(rows))
+        elif rec["criterion"] == "utility" and len(ok):
+            assert rec["value"] == pytest.approx(ok["pus"].min())
+            assert (rec["verdict"] == "met") == bool((ok["pus"] > 95).all())
+    summary = (net_report / "tables" / "network_viability.md").read_text(encoding="utf-8")
+    for alg in ("rachna", "sda-m", "service-flow"):
+        assert alg in summary.splitlines()[0]
+    # a level where every trial of an algorithm failed never counts as met
+    whole = levels[levels["criterion"] == "all"]
+    for rec in whole.to_dict("records"):
+        success = levels[
+            (levels["algorithm"] == rec["algorithm"])
+            & (levels["panel"] == rec["panel"])
+            & (levels["loss"] == rec["loss"])
+            & (levels["crash"] == rec["crash"])
+            & (levels["criterion"] == "success")
+        ]
+        if success["value"].iloc[0] < 100:
+            assert rec["verdict"] != "met"
+
+
+def test_timing_csv_puts_the_three_times_side_by_side(net_report: Path) -> None:
+    timing = pd.read_csv(net_report / "tables" / "timing.csv")
+    for name in ("runtime_s", "critical_path_s", "network_time_s"):
+        assert f"{name}_median" in timing.columns
+    ok = timing[timing["successes"] > 0]
+    assert (ok["network_time_s_median"] > 0).all() and (ok["runtime_s_median"] > 0).all()
+
+
+def _rows(**net: str) -> pd.DataFrame:
+    base = {
+        "algorithm": "a",
+        "robots": 10,
+        "percent_tasks": 10,
+        "service_types": 1,
+        "services_per_robot": 1,
+        "status": "ok",
+        "success": True,
+        "percent_utility": 100.0,
+        "runtime_s": 1.0,
+        "communication_bytes": 10,
+        "network_time_s": 0.5,
+    }
+    return pd.DataFrame([{**base, **net}])
+
+
+def test_no_networks_section_on_a_perfect_network(tmp_path: Path) -> None:
+    frame = pd.concat([_rows(channel="none"), _rows(algorithm="b")], ignore_index=True)
+    assert not has_networks(frame)
+    out = build_report(frame, tmp_path, with_figures=False)
+    page = out.index.read_text(encoding="utf-8")
+    assert 'id="networks"' not in page and 'href="#networks"' not in page
+    assert not list((tmp_path / "tables").glob("network_*"))
+    assert (tmp_path / "tables" / "timing.csv").is_file()
+
+
+def test_conditions_other_than_loss_and_crash_get_their_own_panel() -> None:
+    frame = pd.concat(
+        [
+            _rows(channel="loss=0.1"),
+            _rows(channel="loss=0.1,delay=1-3"),
+            _rows(channel="none", failures="crash=0.05,rejoin=4"),
+        ],
+        ignore_index=True,
+    )
+    nf = network_frame(prepare(frame))
+    assert nf["loss"].tolist() == [0.1, 0.1, 0.0]
+    assert nf["crash"].tolist() == [0.0, 0.0, 0.05]
+    assert nf["panel"].tolist() == [
+        "S=1, k=1 · complete",
+        "S=1, k=1 · complete · delay=1-3",
+        "S=1, k=1 · complete · rejoin=4",
+    ]
+    # an older database without percent_utility_survivors judges the plain percent utility
+    assert nf["percent_utility_survivors"].tolist() == [100.0] * 3
+
+
+def test_viability_by_level_names_the_failing_criteria() -> None:
+    frame = pd.concat(
+        [
+            _rows(channel="loss=0.2", percent_utility_survivors=90.0),
+            _rows(channel="loss=0.2", topology="geometric:0.5", percent_utility_survivors=99.0),
+            _rows(channel="none", percent_utility_survivors=100.0),
+        ],
+        ignore_index=True,
+    )
+    nviab = network_viability(network_frame(prepare(frame)))
+    table = viability_by_level(nviab).set_index("loss")
+    assert table.loc["20 %", "a"] == "met 1/2 (not: utility)"
+    assert table.loc["0 %", "a"] == "met 1/1"

@@ -5,7 +5,8 @@ failures or mobility other than ``none``, or more than one radio; docs/network.m
 is then placed by its **loss rate** (the ``loss=P`` of its channel, 0 without one), its **crash
 fraction** (the ``crash=F`` of its failures, 0 without) and its *panel*: composition, topology
 and whatever else of the network differs from the defaults (the channel's delay, burst and
-rate, the failures' window and rejoin, mobility, radio), so trials that differ in anything but
+rate, the failures' window and rejoin, mobility, radio; the collective size and percent tasks
+when they vary), so trials that differ in anything but
 loss and crash never share a point.
 
 Per algorithm and network cell (combination x topology x conditions) :func:`network_cells`
@@ -97,7 +98,7 @@ def has_networks(frame: pd.DataFrame) -> bool:
     for name in ("channel", "failures", "mobility"):
         if (_column(frame, name) != "none").any():
             return True
-    return _column(frame, "radio").nunique() > 1
+    return bool(_column(frame, "radio").nunique() > 1)
 
 
 def _split(spec: str, key: str) -> tuple[float, str]:
@@ -147,17 +148,23 @@ def network_frame(frame: pd.DataFrame) -> pd.DataFrame:
     df["loss"] = [v for v, _ in loss]
     df["crash"] = [v for v, _ in crash]
     radio_varies = df["radio"].nunique() > 1
+    sizes = df["robots"] if "robots" in df.columns else pd.Series("", index=df.index)
+    pcts = df["percent_tasks"] if "percent_tasks" in df.columns else pd.Series("", index=df.index)
+    show_n, show_p = sizes.nunique() > 1, pcts.nunique() > 1
     panels = []
-    for (_, c_rest), (_, f_rest), mob, radio, comp, topo in zip(
+    for (_, c_rest), (_, f_rest), mob, radio, comp, topo, n, p in zip(
         loss,
         crash,
         df["mobility"],
         df["radio"],
         df["composition"],
         df["topology"],
+        sizes,
+        pcts,
         strict=True,
     ):
-        parts = [str(comp), str(topo), c_rest, f_rest]
+        parts = [f"n={n}" if show_n else "", f"{p:g} % tasks" if show_p else ""]
+        parts += [str(comp), str(topo), c_rest, f_rest]
         parts.append("" if mob == "none" else f"mobility {mob}")
         parts.append(f"radio {radio}" if radio_varies else "")
         panels.append(" · ".join(p for p in parts if p))
@@ -228,7 +235,7 @@ def network_viability(nframe: pd.DataFrame, thresholds: Thresholds | None = None
     --------
     >>> from coalform.analysis.stats import prepare
     >>> df = prepare(pd.DataFrame({"algorithm": "a", "robots": 10, "percent_tasks": 10,
-    ...     "service_types": 1, "services_per_robot": 1, "status": "ok", "success": True,
+    ...     "service_types": 1, "services_per_robot": 1, "status": "ok", "success": [True],
     ...     "percent_utility": 80.0, "percent_utility_survivors": 99.0, "runtime_s": 1.0,
     ...     "communication_bytes": 0, "failures": "crash=0.1"}))
     >>> v = network_viability(network_frame(df))

@@ -31,6 +31,8 @@ __all__ = [
     "FigureFiles",
     "box_figure",
     "figures",
+    "network_figure",
+    "network_files",
     "render",
     "silent_algorithms",
     "success_figure",
@@ -483,3 +485,110 @@ def viability_files(vcells: pd.DataFrame) -> list[FigureFiles]:
     png, svg = render(fig)
     title = "Viability summary: algorithm x combination, one mark per criterion"
     return [FigureFiles("viability_grid", title, png, svg)]
+
+
+_LEVEL_AXES = {"loss": "loss rate per hop (%)", "crash": "robots crashed (%)"}
+
+
+def network_figure(ncells: pd.DataFrame, metric: str, x: str, label: str) -> Figure | None:
+    """``metric`` against the loss rate (``x="loss"``) or the crash fraction (``x="crash"``).
+
+    ``ncells`` is :func:`coalform.analysis.networks.network_cells`'s output. One row of panels
+    per network panel (composition x topology x other conditions), one column per level of the
+    other variable (crash levels when ``x`` is the loss rate, loss levels when it is the crash
+    fraction); one line per algorithm (colours as in the box plots), the median over the
+    successful trials; a point without a successful trial is left out. A logarithmic y axis is
+    used where the values span two decades or more. None when nothing can be drawn.
+
+    Examples
+    --------
+    >>> nc = pd.DataFrame({"algorithm": ["a", "a", "b", "b"], "panel": "P", "loss": [0, 0.1] * 2,
+    ...     "crash": 0.0, "successes": 1, "network_time_s_median": [1.0, 2.0, 1.5, 3.0]})
+    >>> fig = network_figure(nc, "network_time_s", "loss", "network time (s)")
+    >>> len(fig.axes), fig.axes[0].get_title(), len(fig.axes[0].get_lines())
+    (1, 'crash 0 %', 2)
+    """
+    other = "crash" if x == "loss" else "loss"
+    column = f"{metric}_median"
+    ok = ncells[(ncells["successes"] > 0) & np.isfinite(ncells[column].astype(float))]
+    if ok.empty or ncells[x].nunique() < 2:
+        return None
+    every = sorted(ncells["algorithm"].unique().tolist())
+    colours = mpl.colormaps["tab10"]
+    panels = sorted(ncells["panel"].unique().tolist())
+    levels = sorted(ncells[other].unique().tolist())
+    xs = sorted(ncells[x].unique().tolist())
+    values = ok[column].to_numpy(float)
+    positive = values[values > 0]
+    log = bool(positive.size and positive.max() / positive.min() >= LOG_SPAN)
+    with mpl.rc_context(_STYLE):  # type: ignore[arg-type]
+        width = 10.0
+        height = 1.2 + 1.55 * len(panels)
+        fig = Figure(figsize=(width, height), dpi=110)
+        FigureCanvasAgg(fig)
+        axes = fig.subplots(len(panels), len(levels), sharex=True, sharey=True, squeeze=False)
+        for r, panel in enumerate(panels):
+            for c, level in enumerate(levels):
+                ax = axes[r][c]
+                here = ok[(ok["panel"] == panel) & (ok[other] == level)]
+                for i, alg in enumerate(every):
+                    mine = here[here["algorithm"] == alg].sort_values(x)
+                    if mine.empty:
+                        continue
+                    ax.plot(
+                        100 * mine[x].to_numpy(float),
+                        mine[column].to_numpy(float),
+                        marker="o",
+                        markersize=3.5,
+                        linewidth=1.2,
+                        color=colours(i % 10),
+                        label=alg,
+                    )
+                if log:
+                    if (values <= 0).any():
+                        floor = 10.0 ** math.floor(math.log10(positive.min()))
+                        ax.set_yscale("symlog", linthresh=floor)
+                    else:
+                        ax.set_yscale("log")
+                ax.set_xticks([100 * v for v in xs], [f"{100 * v:g}" for v in xs])
+                ax.grid(alpha=0.3)
+                ax.tick_params(labelsize=8)
+                if r == 0:
+                    ax.set_title(f"{other} {100 * level:g} %", fontsize=9)
+                if c == 0:
+                    ax.set_ylabel(panel.replace(" · ", "\n"), fontsize=8)
+        handles = [
+            Line2D([], [], color=colours(i % 10), marker="o", label=a) for i, a in enumerate(every)
+        ]
+        fig.legend(
+            handles=handles,
+            title="algorithm",
+            loc="upper left",
+            bbox_to_anchor=(1 - 1.35 / width, 1 - 0.45 / height),
+            frameon=False,
+        )
+        fig.suptitle(f"{label}, median over the successful trials", fontsize=11)
+        fig.supxlabel(_LEVEL_AXES[x], fontsize=10)
+        fig.subplots_adjust(
+            left=1.25 / width,
+            right=1 - 1.5 / width,
+            bottom=0.7 / height,
+            top=1 - 0.7 / height,
+            wspace=0.08,
+            hspace=0.12,
+        )
+    return fig
+
+
+def network_files(ncells: pd.DataFrame, metrics: dict[str, str]) -> list[FigureFiles]:
+    """Every :func:`network_figure` (each metric against loss, then against crash), rendered."""
+    out: list[FigureFiles] = []
+    for x, what in (("loss", "loss rate"), ("crash", "crash rate")):
+        for metric, label in metrics.items():
+            fig = network_figure(ncells, metric, x, label)
+            if fig is None:
+                continue
+            png, svg = render(fig)
+            title = f"{label} against {what}"
+            out.append(FigureFiles(f"network_{metric}_by_{x}", title, png, svg))
+    return out

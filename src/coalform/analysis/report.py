@@ -29,9 +29,19 @@ import numpy as np
 import pandas as pd
 from markupsafe import Markup
 
+from coalform.analysis.networks import (
+    NETWORK_METRICS,
+    has_networks,
+    network_cells,
+    network_frame,
+    network_viability,
+    viability_by_level,
+    viability_detail,
+)
 from coalform.analysis.plots import (
     FigureFiles,
     figures,
+    network_files,
     silent_algorithms,
     success_files,
     viability_files,
@@ -59,6 +69,7 @@ from coalform.analysis.tables import (
     metric_cells,
     success_cells,
     success_table,
+    timing_cells,
     to_markdown,
     variable_label,
 )
@@ -466,6 +477,9 @@ def _status_table(frame: pd.DataFrame) -> pd.DataFrame:
     if "critical_path_s" in frame.columns:
         cp = pd.to_numeric(ok["critical_path_s"], errors="coerce")
         counts["median critical_path_s"] = cp.groupby(ok["algorithm"]).median()
+    if "network_time_s" in frame.columns:
+        nt = pd.to_numeric(ok["network_time_s"], errors="coerce")
+        counts["median network_time_s"] = nt.groupby(ok["algorithm"]).median()
     return counts.reset_index()
 
 
@@ -610,6 +624,10 @@ MEASURES: dict[str, str] = {
     "after another on one core, as the paper measured (with its C++ simulator; ours is Python)",
     "critical_path_s": "an estimate of the wall time of a collective computing in parallel: "
     "each phase's time scaled by the busiest agent's share of the work, summed over rounds",
+    "network_time_s": "the time a real collective's radio would need for the run's messages: "
+    "per round, the busiest robot's bytes at the link rate plus the longest route's per-hop "
+    "latency, summed over the rounds (docs/network.md, radio time; default 2 ms per hop, "
+    "250 kbit/s)",
     "communication": "total size of every transmission in MB (10^6 bytes), from one size model: "
     "12-byte header, 4 bytes per integer, 8 per float, 1 per boolean, lists 4 bytes plus their "
     "records; a unicast costs one transmission per hop (see Methods, message-size model, and "
@@ -700,6 +718,131 @@ def _inline_code(text: str) -> Markup:
     parts = str(Markup.escape(text)).split("`")
     out = "".join(f"<code>{p}</code>" if i % 2 else p for i, p in enumerate(parts))
     return Markup(out)  # every part was escaped above
+
+
+@dataclass(frozen=True)
+class _Networks:
+    """The Networks section's tables (see :mod:`coalform.analysis.networks`)."""
+
+    cells: pd.DataFrame
+    viability: pd.DataFrame
+    by_level: pd.DataFrame
+    """With the hidden ``_<algorithm>`` share columns."""
+    detail: pd.DataFrame
+    algorithms: tuple[str, ...]
+
+    @property
+    def by_level_display(self) -> pd.DataFrame:
+        return self.by_level[[c for c in self.by_level.columns if not str(c).startswith("_")]]
+
+    @classmethod
+    def build(cls, df: pd.DataFrame, th: Thresholds) -> _Networks:
+        nframe = network_frame(df)
+        ncells = network_cells(nframe)
+        nviab = network_viability(nframe, th)
+        algorithms = tuple(sorted(nviab["algorithm"].unique()))
+        return cls(
+            ncells,
+            nviab,
+            viability_by_level(nviab, algorithms),
+            viability_detail(nviab),
+            algorithms,
+        )
+
+
+def _network_cells_display(ncells: pd.DataFrame) -> pd.DataFrame:
+    """The network cells for people: medians over the successful trials, the three times side
+    by side."""
+    if ncells.empty:
+        return pd.DataFrame()
+    return pd.DataFrame(
+        {
+            "algorithm": ncells["algorithm"],
+            "panel": ncells["panel"],
+            "loss": [f"{100 * v:g} %" for v in ncells["loss"]],
+            "crash": [f"{100 * v:g} %" for v in ncells["crash"]],
+            "successful": [
+                f"{s}/{t}" for s, t in zip(ncells["successes"], ncells["trials"], strict=True)
+            ],
+            "_ok": ncells["success_rate"].to_numpy(float),
+            "% utility (survivors)": ncells["percent_utility_survivors_median"],
+            "min % utility (survivors)": ncells["percent_utility_survivors_min"],
+            "communication (MB)": ncells["communication_mb_median"],
+            "runtime_s": ncells["runtime_s_median"],
+            "critical_path_s": ncells["critical_path_s_median"],
+            "network_time_s": ncells["network_time_s_median"],
+            "messages lost": ncells["messages_lost_median"],
+            "robots failed": ncells["robots_failed_median"],
+        }
+    )
+
+
+def _share_class(shares: Mapping[str, str]) -> Callable[[str, Any], str]:
+    def css(column: str, value: Any) -> str:
+        text = str(value)
+        if text == "n/a":
+            return "na"
+        if column not in shares:
+            return ""
+        if text.startswith("met "):
+            k, n = text.split()[1].split("/")
+            return "met" if k == n else "not-met" if k == "0" else "close"
+        return ""
+
+    return css
+
+
+def _network_context(net: _Networks, figs: Sequence[FigureFiles], th: Thresholds) -> dict[str, Any]:
+    panels = sorted(net.cells["panel"].unique()) if len(net.cells) else []
+    by_level = net.by_level
+    sort = {a: f"_{a}" for a in net.algorithms if f"_{a}" in by_level.columns}
+    level_table = _table(
+        by_level,
+        id="table-network-levels",
+        caption="Meets all four viability criteria (utility against the survivors' optimum): "
+        "panels met / panels run, then the criteria not met in some panel",
+        classes=_share_class({a: a for a in net.algorithms}),
+        wrap=net.algorithms,
+        sort_by=sort,
+        filters=("loss", "crash"),
+    )
+    display = _network_cells_display(net.cells)
+    numeric = [
+        c for c in display.columns if c not in ("algorithm", "panel", "loss", "crash", "_ok")
+    ]
+    cells_table = _table(
+        display,
+        id="table-network-cells",
+        caption="Median over the successful trials per algorithm, panel, loss and crash level",
+        numeric=numeric,
+        sort_by={"successful": "_ok"},
+        wrap=["panel"],
+        filters=("algorithm", "panel", "loss", "crash"),
+    )
+    detail_table = _table(
+        net.detail,
+        id="table-network-viability",
+        caption="Viability per algorithm, panel, loss and crash level (deciding value)",
+        classes=lambda _c, v: _verdict_class(_c, str(v).split(" (")[0]),
+        wrap=["panel"],
+        filters=("algorithm", "panel", "loss", "crash"),
+    )
+    return {
+        "panels": panels,
+        "levels": level_table,
+        "cells": cells_table,
+        "detail": detail_table,
+        "figures": [
+            _figure(
+                f,
+                "one column per composition and topology, one row per level of the other "
+                "condition, one line per algorithm",
+            )
+            for f in figs
+        ],
+        "utility_rule": f"every successful trial > {th.percent_utility:g} % of the survivors' "
+        "optimum",
+    }
 
 
 def render_page(context: Mapping[str, Any]) -> str:
@@ -803,12 +946,18 @@ def build_report(
         "success_cells": (success_cells(cells), display_table(cells, None)),
         **{m: (metric_cells(cells, m), display_table(cells, m)) for m in METRICS},
         "cells": (cells, cells),
+        "timing": (timing_cells(df), timing_cells(df)),
         "statistics": (tests, _label_stats(tests)),
         "posthoc": (pairs, _label_stats(pairs)),
         "viability_summary": (vsummary, summary_wide),
         "viability_cells": (vcells, viability_wide),
         "reproduction": (reproduction, reproduction.drop(columns=["id"])),
     }
+    net = _Networks.build(df, th) if has_networks(df) else None
+    if net is not None:
+        named["network_cells"] = (net.cells, _network_cells_display(net.cells))
+        named["network_viability"] = (net.viability, net.by_level_display)
+        named["network_viability_cells"] = (net.viability, net.detail)
     for name, (csv_form, md_form) in named.items():
         path = tables_dir / f"{name}.csv"
         _write_text(path, csv_form.to_csv(index=False))
@@ -821,7 +970,8 @@ def build_report(
     boxes = figures(df) if with_figures else []
     rate_figs = success_files(cells) if with_figures else []
     grid_figs = viability_files(vcells) if with_figures else []
-    for fig in [*rate_figs, *boxes, *grid_figs]:
+    net_figs = network_files(net.cells, NETWORK_METRICS) if with_figures and net else []
+    for fig in [*rate_figs, *boxes, *grid_figs, *net_figs]:
         for suffix, data in (("png", fig.png), ("svg", fig.svg.encode("utf-8"))):
             path = figures_dir / f"{fig.name}.{suffix}"
             _write_bytes(path, data)
@@ -841,6 +991,8 @@ def build_report(
         boxes=boxes,
         rate_figs=rate_figs,
         grid_figs=grid_figs,
+        networks=net,
+        net_figs=net_figs,
     )
     index = out / "index.html"
     _write_text(index, render_page(context))
@@ -864,6 +1016,8 @@ def _context(
     boxes: Sequence[FigureFiles],
     rate_figs: Sequence[FigureFiles],
     grid_figs: Sequence[FigureFiles],
+    networks: _Networks | None = None,
+    net_figs: Sequence[FigureFiles] = (),
 ) -> dict[str, Any]:
     grid = str(meta.get("grid") or (_unique(df, "grid") or ["(unnamed)"])[0])
     algorithms = sorted(df["algorithm"].unique())
@@ -961,6 +1115,7 @@ def _context(
             ("metrics", "Runtime, communication, utility"),
             ("statistics", "Statistics"),
             ("viability", "Viability"),
+            *([("networks", "Networks")] if networks is not None else []),
             ("methods", "Methods"),
         ],
         "measures": list(MEASURES.items()),
@@ -1040,6 +1195,7 @@ def _context(
             classes=_verdict_class,
             numeric=["robots"],
         ),
+        "networks": _network_context(networks, net_figs, th) if networks is not None else None,
         "generator_doc": rst_to_html(_doc("coalform.problem.generate")),
         "message_doc": rst_to_html(_doc("coalform.network.message")),
         "limits": _limits(df),

@@ -23,6 +23,7 @@ __all__ = [
     "metric_cells",
     "success_cells",
     "success_table",
+    "timing_cells",
     "to_html",
     "to_markdown",
     "variable_label",
@@ -135,6 +136,45 @@ def metric_cells(cells: pd.DataFrame, metric: str) -> pd.DataFrame:
         raise ValueError(f"unknown metric {metric!r}; expected one of {', '.join(METRICS)}")
     stats = [f"{metric}_{s}" for s in ("median", "min", "max")]
     return cells[[*CELL_COLUMNS, "successes", *stats]].copy()
+
+
+TIMINGS: tuple[str, ...] = ("runtime_s", "critical_path_s", "network_time_s")
+"""The three times of a run, reported side by side: the sequential simulation's wall time, the
+parallel collective's estimate and the radio model's time (docs/network.md)."""
+
+
+def timing_cells(frame: pd.DataFrame) -> pd.DataFrame:
+    """Per cell, the median, minimum and maximum of each of :data:`TIMINGS` (successful trials).
+
+    A time the database lacks (an older store) is NaN.
+
+    Examples
+    --------
+    >>> from coalform.analysis.stats import prepare
+    >>> df = prepare(pd.DataFrame({"algorithm": "a", "robots": 10, "percent_tasks": 10,
+    ...     "service_types": 1, "services_per_robot": 1, "status": "ok", "success": True,
+    ...     "percent_utility": 100.0, "runtime_s": [1.0, 3.0], "critical_path_s": 0.5,
+    ...     "communication_bytes": 0, "network_time_s": [2.0, 4.0]}))
+    >>> row = timing_cells(df).iloc[0]
+    >>> float(row.runtime_s_median), float(row.critical_path_s_max), float(row.network_time_s_min)
+    (2.0, 0.5, 2.0)
+    """
+    keys = [*CELL_KEYS, "percent_tasks"]
+    rows: list[dict[str, Any]] = []
+    for key, grp in frame.groupby(keys, sort=True):
+        ok = grp[(grp["status"] != "not_applicable") & grp["success"]]
+        row: dict[str, Any] = {k: _py(v) for k, v in zip(keys, key, strict=True)}
+        row["homogeneous"] = row["service_types"] == row["services_per_robot"]
+        row["successes"] = len(ok)
+        for name in TIMINGS:
+            col = ok[name] if name in ok.columns else pd.Series(dtype=float)
+            values = pd.to_numeric(col, errors="coerce").dropna()
+            for stat in ("median", "min", "max"):
+                row[f"{name}_{stat}"] = (
+                    float(getattr(values, stat)()) if not values.empty else np.nan
+                )
+        rows.append(row)
+    return pd.DataFrame(rows)
 
 
 def success_table(frame: pd.DataFrame) -> pd.DataFrame:

@@ -43,7 +43,7 @@ def _existing_db(db: Path) -> None:
 
 @experiment_app.command("run")
 def run(
-    grid: Annotated[str, typer.Argument(help="A profile (paper, viability, quick) or GRID.toml.")],
+    grid: Annotated[str, typer.Argument(help="A profile (paper, viability, quick, reproduction, robustness) or GRID.toml.")],
     db: Annotated[Path, typer.Option("--db", help="Results database (SQLite; resumed).")],
     workers: Annotated[
         int | None, typer.Option("--workers", "-w", help="Local worker processes (default: cores).")
@@ -164,7 +164,7 @@ def export(
 
 @experiment_app.command("show")
 def show(
-    grid: Annotated[str, typer.Argument(help="A profile (paper, viability, quick) or GRID.toml.")],
+    grid: Annotated[str, typer.Argument(help="A profile (paper, viability, quick, reproduction, robustness) or GRID.toml.")],
 ) -> None:
     """Show a grid's size: trials by algorithm, and the combinations its rules exclude."""
     from collections import Counter
