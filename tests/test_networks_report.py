@@ -235,3 +235,15 @@ def test_viability_by_level_names_the_failing_criteria() -> None:
     table = viability_by_level(nviab).set_index("loss")
     assert table.loc["20 %", "a"] == "met 1/2 (not: utility)"
     assert table.loc["0 %", "a"] == "met 1/1"
+
+
+def test_viability_by_level_does_not_blame_unmeasured_metrics() -> None:
+    frame = pd.concat(
+        [
+            _rows(channel="loss=0.2", status="timeout", success=False, percent_utility=None),
+            _rows(channel="none"),
+        ],
+        ignore_index=True,
+    )
+    table = viability_by_level(network_viability(network_frame(prepare(frame))))
+    assert table.set_index("loss").loc["20 %", "a"] == "met 0/1 (not: success)"

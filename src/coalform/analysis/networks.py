@@ -292,7 +292,8 @@ def viability_by_level(
 
     One row per (extra panel conditions,) loss and crash level, one column per algorithm: ``met
     k/n`` where ``k`` of the ``n`` panels (composition x topology) the algorithm ran in meet all
-    four criteria, followed by the criteria that are not met in some panel; ``n/a`` where the
+    four criteria, followed by the criteria that are not met in some panel (a metric criterion
+    only where the panel had a successful trial to measure); ``n/a`` where the
     algorithm did not run. The hidden ``_<algorithm>`` columns hold ``k / n`` (for colouring
     and sorting).
 
@@ -321,11 +322,15 @@ def viability_by_level(
                 continue
             n = len(whole)
             k = int((whole["verdict"] == Verdict.MET.value).sum())
-            failing = [
-                _SHORT[c]
-                for c in ("success", "runtime", "communication", "utility")
-                if (mine[mine["criterion"] == c]["verdict"] != Verdict.MET.value).any()
-            ]
+            failing = []
+            for c in ("success", "runtime", "communication", "utility"):
+                crit = mine[mine["criterion"] == c]
+                if c != "success" and "value" in crit.columns:
+                    # a panel without a successful trial fails success; its unmeasured
+                    # metrics are not named as well
+                    crit = crit[crit["value"].notna()]
+                if (crit["verdict"] != Verdict.MET.value).any():
+                    failing.append(_SHORT[c])
             text = f"met {k}/{n}"
             if failing:
                 text += f" (not: {', '.join(failing)})"
