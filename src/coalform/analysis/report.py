@@ -765,14 +765,14 @@ def _network_cells_display(ncells: pd.DataFrame) -> pd.DataFrame:
                 f"{s}/{t}" for s, t in zip(ncells["successes"], ncells["trials"], strict=True)
             ],
             "_ok": ncells["success_rate"].to_numpy(float),
-            "% utility (survivors)": ncells["percent_utility_survivors_median"],
-            "min % utility (survivors)": ncells["percent_utility_survivors_min"],
-            "communication (MB)": ncells["communication_mb_median"],
+            "% utility": ncells["percent_utility_survivors_median"],
+            "min % utility": ncells["percent_utility_survivors_min"],
+            "MB": ncells["communication_mb_median"],
             "runtime_s": ncells["runtime_s_median"],
             "critical_path_s": ncells["critical_path_s_median"],
             "network_time_s": ncells["network_time_s_median"],
-            "messages lost": ncells["messages_lost_median"],
-            "robots failed": ncells["robots_failed_median"],
+            "lost": ncells["messages_lost_median"],
+            "failed": ncells["robots_failed_median"],
         }
     )
 
@@ -813,7 +813,9 @@ def _network_context(net: _Networks, figs: Sequence[FigureFiles], th: Thresholds
     cells_table = _table(
         display,
         id="table-network-cells",
-        caption="Median over the successful trials per algorithm, panel, loss and crash level",
+        caption="Median over the successful trials per algorithm, panel, loss and crash level:"
+        " % utility of the survivors' optimum (and its minimum), communication in MB, the three "
+        "times in s, messages lost, robots failed",
         numeric=numeric,
         sort_by={"successful": "_ok"},
         wrap=["panel"],
