@@ -53,7 +53,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from coalform.errors import CoalformError, InvalidGridError, Issue
+from coalform.errors import CoalformError, InvalidGridError, Issue, TopologyError
 from coalform.experiments.grid import (
     DEFAULT_RADIO,
     TRIAL_FIELDS,
@@ -68,12 +68,12 @@ from coalform.network.channel import parse_channel
 from coalform.network.failures import parse_failures
 from coalform.network.mobility import parse_mobility
 from coalform.network.radio import parse_radio
+from coalform.network.topology import check_topology_spec
 
 __all__ = ["parse_grid"]
 
 log = logging.getLogger(__name__)
 
-_TOPOLOGIES = ("complete", "geometric", "grid", "ring", "small-world")
 _TOP_KEYS = {
     "name",
     "description",
@@ -244,9 +244,12 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         topo_list = []
     for i, t in enumerate(topo_list):
         where = "topology" if isinstance(topo_raw, str) else f"topology[{i}]"
-        if not isinstance(t, str) or t.partition(":")[0].strip().lower() not in _TOPOLOGIES:
-            bad(where, f"unknown topology {t!r}; use {', '.join(_TOPOLOGIES)} (with :ARGS)")
-        elif t in topologies:
+        try:  # the one topology parser (and its list of names) that solve uses
+            check_topology_spec(t)
+        except TopologyError as exc:
+            bad(where, str(exc))
+            continue
+        if t in topologies:
             bad(where, f"duplicate topology {t!r}")
         else:
             topologies.append(t)
