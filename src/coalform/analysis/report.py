@@ -564,6 +564,10 @@ def _limits(frame: pd.DataFrame) -> list[tuple[str, str]]:
     topo = _unique(frame, "topology")
     if topo:
         out.append(("network topology", ", ".join(map(str, topo))))
+    for name in ("channel", "failures", "mobility", "radio"):
+        values = _unique(frame, name)
+        if values and values != ["none"]:
+            out.append((f"network {name}", ", ".join(map(str, values))))
     if "round_cap_hit" in frame.columns:
         hit = pd.to_numeric(frame["round_cap_hit"], errors="coerce").fillna(0).astype(bool)
         out.append(("trials that hit their round cap", str(int(hit.sum()))))
