@@ -121,7 +121,7 @@ def test_networks_section_has_its_tables_figures_and_link(net_report: Path) -> N
     # the status table reports the radio time next to the simulation's and the parallel one
     assert "median network_time_s" in page and "median critical_path_s" in page
     # the Methods list the conditions run
-    assert "<th scope=\"row\">network channel</th><td>loss=0.1, none</td>" in page
+    assert '<th scope="row">network channel</th><td>loss=0.1, none</td>' in page
 
 
 def test_network_viability_levels_agree_with_the_trials(net_db: Path, net_report: Path) -> None:
