@@ -50,7 +50,7 @@ def _db_path(text: str) -> Path:
     return Path(text)
 
 
-_GRID_HELP = "A profile (paper, viability, quick) or a GRID.toml file."
+_GRID_HELP = "A profile (paper, viability, quick, reproduction, robustness) or a GRID.toml file."
 
 
 @experiment_app.command("run")
