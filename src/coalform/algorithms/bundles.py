@@ -14,7 +14,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.optimize import linear_sum_assignment
 
 from coalform.algorithms.arrays import ranges, segment_ids
 
@@ -240,6 +239,8 @@ def matching_assignment(
     ok = cap[cols][:, slots].T  # (slots, candidates)
     big = float(cap.shape[0]) * (k + 1)
     weight = np.where(ok, cols[None, :].astype(float), big)
+    from scipy.optimize import linear_sum_assignment  # lazily: `coalform algorithms` is fast
+
     rows, chosen = linear_sum_assignment(weight)
     if not ok[rows, chosen].all():
         return None
@@ -252,6 +253,8 @@ def staffing_roles(cap: NDArray[np.bool_], need: NDArray[np.int64]) -> NDArray[n
     """For a bundle (rows of ``cap``), the required-service index each member performs."""
     slots = np.repeat(np.arange(len(need)), need)
     ok = cap[:, slots]
+    from scipy.optimize import linear_sum_assignment
+
     rows, cols = linear_sum_assignment((~ok).astype(float))
     if not ok[rows, cols].all():
         return None

@@ -42,6 +42,7 @@ from pathlib import Path
 from typing import Any
 
 from coalform.errors import InvalidGridError, Issue
+from coalform.limits import MAX_TIME_LIMIT_S
 from coalform.seeding import derive_seed
 
 DEFAULT_RADIO = "latency=2ms,rate=250kbps"
@@ -67,7 +68,7 @@ __all__ = [
     "profile_path",
 ]
 
-PROFILES: tuple[str, ...] = ("paper", "viability", "quick", "reproduction")
+PROFILES: tuple[str, ...] = ("paper", "viability", "quick", "reproduction", "robustness")
 """The built-in profiles (``src/coalform/experiments/profiles/NAME.toml``)."""
 
 TRIAL_FIELDS: tuple[str, ...] = (
@@ -103,6 +104,8 @@ def parse_duration(value: str | int | float) -> float:
         seconds = float(match.group(1)) * _DURATION_UNITS[match.group(2).lower()]
     if not math.isfinite(seconds) or seconds <= 0:
         raise ValueError(f"{value!r} must be a positive duration")
+    if seconds > MAX_TIME_LIMIT_S:
+        raise ValueError(f"{value!r} is longer than a year ({MAX_TIME_LIMIT_S:.0f} s)")
     return seconds
 
 
@@ -447,7 +450,7 @@ def load_grid(name_or_path: str | Path) -> Grid:
     Traceback (most recent call last):
     ...
     coalform.errors.InvalidGridError: no-such-profile: 1 problem(s) found
-      $: not a file and not a built-in profile (paper, viability, quick, reproduction)
+      $: not a file and not a built-in profile (paper, viability, quick, reproduction, robustness)
     """
     text_name = str(name_or_path)
     path = Path(name_or_path)
