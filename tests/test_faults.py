@@ -33,7 +33,7 @@ BUILT_IN = (*OURS, "service-flow", "optimal")
 """The shipped algorithms (plugins registered by other tests or entry points are left out: an
 example plugin without recovery runs to its round cap, which takes minutes)."""
 
-PENDING = {"service-flow": "made fault-tolerant on branch sf; on main it raises under delays"}
+PENDING: dict[str, str] = {}
 """Algorithms left out of the random-network property until their fault tolerance lands
 (delete the entry when it does: the property then covers them)."""
 

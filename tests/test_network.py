@@ -231,7 +231,17 @@ def test_a_perfect_network_model_changes_nothing(
     gives exactly the allocation, rounds and bytes of the engine without a network."""
     today = _run(name, dims, topo, network=False)
     assert _run(name, dims, topo, network=True) == today
-    assert _run(name, dims, topo, network=True, far_crash=True) == today
+    far = _run(name, dims, topo, network=True, far_crash=True)
+    if name in _ROLL_CALL:
+        # a failure schedule makes the deployment unreliable (``engine.reliable`` False): the
+        # auctions' recovery adds its final roll call, which everyone answers, so only the
+        # allocation is the same
+        assert far[:2] == today[:2] and far[2] >= today[2]
+    else:
+        assert far == today
+
+
+_ROLL_CALL = {"sda-m", "sda-sco", "rachna", "rachna-dt"}
 
 
 def test_solve_with_lossless_specs_equals_solve_without() -> None:
@@ -673,3 +683,25 @@ def test_the_survivors_fast_path_equals_the_exact_milp(seed: int, fraction: floa
     value, proven, _ = survivors_optimum(sub)
     assert proven and value == exact.utility
     assert greedy_lower_bound(sub) <= exact.utility <= lp_upper_bound(sub) + 1e-6
+
+
+def test_engine_reliable_is_a_deployment_fact() -> None:
+    """``engine.reliable``: True without a network model or with a perfect one; False once the
+    channel loses or delays, robots move, or a failure schedule exists (struck or not)."""
+    p = generate(30, 20, 3, 1, seed=1)
+    gens = run_generators(1)
+    topology = parse_topology("geometric:0.6", p.n_robots, gens["topology"])
+
+    def engine(**kw: Any) -> Engine:
+        net = Network(topology, channel_rng=gens["channel"], **kw) if kw else None
+        return Engine(
+            n_robots=p.n_robots, n_tasks=p.n_tasks, n_services=3, topology=topology, network=net
+        )
+
+    assert engine().reliable
+    assert engine(channel=ChannelSpec()).reliable
+    assert not engine(channel=parse_channel("loss=0.1")).reliable
+    far = FailureSchedule.draw(
+        FailureSpec(0.5, at=(10**6, 10**6)), p.n_robots, np.random.default_rng(0)
+    )
+    assert not engine(failures=far).reliable

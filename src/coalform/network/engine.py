@@ -213,8 +213,11 @@ class Engine:
         queued, no robot fails or moves). A fact of the deployment, like the topology, that an
         algorithm may use to skip recovery it cannot need there (a final roll call); it says
         nothing of what happened in the run (which robots are down, which messages were lost):
-        detect that by silence and timeouts."""
-        return self._net is None
+        detect that by silence and timeouts. A network model with a perfect channel, static
+        robots and no failure schedule is reliable too; a failure schedule makes the network
+        unreliable even if no crash happens to strike during the run."""
+        net = self._net
+        return net is None or (net.channel.perfect and net.failures is None and net.walk is None)
 
     def host(self, kind: AgentKind, index: ArrayLike) -> NDArray[np.int64]:
         """The robot node(s) hosting agents ``index`` of ``kind``."""
