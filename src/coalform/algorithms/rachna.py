@@ -67,7 +67,13 @@ from numpy.typing import NDArray
 from coalform.algorithms.arrays import first_of_runs, ranges, rank_within_runs, segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.algorithms.bundles import matching_assignment
-from coalform.algorithms.recovery import Recovery, check_recovery, gather, roll_call
+from coalform.algorithms.recovery import (
+    Recovery,
+    check_recovery,
+    gather,
+    roll_call,
+    roll_call_tries,
+)
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Batch, Engine
@@ -762,7 +768,7 @@ class Auction(RunState[RachnaParams]):
             service=service,
             robot_task=self.r_task,
             robot_service=self.r_service,
-            tries=p.retries if p.recovery == "retransmit" else 1,
+            tries=roll_call_tries(p.recovery, p.retries),
             wait=p.timeout,
             cap=p.max_rounds,
         )

@@ -45,6 +45,7 @@ __all__ = [
     "check_recovery",
     "gather",
     "roll_call",
+    "roll_call_tries",
 ]
 
 Recovery = Literal["none", "timeout", "retransmit"]
@@ -61,6 +62,18 @@ def check_recovery(recovery: str, timeout: int, retries: int) -> None:
     for name, value in (("timeout", timeout), ("retries", retries)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+
+
+def roll_call_tries(recovery: str, retries: int) -> int:
+    """How many polls a :func:`roll_call` makes under ``recovery``: ``retries`` when lost polls
+    are sent again (``retransmit``), else one.
+
+    Examples
+    --------
+    >>> roll_call_tries("retransmit", 3), roll_call_tries("timeout", 3)
+    (3, 1)
+    """
+    return retries if recovery == "retransmit" else 1
 
 
 def gather(engine: Engine, wait: int) -> Inbox:

@@ -26,7 +26,13 @@ from coalform.algorithms.bundles import (
     matching_bundle,
     staffing_roles,
 )
-from coalform.algorithms.recovery import Recovery, check_recovery, gather, roll_call
+from coalform.algorithms.recovery import (
+    Recovery,
+    check_recovery,
+    gather,
+    roll_call,
+    roll_call_tries,
+)
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
@@ -848,7 +854,7 @@ class _SdaRun(RunState[SdaParams]):
             service=service,
             robot_task=self.r_task,
             robot_service=self.r_service,
-            tries=p.retries if p.recovery == "retransmit" else 1,
+            tries=roll_call_tries(p.recovery, p.retries),
             wait=p.timeout,
             cap=p.max_rounds,
         )
