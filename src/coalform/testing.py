@@ -124,7 +124,7 @@ TIME_BUDGET_S = 20.0
 
 _KIND_BYTES = {"int": INT_BYTES, "float": 8, "bool": 1}
 """Field sizes recomputed from the documented wire-size model, not read from MessageType."""
-_TIMING_COLUMNS = ("runtime_s", "critical_path_s")
+_TIMING_COLUMNS = ("runtime_s", "critical_path_s", "optimal_survivors_s")
 
 
 class ConformanceError(AssertionError):

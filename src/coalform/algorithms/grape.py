@@ -328,6 +328,9 @@ class _GrapeRun(RunState[GrapeParams]):
         self.recover = params.recovery == "timeout"
         self.r_unheard = np.zeros(n, dtype=np.int64)
         self.pair_silent: NDArray[np.int32] | None = None
+        self.pair_heard: NDArray[np.bool_] | None = None
+        self._links: tuple[object, NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]] | None
+        self._links = None
         self.silence_seen = False
         self.presumed_failed = 0
         self.t_lost_members = np.zeros(m, dtype=bool)
@@ -567,19 +570,27 @@ class _GrapeRun(RunState[GrapeParams]):
             pairs_j = np.tile(gone, len(listeners))
         else:
             if self.pair_silent is None:
-                self.pair_silent = np.zeros((n, n), dtype=np.int32)
-            adj = topo.adjacency.tocoo()
-            ii, jj = adj.row.astype(np.int64), adj.col.astype(np.int64)
+                self.pair_silent = np.zeros(n * n, dtype=np.int32)  # (listener, neighbour)
+                self.pair_heard = np.zeros(n * n, dtype=bool)
+            assert self.pair_heard is not None
+            adj = topo.adjacency
+            if self._links is None or self._links[0] is not adj:
+                coo = adj.tocoo()  # kept while the links stay (every round unless robots move)
+                ii, jj = coo.row.astype(np.int64), coo.col.astype(np.int64)
+                self._links = (adj, ii, jj, ii * n + jj)
+            _, ii, jj, link = self._links
             msg, recv = batch.heard()
-            got = np.zeros(len(ii), dtype=bool)
-            if len(msg):
-                key = np.unique(recv * n + batch.src[msg])
-                got = np.isin(ii * n + jj, key)
-            sil = self.pair_silent
-            sil[ii[got], jj[got]] = 0
-            sil[ii[~got], jj[~got]] += 1
+            # which links (i, j) carried a delivery to i from j this round: a pair that is no
+            # link now (the robots moved apart since sending) counts for none
+            heard_at = recv * n + batch.src[msg]
+            self.pair_heard[heard_at] = True
+            got = self.pair_heard[link]
+            self.pair_heard[heard_at] = False
+            # a link's silence: reset where heard, one more round where not
+            silent = np.where(got, 0, self.pair_silent[link] + 1).astype(np.int32)
+            self.pair_silent[link] = silent
             self.silence_seen |= bool((~got).any())
-            hit = ~got & (sil[ii, jj] == limit)
+            hit = silent == limit
             pairs_i, pairs_j = ii[hit], jj[hit]
         return self._presume_failed(pairs_i, pairs_j)
 
