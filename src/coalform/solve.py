@@ -256,7 +256,9 @@ def solve(
     mobility: str | MobilitySpec | None = None,
     radio: str | RadioSpec | None = None,
     network_seed: int | None = None,
-    lossless_rounds: int | None = None,
+    lossless_rounds: int | Outcome | None = None,
+    lossless_seed: int | None = None,
+    survivors_time_limit: float | None = 60.0,
     time_limit: float | None = None,
     memory_limit: int | None = None,
     optimal_value: float | None = None,
@@ -288,8 +290,18 @@ def solve(
         instance the same network seed for a paired comparison.
     lossless_rounds
         The rounds of this algorithm's lossless run, for the default crash window (the first
-        half of them); when needed and not given, that run is made first (same problem, seed
-        and topology, perfect network), and its cost is not part of ``runtime_s``.
+        half of them), or that run's outcome (its rounds when it finished; when it hit a limit
+        or failed, this run reports that status with the message prefixed ``lossless reference
+        run:``, as when the run is made here); when needed and not given, that run is made
+        first (same problem, topology and radio, perfect network, seed ``lossless_seed``), and
+        its cost is not part of ``runtime_s``.
+    lossless_seed
+        The seed of that lossless run (default: ``seed``). The experiment harness gives the
+        run seed of the algorithm's lossless trial on the instance, so every loss and crash
+        level of one algorithm, instance and topology shares one crash window.
+    survivors_time_limit
+        Seconds for the survivors' optimum's MILP (when max-flow and the greedy bound do not
+        settle it); past it the bound is given (``optimal_survivors_proven`` False).
     time_limit, memory_limit
         Wall-clock seconds and bytes; when either is given the run happens in a child process.
     optimal_value, optimal_proven
@@ -315,7 +327,7 @@ def solve(
             f"mobility {specs.mobility} needs a geometric topology (geometric:R), got"
             f" {topology if isinstance(topology, str) else topology.spec!r}"
         )
-    if lossless_rounds is not None and lossless_rounds < 0:
+    if isinstance(lossless_rounds, int) and lossless_rounds < 0:
         raise InvalidParameterError(f"lossless_rounds must be >= 0, got {lossless_rounds}")
     algo = algorithm if isinstance(algorithm, Algorithm) else create(algorithm, dict(params or {}))
     if optimal_value is None:
@@ -339,10 +351,12 @@ def solve(
         return Outcome(status=Status.NOT_APPLICABLE, message=reason, **base)
     algo.check_params(problem)  # InvalidParameterError before any work: bad input, not a row
 
-    def run(specs_now: NetworkSpecs, window: tuple[int, int] | None) -> _Executed | Outcome:
+    def run(
+        specs_now: NetworkSpecs, window: tuple[int, int] | None, seed_now: int | None
+    ) -> _Executed | Outcome:
         if time_limit is None and memory_limit is None:
             try:
-                return _execute(problem, algo, topology, seed, specs_now, network_seed, window)
+                return _execute(problem, algo, topology, seed_now, specs_now, network_seed, window)
             except MemoryError:
                 return Outcome(status=Status.MEMORY, message="out of memory (MemoryError)", **base)
             except CoalformError as exc:
@@ -358,7 +372,7 @@ def solve(
             problem,
             algo,
             topology,
-            seed,
+            seed_now,
             specs_now,
             network_seed,
             window,
@@ -377,15 +391,26 @@ def solve(
 
     window = None
     if not specs.failures.none and specs.failures.at is None:
+        if isinstance(lossless_rounds, Outcome):
+            ref = lossless_rounds
+            if ref.status in (Status.OK, Status.NO_ASSIGNMENT) or ref.allocation is not None:
+                lossless_rounds = ref.rounds
+            else:
+                why = f"lossless reference run: {ref.message}"
+                return Outcome(status=ref.status, message=why, runtime_s=ref.runtime_s, **base)
         if lossless_rounds is None:
-            reference = run(NetworkSpecs(radio=specs.radio), None)
+            reference = run(
+                NetworkSpecs(radio=specs.radio),
+                None,
+                seed if lossless_seed is None else lossless_seed,
+            )
             if isinstance(reference, Outcome):
                 return dataclasses.replace(
                     reference, message=f"lossless reference run: {reference.message}"
                 )
             lossless_rounds = reference.stats.rounds
         window = default_window(lossless_rounds)
-    executed = run(specs, window)
+    executed = run(specs, window, seed)
     if isinstance(executed, Outcome):
         return executed
     result, stats = executed.result, executed.stats
@@ -406,7 +431,9 @@ def solve(
     surv_value, surv_proven, surv_s = optimal_value, base["optimal_proven"], 0.0
     if len(failed):
         t0 = time.perf_counter()
-        surv_value, surv_proven = optimal_utility_survivors(problem, failed)
+        surv_value, surv_proven = optimal_utility_survivors(
+            problem, failed, time_limit=survivors_time_limit
+        )
         surv_s = time.perf_counter() - t0
     checked = check(problem, result.allocation, failed=problem.robot_ids[failed])
     counters: dict[str, Any] = {

@@ -22,11 +22,17 @@ run seed (the defaults leave keys, seeds and spec hashes exactly as they were); 
 seed* (who crashes when, how robots move) is ``derive_seed(base_seed, robots, percent_tasks,
 service_types, services_per_robot, instance, "network", topology)``, shared by every algorithm
 and every condition of an instance: a paired comparison, and nested crash sets across crash
-fractions. Mobility applies to geometric topologies only; other topologies run without it.
+fractions. The default crash window (the first half of the algorithm's lossless run) comes from
+the algorithm's *lossless trial* on the instance, topology and radio (:meth:`Trial.reference`,
+run seed :attr:`Trial.lossless_seed`), not from a lossless run with the crash trial's own seed:
+one window per algorithm, instance and topology, so every loss level of an algorithm faces the
+same crash rounds, and the harness runs that reference once, not once per crash trial.
+Mobility applies to geometric topologies only; other topologies run without it.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import importlib
 import importlib.resources
@@ -199,6 +205,38 @@ class Trial:
     mobility: str = "none"
     radio: str = DEFAULT_RADIO
     network_seed: int = 0
+    lossless_seed: int = 0
+    """The run seed of this algorithm's lossless trial on the instance, topology and radio:
+    the seed of the reference run whose rounds give the default crash window."""
+
+    @property
+    def needs_reference(self) -> bool:
+        """True when the trial's failures draw their crash rounds in the default window (the
+        first half of the algorithm's lossless run), which needs that run's rounds."""
+        from coalform.network.failures import parse_failures
+
+        spec = parse_failures(self.failures)
+        return not spec.none and spec.at is None
+
+    def reference(self) -> Trial | None:
+        """The lossless trial whose rounds give this trial's crash window (this algorithm,
+        instance, topology and radio, no channel effect, failures or mobility, run seed
+        :attr:`lossless_seed`), or None when the trial needs none. It is the very trial the
+        grid runs on the perfect network when its conditions include ``none``: one reference
+        per algorithm, instance and topology, shared by every loss and crash level.
+
+        Examples
+        --------
+        >>> t = next(t for t in load_grid("robustness").trials() if t.failures != "none")
+        >>> ref = t.reference()
+        >>> (ref.channel, ref.failures, ref.run_seed == t.lossless_seed, ref.reference())
+        ('none', 'none', True, None)
+        """
+        if not self.needs_reference:
+            return None
+        return dataclasses.replace(
+            self, channel="none", failures="none", mobility="none", run_seed=self.lossless_seed
+        )
 
     def network(self) -> dict[str, str]:
         """The conditions that differ from the perfect network's defaults."""
@@ -243,6 +281,8 @@ class Trial:
         }
         if self.network():
             doc["network_seed"] = self.network_seed
+        if self.needs_reference:
+            doc["lossless_seed"] = self.lossless_seed  # the crash window's reference run
         text = json.dumps(doc, sort_keys=True).encode()
         return hashlib.sha256(text).hexdigest()[:16]
 
@@ -365,6 +405,7 @@ class Grid:
                         continue
                     for topo, net in ((t, c) for t in self.topologies for c in self.networks(t)):
                         extra = tuple(v for k, v in net.items() if v != _NETWORK_DEFAULTS[k])
+                        radio = tuple(v for v in (net["radio"],) if v != DEFAULT_RADIO)
                         out.append(
                             Trial(
                                 grid=self.name,
@@ -394,6 +435,9 @@ class Grid:
                                 plugins=self.plugins,
                                 network_seed=derive_seed(
                                     self.base_seed, n, p, s, k, i, "network", topo
+                                ),
+                                lossless_seed=derive_seed(
+                                    self.base_seed, n, p, s, k, i, spec.name, *radio
                                 ),
                                 **net,
                             )

@@ -26,15 +26,18 @@ import signal
 import socket
 import subprocess
 import time
-from collections import Counter
+from collections import Counter, OrderedDict
 from collections.abc import Callable, Generator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 from coalform.errors import CoalformError
 from coalform.experiments.grid import Grid, Trial, load_plugins
 from coalform.experiments.store import ResultStore, StoreError
+
+if TYPE_CHECKING:
+    from coalform.outcome import Outcome
 
 __all__ = [
     "RunSummary",
@@ -166,10 +169,82 @@ def _allow_children() -> None:
         proc._config["daemon"] = False
 
 
-def run_trial(trial: Trial) -> dict[str, Any]:
+Reference: TypeAlias = "int | Outcome"
+"""What a crash trial knows of its lossless reference run (:meth:`Trial.reference`): its
+rounds (an int), or its outcome when it hit a limit (an :class:`~coalform.outcome.Outcome`)."""
+
+_REFERENCES: OrderedDict[tuple[str, str], Reference] = OrderedDict()
+"""Lossless reference runs made by this worker process, by the reference trial's key and spec
+hash (its rounds, or its failed outcome), so the crash trials of one algorithm, instance and
+topology pay for that run once per process."""
+_REFERENCES_KEPT = 512
+
+
+def reference_of(row: dict[str, Any]) -> Reference | None:
+    """What a recorded lossless trial's row tells a crash trial: its rounds when it finished
+    (``ok`` or ``no_assignment``), its failure when it hit a limit (``timeout``, ``memory``: the
+    same run under the same limits), else None (the crash trial makes the run itself)."""
+    from coalform.outcome import Outcome, Status
+
+    status = row.get("status")
+    if status in (Status.OK.value, Status.NO_ASSIGNMENT.value) and row.get("rounds") is not None:
+        return int(row["rounds"])
+    if status in (Status.TIMEOUT.value, Status.MEMORY.value):
+        return Outcome(
+            algorithm=str(row.get("algorithm", "")),
+            status=Status(status),
+            message=str(row.get("message") or ""),
+            runtime_s=float(row.get("runtime_s") or 0.0),
+        )
+    return None
+
+
+def _lossless_reference(
+    trial: Trial, problem: Any, topology: Any, opt: float, proven: bool
+) -> Reference:
+    """The lossless reference of ``trial`` (which needs one), made here unless this process
+    made it already: the reference trial's own run, so its rounds equal what that trial
+    records, whichever process runs it and in whatever order."""
+    from coalform.outcome import Status
+    from coalform.solve import solve
+
+    ref = trial.reference()
+    assert ref is not None
+    key = (ref.key, ref.spec_hash)
+    hit = _REFERENCES.get(key)
+    if hit is not None:
+        _REFERENCES.move_to_end(key)
+        return hit
+    out = solve(
+        problem,
+        ref.registry_name,
+        params=dict(ref.params),
+        seed=ref.run_seed,
+        topology=topology,
+        radio=ref.radio,
+        time_limit=ref.time_limit_s,
+        memory_limit=ref.memory_limit_bytes,
+        optimal_value=opt,
+        optimal_proven=proven,
+    )
+    value: Reference = (
+        out.rounds
+        if out.status in (Status.OK, Status.NO_ASSIGNMENT) or out.allocation is not None
+        else out
+    )
+    _REFERENCES[key] = value
+    if len(_REFERENCES) > _REFERENCES_KEPT:
+        _REFERENCES.popitem(last=False)
+    return value
+
+
+def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any]:
     """Run one trial and return its row (every field of the results table but provenance).
 
     Never raises for a trial's own failure: exceptions become ``status = "error"`` rows.
+    A trial whose crash window needs the algorithm's lossless run (:meth:`Trial.reference`)
+    takes ``reference`` (from that trial's recorded row, :func:`reference_of`) or makes that
+    run itself, once per process.
 
     Examples
     --------
@@ -229,6 +304,8 @@ def run_trial(trial: Trial) -> dict[str, Any]:
             topology = parse_topology(
                 trial.topology, problem.n_robots, make_rng(trial.topology_seed)
             )
+        if reference is None and trial.needs_reference:
+            reference = _lossless_reference(trial, problem, topology, opt, proven)
         outcome = solve(
             problem,
             trial.registry_name,
@@ -240,6 +317,9 @@ def run_trial(trial: Trial) -> dict[str, Any]:
             mobility=trial.mobility,
             radio=trial.radio,
             network_seed=trial.network_seed,
+            lossless_rounds=reference if trial.needs_reference else None,
+            lossless_seed=trial.lossless_seed,
+            survivors_time_limit=trial.optimum_time_limit_s,
             time_limit=trial.time_limit_s,
             memory_limit=trial.memory_limit_bytes,
             optimal_value=opt,
@@ -293,7 +373,9 @@ _Finished = tuple[Trial, dict[str, Any] | None, str | None]
 """A finished trial: its row, or None and the infrastructure failure."""
 
 
-def _local(trials: list[Trial], workers: int, retries: int) -> Generator[_Finished, None, None]:
+def _local(
+    trials: list[Trial], workers: int, retries: int, known: dict[str, Reference]
+) -> Generator[_Finished, None, None]:
     """Run trials on a local process pool, at most ``2 * workers`` in flight.
 
     Workers are forked where the platform allows (instant start, no re-import of ``__main__``;
@@ -309,7 +391,17 @@ def _local(trials: list[Trial], workers: int, retries: int) -> Generator[_Finish
         pool.submit(os.getpid).result()  # launches the workers now
         return pool
 
-    return _drive(new_pool(), new_pool, trials, workers, retries)
+    return _drive(new_pool(), new_pool, trials, workers, retries, known)
+
+
+def _reference_keys(trials: list[Trial]) -> dict[str, str]:
+    """Each trial's lossless reference trial's key, for the trials that need one."""
+    out: dict[str, str] = {}
+    for t in trials:
+        ref = t.reference()
+        if ref is not None:
+            out[t.key] = ref.key
+    return out
 
 
 def _drive(
@@ -318,33 +410,60 @@ def _drive(
     trials: list[Trial],
     workers: int,
     retries: int,
+    known: dict[str, Reference],
 ) -> Generator[_Finished, None, None]:
-    queue = [(t, 0) for t in reversed(trials)]
+    """Submit in grid order, except that a crash trial whose lossless reference trial is in
+    this run and unfinished waits for it (the next ready trial goes first): it then gets that
+    trial's rounds (``known``, filled as reference rows arrive) instead of making the run."""
+    refs = _reference_keys(trials)
+    unfinished = {t.key for t in trials}
+    queue = [(t, 0) for t in trials]
     pending: dict[cf.Future[dict[str, Any]], tuple[Trial, int]] = {}
+
+    def next_ready() -> int | None:
+        for i, (t, _) in enumerate(queue):
+            if refs.get(t.key) not in unfinished:
+                return i
+        return None
+
     try:
         while queue or pending:
             while queue and len(pending) < 2 * workers:
-                trial, attempt = queue.pop()
-                pending[pool.submit(run_trial, trial)] = (trial, attempt)
+                i = next_ready()
+                if i is None:
+                    break  # every queued trial waits for a reference in flight
+                trial, attempt = queue.pop(i)
+                ref_key = refs.get(trial.key)
+                given = known.get(ref_key) if ref_key is not None else None
+                pending[pool.submit(run_trial, trial, given)] = (trial, attempt)
             done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
             broken = False
             for fut in done:
                 trial, attempt = pending.pop(fut)
                 try:
-                    yield trial, fut.result(), None
+                    row = fut.result()
                 except cf.process.BrokenProcessPool as exc:
                     broken = True
                     if attempt < retries:
-                        queue.append((trial, attempt + 1))
+                        queue.insert(0, (trial, attempt + 1))
                     else:
+                        unfinished.discard(trial.key)
                         yield trial, None, f"worker process died ({exc})"
+                    continue
                 except Exception as exc:
+                    unfinished.discard(trial.key)
                     yield trial, None, f"{type(exc).__name__}: {exc}"
+                    continue
+                unfinished.discard(trial.key)
+                ref = reference_of(row)
+                if ref is not None:
+                    known[trial.key] = ref
+                yield trial, row, None
             if broken:
                 log.warning("a worker process died; retrying its trials on a fresh pool")
                 for fut, (trial, attempt) in list(pending.items()):
                     fut.cancel()
-                    queue.append((trial, attempt + (0 if fut.cancelled() else 1)))
+                    queue.insert(0, (trial, attempt + (0 if fut.cancelled() else 1)))
                 pending.clear()
                 pool.shutdown(wait=False, cancel_futures=True)
                 pool = new_pool()
@@ -370,14 +489,25 @@ def _connect(address: str, timeout: float = 10.0) -> Any:
         raise SchedulerError(f"cannot reach the Dask scheduler at {address}: {exc}") from exc
 
 
-def _dask(client: Any, trials: list[Trial], retries: int) -> Generator[_Finished, None, None]:
-    """Submit every trial through ``client``; yield results as they complete; close it."""
+def _dask(
+    client: Any, trials: list[Trial], retries: int, known: dict[str, Reference]
+) -> Generator[_Finished, None, None]:
+    """Submit every trial through ``client``; yield results as they complete; close it.
+
+    All at once: a crash trial gets its reference's rounds when that trial was recorded
+    before this run (``known``), else its worker makes the run (once per worker process)."""
     from distributed import as_completed
 
+    refs = _reference_keys(trials)
     try:
         futures = {
             client.submit(
-                run_trial, t, key=f"coalform-trial-{t.spec_hash}", pure=False, retries=retries
+                run_trial,
+                t,
+                known.get(refs[t.key]) if t.key in refs else None,
+                key=f"coalform-trial-{t.spec_hash}",
+                pure=False,
+                retries=retries,
             ): t
             for t in trials
         }
@@ -486,7 +616,10 @@ def run_experiment(
         todo = [t for t in trials if t.key not in done]
         skipped = len(trials) - len(todo)
         log.info("%s: %d trials, %d done, %d to run", grid.name, len(trials), skipped, len(todo))
-        stream = _dask(client, todo, retries) if client else _local(todo, workers, retries)
+        known = _recorded_references(store, todo, done)
+        stream = (
+            _dask(client, todo, retries, known) if client else _local(todo, workers, retries, known)
+        )
         statuses: Counter[str] = Counter()
         failed = 0
         display = _Progress(grid, trials, done, store) if progress else None
@@ -531,6 +664,30 @@ def run_experiment(
         lock.release()
         if client is not None:
             client.close()
+
+
+def _recorded_references(
+    store: ResultStore, todo: list[Trial], done: set[str]
+) -> dict[str, Reference]:
+    """What the recorded lossless reference trials of ``todo``'s crash trials tell them."""
+    wanted = {ref for ref in _reference_keys(todo).values() if ref in done}
+    if not wanted:
+        return {}
+    frame = store.frame()
+    rows = frame[frame["key"].isin(wanted)]
+    known: dict[str, Reference] = {}
+    for row in rows.to_dict("records"):
+        ref = reference_of({k: (None if _isna(v) else v) for k, v in row.items()})
+        if ref is not None:
+            known[str(row["key"])] = ref
+    return known
+
+
+def _isna(value: Any) -> bool:
+    try:
+        return bool(value != value)  # NaN (pandas' missing value for numbers)
+    except (TypeError, ValueError):
+        return False
 
 
 class _Progress:
