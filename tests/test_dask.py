@@ -53,7 +53,14 @@ PLUGIN = textwrap.dedent(
     '''
 )
 
-TIMING = {"runtime_s", "critical_path_s", "trial_wall_s", "generate_s", "optimum_s"}
+TIMING = {
+    "runtime_s",
+    "critical_path_s",
+    "trial_wall_s",
+    "trial_cpu_s",
+    "generate_s",
+    "optimum_s",
+}
 PROVENANCE = {"worker", "finished_at", "run_id", "version", "commit"}
 
 

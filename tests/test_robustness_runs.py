@@ -73,7 +73,15 @@ GRID = [
     'reason = "one service type"',
 ]
 
-VOLATILE = {"trial_wall_s", "finished_at", "worker", "run_id", "generate_s", "optimum_s"}
+VOLATILE = {
+    "trial_wall_s",
+    "trial_cpu_s",
+    "finished_at",
+    "worker",
+    "run_id",
+    "generate_s",
+    "optimum_s",
+}
 """Row fields that are timings or provenance, not results."""
 
 

@@ -23,7 +23,7 @@ and ``[[algorithms]]`` is optional)::
     radio = "latency=2ms,rate=250kbps"   #   other topologies run with mobility "none" only)
     time_limit = "10min"                 # seconds, or "90s", "10min", "12h"
     memory_limit = "8GB"                 # bytes or "512MiB", "8GB"; optional
-    optimum_time_limit = 60              # the MILP's limit for unachievable missions
+    optimum_time_limit = 60              # the MILP's limit (optimum, survivors' optimum)
     plugins = ["my_algorithms.py"]       # modules or files (relative to the grid) that
                                          # register extra algorithms
     [[algorithms]]

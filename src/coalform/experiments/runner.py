@@ -160,6 +160,17 @@ def _instance(
     return problem, t1 - t0, float(value), bool(proven), time.perf_counter() - t1
 
 
+def _cpu_s() -> float:
+    """CPU seconds of this thread (the process where threads cannot be told apart) and of the
+    child processes it has waited for: a trial's cost whatever the machine's load (on a
+    multi-threaded Dask worker, children that other threads waited for count too)."""
+    import resource
+
+    who = getattr(resource, "RUSAGE_THREAD", resource.RUSAGE_SELF)
+    own, kids = resource.getrusage(who), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
 def _allow_children() -> None:
     """Let a daemonic worker process (Dask's default) start the limited child process."""
     proc: Any = mp.current_process()
@@ -261,6 +272,7 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
 
     _allow_children()
     t0 = time.perf_counter()
+    cpu0 = _cpu_s()
     row: dict[str, Any] = {
         "key": trial.key,
         "spec_hash": trial.spec_hash,
@@ -337,6 +349,7 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
     if outcome.params:
         row["params"] = json.dumps(dict(outcome.params), sort_keys=True, default=str)
     row["trial_wall_s"] = time.perf_counter() - t0
+    row["trial_cpu_s"] = _cpu_s() - cpu0
     row["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
     return row
 

@@ -15,7 +15,7 @@ that drops or changes a planned trial is refused with :class:`GridMismatchError`
 database for it.
 
 **Older databases.** A column added since a database was created (``extras``, added after coalform
-0.1.0) is added, empty, when the database is opened; its old rows read
+0.1.0; ``trial_cpu_s``) is added, empty, when the database is opened; its old rows read
 as NULL there (``extras`` is ``None`` in :meth:`ResultStore.frame`). Such columns are always
 nullable, so opening never rewrites or refuses old rows; only a newer *schema version* is
 refused.
@@ -85,6 +85,7 @@ TRIAL_COLUMNS: tuple[tuple[str, str], ...] = (
 
 PROVENANCE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("trial_wall_s", "real"),
+    ("trial_cpu_s", "real"),
     ("generate_s", "real"),
     ("optimum_s", "real"),
     ("worker", "text"),
