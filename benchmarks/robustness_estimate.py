@@ -22,6 +22,7 @@ The sample database is resumable like any other (rerun the same command; a large
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import sys
 import tempfile
@@ -55,29 +56,66 @@ def sample_grid(profile: str, instances: int, cap: str, out_dir: Path) -> Path:
     return path
 
 
-def trial_cost(frame: pd.DataFrame, limit: float | None) -> pd.Series:
-    """Each sampled trial's wall time, had it run under ``limit`` seconds (None: as measured).
+def _inherited(frame: pd.DataFrame) -> pd.Series:
+    """Crash trials that reported their lossless reference's limit without running (the
+    coordinator gave them that trial's timeout): they cost their own short wall time."""
+    msg = frame["message"].fillna("").astype(str)
+    rt = pd.to_numeric(frame["runtime_s"], errors="coerce").fillna(0.0)
+    return msg.str.startswith("lossless reference run:") & (frame["trial_wall_s"] < rt)
 
-    The algorithm's own time is ``runtime_s`` (a timeout's is its elapsed time); what the
-    trial spends besides it (generation, optimum, reference run, process start) is kept.
+
+def profile_limits(profile: str, frame: pd.DataFrame) -> pd.Series:
+    """Each sampled trial's limit in the profile itself (its algorithm's, else the top-level)."""
+    by_label = {t.algorithm: t.time_limit_s for t in load_grid(profile).trials()}
+    return frame["algorithm"].map(by_label).astype(float)
+
+
+def trial_cost(
+    frame: pd.DataFrame, limit: float | pd.Series | None, *, cpu: bool = False
+) -> pd.Series:
+    """Each sampled trial's cost in seconds, had it run under ``limit`` seconds (None: as
+    measured).
+
+    ``cpu=False``: wall time (``trial_wall_s``), which grows with the load; the algorithm's own
+    time is ``runtime_s`` (a timeout's is its elapsed time) and what the trial spends besides it
+    (generation, optimum, reference run, process start) is kept. ``cpu=True``: CPU seconds
+    (``trial_cpu_s``), what the trial would take on an idle core, except that a timeout is
+    charged at least its limit (on an idle core it runs until the limit too).
     """
     wall = frame["trial_wall_s"].astype(float)
+    rt = pd.to_numeric(frame["runtime_s"], errors="coerce").fillna(0.0).astype(float)
+    inherited = _inherited(frame)
+    if cpu:
+        used = pd.to_numeric(frame["trial_cpu_s"], errors="coerce").astype(float)
+        used = used.fillna(wall)
+        own_limit = frame["time_limit_s"].astype(float)
+        if limit is not None:
+            own_limit = np.minimum(own_limit, limit)
+            used = np.minimum(used, limit + (wall - rt).clip(lower=0.0))
+        timeout = (frame["status"] == "timeout") & ~inherited
+        if limit is not None:
+            timeout |= (rt > limit) & ~inherited
+        return used.where(~timeout, np.maximum(used, own_limit))
     if limit is None:
         return wall
-    rt = pd.to_numeric(frame["runtime_s"], errors="coerce").fillna(0.0).astype(float)
     fixed = (wall - rt).clip(lower=0.0)
-    return fixed + np.minimum(rt, limit)
+    return (fixed + np.minimum(rt, limit)).where(~inherited, wall)
 
 
 def estimate(
-    profile: str, frame: pd.DataFrame, workers: int, limit: float | None
+    profile: str,
+    frame: pd.DataFrame,
+    workers: int,
+    limit: float | pd.Series | None,
+    *,
+    cpu: bool = False,
 ) -> tuple[pd.DataFrame, pd.DataFrame, float]:
     """Per-cell and per-algorithm core-hours of the full profile, and its wall hours."""
     full = load_grid(profile)
     keys = [tuple(getattr(t, f) for f in CELL) for t in full.trials()]
     planned = pd.Series(1, index=pd.MultiIndex.from_tuples(keys, names=CELL))
     planned = planned.groupby(level=CELL).sum()
-    df = frame.assign(cost=trial_cost(frame, limit))
+    df = frame.assign(cost=trial_cost(frame, limit, cpu=cpu))
     df["slow"] = (df["status"] == "timeout") | (
         limit is not None and (pd.to_numeric(df["runtime_s"], errors="coerce") > limit)
     )
@@ -120,6 +158,9 @@ def main() -> int:
     frame = ResultStore(args.db).frame()
     profile_limit = load_grid(args.profile).time_limit_s
     print(f"sample: {len(frame)} trials, cap {cap:g} s; the profile's limit {profile_limit:g} s")
+    own = profile_limits(args.profile, frame)
+    if (own > frame["time_limit_s"].astype(float)).any():
+        print("some of the profile's limits exceed the sample's cap: estimates are lower bounds")
     per, by, wall_h = estimate(args.profile, frame, args.workers, None)
     print(by.round(3).to_string())
     print(
@@ -142,6 +183,28 @@ def main() -> int:
             f"limit {limit:g} s: {by_l['core_h'].sum():.2f} core-hours, about {wall_l:.2f} h on "
             f"{args.workers} workers"
         )
+    _, by_p, wall_p = estimate(args.profile, frame, args.workers, own)
+    print(
+        f"the profile's own limits: {by_p['core_h'].sum():.2f} core-hours, about {wall_p:.2f} h"
+        f" on {args.workers} workers"
+    )
+    if frame["trial_cpu_s"].notna().any():
+        per_c, by_c, wall_c = estimate(args.profile, frame, args.workers, own, cpu=True)
+        print(
+            f"\nCPU under the profile's limits (trial_cpu_s; a timeout charged its limit): "
+            f"{by_c['core_h'].sum():.2f} core-hours, about {wall_c:.2f} h on {args.workers} "
+            "idle cores"
+        )
+        print(by_c.round(3).to_string())
+        top_c = per_c.sort_values("core_s", ascending=False).head(8)
+        print("\ncells that dominate (CPU core-hours of the full profile):")
+        print(
+            (top_c[["trials", "wall", "timeouts", "core_s"]].assign(core_s=top_c.core_s / 3600))
+            .rename(columns={"wall": "cpu", "core_s": "core_h"})
+            .round(3)
+            .to_string()
+        )
+    print(f"\nload average now: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0
 
 
