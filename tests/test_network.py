@@ -670,19 +670,38 @@ def test_outcome_reports_the_network_fields() -> None:
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 10_000), st.floats(0.05, 0.5))
-def test_the_survivors_fast_path_equals_the_exact_milp(seed: int, fraction: float) -> None:
-    from coalform.optimal import optimal
+def test_the_survivors_optimum_equals_brute_force(seed: int, fraction: float) -> None:
     from coalform.problem import Problem
-    from coalform.survivors import greedy_lower_bound, lp_upper_bound, survivors_optimum
+    from coalform.survivors import survivors_optimum
 
-    p = generate(24, 50, 3, 2, seed=seed)
+    p = generate(16, 50, 3, 2, seed=seed)
     rng = np.random.default_rng(seed)
-    keep = rng.random(24) >= fraction
+    keep = rng.random(16) >= fraction
     sub = Problem.from_arrays(p.capability[keep], p.requirements, p.utilities)
-    exact = optimal(sub, method="milp", time_limit=None, cache=False)
     value, proven, _ = survivors_optimum(sub)
-    assert proven and value == exact.utility
-    assert greedy_lower_bound(sub) <= exact.utility <= lp_upper_bound(sub) + 1e-6
+    assert proven and value == _brute_force_utility(sub)
+
+
+def _brute_force_utility(problem: Any) -> int:
+    """The best utility over every subset of tasks that the type flow can staff at once."""
+    import itertools
+
+    from coalform.optimal import type_service_flow
+    from coalform.problem import Problem
+
+    best, m = 0, problem.n_tasks
+    for size in range(m, 0, -1):
+        for keep in itertools.combinations(range(m), size):
+            idx = list(keep)
+            util = int(problem.utilities[idx].sum())
+            if util <= best:
+                continue
+            sub = Problem.from_arrays(
+                problem.capability, problem.requirements[idx], problem.utilities[idx]
+            )
+            if type_service_flow(sub)[0] == int(sub.requirements.sum()):
+                best = util
+    return best
 
 
 def test_engine_reliable_is_a_deployment_fact() -> None:

@@ -159,10 +159,10 @@ def fake_milp(status: int, x: np.ndarray | None, dual: float, message: str = "fa
 
 
 def test_time_limited_milp_reports_a_negated_dual_bound(monkeypatch) -> None:
-    # one robot of one type; tasks u=5 and u=7 each need it; variables x(task 0), x(task 1), y0, y1
+    # one robot of one type; tasks u=5 and u=7 each need it; variables f(type 0, service 0), y0, y1
     problem = Problem.from_arrays(np.ones((1, 1), bool), np.array([[1], [1]]), [5, 7])
     # time limit reached with the incumbent "task 0" (value 5) and dual bound -7.4 (minimising)
-    monkeypatch.setattr(optimal_module, "milp", fake_milp(1, np.array([1, 0, 1, 0.0]), -7.4))
+    monkeypatch.setattr(optimal_module, "milp", fake_milp(1, np.array([1, 1, 0.0]), -7.4))
     sol = optimal(problem, method="milp", cache=False)
     assert (sol.utility, sol.proven, sol.bound) == (5, False, 7)
     assert check(problem, sol.allocation).utility == 5
@@ -174,16 +174,16 @@ def test_time_limited_milp_reports_a_negated_dual_bound(monkeypatch) -> None:
     monkeypatch.setattr(optimal_module, "milp", fake_milp(1, None, float("nan")))
     assert optimal(problem, method="milp", cache=False).bound == 12
     # "optimal" status whose bound is not closed is not a proof
-    monkeypatch.setattr(optimal_module, "milp", fake_milp(0, np.array([1, 0, 1, 0.0]), -6.5))
+    monkeypatch.setattr(optimal_module, "milp", fake_milp(0, np.array([1, 1, 0.0]), -6.5))
     sol = optimal(problem, method="milp", cache=False)
     assert (sol.utility, sol.proven, sol.bound) == (5, False, 6)
 
 
 def test_a_real_time_limit_gives_a_consistent_answer() -> None:
     """Either proven, or the bound covers the value; the allocation reaches the value."""
-    problem = drop_robots(generate(1000, 10, 10, 5, seed=3), 100)  # ~10 s to prove
+    problem = drop_robots(generate(1000, 50, 10, 5, seed=3), 100)  # ~0.1 s to prove
     start = time.perf_counter()
-    sol = optimal(problem, time_limit=0.2, cache=False)
+    sol = optimal(problem, time_limit=0.005, cache=False)
     assert time.perf_counter() - start < 5
     assert sol.method == "milp" and not sol.proven
     assert int(problem.utilities.sum()) >= sol.bound >= sol.utility

@@ -3,10 +3,16 @@
 * Achievable missions (every task can be staffed at once): a max-flow over robots aggregated by
   identical service sets (source -> robot type -> service -> sink) saturates the total demand;
   the optimum is then the sum of all utilities, proven, in polynomial time.
-* Otherwise: an exact integer program (scipy's HiGHS MILP) over the same aggregation,
-  ``x[T, j, s]`` robots of type ``T`` doing service ``s`` for task ``j`` and ``y[j]`` whether
-  task ``j`` is complete, maximising ``sum u_j y_j``; with a time limit, reporting whether the
-  value is proven optimal or only bounded.
+* Otherwise: an exact integer program (scipy's HiGHS MILP) over the same aggregation: ``y[j]``
+  whether task ``j`` is staffed (binary) and ``f[T, s]`` robots of type ``T`` doing service
+  ``s`` (continuous), maximising ``sum u_j y_j`` subject to ``sum_s f[T, s] <= |T|`` and
+  ``sum_T f[T, s] = sum_j n_{j,s} y_j``. Slots of one service are interchangeable, so these
+  per-service totals are all a selection must satisfy, and for fixed ``y`` the rest is a
+  transportation problem with an integral polytope: only the ``y`` need be integers. (An
+  earlier formulation with one variable per type and *(task, service) pair* had the same
+  relaxation but hundreds of times the variables: 10 to 28 s against 0.05 to 0.2 s at 1,000
+  robots, (10,5), 5 % of the robots removed.) With a time limit, it reports whether the value
+  is proven optimal or only bounded.
 """
 
 from __future__ import annotations
@@ -29,7 +35,14 @@ from coalform.problem.model import Problem
 if TYPE_CHECKING:
     pass
 
-__all__ = ["Optimal", "OptimalParams", "OptimalSolution", "optimal", "type_service_flow"]
+__all__ = [
+    "Optimal",
+    "OptimalParams",
+    "OptimalSolution",
+    "optimal",
+    "selection_program",
+    "type_service_flow",
+]
 
 Method = Literal["auto", "flow", "milp"]
 
@@ -127,32 +140,42 @@ def _allocate_from_type_flow(problem: Problem, f: NDArray[np.int64]) -> Allocati
     return Allocation(task, service)
 
 
-def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
-    """The integer program over robot types; see the module docstring."""
+def selection_program(
+    types: NDArray[np.bool_],
+    counts: NDArray[np.int64],
+    requirements: NDArray[np.int64],
+    utilities: NDArray[np.float64] | NDArray[np.int64],
+    *,
+    time_limit: float | None,
+) -> tuple[NDArray[np.bool_] | None, int, bool, str]:
+    """Which tasks to staff, exactly: the integer program aggregated by robot type and by
+    service (the module docstring), solved by HiGHS.
+
+    ``types[T]`` is the service set of robot type ``T`` and ``counts[T]`` its number of robots.
+    Returns ``(keep, bound, solved, message)``: the tasks of the best selection found (``None``
+    when the solver found none), the proven upper bound on its utility (rounded down, utilities
+    being integers) and whether the solver reports the selection optimal. The ``y`` are the only
+    integer variables: for a fixed selection the flow constraints are a transportation problem
+    with integer data, whose polytope is integral, so a fractional ``f`` can always be realised
+    robot by robot (:func:`type_service_flow` on the selected tasks does it).
+    """
     import scipy.sparse as sp
     from scipy.optimize import Bounds, LinearConstraint
 
-    types, type_of, counts = problem.robot_types
-    req, util = problem.requirements, problem.utilities
-    m = problem.n_tasks
-    total = int(util.sum())
-    tj, ts = np.nonzero(req)  # demanded (task, service) pairs
-    # x variables: (type, pair) where the type offers the pair's service
-    pt, pp = np.nonzero(types[:, ts])
-    nx_, ny = len(pt), m
-    # scipy minimises: the objective is -sum u_j y_j.
-    c = np.concatenate([np.zeros(nx_), -util.astype(float)])
-    ub = np.concatenate([np.minimum(counts[pt], req[tj[pp], ts[pp]]), np.ones(ny)])
-    a_type = sp.csr_array((np.ones(nx_), (pt, np.arange(nx_))), shape=(len(counts), nx_ + ny))
-    # sum_T x[T, (j, s)] = n_{j,s} y_j: a complete task gets exactly its robots, others none.
-    rows = np.concatenate([pp, np.arange(len(tj))])
-    cols = np.concatenate([np.arange(nx_), nx_ + tj])
-    vals = np.concatenate([np.ones(nx_), -req[tj, ts].astype(float)])
-    a_pair = sp.csr_array((vals, (rows, cols)), shape=(len(tj), nx_ + ny))
-    constraints = [
-        LinearConstraint(a_type, -np.inf, counts.astype(float)),
-        LinearConstraint(a_pair, 0.0, 0.0),
-    ]
+    m, S = requirements.shape
+    util = np.asarray(utilities, dtype=float)
+    total = math.floor(float(util.sum()) + 1e-6)
+    tt, ts = np.nonzero(types)  # f[T, s]: robots of type T doing service s (T offers s)
+    nf = len(tt)
+    # scipy minimises: the objective is -sum u_j y_j; variables [f..., y...].
+    c = np.concatenate([np.zeros(nf), -util])
+    a_type = sp.csr_array((np.ones(nf), (tt, np.arange(nf))), shape=(len(counts), nf + m))
+    # per service s: sum_T f[T, s] = sum_j n_{j,s} y_j (the staffed tasks get exactly their robots)
+    jj, ss = np.nonzero(requirements)
+    rows = np.concatenate([ts, ss])
+    cols = np.concatenate([np.arange(nf), nf + jj])
+    vals = np.concatenate([np.ones(nf), -requirements[jj, ss].astype(float)])
+    a_svc = sp.csr_array((vals, (rows, cols)), shape=(S, nf + m))
     # mip_rel_gap=0: HiGHS's default relative gap (1e-4) would call a solution "optimal" that
     # may be a few utility units short on large problems; we only report proofs.
     options: dict[str, Any] = {"disp": False, "mip_rel_gap": 0.0}
@@ -160,9 +183,12 @@ def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
         options["time_limit"] = float(time_limit)
     res = milp(
         c,
-        integrality=np.ones(nx_ + ny),
-        bounds=Bounds(np.zeros(nx_ + ny), ub),
-        constraints=constraints,
+        integrality=np.concatenate([np.zeros(nf), np.ones(m)]),
+        bounds=Bounds(np.zeros(nf + m), np.concatenate([counts[tt].astype(float), np.ones(m)])),
+        constraints=[
+            LinearConstraint(a_type, -np.inf, counts.astype(float)),
+            LinearConstraint(a_svc, 0.0, 0.0),
+        ],
         options=options,
     )
     # mip_dual_bound is a lower bound on the minimised -utility: its negation bounds the
@@ -172,42 +198,51 @@ def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
     if dual is not None and math.isfinite(float(dual)):
         bound = min(total, math.floor(-float(dual) + 1e-6))
     if res.x is None:
+        return None, bound, False, str(res.message)
+    keep = np.asarray(np.rint(res.x[nf:]) > 0, dtype=bool)
+    return keep, bound, res.status == 0, str(res.message)
+
+
+def _milp(problem: Problem, time_limit: float | None) -> OptimalSolution:
+    """The integer program over robot types and services; see the module docstring."""
+    types, _, counts = problem.robot_types
+    req, util = problem.requirements, problem.utilities
+    keep, bound, solved, message = selection_program(
+        types, counts, req, util, time_limit=time_limit
+    )
+    if keep is None or not keep.any():
+        proven = keep is not None and solved and bound <= 0
         return OptimalSolution(
-            0, False, bound, "milp", Allocation.empty(problem.n_robots), str(res.message)
+            0, proven, 0 if proven else bound, "milp", Allocation.empty(problem.n_robots), message
         )
-    x = np.rint(res.x).astype(np.int64)
-    y = x[nx_:] > 0
-    utility = int(util[y].sum())
-    proven = res.status == 0 and utility >= bound
-    # Realise the aggregated solution robot by robot: type t gives x robots to each pair.
-    n = problem.n_robots
-    task = np.full(n, UNASSIGNED, dtype=np.int64)
-    service = np.full(n, UNASSIGNED, dtype=np.int64)
-    order, starts = group_by(type_of, len(counts))
-    used = np.zeros(len(counts), dtype=np.int64)
-    for k in np.flatnonzero(x[:nx_]).tolist():
-        t, pair = pt[k], pp[k]
-        if not y[tj[pair]]:
-            continue
-        robots = order[starts[t] + used[t] : starts[t] + used[t] + x[k]]
-        used[t] += x[k]
-        task[robots], service[robots] = tj[pair], ts[pair]
+    # Realise the selection robot by robot: a max-flow over the selected tasks' demand.
+    sub = Problem.from_arrays(problem.capability, req[keep], util[keep])
+    value, f = type_service_flow(sub)
+    sub_alloc = _allocate_from_type_flow(sub, f)
+    kept = np.flatnonzero(keep)
+    task = np.where(sub_alloc.task >= 0, kept[np.maximum(sub_alloc.task, 0)], UNASSIGNED)
     # Value what was realised, not what the solver's y says: a rounding slip would otherwise
     # report a utility that the allocation does not reach.
     staffed = np.zeros_like(req)
     on = task != UNASSIGNED
-    np.add.at(staffed, (task[on], service[on]), 1)
-    realised = int(util[np.all(staffed >= req, axis=1)].sum())
-    if realised != utility:
-        log.warning("MILP solution realised to %d utility, solver said %d", realised, utility)
-        utility, proven = realised, False
+    np.add.at(staffed, (task[on], sub_alloc.service[on]), 1)
+    complete = np.all(staffed >= req, axis=1)
+    utility = int(util[complete].sum())
+    if value != int(req[keep].sum()) or utility != int(util[keep].sum()):
+        log.warning(
+            "MILP selection realised to %d utility, solver said %d", utility, util[keep].sum()
+        )
+        solved = False
+    task[on & ~complete[np.maximum(task, 0)]] = UNASSIGNED
+    service = np.where(task >= 0, sub_alloc.service, UNASSIGNED)
+    proven = solved and utility >= bound
     return OptimalSolution(
         utility,
         bool(proven),
         utility if proven else max(bound, utility),
         "milp",
-        Allocation(task, service),
-        str(res.message),
+        Allocation(task.astype(np.int64), service.astype(np.int64)),
+        message,
     )
 
 

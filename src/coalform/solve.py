@@ -67,9 +67,8 @@ def optimal_utility_survivors(
     problem: Problem, failed: Sequence[int] | np.ndarray, *, time_limit: float | None = 60.0
 ) -> tuple[float, bool]:
     """``(value, proven)`` of the optimum over the robots not in ``failed`` (robot positions):
-    :func:`coalform.survivors.survivors_optimum` (max-flow; else a greedy lower bound meeting
-    the LP bound; else the exact MILP, whose bound is given when it is not proven within
-    ``time_limit``). Cached per process by problem and failed set, so every algorithm facing
+    :func:`coalform.survivors.survivors_optimum` (max-flow; else the exact MILP, whose bound is
+    given when it is not proven within ``time_limit``). Cached per process by problem and failed set, so every algorithm facing
     one failure draw pays for it once.
 
     Examples
