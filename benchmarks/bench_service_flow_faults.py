@@ -15,7 +15,7 @@ median (max) communication of the faulty run over the lossless run of the same p
 algorithm, and the median time of the survivors' optimum (the reference's cost, apart).
 
     python benchmarks/bench_service_flow_faults.py [--robots 1000] [--instances 3]
-        [--cells 10,5,10 ...] [--topologies complete geometric] [--mobility-only]
+        [--cells 10,5,10 ...] [--topologies complete geometric] [--mobility-only | --static-only]
 """
 
 from __future__ import annotations
@@ -95,6 +95,7 @@ def main() -> None:
     ap.add_argument("--cells", nargs="+", default=None, help="pct,S,k e.g. 10,10,5")
     ap.add_argument("--topologies", nargs="+", default=["complete", "geometric"])
     ap.add_argument("--mobility-only", action="store_true")
+    ap.add_argument("--static-only", action="store_true", help="no mobile rows")
     args = ap.parse_args()
     cells = [tuple(int(x) for x in c.split(",")) for c in args.cells] if args.cells else CELLS
     print(f"load average: {os.getloadavg()}")
@@ -111,7 +112,7 @@ def main() -> None:
                 topo = "complete" if net == "complete" else RADIUS.get(n, "geometric:0.1")
                 runs = [_run(n, cell, topo, seed, None) for seed in range(args.instances)]
                 print(_row(f"{n} {cell[0]}% ({cell[1]},{cell[2]}) {topo}", runs), flush=True)
-            if n == 1000:
+            if n == 1000 and not args.static_only:
                 runs = [
                     _run(n, cell, "geometric:0.1", seed, "waypoint:0.01")
                     for seed in range(args.instances)

@@ -134,6 +134,21 @@ def test_readmission_recalls_idle_robots_behind_a_full_service():
             assert np.flatnonzero(complete).tolist() == [0, 1, 2, 4], (drop, seed)
 
 
+@settings(max_examples=40, deadline=None)
+@given(any_problem(), st.sampled_from(["none", "retransmit"]), st.integers(0, 5))
+def test_exact_selection_is_optimal_on_any_problem(problem, recovery, seed):
+    """drop=exact (default): on a perfect network the leader's selection is the optimum, on
+    any problem (achievable or not), with either protocol."""
+    result, _ = _run(problem, seed=seed, recovery=recovery)
+    _only_complete_tasks(problem, result)
+    assert not result.round_cap_hit
+    best = optimal(problem, method="milp", cache=False)
+    assert best.proven
+    assert check(problem, result.allocation).utility == best.utility
+    if best.method == "flow" or best.utility == int(problem.utilities.sum()):
+        assert result.extras["selections"] == 0
+
+
 def test_unachievable_drops_the_cheapest_task():
     # three robots each offering service 0 only; tasks need 2 and 2 robots: only one fits,
     # the one of higher utility per slot (task 1) must stay
@@ -153,11 +168,16 @@ def test_readmission_recovers_a_task_dropped_too_early():
     problem = Problem.from_arrays(
         np.array([[1, 1], [1, 0]], bool), np.array([[1, 0], [3, 1]]), [7, 41]
     )
-    result, _ = _run(problem)
+    result, _ = _run(problem, drop="cheapest")
     assert check(problem, result.allocation).utility == 7
     assert result.extras["readmitted_tasks"] == 1
-    off, _ = _run(problem, readmit=False)
+    off, _ = _run(problem, drop="cheapest", readmit=False)
     assert check(problem, off.allocation).utility == 0
+    # drop=exact (default): the leader's selection keeps task 0 at once, nothing to re-admit
+    for recovery in ("none", "retransmit"):
+        exact, _ = _run(problem, recovery=recovery)
+        assert check(problem, exact.allocation).utility == 7
+        assert exact.extras["selections"] == 1 and exact.extras["readmit_attempts"] == 0
 
 
 def test_service_nobody_offers_and_surplus_robots():
@@ -293,6 +313,8 @@ def test_reproducible_and_registered():
         "rto",
         "retries",
         "repeats",
+        "select_nodes",
+        "select_time",
     }
 
 

@@ -147,6 +147,7 @@ def selection_program(
     utilities: NDArray[np.float64] | NDArray[np.int64],
     *,
     time_limit: float | None,
+    node_limit: int | None = None,
 ) -> tuple[NDArray[np.bool_] | None, int, bool, str]:
     """Which tasks to staff, exactly: the integer program aggregated by robot type and by
     service (the module docstring), solved by HiGHS.
@@ -154,7 +155,8 @@ def selection_program(
     ``types[T]`` is the service set of robot type ``T`` and ``counts[T]`` its number of robots.
     Returns ``(keep, bound, solved, message)``: the tasks of the best selection found (``None``
     when the solver found none), the proven upper bound on its utility (rounded down, utilities
-    being integers) and whether the solver reports the selection optimal. The ``y`` are the only
+    being integers) and whether the solver reports the selection optimal. ``node_limit`` bounds
+    the branch-and-bound nodes (deterministic, unlike ``time_limit``). The ``y`` are the only
     integer variables: for a fixed selection the flow constraints are a transportation problem
     with integer data, whose polytope is integral, so a fractional ``f`` can always be realised
     robot by robot (:func:`type_service_flow` on the selected tasks does it).
@@ -181,6 +183,8 @@ def selection_program(
     options: dict[str, Any] = {"disp": False, "mip_rel_gap": 0.0}
     if time_limit is not None:
         options["time_limit"] = float(time_limit)
+    if node_limit is not None:
+        options["node_limit"] = int(node_limit)
     res = milp(
         c,
         integrality=np.concatenate([np.zeros(nf), np.ones(m)]),

@@ -9,8 +9,11 @@ its tasks' requirements. Robots of one service are interchangeable, so each serv
 fills its tasks' slots in any order and tells every robot its task. On the paper's achievable
 missions this is a perfect matching of robots to slots, so every task is complete and the
 utility is optimal. Where the demand cannot be met (any other problem), the flow is maximal;
-each short service asks its tasks for their utility and drops the ones worth least per missing
-slot, and the flow resumes; only complete tasks are ever staffed.
+the leader service then chooses the tasks to staff from the services' census (``drop=exact``:
+an integer program over the demand records and the robots counted by service set, so the
+result is the optimum over the registered robots), or each short service drops its tasks worth
+least per missing slot (``drop=cheapest``), and the flow resumes; only complete tasks are ever
+staffed.
 
 Agents and what they know: robot ``i`` knows its services (row ``i`` of the capability matrix);
 task agent ``j`` knows its requirements and utility; service agent ``s`` knows its service type
@@ -195,6 +198,28 @@ def _message_types(mask_words: int = 1) -> dict[str, MessageType]:
             doc="service -> task: the robots doing this service for it",
         ),
         message_type("sf-dismiss", _T, _R, doc="incomplete task -> its robots: released"),
+        message_type(
+            "sf-census",
+            _S,
+            _S,
+            items={"task": "int", "count": "int", "utility": "float", "live": "bool"},
+            doc="drop=exact: service -> the leader service: its demand records",
+        ),
+        message_type(
+            "sf-census-robots",
+            _S,
+            _S,
+            items={**masks, "count": "int"},
+            doc="drop=exact: service -> the leader service: the robots it holds, counted by "
+            "service set",
+        ),
+        message_type(
+            "sf-select",
+            _S,
+            _S,
+            items={"task": "int"},
+            doc="drop=exact: the leader -> every service: the tasks left out (the rest are live)",
+        ),
     ]
     return {t.name.removeprefix("sf-"): t for t in specs}
 
@@ -245,12 +270,29 @@ class ServiceFlowParams:
         },
     )
 
-    drop: Literal["cheapest", "cover"] = field(
-        default="cheapest",
+    drop: Literal["exact", "cheapest", "cover"] = field(
+        default="exact",
         metadata={
-            "doc": "when the demand cannot all be met: 'cheapest' drops, per phase, the one task "
-            "of least utility per missing slot over all short services; 'cover' drops at every "
-            "short service at once its cheapest tasks covering its shortage (fewer rounds)"
+            "doc": "when the demand cannot all be met: 'exact' (default) has the leader service "
+            "choose the best set of tasks its registered robots can staff (an integer program "
+            "over the services' demand records and robot counts by service set); 'cheapest' "
+            "drops, per phase, the one task of least utility per missing slot over all short "
+            "services; 'cover' drops at every short service at once its cheapest tasks covering "
+            "its shortage (fewer rounds)"
+        },
+    )
+    select_nodes: int = field(
+        default=20_000,
+        metadata={
+            "doc": "drop=exact: branch-and-bound nodes the leader's integer program may explore "
+            "(a deterministic budget); past it the best selection found is used"
+        },
+    )
+    select_time: float = field(
+        default=60.0,
+        metadata={
+            "doc": "drop=exact: wall-clock seconds the leader's integer program may take, a "
+            "safety net behind select_nodes (the only limit that depends on the machine)"
         },
     )
 
@@ -293,6 +335,10 @@ class ServiceFlowParams:
                 raise InvalidParameterError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.retries < 0:
             raise InvalidParameterError(f"retries must be >= 0, got {self.retries}")
+        if self.select_nodes < 1:
+            raise InvalidParameterError(f"select_nodes must be >= 1, got {self.select_nodes}")
+        if not self.select_time > 0:
+            raise InvalidParameterError(f"select_time must be > 0, got {self.select_time}")
         floor = _SETUP_ROUNDS + _FINISH_ROUNDS
         if self.max_rounds < floor:
             raise InvalidParameterError(f"max_rounds must be >= {floor}, got {self.max_rounds}")
@@ -366,6 +412,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self.s_view_h = np.zeros((S, S), dtype=_I64)  # row s: the heights s has heard
         self.s_view_x = np.zeros((S, S), dtype=_I64)  # row s: the excesses s heard this round
         self.s_member = np.full(n, -1, dtype=_I64)
+        self.s_spare = np.full(n, -1, dtype=_I64)  # drop=exact: robot -> service holding it spare
         self.s_caps = np.zeros((n, S), dtype=bool)
         self.s_excess = np.zeros(S, dtype=_I64)  # own excess, as of the last relabel round
         self.relabels = 0
@@ -375,6 +422,11 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self.drop_phases = 0
         self.readmitted = 0
         self.attempts = 0
+        self.exact = params.drop == "exact"
+        self.greedy_phases = 0  # drop phases by the greedy rules (readmission follows them)
+        self.selections = 0  # drop=exact: selections made by the leader
+        self.selections_unproven = 0  # ... of which the integer program did not prove optimal
+        self.stale = False  # drop=exact: the last selection changed nothing (greedy next)
 
     # ------------------------------------------------------------------ the reliable layer
     def _send(
@@ -530,8 +582,9 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                     if not len(b):
                         continue
                 got.setdefault(name, []).append(b)
-            # a broadcast step lasts until delayed copies of its last repeat are in
-            done = not bouts or (sent_b >= reps and eng.round > last_b + (self.rtt + 1) // 2)
+            # a broadcast step lasts until delayed copies of its last repeat are in: a one-way
+            # delay is at most the longest round trip timed less one round (the answer's)
+            done = not bouts or (sent_b >= reps and eng.round > last_b + max(self.rtt - 1, 0))
             for st in state:
                 done = done and bool(
                     (st["acked"] | ((st["att"] > retries) & (st["due"] <= eng.round))).all()
@@ -647,7 +700,11 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 self.r_task[told] = UNASSIGNED
                 src = heard_r if self.params.initial == "demand" else (heard_r > 0)
                 weight = (self.r_caps * src).astype(float)
-                fallback = ~told & (self.restarts == 0)
+                # no open heard at all (first epoch), or none for its own services (their
+                # broadcasts lost, or no demand): it registers with one of its own services
+                # anyway; a service without demand passes it on or keeps it spare
+                none_own = told & (weight.sum(axis=1) == 0)
+                fallback = (~told & (self.restarts == 0)) | none_own
                 weight[fallback] = self.r_caps[fallback]
                 weight[~told & ~fallback] = 0.0
             else:
@@ -721,8 +778,11 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 mem = np.flatnonzero(self.s_member == u)
                 out = self.rng.permutation(mem)[: int(excess[u])]
                 self.s_member[out] = -1
-                rel.append(out)
                 excess[u] = 0
+                if self.exact:  # kept aside, not released: the leader's census counts them,
+                    self.s_spare[out] = u  # and another selection may need them
+                    continue
+                rel.append(out)
             senders = (
                 np.arange(S, dtype=_I64)  # a heartbeat: silence reveals a failed service
                 if full
@@ -817,6 +877,8 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         short service the cheapest ones covering its shortage (``drop=cover``)."""
         eng, mt, S = self.engine, self.mt, self.S
         self.drop_phases += 1
+        self.greedy_phases += 1
+        rule = "cheapest" if self.exact else self.params.drop  # exact falls back to cheapest
         short = self.s_demand - self._members()
         with eng.compute(_S):
             rec = np.flatnonzero(
@@ -835,7 +897,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
                 score = self.s_rec_util[recs] / self.s_rec_count[recs]
                 order = np.lexsort((self.s_rec_task[recs], score))
-                if self.params.drop == "cheapest":
+                if rule == "cheapest":
                     cand_s.append(s)
                     cand_t.append(self.s_rec_task[recs[order[0]]])
                     cand_x.append(score[order[0]])
@@ -844,7 +906,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 chosen = recs[order[: int(np.searchsorted(cum, short[s])) + 1]]
                 drop_src.append(np.full(len(chosen), s, dtype=_I64))
                 drop_dst.append(self.s_rec_task[chosen])
-        if self.params.drop == "cheapest":
+        if rule == "cheapest":
             src = np.asarray(cand_s, dtype=_I64)
             f = {"task": np.asarray(cand_t, dtype=_I64), "score": np.asarray(cand_x)}
             self._to_peers(mt["candidate"], src, f)
@@ -878,6 +940,164 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             wj, ws = np.nonzero(need)
         self._send(mt["withdraw"], new[wj], ws)
         return self._deliver()
+
+    def _unspare(self) -> None:
+        """drop=exact: the services take their spare robots back into the flow (a new flow
+        problem starts at heights 0, valid only with every robot in the network)."""
+        spare = np.flatnonzero(self.s_spare >= 0)
+        self.s_member[spare] = self.s_spare[spare]
+        self.s_spare[spare] = -1
+
+    def _select_phase(self) -> Inbox:
+        """``drop=exact``: the leader service (service 0) chooses the tasks to staff.
+
+        Every other service sends it its demand records (task, count, utility, live) and the
+        robots it holds (registered or spare) counted by service set. The leader solves the
+        selection exactly (:func:`coalform.optimal.selection_program`: the best set of tasks
+        these robots can staff at once), tells every service which tasks are left out, and
+        tells each task whose status changed (``drop`` or ``readmit``). Every service then
+        starts a new flow problem: demand of the live tasks, heights 0, spares back in. The
+        selection is feasible for the robots counted, so the flow saturates it.
+
+        Recovery=none asks the utilities first (``shortage`` / ``bid``, once per record);
+        under recovery they travel with the demands. A selection that changes nothing (a
+        census that missed robots the flow cannot reach) marks the selection ``stale``: the
+        next drop phase uses the greedy rule instead, so the run always makes progress.
+        """
+        from coalform.optimal import selection_program  # coalform.optimal imports algorithms
+
+        eng, mt, S, m = self.engine, self.mt, self.S, self.m
+        lead = 0
+        self.drop_phases += 1
+        self.selections += 1
+        if not self.ft:  # the leader needs every task's utility: ask those not asked yet
+            with eng.compute(_S):
+                rec = np.flatnonzero(np.isnan(self.s_rec_util))
+            self._send(mt["shortage"], self.s_rec_svc[rec], self.s_rec_task[rec])
+            b = self._deliver().get(mt["shortage"])
+            with eng.compute(_T):
+                util = self.t_util[b.dst]
+            self._send(mt["bid"], b.dst, b.src, fields={"utility": util})
+            b = self._deliver().get(mt["bid"])
+            with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
+                self.s_rec_util[self.s_rec_index[b.dst, b.src]] = b.fields["utility"]
+        # the census: each service its demand records and its robots by service set
+        with eng.compute(_S, work=np.bincount(self.s_rec_svc, minlength=S) + 1):
+            order = np.argsort(self.s_rec_svc, kind="stable")
+            order = order[self.s_rec_svc[order] != lead]
+            rsvc = self.s_rec_svc[order]
+            held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
+            holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
+            masks = _encode(self.s_caps[held], self.words)
+            key = np.stack([holder] + [masks[f"mask{w}"] for w in range(self.words)], axis=1)
+            groups, per = np.unique(key, axis=0, return_counts=True)
+            away = groups[:, 0] != lead
+        senders, rec_counts = np.unique(rsvc, return_counts=True)
+        self._send(
+            mt["census"],
+            senders,
+            lead,
+            items={
+                "task": self.s_rec_task[order],
+                "count": self.s_rec_count[order],
+                "utility": self.s_rec_util[order],
+                "live": self.s_rec_live[order],
+            },
+            counts=rec_counts,
+        )
+        rob_src, rob_counts = np.unique(groups[away, 0], return_counts=True)
+        self._send(
+            mt["census-robots"],
+            rob_src,
+            lead,
+            items={
+                **{f"mask{w}": groups[away, 1 + w] for w in range(self.words)},
+                "count": per[away],
+            },
+            counts=rob_counts,
+        )
+        inbox = self._deliver()
+        c, r = inbox.get(mt["census"]), inbox.get(mt["census-robots"])
+        work = np.zeros(S)
+        work[lead] = 1.0
+        with eng.compute(_S, work=work):  # the leader alone: its own records and the census
+            mine = self.s_rec_svc == lead
+            c_svc = c.src[c.item_message()] if len(c) else np.zeros(0, dtype=_I64)
+            tasks = np.concatenate([np.asarray(c.items["task"], _I64), self.s_rec_task[mine]])
+            svcs = np.concatenate([c_svc.astype(_I64), np.full(int(mine.sum()), lead, _I64)])
+            counts = np.concatenate([np.asarray(c.items["count"], _I64), self.s_rec_count[mine]])
+            utils = np.concatenate([np.asarray(c.items["utility"], float), self.s_rec_util[mine]])
+            live = np.concatenate([np.asarray(c.items["live"], bool), self.s_rec_live[mine]])
+            req = np.zeros((m, S), dtype=_I64)
+            req[tasks, svcs] = counts
+            util = np.zeros(m)
+            util[tasks] = utils
+            was_live = np.zeros(m, dtype=bool)
+            was_live[tasks] = True
+            was_live[tasks[~live]] = False
+            own = groups[~away]
+            words = range(self.words)
+            heard = {f"mask{w}": np.asarray(r.items[f"mask{w}"], _I64) for w in words}
+            kept = {f"mask{w}": own[:, 1 + w] for w in words}
+            caps = np.concatenate([_decode(heard, S, self.words), _decode(kept, S, self.words)])
+            cnt = np.concatenate([np.asarray(r.items["count"], _I64), per[~away].astype(_I64)])
+            types, inv = np.unique(caps, axis=0, return_inverse=True)
+            tcount = np.bincount(inv.reshape(-1), weights=cnt, minlength=len(types)).astype(_I64)
+            cand = np.flatnonzero(req.any(axis=1))
+            keep, _, solved, _ = selection_program(
+                types.astype(bool),
+                tcount,
+                req[cand],
+                util[cand],
+                time_limit=self.params.select_time,
+                node_limit=self.params.select_nodes,
+            )
+            self.selections_unproven += int(not solved)
+            # nothing found in the budget, or a selection that changes nothing: the next drop
+            # phase uses the greedy rule
+            self.stale = keep is None or bool(np.array_equal(keep, was_live[cand]))
+        if keep is None or self.stale:
+            return Inbox(eng.round, {})
+        out_tasks = cand[~keep]
+        to_drop = cand[~keep & was_live[cand]]
+        to_readmit = cand[keep & ~was_live[cand]]
+        peers = np.setdiff1d(np.arange(S, dtype=_I64), [lead])
+        self._send(
+            mt["select"],
+            lead,
+            peers,
+            items={"task": np.tile(out_tasks, len(peers))},
+            counts=np.full(len(peers), len(out_tasks)),
+        )
+        self._send(mt["drop"], lead, to_drop)
+        self._send(mt["readmit"], lead, to_readmit)
+        inbox = self._deliver()
+        b = inbox.get(mt["select"])
+        with eng.compute(_S):  # every service that heard the selection applies it
+            out = np.zeros((S, m), dtype=bool)
+            if len(b):
+                out[b.dst[b.item_message()], np.asarray(b.items["task"], _I64)] = True
+            out[lead, out_tasks] = True
+            told = np.zeros(S, dtype=bool)
+            told[b.dst] = True
+            told[lead] = True
+            recs = np.flatnonzero(told[self.s_rec_svc])
+            self.s_rec_live[recs] = ~out[self.s_rec_svc[recs], self.s_rec_task[recs]]
+            self.s_rec_dropped_here[recs] = False
+            live_w = np.where(self.s_rec_live, self.s_rec_count, 0)
+            demand = np.bincount(self.s_rec_svc, weights=live_w, minlength=S).astype(_I64)
+            self.s_demand = np.where(told, demand, self.s_demand)
+            self.s_height[told] = 0
+            self.s_view_h[told] = 0
+            self._unspare()
+        d, a = inbox.get(mt["drop"]), inbox.get(mt["readmit"])
+        with eng.compute(_T):
+            fresh = d.dst[~self.t_dropped[d.dst]]
+            self.dropped += len(np.unique(fresh))
+            self.t_dropped[d.dst] = True
+            self.readmitted += int((self.t_dropped[a.dst]).sum())
+            self.t_dropped[a.dst] = False
+        return Inbox(eng.round, {})
 
     def _readmit_phase(self) -> tuple[int, Inbox]:
         """Try one dropped task again (the one of highest utility not tried yet): its services
@@ -939,6 +1159,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             # heights 0 everywhere are a valid labelling again
             self.s_height[:] = 0
             self.s_view_h[:] = 0
+            self._unspare()
             short = self.s_demand - self._members()
             calling = np.flatnonzero(short > 0)
         self._bcast(mt["recall"], calling, fields={"demand": short[calling]})
@@ -1017,9 +1238,10 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 r_dst.append(self.s_rec_task[recs])
                 r_cnt.append(counts)
                 r_rob.append(used)
-                extra = mem[len(slots) :]
+                extra = np.concatenate([mem[len(slots) :], np.flatnonzero(self.s_spare == s)])
                 x_src.append(np.full(len(extra), s, dtype=_I64))
                 x_dst.append(extra)
+            self.s_spare[:] = -1  # spares are released with the surplus
         cat = np.concatenate
         self._send(mt["assign"], cat(a_src), cat(a_dst), fields={"task": cat(a_task)})
         self._send(
@@ -1095,10 +1317,13 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self.s_view_h[:] = 0
         self.s_view_x[:] = 0
         self.s_member[:] = -1
+        self.s_spare[:] = -1
         self.s_caps[:] = False
         self.s_excess[:] = 0
         self.s_conf[:] = UNASSIGNED
         self.drop_phases = 0
+        self.greedy_phases = 0
+        self.stale = False
         assert self.s_member.shape == (n,) and self.t_dropped.shape == (m,) and S > 0
 
     def _assign_ft(self) -> tuple[bool, bool]:
@@ -1138,9 +1363,10 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 a_src.append(np.full(len(used), s, dtype=_I64))
                 a_dst.append(used)
                 a_task.append(slots[: len(used)])
-                extra = free[len(slots) :]
+                extra = np.concatenate([free[len(slots) :], np.flatnonzero(self.s_spare == s)])
                 x_src.append(np.full(len(extra), s, dtype=_I64))
                 x_dst.append(extra)
+            self.s_spare[:] = -1  # spares are released with the surplus
         cat = np.concatenate
         asrc, adst, atask, xsrc, xdst = cat(a_src), cat(a_dst), cat(a_task), cat(x_src), cat(x_dst)
         if not len(adst) and not len(xdst):
@@ -1260,13 +1486,22 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 inbox = self._forced_drop(trying)
                 trying = -1
                 continue
+            if mode == "drop" and self.exact and not self.stale:
+                if not self.full_status:  # the leader must be alive: a heartbeat first
+                    self._relabel_round(full=True)
+                    if self._restart_needed():
+                        self._setup()
+                        continue
+                inbox = self._select_phase()
+                continue
             if mode == "drop":
+                self.stale = False
                 inbox = self._drop_phase()
                 continue
             if trying >= 0:
                 self.readmitted += 1
             trying = -1
-            if self.params.readmit and self.drop_phases:
+            if self.params.readmit and self.greedy_phases:
                 trying, inbox = self._readmit_phase()
                 if trying >= 0:
                     continue
@@ -1311,6 +1546,9 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             "readmit_attempts": self.attempts,
             "readmitted_tasks": self.readmitted,
         }
+        if self.exact:
+            extras["selections"] = self.selections
+            extras["selections_unproven"] = self.selections_unproven
         if self.ft:
             extras.update(
                 {
@@ -1348,12 +1586,16 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 if eng.round + _DROP_ROUNDS + _PULSE_ROUNDS + _FINISH_ROUNDS > cap:
                     cap_hit = True
                     break
-                inbox = self._drop_phase()
+                if self.exact and not self.stale:
+                    inbox = self._select_phase()
+                else:
+                    self.stale = False
+                    inbox = self._drop_phase()
             else:
                 if trying >= 0:
                     self.readmitted += 1
                 trying = -1
-                if not self.params.readmit or not self.drop_phases:
+                if not self.params.readmit or not self.greedy_phases:
                     break
                 if eng.round + _READMIT_ROUNDS + _PULSE_ROUNDS + _FINISH_ROUNDS > cap:
                     cap_hit = True
@@ -1373,14 +1615,16 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
     Guarantees: it always terminates (within ``max_rounds``, and by its own rule within the
     bound in ``docs/service-flow.md``); the allocation only ever staffs complete tasks; when
     every task can be staffed at once (the paper's missions) every task is complete, so the
-    utility is optimal. Otherwise the service flow is maximal and short services drop the tasks
-    with the least utility per missing slot until the rest can all be staffed.
+    utility is optimal. Otherwise the service flow is maximal and the leader service selects
+    the best set of tasks the registered robots can staff (``drop=exact``), or short services
+    drop the tasks with the least utility per missing slot until the rest can all be staffed.
 
     ``RunResult.extras`` (hence ``Outcome.extras``): ``relabels`` (height increases, summed over
     services), ``pushed_registrations`` (registrations moved between services),
     ``released_robots`` (registrations a service gave up at height ``S``), ``dropped_tasks``
     (tasks left unstaffed), ``drop_phases``, ``readmit_attempts`` and ``readmitted_tasks``
-    (dropped tasks tried again, and kept).
+    (dropped tasks tried again, and kept); with ``drop=exact`` also ``selections`` (the
+    leader's selections) and ``selections_unproven`` (those not proven optimal in budget).
 
     Examples
     --------
