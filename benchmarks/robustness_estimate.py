@@ -17,11 +17,30 @@ A trial that hit the cap is known only to need at least the cap. Say the load wh
 
 The sample database is resumable like any other (rerun the same command; a larger
 ``--instances`` extends it).
+
+On a loaded machine wall times say little about an idle one: the CPU projection uses
+``trial_cpu_s`` (a timeout charged its limit), and ``--rerun-slow CAP`` reruns every sampled
+trial past its profile limit alone (one process) under ``CAP``, so that a trial that timed out
+only because of the load is charged what it needs and one that does not finish its limit
+(an *idle projection*).
+
+Measured on 248bcb9 (December 2026), load average 5-6 on 2 cores (another 2-worker
+experiment), then 4 for the reruns::
+
+    python benchmarks/robustness_estimate.py --db sample.db --instances 1 --cap 20s \
+        --workers 2 --limits 10 --rerun-slow 30
+
+300 trials in 954 s of worker wall time (1.33 h projected on 2 workers at that load), 359
+CPU-s; 44 trials past their limit rerun alone: GRAPE on geometric:0.1 needs 5.3-6.8 CPU-s
+(under its 20 s), 6 RACHNA_dt crash trials do not finish within 10 s: idle projection about
+1.0 core-hours, 0.5 h on 2 workers (the 10 crash trials that inherited a reference timeout add
+at most 0.2 core-hours). Before (5a97d11, 10 s limit, load 8-12): 5.7 core-hours, 2.9 h.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import re
 import sys
@@ -32,7 +51,7 @@ import numpy as np
 import pandas as pd
 
 from coalform.experiments.grid import load_grid, parse_duration, profile_path
-from coalform.experiments.runner import run_experiment
+from coalform.experiments.runner import run_experiment, run_trial
 from coalform.experiments.store import ResultStore
 
 CELL = [
@@ -139,6 +158,38 @@ def estimate(
     return per, by, float(by["core_h"].sum()) / workers
 
 
+def _instances(profile: str) -> int:
+    return load_grid(profile).instances
+
+
+def idle_projection(
+    profile: str, frame: pd.DataFrame, own: pd.Series, cap: float
+) -> tuple[float, int]:
+    """CPU seconds of the sample on an idle core, and how many of its trials do not finish
+    within their limit there: each trial past its limit (not one that inherited its
+    reference's timeout) rerun alone under ``cap`` costs its CPU if it then finishes within
+    its limit, else its limit; every other trial its ``trial_cpu_s``. Divide by the sampled
+    instances and multiply by the profile's for the full profile."""
+    by_key = {t.key: t for t in load_grid(profile).trials()}
+    rt = pd.to_numeric(frame["runtime_s"], errors="coerce").fillna(0.0).astype(float)
+    slow = ((frame["status"] == "timeout") | (rt > own)) & ~_inherited(frame)
+    cost = pd.to_numeric(frame["trial_cpu_s"], errors="coerce").fillna(frame["trial_wall_s"])
+    late = 0
+    for idx in frame.index[slow]:
+        trial = by_key[frame.at[idx, "key"]]
+        row = run_trial(dataclasses.replace(trial, time_limit_s=cap))
+        limit = float(own[idx])
+        ran = float(row.get("runtime_s") or 0.0)
+        if row["status"] != "timeout" and ran <= limit:
+            cost[idx] = float(row["trial_cpu_s"])
+        else:
+            late += 1
+            cost[idx] = limit + max(0.0, float(row["trial_cpu_s"]) - ran)
+        print(f"  {row['status']:8s} {row['trial_cpu_s']:6.1f} CPU-s  {trial.key}", flush=True)
+    n_sampled = max(1, int(frame["instance"].nunique()))
+    return float(cost.sum()) / n_sampled, late
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--profile", default="robustness")
@@ -148,6 +199,11 @@ def main() -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--limits", type=float, nargs="*", default=[], help="candidate limits (s)")
     ap.add_argument("--no-run", action="store_true", help="only analyse the database")
+    ap.add_argument(
+        "--rerun-slow",
+        default=None,
+        help="rerun the trials past their profile limit alone under this cap (idle projection)",
+    )
     args = ap.parse_args()
     cap = parse_duration(args.cap)
     if not args.no_run:
@@ -203,6 +259,17 @@ def main() -> int:
             .rename(columns={"wall": "cpu", "core_s": "core_h"})
             .round(3)
             .to_string()
+        )
+    if args.rerun_slow:
+        idle, finished_late = idle_projection(
+            args.profile, frame, own, parse_duration(args.rerun_slow)
+        )
+        print(
+            f"\nidle projection (slow trials rerun alone under {args.rerun_slow}; "
+            f"{finished_late} do not finish within their limit): "
+            f"{idle * _instances(args.profile) / 3600:.2f} core-hours, about "
+            f"{idle * _instances(args.profile) / 3600 / args.workers:.2f} h on {args.workers} "
+            "workers"
         )
     print(f"\nload average now: {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
     return 0

@@ -68,8 +68,8 @@ def optimal_utility_survivors(
 ) -> tuple[float, bool]:
     """``(value, proven)`` of the optimum over the robots not in ``failed`` (robot positions):
     :func:`coalform.survivors.survivors_optimum` (max-flow; else the exact MILP, whose bound is
-    given when it is not proven within ``time_limit``). Cached per process by problem and failed set, so every algorithm facing
-    one failure draw pays for it once.
+    given when it is not proven within ``time_limit``). Cached per process by problem and failed
+    set, so every algorithm facing one failure draw pays for it once.
 
     Examples
     --------
@@ -299,8 +299,8 @@ def solve(
         run seed of the algorithm's lossless trial on the instance, so every loss and crash
         level of one algorithm, instance and topology shares one crash window.
     survivors_time_limit
-        Seconds for the survivors' optimum's MILP (when max-flow and the greedy bound do not
-        settle it); past it the bound is given (``optimal_survivors_proven`` False).
+        Seconds for the survivors' optimum's MILP (when max-flow does not settle it); past it
+        the MILP's bound is given (``optimal_survivors_proven`` False).
     time_limit, memory_limit
         Wall-clock seconds and bytes; when either is given the run happens in a child process.
     optimal_value, optimal_proven
