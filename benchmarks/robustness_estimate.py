@@ -25,16 +25,18 @@ only because of the load is charged what it needs and one that does not finish i
 (an *idle projection*).
 
 Measured on 248bcb9 (December 2026), load average 5-6 on 2 cores (another 2-worker
-experiment), then 4 for the reruns::
+experiment running beside it)::
 
     python benchmarks/robustness_estimate.py --db sample.db --instances 1 --cap 20s \
         --workers 2 --limits 10 --rerun-slow 30
 
 300 trials in 954 s of worker wall time (1.33 h projected on 2 workers at that load), 359
-CPU-s; 44 trials past their limit rerun alone: GRAPE on geometric:0.1 needs 5.3-6.8 CPU-s
-(under its 20 s), 6 RACHNA_dt crash trials do not finish within 10 s: idle projection about
-1.0 core-hours, 0.5 h on 2 workers (the 10 crash trials that inherited a reference timeout add
-at most 0.2 core-hours). Before (5a97d11, 10 s limit, load 8-12): 5.7 core-hours, 2.9 h.
+CPU-s; the 30 trials past their limit rerun alone: GRAPE on geometric:0.1 needs 5.5-7.0 CPU-s
+(12.2 for a crash trial that made its reference itself), under its 20 s; SDA_M 3.6-5.7 CPU-s;
+RACHNA_dt under crashes does not finish within 10 s in 6 to 12 of them (rerun at load 4 and
+at load 6). Idle projection: 1.10 core-hours, about 0.55 h on 2 workers (the 10 crash trials
+that inherited a reference's timeout under the load would add at most 0.2 core-hours). Before
+(5a97d11, 10 s limit, load 8-12): 5.7 core-hours, 2.9 h.
 """
 
 from __future__ import annotations

@@ -63,7 +63,13 @@ def test_robustness_profile_loads_and_expands_to_the_issue_grid() -> None:
     }
     for t in trials:
         assert t.seed == viability[(1000, 10, t.service_types, t.services_per_robot, t.instance)]
-    assert {t.time_limit_s for t in trials} == {grid.time_limit_s}
+    # 10 s per trial, 20 s for GRAPE (its geometric:0.1 runs need 6-7 CPU-s: a margin for load)
+    limits = {(t.algorithm, t.time_limit_s) for t in trials}
+    assert grid.time_limit_s == 10
+    assert limits == {
+        *((a, 20.0) for a in ("grape", "grape-paper")),
+        *((a, 10.0) for a in ("rachna", "rachna-dt", "sda-m", "service-flow")),
+    }
 
 
 # -- the report's Networks section ------------------------------------------------------------
