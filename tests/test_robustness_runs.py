@@ -197,3 +197,53 @@ def test_results_are_identical_whatever_the_workers_and_whether_the_reference_is
     )
     alone = rows(crash_only, tmp_path / "alone.db", 2)
     assert alone and all(one[k] == {**v, "grid": one[k]["grid"]} for k, v in alone.items())
+
+
+def test_the_coordinator_hands_each_crash_trial_its_references_row(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A crash trial is submitted only after its lossless trial finished, with that trial's
+    rounds (or its timeout); trials that need none go ahead meanwhile."""
+    import concurrent.futures as cf
+
+    from coalform.experiments import runner
+    from coalform.outcome import Outcome, Status
+
+    trials = _grid().trials()
+    finished: set[str] = set()
+    seen: list[tuple[str, Any]] = []
+
+    def fake_run_trial(trial: Any, reference: Any = None) -> dict[str, Any]:
+        ref = trial.reference()
+        if ref is not None:
+            assert ref.key in finished  # submitted after its reference's row arrived
+        seen.append((trial.key, reference))
+        lossless = trial.reference() is None and trial.channel == "none"
+        timed_out = lossless and trial.algorithm == "sda-m" and trial.instance == 1
+        row = {"key": trial.key, "algorithm": trial.algorithm, "message": "limit"}
+        if timed_out:
+            row.update(status="timeout", rounds=0, runtime_s=60.0)
+        else:
+            row.update(status="ok", rounds=len(trial.key), runtime_s=0.1)
+        finished.add(trial.key)
+        return row
+
+    monkeypatch.setattr(runner, "run_trial", fake_run_trial)
+    pool = cf.ThreadPoolExecutor(max_workers=1)
+    rows = [row for _, row, _ in runner._drive(pool, lambda: pool, trials, 2, 0, {})]
+    assert len(rows) == len(trials) and len(seen) == len(trials)
+    by_key = {t.key: t for t in trials}
+    for key, given in seen:
+        ref = by_key[key].reference()
+        if ref is None:
+            assert given is None
+        elif ref.algorithm == "sda-m" and ref.instance == 1:
+            assert isinstance(given, Outcome) and given.status is Status.TIMEOUT
+            assert given.runtime_s == 60.0
+        else:
+            assert given == len(ref.key)
+    # a crash trial waiting for its reference does not hold up the trials behind it that need
+    # none: they ran ahead of it (the grid order, crash trials right after their lossless one,
+    # is not the order of submission)
+    order = [key for key, _ in seen]
+    assert sorted(order) == sorted(t.key for t in trials) and order != [t.key for t in trials]
