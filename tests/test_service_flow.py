@@ -315,6 +315,7 @@ def test_reproducible_and_registered():
         "repeats",
         "select_nodes",
         "select_time",
+        "recover",
     }
 
 
@@ -508,3 +509,25 @@ def test_mask_encoding_matches_the_padded_reference(s: int, k: int, seed: int) -
         assert got[f"mask{w}"].dtype == np.int64
         assert np.array_equal(got[f"mask{w}"], ref[:, w])
     assert np.array_equal(_decode(got, s, words), caps)
+
+
+@pytest.mark.parametrize("recover", ["partial", "epoch"])
+def test_a_crashed_service_agent_is_rehosted_and_the_survivors_optimum_kept(recover):
+    """Runs in which a service agent's robot crashes (restarts == 1): re-hosted with only its own
+    state rebuilt (``partial``: its tasks' demands, the re-hosted tasks' demands to all their
+    services, its robots registering again) or with a new epoch, the result is still the
+    survivors' optimum and checker-valid."""
+    problem = generate(200, 10, 10, 5, seed=2)
+    for seed in (0, 3, 5):
+        out = solve(
+            problem,
+            "service-flow",
+            seed=seed,
+            topology="geometric:0.3",
+            channel="loss=0.1,delay=1-3",
+            failures="crash=0.1,at=0-4",
+            params={"recover": recover},
+        )
+        _valid_without_crashed(problem, out)
+        assert out.extras["restarts"] == 1, seed
+        assert out.utility == pytest.approx(out.optimal_utility_survivors), seed

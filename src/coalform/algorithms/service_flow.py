@@ -96,6 +96,22 @@ def message_types(mask_words: int = 1, reliable: bool = False) -> dict[str, Mess
             items=items or None,
             doc=t.doc + " (+ step number)",
         )
+    out["redemand"] = message_type(
+        "sf-redemand",
+        _T,
+        _S,
+        fields={"count": "int", "utility": "float", "live": "bool", "step": "int"},
+        doc="task -> a re-hosted service (recover=partial): its demand again, and whether it "
+        "is live",
+    )
+    out["reopen"] = message_type(
+        "sf-reopen",
+        _S,
+        _R,
+        fields={"demand": "int", "step": "int"},
+        doc="re-hosted service -> all robots (broadcast, recover=partial): its registry was "
+        "lost; the robots registered with it register again",
+    )
     out["restart"] = message_type(
         "sf-restart",
         _S,
@@ -311,6 +327,14 @@ class ServiceFlowParams:
             "it every rto rounds up to retries times, declares a silent agent failed, repairs "
             "and re-hosts (docs/service-flow.md); 'timeout' the same without resending; 'none' "
             "the lossless protocol exactly as it was (it relies on a perfect network)"
+        },
+    )
+    recover: Literal["partial", "epoch"] = field(
+        default="partial",
+        metadata={
+            "doc": "recovery: what a re-hosted service agent does. 'partial' (default) rebuilds "
+            "only its own state (its tasks send their demand again, the robots registered with "
+            "it register again, then a repair); 'epoch' restarts every agent from the mission"
         },
     )
     rto: int = field(
@@ -1268,17 +1292,19 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             self.r_service[b.dst] = UNASSIGNED
 
     # ------------------------------------------------------------------ recovery
-    def _restart_needed(self) -> bool:
+    def _restart_needed(self) -> Inbox | None:
         """After a status exchange: services whose status a peer never acknowledged declare
         that peer failed and tell every service (themselves included). A delivered
         ``restart`` re-hosts the failed services (with their task agents) on the robot of the
-        lowest service not declared failed, and the run starts a new epoch."""
+        lowest service not declared failed, and they recover (``recover=partial``:
+        :meth:`_recover`) or the run starts a new epoch (``recover=epoch``). Returns the inbox
+        the run goes on from, or ``None`` when nothing was detected."""
         eng, mt = self.engine, self.mt
         src, dst = self._unacked(mt["status"])
         silent = ~self.ss_heard[src, dst]  # heard nothing at all from it in the whole step
         src, dst = src[silent], dst[silent]
         if not len(src):
-            return False
+            return None
         pairs = np.unique(src * self.S + dst)
         dsrc, ddead = pairs // self.S, pairs % self.S
         peers = np.arange(self.S, dtype=_I64)
@@ -1290,19 +1316,100 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         )
         b = self._deliver().get(mt["restart"])
         if not len(b):  # every declarer was down itself: nobody heard
-            return False
+            return None
         with eng.compute(_S):
             dead = np.unique(b.fields["service"])
             alive = np.setdiff1d(np.arange(self.S, dtype=_I64), dead)
             if not len(alive):
-                return False
+                return None
             new_host = int(eng.host(_S, alive[:1])[0])
             eng.rehost(_S, dead, new_host)
             moved = np.flatnonzero(np.isin(np.arange(self.m) % self.S, dead))
             eng.rehost(_T, moved, new_host)
         self.restarts += 1
+        if self.params.recover == "partial":
+            return self._recover(dead, moved)
         self._reset_epoch()
-        return True
+        self._setup()
+        return Inbox(eng.round, {})
+
+    def _recover(self, dead: NDArray[np.int64], moved: NDArray[np.int64]) -> Inbox:
+        """``recover=partial``: the re-hosted service agents rebuild their own state; nobody
+        else starts again. Their records are rebuilt from their tasks (every task that needs
+        one of them sends its demand again, with whether it is live), the robots registered
+        with them register again when they hear the ``reopen`` broadcast, and a repair follows
+        (heights 0, recall, every idle robot registers): the flow goes on from the other
+        services' registries. The re-hosted task agents restart from their definition."""
+        eng, mt, S, m = self.engine, self.mt, self.S, self.m
+        with eng.compute(_S):  # the re-hosted agents start empty
+            gone = np.isin(self.s_rec_svc, dead)
+            keep = ~gone
+            self.s_rec_index[dead] = -1
+            self.s_rec_task = self.s_rec_task[keep]
+            self.s_rec_svc = self.s_rec_svc[keep]
+            self.s_rec_count = self.s_rec_count[keep]
+            self.s_rec_live = self.s_rec_live[keep]
+            self.s_rec_util = self.s_rec_util[keep]
+            self.s_rec_dropped_here = self.s_rec_dropped_here[keep]
+            self.s_rec_index[self.s_rec_svc, self.s_rec_task] = np.arange(
+                len(self.s_rec_svc), dtype=_I64
+            )
+            lost = np.isin(self.s_member, dead) | np.isin(self.s_spare, dead)
+            self.s_member[lost] = -1
+            self.s_spare[lost] = -1
+            self.s_conf[lost] = UNASSIGNED
+            self.s_caps[lost] = False
+            self.s_demand[dead] = 0
+            self.s_height[:] = 0
+            self.s_view_h[:] = 0
+            self.s_view_x[:] = 0
+        with eng.compute(_T):  # every task needing a re-hosted service tells it its demand,
+            # and every re-hosted task tells all its services (it does not know which of its
+            # demands arrived before its robot crashed)
+            self.t_dropped[moved] = False
+            ask = np.zeros_like(self.t_req, dtype=bool)
+            ask[:, dead] = True
+            ask[moved] = True
+            tj, ts = np.nonzero(ask & (self.t_req > 0))
+        self._send(
+            mt["redemand"],
+            tj,
+            ts,
+            fields={
+                "count": self.t_req[tj, ts],
+                "utility": self.t_util[tj],
+                "live": ~self.t_dropped[tj],
+            },
+        )
+        b = self._deliver().get(mt["redemand"])
+        with eng.compute(_S, work=np.bincount(b.dst, minlength=S)):
+            b = b.select(self.s_rec_index[b.dst, b.src] < 0)  # a record known stays as it is
+            base = len(self.s_rec_svc)
+            self.s_rec_task = np.concatenate([self.s_rec_task, b.src.astype(_I64)])
+            self.s_rec_svc = np.concatenate([self.s_rec_svc, b.dst.astype(_I64)])
+            self.s_rec_count = np.concatenate([self.s_rec_count, b.fields["count"].astype(_I64)])
+            self.s_rec_live = np.concatenate([self.s_rec_live, b.fields["live"].astype(bool)])
+            self.s_rec_util = np.concatenate([self.s_rec_util, b.fields["utility"].astype(float)])
+            self.s_rec_dropped_here = np.concatenate(
+                [self.s_rec_dropped_here, np.zeros(len(b), dtype=bool)]
+            )
+            self.s_rec_index[b.dst, b.src] = base + np.arange(len(b), dtype=_I64)
+            live_w = np.where(self.s_rec_live, self.s_rec_count, 0)
+            self.s_demand = np.bincount(self.s_rec_svc, weights=live_w, minlength=S).astype(_I64)
+        self._bcast(mt["reopen"], dead, fields={"demand": self.s_demand[dead]})
+        b = self._deliver().get(mt["reopen"])
+        with eng.compute(_R):  # robots registered with a re-hosted service are idle again
+            msg, recv = b.heard()
+            mine = self.r_service[recv] == b.src[msg]
+            robots = recv[mine]
+            self.r_heard_own[robots, b.src[msg][mine]] = b.fields["demand"][msg][mine]
+            self.r_service[robots] = UNASSIGNED
+            self.r_task[robots] = UNASSIGNED
+        self.s_tried[:] = False
+        self.stale = False
+        self.full_status = False
+        assert m == len(self.t_dropped)
+        return self._recall()
 
     def _reset_epoch(self) -> None:
         """A new epoch: every service and task agent starts again from its definition (the
@@ -1474,9 +1581,10 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                 cap_hit = True
                 break
             self._relabel_round()
-            if self._restart_needed():
+            resumed = self._restart_needed()
+            if resumed is not None:
                 trying = -1
-                self._setup()
+                inbox = resumed
                 continue
             mode = self._mode()
             if mode == "push":
@@ -1489,8 +1597,9 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             if mode == "drop" and self.exact and not self.stale:
                 if not self.full_status:  # the leader must be alive: a heartbeat first
                     self._relabel_round(full=True)
-                    if self._restart_needed():
-                        self._setup()
+                    resumed = self._restart_needed()
+                    if resumed is not None:
+                        inbox = resumed
                         continue
                 inbox = self._select_phase()
                 continue
@@ -1507,8 +1616,9 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                     continue
             if not self.full_status:  # before staffing: a heartbeat from every service
                 self._relabel_round(full=True)
-                if self._restart_needed():
-                    self._setup()
+                resumed = self._restart_needed()
+                if resumed is not None:
+                    inbox = resumed
                     continue
             stable, failed = self._assign_ft()
             if stable:
