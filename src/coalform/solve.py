@@ -68,8 +68,8 @@ def optimal_utility_survivors(
 ) -> tuple[float, bool]:
     """``(value, proven)`` of the optimum over the robots not in ``failed`` (robot positions):
     :func:`coalform.survivors.survivors_optimum` (max-flow; else the exact MILP, whose bound is
-    given when it is not proven within ``time_limit``). Cached per process by problem and failed set, so every algorithm facing
-    one failure draw pays for it once.
+    given when it is not proven within ``time_limit``). Cached per process by problem and
+    failed set, so every algorithm facing one failure draw pays for it once.
 
     Examples
     --------
