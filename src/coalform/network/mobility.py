@@ -93,9 +93,11 @@ class Waypoint:
         delta = self.target - self.positions
         dist = np.sqrt((delta * delta).sum(axis=1))
         arrive = dist <= self.speed
-        move = ~arrive
-        self.positions[move] += delta[move] * (self.speed / dist[move])[:, None]
-        self.positions[arrive] = self.target[arrive]
-        k = int(arrive.sum())
+        # every robot's step computed at once (the arriving ones' discarded): the same
+        # arithmetic per robot as moving only the others, without the masked copies
+        with np.errstate(divide="ignore", invalid="ignore"):
+            moved = self.positions + delta * (self.speed / dist)[:, None]
+        np.copyto(self.positions, np.where(arrive[:, None], self.target, moved))
+        k = int(np.count_nonzero(arrive))
         if k:
             self.target[arrive] = self.rng.random((k, 2))

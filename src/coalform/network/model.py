@@ -16,6 +16,8 @@ neighbours (``neighbours``) that are up when it is delivered.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,7 +26,10 @@ from coalform.errors import InvalidParameterError
 from coalform.network.channel import ChannelSpec, GilbertElliott
 from coalform.network.failures import FailureSchedule
 from coalform.network.mobility import MobilitySpec, Waypoint
-from coalform.network.topology import Topology, geometric_adjacency
+from coalform.network.topology import Topology, geometric_pairs, pairs_adjacency
+
+if TYPE_CHECKING:
+    import scipy.sparse as sp
 
 __all__ = ["Network", "NetworkEpoch"]
 
@@ -34,10 +39,51 @@ _I64 = np.int64
 @dataclass(frozen=True, eq=False)
 class NetworkEpoch:
     """The network as it was when some messages were transmitted: the routing topology and
-    every node's connected-component label in it (``-1``: the robot was down)."""
+    which robots were down. :attr:`labels` (every node's connected-component label, ``-1``: the
+    robot was down) is computed on first use: only broadcasts need it."""
 
     topology: Topology
-    labels: NDArray[np.int64]
+    down: NDArray[np.bool_]
+
+    @cached_property
+    def labels(self) -> NDArray[np.int64]:
+        """Every node's connected-component label in :attr:`topology` (``-1``: down)."""
+        if self.topology.complete:
+            return np.where(self.down, -1, 0).astype(_I64)
+        labels = self.topology.components()
+        return np.where(self.down, -1, labels).astype(_I64) if self.down.any() else labels
+
+
+class _Links:
+    """The geometric links of one round's positions: the pairs within the radius, found once
+    on first use and shared by the physical and the routing topology of that round."""
+
+    def __init__(self, positions: NDArray[np.float64], radius: float) -> None:
+        self.positions = positions
+        self.radius = radius
+
+    @cached_property
+    def pairs(self) -> NDArray[np.int64]:
+        return geometric_pairs(self.positions, self.radius)
+
+    def adjacency(self, up: NDArray[np.bool_] | None = None) -> sp.csr_array:
+        """The links (among the nodes ``up`` only, when given)."""
+        return pairs_adjacency(len(self.positions), self.pairs, up)
+
+
+def _links_among_up(adjacency: sp.csr_array, up: NDArray[np.bool_]) -> sp.csr_array:
+    """``adjacency`` without the links of the nodes not ``up`` (their rows left empty), in the
+    same entry order."""
+    import scipy.sparse as sp
+
+    n = adjacency.shape[0]
+    rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(adjacency.indptr))
+    keep = up[rows] & up[adjacency.indices]
+    indptr = np.zeros(n + 1, dtype=adjacency.indptr.dtype)
+    np.cumsum(np.bincount(rows[keep], minlength=n), out=indptr[1:])
+    return sp.csr_array(
+        (adjacency.data[keep], adjacency.indices[keep], indptr), shape=adjacency.shape
+    )
 
 
 class Network:
@@ -107,6 +153,7 @@ class Network:
         self.down: NDArray[np.bool_] = np.zeros(self.n, dtype=bool)
         self._physical: Topology = topology
         self._physical_round = 0
+        self._links: _Links | None = None
         self._epoch: NetworkEpoch | None = None
         self.credit: NDArray[np.float64] | None = (
             np.full(self.n, float(self.channel.rate)) if self.channel.rate is not None else None
@@ -143,46 +190,46 @@ class Network:
 
     # ------------------------------------------------------------------ topology now
     def physical(self) -> Topology:
-        """The links of the current round (recomputed from the positions when robots move)."""
+        """The links of the current round (with moving robots: the geometric links of the
+        current positions, computed only if something asks for them this round)."""
         if self.walk is not None and self._physical_round != self.round:
-            assert self.base.radius is not None
-            adj = geometric_adjacency(self.walk.positions, self.base.radius)
-            self._physical = Topology.from_adjacency(
+            radius = self.base.radius
+            assert radius is not None
+            links = self._links = _Links(self.walk.positions.copy(), radius)
+            self._physical = Topology.deferred(
                 self.n,
-                adj,
+                links.adjacency,
                 f"{self.base.spec}@{self.round}",
-                positions=self.walk.positions.copy(),
-                radius=self.base.radius,
+                positions=links.positions,
+                radius=radius,
             )
             self._physical_round = self.round
         return self._physical
 
     def epoch(self) -> NetworkEpoch:
-        """The routing topology of the current round (links among up robots) and its
-        component labels, built on first use in a round."""
-        import scipy.sparse as sp
-
+        """The routing topology of the current round (links among up robots), built on first
+        use in a round; its links and component labels are computed when first needed."""
         if self._epoch is None:
             phys = self.physical()
-            if not self.down.any():
+            down = self.down
+            if not down.any() or phys.complete:
                 route = phys
-                labels = phys.components()
-            elif phys.complete:
-                route = phys
-                labels = np.where(self.down, -1, 0).astype(_I64)
             else:
-                up = sp.diags_array((~self.down).astype(np.int8), dtype=np.int8)
-                adj = sp.csr_array(up @ phys.adjacency @ up)
-                adj.eliminate_zeros()
-                route = Topology.from_adjacency(
+                links = self._links if self.walk is not None else None
+
+                def build() -> sp.csr_array:
+                    if links is not None:  # moving robots: straight from this round's pairs
+                        return links.adjacency(~down)
+                    return _links_among_up(phys.adjacency, ~down)
+
+                route = Topology.deferred(
                     self.n,
-                    adj,
-                    f"{phys.spec}-down{int(self.down.sum())}",
+                    build,
+                    f"{phys.spec}-down{int(down.sum())}",
                     positions=phys.positions,
                     radius=phys.radius,
                 )
-                labels = np.where(self.down, -1, route.components()).astype(_I64)
-            self._epoch = NetworkEpoch(route, labels)
+            self._epoch = NetworkEpoch(route, down)
         return self._epoch
 
     def routing(self) -> Topology:

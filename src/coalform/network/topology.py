@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,8 +25,11 @@ __all__ = [
     "TOPOLOGY_FORMS",
     "TOPOLOGY_NAMES",
     "Topology",
+    "bfs_distances",
     "check_topology_spec",
     "geometric_adjacency",
+    "geometric_pairs",
+    "pairs_adjacency",
     "parse_topology",
 ]
 
@@ -44,8 +48,10 @@ class Topology:
     ``positions`` (``(n, 2)`` in the unit square) is set for geometric networks.
 
     :meth:`from_adjacency` builds a topology straight from a CSR adjacency (no networkx; used
-    for the links of moving robots and the links among the robots still up), which may be
-    disconnected: :meth:`hops` is then ``-1`` between nodes with no route.
+    for the links among the robots still up), which may be disconnected: :meth:`hops` is then
+    ``-1`` between nodes with no route. :meth:`deferred` takes a function that builds the
+    adjacency instead, called on the first question that needs the links (the links of moving
+    robots: most rounds nobody asks).
     """
 
     n: int
@@ -54,6 +60,7 @@ class Topology:
     positions: NDArray[np.float64] | None = field(default=None, repr=False)
     radius: float | None = None
     _adj: sp.csr_array | None = field(default=None, repr=False)
+    _build: Callable[[], sp.csr_array] | None = field(default=None, repr=False)
     _sparse: bool = field(default=False, repr=False)
     _diameter_estimate: int | None = field(default=None, repr=False)
     _rows: dict[int, NDArray[np.int32]] = field(default_factory=dict, repr=False)
@@ -111,6 +118,37 @@ class Topology:
         topo._sparse = True
         return topo
 
+    @classmethod
+    def deferred(
+        cls,
+        n: int,
+        build: Callable[[], sp.csr_array],
+        spec: str,
+        *,
+        positions: NDArray[np.float64] | None = None,
+        radius: float | None = None,
+    ) -> Topology:
+        """A sparse topology over ``n`` nodes whose adjacency ``build()`` returns when first
+        needed (as for :meth:`from_adjacency`: symmetric, 0/1, may be disconnected).
+
+        Examples
+        --------
+        >>> import scipy.sparse as sp
+        >>> calls = []
+        >>> def build():
+        ...     calls.append(1)
+        ...     return sp.csr_array(np.array([[0, 1], [1, 0]]))
+        >>> t = Topology.deferred(2, build, "pair")
+        >>> t.complete, calls
+        (False, [])
+        >>> t.hops(np.array([0]), np.array([1])).tolist(), t.degree().tolist(), calls
+        ([1], [1, 1], [1])
+        """
+        topo = cls(n, spec, None, positions, radius)
+        topo._build = build
+        topo._sparse = True
+        return topo
+
     @property
     def complete(self) -> bool:
         """True for the fully connected network."""
@@ -142,6 +180,13 @@ class Topology:
         """``(n, n)`` 0/1 CSR adjacency (built on demand for the complete network)."""
         import scipy.sparse as sp
 
+        if self._adj is None and self._build is not None:
+            adj = sp.csr_array(self._build())
+            if adj.shape != (self.n, self.n):
+                raise TopologyError(
+                    f"topology {self.spec}: adjacency of shape {adj.shape} for {self.n} nodes"
+                )
+            self._adj, self._build = adj, None
         if self._adj is None:
             full = np.ones((self.n, self.n), dtype=np.int8)
             np.fill_diagonal(full, 0)
@@ -159,15 +204,11 @@ class Topology:
         return max(64, _CACHE_CELLS // max(self.n, 1))
 
     def _ensure_rows(self, nodes: list[int]) -> None:
-        from scipy.sparse.csgraph import shortest_path
-
         missing = [v for v in nodes if v not in self._rows]
         if not missing:
             return
-        dist = shortest_path(self.adjacency, unweighted=True, indices=missing)
-        for v, row in zip(missing, np.atleast_2d(dist), strict=True):
-            # unreachable nodes (only on a disconnected topology) are -1
-            self._rows[v] = np.where(np.isfinite(row), row, -1).astype(np.int32)
+        for v, row in zip(missing, bfs_distances(self.adjacency, missing), strict=True):
+            self._rows[v] = row
         excess = len(self._rows) - max(self._row_budget(), len(nodes))
         if excess > 0:  # forget the oldest rows, never the ones just asked for
             wanted = set(nodes)
@@ -386,9 +427,46 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
     return Topology(n, canonical, g)
 
 
+def bfs_distances(adjacency: sp.csr_array, sources: Sequence[int]) -> NDArray[np.int32]:
+    """Hop distances from each of ``sources`` to every node of the symmetric ``adjacency``:
+    ``(len(sources), n)`` int32, ``-1`` where there is no route.
+
+    One breadth-first search per source (scipy's, in C); the levels come from the visiting
+    order, where the nodes of one level are contiguous and the rank of a node's parent never
+    decreases: level ``L + 1`` ends at the first node whose parent lies beyond level ``L``. No
+    weights, no heap (several times faster than ``shortest_path(unweighted=True)``, the same
+    distances).
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp
+    >>> path = sp.csr_array(np.array([[0, 1, 0, 0], [1, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 0]]))
+    >>> bfs_distances(path, [0, 2]).tolist()
+    [[0, 1, 2, -1], [2, 1, 0, -1]]
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import breadth_first_order
+
+    n = adjacency.shape[0]
+    graph = sp.csr_matrix(adjacency, dtype=np.float64)  # what csgraph converts to each call
+    out = np.full((len(sources), n), -1, dtype=np.int32)
+    rank = np.empty(n, dtype=np.int64)
+    for row, s in zip(out, sources, strict=True):
+        order, pred = breadth_first_order(graph, int(s), directed=True, return_predecessors=True)
+        m = len(order)
+        rank[order] = np.arange(m)
+        parent_rank = rank[pred[order[1:]]]  # non-decreasing: a FIFO queue's children
+        ends = [1]
+        while ends[-1] < m:
+            ends.append(1 + int(np.searchsorted(parent_rank, ends[-1], side="left")))
+        row[order] = np.repeat(np.arange(len(ends), dtype=np.int32), np.diff([0, *ends]))
+    return out
+
+
 def geometric_adjacency(positions: NDArray[np.float64], radius: float) -> sp.csr_array:
     """The 0/1 CSR adjacency linking points within ``radius`` (Euclidean), by a k-d tree:
-    ``O(n log n + edges)``, no networkx (cheap enough to recompute every round).
+    ``O(n log n + edges)``, no networkx (cheap enough to recompute every round). Canonical
+    CSR: int8 data, int32 indices sorted within each row.
 
     Examples
     --------
@@ -396,14 +474,55 @@ def geometric_adjacency(positions: NDArray[np.float64], radius: float) -> sp.csr
     >>> geometric_adjacency(pts, 0.1).toarray().tolist()
     [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
     """
-    import scipy.sparse as sp
+    return pairs_adjacency(len(positions), geometric_pairs(positions, radius))
+
+
+def geometric_pairs(positions: NDArray[np.float64], radius: float) -> NDArray[np.int64]:
+    """The pairs ``(i, j)``, ``i < j``, of points within ``radius`` (Euclidean, a k-d tree),
+    as an ``(m, 2)`` array in no particular order.
+
+    Examples
+    --------
+    >>> geometric_pairs(np.array([[0.0, 0.0], [0.05, 0.0], [0.5, 0.5]]), 0.1).tolist()
+    [[0, 1]]
+    """
     from scipy.spatial import cKDTree
 
-    n = len(positions)
     pairs = cKDTree(positions).query_pairs(radius, output_type="ndarray")
-    rows = np.concatenate([pairs[:, 0], pairs[:, 1]]).astype(np.int32)
-    cols = np.concatenate([pairs[:, 1], pairs[:, 0]]).astype(np.int32)
-    data = np.ones(len(rows), dtype=np.int8)
-    # coo -> csr is a counting sort (no duplicates to sum); column order within a row is left
-    # as the tree gives it (valid CSR, unsorted indices)
-    return sp.csr_array(sp.coo_array((data, (rows, cols)), shape=(n, n)).tocsr())
+    return np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+
+
+def pairs_adjacency(
+    n: int, pairs: NDArray[np.int64], keep: NDArray[np.bool_] | None = None
+) -> sp.csr_array:
+    """The symmetric 0/1 CSR adjacency of the undirected edges ``pairs`` (``(m, 2)``, no
+    duplicates, no loops) over ``n`` nodes, keeping only the edges between nodes with
+    ``keep`` set when given. Canonical CSR (int8 data, int32 indices sorted within rows),
+    built by one integer sort rather than scipy's COO conversion (a few times faster).
+
+    Examples
+    --------
+    >>> adj = pairs_adjacency(3, np.array([[2, 0], [0, 1]]))
+    >>> adj.indptr.tolist(), adj.indices.tolist()
+    ([0, 2, 3, 4], [1, 2, 0, 0])
+    >>> pairs_adjacency(3, np.array([[2, 0], [0, 1]]), np.array([True, True, False])).nnz
+    2
+    """
+    import scipy.sparse as sp
+
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if keep is not None:
+        pairs = pairs[keep[pairs[:, 0]] & keep[pairs[:, 1]]]
+    # one key per directed entry, row-major: sorting it orders rows, then columns in a row
+    key_t = np.int32 if n * n < 2**31 else np.int64
+    i: NDArray[np.signedinteger[Any]] = pairs[:, 0].astype(key_t)
+    j: NDArray[np.signedinteger[Any]] = pairs[:, 1].astype(key_t)
+    key = np.concatenate([i * n + j, j * n + i])
+    key.sort()
+    rows = key // n
+    indices = (key - rows * n).astype(np.int32)
+    indptr = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    adj = sp.csr_array((np.ones(len(key), dtype=np.int8), indices, indptr), shape=(n, n))
+    adj.has_sorted_indices = True
+    return adj
