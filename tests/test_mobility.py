@@ -210,7 +210,7 @@ def test_links_are_computed_only_in_rounds_that_need_them_and_once(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
     calls = _counting_pairs(monkeypatch)
-    eng, net = _mobile_engine()
+    eng, _ = _mobile_engine()
     for _ in range(50):  # silent rounds: robots move, nobody asks for the links
         assert eng.deliver().empty
     assert calls == [] and eng.round == 50
@@ -221,9 +221,7 @@ def test_links_are_computed_only_in_rounds_that_need_them_and_once(
     assert len(calls) == 10  # one pair search per round that sent, shared by its messages
 
 
-def test_lazy_links_are_the_links_of_the_round_they_describe(
-    monkeypatch: pytest.MonkeyPatch,
-) -> None:
+def test_lazy_links_are_the_links_of_the_round_they_describe() -> None:
     eng, net = _mobile_engine()
     topos, positions = [], []
     for _ in range(30):
