@@ -21,7 +21,7 @@ from coalform.errors import TopologyError
 from coalform.network import AgentKind, Engine, message_type, parse_topology
 from coalform.network import topology as topology_module
 from coalform.network.mobility import MobilitySpec, Waypoint
-from coalform.network.model import Network
+from coalform.network.model import Network, _links_among_up
 from coalform.network.topology import (
     Topology,
     bfs_distances,
@@ -124,6 +124,8 @@ def test_links_among_the_robots_up_equal_masking_the_adjacency(
     want = sp.csr_array(mask @ geometric_adjacency(pos, radius) @ mask)
     want.eliminate_zeros()
     assert _same_csr(pairs_adjacency(n, pairs, up), want)
+    assert _same_csr(geometric_adjacency(pos, radius, up), want)  # searched among those up
+    assert _same_csr(_links_among_up(geometric_adjacency(pos, radius), up), want)
 
 
 @settings(max_examples=60, deadline=None)
@@ -153,8 +155,15 @@ def test_bfs_distances_on_named_graphs() -> None:
         assert all(got[u, v] == d for u, row in want.items() for v, d in row.items())
 
 
-class _MaskedWaypoint(Waypoint):
-    """The waypoint step as first written (masked updates): the reference for the fast one."""
+class _MaskedWaypoint:
+    """The waypoint model as first written (``(n, 2)`` arrays, masked updates): the reference
+    for the fast one."""
+
+    def __init__(self, positions: np.ndarray, *, speed: float, rng: np.random.Generator) -> None:
+        self.positions = np.array(positions, dtype=float, copy=True)
+        self.speed = float(speed)
+        self.rng = rng
+        self.target = rng.random(self.positions.shape)
 
     def step(self) -> None:
         delta = self.target - self.positions
@@ -181,8 +190,8 @@ def test_the_waypoint_step_equals_the_masked_reference(n: int, speed: float) -> 
 
 
 # ---------------------------------------------------------------- laziness
-def _counting_pairs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
-    """Count the k-d tree pair searches of moving robots' links."""
+def _counting_links(monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Count the link computations of moving robots (one k-d tree pair search each)."""
     calls: list[int] = []
     real = topology_module.geometric_pairs
 
@@ -190,7 +199,7 @@ def _counting_pairs(monkeypatch: pytest.MonkeyPatch) -> list[int]:
         calls.append(len(positions))
         return real(positions, radius)
 
-    monkeypatch.setattr("coalform.network.model.geometric_pairs", counted)
+    monkeypatch.setattr(topology_module, "geometric_pairs", counted)
     return calls
 
 
@@ -209,7 +218,7 @@ def _mobile_engine(n: int = 60, radius: float = 0.3) -> tuple[Engine, Network]:
 def test_links_are_computed_only_in_rounds_that_need_them_and_once(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    calls = _counting_pairs(monkeypatch)
+    calls = _counting_links(monkeypatch)
     eng, _ = _mobile_engine()
     for _ in range(50):  # silent rounds: robots move, nobody asks for the links
         assert eng.deliver().empty

@@ -83,21 +83,37 @@ class Waypoint:
     def __init__(
         self, positions: NDArray[np.float64], *, speed: float, rng: np.random.Generator
     ) -> None:
-        self.positions = np.array(positions, dtype=float, copy=True)
+        # stored by coordinate (x row, y row): the step works on contiguous coordinates
+        self._xy = np.array(np.asarray(positions, dtype=float).T, order="C", copy=True)
         self.speed = float(speed)
         self.rng = rng
-        self.target = rng.random(self.positions.shape)
+        self._target = np.ascontiguousarray(rng.random(self._xy.T.shape).T)
+
+    @property
+    def positions(self) -> NDArray[np.float64]:
+        """``(n, 2)`` current positions (a view: it changes as the robots move)."""
+        return self._xy.T
+
+    @property
+    def target(self) -> NDArray[np.float64]:
+        """``(n, 2)`` current waypoints (a view)."""
+        return self._target.T
 
     def step(self) -> None:
         """Move every robot one round's distance towards its waypoint (new waypoint on arrival)."""
-        delta = self.target - self.positions
-        dist = np.sqrt((delta * delta).sum(axis=1))
+        x, y = self._xy
+        tx, ty = self._target
+        dx, dy = tx - x, ty - y
+        dist = np.sqrt(dx * dx + dy * dy)
         arrive = dist <= self.speed
-        # every robot's step computed at once (the arriving ones' discarded): the same
-        # arithmetic per robot as moving only the others, without the masked copies
+        # every robot's step computed (the arriving ones' discarded): per robot the same
+        # arithmetic as moving only the others, without masked copies
         with np.errstate(divide="ignore", invalid="ignore"):
-            moved = self.positions + delta * (self.speed / dist)[:, None]
-        np.copyto(self.positions, np.where(arrive[:, None], self.target, moved))
+            f = self.speed / dist
+        np.copyto(x, np.where(arrive, tx, x + dx * f))
+        np.copyto(y, np.where(arrive, ty, y + dy * f))
         k = int(np.count_nonzero(arrive))
         if k:
-            self.target[arrive] = self.rng.random((k, 2))
+            new = self.rng.random((k, 2))  # row-major: robot by robot, x then y
+            tx[arrive] = new[:, 0]
+            ty[arrive] = new[:, 1]

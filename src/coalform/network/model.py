@@ -26,7 +26,7 @@ from coalform.errors import InvalidParameterError
 from coalform.network.channel import ChannelSpec, GilbertElliott
 from coalform.network.failures import FailureSchedule
 from coalform.network.mobility import MobilitySpec, Waypoint
-from coalform.network.topology import Topology, geometric_pairs, pairs_adjacency
+from coalform.network.topology import Topology, geometric_adjacency
 
 if TYPE_CHECKING:
     import scipy.sparse as sp
@@ -55,34 +55,52 @@ class NetworkEpoch:
 
 
 class _Links:
-    """The geometric links of one round's positions: the pairs within the radius, found once
-    on first use and shared by the physical and the routing topology of that round."""
+    """The geometric links of one round's positions, found on first use (one k-d tree pair
+    search) and shared by the physical and the routing topology of that round."""
 
     def __init__(self, positions: NDArray[np.float64], radius: float) -> None:
         self.positions = positions
         self.radius = radius
 
     @cached_property
-    def pairs(self) -> NDArray[np.int64]:
-        return geometric_pairs(self.positions, self.radius)
+    def full(self) -> sp.csr_array:
+        """All the links."""
+        return geometric_adjacency(self.positions, self.radius)
 
     def adjacency(self, up: NDArray[np.bool_] | None = None) -> sp.csr_array:
-        """The links (among the nodes ``up`` only, when given)."""
-        return pairs_adjacency(len(self.positions), self.pairs, up)
+        """The links (among the nodes ``up`` only, when given): the same canonical CSR
+        whether masked from :attr:`full` (when built already) or searched among the nodes up
+        only."""
+        if up is None:
+            return self.full
+        if "full" in self.__dict__:
+            return _links_among_up(self.full, up)
+        return geometric_adjacency(self.positions, self.radius, up)
 
 
 def _links_among_up(adjacency: sp.csr_array, up: NDArray[np.bool_]) -> sp.csr_array:
     """``adjacency`` without the links of the nodes not ``up`` (their rows left empty), in the
-    same entry order."""
+    same entry order.
+
+    Examples
+    --------
+    >>> import scipy.sparse as sp
+    >>> ring = sp.csr_array(np.array([[0, 1, 1], [1, 0, 1], [1, 1, 0]], dtype=np.int8))
+    >>> _links_among_up(ring, np.array([True, False, True])).toarray().tolist()
+    [[0, 0, 1], [0, 0, 0], [1, 0, 0]]
+    """
     import scipy.sparse as sp
 
-    n = adjacency.shape[0]
-    rows = np.repeat(np.arange(n, dtype=np.int32), np.diff(adjacency.indptr))
-    keep = up[rows] & up[adjacency.indices]
-    indptr = np.zeros(n + 1, dtype=adjacency.indptr.dtype)
-    np.cumsum(np.bincount(rows[keep], minlength=n), out=indptr[1:])
+    indptr = adjacency.indptr
+    keep = np.repeat(up, np.diff(indptr)) & up[adjacency.indices.astype(np.intp)]
+    at = np.flatnonzero(keep)  # (intp indices gather faster than int32 ones or a mask)
     return sp.csr_array(
-        (adjacency.data[keep], adjacency.indices[keep], indptr), shape=adjacency.shape
+        (
+            adjacency.data[at],
+            adjacency.indices[at],
+            np.searchsorted(at, indptr).astype(indptr.dtype),  # entries kept before each row
+        ),
+        shape=adjacency.shape,
     )
 
 

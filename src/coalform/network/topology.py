@@ -463,7 +463,9 @@ def bfs_distances(adjacency: sp.csr_array, sources: Sequence[int]) -> NDArray[np
     return out
 
 
-def geometric_adjacency(positions: NDArray[np.float64], radius: float) -> sp.csr_array:
+def geometric_adjacency(
+    positions: NDArray[np.float64], radius: float, up: NDArray[np.bool_] | None = None
+) -> sp.csr_array:
     """The 0/1 CSR adjacency linking points within ``radius`` (Euclidean), by a k-d tree:
     ``O(n log n + edges)``, no networkx (cheap enough to recompute every round). Canonical
     CSR: int8 data, int32 indices sorted within each row.
@@ -473,8 +475,18 @@ def geometric_adjacency(positions: NDArray[np.float64], radius: float) -> sp.csr
     >>> pts = np.array([[0.0, 0.0], [0.05, 0.0], [0.5, 0.5]])
     >>> geometric_adjacency(pts, 0.1).toarray().tolist()
     [[0, 1, 0], [1, 0, 0], [0, 0, 0]]
+
+    With ``up``, only the links between points ``up`` (the others' rows empty; the pairs
+    are searched among those points only):
+
+    >>> geometric_adjacency(pts, 0.1, np.array([False, True, True])).nnz
+    0
     """
-    return pairs_adjacency(len(positions), geometric_pairs(positions, radius))
+    n = len(positions)
+    if up is None:
+        return _sorted_csr(n, geometric_pairs(positions, radius), n)
+    nodes = np.flatnonzero(up)
+    return _sorted_csr(n, geometric_pairs(positions[nodes], radius), len(nodes), nodes)
 
 
 def geometric_pairs(positions: NDArray[np.float64], radius: float) -> NDArray[np.int64]:
@@ -508,21 +520,36 @@ def pairs_adjacency(
     >>> pairs_adjacency(3, np.array([[2, 0], [0, 1]]), np.array([True, True, False])).nnz
     2
     """
-    import scipy.sparse as sp
-
-    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    pairs = np.asarray(pairs).reshape(-1, 2)
     if keep is not None:
         pairs = pairs[keep[pairs[:, 0]] & keep[pairs[:, 1]]]
+    return _sorted_csr(n, pairs, n)
+
+
+def _sorted_csr(
+    n: int, pairs: NDArray[np.int64], m: int, nodes: NDArray[np.intp] | None = None
+) -> sp.csr_array:
+    """The canonical symmetric CSR over ``n`` nodes of the edges ``pairs`` given among ``m``
+    nodes: node ``v`` of ``pairs`` is ``nodes[v]`` (increasing), or ``v`` itself."""
+    import scipy.sparse as sp
+
     # one key per directed entry, row-major: sorting it orders rows, then columns in a row
-    key_t = np.int32 if n * n < 2**31 else np.int64
-    i: NDArray[np.signedinteger[Any]] = pairs[:, 0].astype(key_t)
-    j: NDArray[np.signedinteger[Any]] = pairs[:, 1].astype(key_t)
-    key = np.concatenate([i * n + j, j * n + i])
+    key_t = np.int32 if m * m < 2**31 else np.int64
+    ij: NDArray[np.signedinteger[Any]] = pairs.astype(key_t)
+    i, j = ij[:, 0], ij[:, 1]
+    key = np.concatenate([i * m + j, j * m + i])
     key.sort()
-    rows = key // n
-    indices = (key - rows * n).astype(np.int32)
-    indptr = np.zeros(n + 1, dtype=np.int32)
-    np.cumsum(np.bincount(rows, minlength=n), out=indptr[1:])
+    local_ptr = np.searchsorted(key, np.arange(m + 1, dtype=key_t) * m)
+    cols = key - np.repeat(np.arange(m, dtype=key_t) * m, np.diff(local_ptr))
+    if nodes is None:
+        indptr = local_ptr.astype(np.int32)
+        indices = cols.astype(np.int32)
+    else:  # increasing renumbering: the order of rows and of columns within rows is kept
+        degree = np.zeros(n, dtype=np.int32)
+        degree[nodes] = np.diff(local_ptr)
+        indptr = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum(degree, out=indptr[1:])
+        indices = nodes[cols].astype(np.int32)
     adj = sp.csr_array((np.ones(len(key), dtype=np.int8), indices, indptr), shape=(n, n))
     adj.has_sorted_indices = True
     return adj
