@@ -33,9 +33,10 @@ from coalform.solve import solve
 
 BASELINE = Path(__file__).parent / "data" / "mobile_network_baseline.json"
 """Mobile runs (several algorithms, two geometric radii, with and without loss, delay, rate
-limits, crashes and rejoins) recorded from main at commit 5a97d11, before the links of moving
-robots were made lazy: allocation, rounds, bytes, messages, transmissions, losses and
-``network_time_s`` must stay exactly as they were."""
+limits, crashes and rejoins) recorded from main at commit 8cf3527 with the engine as it was
+before the links of moving robots were made lazy (the same engine recorded the same engine
+results at 5a97d11, before service-flow's ``drop=exact``): allocation, rounds, bytes, messages,
+transmissions, losses and ``network_time_s`` must stay exactly as they were."""
 
 R = AgentKind.ROBOT
 PING = message_type("ping", R, R, fields={"x": "int"})
