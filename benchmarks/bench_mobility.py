@@ -10,12 +10,16 @@ the algorithm's ``runtime_s`` (wall clock, as in the outcome), the CPU time of t
 (less sensitive to other processes on the machine), the rounds, and whether allocation,
 rounds, bytes, messages, transmissions, losses and ``network_time_s`` agree exactly.
 
-The baseline is a git revision (default ``5a97d11``: the engine before the links of moving
-robots were made lazy), exported with ``git archive`` into a temporary directory.
+The baseline is a git revision (default ``8cf3527``: main with the engine as it was before
+the links of moving robots were made lazy), exported with ``git archive`` into a temporary
+directory.
 
     python benchmarks/bench_mobility.py [--instances 3] [--robots 1000] [--baseline REV]
         [--algorithms service-flow ...] [--cell 10,10,5] [--speed 0.01] [--radius 0.1]
-        [--no-baseline]
+        [--after REV] [--no-baseline]
+
+``--after REV`` times a revision instead of this checkout (e.g. the lazy engine with an older
+service-flow: ``--baseline 5a97d11 --after eae3559``, the protocol before ``drop=exact``).
 """
 
 from __future__ import annotations
@@ -75,6 +79,7 @@ def _run(src: Path, spec: dict[str, object]) -> dict[str, object]:
 
 
 def _export(rev: str, into: Path) -> Path:
+    into.mkdir(parents=True)
     archive = subprocess.run(
         ["git", "-C", str(ROOT), "archive", rev, "src"], check=True, capture_output=True
     ).stdout
@@ -94,15 +99,20 @@ def main() -> None:
     ap.add_argument("--cell", default="10,10,5", help="percent tasks, S, k")
     ap.add_argument("--speed", type=float, default=0.01)
     ap.add_argument("--radius", type=float, default=0.1)
-    ap.add_argument("--baseline", default="5a97d11", help="git revision to compare with")
+    ap.add_argument("--baseline", default="8cf3527", help="git revision to compare with")
+    ap.add_argument("--after", default=None, help="git revision to time instead of this checkout")
     ap.add_argument("--no-baseline", action="store_true", help="time this checkout only")
     args = ap.parse_args()
     cell = [int(x) for x in args.cell.split(",")]
     print(f"load average at start: {os.getloadavg()}", flush=True)
+    print(f"baseline {args.baseline}, after {args.after or 'this checkout'}", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
-        versions = {"after": ROOT / "src"}
+        after = ROOT / "src"
+        if args.after is not None:
+            after = _export(args.after, Path(tmp) / "after")
+        versions = {"after": after}
         if not args.no_baseline:
-            versions = {"before": _export(args.baseline, Path(tmp)), **versions}
+            versions = {"before": _export(args.baseline, Path(tmp) / "before"), **versions}
         for algorithm in args.algorithms:
             runs: dict[str, list[dict[str, object]]] = {v: [] for v in versions}
             for seed in range(args.instances):
