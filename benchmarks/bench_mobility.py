@@ -6,8 +6,9 @@ count (untimed), then runs it with ``--mobility waypoint:V --topology geometric:
 faulty channel and crashes of issue 13 (``loss=0.1,delay=1-3``, ``crash=0.05``) and times it.
 Both versions run in fresh subprocesses, alternating instance by instance (before, after,
 before, ...) so that a change in the machine's load hits both alike. Reported per instance:
-the algorithm's ``runtime_s`` (wall clock, as in the outcome), the CPU time of that solve
-(less sensitive to other processes on the machine), the rounds, and whether allocation,
+the algorithm's ``runtime_s`` (wall clock, as in the outcome), the CPU time of the whole solve
+(less sensitive to other processes on the machine, but it includes the survivors' optimum,
+whose wall time ``opt`` is shown beside it), the rounds, and whether allocation,
 rounds, bytes, messages, transmissions, losses and ``network_time_s`` agree exactly.
 
 The baseline is a git revision (default ``8cf3527``: main with the engine as it was before
@@ -50,13 +51,13 @@ cpu = time.process_time()
 o = solve(p, spec["algorithm"], seed=spec["seed"], topology=topo, channel=spec["channel"],
           failures=spec["failures"], mobility=f"waypoint:{spec['speed']}",
           lossless_rounds=lossless)
-cpu = time.process_time() - cpu - o.optimal_survivors_s  # the reference's cost apart
+cpu = time.process_time() - cpu  # the whole solve, the survivors' optimum included
 a = o.allocation
 digest = hashlib.sha256(
     (a.task.tobytes() + a.service.tobytes()) if a is not None else b"none"
 ).hexdigest()[:16]
 print(json.dumps({
-    "runtime_s": o.runtime_s, "cpu_s": cpu, "rounds": o.rounds,
+    "runtime_s": o.runtime_s, "cpu_s": cpu, "opt_s": o.optimal_survivors_s, "rounds": o.rounds,
     "pct": o.percent_utility_survivors,
     "fingerprint": [o.status.value, digest, o.rounds, o.communication_bytes, o.messages,
                     o.transmissions, o.messages_lost, repr(o.network_time_s),
@@ -131,7 +132,8 @@ def main() -> None:
                     runs[name].append(r)
                     print(
                         f"{algorithm} n={args.robots} seed={seed} {name:6s} "
-                        f"runtime {float(r['runtime_s']):7.2f} s  cpu {float(r['cpu_s']):7.2f} s"
+                        f"runtime {float(r['runtime_s']):7.2f} s  solve cpu {float(r['cpu_s']):7.2f} s"
+                        f" (opt {float(r['opt_s']):5.2f} s)"
                         f"  rounds {r['rounds']}  %surv {float(r['pct'] or 0):.2f}",  # type: ignore[arg-type]
                         flush=True,
                     )
@@ -145,7 +147,7 @@ def main() -> None:
             for name, rs in runs.items():
                 print(
                     f"{algorithm} {name:6s} median of {len(rs)}: runtime_s "
-                    f"{_med(rs, 'runtime_s'):.2f}, cpu {_med(rs, 'cpu_s'):.2f} s"
+                    f"{_med(rs, 'runtime_s'):.2f}, solve cpu {_med(rs, 'cpu_s'):.2f} s"
                 )
             if "before" in runs:
                 b, a = runs["before"], runs["after"]
