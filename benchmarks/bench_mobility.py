@@ -132,8 +132,8 @@ def main() -> None:
                     runs[name].append(r)
                     print(
                         f"{algorithm} n={args.robots} seed={seed} {name:6s} "
-                        f"runtime {float(r['runtime_s']):7.2f} s  solve cpu {float(r['cpu_s']):7.2f} s"
-                        f" (opt {float(r['opt_s']):5.2f} s)"
+                        f"runtime {float(r['runtime_s']):7.2f} s  "
+                        f"solve cpu {float(r['cpu_s']):7.2f} s (opt {float(r['opt_s']):5.2f} s)"
                         f"  rounds {r['rounds']}  %surv {float(r['pct'] or 0):.2f}",  # type: ignore[arg-type]
                         flush=True,
                     )
