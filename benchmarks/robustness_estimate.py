@@ -24,19 +24,18 @@ trial past its profile limit alone (one process) under ``CAP``, so that a trial 
 only because of the load is charged what it needs and one that does not finish its limit
 (an *idle projection*).
 
-Measured on 248bcb9 (December 2026), load average 5-6 on 2 cores (another 2-worker
-experiment running beside it)::
+Measured on 8658fbf (December 2026), load average falling from 4 to 1 on 2 cores during the
+run (another 2-worker experiment ending)::
 
     python benchmarks/robustness_estimate.py --db sample.db --instances 1 --cap 20s \
         --workers 2 --limits 10 --rerun-slow 30
 
-300 trials in 954 s of worker wall time (1.33 h projected on 2 workers at that load), 359
-CPU-s; the 30 trials past their limit rerun alone: GRAPE on geometric:0.1 needs 5.5-7.0 CPU-s
-(12.2 for a crash trial that made its reference itself), under its 20 s; SDA_M 3.6-5.7 CPU-s;
-RACHNA_dt under crashes does not finish within 10 s in 6 to 12 of them (rerun at load 4 and
-at load 6). Idle projection: 1.10 core-hours, about 0.55 h on 2 workers (the 10 crash trials
-that inherited a reference's timeout under the load would add at most 0.2 core-hours). Before
-(5a97d11, 10 s limit, load 8-12): 5.7 core-hours, 2.9 h.
+300 trials in 8 min 15 s (641 s of worker wall time, 448 CPU-s): under the profile's own limits
+1.61 core-hours, 0.81 h on 2 workers at that load; CPU projection 1.13 core-hours, 0.57 h on 2
+idle cores. The 6 trials past their limit (RACHNA_dt under crashes) rerun alone: 5 still
+running at 30 s, one finishing in 20 s. On 248bcb9 at load 5-6: 954 s of worker wall time
+(1.33 h projected), GRAPE on geometric:0.1 timing out only because of the load (5.5-7.0 CPU-s
+rerun alone). Before (5a97d11, 10 s limit, load 8-12): 5.7 core-hours, 2.9 h.
 """
 
 from __future__ import annotations
