@@ -827,7 +827,7 @@ def _network_context(net: _Networks, figs: Sequence[FigureFiles], th: Thresholds
         "figures": [
             _figure(
                 f,
-                "one column per composition and topology, one row per level of the other "
+                "one row per composition and topology, one column per level of the other "
                 "condition, one line per algorithm",
             )
             for f in figs
