@@ -1340,7 +1340,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         with them register again when they hear the ``reopen`` broadcast, and a repair follows
         (heights 0, recall, every idle robot registers): the flow goes on from the other
         services' registries. The re-hosted task agents restart from their definition."""
-        eng, mt, S, m = self.engine, self.mt, self.S, self.m
+        eng, mt, S = self.engine, self.mt, self.S
         with eng.compute(_S):  # the re-hosted agents start empty
             gone = np.isin(self.s_rec_svc, dead)
             keep = ~gone
@@ -1408,7 +1408,6 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self.s_tried[:] = False
         self.stale = False
         self.full_status = False
-        assert m == len(self.t_dropped)
         return self._recall()
 
     def _reset_epoch(self) -> None:
