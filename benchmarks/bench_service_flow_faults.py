@@ -16,6 +16,7 @@ algorithm, and the median time of the survivors' optimum (the reference's cost, 
 
     python benchmarks/bench_service_flow_faults.py [--robots 1000] [--instances 3]
         [--cells 10,5,10 ...] [--topologies complete geometric] [--mobility-only | --static-only]
+        [--param transport=end-to-end ...]
 """
 
 from __future__ import annotations
@@ -37,10 +38,17 @@ RADIUS = {1000: "geometric:0.1", 10000: "geometric:0.03"}
 CELLS = [(10, 10, 5), (50, 10, 5), (10, 5, 5), (50, 5, 5)]  # percent tasks, S, k
 
 
-def _run(n: int, cell: tuple[int, int, int], topo: str, seed: int, mobility: str | None):
+def _run(
+    n: int,
+    cell: tuple[int, int, int],
+    topo: str,
+    seed: int,
+    mobility: str | None,
+    params: dict[str, str] | None = None,
+):
     pct, S, k = cell
     problem = generate(n, pct, S, k, seed=seed)
-    ft = solve(problem, "service-flow", seed=seed, topology=topo)
+    ft = solve(problem, "service-flow", seed=seed, topology=topo, params=params)
     none = solve(problem, "service-flow", seed=seed, topology=topo, params={"recovery": "none"})
     out = solve(
         problem,
@@ -51,6 +59,7 @@ def _run(n: int, cell: tuple[int, int, int], topo: str, seed: int, mobility: str
         failures=FAILURES,
         mobility=mobility,
         lossless_rounds=ft.rounds,
+        params=params,
     )
     failed = np.asarray(out.failed_robots, dtype=np.int64)
     valid = (
@@ -96,7 +105,15 @@ def main() -> None:
     ap.add_argument("--topologies", nargs="+", default=["complete", "geometric"])
     ap.add_argument("--mobility-only", action="store_true")
     ap.add_argument("--static-only", action="store_true", help="no mobile rows")
+    ap.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="service-flow parameter for the faulty and its lossless run (e.g. transport=custody)",
+    )
     args = ap.parse_args()
+    params = dict(p.split("=", 1) for p in args.param) or None
     cells = [tuple(int(x) for x in c.split(",")) for c in args.cells] if args.cells else CELLS
     print(f"load average: {os.getloadavg()}")
     print(
@@ -110,11 +127,11 @@ def main() -> None:
             nets = [] if args.mobility_only else args.topologies
             for net in nets:
                 topo = "complete" if net == "complete" else RADIUS.get(n, "geometric:0.1")
-                runs = [_run(n, cell, topo, seed, None) for seed in range(args.instances)]
+                runs = [_run(n, cell, topo, seed, None, params) for seed in range(args.instances)]
                 print(_row(f"{n} {cell[0]}% ({cell[1]},{cell[2]}) {topo}", runs), flush=True)
             if n == 1000 and not args.static_only:
                 runs = [
-                    _run(n, cell, "geometric:0.1", seed, "waypoint:0.01")
+                    _run(n, cell, "geometric:0.1", seed, "waypoint:0.01", params)
                     for seed in range(args.instances)
                 ]
                 print(_row(f"{n} {cell[0]}% ({cell[1]},{cell[2]}) mobile 0.01", runs), flush=True)

@@ -311,6 +311,62 @@ def test_a_unicast_over_h_hops_arrives_with_probability_one_minus_p_to_the_h(
     assert st_.bytes == 16 * st_.transmissions
 
 
+@pytest.mark.parametrize(("p", "hops", "retries"), [(0.1, 1, 0), (0.1, 6, 3), (0.3, 4, 2)])
+def test_custody_transfer_loses_a_message_only_where_a_hop_exhausts_its_retries(
+    p: float, hops: int, retries: int
+) -> None:
+    """Hop by hop with ``retries`` resends: arrival ``(1 - p^(retries+1))^h``; every attempt
+    and every hop acknowledgement is counted (12 bytes each, in ``custody-ack``)."""
+    k = 6000
+    eng = net_engine(path(hops + 1), channel=ChannelSpec(loss=p))
+    eng.send(PING, src=np.zeros(k, dtype=int), dst=hops, fields={"x": 0}, hop_retries=retries)
+    got = len(eng.deliver().get(PING))
+    assert within(got, k, (1 - p ** (retries + 1)) ** hops)
+    st_ = eng.stats()
+    assert st_.messages_lost == k - got
+    data = st_.bytes_by_type["ping"] // 16
+    acks = st_.bytes_by_type["custody-ack"] // 12
+    assert st_.bytes == 16 * data + 12 * acks
+    # per hop reached: E[min(Geometric(q), retries + 1)] attempts, q = (1 - p)^2
+    q = (1 - p) ** 2
+    per_hop = (1 - (1 - q) ** (retries + 1)) / q
+    assert abs(data / (k * hops) - per_hop) < 0.05 * per_hop + 0.05
+    # each copy that got through is acknowledged: (1 - p) of the attempts
+    assert abs(acks / data - (1 - p)) < 0.03
+    assert st_.transmissions == data + acks
+
+
+def test_custody_transfer_costs_one_acknowledgement_per_hop_on_a_perfect_network() -> None:
+    for eng in (
+        net_engine(path(5), channel=ChannelSpec()),
+        Engine(n_robots=5, n_tasks=1, n_services=1, topology=path(5)),
+    ):
+        eng.send(PING, src=[0, 0, 2], dst=[4, 1, 2], fields={"x": 0}, hop_retries=3)
+        assert len(eng.deliver().get(PING)) == 3
+        st_ = eng.stats()
+        # 4 + 1 + 1 (a message to oneself is one transmission, no radio hop, no ack)
+        assert st_.bytes_by_type["ping"] == 16 * 6
+        assert st_.bytes_by_type["custody-ack"] == 12 * 5
+    with pytest.raises(ValueError, match="hop_retries"):
+        eng.send(PING, src=0, dst=1, fields={"x": 0}, hop_retries=-1)
+
+
+def test_custody_transfer_reproduces_and_routes_nothing_through_a_down_robot() -> None:
+    def run(seed: int) -> tuple[int, int, int]:
+        sched = FailureSchedule(6, np.array([3]), np.array([0]), np.array([-1]))
+        eng = net_engine(path(6), channel=ChannelSpec(loss=0.2), seed=seed, failures=sched)
+        eng.send(PING, src=np.zeros(300, dtype=int), dst=2, fields={"x": 0}, hop_retries=2)
+        eng.send(SAY, src=np.zeros(10, dtype=int), dst=5, fields={"x": 0}, hop_retries=2)
+        got = eng.deliver()
+        assert len(got.get(SAY)) == 0  # robot 3 is down: no route past it
+        st_ = eng.stats()
+        return len(got.get(PING)), st_.bytes, st_.messages_lost
+
+    assert run(4) == run(4)
+    assert run(4) != run(5)
+    assert run(4)[2] >= 10
+
+
 def test_messages_between_agents_on_one_robot_are_never_lost() -> None:
     eng = net_engine(Topology(2), channel=ChannelSpec(loss=0.9))
     eng.send(TELL, src=np.zeros(500, dtype=int), dst=0, fields={"x": 0})  # task 0 on robot 0

@@ -316,6 +316,8 @@ def test_reproducible_and_registered():
         "select_nodes",
         "select_time",
         "recover",
+        "transport",
+        "hop_retries",
     }
 
 

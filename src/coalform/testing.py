@@ -93,7 +93,7 @@ from coalform.algorithms.base import (
 )
 from coalform.allocation import check
 from coalform.errors import InvalidParameterError
-from coalform.network.engine import Batch, CommStats, Engine
+from coalform.network.engine import CUSTODY_ACK, Batch, CommStats, Engine
 from coalform.network.message import (
     HEADER_BYTES,
     INT_BYTES,
@@ -212,7 +212,8 @@ class _ObservedEngine(Engine):
 
     def _record(self, batch: Batch, transmissions: NDArray[np.int64]) -> None:
         self.batches.append((batch.type, batch.counts.copy(), np.asarray(transmissions).copy()))
-        self.events.append(_Send(batch.type.sender, self.round, np.unique(batch.src)))
+        if batch.type is not CUSTODY_ACK:  # the relays' link layer, not an agent's post
+            self.events.append(_Send(batch.type.sender, self.round, np.unique(batch.src)))
 
     @contextmanager
     def compute(self, kind: AgentKind, work: ArrayLike | None = None) -> Iterator[None]:

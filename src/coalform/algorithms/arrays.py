@@ -70,7 +70,8 @@ def ranges(starts: ArrayLike, lengths: ArrayLike) -> NDArray[np.int64]:
     if total == 0:
         return np.zeros(0, dtype=_I64)
     ends = np.cumsum(n)
-    return np.repeat(s - (ends - n), n) + np.arange(total, dtype=_I64)
+    out: NDArray[np.int64] = np.repeat(s - (ends - n), n) + np.arange(total, dtype=_I64)
+    return out
 
 
 def first_of_runs(keys: ArrayLike) -> NDArray[np.bool_]:

@@ -352,6 +352,23 @@ class ServiceFlowParams:
         default=3,
         metadata={"doc": "recovery: rounds in which each broadcast (open, recall) is repeated"},
     )
+    transport: Literal["auto", "custody", "end-to-end"] = field(
+        default="auto",
+        metadata={
+            "doc": "recovery=retransmit: how unicasts travel. 'custody' relays them hop by hop, "
+            "each hop acknowledged and resent up to hop_retries times (custody transfer); "
+            "'end-to-end' sends them over the route and only the receiver acknowledges; "
+            "'auto' (default) is custody on a multi-hop network, end-to-end on the complete one "
+            "(one hop: the two are the same there, less the hop acknowledgement)"
+        },
+    )
+    hop_retries: int = field(
+        default=3,
+        metadata={
+            "doc": "transport=custody: resends per radio hop before the hop gives the message "
+            "up (3: IEEE 802.15.4's macMaxFrameRetries)"
+        },
+    )
 
     def __post_init__(self) -> None:
         for name in ("rto", "repeats"):
@@ -359,6 +376,8 @@ class ServiceFlowParams:
                 raise InvalidParameterError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.retries < 0:
             raise InvalidParameterError(f"retries must be >= 0, got {self.retries}")
+        if self.hop_retries < 0:
+            raise InvalidParameterError(f"hop_retries must be >= 0, got {self.hop_retries}")
         if self.select_nodes < 1:
             raise InvalidParameterError(f"select_nodes must be >= 1, got {self.select_nodes}")
         if not self.select_time > 0:
@@ -411,6 +430,13 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self.s_conf = np.full(n, UNASSIGNED, dtype=_I64)  # robot -> task its service confirmed
         self.declared_failed = np.zeros(n, dtype=bool)  # robots some service found silent
         self.complete_net = engine.topology.complete
+        custody = params.transport == "custody" or (
+            params.transport == "auto" and not self.complete_net
+        )
+        # unicasts of the reliable layer: relayed with custody transfer, or end to end
+        self.hop_retries = (
+            params.hop_retries if custody and params.recovery == "retransmit" else None
+        )
         # robots: own services (local knowledge), what they hear and what they are told
         self.r_caps = np.asarray(problem.capability)
         self.r_heard = np.zeros(S, dtype=_I64)  # open broadcasts: identical at every robot
@@ -551,9 +577,12 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                         fields=f,
                         items={k: v[per] for k, v in rec["items"].items()},
                         counts=rec["counts"][go],
+                        hop_retries=self.hop_retries,
                     )
                 else:
-                    eng.send(mt, rec["src"][go], rec["dst"][go], fields=f)
+                    eng.send(
+                        mt, rec["src"][go], rec["dst"][go], fields=f, hop_retries=self.hop_retries
+                    )
             if sent_b < reps and now >= next_b:  # repeats spaced by the timeout: a loss
                 # burst at the sender's radio does not swallow them all
                 for mt, src, f in bouts:
@@ -593,6 +622,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                         b.dst,
                         b.src,
                         fields={"step": step, "code": self.codes[name]},
+                        hop_retries=self.hop_retries,
                     )
                     keys = b.src * sizes[mt.receiver] + b.dst
                     _, first = np.unique(keys, return_index=True)
@@ -1662,6 +1692,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
             extras.update(
                 {
                     "recovery": self.params.recovery,
+                    "transport": "end-to-end" if self.hop_retries is None else "custody",
                     "resent_messages": self.resent,
                     "restarts": self.restarts,
                     "robots_declared_failed": int(self.declared_failed.sum()),

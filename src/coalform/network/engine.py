@@ -10,7 +10,10 @@ round, agents *post* messages (vectorised batches: one call posts many messages 
   nodes (one on the fully connected network); every hop is counted;
 * a ``neighbours`` broadcast (robots only) is one transmission heard by the sender's neighbours;
 * an ``all`` broadcast reaches every agent of the receiving kind: one transmission on the
-  complete network, ``n`` (flooding) on any other topology.
+  complete network, ``n`` (flooding) on any other topology;
+* a unicast sent with ``hop_retries=R`` is relayed with custody transfer: every hop is
+  acknowledged (``custody-ack``, 12 bytes) and resent up to ``R`` times, each copy counted
+  (:meth:`Engine.send`, :meth:`~coalform.network.model.Network.custody_unicast`).
 
 Hosts (policy ``spread``): robot ``i`` is node ``i``; task agent ``j`` of ``m`` lives on robot
 ``floor(j * n / m)``; service agent ``s`` of ``S`` on robot ``floor(s * n / S)``.
@@ -60,7 +63,7 @@ from coalform.network.batch import (
     _LazyItems,
     concat_batches,
 )
-from coalform.network.message import AgentKind, MessageType
+from coalform.network.message import AgentKind, MessageType, message_type
 from coalform.network.model import Network
 from coalform.network.radio import RadioSpec, round_time
 from coalform.network.topology import Topology
@@ -68,6 +71,14 @@ from coalform.network.topology import Topology
 __all__ = ["Batch", "Channel", "CommStats", "Engine", "Inbox", "PerfectChannel", "SharedItems"]
 
 _I64 = np.int64
+
+CUSTODY_ACK = message_type(
+    "custody-ack",
+    AgentKind.ROBOT,
+    AgentKind.ROBOT,
+    doc="A radio hop's acknowledgement of a message relayed with custody transfer "
+    "(Engine.send(..., hop_retries=R)): header only, 12 bytes per transmission.",
+)
 
 
 class Channel(ABC):
@@ -175,7 +186,7 @@ class Engine:
         self.channel = channel if channel is not None else PerfectChannel()
         self._net = network
         self._radio = radio if radio is not None else RadioSpec()
-        self._outbox: list[Batch] = []
+        self._outbox: list[tuple[Batch, int | None]] = []
         self._load_nodes: list[NDArray[np.int64]] = []
         self._load_bytes: list[NDArray[np.int64]] = []
         self._max_hops = 0
@@ -265,24 +276,38 @@ class Engine:
         fields: Mapping[str, ArrayLike] | None = None,
         items: Mapping[str, ArrayLike] | None = None,
         counts: ArrayLike | None = None,
+        hop_retries: int | None = None,
     ) -> None:
         """Post unicast messages ``src[k] -> dst[k]`` (scalars broadcast over the batch).
 
         ``fields`` holds one value per message, ``items`` the records of all messages
         concatenated, ``counts`` the records per message.
+
+        ``hop_retries`` (``None``: end to end, the default) relays the messages with **custody
+        transfer**: every radio hop is acknowledged by the next robot (a 12-byte
+        ``custody-ack``, counted like any message), and the holder sends the message again, at
+        most ``hop_retries`` more times per hop, until it is; the retries happen within the
+        round (a link-layer timeout is milliseconds, a round is a protocol step). A message
+        is lost only at a hop where every attempt was lost. On the perfect network this costs
+        one acknowledgement per hop and changes nothing else.
         """
         src_a, dst_a = np.broadcast_arrays(np.asarray(src, dtype=_I64), np.asarray(dst, _I64))
         src_a, dst_a = src_a.reshape(-1), dst_a.reshape(-1)
+        if hop_retries is not None and hop_retries < 0:
+            raise ValueError(f"{mtype.name}: hop_retries must be >= 0, got {hop_retries}")
         batch = self._make(mtype, "unicast", src_a, dst_a, fields, items, counts)
         if not len(batch):
             return
         if self._net is not None:
-            self._post(batch)
+            self._post(batch, hop_retries)
             return
         src_node = self.host(mtype.sender, batch.src)
-        hops = self._topology.hops(src_node, self.host(mtype.receiver, batch.dst))
+        dst_node = self.host(mtype.receiver, batch.dst)
+        hops = self._topology.hops(src_node, dst_node)
         tx = np.maximum(hops, 1)
         self._count(batch, tx)
+        if hop_retries is not None:
+            self._count_hop_acks(src_node, dst_node, hops)
         self._note_radio(src_node, batch, int(hops.max(initial=0)))
         self._queue(batch, self._round)
 
@@ -321,7 +346,7 @@ class Engine:
         if not len(batch):
             return
         if self._net is not None:
-            self._post(batch)
+            self._post(batch, None)
             return
         topo = self._topology
         per = 1 if scope == "neighbours" else topo.flood_transmissions()
@@ -450,19 +475,38 @@ class Engine:
         for observer in self._observers:
             observer(batch, transmissions)
 
+    def _count_hop_acks(
+        self, src_node: NDArray[np.int64], dst_node: NDArray[np.int64], acks: NDArray[np.int64]
+    ) -> None:
+        """Count the custody acknowledgements of relayed messages (``acks[k]`` transmissions
+        for message ``k``), as one ``custody-ack`` message per message that had any."""
+        has = np.flatnonzero(acks > 0)
+        if not len(has):
+            return
+        ack = self._make(CUSTODY_ACK, "unicast", dst_node[has], src_node[has], None, None, None)
+        self._count(ack, acks[has].astype(_I64))
+
     def _queue(self, batch: Batch, round: int) -> None:
         for when, delivered in self.channel.transmit(batch, round):
             self._pending[max(when, self._round)][batch.type.name].append(delivered)
 
-    def _note_radio(self, src_node: NDArray[np.int64], batch: Batch, hops: int) -> None:
-        """Remember what each sender transmits this round, for the radio model."""
+    def _note_radio(
+        self,
+        src_node: NDArray[np.int64],
+        batch: Batch,
+        hops: int,
+        times: NDArray[np.int64] | None = None,
+    ) -> None:
+        """Remember what each sender transmits this round (``times[k]`` copies of message
+        ``k``, default one), for the radio model."""
         mtype = batch.type
+        size = mtype.fixed_size + batch.counts * mtype.item_size
         self._load_nodes.append(src_node)
-        self._load_bytes.append(mtype.fixed_size + batch.counts * mtype.item_size)
+        self._load_bytes.append(size if times is None else size * times)
         self._max_hops = max(self._max_hops, hops)
 
     # ------------------------------------------------------------------ the imperfect network
-    def _post(self, batch: Batch) -> None:
+    def _post(self, batch: Batch, hop_retries: int | None) -> None:
         """Posting on the network model: senders down send nothing; the rest is transmitted
         now, or queued behind the sender's rate limit."""
         net = self._net
@@ -474,11 +518,11 @@ class Engine:
             if not len(batch):
                 return
         if net.credit is not None:
-            self._outbox.append(batch)
+            self._outbox.append((batch, hop_retries))
         else:
-            self._transmit(batch)
+            self._transmit(batch, hop_retries)
 
-    def _transmit(self, batch: Batch) -> None:
+    def _transmit(self, batch: Batch, hop_retries: int | None) -> None:
         """Put ``batch`` on the air this round: count it, lose some, delay the rest."""
         net = self._net
         assert net is not None
@@ -487,16 +531,24 @@ class Engine:
         src_node = self.host(mtype.sender, batch.src)
         ep = net.epoch()
         route = ep.topology
+        own: NDArray[np.int64] | None = None  # the sender's own copies (custody retries)
         if batch.scope == "unicast":
             dst_node = self.host(mtype.receiver, batch.dst)
             hops = route.hops(src_node, dst_node)
             hops = np.where(net.down[dst_node], -1, hops)
             no_route = hops < 0
-            lost, tx = net.lose_unicast(src_node, np.maximum(hops, 0))
+            if hop_retries is None:
+                lost, tx = net.lose_unicast(src_node, np.maximum(hops, 0))
+                route_len = tx
+            else:
+                cus = net.custody_unicast(src_node, np.maximum(hops, 0), hop_retries)
+                lost, tx, route_len, own = cus.lost, cus.data, cus.attempts, cus.first
+                self._count_hop_acks(src_node, dst_node, np.where(no_route, 0, cus.acks))
             tx = np.where(no_route, 0, tx)
             lost |= no_route
             reach = None
-            max_hops = int(tx.max(initial=0))
+            own = None if own is None else np.where(no_route, 0, own)
+            max_hops = int(np.where(no_route, 0, route_len).max(initial=0))
         else:
             lost = net.lose_broadcast(src_node)
             if batch.scope == "neighbours" or route.complete:
@@ -513,7 +565,7 @@ class Engine:
             flood = batch.scope == "all" and not route.complete
             max_hops = route.diameter_estimate() if flood else 1
         self._count(batch, tx)
-        self._note_radio(src_node, batch, max_hops)
+        self._note_radio(src_node, batch, max_hops, own)
         sent = np.flatnonzero(~lost)
         self._c.messages_lost += k - len(sent)
         if not len(sent):
@@ -537,8 +589,8 @@ class Engine:
         n = self.sizes[AgentKind.ROBOT]
         ahead = np.zeros(n)
         spent = np.zeros(n)
-        keep: list[Batch] = []
-        for batch in self._outbox:
+        keep: list[tuple[Batch, int | None]] = []
+        for batch, hop_retries in self._outbox:
             mtype = batch.type
             nodes = self.host(mtype.sender, batch.src)
             up = ~net.down[nodes]
@@ -559,9 +611,9 @@ class Engine:
             ahead += np.bincount(nodes, weights=size, minlength=n)
             spent += np.bincount(nodes[go], weights=size[go], minlength=n)
             if go.any():
-                self._transmit(batch.select(go) if not go.all() else batch)
+                self._transmit(batch.select(go) if not go.all() else batch, hop_retries)
             if not go.all():
-                keep.append(batch.select(~go))
+                keep.append((batch.select(~go), hop_retries))
         net.credit = net.credit - spent
         self._outbox = keep
 

@@ -31,7 +31,7 @@ from coalform.network.topology import Topology, geometric_adjacency
 if TYPE_CHECKING:
     import scipy.sparse as sp
 
-__all__ = ["Network", "NetworkEpoch"]
+__all__ = ["Custody", "Network", "NetworkEpoch"]
 
 _I64 = np.int64
 
@@ -52,6 +52,21 @@ class NetworkEpoch:
             return np.where(self.down, -1, 0).astype(_I64)
         labels = self.topology.components()
         return np.where(self.down, -1, labels).astype(_I64) if self.down.any() else labels
+
+
+@dataclass(frozen=True, eq=False)
+class Custody:
+    """What unicasts relayed with custody transfer did (:meth:`Network.custody_unicast`), per
+    message: ``lost``; ``data`` transmissions of the message (every attempt at every hop it
+    reached); ``acks`` hop acknowledgements transmitted; ``attempts`` the attempts along the
+    route (its latency in hops for the radio model); ``first`` the sender's own attempts (the
+    first hop's)."""
+
+    lost: NDArray[np.bool_]
+    data: NDArray[np.int64]
+    acks: NDArray[np.int64]
+    attempts: NDArray[np.int64]
+    first: NDArray[np.int64]
 
 
 class _Links:
@@ -274,6 +289,61 @@ class Network:
         lost = radio & (fail_at <= hops)
         tx = np.where(lost, fail_at, tx)
         return lost, tx.astype(_I64)
+
+    def custody_unicast(
+        self, src_node: NDArray[np.int64], hops: NDArray[np.int64], retries: int
+    ) -> Custody:
+        """Unicasts relayed hop by hop with custody transfer (see :class:`Custody`): at every
+        radio hop the holder sends the message until the next robot acknowledges it, at most
+        ``retries + 1`` times; the next robot relays the first copy it gets and acknowledges
+        every copy. A message is lost at the first hop where no copy got through.
+
+        Per hop, with data loss ``p_d`` and acknowledgement loss ``p`` per transmission, an
+        attempt succeeds outright (data and acknowledgement) with ``q = (1 - p_d)(1 - p)``: the
+        attempts are ``min(T, retries + 1)`` with ``T ~ Geometric(q)``, and each earlier,
+        failed attempt delivered a copy whose acknowledgement was lost with probability
+        ``(1 - p_d) p / (1 - q)`` (those copies are acknowledged too, and they carry the
+        message on even when the holder gives up). With bursts (``burst=L``) the first hop's
+        data is lost in every attempt exactly when the sender's radio is bad (the bad state
+        lasts the round); relay hops and acknowledgements stay independent with ``p``.
+        """
+        h = np.asarray(hops, dtype=_I64)
+        k = len(h)
+        data = np.maximum(h, 1).astype(_I64)
+        out = Custody(np.zeros(k, dtype=bool), data, h.copy(), data.copy(), np.ones(k, _I64))
+        p = self.channel.loss
+        radio = np.flatnonzero(h >= 1)
+        if p == 0 or not len(radio):
+            return out
+        hr = h[radio]
+        n_try = retries + 1
+        msg = np.repeat(radio, hr)  # one entry per (message, hop)
+        starts = np.concatenate([[0], np.cumsum(hr)[:-1]]).astype(_I64)
+        hop = np.arange(len(msg), dtype=_I64) - np.repeat(starts, hr)
+        p_data = np.full(len(msg), p)
+        if self.burst is not None:
+            first = np.flatnonzero(hop == 0)
+            p_data[first] = np.where(self.burst.bad[src_node[msg[first]]], 1.0, 0.0)
+        q = (1.0 - p_data) * (1.0 - p)
+        t = np.full(len(msg), n_try + 1, dtype=_I64)
+        can = q > 0
+        t[can] = self.rng.geometric(q[can])
+        acked = t <= n_try
+        tries = np.minimum(t, n_try)
+        failed = np.where(acked, t - 1, n_try)  # attempts without an acknowledgement
+        r = np.where(q < 1.0, (1.0 - p_data) * p / np.where(q < 1.0, 1.0 - q, 1.0), 0.0)
+        r = np.clip(r, 0.0, 1.0)  # (1 - q) rounds: with p_d = 0, r is 1 up to an ulp
+        late = self.rng.binomial(failed, r)  # ... that delivered a copy anyway
+        through = acked | (late > 0)
+        never = np.iinfo(_I64).max
+        stop = np.minimum.reduceat(np.where(through, never, hop), starts)
+        counted = hop <= np.repeat(stop, hr)
+        out.lost[radio] = stop != never
+        out.data[radio] = np.add.reduceat(np.where(counted, tries, 0), starts)
+        out.acks[radio] = np.add.reduceat(np.where(counted, late + acked, 0), starts)
+        out.attempts[radio] = out.data[radio]
+        out.first[radio] = tries[starts]
+        return out
 
     def lose_broadcast(self, src_node: NDArray[np.int64]) -> NDArray[np.bool_]:
         """Which broadcasts are lost (their sender's one transmission)."""

@@ -11,8 +11,10 @@ it sends, plus the latency of the longest route used in it::
     network_time_s = sum of t_round over the run's rounds
 
 ``bytes_i`` is what robot ``i`` transmits itself in the round (the messages of every agent it
-hosts; relaying is not attributed to the relays); ``max_hops`` is the largest hop count of a
-unicast transmitted in the round, 1 for a single-hop broadcast, and for a flood (an ``all``
+hosts; relaying is not attributed to the relays; with custody transfer, the sender's own copies
+on the first hop); ``max_hops`` is the largest hop count of a unicast transmitted in the round
+(with custody transfer: its attempts along the route), 1 for a single-hop broadcast, and for a
+flood (an ``all``
 broadcast on a multi-hop network) the network's double-sweep diameter estimate. A round where
 nothing is transmitted takes no time.
 """
