@@ -19,6 +19,13 @@ Agents and what they know: robot ``i`` knows its services (row ``i`` of the capa
 task agent ``j`` knows its requirements and utility; service agent ``s`` knows its service type
 and only what it is sent (its tasks' counts for ``s``, the robots registered with it and their
 service sets, the other services' heights). Every message goes through the engine.
+
+Imperfect networks (``recovery=retransmit``, the default): every step's messages are
+acknowledged and resent, silent robots are declared failed and their slots re-staffed, and a
+service agent whose robot crashed is re-hosted; on multi-hop networks the unicasts travel with
+custody transfer (``transport=auto``: every hop acknowledged and resent, so a message is lost
+only where one hop lost every copy), so that acknowledgements come back from robots many lossy
+hops away.
 """
 
 from __future__ import annotations
