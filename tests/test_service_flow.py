@@ -404,23 +404,86 @@ def _valid_without_crashed(problem: Problem, out) -> np.ndarray:
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(arbitrary_problems(max_robots=12, max_services=3, max_tasks=4), faulty_networks)
 def test_faults_valid_and_optimal_or_maximal_on_survivors(problem, net):
+    _check_optimal_or_maximal_on_survivors(problem, net, "complete")
+
+
+@settings(max_examples=25, deadline=None, derandomize=True)
+@given(arbitrary_problems(max_robots=12, max_services=3, max_tasks=4), faulty_networks)
+def test_faults_on_a_multi_hop_network_with_custody_transfer(problem, net):
+    """The same property on a ring (up to 6 hops), where the unicasts travel with custody
+    transfer (transport=auto)."""
+    _check_optimal_or_maximal_on_survivors(problem, net, "ring")
+
+
+def test_two_service_agents_on_one_crashed_robot_are_both_rehosted_on_a_live_one():
+    """Regression: services 0 and 1 live on robot 0, which crashes; service 2 (robot 1) finds
+    both silent. Both must be re-hosted on a live robot in one recovery: re-hosting onto the
+    lowest service not declared failed picked the crashed robot again, until the round cap."""
+    problem = Problem.from_arrays(
+        np.array([[True, False, True], [False, False, True]]),
+        np.array([[2, 2, 1], [2, 1, 2]]),
+        [1, 1],
+    )
+    out = solve(problem, "service-flow", seed=12, failures="crash=0.3")
+    assert out.failed_robots == (0,) and out.extras["service_hosts"] == [0, 0, 1]
+    assert not out.round_cap_hit and out.extras["restarts"] == 1
+    _valid_without_crashed(problem, out)
+
+
+def test_custody_transfer_keeps_far_robots_in_the_staffing():
+    """20 x 20 grid (38 hops across), 10 % loss per hop: end to end, a round trip to a far robot
+    mostly fails, so robots are declared failed and tasks lost; custody transfer staffs all."""
+    problem = generate(400, 10, 5, 5, seed=2)
+    kw = {"seed": 3, "topology": "grid", "channel": "loss=0.1"}
+    custody = solve(problem, "service-flow", **kw)
+    e2e = solve(problem, "service-flow", params={"transport": "end-to-end"}, **kw)
+    assert custody.extras["transport"] == "custody" and e2e.extras["transport"] == "end-to-end"
+    assert custody.percent_utility_survivors == 100.0
+    assert custody.extras["robots_declared_failed"] == 0
+    assert e2e.percent_utility_survivors < 90.0 and e2e.extras["robots_declared_failed"] > 50
+    assert custody.rounds < e2e.rounds / 10
+
+
+def _reachable(problem: Problem, out, topology: str, alive: np.ndarray) -> np.ndarray | None:
+    """The robots alive at the end and connected to the service agents' robots (crashed robots
+    relay nothing, so on a multi-hop network crashes can cut survivors off); ``None`` when the
+    surviving service agents' robots are themselves split."""
+    if topology == "complete":
+        return alive
+    import networkx as nx
+
+    adj = parse_topology(topology, problem.n_robots).adjacency
+    g = nx.from_scipy_sparse_array(adj).subgraph(np.flatnonzero(alive).tolist())
+    hosts = [h for h in out.extras["service_hosts"] if alive[h]]
+    comps = {min(nx.node_connected_component(g, h)) for h in hosts}
+    if len(comps) > 1:
+        return None
+    reach = np.zeros(problem.n_robots, dtype=bool)
+    reach[list(nx.node_connected_component(g, hosts[0]))] = True
+    return reach
+
+
+def _check_optimal_or_maximal_on_survivors(problem, net, topology):
     channel, failures, seed = net
-    out = _faulty(problem, channel, failures, seed)
+    out = _faulty(problem, channel, failures, seed, topology=topology)
     alive = _valid_without_crashed(problem, out)
-    S, n = problem.service_types, problem.n_robots
-    if not alive[np.arange(S) * n // S].any():
+    if not alive[out.extras["service_hosts"]].any():
         return  # every service agent's robot crashed: no agent is left to detect it (documented)
+    reach = _reachable(problem, out, topology, alive)
+    if reach is None:
+        return  # the surviving service agents are cut off from each other: valid is all we ask
     kept = np.unique(out.allocation.task[out.allocation.task >= 0])
     everything = np.arange(problem.n_tasks)
-    if _fits(problem, everything, alive):
-        # the survivors can staff every task: nothing less than the survivors' optimum
-        assert out.utility == pytest.approx(out.optimal_utility_survivors)
+    if _fits(problem, everything, reach):
+        # the survivors they can reach can staff every task: every task is staffed
         assert len(kept) == problem.n_tasks
+        if reach.sum() == alive.sum():
+            assert out.utility == pytest.approx(out.optimal_utility_survivors)
     else:  # maximal: no dropped task fits beside the kept ones
         for j in np.setdiff1d(everything, kept):
             if np.asarray(problem.requirements)[j].sum() == 0:
                 continue
-            assert not _fits(problem, np.append(kept, j), alive), (
+            assert not _fits(problem, np.append(kept, j), reach), (
                 j,
                 kept,
                 problem.capability.tolist(),

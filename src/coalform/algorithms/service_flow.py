@@ -40,7 +40,7 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from coalform.algorithms.arrays import weighted_choice
+from coalform.algorithms.arrays import ranges, weighted_choice
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
@@ -123,9 +123,10 @@ def message_types(mask_words: int = 1, reliable: bool = False) -> dict[str, Mess
         "sf-restart",
         _S,
         _S,
-        fields={"service": "int", "step": "int"},
-        doc="service -> services: a peer service went silent (declared failed); re-host it "
-        "and start a new epoch",
+        fields={"step": "int"},
+        items={"service": "int"},
+        doc="service -> services: the peer services that went silent (declared failed); "
+        "re-host them on the sender with the lowest index and recover",
     )
     for a, b in _ACK_PAIRS:
         name = _ack_name(a, b)
@@ -432,6 +433,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         self.ss_heard = np.zeros((S, S), dtype=bool)  # [s, p]: s heard p in the last step
         self.full_status = False  # the last status exchange came from every service
         self.restarts = 0
+        self.placed = np.zeros(0, dtype=_I64)  # the service agents' hosts at deployment
         self.repaired = 0
         self.r_heard_own = np.zeros((n, S), dtype=_I64)  # per robot: the open demands it heard
         self.s_conf = np.full(n, UNASSIGNED, dtype=_I64)  # robot -> task its service confirmed
@@ -1333,7 +1335,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         """After a status exchange: services whose status a peer never acknowledged declare
         that peer failed and tell every service (themselves included). A delivered
         ``restart`` re-hosts the failed services (with their task agents) on the robot of the
-        lowest service not declared failed, and they recover (``recover=partial``:
+        lowest declarer not itself declared failed, and they recover (``recover=partial``:
         :meth:`_recover`) or the run starts a new epoch (``recover=epoch``). Returns the inbox
         the run goes on from, or ``None`` when nothing was detected."""
         eng, mt = self.engine, self.mt
@@ -1342,21 +1344,30 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         src, dst = src[silent], dst[silent]
         if not len(src):
             return None
-        pairs = np.unique(src * self.S + dst)
+        pairs = np.unique(src * self.S + dst)  # sorted by declarer, then by silent peer
         dsrc, ddead = pairs // self.S, pairs % self.S
+        declarers, per = np.unique(dsrc, return_counts=True)
         peers = np.arange(self.S, dtype=_I64)
+        # one message per (declarer, peer) listing every peer the declarer found silent
+        starts = np.repeat(np.cumsum(per) - per, self.S)
+        count = np.repeat(per, self.S)
         self._send(
             mt["restart"],
-            np.repeat(dsrc, self.S),
-            np.tile(peers, len(dsrc)),
-            fields={"service": np.repeat(ddead, self.S)},
+            np.repeat(declarers, self.S),
+            np.tile(peers, len(declarers)),
+            items={"service": ddead[ranges(starts, count)]},
+            counts=count,
         )
         b = self._deliver().get(mt["restart"])
         if not len(b):  # every declarer was down itself: nobody heard
             return None
         with eng.compute(_S):
-            dead = np.unique(b.fields["service"])
-            alive = np.setdiff1d(np.arange(self.S, dtype=_I64), dead)
+            dead = np.unique(b.items["service"])
+            # the new host: a declarer's robot (a declarer was up: it just sent), the lowest
+            # declarer not itself declared failed; else the lowest service not declared
+            alive = np.setdiff1d(np.unique(b.src), dead)
+            if not len(alive):
+                alive = np.setdiff1d(np.arange(self.S, dtype=_I64), dead)
             if not len(alive):
                 return None
             new_host = int(eng.host(_S, alive[:1])[0])
@@ -1606,6 +1617,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         reserve = min(3 * step_max, cap // 2)  # kept for the finish (assign, roster, dismiss)
         self.deadline = cap - reserve
         self._place()
+        self.placed = self.engine.host(_S, np.arange(self.S))
         self._setup()
         inbox = Inbox(eng.round, {})
         cap_hit = False
@@ -1702,6 +1714,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
                     "transport": "end-to-end" if self.hop_retries is None else "custody",
                     "resent_messages": self.resent,
                     "restarts": self.restarts,
+                    "service_hosts": self.placed.tolist(),
                     "robots_declared_failed": int(self.declared_failed.sum()),
                     "repaired_slots": self.repaired,
                 }
@@ -1771,7 +1784,11 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
     ``released_robots`` (registrations a service gave up at height ``S``), ``dropped_tasks``
     (tasks left unstaffed), ``drop_phases``, ``readmit_attempts`` and ``readmitted_tasks``
     (dropped tasks tried again, and kept); with ``drop=exact`` also ``selections`` (the
-    leader's selections) and ``selections_unproven`` (those not proven optimal in budget).
+    leader's selections) and ``selections_unproven`` (those not proven optimal in budget);
+    under recovery also ``recovery``, ``transport`` (``custody`` or ``end-to-end``),
+    ``resent_messages``, ``restarts`` (re-hostings of crashed service agents),
+    ``service_hosts`` (the robots the service agents were placed on at deployment),
+    ``robots_declared_failed`` and ``repaired_slots``.
 
     Examples
     --------
