@@ -780,3 +780,15 @@ def test_engine_reliable_is_a_deployment_fact() -> None:
         FailureSpec(0.5, at=(10**6, 10**6)), p.n_robots, np.random.default_rng(0)
     )
     assert not engine(failures=far).reliable
+
+
+def test_the_centralised_optimum_does_not_apply_under_failures() -> None:
+    """``optimal`` exchanges no messages, so it cannot learn which robots crash: under failures
+    it is not applicable (the survivors' optimum is the reference); a channel alone changes
+    nothing for it."""
+    problem = generate(60, 10, 5, 3, seed=2)
+    out = solve(problem, "optimal", failures="crash=0.05", seed=1)
+    assert out.status.value == "not_applicable"
+    assert "survivors' optimum" in out.message
+    lossy = solve(problem, "optimal", channel="loss=0.2", seed=1)
+    assert lossy.status.value == "ok" and lossy.percent_utility == 100.0

@@ -357,7 +357,11 @@ class Optimal(Algorithm[OptimalParams]):
     name = "optimal"
     summary = "Exact optimum: max-flow on achievable missions, HiGHS MILP otherwise (centralised)."
     source = "coalform"
-    applies_to = "any services-model problem (centralised oracle; communication not modelled)"
+    applies_to = (
+        "any services-model problem (centralised oracle; communication not modelled; not under "
+        "robot failures, where the outcome's optimal_utility_survivors is the reference)"
+    )
+    distributed = False
     Params = OptimalParams
     State = _OptimalRun
 

@@ -346,6 +346,13 @@ def solve(
         "radio": str(specs.radio),
     }
     reason = algo.not_applicable(problem)
+    if reason is None and not algo.distributed and not specs.failures.none:
+        reason = (
+            f"{algo.name} is a centralised oracle that exchanges no messages, so it cannot learn"
+            f" which robots fail ({specs.failures}); the reference under failures is the"
+            " survivors' optimum (optimal_utility_survivors), which every other algorithm's"
+            " outcome reports"
+        )
     if reason is not None:
         return Outcome(status=Status.NOT_APPLICABLE, message=reason, **base)
     algo.check_params(problem)  # InvalidParameterError before any work: bad input, not a row

@@ -123,6 +123,10 @@ class Algorithm(ABC, Generic[P]):
     """Citation of the published algorithm, or ``"coalform"`` for our own."""
     applies_to: ClassVar[str] = "any services-model problem"
     """Where it applies, in words."""
+    distributed: ClassVar[bool] = True
+    """False for a centralised oracle that exchanges no messages (``optimal``): it sees no
+    network, so it cannot learn of robot failures, and :func:`coalform.solve.solve` reports it
+    not applicable under ``failures`` (the reference there is the survivors' optimum)."""
     Params: ClassVar[type[Any]] = NoParams
     """Frozen dataclass of keyword parameters with defaults."""
     State: ClassVar[type[RunState[Any]]]
