@@ -232,3 +232,25 @@ def test_a_task_whose_agent_crashed_after_staffing_is_reported_lost(name: str) -
 def test_bad_recovery_parameters_are_refused(name: str, bad: dict[str, Any]) -> None:
     with pytest.raises(InvalidParameterError):
         create(name, bad)
+
+
+# ---------------------------------------------------------------- RACHNA under crashes
+def _rachna_dt_under_crash(seed: int, params: dict[str, Any] | None = None) -> tuple[Any, Any]:
+    """RACHNA_dt on a 100-robot mission that needs every robot, 5 of them crashing."""
+    p = generate(100, 10, 1, 1, seed=seed)
+    lossless = solve(p, "rachna-dt", seed=seed)
+    out = solve(
+        p, "rachna-dt", params=params, seed=seed, failures="crash=0.05", lossless_rounds=lossless
+    )
+    return lossless, out
+
+
+def test_a_live_robot_offered_a_job_is_never_presumed_down() -> None:
+    """Without loss or delay silence means down: a service agent must time out only crashed
+    robots. Before, a robot whose reservation was cancelled (atomic acceptance) stayed silent,
+    was delisted after `timeout` such offers and, free, never spoke again (33 to 46 robots lost
+    from the market for 5 crashed)."""
+    for seed in (0, 1):
+        _, out = _rachna_dt_under_crash(seed, {"max_auction_rounds": 60})
+        assert out.extras["robots_timed_out"] <= len(out.failed_robots)  # (1, 1): one agent
+        assert out.extras["salaries_resent"] > 0

@@ -36,7 +36,9 @@ BASELINE = Path(__file__).parent / "data" / "mobile_network_baseline.json"
 limits, crashes and rejoins) recorded from main at commit 8cf3527 with the engine as it was
 before the links of moving robots were made lazy (the same engine recorded the same engine
 results at 5a97d11, before service-flow's ``drop=exact``): allocation, rounds, bytes, messages,
-transmissions, losses and ``network_time_s`` must stay exactly as they were."""
+transmissions, losses and ``network_time_s`` must stay exactly as they were. The ``rachna`` and
+``rachna-dt`` entries were re-recorded on branch auction-crash, the engine unchanged, when the
+auction's recovery changed (salary answers to offers not taken; ``coalform.algorithms.rachna``)."""
 
 R = AgentKind.ROBOT
 PING = message_type("ping", R, R, fields={"x": "int"})

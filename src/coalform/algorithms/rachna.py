@@ -38,15 +38,19 @@ the least it needs to end by its own rule with robots that are up: every phase w
 ``timeout`` rounds for messages still in flight; a task missing a listing it asked for waits
 and, after ``timeout`` rounds, presumes that service agent gone; the end rule reads the bids
 and releases that arrived (a crashed task agent's never do) and, on an unreliable network,
-needs ``timeout`` quiet rounds in a row; a robot offered less than its salary (its agent missed
-a salary notice) re-sends it; a service agent stops listing a robot offered a job ``timeout``
-rounds in a row without a salary notice (presumed down, listed again when it speaks); and the
-run ends with a roll call (task agents poll their members; a task keeps them only if the
-answering members staff it). ``timeout`` is the same with one poll and no re-sent salaries.
-Task and service agents are not re-hosted: a crashed task agent's task is lost (its members are
-never polled), a crashed service agent sells nobody. ``extras``: ``tasks_lost_to_crash``,
-``roll_call_polls``, ``salaries_resent``, ``robots_timed_out``. On the perfect network no
-timeout fires and no roll call is made: every policy gives the published result (tested
+needs ``timeout`` quiet rounds in a row; a robot offered a job that it does not take (its
+reservation was cancelled, or the offer was below its salary because its agent missed a
+salary notice) answers that service agent with its salary (``rachna.salary``), so that a
+service agent that hears nothing from a robot offered a job ``timeout`` rounds in a row can
+presume it down and stop listing it (listed again when it speaks); and the run ends with a
+roll call (task agents poll their members; a task keeps them only if the answering members
+staff it). ``timeout`` is the same with one poll. Task and service agents are not re-hosted:
+a crashed task agent's task is lost (its members are never polled), a crashed service agent
+sells nobody.
+
+``extras``: ``tasks_lost_to_crash``, ``roll_call_polls``, ``salaries_resent`` (salary answers
+to offers not taken), ``robots_timed_out``. On the perfect network no timeout fires and no
+roll call is made: every policy gives the published result (tested
 against recorded values).
 
 The paper's results (RACHNA_dt staffs every task of every achievable mission it reports) need
@@ -330,9 +334,10 @@ _DOC_RECOVERY = (
     "what the auction does about lost, late and silent messages: retransmit (default: phases "
     "wait up to `timeout` rounds for late replies; a task missing a listing waits, and after "
     "`timeout` rounds presumes that service agent gone; the auction ends after `timeout` quiet "
-    "rounds; a robot offered less than its salary re-sends its salary; on an unreliable network "
-    "a final roll call polls silent members up to `retries` times), timeout (the same without "
-    "the re-sent salaries and with a single poll), none (the published auction)"
+    "rounds; a robot offered a job it does not take answers with its salary, and one silent "
+    "to `timeout` offers in a row is presumed down; on an unreliable network a final roll "
+    "call polls silent members up to `retries` times), timeout (the same with a single poll), "
+    "none (the published auction)"
 )
 _DOC_TIMEOUT = "engine rounds a phase waits, and auction rounds of silence or quiet; >= 1"
 _DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; >= 1"
@@ -549,7 +554,6 @@ class Auction(RunState[RachnaParams]):
         self.salaries_resent = 0
         self.robots_timed_out = 0
         self.s_silent = np.zeros((S, n), dtype=np.int32) if self.recover else np.zeros((0, 0))
-        self._stale = np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
         self._register()
 
     def _deliver(self) -> Any:
@@ -1110,10 +1114,6 @@ class Auction(RunState[RachnaParams]):
         best = order[first_of_runs(r[order])]
         ticks = np.rint(f["price"][best] / self.eps).astype(_I64)
         fresh = ticks >= self.r_ticks[r[best]] + 1  # the robot's own check of the offer
-        if self.params.recovery == "retransmit":
-            # an offer below the robot's salary means its service agent missed a salary
-            # message: the robot re-sends it (with its join notices); never on a perfect network
-            self._stale = r[best[~fresh]], f["service"][best[~fresh]].astype(_I64)
         best = best[fresh]
         if self.params.trace:
             lost = np.ones(len(r), dtype=bool)
@@ -1176,12 +1176,21 @@ class Auction(RunState[RachnaParams]):
         eng.send(LEFT, src=robots[moved], dst=old[moved])
         rr, ss = np.nonzero(self.r_cap[robots])
         eng.send(SALARY, src=robots[rr], dst=ss, fields={"salary": ticks[rr] * eps})
-        stale_r, stale_s = self._stale
-        if len(stale_r):
-            salary = self.r_ticks[stale_r] * eps
-            eng.send(SALARY, src=stale_r, dst=stale_s, fields={"salary": salary})
-            self.salaries_resent += len(stale_r)
-            self._stale = np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
+        if self._unreliable:
+            # a robot that heard an offer and joins nothing (its reservation was cancelled, or
+            # the offer was below its salary: its agent missed a salary message) answers the
+            # agent with its salary, so that silence means down (`_s_time_out_silent`)
+            joined = np.zeros(self.n, dtype=bool)
+            joined[robots] = True
+            idle = ~joined[offers.dst]
+            r_idle = offers.dst[idle]
+            eng.send(
+                SALARY,
+                src=r_idle,
+                dst=f["service"][idle],
+                fields={"salary": self.r_ticks[r_idle] * eps},
+            )
+            self.salaries_resent += len(r_idle)
         if self.params.trace:
             tr["hires"] = tuple(
                 HireTrace(int(a), int(b), int(c), float(d) * eps, int(e))
