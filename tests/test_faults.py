@@ -44,6 +44,8 @@ BASELINE = Path(__file__).parent / "data" / "perfect_network_baseline.json"
 
 def _policies(name: str) -> list[dict[str, Any]]:
     extra = [] if name.startswith("grape") else [{"recovery": "timeout"}]
+    if name.startswith("rachna"):
+        extra.append({"rebid": "threshold"})
     return [{}, {"recovery": "none"}, *extra]
 
 
@@ -227,6 +229,7 @@ def test_a_task_whose_agent_crashed_after_staffing_is_reported_lost(name: str) -
         ("sda-sco", {"retries": 0}),
         ("grape", {"recovery": "retransmit"}),
         ("grape-paper", {"timeout": 0}),
+        ("rachna-dt", {"rebid": "sometimes"}),
     ],
 )
 def test_bad_recovery_parameters_are_refused(name: str, bad: dict[str, Any]) -> None:
@@ -243,6 +246,21 @@ def _rachna_dt_under_crash(seed: int, params: dict[str, Any] | None = None) -> t
         p, "rachna-dt", params=params, seed=seed, failures="crash=0.05", lossless_rounds=lossless
     )
     return lossless, out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_crash_starts_no_endless_bidding_war(seed: int) -> None:
+    """The survivors cannot staff every task; before, at eps = 1/n the auction took 30,828 and
+    36,837 rounds here (lossless: 78) to price the weakest task out, and at 1,000 robots was
+    still bidding after 8 minutes; the jump bid (rebid="double") ends it by its own rule within
+    a few times the lossless run, with a valid allocation of survivors."""
+    lossless, out = _rachna_dt_under_crash(seed)
+    assert out.status.value in ("ok", "no_assignment") and not out.round_cap_hit
+    assert out.allocation is not None
+    p = generate(100, 10, 1, 1, seed=seed)
+    assert check(p, out.allocation, failed=list(out.failed_robots)).feasible
+    assert out.extras["auction_rounds"] <= 5 * lossless.extras["auction_rounds"]
+    assert out.extras["max_salary"] <= float(p.utilities.max())  # no task pays beyond u_j
 
 
 def test_a_live_robot_offered_a_job_is_never_presumed_down() -> None:

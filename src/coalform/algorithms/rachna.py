@@ -48,9 +48,20 @@ staff it). ``timeout`` is the same with one poll. Task and service agents are no
 a crashed task agent's task is lost (its members are never polled), a crashed service agent
 sells nobody.
 
+A crash also leaves a market the survivors cannot clear when the mission needed every robot
+(the generated missions do): the auction then runs until salaries price the weakest tasks out,
+and with ``eps_inc = 1/n`` that takes ``O(n u / eps_inc)`` hires (a 1,000-robot RACHNA_dt run
+that ends in 708 rounds without the crash was still bidding after 8 minutes with 10 robots
+down). ``rebid="double"`` (default; only on an unreliable network with recovery) is a jump
+bid: a task a member is hired away from (told by ``rachna.outbid``, which carries the raise
+the rival paid, in place of ``rachna.left``) bids, per robot, the salary plus twice the larger
+of its own last step and that raise, so the step doubles along every chain of robberies and a
+task whose step it cannot afford withdraws (or retires), as the published rule has it for the
+threshold. Bids stay at least the threshold, the acceptance rules are unchanged, and salaries
+still never fall, so :func:`round_bound` holds; ``rebid="threshold"`` is the published bid.
 ``extras``: ``tasks_lost_to_crash``, ``roll_call_polls``, ``salaries_resent`` (salary answers
-to offers not taken), ``robots_timed_out``. On the perfect network no timeout fires and no
-roll call is made: every policy gives the published result (tested
+to offers not taken), ``robots_timed_out``. On the perfect network no timeout fires, every bid
+is the threshold and no roll call is made: every policy gives the published result (tested
 against recorded values).
 
 The paper's results (RACHNA_dt staffs every task of every achievable mission it reports) need
@@ -93,6 +104,7 @@ __all__ = [
     "LEFT",
     "LISTING",
     "MESSAGE_TYPES",
+    "OUTBID",
     "PHASES_PER_ROUND",
     "REGISTER",
     "RELEASE",
@@ -185,6 +197,14 @@ JOINED = message_type(
 LEFT = message_type(
     "rachna.left", _R, _T, doc="Robot -> its old task: it was hired away (the task rebids)."
 )
+OUTBID = message_type(
+    "rachna.outbid",
+    _R,
+    _T,
+    fields={"raise": "float"},
+    doc="rebid='double' on an unreliable network, in place of rachna.left: robot -> its old "
+    "task: it was hired away for `raise` more than that task paid it.",
+)
 SALARY = message_type(
     "rachna.salary",
     _R,
@@ -217,6 +237,7 @@ MESSAGE_TYPES = (
     CANCEL,
     JOINED,
     LEFT,
+    OUTBID,
     SALARY,
     POLL,
     READY,
@@ -234,6 +255,10 @@ TieBreak = Literal["index", "random"]
 """Order among bids of equal surplus: task index, or a lottery drawn from the run's rng."""
 End = Literal["quiet", "no-bids"]
 """When the auction stops: no bid and no withdrawal in a round, or no bid."""
+Rebid = Literal["double", "threshold"]
+"""How a task bids after a member is hired away, on an unreliable network: a jump bid whose step
+doubles along chains of robberies, or the threshold (the published bid, always on the perfect
+network)."""
 
 PHASES_PER_ROUND: dict[str, int] = {"atomic": 7, "per-service": 5}
 """Engine rounds (deliveries) per auction round, by ``acceptance``: request, listing,
@@ -341,6 +366,14 @@ _DOC_RECOVERY = (
 )
 _DOC_TIMEOUT = "engine rounds a phase waits, and auction rounds of silence or quiet; >= 1"
 _DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; >= 1"
+_DOC_REBID = (
+    "how a task bids after a member is hired away, on an unreliable network with recovery != "
+    "none: double (default: a jump bid, each robot's salary plus twice the larger of the task's"
+    " last step and the raise its rival paid, so the step doubles along a chain of robberies "
+    "and the bidding war a crash starts, when the survivors cannot staff every task, ends in "
+    "O(log(u / eps_inc)) hires instead of O(n u / eps_inc)); threshold (the published bid, "
+    "exactly the threshold); the perfect network always bids the threshold"
+)
 
 
 @dataclass(frozen=True)
@@ -359,6 +392,7 @@ class RachnaParams:
     recovery: Recovery = field(default="retransmit", metadata={"doc": _DOC_RECOVERY})
     timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
     retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
+    rebid: Rebid = field(default="double", metadata={"doc": _DOC_REBID})
 
     def __post_init__(self) -> None:
         check_recovery(self.recovery, self.timeout, self.retries)
@@ -550,6 +584,8 @@ class Auction(RunState[RachnaParams]):
         self.recover = params.recovery != "none"
         self.wait = params.timeout if self.recover else 0
         self.t_wait = np.zeros(m, dtype=_I64)
+        # each task's increment per robot, in ticks (1: the threshold bid; `rebid`)
+        self.t_step = np.ones(m, dtype=_I64)
         self.quiet = 0
         self.salaries_resent = 0
         self.robots_timed_out = 0
@@ -674,7 +710,7 @@ class Auction(RunState[RachnaParams]):
             self._join(offers, best, tr)
         inbox = self._deliver()
         with eng.compute(_T):
-            self._task_notices(inbox.get(LEFT), inbox.get(JOINED))
+            self._task_notices(inbox.get(LEFT), inbox.get(JOINED), inbox.get(OUTBID))
         with eng.compute(_S):
             sal = inbox.get(SALARY)
             self.s_ticks[sal.dst, sal.src] = np.rint(sal.fields["salary"] / eps).astype(_I64)
@@ -754,6 +790,10 @@ class Auction(RunState[RachnaParams]):
     @property
     def _unreliable(self) -> bool:
         return self.recover and not self.engine.reliable
+
+    @property
+    def _escalate(self) -> bool:
+        return self._unreliable and self.params.rebid == "double"
 
     def _roll_call(self) -> tuple[Allocation, list[int], int]:
         """Unreliable network, recovery != none: every task agent polls its members
@@ -964,12 +1004,21 @@ class Auction(RunState[RachnaParams]):
         order = np.lexsort((rob, tk, svc, task))
         return task[order], rob[order], svc[order], tk[order]
 
+    def _increments(self) -> NDArray[np.int64]:
+        """Each task's increment per robot of its bundle, in ticks: 1 (the threshold bid), or
+        with ``rebid="double"`` on an unreliable network its step (:meth:`_task_notices`);
+        a task that cannot afford it withdraws or retires as for the threshold."""
+        if not self._escalate:
+            return np.ones(self.m, dtype=_I64)
+        return self.t_step
+
     def _bid(self, lst: Batch, need: NDArray[np.int64], tr: dict[str, Any]) -> tuple[int, int]:
         """Every task agent's decision, vectorised; each uses only its own listings and state."""
         eng, eps = self.engine, self.eps
         pick = self._pick_matching if self.params.pick == "matching" else self._pick_greedy
         task, robot, role, ticks = pick(lst, need)
-        price = np.bincount(task, weights=ticks + 1, minlength=self.m)
+        inc = self._increments()
+        price = np.bincount(task, weights=ticks + inc[task], minlength=self.m)
         price = np.rint(price).astype(_I64)
         asking = np.zeros(self.m, dtype=bool)
         asking[lst.dst] = True
@@ -1004,7 +1053,7 @@ class Auction(RunState[RachnaParams]):
             src=p_task,
             dst=p_svc,
             fields={"surplus": surplus[p_task], "order": self.t_order[p_task]},
-            items={"robot": robot, "service": role, "price": (ticks + 1) * eps},
+            items={"robot": robot, "service": role, "price": (ticks + inc[task]) * eps},
             counts=counts,
         )
         # withdrawals: release every member
@@ -1017,7 +1066,7 @@ class Auction(RunState[RachnaParams]):
                     int(p_task[q]),
                     int(p_svc[q]),
                     tuple(int(r) for r in robot[a:b]),
-                    tuple(float(x) for x in (ticks[a:b] + 1) * eps),
+                    tuple(float(x) for x in (ticks[a:b] + inc[p_task[q]]) * eps),
                     float(surplus[p_task[q]]),
                 )
                 for q, (a, b) in enumerate(zip(part_start, ends, strict=True))
@@ -1166,6 +1215,7 @@ class Auction(RunState[RachnaParams]):
         service = f["service"][best].astype(_I64)
         ticks = np.rint(f["price"][best] / eps).astype(_I64)
         old = self.r_task[robots].copy()
+        old_ticks = self.r_ticks[robots].copy()
         self.r_ticks[robots] = ticks
         self.r_task[robots] = task
         self.r_service[robots] = service
@@ -1173,7 +1223,11 @@ class Auction(RunState[RachnaParams]):
         eng = self.engine
         eng.send(JOINED, src=robots, dst=task, fields={"service": service, "salary": ticks * eps})
         moved = old >= 0
-        eng.send(LEFT, src=robots[moved], dst=old[moved])
+        if self._escalate:
+            raised = (ticks[moved] - old_ticks[moved]) * eps
+            eng.send(OUTBID, src=robots[moved], dst=old[moved], fields={"raise": raised})
+        else:
+            eng.send(LEFT, src=robots[moved], dst=old[moved])
         rr, ss = np.nonzero(self.r_cap[robots])
         eng.send(SALARY, src=robots[rr], dst=ss, fields={"salary": ticks[rr] * eps})
         if self._unreliable:
@@ -1197,10 +1251,24 @@ class Auction(RunState[RachnaParams]):
                 for a, b, c, d, e in zip(robots, task, service, ticks, old, strict=True)
             )
 
-    def _task_notices(self, left: Batch, joined: Batch) -> None:
+    def _task_notices(self, left: Batch, joined: Batch, outbid: Batch) -> None:
         """Task agents update their member lists: departures first, then arrivals."""
-        r, j = left.src, left.dst
+        r, j = np.r_[left.src, outbid.src], np.r_[left.dst, outbid.dst]
         mine = self.t_holder[r] == j
+        if len(outbid):
+            # hired away by a rival that paid `raise` above this task's salary (rebid="double"):
+            # the task's step becomes twice the larger of its own and that raise, so along a
+            # chain of robberies it doubles with every hire; doubled in floats, which cannot
+            # overflow (a step above the budget is never affordable anyway)
+            lost = mine[len(left) :]
+            j_out = outbid.dst[lost]
+            step = self.t_step.copy()
+            raised = np.rint(outbid.fields["raise"][lost] / self.eps).astype(_I64)
+            np.maximum.at(step, j_out, raised)
+            doubled = np.minimum(2.0 * step, self.t_budget + 1.0).astype(_I64)
+            hit = np.zeros(self.m, dtype=bool)
+            hit[j_out] = True
+            self.t_step = np.where(hit, doubled, self.t_step)
         r, j = r[mine], j[mine]
         np.subtract.at(self.t_count, (j, self.t_role[r]), 1)
         np.subtract.at(self.t_committed, j, self.t_paid[r])
