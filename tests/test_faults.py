@@ -272,3 +272,59 @@ def test_a_live_robot_offered_a_job_is_never_presumed_down() -> None:
         _, out = _rachna_dt_under_crash(seed, {"max_auction_rounds": 60})
         assert out.extras["robots_timed_out"] <= len(out.failed_robots)  # (1, 1): one agent
         assert out.extras["salaries_resent"] > 0
+
+
+def test_the_roll_call_at_once_ends_the_run_with_every_kept_member_up() -> None:
+    """Robot 1 answers its task's first poll, then crashes; robot 2 is down all along, so a
+    sequential roll call polls again (2 more tries) and keeps robot 1, down at the end. At
+    once, the polls and answers are the run's last exchange."""
+    from coalform.algorithms.recovery import RollCallSchedule, roll_call
+    from coalform.network.message import AgentKind, message_type
+
+    poll = message_type("t.poll", AgentKind.TASK, AgentKind.ROBOT, fields={"service": "int"})
+    ready = message_type("t.ready", AgentKind.ROBOT, AgentKind.TASK)
+    kept = {}
+    schedules: tuple[RollCallSchedule, ...] = ("sequential", "at-once")
+    for schedule in schedules:
+        topo = Topology(3)
+        sched = FailureSchedule(3, np.array([1, 2]), np.array([2, 0]), np.array([-1, -1]))
+        net = Network(
+            topo,
+            channel=ChannelSpec(),
+            failures=sched,
+            mobility=MobilitySpec(),
+            channel_rng=np.random.default_rng(0),
+            mobility_rng=np.random.default_rng(0),
+        )
+        eng = Engine(n_robots=3, n_tasks=1, n_services=1, topology=topo, network=net)
+        rc = roll_call(
+            eng,
+            poll,
+            ready,
+            task=np.array([0, 0]),
+            robot=np.array([1, 2]),
+            service=np.array([0, 0]),
+            robot_task=np.array([-1, 0, 0]),
+            robot_service=np.array([-1, 0, 0]),
+            tries=3,
+            wait=0,
+            schedule=schedule,
+        )
+        failed = set(net.failed_robots(eng.stats().rounds).tolist())
+        kept[schedule] = (set(np.array([1, 2])[rc.confirmed].tolist()), failed)
+    assert kept["sequential"] == ({1}, {1, 2})  # the defect: a crashed member kept
+    assert kept["at-once"] == ({1}, {2})  # answered in the run's last round: up at the end
+
+
+@pytest.mark.parametrize("name", ["rachna", "rachna-dt"])
+def test_robots_crashing_during_the_roll_call_are_never_assigned(name: str) -> None:
+    """Crashes timed at the end of lossy runs, where the roll call is. Before, 27 of 140 such
+    runs (40 robots, seeds 0-9, a crash 2 to 8 rounds before the end) assigned a robot that
+    answered the roll call and crashed during its next tries."""
+    for seed in (4, 8, 9):
+        p = generate(40, 20, 2, 1, seed=seed)
+        rounds = solve(p, name, seed=seed, channel="loss=0.1").rounds
+        for back in (1, 2, 3, 5):
+            at = rounds - back
+            out = solve(p, name, seed=seed, channel="loss=0.1", failures=f"crash=0.3,at={at}-{at}")
+            assert out.status.value in ("ok", "no_assignment"), (seed, back, out.message)

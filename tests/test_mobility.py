@@ -38,8 +38,8 @@ before the links of moving robots were made lazy (the same engine recorded the s
 results at 5a97d11, before service-flow's ``drop=exact``): allocation, rounds, bytes, messages,
 transmissions, losses and ``network_time_s`` must stay exactly as they were. The ``rachna`` and
 ``rachna-dt`` entries were re-recorded on branch auction-crash, the engine unchanged, when the
-auction's recovery changed (salary answers to offers not taken, the jump rebid;
-``coalform.algorithms.rachna``)."""
+auction's recovery changed (salary answers to offers not taken, the jump rebid, the roll call
+at once; ``coalform.algorithms.rachna``)."""
 
 R = AgentKind.ROBOT
 PING = message_type("ping", R, R, fields={"x": "int"})

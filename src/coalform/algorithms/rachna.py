@@ -43,10 +43,10 @@ reservation was cancelled, or the offer was below its salary because its agent m
 salary notice) answers that service agent with its salary (``rachna.salary``), so that a
 service agent that hears nothing from a robot offered a job ``timeout`` rounds in a row can
 presume it down and stop listing it (listed again when it speaks); and the run ends with a
-roll call (task agents poll their members; a task keeps them only if the answering members
-staff it). ``timeout`` is the same with one poll. Task and service agents are not re-hosted:
-a crashed task agent's task is lost (its members are never polled), a crashed service agent
-sells nobody.
+roll call (task agents poll their members, ``retries`` copies at once, the run's last
+exchange; a task keeps them only if the answering members staff it). ``timeout`` is the same
+with one copy of each poll. Task and service agents are not re-hosted: a crashed task agent's
+task is lost (its members are never polled), a crashed service agent sells nobody.
 
 A crash also leaves a market the survivors cannot clear when the mission needed every robot
 (the generated missions do): the auction then runs until salaries price the weakest tasks out,
@@ -361,8 +361,8 @@ _DOC_RECOVERY = (
     "`timeout` rounds presumes that service agent gone; the auction ends after `timeout` quiet "
     "rounds; a robot offered a job it does not take answers with its salary, and one silent "
     "to `timeout` offers in a row is presumed down; on an unreliable network a final roll "
-    "call polls silent members up to `retries` times), timeout (the same with a single poll), "
-    "none (the published auction)"
+    "call polls every member with `retries` copies at once), timeout (the same with a single "
+    "poll), none (the published auction)"
 )
 _DOC_TIMEOUT = "engine rounds a phase waits, and auction rounds of silence or quiet; >= 1"
 _DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; >= 1"
@@ -815,6 +815,7 @@ class Auction(RunState[RachnaParams]):
             tries=roll_call_tries(p.recovery, p.retries),
             wait=p.timeout,
             cap=p.max_rounds,
+            schedule="at-once",
         )
         count = np.zeros((self.m, self.S), dtype=_I64)
         np.add.at(count, (task[rc.confirmed], service[rc.confirmed]), 1)

@@ -20,9 +20,14 @@ robots that are up (see each algorithm's docstring for its own timeouts):
 
 On the perfect network no phase waits (the engine is idle after every delivery), no partner is
 ever silent and the roll call is skipped, so every policy gives exactly the published result.
-A robot that crashes after answering the roll call (in the run's last few rounds) cannot be
-detected by any protocol; the harness's default crash window (the first half of the lossless
-run) ends long before.
+A robot that crashes after answering the roll call cannot be detected by any protocol. With
+``schedule="sequential"`` the tries follow one another, so a member that answered the first
+can crash during the next ones and stay (it happens: a run that ends early, e.g. because a
+service agent's host crashed, makes its roll call inside the harness's crash window, the first
+half of the lossless run); ``schedule="at-once"`` sends the tries' polls and answers as copies
+in a single exchange that ends the run, so every member kept was up in the run's last round
+(exactly, on a channel without delay; with ``delay=A-B`` a member can crash while its answer
+is in flight, at most ``B`` rounds).
 """
 
 from __future__ import annotations
@@ -40,8 +45,10 @@ from coalform.network.message import AgentKind, MessageType
 
 __all__ = [
     "RECOVERIES",
+    "ROLL_CALL_SCHEDULES",
     "Recovery",
     "RollCall",
+    "RollCallSchedule",
     "check_recovery",
     "gather",
     "roll_call",
@@ -51,6 +58,10 @@ __all__ = [
 Recovery = Literal["none", "timeout", "retransmit"]
 """What an algorithm does about lost, late and silent messages (see the module docstring)."""
 RECOVERIES: tuple[str, ...] = get_args(Recovery)
+RollCallSchedule = Literal["sequential", "at-once"]
+"""How :func:`roll_call` spends its tries: one exchange after another, re-polling the silent
+members, or all in one exchange (copies), so that every answer comes from the run's end."""
+ROLL_CALL_SCHEDULES: tuple[str, ...] = get_args(RollCallSchedule)
 
 _I64 = np.int64
 
@@ -123,6 +134,7 @@ class RollCall:
     robot_service: NDArray[np.int64]
     polled: NDArray[np.bool_]
     tries: int
+    """Exchanges made (polls and answers; one with ``schedule="at-once"``)."""
 
 
 def roll_call(
@@ -138,38 +150,64 @@ def roll_call(
     tries: int,
     wait: int,
     cap: int | None = None,
+    schedule: RollCallSchedule = "sequential",
 ) -> RollCall:
     """Every task agent polls its members ``(task[k], robot[k])``; a robot answers the task it
     serves (or, if it believes it serves none, the first task that polls it, whose service it
     takes from the poll); a task agent confirms the members that answer.
 
-    Up to ``tries`` polls of the members still silent, each followed by :func:`gather` for the
-    polls and for the answers (so at least 2 engine rounds per try); ``cap`` (an engine-round
-    cap) is never exceeded: a try starts only when its 2 rounds fit, and waits less. ``poll``
+    ``schedule="sequential"``: up to ``tries`` polls of the members still silent, each followed
+    by :func:`gather` for the polls and for the answers (so at least 2 engine rounds per try).
+    ``schedule="at-once"``: one exchange in which each member gets ``tries`` copies of its poll
+    and answers each task that polled it with ``tries`` copies (copies are lost independently,
+    as separate messages), so the roll call is the run's last exchange and no member can crash
+    between its answer and the end (on a channel without delay). ``cap`` (an engine-round cap)
+    is never exceeded: an exchange starts only when its 2 rounds fit, and waits less. ``poll``
     (task -> robot) carries a ``service`` field, ``ready`` (robot -> task) none. Agents that
     are down send and hear nothing: their members stay unconfirmed.
+
+    Examples
+    --------
+    >>> from coalform.network.message import message_type
+    >>> T, R = AgentKind.TASK, AgentKind.ROBOT
+    >>> poll = message_type("ex.poll", T, R, fields={"service": "int"})
+    >>> ready = message_type("ex.ready", R, T)
+    >>> eng = Engine(n_robots=3, n_tasks=1, n_services=1)
+    >>> none = np.full(3, UNASSIGNED, dtype=np.int64)
+    >>> rc = roll_call(eng, poll, ready, task=np.array([0, 0]), robot=np.array([1, 2]),
+    ...                service=np.array([0, 0]), robot_task=np.array([-1, 0, 0]),
+    ...                robot_service=np.array([-1, 0, 0]), tries=3, wait=0,
+    ...                schedule="at-once")
+    >>> rc.confirmed.tolist(), rc.tries, eng.round, eng.stats().messages
+    ([True, True], 1, 2, 12)
     """
     n = len(robot_task)
     r_task = robot_task.copy()
     r_service = robot_service.copy()
     polled = np.zeros(n, dtype=bool)
     confirmed = np.zeros(len(task), dtype=bool)
+    at_once = schedule == "at-once"
+    copies = max(tries, 1) if at_once else 1
     done = 0
-    for _ in range(tries):
+    for _ in range(1 if at_once else tries):
         if not (~confirmed).any() or (cap is not None and engine.round + 2 > cap):
             break
         done += 1
         room = wait if cap is None else min(wait, cap - engine.round - 2)
-        ask = np.flatnonzero(~confirmed)
+        ask = np.repeat(np.flatnonzero(~confirmed), copies)
         with engine.compute(AgentKind.TASK):
             engine.send(poll, src=task[ask], dst=robot[ask], fields={"service": service[ask]})
         got = gather(engine, room).get(poll)
         with engine.compute(AgentKind.ROBOT, work=np.ones(len(got))):
-            # each robot answers once per poll it heard from the task it serves; one that
-            # believes it serves none takes the first poll (lowest task) it heard
+            # each robot answers once per poll it heard from the task it serves (at once:
+            # `copies` times per task that polled it); one that believes it serves none takes
+            # the first poll (lowest task) it heard
             order = np.lexsort((got.src, got.dst))
             src, dst = got.src[order], got.dst[order]
             svc = got.fields["service"][order]
+            if at_once and len(dst):
+                pair = np.concatenate([[True], (dst[1:] != dst[:-1]) | (src[1:] != src[:-1])])
+                src, dst, svc = src[pair], dst[pair], svc[pair]
             free = r_task[dst] == UNASSIGNED
             first = np.concatenate([[True], dst[1:] != dst[:-1]]) if len(dst) else free
             take = free & first
@@ -177,7 +215,8 @@ def roll_call(
             r_service[dst[take]] = svc[take]
             mine = r_task[dst] == src
             polled[dst[mine]] = True
-            engine.send(ready, src=dst[mine], dst=src[mine])
+            answer = np.repeat(np.flatnonzero(mine), copies)
+            engine.send(ready, src=dst[answer], dst=src[answer])
         room = wait if cap is None else min(wait, cap - engine.round - 1)
         answers = gather(engine, room).get(ready)
         with engine.compute(AgentKind.TASK):
