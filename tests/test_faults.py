@@ -44,6 +44,8 @@ BASELINE = Path(__file__).parent / "data" / "perfect_network_baseline.json"
 
 def _policies(name: str) -> list[dict[str, Any]]:
     extra = [] if name.startswith("grape") else [{"recovery": "timeout"}]
+    if name.startswith("rachna"):
+        extra.append({"rebid": "threshold"})
     return [{}, {"recovery": "none"}, *extra]
 
 
@@ -227,8 +229,102 @@ def test_a_task_whose_agent_crashed_after_staffing_is_reported_lost(name: str) -
         ("sda-sco", {"retries": 0}),
         ("grape", {"recovery": "retransmit"}),
         ("grape-paper", {"timeout": 0}),
+        ("rachna-dt", {"rebid": "sometimes"}),
     ],
 )
 def test_bad_recovery_parameters_are_refused(name: str, bad: dict[str, Any]) -> None:
     with pytest.raises(InvalidParameterError):
         create(name, bad)
+
+
+# ---------------------------------------------------------------- RACHNA under crashes
+def _rachna_dt_under_crash(seed: int, params: dict[str, Any] | None = None) -> tuple[Any, Any]:
+    """RACHNA_dt on a 100-robot mission that needs every robot, 5 of them crashing."""
+    p = generate(100, 10, 1, 1, seed=seed)
+    lossless = solve(p, "rachna-dt", seed=seed)
+    out = solve(
+        p, "rachna-dt", params=params, seed=seed, failures="crash=0.05", lossless_rounds=lossless
+    )
+    return lossless, out
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_crash_starts_no_endless_bidding_war(seed: int) -> None:
+    """The survivors cannot staff every task; before, at eps = 1/n the auction took 30,828 and
+    36,837 rounds here (lossless: 78) to price the weakest task out, and at 1,000 robots was
+    still bidding after 8 minutes; the jump bid (rebid="double") ends it by its own rule within
+    a few times the lossless run, with a valid allocation of survivors."""
+    lossless, out = _rachna_dt_under_crash(seed)
+    assert out.status.value in ("ok", "no_assignment") and not out.round_cap_hit
+    assert out.allocation is not None
+    p = generate(100, 10, 1, 1, seed=seed)
+    assert check(p, out.allocation, failed=list(out.failed_robots)).feasible
+    assert out.extras["auction_rounds"] <= 5 * lossless.extras["auction_rounds"]
+    assert out.extras["max_salary"] <= float(p.utilities.max())  # no task pays beyond u_j
+
+
+def test_a_live_robot_offered_a_job_is_never_presumed_down() -> None:
+    """Without loss or delay silence means down: a service agent must time out only crashed
+    robots. Before, a robot whose reservation was cancelled (atomic acceptance) stayed silent,
+    was delisted after `timeout` such offers and, free, never spoke again (33 to 46 robots lost
+    from the market for 5 crashed)."""
+    for seed in (0, 1):
+        _, out = _rachna_dt_under_crash(seed, {"max_auction_rounds": 60})
+        assert out.extras["robots_timed_out"] <= len(out.failed_robots)  # (1, 1): one agent
+        assert out.extras["salaries_resent"] > 0
+
+
+def test_the_roll_call_at_once_ends_the_run_with_every_kept_member_up() -> None:
+    """Robot 1 answers its task's first poll, then crashes; robot 2 is down all along, so a
+    sequential roll call polls again (2 more tries) and keeps robot 1, down at the end. At
+    once, the polls and answers are the run's last exchange."""
+    from coalform.algorithms.recovery import RollCallSchedule, roll_call
+    from coalform.network.message import AgentKind, message_type
+
+    poll = message_type("t.poll", AgentKind.TASK, AgentKind.ROBOT, fields={"service": "int"})
+    ready = message_type("t.ready", AgentKind.ROBOT, AgentKind.TASK)
+    kept = {}
+    schedules: tuple[RollCallSchedule, ...] = ("sequential", "at-once")
+    for schedule in schedules:
+        topo = Topology(3)
+        sched = FailureSchedule(3, np.array([1, 2]), np.array([2, 0]), np.array([-1, -1]))
+        net = Network(
+            topo,
+            channel=ChannelSpec(),
+            failures=sched,
+            mobility=MobilitySpec(),
+            channel_rng=np.random.default_rng(0),
+            mobility_rng=np.random.default_rng(0),
+        )
+        eng = Engine(n_robots=3, n_tasks=1, n_services=1, topology=topo, network=net)
+        rc = roll_call(
+            eng,
+            poll,
+            ready,
+            task=np.array([0, 0]),
+            robot=np.array([1, 2]),
+            service=np.array([0, 0]),
+            robot_task=np.array([-1, 0, 0]),
+            robot_service=np.array([-1, 0, 0]),
+            tries=3,
+            wait=0,
+            schedule=schedule,
+        )
+        failed = set(net.failed_robots(eng.stats().rounds).tolist())
+        kept[schedule] = (set(np.array([1, 2])[rc.confirmed].tolist()), failed)
+    assert kept["sequential"] == ({1}, {1, 2})  # the defect: a crashed member kept
+    assert kept["at-once"] == ({1}, {2})  # answered in the run's last round: up at the end
+
+
+@pytest.mark.parametrize("name", ["rachna", "rachna-dt"])
+def test_robots_crashing_during_the_roll_call_are_never_assigned(name: str) -> None:
+    """Crashes timed at the end of lossy runs, where the roll call is. Before, 27 of 140 such
+    runs (40 robots, seeds 0-9, a crash 2 to 8 rounds before the end) assigned a robot that
+    answered the roll call and crashed during its next tries."""
+    for seed in (4, 8, 9):
+        p = generate(40, 20, 2, 1, seed=seed)
+        rounds = solve(p, name, seed=seed, channel="loss=0.1").rounds
+        for back in (1, 2, 3, 5):
+            at = rounds - back
+            out = solve(p, name, seed=seed, channel="loss=0.1", failures=f"crash=0.3,at={at}-{at}")
+            assert out.status.value in ("ok", "no_assignment"), (seed, back, out.message)

@@ -38,7 +38,10 @@ before the links of moving robots were made lazy (the same engine recorded the s
 results at 5a97d11, before service-flow's ``drop=exact``): allocation, rounds, bytes, messages,
 transmissions, losses and ``network_time_s`` must stay exactly as they were. The service-flow
 runs pin ``transport=end-to-end``, the transport they were recorded with (custody transfer,
-the default on multi-hop networks since, sends other messages)."""
+the default on multi-hop networks since, sends other messages). The ``rachna`` and
+``rachna-dt`` entries were re-recorded, the engine unchanged, when the auction's recovery
+changed (salary answers to offers not taken, the jump rebid, the roll call at once;
+``coalform.algorithms.rachna``)."""
 
 R = AgentKind.ROBOT
 PING = message_type("ping", R, R, fields={"x": "int"})

@@ -38,15 +38,30 @@ the least it needs to end by its own rule with robots that are up: every phase w
 ``timeout`` rounds for messages still in flight; a task missing a listing it asked for waits
 and, after ``timeout`` rounds, presumes that service agent gone; the end rule reads the bids
 and releases that arrived (a crashed task agent's never do) and, on an unreliable network,
-needs ``timeout`` quiet rounds in a row; a robot offered less than its salary (its agent missed
-a salary notice) re-sends it; a service agent stops listing a robot offered a job ``timeout``
-rounds in a row without a salary notice (presumed down, listed again when it speaks); and the
-run ends with a roll call (task agents poll their members; a task keeps them only if the
-answering members staff it). ``timeout`` is the same with one poll and no re-sent salaries.
-Task and service agents are not re-hosted: a crashed task agent's task is lost (its members are
-never polled), a crashed service agent sells nobody. ``extras``: ``tasks_lost_to_crash``,
-``roll_call_polls``, ``salaries_resent``, ``robots_timed_out``. On the perfect network no
-timeout fires and no roll call is made: every policy gives the published result (tested
+needs ``timeout`` quiet rounds in a row; a robot offered a job that it does not take (its
+reservation was cancelled, or the offer was below its salary because its agent missed a
+salary notice) answers that service agent with its salary (``rachna.salary``), so that a
+service agent that hears nothing from a robot offered a job ``timeout`` rounds in a row can
+presume it down and stop listing it (listed again when it speaks); and the run ends with a
+roll call (task agents poll their members, ``retries`` copies at once, the run's last
+exchange; a task keeps them only if the answering members staff it). ``timeout`` is the same
+with one copy of each poll. Task and service agents are not re-hosted: a crashed task agent's
+task is lost (its members are never polled), a crashed service agent sells nobody.
+
+A crash also leaves a market the survivors cannot clear when the mission needed every robot
+(the generated missions do): the auction then runs until salaries price the weakest tasks out,
+and with ``eps_inc = 1/n`` that takes ``O(n u / eps_inc)`` hires (a 1,000-robot RACHNA_dt run
+that ends in 708 rounds without the crash was still bidding after 8 minutes with 10 robots
+down). ``rebid="double"`` (default; only on an unreliable network with recovery) is a jump
+bid: a task a member is hired away from (told by ``rachna.outbid``, which carries the raise
+the rival paid, in place of ``rachna.left``) bids, per robot, the salary plus twice the larger
+of its own last step and that raise, so the step doubles along every chain of robberies and a
+task whose step it cannot afford withdraws (or retires), as the published rule has it for the
+threshold. Bids stay at least the threshold, the acceptance rules are unchanged, and salaries
+still never fall, so :func:`round_bound` holds; ``rebid="threshold"`` is the published bid.
+``extras``: ``tasks_lost_to_crash``, ``roll_call_polls``, ``salaries_resent`` (salary answers
+to offers not taken), ``robots_timed_out``. On the perfect network no timeout fires, every bid
+is the threshold and no roll call is made: every policy gives the published result (tested
 against recorded values).
 
 The paper's results (RACHNA_dt staffs every task of every achievable mission it reports) need
@@ -89,6 +104,7 @@ __all__ = [
     "LEFT",
     "LISTING",
     "MESSAGE_TYPES",
+    "OUTBID",
     "PHASES_PER_ROUND",
     "REGISTER",
     "RELEASE",
@@ -181,6 +197,14 @@ JOINED = message_type(
 LEFT = message_type(
     "rachna.left", _R, _T, doc="Robot -> its old task: it was hired away (the task rebids)."
 )
+OUTBID = message_type(
+    "rachna.outbid",
+    _R,
+    _T,
+    fields={"raise": "float"},
+    doc="rebid='double' on an unreliable network, in place of rachna.left: robot -> its old "
+    "task: it was hired away for `raise` more than that task paid it.",
+)
 SALARY = message_type(
     "rachna.salary",
     _R,
@@ -213,6 +237,7 @@ MESSAGE_TYPES = (
     CANCEL,
     JOINED,
     LEFT,
+    OUTBID,
     SALARY,
     POLL,
     READY,
@@ -230,6 +255,10 @@ TieBreak = Literal["index", "random"]
 """Order among bids of equal surplus: task index, or a lottery drawn from the run's rng."""
 End = Literal["quiet", "no-bids"]
 """When the auction stops: no bid and no withdrawal in a round, or no bid."""
+Rebid = Literal["double", "threshold"]
+"""How a task bids after a member is hired away, on an unreliable network: a jump bid whose step
+doubles along chains of robberies, or the threshold (the published bid, always on the perfect
+network)."""
 
 PHASES_PER_ROUND: dict[str, int] = {"atomic": 7, "per-service": 5}
 """Engine rounds (deliveries) per auction round, by ``acceptance``: request, listing,
@@ -296,7 +325,10 @@ def check_eps(name: str, problem: Problem, eps_inc: float) -> None:
 
 def _budget_ticks(utilities: NDArray[Any], eps_inc: float) -> NDArray[np.int64]:
     # Salaries are kept as exact integer numbers of eps_inc ("ticks"); floats go on the wire.
-    return np.floor(np.asarray(utilities, dtype=float) / eps_inc + 1e-9).astype(_I64)
+    ticks: NDArray[np.int64] = np.floor(np.asarray(utilities, dtype=float) / eps_inc + 1e-9).astype(
+        _I64
+    )
+    return ticks
 
 
 # ---------------------------------------------------------------------------- parameters
@@ -330,12 +362,21 @@ _DOC_RECOVERY = (
     "what the auction does about lost, late and silent messages: retransmit (default: phases "
     "wait up to `timeout` rounds for late replies; a task missing a listing waits, and after "
     "`timeout` rounds presumes that service agent gone; the auction ends after `timeout` quiet "
-    "rounds; a robot offered less than its salary re-sends its salary; on an unreliable network "
-    "a final roll call polls silent members up to `retries` times), timeout (the same without "
-    "the re-sent salaries and with a single poll), none (the published auction)"
+    "rounds; a robot offered a job it does not take answers with its salary, and one silent "
+    "to `timeout` offers in a row is presumed down; on an unreliable network a final roll "
+    "call polls every member with `retries` copies at once), timeout (the same with a single "
+    "poll), none (the published auction)"
 )
 _DOC_TIMEOUT = "engine rounds a phase waits, and auction rounds of silence or quiet; >= 1"
 _DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; >= 1"
+_DOC_REBID = (
+    "how a task bids after a member is hired away, on an unreliable network with recovery != "
+    "none: double (default: a jump bid, each robot's salary plus twice the larger of the task's"
+    " last step and the raise its rival paid, so the step doubles along a chain of robberies "
+    "and the bidding war a crash starts, when the survivors cannot staff every task, ends in "
+    "O(log(u / eps_inc)) hires instead of O(n u / eps_inc)); threshold (the published bid, "
+    "exactly the threshold); the perfect network always bids the threshold"
+)
 
 
 @dataclass(frozen=True)
@@ -354,6 +395,7 @@ class RachnaParams:
     recovery: Recovery = field(default="retransmit", metadata={"doc": _DOC_RECOVERY})
     timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
     retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
+    rebid: Rebid = field(default="double", metadata={"doc": _DOC_REBID})
 
     def __post_init__(self) -> None:
         check_recovery(self.recovery, self.timeout, self.retries)
@@ -545,11 +587,12 @@ class Auction(RunState[RachnaParams]):
         self.recover = params.recovery != "none"
         self.wait = params.timeout if self.recover else 0
         self.t_wait = np.zeros(m, dtype=_I64)
+        # each task's increment per robot, in ticks (1: the threshold bid; `rebid`)
+        self.t_step = np.ones(m, dtype=_I64)
         self.quiet = 0
         self.salaries_resent = 0
         self.robots_timed_out = 0
         self.s_silent = np.zeros((S, n), dtype=np.int32) if self.recover else np.zeros((0, 0))
-        self._stale = np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
         self._register()
 
     def _deliver(self) -> Any:
@@ -670,7 +713,7 @@ class Auction(RunState[RachnaParams]):
             self._join(offers, best, tr)
         inbox = self._deliver()
         with eng.compute(_T):
-            self._task_notices(inbox.get(LEFT), inbox.get(JOINED))
+            self._task_notices(inbox.get(LEFT), inbox.get(JOINED), inbox.get(OUTBID))
         with eng.compute(_S):
             sal = inbox.get(SALARY)
             self.s_ticks[sal.dst, sal.src] = np.rint(sal.fields["salary"] / eps).astype(_I64)
@@ -751,6 +794,10 @@ class Auction(RunState[RachnaParams]):
     def _unreliable(self) -> bool:
         return self.recover and not self.engine.reliable
 
+    @property
+    def _escalate(self) -> bool:
+        return self._unreliable and self.params.rebid == "double"
+
     def _roll_call(self) -> tuple[Allocation, list[int], int]:
         """Unreliable network, recovery != none: every task agent polls its members
         (:func:`~coalform.algorithms.recovery.roll_call`); a task stays staffed only if the
@@ -771,6 +818,7 @@ class Auction(RunState[RachnaParams]):
             tries=roll_call_tries(p.recovery, p.retries),
             wait=p.timeout,
             cap=p.max_rounds,
+            schedule="at-once",
         )
         count = np.zeros((self.m, self.S), dtype=_I64)
         np.add.at(count, (task[rc.confirmed], service[rc.confirmed]), 1)
@@ -960,12 +1008,21 @@ class Auction(RunState[RachnaParams]):
         order = np.lexsort((rob, tk, svc, task))
         return task[order], rob[order], svc[order], tk[order]
 
+    def _increments(self) -> NDArray[np.int64]:
+        """Each task's increment per robot of its bundle, in ticks: 1 (the threshold bid), or
+        with ``rebid="double"`` on an unreliable network its step (:meth:`_task_notices`);
+        a task that cannot afford it withdraws or retires as for the threshold."""
+        if not self._escalate:
+            return np.ones(self.m, dtype=_I64)
+        return self.t_step
+
     def _bid(self, lst: Batch, need: NDArray[np.int64], tr: dict[str, Any]) -> tuple[int, int]:
         """Every task agent's decision, vectorised; each uses only its own listings and state."""
         eng, eps = self.engine, self.eps
         pick = self._pick_matching if self.params.pick == "matching" else self._pick_greedy
         task, robot, role, ticks = pick(lst, need)
-        price = np.bincount(task, weights=ticks + 1, minlength=self.m)
+        inc = self._increments()
+        price = np.bincount(task, weights=ticks + inc[task], minlength=self.m)
         price = np.rint(price).astype(_I64)
         asking = np.zeros(self.m, dtype=bool)
         asking[lst.dst] = True
@@ -1000,7 +1057,7 @@ class Auction(RunState[RachnaParams]):
             src=p_task,
             dst=p_svc,
             fields={"surplus": surplus[p_task], "order": self.t_order[p_task]},
-            items={"robot": robot, "service": role, "price": (ticks + 1) * eps},
+            items={"robot": robot, "service": role, "price": (ticks + inc[task]) * eps},
             counts=counts,
         )
         # withdrawals: release every member
@@ -1013,7 +1070,7 @@ class Auction(RunState[RachnaParams]):
                     int(p_task[q]),
                     int(p_svc[q]),
                     tuple(int(r) for r in robot[a:b]),
-                    tuple(float(x) for x in (ticks[a:b] + 1) * eps),
+                    tuple(float(x) for x in (ticks[a:b] + inc[p_task[q]]) * eps),
                     float(surplus[p_task[q]]),
                 )
                 for q, (a, b) in enumerate(zip(part_start, ends, strict=True))
@@ -1107,14 +1164,10 @@ class Auction(RunState[RachnaParams]):
         r = offers.dst
         surplus = np.rint(f["surplus"] / self.eps).astype(_I64)
         order = np.lexsort((f["order"], -surplus, r))
-        best = order[first_of_runs(r[order])]
-        ticks = np.rint(f["price"][best] / self.eps).astype(_I64)
-        fresh = ticks >= self.r_ticks[r[best]] + 1  # the robot's own check of the offer
-        if self.params.recovery == "retransmit":
-            # an offer below the robot's salary means its service agent missed a salary
-            # message: the robot re-sends it (with its join notices); never on a perfect network
-            self._stale = r[best[~fresh]], f["service"][best[~fresh]].astype(_I64)
-        best = best[fresh]
+        first = order[first_of_runs(r[order])]
+        ticks = np.rint(f["price"][first] / self.eps).astype(_I64)
+        fresh = ticks >= self.r_ticks[r[first]] + 1  # the robot's own check of the offer
+        best: NDArray[np.int64] = first[fresh]
         if self.params.trace:
             lost = np.ones(len(r), dtype=bool)
             lost[best] = False
@@ -1166,6 +1219,7 @@ class Auction(RunState[RachnaParams]):
         service = f["service"][best].astype(_I64)
         ticks = np.rint(f["price"][best] / eps).astype(_I64)
         old = self.r_task[robots].copy()
+        old_ticks = self.r_ticks[robots].copy()
         self.r_ticks[robots] = ticks
         self.r_task[robots] = task
         self.r_service[robots] = service
@@ -1173,25 +1227,52 @@ class Auction(RunState[RachnaParams]):
         eng = self.engine
         eng.send(JOINED, src=robots, dst=task, fields={"service": service, "salary": ticks * eps})
         moved = old >= 0
-        eng.send(LEFT, src=robots[moved], dst=old[moved])
+        if self._escalate:
+            raised = (ticks[moved] - old_ticks[moved]) * eps
+            eng.send(OUTBID, src=robots[moved], dst=old[moved], fields={"raise": raised})
+        else:
+            eng.send(LEFT, src=robots[moved], dst=old[moved])
         rr, ss = np.nonzero(self.r_cap[robots])
         eng.send(SALARY, src=robots[rr], dst=ss, fields={"salary": ticks[rr] * eps})
-        stale_r, stale_s = self._stale
-        if len(stale_r):
-            salary = self.r_ticks[stale_r] * eps
-            eng.send(SALARY, src=stale_r, dst=stale_s, fields={"salary": salary})
-            self.salaries_resent += len(stale_r)
-            self._stale = np.zeros(0, dtype=_I64), np.zeros(0, dtype=_I64)
+        if self._unreliable:
+            # a robot that heard an offer and joins nothing (its reservation was cancelled, or
+            # the offer was below its salary: its agent missed a salary message) answers the
+            # agent with its salary, so that silence means down (`_s_time_out_silent`)
+            joined = np.zeros(self.n, dtype=bool)
+            joined[robots] = True
+            idle = ~joined[offers.dst]
+            r_idle = offers.dst[idle]
+            eng.send(
+                SALARY,
+                src=r_idle,
+                dst=f["service"][idle],
+                fields={"salary": self.r_ticks[r_idle] * eps},
+            )
+            self.salaries_resent += len(r_idle)
         if self.params.trace:
             tr["hires"] = tuple(
                 HireTrace(int(a), int(b), int(c), float(d) * eps, int(e))
                 for a, b, c, d, e in zip(robots, task, service, ticks, old, strict=True)
             )
 
-    def _task_notices(self, left: Batch, joined: Batch) -> None:
+    def _task_notices(self, left: Batch, joined: Batch, outbid: Batch) -> None:
         """Task agents update their member lists: departures first, then arrivals."""
-        r, j = left.src, left.dst
+        r, j = np.r_[left.src, outbid.src], np.r_[left.dst, outbid.dst]
         mine = self.t_holder[r] == j
+        if len(outbid):
+            # hired away by a rival that paid `raise` above this task's salary (rebid="double"):
+            # the task's step becomes twice the larger of its own and that raise, so along a
+            # chain of robberies it doubles with every hire; doubled in floats, which cannot
+            # overflow (a step above the budget is never affordable anyway)
+            lost = mine[len(left) :]
+            j_out = outbid.dst[lost]
+            step = self.t_step.copy()
+            raised = np.rint(outbid.fields["raise"][lost] / self.eps).astype(_I64)
+            np.maximum.at(step, j_out, raised)
+            doubled = np.minimum(2.0 * step, self.t_budget + 1.0).astype(_I64)
+            hit = np.zeros(self.m, dtype=bool)
+            hit[j_out] = True
+            self.t_step = np.where(hit, doubled, self.t_step)
         r, j = r[mine], j[mine]
         np.subtract.at(self.t_count, (j, self.t_role[r]), 1)
         np.subtract.at(self.t_committed, j, self.t_paid[r])
