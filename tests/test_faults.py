@@ -181,14 +181,15 @@ def test_published_allocation_keeps_crashed_robots_and_recovery_drops_them(name:
     assert invalid >= 1  # the published algorithm does assign robots that crashed later
 
 
-def _crash_robots(name: str, p: Any, robots: list[int], at: int) -> Any:
-    """Run ``name`` directly on an engine where ``robots`` crash at round ``at``."""
-    n = p.n_robots
+def _crash_engine(
+    n: int, m: int, services: int, robots: list[int], at: list[int]
+) -> tuple[Engine, Network]:
+    """A complete, lossless network of ``n`` robots where ``robots[k]`` crashes at ``at[k]``."""
     topo = Topology(n)
     sched = FailureSchedule(
         n,
         np.array(robots, dtype=np.int64),
-        np.full(len(robots), at, dtype=np.int64),
+        np.array(at, dtype=np.int64),
         np.full(len(robots), -1, dtype=np.int64),
     )
     net = Network(
@@ -199,9 +200,13 @@ def _crash_robots(name: str, p: Any, robots: list[int], at: int) -> Any:
         channel_rng=np.random.default_rng(0),
         mobility_rng=np.random.default_rng(0),
     )
-    engine = Engine(
-        n_robots=n, n_tasks=p.n_tasks, n_services=p.service_types, topology=topo, network=net
-    )
+    engine = Engine(n_robots=n, n_tasks=m, n_services=services, topology=topo, network=net)
+    return engine, net
+
+
+def _crash_robots(name: str, p: Any, robots: list[int], at: int) -> Any:
+    """Run ``name`` directly on an engine where ``robots`` crash at round ``at``."""
+    engine, _ = _crash_engine(p.n_robots, p.n_tasks, p.service_types, robots, [at] * len(robots))
     return create(name).run(p, engine=engine, rng=np.random.default_rng(1))
 
 
@@ -286,17 +291,7 @@ def test_the_roll_call_at_once_ends_the_run_with_every_kept_member_up() -> None:
     kept = {}
     schedules: tuple[RollCallSchedule, ...] = ("sequential", "at-once")
     for schedule in schedules:
-        topo = Topology(3)
-        sched = FailureSchedule(3, np.array([1, 2]), np.array([2, 0]), np.array([-1, -1]))
-        net = Network(
-            topo,
-            channel=ChannelSpec(),
-            failures=sched,
-            mobility=MobilitySpec(),
-            channel_rng=np.random.default_rng(0),
-            mobility_rng=np.random.default_rng(0),
-        )
-        eng = Engine(n_robots=3, n_tasks=1, n_services=1, topology=topo, network=net)
+        eng, net = _crash_engine(3, 1, 1, [1, 2], [2, 0])
         rc = roll_call(
             eng,
             poll,
