@@ -16,7 +16,7 @@ algorithm, and the median time of the survivors' optimum (the reference's cost, 
 
     python benchmarks/bench_service_flow_faults.py [--robots 1000] [--instances 3]
         [--cells 10,5,10 ...] [--topologies complete geometric] [--mobility-only | --static-only]
-        [--param transport=end-to-end ...]
+        [--param transport=end-to-end ...] [--radius 0.1]
 """
 
 from __future__ import annotations
@@ -105,6 +105,7 @@ def main() -> None:
     ap.add_argument("--topologies", nargs="+", default=["complete", "geometric"])
     ap.add_argument("--mobility-only", action="store_true")
     ap.add_argument("--static-only", action="store_true", help="no mobile rows")
+    ap.add_argument("--radius", type=float, default=None, help="geometric radius for every size")
     ap.add_argument(
         "--param",
         action="append",
@@ -126,7 +127,10 @@ def main() -> None:
         for cell in cells:
             nets = [] if args.mobility_only else args.topologies
             for net in nets:
-                topo = "complete" if net == "complete" else RADIUS.get(n, "geometric:0.1")
+                geo = RADIUS.get(n, "geometric:0.1")
+                if args.radius:
+                    geo = f"geometric:{args.radius:g}"
+                topo = "complete" if net == "complete" else geo
                 runs = [_run(n, cell, topo, seed, None, params) for seed in range(args.instances)]
                 print(_row(f"{n} {cell[0]}% ({cell[1]},{cell[2]}) {topo}", runs), flush=True)
             if n == 1000 and not args.static_only:
