@@ -539,16 +539,14 @@ class Engine:
             no_route = hops < 0
             if hop_retries is None:
                 lost, tx = net.lose_unicast(src_node, np.maximum(hops, 0))
-                route_len = tx
-            else:
+            else:  # (a message with no route was given 0 hops: no acknowledgement)
                 cus = net.custody_unicast(src_node, np.maximum(hops, 0), hop_retries)
-                lost, tx, route_len, own = cus.lost, cus.data, cus.attempts, cus.first
-                self._count_hop_acks(src_node, dst_node, np.where(no_route, 0, cus.acks))
+                lost, tx, own = cus.lost, cus.data, np.where(no_route, 0, cus.first)
+                self._count_hop_acks(src_node, dst_node, cus.acks)
             tx = np.where(no_route, 0, tx)
             lost |= no_route
             reach = None
-            own = None if own is None else np.where(no_route, 0, own)
-            max_hops = int(np.where(no_route, 0, route_len).max(initial=0))
+            max_hops = int(tx.max(initial=0))  # with custody: the attempts along the route
         else:
             lost = net.lose_broadcast(src_node)
             if batch.scope == "neighbours" or route.complete:

@@ -58,14 +58,12 @@ class NetworkEpoch:
 class Custody:
     """What unicasts relayed with custody transfer did (:meth:`Network.custody_unicast`), per
     message: ``lost``; ``data`` transmissions of the message (every attempt at every hop it
-    reached); ``acks`` hop acknowledgements transmitted; ``attempts`` the attempts along the
-    route (its latency in hops for the radio model); ``first`` the sender's own attempts (the
-    first hop's)."""
+    reached: also its latency in hops for the radio model); ``acks`` hop acknowledgements
+    transmitted; ``first`` the sender's own attempts (the first hop's)."""
 
     lost: NDArray[np.bool_]
     data: NDArray[np.int64]
     acks: NDArray[np.int64]
-    attempts: NDArray[np.int64]
     first: NDArray[np.int64]
 
 
@@ -310,7 +308,7 @@ class Network:
         h = np.asarray(hops, dtype=_I64)
         k = len(h)
         data = np.maximum(h, 1).astype(_I64)
-        out = Custody(np.zeros(k, dtype=bool), data, h.copy(), data.copy(), np.ones(k, _I64))
+        out = Custody(np.zeros(k, dtype=bool), data, h.copy(), np.ones(k, _I64))
         p = self.channel.loss
         radio = np.flatnonzero(h >= 1)
         if p == 0 or not len(radio):
@@ -341,7 +339,6 @@ class Network:
         out.lost[radio] = stop != never
         out.data[radio] = np.add.reduceat(np.where(counted, tries, 0), starts)
         out.acks[radio] = np.add.reduceat(np.where(counted, late + acked, 0), starts)
-        out.attempts[radio] = out.data[radio]
         out.first[radio] = tries[starts]
         return out
 
