@@ -4,8 +4,8 @@ The results are real rows made with :func:`coalform.solve` on small generated pr
 algorithms (as many as the demo). A probe script, added to a copy of the page, measures the
 laid-out page after load (every ``<details>`` opened) and writes its findings into the DOM,
 which ``--dump-dom`` returns. CI installs Chromium from the Debian packages (``.ci/run``);
-without it this test fails under CI (``CI`` or ``COALFORM_REQUIRE_BROWSER`` set) and is
-skipped, with the reason, elsewhere.
+without it this test is skipped with the reason (the ``browser`` entry of ``tests/conftest.py``'s
+extras), and fails where ``COALFORM_REQUIRE_EXTRAS`` names ``browser``, as ``.ci/run`` does.
 """
 
 from __future__ import annotations
@@ -14,9 +14,7 @@ import base64
 import functools
 import io
 import json
-import os
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -27,8 +25,9 @@ from PIL import Image
 
 from coalform import generate, solve
 from coalform.analysis.report import Report, build_report
+from extras import find_chromium
 
-pytestmark = pytest.mark.browser
+pytestmark = [pytest.mark.browser, pytest.mark.extra("browser")]
 
 WIDTH = 1280
 ALGORITHMS = ("grape", "optimal", "rachna", "rachna-dt", "sda-m", "sda-sco", "service-flow")
@@ -107,17 +106,10 @@ window.addEventListener("load", function () {
 
 
 def chromium() -> str:
-    for candidate in (
-        "/usr/bin/chromium",
-        shutil.which("chromium"),
-        shutil.which("chromium-browser"),
-    ):
-        if candidate and os.access(candidate, os.X_OK):
-            return candidate
-    why = "headless chromium not installed (apt-get install chromium)"
-    if os.environ.get("CI") or os.environ.get("COALFORM_REQUIRE_BROWSER"):
-        pytest.fail(why)
-    pytest.skip(why)
+    """The headless Chromium binary (the ``extra("browser")`` marker has checked it is there)."""
+    binary = find_chromium()
+    assert binary is not None
+    return binary
 
 
 def solved_rows() -> pd.DataFrame:

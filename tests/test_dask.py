@@ -14,8 +14,6 @@ from coalform.experiments.grid import load_grid
 from coalform.experiments.runner import run_experiment
 from coalform.experiments.store import ResultStore
 
-distributed = pytest.importorskip("distributed")
-
 PLUGIN = textwrap.dedent(
     '''
     import time

@@ -69,8 +69,10 @@ def test_registered_algorithms_page_covers_every_algorithm_and_parameter() -> No
     assert hook.on_page_markdown("no marker") == "no marker"
 
 
+@pytest.mark.extra("docs")
 def test_sphinx_roles_become_links_or_code() -> None:
-    griffe = pytest.importorskip("griffe")
+    import griffe
+
     roles = _load("sphinx_roles")
     loader = griffe.GriffeLoader(
         extensions=griffe.load_extensions(roles.SphinxRoles()), search_paths=[str(ROOT / "src")]
@@ -101,6 +103,7 @@ def test_the_notebook_is_committed_without_outputs() -> None:
     assert code and all(not c["outputs"] and c["execution_count"] is None for c in code)
 
 
+@pytest.mark.extra("docs")
 def test_rst_literal_blocks_become_fenced_code() -> None:
     roles = _load("sphinx_roles")
     text = "Intro.\n\nFormat::\n\n    a = 1\n      b\n\n    c\n\nAfter."

@@ -2,15 +2,14 @@
 its own package, registered through its entry point, passes the conformance suite, runs in a
 grid and shows in a report.
 
-``.ci/run`` installs it (``pip install -e examples/coalform-greedy``); elsewhere the test is
-skipped, with the reason, unless ``CI=true`` or ``COALFORM_REQUIRE_EXAMPLE`` is set (``.ci/run``
-sets it), where a missing install is a failure.
+``.ci/run`` installs it (``pip install -e examples/coalform-greedy``); elsewhere the module is
+skipped, with the reason, unless ``COALFORM_REQUIRE_EXTRAS`` names ``example`` (``.ci/run`` sets
+it), where a missing install is a failure (the ``extra`` marker of ``tests/conftest.py``).
 """
 
 from __future__ import annotations
 
-import os
-from importlib.metadata import PackageNotFoundError, distribution
+from importlib.metadata import distribution
 from pathlib import Path
 
 import pytest
@@ -23,15 +22,12 @@ from coalform.testing import check_algorithm
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "coalform-greedy"
 
 
+pytestmark = pytest.mark.extra("example")
+
+
 @pytest.fixture(scope="module")
 def installed() -> None:
-    try:
-        dist = distribution("coalform-greedy")
-    except PackageNotFoundError:
-        why = "examples/coalform-greedy is not installed (pip install -e examples/coalform-greedy)"
-        if os.environ.get("CI", "").lower() == "true" or os.environ.get("COALFORM_REQUIRE_EXAMPLE"):
-            pytest.fail(f"{why}; .ci/run must install it")
-        pytest.skip(why)
+    dist = distribution("coalform-greedy")
     names = {ep.name for ep in dist.entry_points if ep.group == "coalform.algorithms"}
     assert names == {"greedy-claim"}, names
 

@@ -618,3 +618,15 @@ def test_evaluated_coalitions_respect_max_coalitions() -> None:
     searches = res.extras["auction_rounds"] * problem.n_tasks
     assert 0 < res.extras["coalitions_sent"] <= 3 * searches
     assert engine.stats().messages_by_type[COALITION.name] == res.extras["coalitions_sent"]
+
+
+@given(st.lists(st.integers(0, 2**64 - 1), min_size=0, max_size=40), st.integers(1, 4))
+def test_popcount_table_equals_the_bit_count_of_every_word(words: list[int], cols: int) -> None:
+    """The byte-table popcount (numpy < 2.0) counts what int.bit_count counts, in any shape."""
+    from coalform.algorithms.bundles import _popcount_table, popcount
+
+    arr = np.array(words * cols, dtype=np.uint64).reshape(cols, len(words))
+    expect = [[w.bit_count() for w in words]] * cols
+    assert _popcount_table(arr).tolist() == expect
+    assert popcount(arr).tolist() == expect
+    assert _popcount_table(arr[:, ::2]).tolist() == [row[::2] for row in expect]

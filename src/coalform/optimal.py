@@ -113,7 +113,10 @@ def type_service_flow(problem: Problem) -> tuple[int, NDArray[np.int64]]:
     rows = np.concatenate([np.full(T, src), t_nodes[tt], s_nodes])
     cols = np.concatenate([t_nodes, s_nodes[ss], np.full(S, sink)])
     caps = np.concatenate([counts, np.full(len(tt), n + 1), demand]).astype(np.int32)
-    graph = sp.csr_array((caps, (rows, cols)), shape=(sink + 1, sink + 1))
+    # maximum_flow needs int32 indices, which scipy before 1.12 does not choose by itself
+    graph = sp.csr_array(
+        (caps, (rows.astype(np.int32), cols.astype(np.int32))), shape=(sink + 1, sink + 1)
+    )
     res = maximum_flow(graph, src, sink)
     flow = sp.csr_array(res.flow)
     f = np.asarray(flow[t_nodes[:, None], s_nodes[None, :]].toarray(), dtype=np.int64)

@@ -22,12 +22,36 @@ __all__ = [
     "combination_blocks",
     "matching_assignment",
     "matching_bundle",
+    "popcount",
     "staffing_roles",
 ]
 
 _I64 = np.int64
 _TABLE_ROWS = 1 << 16
 _CHUNK_BYTES = 1 << 25
+_BYTE_BITS = np.array([bin(b).count("1") for b in range(256)], dtype=np.int64)
+
+
+def popcount(words: NDArray[np.uint64]) -> NDArray[np.int64]:
+    """The number of set bits of each 64-bit word, with the input's shape.
+
+    numpy's ``bitwise_count`` where it exists (numpy 2.0 and newer), else a byte lookup table,
+    so the declared floor numpy 1.26 computes the same counts.
+
+    Examples
+    --------
+    >>> popcount(np.array([[0, 1], [255, 2**64 - 1]], dtype=np.uint64)).tolist()
+    [[0, 1], [8, 64]]
+    """
+    if hasattr(np, "bitwise_count"):
+        return np.bitwise_count(words).astype(np.int64, copy=False)
+    return _popcount_table(words)
+
+
+def _popcount_table(words: NDArray[np.uint64]) -> NDArray[np.int64]:
+    flat = np.ascontiguousarray(words, dtype=np.uint64)
+    counts: NDArray[np.int64] = _BYTE_BITS[flat.view(np.uint8)].reshape(*flat.shape, 8).sum(-1)
+    return counts
 
 
 def combination_blocks(c: int, k: int, block: int = 1 << 14) -> Iterator[NDArray[np.int64]]:
@@ -163,7 +187,7 @@ def cheapest_coalition(
             count = np.zeros((len(rows), len(demand)), dtype=np.int64)
             for w in range(words):
                 members = np.bitwise_or.reduce(np.where(word == w, bit, np.uint64(0)), axis=1)
-                count += np.bitwise_count(members[:, None] & cover[None, :, w])
+                count += popcount(members[:, None] & cover[None, :, w])
             feasible = (count >= demand).all(axis=1)
         else:
             feasible = np.ones(len(rows), dtype=bool)

@@ -171,11 +171,13 @@ def rst_to_html(text: str) -> Markup:
     <span class="docutils literal">HEADER_BYTES</span> &lt;b&gt;.</p>
     """
     from docutils.core import publish_parts
+    from docutils.writers.html5_polyglot import Writer
 
     source = _ROLE.sub(lambda m: f"``{m.group(1)}``", text)
+    # a Writer instance works on every supported docutils; writer_name= is deprecated (0.22)
     parts = publish_parts(
         source,
-        writer_name="html5",
+        writer=Writer(),
         settings_overrides={
             "report_level": 5,
             "halt_level": 5,
