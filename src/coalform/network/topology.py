@@ -172,7 +172,7 @@ class Topology:
             return np.zeros(self.n, dtype=np.int64)
         from scipy.sparse.csgraph import connected_components
 
-        _, labels = connected_components(self.adjacency, directed=False)
+        _, labels = connected_components(csgraph_input(self.adjacency), directed=False)
         return np.asarray(labels, dtype=np.int64)
 
     @property
@@ -427,6 +427,21 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
     return Topology(n, canonical, g)
 
 
+def csgraph_input(adjacency: sp.csr_array) -> sp.csr_matrix:
+    """``adjacency`` as scipy's graph routines take it: float64 CSR with int32 indices.
+
+    It is what ``scipy.sparse.csgraph`` converts its input to on every call; scipy before 1.12
+    refuses int64 indices (``Buffer dtype mismatch``) instead of converting them.
+    """
+    import scipy.sparse as sp
+
+    graph = sp.csr_matrix(adjacency, dtype=np.float64)
+    if graph.nnz < np.iinfo(np.int32).max:
+        graph.indices = graph.indices.astype(np.int32, copy=False)
+        graph.indptr = graph.indptr.astype(np.int32, copy=False)
+    return graph
+
+
 def bfs_distances(adjacency: sp.csr_array, sources: Sequence[int]) -> NDArray[np.int32]:
     """Hop distances from each of ``sources`` to every node of the symmetric ``adjacency``:
     ``(len(sources), n)`` int32, ``-1`` where there is no route.
@@ -444,11 +459,10 @@ def bfs_distances(adjacency: sp.csr_array, sources: Sequence[int]) -> NDArray[np
     >>> bfs_distances(path, [0, 2]).tolist()
     [[0, 1, 2, -1], [2, 1, 0, -1]]
     """
-    import scipy.sparse as sp
     from scipy.sparse.csgraph import breadth_first_order
 
     n = adjacency.shape[0]
-    graph = sp.csr_matrix(adjacency, dtype=np.float64)  # what csgraph converts to each call
+    graph = csgraph_input(adjacency)
     out = np.full((len(sources), n), -1, dtype=np.int32)
     rank = np.empty(n, dtype=np.int64)
     for row, s in zip(out, sources, strict=True):
