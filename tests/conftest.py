@@ -41,7 +41,7 @@ def pytest_runtest_setup(item: pytest.Item) -> None:
         if name not in EXTRAS:
             pytest.fail(f"unknown extra {name!r} in @pytest.mark.extra; known: {sorted(EXTRAS)}")
         needs, install = EXTRAS[name]
-        missing = [r.removeprefix("dist:") for r in needs if not present(r)]
+        missing = [r.split(":", 1)[-1] for r in needs if not present(r)]
         if missing:
             why = f"needs the {name} extra ({install}); missing: {', '.join(missing)}"
             if name in required_extras():

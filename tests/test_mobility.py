@@ -126,7 +126,7 @@ def test_links_among_the_robots_up_equal_masking_the_adjacency(
     up = rng.random(n) > 0.3
     pairs = cKDTree(pos).query_pairs(radius, output_type="ndarray")
     # the construction it replaced: both ends up, by a diagonal mask on either side
-    mask = sp.diags_array(up.astype(np.int8), dtype=np.int8)
+    mask = sp.csr_array(sp.diags(up.astype(np.int8), dtype=np.int8))  # diags_array: scipy 1.12
     want = sp.csr_array(mask @ geometric_adjacency(pos, radius) @ mask)
     want.eliminate_zeros()
     assert _same_csr(pairs_adjacency(n, pairs, up), want)

@@ -117,8 +117,8 @@ class FailureSchedule:
     ...                          np.random.default_rng(1))
     >>> len(s.robots), s.crash_round.tolist(), s.rejoin_round.tolist()
     (2, [3, 3], [5, 5])
-    >>> s.down(2, 4).sum(), s.down(3, 4).sum(), s.down(5, 4).sum()
-    (np.int64(0), np.int64(2), np.int64(0))
+    >>> [int(s.down(r, 4).sum()) for r in (2, 3, 5)]
+    [0, 2, 0]
     """
 
     n: int
