@@ -9,6 +9,7 @@ sets it), where a missing install is a failure.
 
 from __future__ import annotations
 
+import ast
 import os
 from importlib.metadata import PackageNotFoundError, distribution
 from pathlib import Path
@@ -34,6 +35,18 @@ def installed() -> None:
         pytest.skip(why)
     names = {ep.name for ep in dist.entry_points if ep.group == "coalform.algorithms"}
     assert names == {"greedy-claim"}, names
+
+
+def test_it_imports_from_coalform_algorithms_only() -> None:
+    imported = set()
+    for path in sorted((EXAMPLE / "src").rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                imported.add(node.module)
+            elif isinstance(node, ast.Import):
+                imported |= {alias.name for alias in node.names}
+    assert {m for m in imported if m.split(".")[0] == "coalform"} == {"coalform.algorithms"}
+    assert "coalform_greedy.algorithm" in imported  # the walk sees the package's own imports
 
 
 def test_the_entry_point_registers_it(installed: None) -> None:

@@ -125,7 +125,7 @@ from coalform.network.engine import Batch, Engine, SharedItems
 from coalform.network.message import AgentKind, message_type
 from coalform.problem.model import Problem
 
-__all__ = ["STATE", "Grape", "GrapePaper", "GrapePaperParams", "GrapeParams", "coalition_reward"]
+__all__ = ["Grape", "GrapePaper", "GrapePaperParams", "GrapeParams"]
 
 log = logging.getLogger(__name__)
 

@@ -95,34 +95,7 @@ from coalform.network.engine import Batch, Engine
 from coalform.network.message import AgentKind, message_type
 from coalform.problem.model import Problem
 
-__all__ = [
-    "BID",
-    "CANCEL",
-    "COMMIT",
-    "HIRE",
-    "JOINED",
-    "LEFT",
-    "LISTING",
-    "MESSAGE_TYPES",
-    "OUTBID",
-    "PHASES_PER_ROUND",
-    "REGISTER",
-    "RELEASE",
-    "REQUEST",
-    "RESERVE",
-    "ROUND_LIMIT",
-    "SALARY",
-    "Auction",
-    "BidTrace",
-    "HireTrace",
-    "Rachna",
-    "RachnaDT",
-    "RachnaDtParams",
-    "RachnaParams",
-    "RoundTrace",
-    "check_eps",
-    "round_bound",
-]
+__all__ = ["Rachna", "RachnaDT", "RachnaDtParams", "RachnaParams"]
 
 log = logging.getLogger(__name__)
 

@@ -39,22 +39,7 @@ from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind, message_type
 from coalform.problem.model import Problem
 
-__all__ = [
-    "COALITION_BIDS",
-    "END_RULES",
-    "MAX_SERVICE_TYPES",
-    "MESSAGE_TYPES",
-    "TIE_BREAKS",
-    "CoalitionBids",
-    "EndRule",
-    "SdaM",
-    "SdaParams",
-    "SdaSco",
-    "SdaScoParams",
-    "TieBreak",
-    "descent_rounds",
-    "min_engine_rounds",
-]
+__all__ = ["SdaM", "SdaParams", "SdaSco", "SdaScoParams"]
 
 log = logging.getLogger(__name__)
 

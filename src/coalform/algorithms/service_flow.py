@@ -49,7 +49,7 @@ from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind, FieldKind, MessageType, message_type
 from coalform.problem.model import Problem
 
-__all__ = ["ServiceFlow", "message_types"]
+__all__ = ["ServiceFlow", "ServiceFlowParams"]
 
 log = logging.getLogger(__name__)
 

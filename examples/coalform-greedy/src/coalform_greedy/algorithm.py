@@ -27,14 +27,21 @@ from typing import Literal
 
 import numpy as np
 
-from coalform.algorithms import Algorithm, RunResult
-from coalform.algorithms.arrays import rank_within_runs
-from coalform.algorithms.base import RunState
-from coalform.allocation import UNASSIGNED, Allocation
-from coalform.errors import InvalidParameterError
-from coalform.network.engine import Batch, Engine, Inbox
-from coalform.network.message import AgentKind, message_type
-from coalform.problem.model import Problem
+from coalform.algorithms import (
+    UNASSIGNED,
+    AgentKind,
+    Algorithm,
+    Allocation,
+    Batch,
+    Engine,
+    Inbox,
+    InvalidParameterError,
+    Problem,
+    RunResult,
+    RunState,
+    message_type,
+    rank_within_runs,
+)
 
 __all__ = ["GreedyClaim", "GreedyClaimParams"]
 
@@ -235,8 +242,7 @@ class GreedyClaim(Algorithm[GreedyClaimParams]):
 
     Examples
     --------
-    >>> from coalform.problem import generate
-    >>> from coalform.solve import solve
+    >>> from coalform import generate, solve
     >>> out = solve(generate(20, 50, 2, 1, seed=1), GreedyClaim(), seed=2)
     >>> out.status.value, out.success, out.extras["complete_tasks"] == out.tasks_complete
     ('ok', True, True)
