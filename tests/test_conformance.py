@@ -26,7 +26,7 @@ from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import Allocation
 from coalform.network.message import AgentKind, message_type
 from coalform.problem import generate
-from coalform.testing import CHECKS, ConformanceError, check_algorithm
+from coalform.testing import CHECKS, ConformanceError, Session, check_algorithm
 
 ALGORITHMS = available()
 
@@ -48,14 +48,36 @@ def _pairs() -> list[Any]:
 @pytest.fixture(scope="module")
 def spawned() -> Iterator[ProcessPoolExecutor]:
     """One spawned worker for every algorithm's ``spawned`` check (spawning costs seconds)."""
-    with testing._spawn_pool() as pool:
+    with testing.spawn_pool() as pool:
         yield pool
 
 
+@pytest.fixture(scope="module")
+def sessions() -> Iterator[dict[str, Session]]:
+    """The session of the algorithm under test; the tests run algorithm by algorithm, so one
+    session is kept at a time and the previous algorithm's runs are dropped."""
+    held: dict[str, Session] = {}
+    yield held
+    held.clear()
+
+
+def _session(held: dict[str, Session], name: str) -> Session:
+    if name not in held:
+        for old in held.values():
+            old.clear()
+        held.clear()
+        held[name] = Session(name)
+    return held[name]
+
+
 @pytest.mark.parametrize(("name", "check"), _pairs())
-def test_conformance(name: str, check: str, request: pytest.FixtureRequest) -> None:
+def test_conformance(
+    name: str, check: str, sessions: dict[str, Session], request: pytest.FixtureRequest
+) -> None:
     pool = request.getfixturevalue("spawned") if check == "spawned" else None
-    report = check_algorithm(name, checks=[check], spawn_executor=pool)
+    report = check_algorithm(
+        name, checks=[check], spawn_executor=pool, session=_session(sessions, name)
+    )
     assert report.results, f"{name}: check {check} ran on nothing"
 
 
@@ -230,7 +252,7 @@ def test_cases_are_json_describable() -> None:
 
 def _window_run(steps: list[tuple[str, Any]]) -> list[str]:
     """Drive an observed engine by hand: ("phase", (kind, work)), ("send", robots), "deliver"."""
-    eng = testing._ObservedEngine(n_robots=10, n_tasks=2, n_services=1)
+    eng = testing.ObservedEngine(n_robots=10, n_tasks=2, n_services=1)
     for step in steps:
         if step == "deliver":
             eng.deliver()
@@ -242,7 +264,7 @@ def _window_run(steps: list[tuple[str, Any]]) -> list[str]:
                 pass
         else:
             eng.send(HELLO, arg, 0, fields={"x": 0})
-    return testing.check_work_per_agent(eng)
+    return testing.work_per_agent_violations(eng)
 
 
 R, T = AgentKind.ROBOT, AgentKind.TASK

@@ -278,7 +278,7 @@ def _lossy_key(seed: int) -> tuple[Any, ...]:
 
 @pytest.fixture(scope="module")
 def spawned() -> Iterator[ProcessPoolExecutor]:
-    with testing._spawn_pool() as pool:
+    with testing.spawn_pool() as pool:
         yield pool
 
 

@@ -95,9 +95,9 @@ def _grid(*replace: tuple[str, str]) -> Any:
 
 
 def _result(row: dict[str, Any]) -> dict[str, Any]:
-    from coalform.testing import _TIMING_COLUMNS
+    from coalform.testing import TIMING_COLUMNS
 
-    return {k: v for k, v in row.items() if k not in VOLATILE and k not in _TIMING_COLUMNS}
+    return {k: v for k, v in row.items() if k not in VOLATILE and k not in TIMING_COLUMNS}
 
 
 def test_a_crash_trials_reference_is_the_algorithms_lossless_trial() -> None:

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 __all__ = [
     "AlgorithmError",
     "CoalformError",
+    "ConformanceError",
     "InvalidAllocationError",
     "InvalidGridError",
     "InvalidParameterError",
@@ -88,3 +89,11 @@ class TopologyError(CoalformError, ValueError):
 
 class AlgorithmError(CoalformError):
     """An algorithm broke one of its own invariants (a bug, reported as status ``error``)."""
+
+
+class ConformanceError(CoalformError, AssertionError):
+    """An algorithm failed a conformance check of :mod:`coalform.testing`.
+
+    Raised explicitly (never by ``assert``), so the checks hold under ``python -O``; it is also an
+    ``AssertionError``, so any test runner reports it as a failure.
+    """
