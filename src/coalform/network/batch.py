@@ -19,6 +19,8 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from coalform.arrays import offsets as _offsets
+from coalform.arrays import ranges, segment_ids
 from coalform.network.message import AgentKind, MessageType
 from coalform.network.topology import Topology
 
@@ -114,7 +116,7 @@ class SharedItems:
         """Every message's records concatenated (what a plain batch's ``items`` holds)."""
         out: dict[str, NDArray[Any]] = {}
         counts = self.counts
-        starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(_I64)
+        starts = _offsets(counts)[:-1]
         for name in self.names:
             parts = [self.payloads[int(r)][name] for r in self.ref]
             flat = (
@@ -254,9 +256,7 @@ def _adjacent_pairs(
     adj = topology.adjacency
     deg = np.diff(adj.indptr).astype(_I64)[src]
     msg = np.repeat(ks, deg)
-    starts = adj.indptr[src].astype(_I64)
-    pos = np.repeat(starts - np.concatenate([[0], np.cumsum(deg)[:-1]]), deg)
-    recv = adj.indices[pos + np.arange(int(deg.sum()), dtype=_I64)].astype(_I64)
+    recv = adj.indices[ranges(adj.indptr[src], deg)].astype(_I64)
     return msg, recv
 
 
@@ -315,7 +315,7 @@ class Batch:
 
     def item_message(self) -> NDArray[np.int64]:
         """For every record, the index of the message that carries it."""
-        return np.repeat(np.arange(len(self), dtype=_I64), self.counts)
+        return segment_ids(self.counts)
 
     def records(self, k: int) -> dict[str, NDArray[Any]]:
         """The records of message ``k`` by item field name."""
@@ -352,17 +352,14 @@ class Batch:
         """The messages where ``mask`` is true (used by channels that lose messages)."""
         keep = np.flatnonzero(mask)
         counts = self.counts[keep]
-        offsets = np.concatenate([[0], np.cumsum(counts)]).astype(_I64)
+        offsets = _offsets(counts)
         if self.shared is not None:
             shared: SharedItems | None = self.shared.take(keep)
             items: Mapping[str, NDArray[Any]] = _LazyItems(shared)  # type: ignore[arg-type]
         else:
             shared = None
             starts = self.offsets[keep]
-            # positions of the kept records: a ramp per kept message, built without a loop
-            item_keep = np.repeat(starts - offsets[:-1], counts) + np.arange(
-                int(offsets[-1]), dtype=_I64
-            )
+            item_keep = ranges(starts, counts)  # positions of the kept records
             items = {k: v[item_keep] for k, v in self.items.items()}
         return Batch(
             self.type,
@@ -429,8 +426,7 @@ class Batch:
                 hi = np.where(sl >= 0, hi, lo)
                 cnt = hi - lo
                 msg = np.repeat(ks, cnt)
-                pos = np.repeat(lo - np.concatenate([[0], np.cumsum(cnt)[:-1]]), cnt)
-                recv = order[pos + np.arange(int(cnt.sum()), dtype=_I64)].astype(_I64)
+                recv = order[ranges(lo, cnt)].astype(_I64)
             if excl_self:
                 own = recv == self.src[msg]
                 msg, recv = msg[~own], recv[~own]
