@@ -113,7 +113,7 @@ nav:
       - coalform.problem: api/problem.md
       - coalform.solve: api/solve.md
       - coalform.allocation: api/allocation.md
-      - coalform.optimal: api/optimal.md
+      - coalform.optimum: api/optimum.md
       - coalform.algorithms: api/algorithms.md
       - Built-in algorithms: api/builtin-algorithms.md
       - coalform.network: api/network.md

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from coalform.errors import CoalformError, InvalidParameterError
-from coalform.optimal import type_service_flow
+from coalform.optimum import type_service_flow
 from coalform.problem.generate import GeneratorParams, generate
 from coalform.problem.io import dump_problem, save_problem
 from coalform.problem.model import Problem

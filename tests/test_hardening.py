@@ -786,7 +786,7 @@ def test_start_up_loads_no_heavy_module() -> None:
 
 def test_the_lazy_package_keeps_its_public_functions() -> None:
     code = (
-        "import coalform.solve, coalform.optimal, coalform; import sys;"
+        "import coalform.solve, coalform.optimum, coalform; import sys;"
         "assert 'numpy' in sys.modules;"
         "assert callable(coalform.solve) and callable(coalform.optimal);"
         "from coalform import Problem, generate, solve, check, __version__;"
@@ -794,7 +794,7 @@ def test_the_lazy_package_keeps_its_public_functions() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["coalform.solve", "coalform.optimal"]
+    assert proc.stdout.split() == ["coalform.solve", "coalform.optimum.exact"]
     proc = subprocess.run(
         [sys.executable, "-c", "import coalform, sys; print('numpy' in sys.modules)"],
         capture_output=True, text=True,

@@ -564,9 +564,8 @@ def test_the_checker_rejects_an_allocation_using_a_crashed_robot() -> None:
 
 
 def test_survivors_optimum_is_the_optimum_without_the_failed_robots() -> None:
-    from coalform.optimal import optimal
+    from coalform.optimum import optimal, optimal_utility_survivors
     from coalform.problem import Problem
-    from coalform.solve import optimal_utility_survivors
 
     p = generate(30, 20, 3, 2, seed=5)
     failed = np.array([0, 3, 7, 11])
@@ -727,8 +726,8 @@ def test_outcome_reports_the_network_fields() -> None:
 @settings(max_examples=40, deadline=None)
 @given(st.integers(0, 10_000), st.floats(0.05, 0.5))
 def test_the_survivors_optimum_equals_brute_force(seed: int, fraction: float) -> None:
+    from coalform.optimum import survivors_optimum
     from coalform.problem import Problem
-    from coalform.survivors import survivors_optimum
 
     p = generate(16, 50, 3, 2, seed=seed)
     rng = np.random.default_rng(seed)
@@ -742,7 +741,7 @@ def _brute_force_utility(problem: Any) -> int:
     """The best utility over every subset of tasks that the type flow can staff at once."""
     import itertools
 
-    from coalform.optimal import type_service_flow
+    from coalform.optimum import type_service_flow
     from coalform.problem import Problem
 
     best, m = 0, problem.n_tasks

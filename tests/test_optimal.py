@@ -12,15 +12,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from coalform.algorithms.optimal import Optimal
 from coalform.allocation import check
 from coalform.errors import InvalidParameterError, NotApplicableError
-from coalform.optimal import Optimal, optimal, type_service_flow
+from coalform.optimum import optimal, type_service_flow
 from coalform.problem.generate import generate
 from coalform.problem.model import Problem
 from coalform.solve import solve
 
-# ``coalform.optimal`` the attribute is the function (re-exported by the package): get the module
-optimal_module = importlib.import_module("coalform.optimal")
+# the module whose ``milp`` the selection program calls (replaced by fakes below)
+selection_module = importlib.import_module("coalform.optimum.selection")
 
 
 def can_staff_all(cap: list[list[bool]], req: list[list[int]], tasks: tuple[int, ...]) -> bool:
@@ -162,19 +163,19 @@ def test_time_limited_milp_reports_a_negated_dual_bound(monkeypatch) -> None:
     # one robot of one type; tasks u=5 and u=7 each need it; variables f(type 0, service 0), y0, y1
     problem = Problem.from_arrays(np.ones((1, 1), bool), np.array([[1], [1]]), [5, 7])
     # time limit reached with the incumbent "task 0" (value 5) and dual bound -7.4 (minimising)
-    monkeypatch.setattr(optimal_module, "milp", fake_milp(1, np.array([1, 1, 0.0]), -7.4))
+    monkeypatch.setattr(selection_module, "milp", fake_milp(1, np.array([1, 1, 0.0]), -7.4))
     sol = optimal(problem, method="milp", cache=False)
     assert (sol.utility, sol.proven, sol.bound) == (5, False, 7)
     assert check(problem, sol.allocation).utility == 5
     # no incumbent at all: utility 0, the bound still comes from the dual bound
-    monkeypatch.setattr(optimal_module, "milp", fake_milp(1, None, -12.0))
+    monkeypatch.setattr(selection_module, "milp", fake_milp(1, None, -12.0))
     sol = optimal(problem, method="milp", cache=False)
     assert (sol.utility, sol.proven, sol.bound) == (0, False, 12)
     # no dual bound: the sum of utilities bounds the optimum
-    monkeypatch.setattr(optimal_module, "milp", fake_milp(1, None, float("nan")))
+    monkeypatch.setattr(selection_module, "milp", fake_milp(1, None, float("nan")))
     assert optimal(problem, method="milp", cache=False).bound == 12
     # "optimal" status whose bound is not closed is not a proof
-    monkeypatch.setattr(optimal_module, "milp", fake_milp(0, np.array([1, 1, 0.0]), -6.5))
+    monkeypatch.setattr(selection_module, "milp", fake_milp(0, np.array([1, 1, 0.0]), -6.5))
     sol = optimal(problem, method="milp", cache=False)
     assert (sol.utility, sol.proven, sol.bound) == (5, False, 6)
 

@@ -17,7 +17,7 @@ from coalform.allocation import check
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
 from coalform.network.topology import parse_topology
-from coalform.optimal import optimal, type_service_flow
+from coalform.optimum import optimal, type_service_flow
 from coalform.problem import generate
 from coalform.problem.model import Problem
 from coalform.solve import solve

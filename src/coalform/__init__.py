@@ -1,7 +1,7 @@
 """coalform: coalition formation for robotic collectives.
 
 The robot services model (:mod:`coalform.problem`), an independent checker
-(:mod:`coalform.allocation`), exact optima (:mod:`coalform.optimal`), a counted message-passing
+(:mod:`coalform.allocation`), exact optima (:mod:`coalform.optimum`), a counted message-passing
 engine (:mod:`coalform.network`), distributed algorithms behind one protocol
 (:mod:`coalform.algorithms`) and the pipeline that runs them (:func:`solve`).
 
@@ -20,7 +20,7 @@ if TYPE_CHECKING:
     from coalform.algorithms import Algorithm, RunResult, available, create, get, register
     from coalform.allocation import Allocation, CheckResult, check
     from coalform.errors import CoalformError
-    from coalform.optimal import optimal
+    from coalform.optimum import optimal
     from coalform.outcome import Outcome, Status
     from coalform.problem import Problem, Robot, Task, generate
     from coalform.solve import solve
@@ -38,7 +38,7 @@ _LAZY: dict[str, str] = {
     "CheckResult": "coalform.allocation",
     "check": "coalform.allocation",
     "CoalformError": "coalform.errors",
-    "optimal": "coalform.optimal",
+    "optimal": "coalform.optimum",
     "Outcome": "coalform.outcome",
     "Status": "coalform.outcome",
     "Problem": "coalform.problem",
@@ -72,12 +72,12 @@ __all__ = [
 
 
 class _Package(types.ModuleType):
-    """``coalform``: importing the submodules ``coalform.solve`` or ``coalform.optimal`` must not
-    replace the functions of the same name (the import system sets a package attribute per
-    submodule)."""
+    """``coalform``: importing the submodule ``coalform.solve`` must not replace the function
+    ``coalform.solve`` (the import system sets a package attribute per submodule). The one
+    module that shares its name with a public function; no other public name is guarded."""
 
     def __setattr__(self, name: str, value: Any) -> None:
-        if name in _LAZY and isinstance(value, types.ModuleType):
+        if name == "solve" and isinstance(value, types.ModuleType):
             return
         super().__setattr__(name, value)
 

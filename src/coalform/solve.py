@@ -12,8 +12,7 @@ import dataclasses
 import logging
 import time
 import traceback
-from collections import OrderedDict
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,11 +35,10 @@ from coalform.network.mobility import MobilitySpec, parse_mobility
 from coalform.network.model import Network
 from coalform.network.radio import RadioSpec, parse_radio
 from coalform.network.topology import Topology, parse_topology
-from coalform.optimal import optimal
+from coalform.optimum.survivors import optimal_utility, optimal_utility_survivors
 from coalform.outcome import Outcome, Status, json_extras
 from coalform.problem.model import Problem
 from coalform.seeding import network_generators, run_generators
-from coalform.survivors import survivors_optimum
 
 __all__ = [
     "NetworkSpecs",
@@ -51,55 +49,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
-
-def optimal_utility(problem: Problem, *, time_limit: float | None = 60.0) -> tuple[float, bool]:
-    """``(value, proven)`` of the problem's optimum (max-flow, else MILP)."""
-    sol = optimal(problem, time_limit=time_limit)
-    return (sol.utility if sol.proven else sol.bound), sol.proven
-
-
-_SURVIVORS: OrderedDict[tuple[str, bytes, float | None], tuple[float, bool]] = OrderedDict()
-_SURVIVORS_KEPT = 256
-
-
-def optimal_utility_survivors(
-    problem: Problem, failed: Sequence[int] | np.ndarray, *, time_limit: float | None = 60.0
-) -> tuple[float, bool]:
-    """``(value, proven)`` of the optimum over the robots not in ``failed`` (robot positions):
-    :func:`coalform.survivors.survivors_optimum` (max-flow; else the exact MILP, whose bound is
-    given when it is not proven within ``time_limit``). Cached per process by problem and
-    failed set, so every algorithm facing one failure draw pays for it once.
-
-    Examples
-    --------
-    >>> from coalform.problem import generate
-    >>> p = generate(30, 10, 3, 1, seed=2)
-    >>> optimal_utility_survivors(p, [])[0] == optimal_utility(p)[0]
-    True
-    """
-    down = np.unique(np.asarray(failed, dtype=np.int64))
-    if not len(down):
-        return optimal_utility(problem, time_limit=time_limit)
-    key = (problem.fingerprint(), down.tobytes(), time_limit)
-    hit = _SURVIVORS.get(key)
-    if hit is not None:
-        _SURVIVORS.move_to_end(key)
-        return hit
-    keep = np.ones(problem.n_robots, dtype=bool)
-    keep[down] = False
-    if not keep.any():
-        value: tuple[float, bool] = (0.0, True)
-    else:
-        survivors = Problem.from_arrays(
-            problem.capability[keep], problem.requirements, problem.utilities
-        )
-        v, proven, _ = survivors_optimum(survivors, time_limit=time_limit)
-        value = (v, proven)
-    _SURVIVORS[key] = value
-    if len(_SURVIVORS) > _SURVIVORS_KEPT:
-        _SURVIVORS.popitem(last=False)
-    return value
 
 
 @dataclass(frozen=True)

@@ -18,7 +18,7 @@ if TYPE_CHECKING:  # the base classes load numpy and the engine: not needed to l
 __all__ = ["available", "create", "get", "register"]
 
 _BUILTIN: dict[str, str] = {
-    "optimal": "coalform.optimal:Optimal",
+    "optimal": "coalform.algorithms.optimal:Optimal",
     "service-flow": "coalform.algorithms.service_flow:ServiceFlow",
     "grape": "coalform.algorithms.grape:Grape",
     "grape-paper": "coalform.algorithms.grape:GrapePaper",

@@ -1016,7 +1016,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
 
         Every other service sends it its demand records (task, count, utility, live) and the
         robots it holds (registered or spare) counted by service set. The leader solves the
-        selection exactly (:func:`coalform.optimal.selection_program`: the best set of tasks
+        selection exactly (:func:`coalform.optimum.selection_program`: the best set of tasks
         these robots can staff at once), tells every service which tasks are left out, and
         tells each task whose status changed (``drop`` or ``readmit``). Every service then
         starts a new flow problem: demand of the live tasks, heights 0, spares back in. The
@@ -1027,7 +1027,7 @@ class _ServiceFlowRun(RunState[ServiceFlowParams]):
         census that missed robots the flow cannot reach) marks the selection ``stale``: the
         next drop phase uses the greedy rule instead, so the run always makes progress.
         """
-        from coalform.optimal import selection_program  # coalform.optimal imports algorithms
+        from coalform.optimum.selection import selection_program
 
         eng, mt, S, m = self.engine, self.mt, self.S, self.m
         lead = 0
