@@ -35,6 +35,7 @@ theme:
 
 hooks:
   - docs/hooks/algorithms_page.py
+  - docs/hooks/mathjax.py
 
 plugins:
   - search
@@ -88,6 +89,13 @@ markdown_extensions:
   - pymdownx.inlinehilite
   - pymdownx.snippets
   - pymdownx.superfences
+  - pymdownx.arithmatex:
+      generic: true
+
+# MathJax is copied into the site from the django-static-mathjax package (docs/hooks/mathjax.py)
+extra_javascript:
+  - javascripts/mathjax.js
+  - assets/mathjax/tex-chtml.js
 
 nav:
   - Home: index.md

@@ -122,3 +122,32 @@ def test_every_module_has_an_api_page() -> None:
     for page in (DOCS / "api").glob("*.md"):
         documented |= set(re.findall(r"^::: ([\w.]+)", page.read_text(encoding="utf-8"), re.M))
     assert modules <= documented, sorted(modules - documented)
+
+
+_FORMULA = re.compile(r"\^|\bsum_|_\{|<=|>=|\bfloor\(|\bsqrt\(")
+# code spans that are program text (a parameter bound as the code checks it), not formulas
+_CODE_NOT_MATH = {"rounds <= max_rounds", "seed >= 0"}
+
+
+def test_formulas_are_math_not_code_spans() -> None:
+    spans = {}
+    for page in [*DOCS.glob("*.md"), *(DOCS / "guide").glob("*.md")]:
+        text = re.sub(r"\n```.*?\n```", "", page.read_text(encoding="utf-8"), flags=re.S)
+        for span in re.findall(r"(?<!`)`([^`\n]+)`(?!`)", text):
+            if _FORMULA.search(span) and span not in _CODE_NOT_MATH and " " in span.strip():
+                spans.setdefault(page.name, []).append(span)
+    assert not spans, spans
+    assert "$D_s = \\sum_j n_{j,s}$" in (DOCS / "service-flow.md").read_text(encoding="utf-8")
+
+
+def test_mathjax_is_served_from_the_docs_extra_not_a_cdn(tmp_path: Path) -> None:
+    config = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
+    assert "pymdownx.arithmatex" in config and "docs/hooks/mathjax.py" in config
+    scripts = config.split("extra_javascript:", 1)[1].split("\n\n", 1)[0]
+    assert "assets/mathjax/tex-chtml.js" in scripts and "://" not in scripts
+    pytest.importorskip("mathjax", reason="the docs extra (django-static-mathjax) is not installed")
+    hook = _load("mathjax")
+    out = hook.copy_mathjax(tmp_path)
+    assert (out / "tex-chtml.js").stat().st_size > 100_000
+    assert list((out / "output" / "chtml" / "fonts" / "woff-v2").glob("*.woff"))
+    assert (out / "input" / "tex" / "extensions" / "ams.js").exists()
