@@ -12,8 +12,8 @@ after its last)::
         algorithm = "greedy-claim"           # or the class itself
         params = {"order": "index"}          # optional, as --param takes them
 
-This module does not import pytest; pytest finds the tests by their names and runs the class's
-``setup_class``/``teardown_class``.
+Importing this module does not import pytest (a skip does); pytest finds the tests by their
+names and runs the class's ``setup_class``/``teardown_class``.
 """
 
 from __future__ import annotations
