@@ -508,8 +508,8 @@ def test_copy_on_write_decision_equals_each_robots_own_belief(
 @st.composite
 def achievable_partition(draw: st.DrawFn) -> tuple[Problem, np.ndarray]:
     """A one-service mission with sum n_j <= n and an arbitrary partition of its robots."""
-    sizes = draw(st.lists(st.integers(1, 4), min_size=1, max_size=5), label="sizes")
-    n = sum(sizes) + draw(st.integers(0, 3), label="surplus")
+    sizes = draw(st.lists(st.integers(1, 4), min_size=1, max_size=5))
+    n = sum(sizes) + draw(st.integers(0, 3))
     utils = draw(st.lists(st.integers(1, 50), min_size=len(sizes), max_size=len(sizes)))
     tasks = draw(st.lists(st.integers(-1, len(sizes) - 1), min_size=n, max_size=n))
     return one_service(sizes, utils, n), np.array(tasks)
