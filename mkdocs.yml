@@ -35,6 +35,7 @@ theme:
 
 hooks:
   - docs/hooks/algorithms_page.py
+  - docs/hooks/mathjax.py
 
 plugins:
   - search
@@ -88,6 +89,13 @@ markdown_extensions:
   - pymdownx.inlinehilite
   - pymdownx.snippets
   - pymdownx.superfences
+  - pymdownx.arithmatex:
+      generic: true
+
+# MathJax is copied into the site from the django-static-mathjax package (docs/hooks/mathjax.py)
+extra_javascript:
+  - javascripts/mathjax.js
+  - assets/mathjax/tex-chtml.js
 
 nav:
   - Home: index.md
@@ -113,7 +121,7 @@ nav:
       - coalform.problem: api/problem.md
       - coalform.solve: api/solve.md
       - coalform.allocation: api/allocation.md
-      - coalform.optimal: api/optimal.md
+      - coalform.optimum: api/optimum.md
       - coalform.algorithms: api/algorithms.md
       - Built-in algorithms: api/builtin-algorithms.md
       - coalform.network: api/network.md
