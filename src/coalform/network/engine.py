@@ -220,13 +220,22 @@ class Engine:
 
     @property
     def reliable(self) -> bool:
-        """True on the perfect network (the paper's simulator: nothing is lost, delayed or
-        queued, no robot fails or moves). A fact of the deployment, like the topology, that an
-        algorithm may use to skip recovery it cannot need there (a final roll call); it says
-        nothing of what happened in the run (which robots are down, which messages were lost):
-        detect that by silence and timeouts. A network model with a perfect channel, static
-        robots and no failure schedule is reliable too; a failure schedule makes the network
-        unreliable even if no crash happens to strike during the run."""
+        """True exactly on the perfect deployment (the paper's simulator), where every message
+        posted arrives, once, at the end of the round it was posted in:
+
+        * no network model, or one whose channel changes nothing (loss 0, no delay, no rate
+          limit; ``ChannelSpec.perfect``), with no failure schedule and no mobility;
+        * and the engine's channel hook is the :class:`PerfectChannel` (a custom hook may lose
+          or delay).
+
+        A failure schedule makes the deployment unreliable even if no crash happens to strike
+        during the run. It is a fact of the deployment, like the topology, that an algorithm may
+        use to skip recovery it cannot need there (a final roll call, acknowledgements: the
+        :class:`~coalform.network.reliable.ReliableTransport` passes through); it says nothing
+        of what happened in the run (which robots are down, which messages were lost): detect
+        that by silence and timeouts."""
+        if not isinstance(self.channel, PerfectChannel):
+            return False
         net = self._net
         return net is None or (net.channel.perfect and net.failures is None and net.walk is None)
 
