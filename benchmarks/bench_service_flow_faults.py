@@ -4,10 +4,17 @@ Cells: robots (1,000 and 10,000) x composition ((10,5) and (5,5)) x tasks (10 % 
 network (complete, and geometric: radius 0.1 at 1,000 robots, 0.03 at 10,000, both connected
 on the generated layouts). Every faulty run uses ``--channel loss=0.1,delay=1-3 --failures
 crash=0.05`` (crash rounds in the first half of the lossless run's rounds), with the default
-``recovery=retransmit``. Per cell and instance it also runs the same problem on the perfect
-network twice: with the default (the lossless cost of the fault-tolerant protocol) and with
-``recovery=none`` (the lossless protocol as it was). The mobility rows add ``--mobility
-waypoint:0.01 --topology geometric:0.1`` at 1,000 robots.
+``recovery=retransmit``. Per cell and instance it also runs the same problem without loss
+twice: the fault-tolerant protocol where nothing is lost (a failure schedule whose crashes
+come after the run: the lossless cost of fault tolerance, ``x ft``) and ``recovery=none`` (the
+lossless protocol, ``x none``). The mobility rows add ``--mobility waypoint:0.01 --topology
+geometric:0.1`` at 1,000 robots.
+
+The crash window (``--window``): ``perfect`` (default) is what ``solve`` does, the first half
+of the rounds of the same run on the perfect deployment (where the lossless protocol runs);
+``ft`` is the first half of the fault-tolerant protocol's loss-free rounds (the window of the
+code before the perfect deployment ran the lossless protocol, so that both versions face the
+same crashes).
 
 Columns: valid (checker-valid runs, no crashed robot), median (min) ``percent_utility_survivors``,
 median (max) communication of the faulty run over the lossless run of the same protocol
@@ -16,7 +23,7 @@ algorithm, and the median time of the survivors' optimum (the reference's cost, 
 
     python benchmarks/bench_service_flow_faults.py [--robots 1000] [--instances 3]
         [--cells 10,5,10 ...] [--topologies complete geometric] [--mobility-only | --static-only]
-        [--param transport=end-to-end ...] [--radius 0.1]
+        [--param transport=end-to-end ...] [--radius 0.1] [--window perfect|ft]
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from coalform.solve import solve
 
 CHANNEL = "loss=0.1,delay=1-3"
 FAILURES = "crash=0.05"
+LATE = "crash=0.05,at=1000000-1000000"  # an unreliable deployment on which nothing fails
 RADIUS = {1000: "geometric:0.1", 10000: "geometric:0.03"}
 CELLS = [(10, 10, 5), (50, 10, 5), (10, 5, 5), (50, 5, 5)]  # percent tasks, S, k
 
@@ -45,11 +53,17 @@ def _run(
     seed: int,
     mobility: str | None,
     params: dict[str, str] | None = None,
+    window: str = "perfect",
 ):
     pct, S, k = cell
     problem = generate(n, pct, S, k, seed=seed)
-    ft = solve(problem, "service-flow", seed=seed, topology=topo, params=params)
+    ft = solve(problem, "service-flow", seed=seed, topology=topo, params=params, failures=LATE)
     none = solve(problem, "service-flow", seed=seed, topology=topo, params={"recovery": "none"})
+    if window == "ft":
+        lossless = ft.rounds
+    else:
+        perfect = solve(problem, "service-flow", seed=seed, topology=topo, params=params)
+        lossless = perfect.rounds
     out = solve(
         problem,
         "service-flow",
@@ -58,7 +72,7 @@ def _run(
         channel=CHANNEL,
         failures=FAILURES,
         mobility=mobility,
-        lossless_rounds=ft.rounds,
+        lossless_rounds=lossless,
         params=params,
     )
     failed = np.asarray(out.failed_robots, dtype=np.int64)
@@ -79,6 +93,8 @@ def _run(
         "cap": out.round_cap_hit,
         "restarts": out.extras.get("restarts", 0),
         "failed": len(failed),
+        "bytes": out.communication_bytes,
+        "utility": out.utility,
     }
 
 
@@ -97,6 +113,15 @@ def _row(label: str, runs: list[dict[str, float]]) -> str:
     )
 
 
+def _each(runs: list[dict[str, float]]) -> None:
+    for i, r in enumerate(runs):
+        print(
+            f"    instance {i}: bytes {r['bytes']} rounds {r['rounds']} utility {r['utility']:g}"
+            f" pct {r['pct']:.2f} runtime {r['runtime']:.3f} s",
+            flush=True,
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robots", type=int, nargs="+", default=[1000])
@@ -113,6 +138,8 @@ def main() -> None:
         metavar="KEY=VALUE",
         help="service-flow parameter for the faulty and its lossless run (e.g. transport=custody)",
     )
+    ap.add_argument("--window", choices=["perfect", "ft"], default="perfect")
+    ap.add_argument("--each", action="store_true", help="also print every run's figures")
     args = ap.parse_args()
     params = dict(p.split("=", 1) for p in args.param) or None
     cells = [tuple(int(x) for x in c.split(",")) for c in args.cells] if args.cells else CELLS
@@ -131,14 +158,21 @@ def main() -> None:
                 if args.radius:
                     geo = f"geometric:{args.radius:g}"
                 topo = "complete" if net == "complete" else geo
-                runs = [_run(n, cell, topo, seed, None, params) for seed in range(args.instances)]
+                runs = [
+                    _run(n, cell, topo, seed, None, params, args.window)
+                    for seed in range(args.instances)
+                ]
                 print(_row(f"{n} {cell[0]}% ({cell[1]},{cell[2]}) {topo}", runs), flush=True)
+                if args.each:
+                    _each(runs)
             if n == 1000 and not args.static_only:
                 runs = [
-                    _run(n, cell, "geometric:0.1", seed, "waypoint:0.01", params)
+                    _run(n, cell, "geometric:0.1", seed, "waypoint:0.01", params, args.window)
                     for seed in range(args.instances)
                 ]
                 print(_row(f"{n} {cell[0]}% ({cell[1]},{cell[2]}) mobile 0.01", runs), flush=True)
+                if args.each:
+                    _each(runs)
     print(f"total {time.time() - t0:.0f} s")
 
 

@@ -9,6 +9,13 @@ explicitly (recorded with the case), so the crash schedule is a fact of the case
 protocol's lossless run. A case's fingerprint is the SHA-256 of the allocation's task and
 service arrays, the communication bytes and the rounds.
 
+On the perfect deployment (``engine.reliable``) every ``recovery`` runs the lossless protocol;
+the recording was made before that rule, when the default ran the fault-tolerant protocol
+there too. So a perfect-network case whose parameters ask for recovery is compared twice: with
+the deployment *declared* unreliable (:func:`unreliable_deployment`: the fault-tolerant
+protocol, which must match the recording byte for byte) and as it is (which must match the
+same case with ``recovery=none``, byte for byte).
+
     python tests/service_flow_golden.py --record   # rewrite tests/data/service_flow_golden.json
     python tests/service_flow_golden.py            # compare, print the differences
 """
@@ -16,14 +23,17 @@ service arrays, the communication bytes and the rounds.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import json
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from coalform.network.engine import Engine
 from coalform.problem import generate
 from coalform.problem.model import Problem
 from coalform.solve import solve
@@ -151,8 +161,14 @@ def problem(case: dict[str, Any]) -> Problem:
     return _random_problem(int(p["random"]))
 
 
-def run(case: dict[str, Any], lossless_rounds: int | None = None) -> dict[str, Any]:
-    """Run one case; ``lossless_rounds`` (faulty conditions) places the crash window."""
+def run(
+    case: dict[str, Any],
+    lossless_rounds: int | None = None,
+    *,
+    params: dict[str, str] | None = None,
+) -> dict[str, Any]:
+    """Run one case; ``lossless_rounds`` (faulty conditions) places the crash window;
+    ``params`` replaces the case's parameters."""
     prob = problem(case)
     kw: dict[str, Any] = {}
     cond = case["condition"]
@@ -166,7 +182,7 @@ def run(case: dict[str, Any], lossless_rounds: int | None = None) -> dict[str, A
         "service-flow",
         seed=case["seed"],
         topology=case["topology"],
-        params=PARAMS[case["params"]],
+        params=PARAMS[case["params"]] if params is None else params,
         **kw,
     )
     assert out.allocation is not None, (key(case), out.status, out.message)
@@ -207,16 +223,46 @@ def record() -> dict[str, Any]:
     return out
 
 
-def compare(recorded: dict[str, Any]) -> list[str]:
-    """The keys whose outcome differs from the recording (with both values)."""
-    diffs = []
-    for case in cases():
-        k = key(case)
-        want = recorded[k]
+@contextlib.contextmanager
+def unreliable_deployment() -> Iterator[None]:
+    """Within the block every engine reports ``reliable = False``: a deployment that may lose
+    or crash, on which nothing happens to (the fault-tolerant protocol runs, losing nothing)."""
+    saved = Engine.reliable
+    Engine.reliable = property(lambda self: False)  # type: ignore[assignment,method-assign]
+    try:
+        yield
+    finally:
+        Engine.reliable = saved  # type: ignore[method-assign]
+
+
+def asks_recovery(case: dict[str, Any]) -> bool:
+    """The case's parameters ask for the fault-tolerant protocol (``recovery != none``)."""
+    return PARAMS[case["params"]].get("recovery", "retransmit") != "none"
+
+
+def check_case(case: dict[str, Any], recorded: dict[str, Any]) -> list[str]:
+    """What differs for one case: the recording (fault-tolerant protocol forced on the perfect
+    network where the case asks for recovery), and the perfect deployment's rule."""
+    k = key(case)
+    want = recorded[k]
+    out = []
+    if case["condition"] == "perfect" and asks_recovery(case):
+        with unreliable_deployment():
+            got = run(case)
+        plain = run(case)
+        none = run(case, params=dict(PARAMS[case["params"]], recovery="none"))
+        if plain != none:
+            out.append(f"{k}: perfect deployment {plain} is not recovery=none's {none}")
+    else:
         got = run(case, lossless_rounds(case, recorded))
-        if got["hash"] != want["hash"]:
-            diffs.append(f"{k}: recorded {want} got {got}")
-    return diffs
+    if got["hash"] != want["hash"]:
+        out.append(f"{k}: recorded {want} got {got}")
+    return out
+
+
+def compare(recorded: dict[str, Any]) -> list[str]:
+    """The differences over every case (empty: identical)."""
+    return [d for case in cases() for d in check_case(case, recorded)]
 
 
 def main() -> None:

@@ -237,6 +237,13 @@ def test_a_perfect_network_model_changes_nothing(
         # auctions' recovery adds its final roll call, which everyone answers, so only the
         # allocation is the same
         assert far[:2] == today[:2] and far[2] >= today[2]
+    elif name == "service-flow":
+        # unreliable: the fault-tolerant protocol runs (acknowledged steps, its own draws),
+        # losing nothing: the same utility, more rounds and bytes, nothing resent
+        p = generate(*dims, seed=3)
+        util = [float(p.utilities[sorted({t for t in r[0] if t >= 0})].sum()) for r in (far, today)]
+        assert util[0] == util[1] and far[2] > today[2] and far[3] > today[3]
+        assert "sf-ack-rs" in far[6] and "sf-ack-rs" not in today[6]
     else:
         assert far == today
 

@@ -15,7 +15,8 @@ from coalform.algorithms.registry import create, get
 from coalform.algorithms.service_flow import ServiceFlow, message_types
 from coalform.allocation import check
 from coalform.errors import InvalidParameterError
-from coalform.network.engine import Engine
+from coalform.network.batch import Batch
+from coalform.network.engine import Channel, Engine
 from coalform.network.topology import parse_topology
 from coalform.optimal import optimal, type_service_flow
 from coalform.problem import generate
@@ -24,13 +25,30 @@ from coalform.solve import solve
 from strategies import arbitrary_problems
 
 
-def _run(problem: Problem, seed: int = 0, topology: str = "complete", **params: object):
+class Transparent(Channel):
+    """A channel hook that delivers everything at once, but is not the engine's
+    :class:`PerfectChannel`: the deployment is not ``engine.reliable``, so the fault-tolerant
+    protocol runs, on a network that loses nothing."""
+
+    def transmit(self, batch: Batch, round: int) -> list[tuple[int, Batch]]:
+        return [(round, batch)]
+
+
+def _run(
+    problem: Problem,
+    seed: int = 0,
+    topology: str = "complete",
+    *,
+    unreliable: bool = False,
+    **params: object,
+):
     algo = create("service-flow", dict(params))
     engine = Engine(
         n_robots=problem.n_robots,
         n_tasks=problem.n_tasks,
         n_services=problem.service_types,
         topology=parse_topology(topology, problem.n_robots, np.random.default_rng(seed)),
+        channel=Transparent() if unreliable else None,
     )
     result = algo.run(problem, engine=engine, rng=np.random.default_rng(seed))
     return result, engine.stats()
@@ -137,9 +155,9 @@ def test_readmission_recalls_idle_robots_behind_a_full_service():
 @settings(max_examples=40, deadline=None)
 @given(any_problem(), st.sampled_from(["none", "retransmit"]), st.integers(0, 5))
 def test_exact_selection_is_optimal_on_any_problem(problem, recovery, seed):
-    """drop=exact (default): on a perfect network the leader's selection is the optimum, on
-    any problem (achievable or not), with either protocol."""
-    result, _ = _run(problem, seed=seed, recovery=recovery)
+    """drop=exact (default): on a network that loses nothing the leader's selection is the
+    optimum, on any problem (achievable or not), with either protocol."""
+    result, _ = _run(problem, seed=seed, recovery=recovery, unreliable=recovery != "none")
     _only_complete_tasks(problem, result)
     assert not result.round_cap_hit
     best = optimal(problem, method="milp", cache=False)
@@ -175,7 +193,7 @@ def test_readmission_recovers_a_task_dropped_too_early():
     assert check(problem, off.allocation).utility == 0
     # drop=exact (default): the leader's selection keeps task 0 at once, nothing to re-admit
     for recovery in ("none", "retransmit"):
-        exact, _ = _run(problem, recovery=recovery)
+        exact, _ = _run(problem, recovery=recovery, unreliable=recovery != "none")
         assert check(problem, exact.allocation).utility == 7
         assert exact.extras["selections"] == 1 and exact.extras["readmit_attempts"] == 0
 
@@ -326,7 +344,7 @@ def test_budget_at_1000_robots():
     problem = generate(1000, 50, 10, 5, seed=1)
     out = solve(problem, "service-flow", seed=1)
     assert out.percent_utility == 100.0
-    assert out.communication_bytes < 200_000
+    assert out.communication_bytes < 70_000  # the lossless protocol: about 68 bytes a robot
 
 
 def test_achievable_missions_never_reveal_utilities():
@@ -448,8 +466,8 @@ def _reachable(problem: Problem, out, topology: str, alive: np.ndarray) -> np.nd
     """The robots alive at the end and connected to the service agents' robots (crashed robots
     relay nothing, so on a multi-hop network crashes can cut survivors off); ``None`` when the
     surviving service agents' robots are themselves split."""
-    if topology == "complete":
-        return alive
+    if topology == "complete" or "service_hosts" not in out.extras:
+        return alive  # (no service_hosts: the perfect deployment, everything up and reached)
     import networkx as nx
 
     adj = parse_topology(topology, problem.n_robots).adjacency
@@ -467,7 +485,9 @@ def _check_optimal_or_maximal_on_survivors(problem, net, topology):
     channel, failures, seed = net
     out = _faulty(problem, channel, failures, seed, topology=topology)
     alive = _valid_without_crashed(problem, out)
-    if not alive[out.extras["service_hosts"]].any():
+    # (no service_hosts: the perfect deployment, where the lossless protocol ran, no crash)
+    hosts = np.asarray(out.extras.get("service_hosts", []), dtype=np.int64)
+    if len(hosts) and not alive[hosts].any():
         return  # every service agent's robot crashed: no agent is left to detect it (documented)
     reach = _reachable(problem, out, topology, alive)
     if reach is None:
@@ -536,13 +556,23 @@ def test_faults_at_scale_stay_near_the_survivors_optimum(topology):
 
 
 def test_recovery_none_is_the_lossless_protocol_and_default_matches_its_allocation():
+    """On a network that loses nothing but is not known to be perfect, the fault-tolerant
+    protocol gets the lossless one's utility, resending nothing; on the perfect deployment
+    (``engine.reliable``) every ``recovery`` runs the lossless protocol, byte for byte."""
     problem = generate(300, 10, 10, 5, seed=8)
     none, s_none = _run(problem, seed=5, recovery="none")
-    ft, s_ft = _run(problem, seed=5)
+    ft, s_ft = _run(problem, seed=5, unreliable=True)
     assert check(problem, none.allocation).utility == check(problem, ft.allocation).utility
     assert s_none.rounds < s_ft.rounds
     assert "sf-ack-rs" not in s_none.bytes_by_type and "sf-ack-rs" in s_ft.bytes_by_type
     assert ft.extras["resent_messages"] == 0 and ft.extras["restarts"] == 0
+    for recovery in ("retransmit", "timeout"):
+        same, s_same = _run(problem, seed=5, recovery=recovery)
+        assert np.array_equal(same.allocation.task, none.allocation.task)
+        assert np.array_equal(same.allocation.service, none.allocation.service)
+        assert (s_same.bytes, s_same.rounds) == (s_none.bytes, s_none.rounds)
+        assert dict(s_same.bytes_by_type) == dict(s_none.bytes_by_type)
+        assert "recovery" not in same.extras  # the fault-tolerant protocol did not run
 
 
 def test_timeout_policy_gives_up_without_resending():

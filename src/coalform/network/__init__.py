@@ -1,4 +1,5 @@
-"""The message-passing engine, its wire-size model and network topologies."""
+"""The message-passing engine, its wire-size model, network topologies and the reliable-delivery
+layer over the engine."""
 
 from coalform.network.engine import (
     Batch,
@@ -10,6 +11,7 @@ from coalform.network.engine import (
     SharedItems,
 )
 from coalform.network.message import AgentKind, Field, MessageType, message_type
+from coalform.network.reliable import ReliableSpec, ReliableTransport
 from coalform.network.topology import Topology, parse_topology
 
 __all__ = [
@@ -22,6 +24,8 @@ __all__ = [
     "Inbox",
     "MessageType",
     "PerfectChannel",
+    "ReliableSpec",
+    "ReliableTransport",
     "SharedItems",
     "Topology",
     "message_type",
