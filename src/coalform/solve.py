@@ -232,6 +232,7 @@ def _execute(
     network_seed: int | None = None,
     window: tuple[int, int] | None = None,
 ) -> _Executed:
+    algorithm.prepare()  # imports and one-time setup stay off the clock (done once a process)
     engine, rng, network, topo = _setup(
         problem, topology_spec, seed, Engine, specs, network_seed, window
     )
@@ -356,6 +357,7 @@ def solve(
     if reason is not None:
         return Outcome(status=Status.NOT_APPLICABLE, message=reason, **base)
     algo.check_params(problem)  # InvalidParameterError before any work: bad input, not a row
+    algo.prepare()  # here, not only in the limited child: a forked child then inherits it
 
     def run(
         specs_now: NetworkSpecs, window: tuple[int, int] | None, seed_now: int | None

@@ -31,6 +31,7 @@ several service types) is the algorithm's own rule and holds wherever it runs; a
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import math
 import types
 import typing
@@ -129,6 +130,9 @@ class Algorithm(ABC, Generic[P]):
     not applicable under ``failures`` (the reference there is the survivors' optimum)."""
     Params: ClassVar[type[Any]] = NoParams
     """Frozen dataclass of keyword parameters with defaults."""
+    lazy_imports: ClassVar[tuple[str, ...]] = ()
+    """Modules a run imports lazily (so that listing algorithms stays cheap), imported by
+    :meth:`prepare` before the clock starts, e.g. ``("scipy.optimize",)``."""
     State: ClassVar[type[RunState[Any]]]
     """The :class:`RunState` subclass one run is made of."""
 
@@ -181,6 +185,26 @@ class Algorithm(ABC, Generic[P]):
         Called before any work (e.g. an epsilon so small that the auction would need more
         rounds than its cap allows). The default accepts everything.
         """
+
+    @classmethod
+    def prepare(cls) -> None:
+        """Do this algorithm's one-time setup in this process: import :attr:`lazy_imports`.
+
+        :func:`coalform.solve.solve` and the experiment harness call it before the clock of a
+        run starts, so that ``runtime_s`` measures the algorithm, not the imports of the first
+        run in a process. It must be idempotent and cheap once done; a subclass with more
+        one-time setup (tables, compilation) overrides it and calls ``super().prepare()``.
+
+        Examples
+        --------
+        >>> import sys
+        >>> from coalform.algorithms.registry import get
+        >>> get("sda-m").prepare()
+        >>> "scipy.optimize" in sys.modules
+        True
+        """
+        for module in cls.lazy_imports:
+            importlib.import_module(module)
 
     def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
         """Form coalitions for ``problem``, communicating only through ``engine``."""

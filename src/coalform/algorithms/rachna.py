@@ -1342,6 +1342,7 @@ class Rachna(Algorithm[RachnaParams]):
     name: ClassVar[str] = "rachna"
     summary: ClassVar[str] = "RACHNA ascending combinatorial auction, eps_inc = 1"
     applies_to: ClassVar[str] = "any services-model problem"
+    lazy_imports: ClassVar[tuple[str, ...]] = ("scipy.optimize",)  # bundles' matching
     source: ClassVar[str] = (
         "Vig & Adams, Market-based multi-robot coalition formation, DARS 2006; "
         "Vig & Adams, Coalition formation: from software agents to robots, JIRS 2007"

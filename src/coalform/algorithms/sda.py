@@ -1225,6 +1225,7 @@ _P = TypeVar("_P", bound=SdaParams)
 class _SdaBase(Algorithm[_P]):
     source = "Service, Sen & Adams 2014 (simultaneous descending auction), as in the paper"
     applies_to = f"any services-model problem with at most {MAX_SERVICE_TYPES} service types"
+    lazy_imports = ("scipy.optimize",)  # linear_sum_assignment in coalform.algorithms.bundles
 
     def not_applicable(self, problem: Problem) -> str | None:
         if problem.service_types > MAX_SERVICE_TYPES:
