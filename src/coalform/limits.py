@@ -5,6 +5,11 @@ The child (forked where the platform allows, so nothing is re-imported) lowers i
 budget fails with ``MemoryError`` inside the child; the parent waits at most the time limit and
 then kills the child's whole process group with SIGKILL. The parent is never at risk: whatever
 the child does, :func:`run_limited` returns a :class:`Limited` record.
+
+With :func:`reuse_children` (the experiment harness's workers), one forked child serves the
+limited calls one after another, its limits set anew for each call; it is replaced after any
+call that did not end ``ok``, that left a process or thread behind, or once the parent has
+imported more modules than it had when forking it.
 """
 
 from __future__ import annotations
@@ -12,15 +17,18 @@ from __future__ import annotations
 import math
 import multiprocessing as mp
 import os
+import pickle
 import re
 import signal
+import sys
+import threading
 import time
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-__all__ = ["MAX_MEMORY", "Limited", "parse_memory", "run_limited"]
+__all__ = ["MAX_MEMORY", "Limited", "parse_memory", "reuse_children", "run_limited"]
 
 MAX_TIME_LIMIT_S = 366 * 24 * 3600.0
 """The largest wall-clock limit anything accepts (a year): beyond it ``poll`` would overflow."""
@@ -104,6 +112,14 @@ def _child(
         _trim_heap()
         limit = _address_space() + memory
         resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+    _send(conn, _call(fn, args, kwargs))
+    conn.close()
+
+
+def _call(
+    fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any]
+) -> tuple[str, Any, str]:
+    """``(status, value, message)`` of the call, whatever it raises."""
     # the report is sent after the except blocks, once the failed call's frames (and whatever
     # memory they hold) are released, so a child at its memory limit can still report
     report: tuple[str, Any, str]
@@ -117,6 +133,10 @@ def _child(
         else:
             tb = traceback.format_exc(limit=8)
             report = ("error", None, f"{type(exc).__name__}: {exc}\n{tb}")
+    return report
+
+
+def _send(conn: Any, report: tuple[str, Any, str]) -> None:
     try:
         conn.send(report)
     except MemoryError:
@@ -124,8 +144,6 @@ def _child(
         conn.send(report)
     except Exception as exc:  # an unpicklable result
         conn.send(("error", None, f"result cannot be sent back: {type(exc).__name__}: {exc}"))
-    finally:
-        conn.close()
 
 
 def _trim_heap() -> None:
@@ -151,6 +169,167 @@ def _die_with_parent() -> None:
         pass
 
 
+_PR_SET_CHILD_SUBREAPER = 36
+"""Linux prctl: orphaned descendants of the reused child become its children, so that it can
+tell whether a call left a process behind (``/proc/self/task/*/children``)."""
+
+
+def _serve(conn: Any) -> None:
+    """The reused child: run ``(fn, args, kwargs, memory)`` calls from ``conn`` until EOF.
+
+    Each report is followed by a flag: True when the child is fit for another call (no
+    descendant process or extra thread left running, the call's limit lifted again)."""
+    os.setpgrp()
+    _die_with_parent()
+    import ctypes
+    import resource
+
+    try:
+        ctypes.CDLL(None).prctl(_PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - not Linux: _alone() says False
+        pass
+    soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    while True:
+        try:
+            fn, args, kwargs, memory = pickle.loads(conn.recv_bytes())
+        except EOFError:
+            return
+        except BaseException as exc:  # a class the child cannot import: the parent forks anew
+            conn.send(("stale", None, f"{type(exc).__name__}: {exc}"))
+            conn.send(False)
+            return
+        if memory is not None:
+            _trim_heap()
+            limit = _address_space() + memory
+            if hard != resource.RLIM_INFINITY:
+                limit = min(limit, hard)
+            resource.setrlimit(resource.RLIMIT_AS, (limit, hard))
+        report = _call(fn, args, kwargs)
+        del fn, args, kwargs
+        _send(conn, report)
+        del report
+        resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
+        conn.send(_alone())
+
+
+def _alone() -> bool:
+    """True when this process has no live child and no thread but its main one (Linux)."""
+    try:
+        while os.waitpid(-1, os.WNOHANG)[0]:
+            pass
+    except ChildProcessError:
+        pass
+    if threading.active_count() > 1:
+        return False
+    try:
+        tasks = os.listdir("/proc/self/task")
+        return all(not open(f"/proc/self/task/{t}/children").read().split() for t in tasks)
+    except OSError:  # pragma: no cover - no /proc: cannot tell, so never reuse
+        return False
+
+
+@dataclass
+class _Reused:
+    """This process's reused child: its connection and the module count it was forked with."""
+
+    proc: Any
+    conn: Any
+    modules: int
+    owner: int
+
+
+_REUSE = False
+
+
+class _PerThread(threading.local):
+    reused: _Reused | None = None
+
+
+_MINE = _PerThread()
+"""Each thread's reused child (a multi-threaded Dask worker runs several trials at once)."""
+
+
+def reuse_children(enabled: bool = True) -> None:
+    """Let :func:`run_limited` in this process reuse one forked child across calls.
+
+    Only where the platform forks: a spawned child would not see the caller's modules. The
+    limits stay per call; a call that does not end ``ok`` or leaves anything running is never
+    followed by another in the same child. For many short calls, such as the trials of an
+    experiment: a fork per call costs more than the call itself.
+
+    Examples
+    --------
+    >>> reuse_children()
+    >>> [run_limited(sum, [i, 1], time_limit=30).value for i in range(3)]
+    [1, 2, 3]
+    >>> reuse_children(False)
+    """
+    global _REUSE
+    _REUSE = enabled and "fork" in mp.get_all_start_methods()
+    if not _REUSE:
+        _retire()
+
+
+def _retire() -> None:
+    reused, _MINE.reused = _MINE.reused, None
+    if reused is not None and reused.owner == os.getpid():
+        reused.conn.close()
+        _kill(reused.proc)
+
+
+def _reused_child() -> _Reused:
+    """The reused child, forked now if there is none, or if this process imported modules
+    since (the child would lack them) or is not the process that forked it."""
+    reused = _MINE.reused
+    if reused is not None and (
+        reused.owner != os.getpid()
+        or reused.modules != len(sys.modules)
+        or not reused.proc.is_alive()
+    ):
+        _retire()  # (a child inherited from the forking parent is that parent's to end)
+        reused = None
+    if reused is None:
+        ctx: Any = mp.get_context("fork")
+        parent, child = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_serve, args=(child,), daemon=True)
+        proc.start()
+        child.close()
+        reused = _MINE.reused = _Reused(proc, parent, len(sys.modules), os.getpid())
+    return reused
+
+
+def _run_reused(call: bytes, time_limit: float | None) -> Limited | None:
+    """The pickled call run in the reused child; None when that child cannot run it."""
+    reused = _reused_child()
+    t0 = time.perf_counter()
+    try:
+        reused.conn.send_bytes(call)
+    except OSError:
+        _retire()
+        return None
+    fit = False
+    try:
+        if not reused.conn.poll(time_limit):
+            return Limited(
+                "timeout", None, f"time limit of {time_limit:g} s reached", time.perf_counter() - t0
+            )
+        try:
+            status, value, message = reused.conn.recv()
+        except EOFError:
+            return _died(reused.proc, t0)
+        elapsed = time.perf_counter() - t0
+        if status == "stale":
+            return None
+        try:
+            fit = bool(reused.conn.recv()) and status == "ok"
+        except EOFError:
+            fit = False
+        return Limited(status, value, message, elapsed)
+    finally:
+        if not fit:
+            _retire()
+
+
 def run_limited(
     fn: Callable[..., Any],
     *args: Any,
@@ -169,6 +348,14 @@ def run_limited(
     >>> run_limited(sum, [1, 2, 3], time_limit=30).value
     6
     """
+    if _REUSE:
+        try:
+            call = pickle.dumps((fn, args, kwargs, memory_limit), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception:  # a lambda, a local class: such a call gets a child of its own
+            call = None
+        limited = _run_reused(call, time_limit) if call is not None else None
+        if limited is not None:
+            return limited
     method = "fork" if "fork" in mp.get_all_start_methods() else "spawn"
     ctx: Any = mp.get_context(method)
     parent, child = ctx.Pipe(duplex=False)
@@ -186,27 +373,29 @@ def run_limited(
         try:
             status, value, message = parent.recv()
         except EOFError:
-            proc.join(5)
-            code = proc.exitcode
-            if code is not None and code < 0:
-                name = signal.Signals(-code).name
-                why = "killed by the OS (likely out of memory)" if -code == signal.SIGKILL else ""
-                return Limited(
-                    "memory" if why else "error",
-                    None,
-                    f"child died with {name} {why}".strip(),
-                    time.perf_counter() - t0,
-                )
-            return Limited(
-                "error",
-                None,
-                f"child exited with code {code} without a result",
-                time.perf_counter() - t0,
-            )
+            return _died(proc, t0)
         return Limited(status, value, message, time.perf_counter() - t0)
     finally:
         parent.close()
         _kill(proc)
+
+
+def _died(proc: Any, t0: float) -> Limited:
+    """The record of a child that closed its end without a result."""
+    proc.join(5)
+    code = proc.exitcode
+    if code is not None and code < 0:
+        name = signal.Signals(-code).name
+        why = "killed by the OS (likely out of memory)" if -code == signal.SIGKILL else ""
+        return Limited(
+            "memory" if why else "error",
+            None,
+            f"child died with {name} {why}".strip(),
+            time.perf_counter() - t0,
+        )
+    return Limited(
+        "error", None, f"child exited with code {code} without a result", time.perf_counter() - t0
+    )
 
 
 def _kill(proc: Any) -> None:

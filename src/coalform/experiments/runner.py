@@ -2,7 +2,8 @@
 
 Each trial (:func:`run_trial`, executed on a worker) generates its instance, computes the exact
 optimum, then runs the algorithm in a child process under the trial's OS-enforced wall-clock and
-memory limits (:func:`coalform.solve.solve`, hence :func:`coalform.limits.run_limited`); a
+memory limits (:func:`coalform.solve.solve`, hence :func:`coalform.limits.run_limited`; one child
+serves a worker's trials one after another, replaced after any trial that does not end well); a
 timeout, a memory overrun, an exception or a crash of the algorithm becomes a row with its
 status and reason. Only the coordinating process (:func:`run_experiment`) writes to the
 database, one transaction per trial as results arrive; a rerun skips the recorded trials.
@@ -354,6 +355,15 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
     return row
 
 
+def _pooled_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any]:
+    """:func:`run_trial` on a harness worker: its limited calls reuse one child process
+    (:func:`coalform.limits.reuse_children`) instead of forking one per trial."""
+    from coalform.limits import reuse_children
+
+    reuse_children()
+    return run_trial(trial, reference)
+
+
 # -- executors -------------------------------------------------------------------------------
 def _die_with_parent() -> None:
     """Linux: SIGKILL this process when its parent dies (no orphaned workers)."""
@@ -448,7 +458,7 @@ def _drive(
                 trial, attempt = queue.pop(i)
                 ref_key = refs.get(trial.key)
                 given = known.get(ref_key) if ref_key is not None else None
-                pending[pool.submit(run_trial, trial, given)] = (trial, attempt)
+                pending[pool.submit(_pooled_trial, trial, given)] = (trial, attempt)
             done, _ = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
             broken = False
             for fut in done:
@@ -515,7 +525,7 @@ def _dask(
     try:
         futures = {
             client.submit(
-                run_trial,
+                _pooled_trial,
                 t,
                 known.get(refs[t.key]) if t.key in refs else None,
                 key=f"coalform-trial-{t.spec_hash}",
