@@ -120,6 +120,24 @@ def test_a_process_left_behind_ends_with_its_child(leave: Callable[[], int]) -> 
     assert run_limited(_pid, time_limit=30).value != before
 
 
+def _keep(nbytes: int) -> int:
+    global _KEPT
+    _KEPT = bytearray(nbytes)  # still mapped after the call returns
+    return os.getpid()
+
+
+_KEPT = bytearray()
+
+
+def test_a_child_that_grew_is_not_reused() -> None:
+    # what a call leaves mapped would otherwise add to the next call's memory budget
+    small = run_limited(_keep, 1 * MB, time_limit=30, memory_limit=1_000 * MB).value
+    assert run_limited(_pid, time_limit=30).value == small
+    big = run_limited(_keep, 300 * MB, time_limit=30, memory_limit=1_000 * MB).value
+    assert big == small and _gone_soon(big)
+    assert run_limited(_pid, time_limit=30).value != big
+
+
 def test_an_unpicklable_call_gets_a_child_of_its_own() -> None:
     reused = run_limited(_pid, time_limit=30).value
     assert run_limited(lambda: os.getpid(), time_limit=30).value != reused

@@ -173,12 +173,17 @@ _PR_SET_CHILD_SUBREAPER = 36
 """Linux prctl: orphaned descendants of the reused child become its children, so that it can
 tell whether a call left a process behind (``/proc/self/task/*/children``)."""
 
+_KEPT_GROWTH = 128 * 2**20
+"""Address space (bytes) the reused child may have gained since its fork and still serve: heap
+that a call freed but the allocator keeps mapped would count towards the next call's budget."""
+
 
 def _serve(conn: Any) -> None:
     """The reused child: run ``(fn, args, kwargs, memory)`` calls from ``conn`` until EOF.
 
     Each report is followed by a flag: True when the child is fit for another call (no
-    descendant process or extra thread left running, the call's limit lifted again)."""
+    descendant process or extra thread left running, no more than :data:`_KEPT_GROWTH` of
+    address space gained since the fork, the call's limit lifted again)."""
     os.setpgrp()
     _die_with_parent()
     import ctypes
@@ -189,6 +194,8 @@ def _serve(conn: Any) -> None:
     except (OSError, AttributeError):  # pragma: no cover - not Linux: _alone() says False
         pass
     soft, hard = resource.getrlimit(resource.RLIMIT_AS)
+    _trim_heap()
+    start = _address_space()
     while True:
         try:
             fn, args, kwargs, memory = pickle.loads(conn.recv_bytes())
@@ -209,7 +216,8 @@ def _serve(conn: Any) -> None:
         _send(conn, report)
         del report
         resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
-        conn.send(_alone())
+        _trim_heap()
+        conn.send(_alone() and _address_space() - start <= _KEPT_GROWTH)
 
 
 def _alone() -> bool:
