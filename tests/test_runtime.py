@@ -9,7 +9,14 @@ import textwrap
 
 import pytest
 
-from coalform.algorithms.registry import available
+
+def _registered_in_a_fresh_process() -> list[str]:
+    """What a fresh interpreter's registry lists (built-ins and installed entry points), not
+    the algorithms other test modules registered in this one."""
+    code = "from coalform.algorithms.registry import available; print(' '.join(available()))"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return proc.stdout.split()
+
 
 FIRST_AND_LATER = textwrap.dedent(
     """
@@ -53,7 +60,7 @@ def _ratio(runs: list[list[float]], column: int) -> float:
     return runs[0][column] / max(later[len(later) // 2], 1e-9)
 
 
-@pytest.mark.parametrize("name", available())
+@pytest.mark.parametrize("name", _registered_in_a_fresh_process())
 @pytest.mark.parametrize("limited", [False, True], ids=["in-process", "limited-child"])
 def test_first_run_in_a_fresh_process_is_timed_like_the_later_ones(
     name: str, limited: bool
