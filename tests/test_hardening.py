@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import socket
 import sqlite3
@@ -808,3 +809,93 @@ def test_experiment_run_refuses_a_non_file_database(tmp_path: Path) -> None:
     assert_exit(run("experiment", "run", "quick", "--db", tmp_path), 2, "is a directory")
     assert_exit(run("experiment", "run", "quick", "--db", fifo), 2, "not a regular file")
     assert listing(tmp_path) == ["f.db"]  # no lock file either
+
+
+# ============================================= values that pass validation never crash (#25)
+def _no_traceback(*texts: str) -> None:
+    for text in texts:
+        assert "Traceback" not in text and "internal error" not in text, text
+
+
+def test_a_time_limit_of_up_to_a_year_runs(problem_file: Path) -> None:
+    for limit in ("2147484", "31622400"):  # past poll()'s 2**31 ms, up to the maximum
+        result = run("solve", problem_file, "-a", "sda-m", "--time-limit", limit, "--json")
+        assert_exit(result, 0)
+        assert json.loads(result.stdout)["status"] == "ok"
+
+
+def test_long_waits_are_made_in_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
+    import coalform.limits as limits
+
+    monkeypatch.setattr(limits, "_POLL_CHUNK_S", 0.05)
+    assert limits.run_limited(time.sleep, 0.3, time_limit=0.2).status == "timeout"
+    assert limits.run_limited(sum, [1, 2], time_limit=0.5).value == 3
+    assert limits.run_limited(sum, [1, 2], time_limit=limits.MAX_TIME_LIMIT_S).value == 3
+
+
+@pytest.mark.parametrize(
+    ("option", "spec", "fragment"),
+    [
+        ("--channel", "delay=0-99999999999999999999", "channel: delay must be at most"),
+        ("--channel", "rate=" + "9" * 5000, "(5000 digits) is too large"),
+        ("--channel", "loss=0.1,burst=1e400", "channel: burst (mean burst length in rounds)"),
+        ("--failures", "crash=0.5,rejoin=9223372036854775808", "failures: rejoin must be in"),
+        ("--failures", "crash=0.5,at=0-99999999999999999999", "failures: at must be at most"),
+        ("--radio", "latency=1e308s", "radio: latency must be in 0..3600 s"),
+        ("--radio", "rate=1e-300bps", "radio: rate must be in 1..1e+15 bit/s"),
+    ],
+)
+def test_network_values_beyond_their_bounds_exit_2(
+    problem_file: Path, option: str, spec: str, fragment: str
+) -> None:
+    result = run("solve", problem_file, "-a", "sda-m", option, spec, "--json")
+    assert_exit(result, 2, fragment)
+    assert result.stdout == ""
+
+
+@pytest.mark.parametrize(
+    ("option", "spec"),
+    [
+        ("--channel", "delay=0-1000000000"),
+        ("--channel", "loss=0.5,burst=1000000000,rate=1000000000000000"),
+        ("--failures", "crash=0.5,at=999999999-1000000000,rejoin=1000000000"),
+        ("--radio", "latency=3600s,rate=1bps"),
+    ],
+)
+def test_network_values_at_their_bounds_run(problem_file: Path, option: str, spec: str) -> None:
+    for algorithm in ("sda-m", "rachna", "service-flow"):
+        result = run("solve", problem_file, "-a", algorithm, option, spec, "--json")
+        assert_exit(result, 0)
+        doc = json.loads(result.stdout)
+        assert doc["status"] in ("ok", "no_assignment"), doc["message"]
+        assert doc["network_time_s"] is not None and math.isfinite(doc["network_time_s"])
+
+
+def test_an_overflow_is_no_memory_limit() -> None:
+    from coalform.limits import run_limited
+
+    limited = run_limited(int.__index__, 2**70, memory_limit=2**30)  # no overflow: a control
+    assert limited.status == "ok"
+    limited = run_limited(math.factorial, -1, memory_limit=2**30)
+    assert limited.status == "error" and "ValueError" in limited.message
+    limited = run_limited(np.int64, 2**70, memory_limit=2**30)
+    assert limited.status == "error" and limited.message.startswith("OverflowError")
+    assert "Traceback" not in limited.message and "(at " in limited.message
+
+
+@pytest.mark.parametrize("algorithm", ["rachna", "sda-m", "service-flow"])
+@pytest.mark.parametrize("limit", ["1", "1MB", "5MB"])  # rachna, sda-m cannot even load scipy
+def test_a_memory_limit_too_small_to_start_exits_3(
+    problem_file: Path, algorithm: str, limit: str
+) -> None:
+    proc = subprocess.run(
+        [sys.executable, "-m", "coalform.cli", "solve", str(problem_file), "-a", algorithm,
+         "--memory-limit", limit, "--json"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    expected = {3} if algorithm != "service-flow" else {0, 3}  # it may fit in the heap's top
+    assert proc.returncode in expected, (proc.returncode, proc.stdout[-500:], proc.stderr[-500:])
+    _no_traceback(proc.stdout, proc.stderr)
+    doc = json.loads(proc.stdout)
+    if proc.returncode == 3:
+        assert doc["status"] == "memory" and doc["message"].startswith("memory limit reached")

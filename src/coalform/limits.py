@@ -9,6 +9,7 @@ the child does, :func:`run_limited` returns a :class:`Limited` record.
 
 from __future__ import annotations
 
+import errno
 import math
 import multiprocessing as mp
 import os
@@ -20,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
 
-__all__ = ["MAX_MEMORY", "Limited", "parse_memory", "run_limited"]
+__all__ = ["MAX_MEMORY", "Limited", "describe_exception", "parse_memory", "run_limited"]
 
 MAX_TIME_LIMIT_S = 366 * 24 * 3600.0
 """The largest wall-clock limit anything accepts (a year): beyond it ``poll`` would overflow."""
@@ -29,6 +30,13 @@ MAX_MEMORY = 2**60
 """The largest memory limit accepted (1 EiB): the address-space limit must fit the OS's."""
 
 LimitStatus = Literal["ok", "timeout", "memory", "error"]
+
+_POLL_CHUNK_S = 86400.0
+"""The longest single wait on the child's pipe: ``poll`` takes milliseconds in a C int, so one
+wait of more than about 24.8 days overflows; longer limits wait in chunks of a day."""
+
+_EXIT_MEMORY = 86
+"""The child's exit status when even reporting failed under its memory limit."""
 
 _UNITS = {
     "": 1,
@@ -98,34 +106,89 @@ def _child(
 ) -> None:
     os.setpgrp()
     _die_with_parent()
-    if memory is not None:
-        import resource
+    # prepared before the limit is set: a child at its limit may have no memory left to word it
+    out_of_memory = ("memory", None, "memory limit reached (MemoryError)")
+    try:
+        if memory is not None:
+            import resource
 
-        _trim_heap()
-        limit = _address_space() + memory
-        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+            _trim_heap()
+            limit = _address_space() + memory
+            resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+        _report(conn, fn, args, kwargs, memory is not None, out_of_memory)
+    except BaseException:
+        # nothing may escape to multiprocessing, which would print a traceback on stderr: the
+        # parent reads this status as the memory limit (with one) or as a failed child
+        os._exit(_EXIT_MEMORY if memory is not None else 1)
+    os._exit(0)
+
+
+def _report(
+    conn: Any,
+    fn: Callable[..., Any],
+    args: tuple[Any, ...],
+    kwargs: dict[str, Any],
+    limited: bool,
+    out_of_memory: tuple[str, Any, str],
+) -> None:
     # the report is sent after the except blocks, once the failed call's frames (and whatever
     # memory they hold) are released, so a child at its memory limit can still report
     report: tuple[str, Any, str]
     try:
         report = ("ok", fn(*args, **kwargs), "")
     except MemoryError:
-        report = ("memory", None, "memory limit reached (MemoryError)")
+        report = out_of_memory
     except BaseException as exc:  # report everything; the parent decides
-        if isinstance(exc, MemoryError | OverflowError) or "Unable to allocate" in str(exc):
+        if _is_memory(exc, limited):
             report = ("memory", None, f"memory limit reached ({type(exc).__name__}: {exc})")
         else:
-            tb = traceback.format_exc(limit=8)
-            report = ("error", None, f"{type(exc).__name__}: {exc}\n{tb}")
+            report = ("error", None, describe_exception(exc))
     try:
         conn.send(report)
     except MemoryError:
-        report = ("memory", None, "memory limit reached while sending the result back")
-        conn.send(report)
+        conn.send(("memory", None, "memory limit reached while sending the result back"))
     except Exception as exc:  # an unpicklable result
         conn.send(("error", None, f"result cannot be sent back: {type(exc).__name__}: {exc}"))
     finally:
         conn.close()
+
+
+def _is_memory(exc: BaseException, limited: bool) -> bool:
+    """Whether ``exc`` means the memory ran out: a MemoryError anywhere in its chain, or, under
+    a memory limit, an import that failed (a shared library that cannot be mapped)."""
+    seen: set[int] = set()
+    cause: BaseException | None = exc
+    while cause is not None and id(cause) not in seen:
+        seen.add(id(cause))
+        if isinstance(cause, MemoryError) or "Unable to allocate" in str(cause):
+            return True
+        if limited and isinstance(cause, ImportError):
+            return True
+        if isinstance(cause, OSError) and cause.errno == errno.ENOMEM:
+            return True
+        cause = cause.__cause__ or cause.__context__
+    return False
+
+
+def describe_exception(exc: BaseException) -> str:
+    """``"Type: message (at file.py:LINE in function)"``: one line for an outcome's message.
+
+    A traceback is for developers and goes no further than the log, unless
+    ``COALFORM_DEBUG`` is set, when it is appended.
+
+    Examples
+    --------
+    >>> describe_exception(ValueError("bad"))
+    'ValueError: bad'
+    """
+    text = f"{type(exc).__name__}: {exc}"
+    frames = traceback.extract_tb(exc.__traceback__)
+    if frames:
+        last = frames[-1]
+        text += f" (at {os.path.basename(last.filename)}:{last.lineno} in {last.name})"
+    if os.environ.get("COALFORM_DEBUG"):
+        text += "\n" + "".join(traceback.format_exception(exc, limit=8))
+    return text
 
 
 def _trim_heap() -> None:
@@ -177,8 +240,7 @@ def run_limited(
     proc.start()
     child.close()
     try:
-        ready = parent.poll(time_limit)
-        if not ready:
+        if not _wait(parent, time_limit):
             _kill(proc)
             return Limited(
                 "timeout", None, f"time limit of {time_limit:g} s reached", time.perf_counter() - t0
@@ -197,6 +259,13 @@ def run_limited(
                     f"child died with {name} {why}".strip(),
                     time.perf_counter() - t0,
                 )
+            if code == _EXIT_MEMORY and memory_limit is not None:
+                return Limited(
+                    "memory",
+                    None,
+                    "memory limit reached (too small for the child to report)",
+                    time.perf_counter() - t0,
+                )
             return Limited(
                 "error",
                 None,
@@ -207,6 +276,19 @@ def run_limited(
     finally:
         parent.close()
         _kill(proc)
+
+
+def _wait(conn: Any, timeout: float | None) -> bool:
+    """Whether ``conn`` has something to read within ``timeout`` seconds (None: for ever)."""
+    if timeout is None:
+        return bool(conn.poll(None))
+    deadline = time.monotonic() + timeout
+    while True:
+        left = deadline - time.monotonic()
+        if conn.poll(max(0.0, min(left, _POLL_CHUNK_S))):
+            return True
+        if left <= _POLL_CHUNK_S:
+            return False
 
 
 def _kill(proc: Any) -> None:

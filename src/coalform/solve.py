@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import time
-import traceback
 from collections import OrderedDict
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -23,7 +22,7 @@ from coalform.algorithms.base import Algorithm, RunResult
 from coalform.algorithms.registry import create
 from coalform.allocation import check
 from coalform.errors import CoalformError, InvalidParameterError
-from coalform.limits import run_limited
+from coalform.limits import describe_exception, run_limited
 from coalform.network.channel import ChannelSpec, parse_channel
 from coalform.network.engine import CommStats, Engine
 from coalform.network.failures import (
@@ -369,10 +368,7 @@ def solve(
                 return Outcome(status=Status.ERROR, message=f"{type(exc).__name__}: {exc}", **base)
             except Exception as exc:  # an algorithm bug must become a row, not a crash
                 log.debug("algorithm %s raised", algo.name, exc_info=True)
-                tb = traceback.format_exc(limit=6)
-                return Outcome(
-                    status=Status.ERROR, message=f"{type(exc).__name__}: {exc}\n{tb}", **base
-                )
+                return Outcome(status=Status.ERROR, message=describe_exception(exc), **base)
         limited = run_limited(
             _execute,
             problem,

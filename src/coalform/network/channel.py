@@ -39,6 +39,13 @@ from coalform.errors import InvalidParameterError
 __all__ = ["ChannelSpec", "GilbertElliott", "parse_channel"]
 
 
+MAX_ROUNDS = 10**9
+"""The most rounds a network spec may name (a delay, a burst length, a crash round, a rejoin
+time): far beyond any run's round cap, and small enough that sums of rounds stay in int64."""
+MAX_RATE = 10**15
+"""The largest ``rate`` (bytes per robot per round) a channel accepts."""
+
+
 @dataclass(frozen=True)
 class ChannelSpec:
     """A channel: ``loss`` in ``[0, 1)``, ``burst`` mean burst length in rounds (``None``:
@@ -62,9 +69,10 @@ class ChannelSpec:
         if not 0.0 <= self.loss < 1.0:
             raise InvalidParameterError(f"channel: loss must be in [0, 1), got {self.loss}")
         if self.burst is not None:
-            if not self.burst >= 1.0:
+            if not 1.0 <= self.burst <= MAX_ROUNDS:
                 raise InvalidParameterError(
-                    f"channel: burst (mean burst length in rounds) must be >= 1, got {self.burst}"
+                    "channel: burst (mean burst length in rounds) must be in "
+                    f"1..{MAX_ROUNDS:,}, got {self.burst}"
                 )
             if self.loss / (self.burst * (1.0 - self.loss)) > 1.0:
                 raise InvalidParameterError(
@@ -74,8 +82,14 @@ class ChannelSpec:
         a, b = self.delay
         if not (0 <= a <= b):
             raise InvalidParameterError(f"channel: delay needs 0 <= A <= B, got {a}-{b}")
-        if self.rate is not None and self.rate <= 0:
-            raise InvalidParameterError(f"channel: rate must be > 0 bytes, got {self.rate}")
+        if b > MAX_ROUNDS:
+            raise InvalidParameterError(
+                f"channel: delay must be at most {MAX_ROUNDS:,} rounds, got {a}-{b}"
+            )
+        if self.rate is not None and not 0 < self.rate <= MAX_RATE:
+            raise InvalidParameterError(
+                f"channel: rate must be in 1..{MAX_RATE:,} bytes per round, got {self.rate}"
+            )
 
     @property
     def perfect(self) -> bool:
@@ -125,11 +139,21 @@ def parse_float(text: str, what: str, key: str) -> float:
     return float(text)
 
 
+def _whole(text: str, what: str, key: str) -> int:
+    # Python refuses to convert more than 4,300 digits; every spec bound is far below 10**30
+    digits = text.lstrip("0")
+    if len(digits) > 30:
+        raise InvalidParameterError(
+            f"{what}: {key}={text[:12]}... ({len(digits)} digits) is too large"
+        )
+    return int(text)
+
+
 def parse_int(text: str, what: str, key: str) -> int:
     """A non-negative whole number, else :class:`InvalidParameterError`."""
     if not re.fullmatch(r"[0-9]+", text):
         raise InvalidParameterError(f"{what}: {key}={text!r} is not a whole number >= 0")
-    return int(text)
+    return _whole(text, what, key)
 
 
 def parse_range(text: str, what: str, key: str) -> tuple[int, int]:
@@ -137,8 +161,8 @@ def parse_range(text: str, what: str, key: str) -> tuple[int, int]:
     m = re.fullmatch(r"([0-9]+)(?:-([0-9]+))?", text)
     if not m:
         raise InvalidParameterError(f"{what}: {key}={text!r} is not A-B (whole rounds)")
-    a = int(m.group(1))
-    b = int(m.group(2)) if m.group(2) is not None else a
+    a = _whole(m.group(1), what, key)
+    b = _whole(m.group(2), what, key) if m.group(2) is not None else a
     if a > b:
         raise InvalidParameterError(f"{what}: {key}={text!r} has A > B")
     return a, b

@@ -23,7 +23,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coalform.errors import InvalidParameterError
-from coalform.network.channel import parse_float, parse_int, parse_pairs, parse_range
+from coalform.network.channel import (
+    MAX_ROUNDS,
+    parse_float,
+    parse_int,
+    parse_pairs,
+    parse_range,
+)
 
 __all__ = ["FailureSchedule", "FailureSpec", "default_window", "parse_failures"]
 
@@ -48,8 +54,14 @@ class FailureSpec:
             raise InvalidParameterError(f"failures: crash must be in [0, 1], got {self.crash}")
         if self.at is not None and not 0 <= self.at[0] <= self.at[1]:
             raise InvalidParameterError(f"failures: at needs 0 <= A <= B, got {self.at}")
-        if self.rejoin is not None and self.rejoin < 1:
-            raise InvalidParameterError(f"failures: rejoin must be >= 1 round, got {self.rejoin}")
+        if self.at is not None and self.at[1] > MAX_ROUNDS:
+            raise InvalidParameterError(
+                f"failures: at must be at most round {MAX_ROUNDS:,}, got {self.at[0]}-{self.at[1]}"
+            )
+        if self.rejoin is not None and not 1 <= self.rejoin <= MAX_ROUNDS:
+            raise InvalidParameterError(
+                f"failures: rejoin must be in 1..{MAX_ROUNDS:,} rounds, got {self.rejoin}"
+            )
 
     @property
     def none(self) -> bool:

@@ -29,6 +29,12 @@ from coalform.network.channel import parse_pairs
 
 __all__ = ["RadioSpec", "parse_radio", "round_time"]
 
+MAX_LATENCY_S = 3600.0
+"""The longest per-hop latency a radio spec accepts (an hour)."""
+MIN_RATE_BPS, MAX_RATE_BPS = 1.0, 1e15
+"""The slowest and fastest link rate (bit/s) a radio spec accepts: beyond them a network time
+overflows or underflows a float."""
+
 _LATENCY_UNITS = {"s": 1.0, "ms": 1e-3, "us": 1e-6}
 _RATE_UNITS = {"bps": 1.0, "kbps": 1e3, "mbps": 1e6}
 
@@ -47,10 +53,15 @@ class RadioSpec:
     rate_bps: float = 250e3
 
     def __post_init__(self) -> None:
-        if not self.latency_s >= 0:
-            raise InvalidParameterError(f"radio: latency must be >= 0 s, got {self.latency_s}")
-        if not self.rate_bps > 0:
-            raise InvalidParameterError(f"radio: rate must be > 0 bit/s, got {self.rate_bps}")
+        if not 0 <= self.latency_s <= MAX_LATENCY_S:
+            raise InvalidParameterError(
+                f"radio: latency must be in 0..{MAX_LATENCY_S:g} s, got {self.latency_s:g} s"
+            )
+        if not MIN_RATE_BPS <= self.rate_bps <= MAX_RATE_BPS:
+            raise InvalidParameterError(
+                f"radio: rate must be in {MIN_RATE_BPS:g}..{MAX_RATE_BPS:g} bit/s, "
+                f"got {self.rate_bps:g} bit/s"
+            )
 
     def __str__(self) -> str:
         return f"latency={self.latency_s * 1e3:g}ms,rate={self.rate_bps / 1e3:g}kbps"
