@@ -12,6 +12,7 @@ import sqlite3
 import stat
 import subprocess
 import sys
+import tempfile
 import textwrap
 import threading
 import time
@@ -899,3 +900,299 @@ def test_a_memory_limit_too_small_to_start_exits_3(
     doc = json.loads(proc.stdout)
     if proc.returncode == 3:
         assert doc["status"] == "memory" and doc["message"].startswith("memory limit reached")
+
+
+# ====================================================== no write that destroys a file (#25)
+@pytest.mark.usefixtures("fakes")
+@pytest.mark.parametrize("suffix", [".json", ".parquet"])
+@pytest.mark.parametrize(
+    ("args", "code"),
+    [
+        (["-a", "hard-sleep", "--time-limit", "0.3"], 3),
+        (["-a", "hard-liar", "--time-limit", "none"], 1),
+        (["-a", "grape"], 4),
+    ],
+)
+def test_a_run_that_is_not_ok_leaves_the_allocation_file(
+    problem_file: Path, tmp_path: Path, suffix: str, args: list[str], code: int
+) -> None:
+    out = tmp_path / f"prev{suffix}"
+    assert_exit(run("solve", problem_file, "--allocation-out", out), 0)
+    before, files = digest(out), listing(tmp_path)
+    result = run("solve", problem_file, *args, "--allocation-out", out, "--json")
+    assert_exit(result, code, f"--allocation-out: {out} not written: the run ended")
+    assert digest(out) == before and listing(tmp_path) == files
+    assert_exit(run("check", problem_file, out), 0)  # still the earlier, feasible allocation
+
+
+def test_export_refuses_to_write_over_the_database(db_copy: Path) -> None:
+    link = db_copy.parent / "link.csv"
+    link.symlink_to(db_copy.name)
+    hard = db_copy.parent / "hard.csv"
+    os.link(db_copy, hard)
+    before, files = digest(db_copy), listing(db_copy.parent)
+    for db, out in [(db_copy, db_copy), (db_copy, link), (link, db_copy), (db_copy, hard),
+                    (db_copy, db_copy.parent / ".." / "db" / "r.db")]:  # fmt: skip
+        result = run("experiment", "export", "--db", db, "-o", out)
+        if out.suffix == ".db":  # refused by its suffix before anything is opened
+            assert_exit(result, 2, "must end in .csv or .parquet")
+        else:
+            assert_exit(result, 2, "is the results database itself")
+    with ResultStore.open_readonly(db_copy) as store:
+        for own in ("r.db", "r.db-wal", "r.db.lock"):
+            with pytest.raises(StoreError, match="itself"):
+                store.export(db_copy.parent / own)
+    assert digest(db_copy) == before and listing(db_copy.parent) == files
+
+
+def _killed_run(db: Path, *, keep_shm: bool) -> None:
+    """A results database whose run was killed: every committed row is still in its -wal."""
+    script = textwrap.dedent(
+        f"""
+        import os
+        from coalform.experiments.grid import load_grid
+        from coalform.experiments.runner import run_experiment
+        from coalform.experiments.store import ResultStore
+
+        grid = load_grid({str(db.parent / "g.toml")!r})
+        seen = []
+        def killed(row):
+            seen.append(row)
+            if len(seen) == 2:
+                os._exit(0)  # SIGKILL-like: no checkpoint, no clean-up
+        run_experiment(grid, {str(db)!r}, workers=1, progress=False, on_result=killed)
+        """
+    )
+    (db.parent / "g.toml").write_text(textwrap.dedent(GRID).replace("[6, 10]", "[6, 8, 10]"))
+    subprocess.run([sys.executable, "-c", script], check=True, timeout=300)
+    assert (db.parent / (db.name + "-wal")).stat().st_size > 0
+    (db.parent / "g.toml").unlink()
+    (db.parent / (db.name + ".lock")).unlink()
+    if not keep_shm:
+        (db.parent / (db.name + "-shm")).unlink()
+
+
+def _as_unprivileged_root() -> list[str] | None:
+    """A prefix that runs a command as root without CAP_DAC_OVERRIDE (permissions then hold),
+    or None where that cannot be done."""
+    import shutil
+
+    if os.geteuid() != 0 or shutil.which("setpriv") is None:
+        return None
+    prefix = ["setpriv", "--bounding-set", "-dac_override,-dac_read_search"]
+    probe = subprocess.run([*prefix, "true"], capture_output=True, timeout=30)
+    return prefix if probe.returncode == 0 else None
+
+
+@pytest.mark.parametrize("keep_shm", [True, False])
+def test_committed_rows_in_the_wal_are_read_on_read_only_storage(
+    tmp_path: Path, keep_shm: bool, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    folder = tmp_path / "ro"
+    folder.mkdir()
+    db = folder / "r.db"
+    _killed_run(db, keep_shm=keep_shm)
+    for p in folder.iterdir():
+        p.chmod(0o444)
+    folder.chmod(0o555)
+    before = {p.name: digest(p) for p in folder.iterdir()}
+    out = tmp_path / "x.csv"
+    try:
+        prefix = _as_unprivileged_root()
+        if prefix is not None:  # the real thing: the directory cannot be written
+            cli = [*prefix, sys.executable, "-m", "coalform.cli"]
+            status, export = (
+                subprocess.run([*cli, *args], capture_output=True, text=True, timeout=120)
+                for args in (
+                    ["experiment", "status", "--db", str(db)],
+                    ["experiment", "export", "--db", str(db), "-o", str(out)],
+                )
+            )
+            assert status.returncode == 0 and export.returncode == 0, export.stderr
+            text = status.stdout
+        else:  # simulated: the store asks os.access whether it may write
+            import coalform.experiments.store as store
+
+            monkeypatch.setattr(store.os, "access", lambda *a, **k: False)
+            status_run = run("experiment", "status", "--db", db)
+            assert_exit(status_run, 0)
+            assert_exit(run("experiment", "export", "--db", db, "-o", out), 0)
+            text = status_run.stdout
+        assert "2 of 3 trials done" in " ".join(text.split()), text
+        assert out.read_text().count("\n") == 3  # the header and both committed rows
+        assert {p.name: digest(p) for p in folder.iterdir()} == before
+    finally:
+        folder.chmod(0o755)
+    assert not list(Path(tempfile.gettempdir()).glob("coalform-ro-*/r.db"))  # copies removed
+
+
+# ======================================================================= refused databases
+@pytest.mark.parametrize(
+    ("make", "fragment"),
+    [
+        (lambda p, db: _foreign(p, "delete"), "not a coalform results database (tables: x)"),
+        (lambda p, db: _foreign(p, "wal"), "not a coalform results database (tables: x)"),
+        (lambda p, db: p.write_bytes(b"not sqlite at all\n" * 10), "not an SQLite file"),
+        (lambda p, db: p.write_bytes(b"SQLite format 3\x00" + b"\xff" * 200), "not a usable"),
+        (lambda p, db: _newer(p, db), "schema version 99 is newer"),
+        (lambda p, db: p.write_bytes(db.read_bytes()), "neither equals nor extends it"),
+    ],
+)
+def test_a_refused_database_is_left_byte_identical_with_nothing_beside_it(
+    make, fragment: str, tmp_path: Path, results_db: Path
+) -> None:
+    folder = tmp_path / "d"
+    folder.mkdir()
+    db = folder / "x.db"
+    make(db, results_db)
+    grid = tmp_path / "other.toml"
+    grid.write_text(textwrap.dedent(GRID).replace("[6, 10]", "[7]"))
+    before, files = digest(db), listing(folder)
+    result = run("experiment", "run", grid, "--db", db, "--no-progress")
+    assert_exit(result, 2, fragment)
+    assert digest(db) == before and listing(folder) == files  # no .lock, -wal or -shm
+
+
+def _newer(path: Path, db: Path) -> None:
+    path.write_bytes(db.read_bytes())
+    con = sqlite3.connect(path)
+    con.execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'")
+    con.commit()
+    con.close()
+
+
+def test_a_database_in_a_missing_or_read_only_directory_exits_2(tmp_path: Path) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(textwrap.dedent(GRID))
+    missing = tmp_path / "missing" / "x.db"
+    assert_exit(run("experiment", "run", grid, "--db", missing), 2, "missing does not exist")
+    assert not missing.parent.exists()
+    (tmp_path / "file").write_text("")
+    assert_exit(run("experiment", "run", grid, "--db", tmp_path / "file" / "x.db"), 2,
+                "is not a directory")  # fmt: skip
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        prefix = _as_unprivileged_root()
+        if prefix is not None or os.geteuid() != 0:  # the real thing
+            argv = [sys.executable, "-m", "coalform.cli", "experiment", "run", str(grid)]
+            argv += ["--db", str(locked / "x.db"), "--no-progress"]
+            proc = subprocess.run(
+                [*(prefix or []), *argv], capture_output=True, text=True, timeout=120
+            )
+            assert proc.returncode == 2, proc.stderr
+            assert "is not writable" in proc.stderr and "Traceback" not in proc.stderr
+        else:  # simulated: root may write anywhere, so make os.access say no
+            import coalform.experiments.runner as runner_module
+
+            with pytest.MonkeyPatch.context() as mp:
+                mp.setattr(runner_module.os, "access", lambda *a, **k: False)
+                result = run("experiment", "run", grid, "--db", locked / "x.db", "--no-progress")
+            assert_exit(result, 2, "is not writable")
+        assert listing(locked) == []
+    finally:
+        locked.chmod(0o755)
+
+
+def test_a_lock_file_that_cannot_be_made_is_a_clean_error(tmp_path: Path) -> None:
+    from coalform.experiments.runner import _Lock
+
+    db = tmp_path / "x.db"
+    (tmp_path / "x.db.lock").mkdir()  # the lock's name is taken by a directory
+    with pytest.raises(StoreError, match="cannot create the lock file"):
+        _Lock(db)
+
+
+# ================================================================ input limits and decoding
+@pytest.mark.parametrize("limit", ["100000000000", str(2**63 - 2), str(2**63), str(10**30)])
+def test_a_huge_input_limit_reads_a_small_file(
+    problem_file: Path, tmp_path: Path, limit: str
+) -> None:
+    alloc = tmp_path / "a.json"
+    assert_exit(
+        run("solve", problem_file, "--max-input-bytes", limit, "--allocation-out", alloc), 0
+    )
+    assert_exit(run("check", problem_file, alloc, "--max-input-bytes", limit), 0)
+    assert_exit(run("convert", problem_file, tmp_path / "p.parquet", "--max-input-bytes", limit), 0)
+    assert_exit(run("check", tmp_path / "p.parquet", alloc, "--max-input-bytes", limit), 0)
+
+
+def test_a_file_that_grows_while_read_is_read_whole(tmp_path: Path, monkeypatch) -> None:
+    from coalform.problem import io
+
+    path = tmp_path / "grow.json"
+    path.write_bytes(b"[1]")
+    real_fstat = os.fstat
+
+    def stale(fd: int) -> os.stat_result:  # the size seen before the file grew
+        st = real_fstat(fd)
+        return os.stat_result((st.st_mode, *st[1:6], 1, *st[7:]))
+
+    monkeypatch.setattr(io.os, "fstat", stale)
+    assert io.read_bounded(path) == b"[1]"
+
+
+@pytest.mark.parametrize(("key", "depth"), [("generator", 100_000), ("service_types", 100_000)])
+def test_deeply_nested_parquet_metadata_exits_2(
+    problem_file: Path, tmp_path: Path, key: str, depth: int
+) -> None:
+    import pyarrow.parquet as pq
+
+    plain = tmp_path / "p.parquet"
+    assert_exit(run("convert", problem_file, plain), 0)
+    table = pq.read_table(plain)
+    meta = dict(table.schema.metadata)
+    meta[key.encode()] = b"[" * depth + b"]" * depth
+    deep = tmp_path / "deep.parquet"
+    pq.write_table(table.replace_schema_metadata(meta), deep)
+    alloc = tmp_path / "a.json"
+    assert_exit(run("solve", problem_file, "--allocation-out", alloc), 0)
+    for result in (
+        run("solve", deep),
+        run("check", deep, alloc),
+        run("convert", deep, tmp_path / "o.json"),
+    ):
+        assert_exit(result, 2, f"{key}: the file's metadata value is nested too deeply")
+        assert len(result.stderr) < 500
+    assert not (tmp_path / "o.json").exists()
+
+
+@pytest.mark.parametrize(
+    ("form", "edit", "where"),
+    [
+        ("records", lambda t: t.replace('"task"', '"task": 99, "task"', 1), "[0].task"),
+        ("records", lambda t: '{"allocation": ' + t + ', "allocation": []}', "allocation"),
+        (
+            "records",
+            lambda t: '{"algorithm": 1, "algorithm": 2, "allocation": ' + t + "}",
+            "algorithm",
+        ),
+        ("columns", lambda t: t.replace('"robot"', '"robot": [], "robot"', 1), "robot"),
+        ("columns", lambda t: t.replace('"format"', '"format": "x", "format"', 1), "format"),
+        (
+            "columns",
+            lambda t: '{"allocation": ' + t.replace('"task"', '"task": [], "task"', 1) + "}",
+            "allocation.task",
+        ),
+    ],
+)
+def test_duplicate_keys_in_an_allocation_file_exit_2(
+    problem_file: Path, tmp_path: Path, form: str, edit, where: str
+) -> None:
+    solved = run("solve", problem_file, "--json", "--allocation-format", form)
+    text = json.dumps(json.loads(solved.stdout)["allocation"])
+    path = tmp_path / "a.json"
+    path.write_text(text)
+    assert_exit(run("check", problem_file, path), 0)
+    path.write_text(edit(text))
+    assert_exit(run("check", problem_file, path), 2, f"{where}: key given more than once")
+
+
+def test_an_allocation_with_colons_in_its_strings_still_takes_the_fast_path(
+    problem_file: Path, tmp_path: Path
+) -> None:
+    solved = json.loads(run("solve", problem_file, "--json").stdout)
+    path = tmp_path / "a.json"
+    path.write_text(json.dumps({"note": "a:b", "x": {"y:": [1, {"z": 2}]}, **solved}))
+    assert_exit(run("check", problem_file, path), 0)

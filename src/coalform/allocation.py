@@ -57,6 +57,14 @@ UNASSIGNED = -1
 """Task and service value of a robot that is not assigned."""
 
 
+def _repeated_keys(obj: Any, path: str) -> list[Issue]:
+    """An issue per key that the JSON object ``obj`` was given more than once (decoded by
+    :func:`coalform.problem.io.read_json`, which remembers them); none for anything else."""
+    keys = getattr(obj, "duplicates", ())
+    where = "" if path == "$" else f"{path}."
+    return [Issue(f"{where}{key}", "key given more than once") for key in dict.fromkeys(keys)]
+
+
 @dataclass(frozen=True, eq=False)
 class Allocation:
     """Which task every robot joins and which service it performs there.
@@ -143,8 +151,18 @@ class Allocation:
         [-1, 0]
         """
         prefix = ""
+        repeated = _repeated_keys(records, "$")
         if isinstance(records, Mapping) and "allocation" in records:
             records, prefix = records["allocation"], "allocation"
+            repeated += _repeated_keys(records, prefix)
+        if isinstance(records, list):
+            for k, rec in enumerate(records):
+                repeated += _repeated_keys(rec, f"{prefix}[{k}]")
+        if repeated:
+            more = None
+            if len(repeated) > _MAX_ISSUES:
+                more = f"... and {len(repeated) - _MAX_ISSUES} more keys given more than once"
+            raise InvalidAllocationError(repeated[:_MAX_ISSUES], source=source, more=more)
         if isinstance(records, Mapping) and records.get("format") == ALLOCATION_FORMAT:
             return cls._from_columns(problem, records, prefix, source)
         if type(records) is list:
@@ -408,6 +426,27 @@ def _fast_records(
     return _fast_columns(problem, *columns)
 
 
+def _colons_of(doc: Any, inner: Any) -> int | None:
+    """The ``:`` of the JSON text of ``doc``, an allocation the fast path accepted (``inner``:
+    its records or columns), if no object in it repeated a key (see
+    :func:`coalform.problem.io._colons`); fast on the records and the id columns."""
+    from coalform.problem.io import _colons
+
+    total = 0
+    if inner is not doc:  # {"allocation": inner, ...}
+        rest = _colons({k: v for k, v in doc.items() if k != "allocation"})
+        if rest is None:
+            return None
+        total += rest + 1
+    if type(inner) is list:
+        if all(len(r) == 3 for r in inner):  # robot, task, service: integers, no colon
+            return total + 3 * len(inner)
+        sub = _colons(inner)
+        return None if sub is None else total + sub
+    rest = _colons({k: v for k, v in inner.items() if k not in ("robot", "task", "service")})
+    return None if rest is None else total + rest + 3
+
+
 def allocation_document(
     problem: Problem, allocation: Allocation, form: str = "records"
 ) -> list[dict[str, int]] | dict[str, Any]:
@@ -507,8 +546,8 @@ def load_allocation(
             cols: list[Any] = [inner.get(k) for k in ("robot", "task", "service")]
             if all(type(c) is list for c in cols) and len({len(c) for c in cols}) == 1:
                 fast = _fast_columns(problem, cols[0], cols[1], cols[2])
-        if fast is not None:
-            return Allocation(*fast)
+        if fast is not None and _colons_of(doc, inner) == data.count(b":"):
+            return Allocation(*fast)  # no object repeated a key (the strict path words that)
         del doc
     try:
         strict = _decode_strict(data, source)

@@ -311,7 +311,14 @@ def solve(
     ] = False,
     allocation_out: Annotated[
         str | None,
-        typer.Option("--allocation-out", metavar="FILE", help="Also write the allocation JSON."),
+        typer.Option(
+            "--allocation-out",
+            metavar="FILE",
+            help=(
+                "Also write the allocation (JSON; Parquet for FILE.parquet), only when the run "
+                "ends ok (exit 0): any other run leaves FILE as it was."
+            ),
+        ),
     ] = None,
     allocation_format: Annotated[
         str, typer.Option("--allocation-format", metavar="FORM", help=_ALLOCATION_FORMAT_HELP)
@@ -359,7 +366,15 @@ def solve(
     if outcome.status.value == "error" and outcome.message.startswith("TopologyError: "):
         # --topology is input, too (the child's traceback, if any, is not for the user)
         fail(outcome.message.removeprefix("TopologyError: ").splitlines()[0])
-    if alloc_path is not None:
+    status = exit_status(outcome)
+    if alloc_path is not None and status != EXIT_OK:
+        # a run that did not end ok has no allocation to give: an existing file keeps its own
+        err.print(
+            f"--allocation-out: {alloc_path} not written: the run ended {outcome.status.value}",
+            markup=False,
+            soft_wrap=True,
+        )
+    elif alloc_path is not None:
         from coalform.allocation import Allocation, dump_allocation
 
         form = "parquet" if alloc_path.lower().endswith(".parquet") else allocation_format
@@ -372,7 +387,7 @@ def solve(
         _print_outcome_json(outcome, problem, allocation_format)
     else:
         _print_outcome(outcome)
-    raise typer.Exit(exit_status(outcome))
+    raise typer.Exit(status)
 
 
 def _print_outcome_json(outcome: Any, problem: Any, form: str) -> None:

@@ -24,10 +24,11 @@ import os
 import platform
 import signal
 import socket
+import stat
 import subprocess
 import time
 from collections import Counter, OrderedDict
-from collections.abc import Callable, Generator
+from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
@@ -42,6 +43,7 @@ if TYPE_CHECKING:
 __all__ = [
     "RunSummary",
     "SchedulerError",
+    "check_database",
     "git_commit",
     "machine_info",
     "run_experiment",
@@ -541,7 +543,12 @@ class _Lock:
 
     def __init__(self, db_path: Path) -> None:
         self.path = db_path.with_name(db_path.name + ".lock")
-        self.fh = open(self.path, "w")  # held for the whole run
+        try:
+            self.fh = open(self.path, "w")  # held for the whole run
+        except OSError as exc:
+            raise StoreError(
+                f"{db_path}: cannot create the lock file {self.path}: {exc.strerror or exc}"
+            ) from None
         try:
             fcntl.flock(self.fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError as exc:
@@ -553,6 +560,38 @@ class _Lock:
         _LOCK_FDS.discard(self.fh.fileno())
         fcntl.flock(self.fh, fcntl.LOCK_UN)
         self.fh.close()
+
+
+def check_database(db_path: Path, grid: Grid, trials: Sequence[Trial]) -> None:
+    """Refuse, with :class:`StoreError`, a results database ``grid`` cannot run on, before
+    anything is written: no lock file beside it, no switch to WAL, no table created.
+
+    The directory must exist and be writable (the lock file and SQLite's ``-wal`` live there);
+    an existing non-empty file must be a coalform results database of this coalform's schema
+    or older whose plan the grid contains (:meth:`ResultStore.refuse_mismatch`), checked
+    through a read-only connection. A missing or empty file is a new database.
+    """
+    folder = db_path.absolute().parent
+    if not folder.is_dir():
+        why = "does not exist" if not folder.exists() else "is not a directory"
+        raise StoreError(f"{db_path}: cannot create the results database: {folder} {why}")
+    try:
+        st = os.stat(db_path)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise StoreError(f"{db_path}: cannot use the results database: {exc.strerror}") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise StoreError(
+            f"{db_path}: the directory {folder} is not writable (the runner keeps a lock file "
+            "and SQLite its log beside the database)"
+        )
+    if st is None or (stat.S_ISREG(st.st_mode) and st.st_size == 0):
+        return
+    if stat.S_ISREG(st.st_mode) and not os.access(db_path, os.R_OK | os.W_OK):
+        raise StoreError(f"{db_path}: cannot write to the results database: permission denied")
+    with ResultStore.open_readonly(db_path) as store:  # a foreign or newer file: StoreError
+        store.refuse_mismatch(grid, trials)
 
 
 def run_experiment(
@@ -600,6 +639,7 @@ def run_experiment(
         workers = default_workers()
     if workers < 1:
         raise ValueError("workers must be >= 1")
+    check_database(db_path, grid, trials)  # before the lock file and SQLite touch anything
     version, commit = _version(), git_commit()
     client = _connect(scheduler) if scheduler else None
     try:

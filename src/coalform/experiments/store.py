@@ -175,15 +175,78 @@ def _open_readonly(path: Path) -> sqlite3.Connection:
     if header != b"SQLite format 3\x00":
         raise StoreError(f"{path}: not a results database (not an SQLite file)")
     folder = path.absolute().parent
+    wal = path.with_name(path.name + "-wal")
     side_files = any(path.with_name(path.name + suffix).exists() for suffix in ("-wal", "-journal"))
-    immutable = not os.access(folder, os.W_OK) or not side_files
-    uri = f"file:{quote(str(path.absolute()))}?mode=ro" + ("&immutable=1" if immutable else "")
+    writable = os.access(folder, os.W_OK)
+    base = f"file:{quote(str(path.absolute()))}?mode=ro"
     try:
-        db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
-        db.execute("PRAGMA query_only=1")
-    except sqlite3.Error as exc:
+        if not side_files or (not writable and not _nonempty(wal)):
+            return _connect_ro(base + "&immutable=1")  # nothing outside the file to read
+        if writable:
+            return _connect_ro(base)
+        # read-only storage, and committed rows may still be in the -wal (a killed run):
+        # SQLite reads them in place when the -shm is there too, else from a private copy
+        try:
+            return _connect_ro(base, probe=True)
+        except sqlite3.Error:
+            return _snapshot(path, wal)
+    except (sqlite3.Error, OSError) as exc:
         raise StoreError(f"{path}: cannot open the results database: {exc}") from exc
+
+
+def _nonempty(path: Path) -> bool:
+    try:
+        return path.stat().st_size > 0
+    except OSError:
+        return False
+
+
+def _connect_ro(uri: str, *, probe: bool = False) -> sqlite3.Connection:
+    db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
+    try:
+        db.execute("PRAGMA query_only=1")
+        if probe:
+            db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
+    except BaseException:
+        db.close()
+        raise
     return db
+
+
+def _snapshot(path: Path, wal: Path) -> sqlite3.Connection:
+    """A connection to a private copy of the database and its ``-wal`` (in a temporary
+    directory, removed when the store closes, or at exit): SQLite recovers
+    the committed rows of the copied log there, and the original files are only read."""
+    import atexit
+    import shutil
+    import tempfile
+
+    folder = Path(tempfile.mkdtemp(prefix="coalform-ro-"))
+    try:
+        shutil.copyfile(path, folder / "r.db")
+        shutil.copyfile(wal, folder / "r.db-wal")
+        db = sqlite3.connect(str(folder / "r.db"), timeout=60, isolation_level=None)
+        db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()  # recovers the log
+        db.execute("PRAGMA query_only=1")
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    atexit.register(shutil.rmtree, folder, True)
+    _SNAPSHOTS[id(db)] = folder
+    return db
+
+
+_SNAPSHOTS: dict[int, Path] = {}
+"""The private copy of each snapshot connection, by its id (removed by
+:meth:`ResultStore.close`)."""
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether ``a`` and ``b`` name one file (through symlinks, hard links, ``..``)."""
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one does not exist (yet): compare where they lead
+        return os.path.realpath(a) == os.path.realpath(b)
 
 
 def _now() -> str:
@@ -211,10 +274,10 @@ class ResultStore:
             try:
                 self._verify()
             except sqlite3.DatabaseError as exc:
-                self._db.close()
+                self.close()
                 raise StoreError(f"{self.path}: not a usable results database: {exc}") from exc
             except BaseException:
-                self._db.close()
+                self.close()
                 raise
             return
         try:
@@ -326,8 +389,13 @@ class ResultStore:
         return ResultStore._Tx(self._db)
 
     def close(self) -> None:
-        """Close the connection."""
+        """Close the connection (and remove a private copy of read-only storage's log)."""
         self._db.close()
+        copy = _SNAPSHOTS.pop(id(self._db), None)
+        if copy is not None:
+            import shutil
+
+            shutil.rmtree(copy, ignore_errors=True)
 
     def __enter__(self) -> ResultStore:
         return self
@@ -352,6 +420,25 @@ class ResultStore:
                 problems.append(f"trial {key} has different settings (parameters, seeds, limits)")
         return problems
 
+    def refuse_mismatch(self, grid: Grid, trials: Sequence[Trial]) -> None:
+        """Raise :class:`GridMismatchError` unless ``trials`` can run on this database (see
+        the module docstring); a read-only store can tell, too."""
+        problems = self.check_grid(trials)
+        if not problems:
+            return
+        prior = self._db.execute(
+            "SELECT grid, grid_source FROM runs ORDER BY id LIMIT 1"
+        ).fetchone()
+        origin = f"grid {prior[0]!r} ({prior[1]})" if prior else "another grid"
+        shown = "\n  ".join(problems[:5])
+        more = f"\n  ... and {len(problems) - 5} more" if len(problems) > 5 else ""
+        raise GridMismatchError(
+            f"{self.path} was created by {origin}; grid {grid.name!r} ({grid.source}) "
+            f"neither equals nor extends it ({len(problems)} planned trial(s) differ):"
+            f"\n  {shown}{more}\nA grid may only add trials to a database; use a new "
+            "--db for a different grid."
+        )
+
     def begin_run(
         self,
         grid: Grid,
@@ -368,20 +455,7 @@ class ResultStore:
         Raises :class:`GridMismatchError` (see the module docstring for the rule).
         """
         with self._tx():
-            problems = self.check_grid(trials)
-            if problems:
-                prior = self._db.execute(
-                    "SELECT grid, grid_source FROM runs ORDER BY id LIMIT 1"
-                ).fetchone()
-                origin = f"grid {prior[0]!r} ({prior[1]})" if prior else "another grid"
-                shown = "\n  ".join(problems[:5])
-                more = f"\n  ... and {len(problems) - 5} more" if len(problems) > 5 else ""
-                raise GridMismatchError(
-                    f"{self.path} was created by {origin}; grid {grid.name!r} ({grid.source}) "
-                    f"neither equals nor extends it ({len(problems)} planned trial(s) differ):"
-                    f"\n  {shown}{more}\nA grid may only add trials to a database; use a new "
-                    "--db for a different grid."
-                )
+            self.refuse_mismatch(grid, trials)
             done = self.finished_keys()
             cur = self._db.execute(
                 "INSERT INTO runs (grid, grid_source, grid_toml, started_at, state, version,"
@@ -547,9 +621,21 @@ class ResultStore:
             "runs": runs,
         }
 
+    def _own_files(self) -> list[Path]:
+        """The database and the files SQLite and the runner keep beside it."""
+        side = ("-wal", "-shm", "-journal", ".lock")
+        real = Path(os.path.realpath(self.path))  # SQLite keeps its files beside the target
+        return [self.path, *(p.with_name(p.name + x) for p in {self.path, real} for x in side)]
+
     def export(self, out: str | Path) -> Path:
         """Write every row to ``out`` (``.csv`` or ``.parquet``), :data:`EXPORT_FIRST` first."""
         out = Path(out)
+        for own in self._own_files():
+            if _same_file(out, own):
+                raise StoreError(
+                    f"{out}: is {'the results database' if own == self.path else own} itself; "
+                    "write the export to another file"
+                )
         df = self.frame()
         rest = [c for c in df.columns if c not in EXPORT_FIRST]
         df = df[list(EXPORT_FIRST) + rest]

@@ -108,6 +108,10 @@ def load_parquet_problem(path: str | os.PathLike[str], *, max_bytes: int) -> Pro
                 header[key] = json.loads(text)
             except ValueError:
                 header[key] = text  # reported as the wrong type by the validator
+            except RecursionError:
+                raise InvalidProblemError(
+                    [Issue(key, "the file's metadata value is nested too deeply")], source=source
+                ) from None
     columns = {"kind", "id", "services", "counts", "utility"}
     missing = sorted(columns - set(table.column_names))
     if missing:

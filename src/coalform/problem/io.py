@@ -133,17 +133,21 @@ def read_bounded(
             info = os.fstat(fh.fileno())
             if stat.S_ISDIR(info.st_mode):
                 raise IsADirectoryError
-            if stat.S_ISREG(info.st_mode):
-                if info.st_size > max_bytes:
-                    raise too_big(f"{info.st_size}")
-                data = fh.read(max_bytes + 1)
-                if len(data) > max_bytes:  # grew while being read
-                    raise too_big(f"more than {max_bytes}")
-                return data
             chunks: list[bytes] = []
             size = 0
+            chunks_of_file = stat.S_ISREG(info.st_mode)  # a Parquet file holds NUL bytes
+            if chunks_of_file:
+                if info.st_size > max_bytes:
+                    raise too_big(f"{info.st_size}")
+                # never ask for more than the file holds: read(n) allocates n bytes up front
+                data = fh.read(min(max_bytes, info.st_size) + 1)
+                if len(data) > max_bytes:  # grew while being read
+                    raise too_big(f"more than {max_bytes}")
+                if len(data) <= info.st_size:
+                    return data
+                chunks, size = [data], len(data)  # it grew: read the rest as a stream
             while chunk := fh.read(min(1 << 20, max_bytes + 1 - size) or 1):
-                if (nul := chunk.find(b"\0")) >= 0:
+                if not chunks_of_file and (nul := chunk.find(b"\0")) >= 0:
                     raise fail(f"not JSON: a NUL byte at byte {size + nul} (is this a device?)")
                 chunks.append(chunk)
                 size += len(chunk)
