@@ -1196,3 +1196,130 @@ def test_an_allocation_with_colons_in_its_strings_still_takes_the_fast_path(
     path = tmp_path / "a.json"
     path.write_text(json.dumps({"note": "a:b", "x": {"y:": [1, {"z": 2}]}, **solved}))
     assert_exit(run("check", problem_file, path), 0)
+
+
+# ====================================================== grids refused up front, briefly (#25)
+def _grid_text(**fields: str) -> str:
+    base = {"name": '"h"', "robots": "[6, 10]", "percent_tasks": "[50]",
+            "compositions": "[[2, 1]]", "time_limit": "30"}  # fmt: skip
+    lines = [f"{k} = {v}" for k, v in {**base, **fields}.items()]
+    return "\n".join([*lines, "[[algorithms]]", 'name = "optimal"', ""])
+
+
+@pytest.mark.parametrize(
+    ("fields", "size"),
+    [
+        ({"instances": "1000000000"}, "the grid has 2,000,000,000 trials"),
+        ({"instances": str(2**63 - 1)}, "the grid has 18,446,744,073,709,551,614 trials"),
+        (
+            {
+                "robots": str(list(range(1, 1001))),
+                "percent_tasks": str(list(range(1, 101))),
+                "compositions": str([[s, 1] for s in range(1, 11)]),
+            },
+            "the grid has 1,000,000 trials (1,000 robot sizes x 100 percent values x "
+            "10 compositions x 1 instance",
+        ),
+    ],
+)
+def test_a_huge_grid_is_refused_at_once_with_its_size(
+    tmp_path: Path, fields: dict[str, str], size: str
+) -> None:
+    path = tmp_path / "g.toml"
+    path.write_text(_grid_text(**fields))
+    for command in (
+        ["experiment", "show", path],
+        ["experiment", "run", path, "--db", tmp_path / "r.db"],
+    ):
+        started = time.perf_counter()
+        result = run(*command)
+        assert_exit(result, 2, size, "more than the limit of 100,000", "--max-trials")
+        assert time.perf_counter() - started < 10
+        assert result.stderr.count("\n") <= 3
+    assert not (tmp_path / "r.db").exists() and not (tmp_path / "r.db.lock").exists()
+
+
+def test_max_trials_lifts_or_lowers_the_limit(tmp_path: Path) -> None:
+    from coalform.experiments import cli as experiment_cli
+    from coalform.experiments.grid import MAX_TRIALS
+
+    assert experiment_cli._DEFAULT_MAX_TRIALS == MAX_TRIALS
+    path = tmp_path / "g.toml"
+    path.write_text(_grid_text(instances="3"))
+    assert_exit(run("experiment", "show", path, "--max-trials", "5"), 2, "6 trials", "limit of 5")
+    assert_exit(run("experiment", "show", path, "--max-trials", "6"), 0)
+    assert_exit(run("experiment", "show", path, "--max-trials", "none"), 0)
+    for bad in ("0", "-1", "nan", "1e3", "9" * 30, ""):
+        assert_exit(
+            run("experiment", "show", path, "--max-trials", bad), 2, "--max-trials: must be"
+        )
+    with pytest.raises(InvalidGridError, match="limit of 5"):
+        load_grid(path, max_trials=5)
+
+
+def test_the_exact_count_applies_the_rules(tmp_path: Path) -> None:
+    path = tmp_path / "g.toml"
+    rules = '\n[[rules]]\nwhen = { robots = 6 }\nrequire = { robots = 7 }\nreason = "no 6"\n'
+    path.write_text(_grid_text(instances="3") + rules)
+    grid = load_grid(path, max_trials=3)  # the product is 6, the rules leave 3
+    assert grid.count_trials(3) == (3, True) == (len(grid.trials()), True)
+
+
+def test_validation_output_is_bounded(tmp_path: Path) -> None:
+    path = tmp_path / "g.toml"
+    robots = list(range(1, 1001))
+    percent = [round(0.001 * i, 3) for i in range(1, 1001)]
+    path.write_text(
+        _grid_text(robots=str(robots), percent_tasks=str(percent), compositions="[[1, 1], [2, 1]]")
+    )
+    started = time.perf_counter()
+    result = run("experiment", "show", path, "--max-trials", "none")
+    assert time.perf_counter() - started < 30
+    assert_exit(result, 2, "... and ", "more")
+    assert len(result.stderr) < 20_000 and result.stderr.count("\n") <= 60
+    lines = [line for line in result.stderr.splitlines() if "less than one task" in line]
+    assert len(lines) == len(set(lines))  # a pair is reported once, whatever the compositions
+
+
+@pytest.mark.parametrize(
+    ("fields", "fragment"),
+    [
+        ({"robots": "[1000000000000]"}, "robots[0]: must be <= 1,000,000,000"),
+        ({"robots": "[10, 20, 40]", "topology": '"small-world:30,0.1"'},
+         "topology: topology 'small-world:30,0.1': K must be below the number of robots (10)"),
+        ({"compositions": "[[5000, 1]]"}, "compositions[0]: service_types must be in 1..1000"),
+        ({"service_types": "[5000]", "services_per_robot": "[1]", "compositions": None},
+         "service_types[0]: must be <= 1,000"),
+        ({"percent_tasks": "[nan]"}, "percent_tasks[0]: must be a finite number, got nan"),
+        ({"percent_tasks": "[inf]"}, "percent_tasks[0]: must be a finite number, got inf"),
+        ({"base_seed": str(2**63)}, "base_seed: must be an integer in 0..2**63-1"),
+        ({"robots": "[" * 5000 + "]" * 5000}, "nested too deeply"),
+        ({"robots": "[" * 300 + "]" * 300}, "robots[0]: must be an integer, got [[[["),
+    ],
+)  # fmt: skip
+def test_grid_values_that_could_never_run_are_refused_before_any_trial(
+    tmp_path: Path, fields: dict[str, str | None], fragment: str
+) -> None:
+    text = _grid_text(**{k: v for k, v in fields.items() if v is not None})
+    if fields.get("compositions", "") is None:
+        text = text.replace("compositions = [[2, 1]]\n", "")
+    path = tmp_path / "g.toml"
+    path.write_text(text)
+    for command in (
+        ["experiment", "show", path],
+        ["experiment", "run", path, "--db", tmp_path / "r.db"],
+    ):
+        result = run(*command)
+        assert_exit(result, 2, fragment)
+        assert len(result.stderr) < 2_000
+    assert not (tmp_path / "r.db").exists()
+
+
+def test_a_grid_time_limit_of_a_month_runs(tmp_path: Path) -> None:
+    path = tmp_path / "g.toml"
+    path.write_text(_grid_text(robots="[6]", time_limit='"720h"'))
+    db = tmp_path / "r.db"
+    assert_exit(run("experiment", "run", path, "--db", db, "--no-progress", "-w", "1"), 0)
+    with ResultStore.open_readonly(db) as store:
+        frame = store.frame()
+    assert list(frame["status"]) == ["ok"] and list(frame["time_limit_s"]) == [720 * 3600.0]

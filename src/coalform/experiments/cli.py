@@ -7,7 +7,7 @@ Heavy imports happen inside the commands, so ``coalform --help`` stays fast. ``s
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -18,6 +18,9 @@ from coalform.console import plural, workers_option
 
 MAX_RETRIES = 100
 """The most retries ``--retries`` accepts."""
+_DEFAULT_MAX_TRIALS = 100_000
+"""``--max-trials``'s default: :data:`coalform.experiments.grid.MAX_TRIALS` (not imported
+here, to keep ``coalform --help`` light; a test keeps the two equal)."""
 
 _CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 
@@ -33,15 +36,34 @@ experiment_app = typer.Typer(
 )
 
 
-def _grid(spec: str):  # type: ignore[no-untyped-def]
+def _grid(spec: str, max_trials: str):  # type: ignore[no-untyped-def]
     from coalform.errors import CoalformError
     from coalform.experiments.grid import load_grid
 
     try:
-        grid = load_grid(spec)
+        grid = load_grid(spec, max_trials=_max_trials(max_trials))
     except CoalformError as exc:
         _fail(str(exc))
     return grid  # optional algorithms that are not registered were logged as warnings
+
+
+def _max_trials(text: str) -> int | None:
+    """``--max-trials``: a whole number >= 1, or ``none`` (no limit); else exit 2."""
+    if text.strip().lower() in ("none", "off"):
+        return None
+    digits = text.strip().replace("_", "")
+    if not digits.isdecimal() or not digits.isascii() or len(digits) > 19 or int(digits) < 1:
+        _fail(f"--max-trials: must be a whole number >= 1 or 'none', got {text!r}")
+    return int(digits)
+
+
+def _max_trials_option() -> Any:
+    return typer.Option(
+        "--max-trials",
+        metavar="N",
+        help=f"Refuse a grid of more than N trials (default {_DEFAULT_MAX_TRIALS:,}); "
+        "'none' lifts it.",
+    )
 
 
 def _db_path(text: str) -> Path:
@@ -80,6 +102,7 @@ def run(
     progress: Annotated[
         bool, typer.Option("--progress/--no-progress", metavar="", help="Progress bar.")
     ] = True,
+    max_trials: Annotated[str, _max_trials_option()] = str(_DEFAULT_MAX_TRIALS),
 ) -> None:
     """Run every trial of a grid not yet in the database (rerun to resume)."""
     from coalform.errors import CoalformError
@@ -89,7 +112,7 @@ def run(
     if path.exists() and not path.is_file():  # a directory, FIFO, device: never a database
         kind = "a directory" if path.is_dir() else "not a regular file"
         _fail(f"{path}: is {kind}, not a results database")
-    g = _grid(grid)
+    g = _grid(grid, max_trials)
     try:
         summary = run_experiment(
             g, path, workers=workers, scheduler=scheduler, progress=progress, retries=retries
@@ -217,6 +240,7 @@ def export(
 @experiment_app.command("show")
 def show(
     grid: Annotated[str, typer.Argument(metavar="GRID", help=_GRID_HELP)],
+    max_trials: Annotated[str, _max_trials_option()] = str(_DEFAULT_MAX_TRIALS),
 ) -> None:
     """Show a grid's size: trials by algorithm, and the combinations its rules exclude."""
     from collections import Counter
@@ -224,7 +248,7 @@ def show(
     from rich.markup import escape
     from rich.table import Table
 
-    g = _grid(grid)
+    g = _grid(grid, max_trials)
     trials = g.trials()
     by_algo = Counter(t.algorithm for t in trials)
     _out.print(

@@ -62,6 +62,8 @@ _NETWORK_DEFAULTS = {
 
 __all__ = [
     "DEFAULT_RADIO",
+    "MAX_ROBOTS",
+    "MAX_TRIALS",
     "PROFILES",
     "TRIAL_FIELDS",
     "AlgorithmSpec",
@@ -73,6 +75,14 @@ __all__ = [
     "parse_duration",
     "profile_path",
 ]
+
+MAX_TRIALS = 100_000
+"""The most trials a grid may expand to unless the caller lifts the limit (``--max-trials``):
+beyond it, a typo (``instances = 1000000000``) would fill the memory before the first trial."""
+MAX_ROBOTS = 10**9
+"""The largest collective size a grid may name (as ``coalform generate --robots``)."""
+MAX_INT = 2**63 - 1
+"""The largest base seed or instance count (SQLite's integers)."""
 
 PROFILES: tuple[str, ...] = ("paper", "viability", "quick", "reproduction", "robustness")
 """The built-in profiles (``src/coalform/experiments/profiles/NAME.toml``)."""
@@ -344,6 +354,36 @@ class Grid:
             )
         ]
 
+    def count_trials(self, limit: int | None = None) -> tuple[int, bool]:
+        """``(count, exact)``: how many trials :meth:`trials` gives, without expanding them.
+
+        The product of the dimensions is the count when no rule excludes anything; past
+        ``limit``, the rules are applied per combination (when there are at most ``limit``
+        combinations and no rule tests the instance) to give the exact count, and otherwise
+        the product is returned as an upper bound (``exact`` False).
+
+        Examples
+        --------
+        >>> g = load_grid("quick")
+        >>> g.count_trials() == (len(g.trials()), True), g.count_trials(10**6)[1]
+        (True, False)
+        """
+        nets = sum(len(self.networks(t)) for t in self.topologies)
+        combos = len(self.robots) * len(self.percent_tasks) * len(self.compositions)
+        bound = combos * self.instances * len(self.algorithms) * nets
+        if not self.rules:
+            return bound, True
+        per_instance = any(
+            name == "instance" for r in self.rules for name, _ in (*r.when, *r.require)
+        )
+        if (limit is not None and bound <= limit) or per_instance or combos > (limit or combos):
+            return bound, False
+        running = 0
+        for combo in self.combinations():
+            values = self._values(combo, 0)
+            running += sum(self.exclusion(spec, values) is None for spec in self.algorithms)
+        return running * self.instances * nets, True
+
     def _values(self, combo: Mapping[str, Any], instance: int) -> dict[str, Any]:
         from fractions import Fraction
 
@@ -480,10 +520,12 @@ def load_plugins(plugins: Sequence[str]) -> None:
         _PLUGINS_LOADED[plugin] = module
 
 
-def load_grid(name_or_path: str | Path) -> Grid:
+def load_grid(name_or_path: str | Path, *, max_trials: int | None = MAX_TRIALS) -> Grid:
     """Load and validate a grid: a built-in profile name (see :data:`PROFILES`) or a TOML path.
 
-    Every problem found is reported at once, each with the file, the field and the reason.
+    Every problem found is reported at once, each with the file, the field and the reason;
+    every trial's parameters are checked before any trial runs. A grid of more than
+    ``max_trials`` trials (None: no limit) is refused at once, with its size.
 
     Examples
     --------
@@ -514,4 +556,4 @@ def load_grid(name_or_path: str | Path) -> Grid:
         raise InvalidGridError([Issue("$", f"cannot read: {exc}")], source=source) from exc
     from coalform.experiments.grid_toml import parse_grid  # it builds on this module
 
-    return parse_grid(text, source=source, base_dir=path.resolve().parent)
+    return parse_grid(text, source=source, base_dir=path.resolve().parent, max_trials=max_trials)

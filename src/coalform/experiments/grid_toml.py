@@ -57,6 +57,9 @@ from typing import Any
 from coalform.errors import CoalformError, InvalidGridError, Issue, TopologyError
 from coalform.experiments.grid import (
     DEFAULT_RADIO,
+    MAX_INT,
+    MAX_ROBOTS,
+    MAX_TRIALS,
     TRIAL_FIELDS,
     AlgorithmSpec,
     Grid,
@@ -69,7 +72,9 @@ from coalform.network.channel import parse_channel
 from coalform.network.failures import parse_failures
 from coalform.network.mobility import parse_mobility
 from coalform.network.radio import parse_radio
-from coalform.network.topology import check_topology_spec
+from coalform.network.topology import check_topology_size, check_topology_spec
+from coalform.problem.io import MAX_ISSUES
+from coalform.problem.model import MAX_SERVICE_TYPES
 
 __all__ = ["parse_grid"]
 
@@ -108,6 +113,16 @@ _RULE_KEYS = {"algorithms", "when", "require", "reason"}
 _BOUND_KEYS = {"min", "max", "gt", "lt"}
 
 
+def _show(value: Any) -> str:
+    """A value as the report shows it: its repr, at most 60 characters (a grid may hold a
+    huge or deeply nested value, and the report stays bounded)."""
+    try:
+        text = repr(value)
+    except RecursionError:
+        return f"<a {type(value).__name__} nested too deeply>"
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
 def _plain_number(x: float | int) -> int | float:
     """Integral floats become ints, so ``10`` and ``10.0`` derive the same seed."""
     if isinstance(x, float) and x.is_integer():
@@ -115,11 +130,15 @@ def _plain_number(x: float | int) -> int | float:
     return x
 
 
-def parse_grid(text: str, *, source: str, base_dir: Path) -> Grid:
+def parse_grid(
+    text: str, *, source: str, base_dir: Path, max_trials: int | None = MAX_TRIALS
+) -> Grid:
     """Parse and validate a grid's TOML ``text`` (from ``source``; relative plugin paths are
-    resolved against ``base_dir``).
+    resolved against ``base_dir``). A grid of more than ``max_trials`` trials (None: no
+    limit) is refused before anything is expanded.
 
-    Raises :class:`~coalform.errors.InvalidGridError` listing every problem found.
+    Raises :class:`~coalform.errors.InvalidGridError` listing every problem found (at most
+    :data:`~coalform.problem.io.MAX_ISSUES`, the rest counted).
 
     Examples
     --------
@@ -133,10 +152,21 @@ def parse_grid(text: str, *, source: str, base_dir: Path) -> Grid:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InvalidGridError([Issue("$", f"not TOML: {exc}")], source=source) from exc
-    return _parse(doc, text=text, source=source, base_dir=base_dir)
+    except RecursionError:
+        raise InvalidGridError(
+            [Issue("$", "not TOML this program accepts: nested too deeply")], source=source
+        ) from None
+    try:
+        return _parse(doc, text=text, source=source, base_dir=base_dir, max_trials=max_trials)
+    except RecursionError:  # a value nested deeper than any check can walk
+        raise InvalidGridError(
+            [Issue("$", "a value is nested too deeply")], source=source
+        ) from None
 
 
-def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Grid:
+def _parse(
+    doc: dict[str, Any], *, text: str, source: str, base_dir: Path, max_trials: int | None
+) -> Grid:
     issues: list[Issue] = []
 
     def bad(where: str, why: str) -> None:
@@ -158,8 +188,8 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         if value is None:
             bad(key, "required")
             return minimum
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-            bad(key, f"must be an integer >= {minimum}, got {value!r}")
+        if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= MAX_INT:
+            bad(key, f"must be an integer in {minimum}..2**63-1, got {_show(value)}")
             return minimum
         return value
 
@@ -176,22 +206,30 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
             bad(key, "must be a non-empty list of numbers")
             return []
         out: list[Any] = []
+        seen: set[Any] = set()
         for i, x in enumerate(value):
             ok_type = isinstance(x, int) if integral else isinstance(x, int | float)
             if isinstance(x, bool) or not ok_type:
                 kind = "an integer" if integral else "a number"
-                bad(f"{key}[{i}]", f"must be {kind}, got {x!r}")
+                bad(f"{key}[{i}]", f"must be {kind}, got {_show(x)}")
+            elif isinstance(x, float) and not math.isfinite(x):
+                bad(f"{key}[{i}]", f"must be a finite number, got {x}")
             elif (x <= minimum) if exclusive else (x < minimum):
-                bad(f"{key}[{i}]", f"must be {'>' if exclusive else '>='} {minimum:g}, got {x!r}")
+                bad(
+                    f"{key}[{i}]",
+                    f"must be {'>' if exclusive else '>='} {minimum:g}, got {_show(x)}",
+                )
             elif x > maximum:
-                bad(f"{key}[{i}]", f"must be <= {maximum:g}, got {x!r}")
-            elif _plain_number(x) in out:
-                bad(f"{key}[{i}]", f"duplicate value {x!r}")
+                top = f"{int(maximum):,}" if integral else f"{maximum:g}"
+                bad(f"{key}[{i}]", f"must be <= {top}, got {_show(x)}")
+            elif _plain_number(x) in seen:
+                bad(f"{key}[{i}]", f"duplicate value {_show(x)}")
             else:
                 out.append(_plain_number(x))
+                seen.add(_plain_number(x))
         return out
 
-    robots = number_list("robots", integral=True, minimum=1, exclusive=False)
+    robots = number_list("robots", integral=True, minimum=1, exclusive=False, maximum=MAX_ROBOTS)
     if "robots" not in doc:
         bad("robots", "required: a list of collective sizes")
     percent = number_list("percent_tasks", integral=False, minimum=0, exclusive=True, maximum=100)
@@ -214,11 +252,16 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
             ):
                 bad(
                     f"compositions[{i}]",
-                    f"must be [service_types, services_per_robot], got {pair!r}",
+                    f"must be [service_types, services_per_robot], got {_show(pair)}",
                 )
                 continue
             s, k = pair
-            if s < 1 or not 1 <= k <= s:
+            if not 1 <= s <= MAX_SERVICE_TYPES:
+                bad(
+                    f"compositions[{i}]",
+                    f"service_types must be in 1..{MAX_SERVICE_TYPES}, got {s}",
+                )
+            elif not 1 <= k <= s:
                 bad(
                     f"compositions[{i}]",
                     f"need 1 <= services_per_robot <= service_types, got {pair}",
@@ -228,7 +271,9 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
             else:
                 compositions.append((s, k))
     else:
-        s_list = number_list("service_types", integral=True, minimum=1, exclusive=False)
+        s_list = number_list(
+            "service_types", integral=True, minimum=1, exclusive=False, maximum=MAX_SERVICE_TYPES
+        )
         k_list = number_list("services_per_robot", integral=True, minimum=1, exclusive=False)
         if "service_types" not in doc or "services_per_robot" not in doc:
             bad("compositions", "required: compositions, or service_types and services_per_robot")
@@ -250,7 +295,7 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
             bad(where, str(exc))
             continue
         if t in topologies:
-            bad(where, f"duplicate topology {t!r}")
+            bad(where, f"duplicate topology {_show(t)}")
         else:
             topologies.append(t)
 
@@ -268,7 +313,7 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         for i, v in enumerate(values):
             where = key if isinstance(raw, str) else f"{key}[{i}]"
             if not isinstance(v, str):
-                bad(where, f"must be a {key} spec string, got {v!r}")
+                bad(where, f"must be a {key} spec string, got {_show(v)}")
                 continue
             try:
                 c = str(parser(v))
@@ -276,7 +321,7 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
                 bad(where, str(exc))
                 continue
             if c in canon:
-                bad(where, f"duplicate {key} {c!r}")
+                bad(where, f"duplicate {key} {_show(c)}")
             else:
                 canon.append(c)
         networks[key] = tuple(canon)
@@ -290,7 +335,7 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
 
     def memory(where: str, value: Any) -> int | None:
         if isinstance(value, bool) or not isinstance(value, str | int | float):
-            bad(where, f"must be bytes or a size like '8GB', got {value!r}")
+            bad(where, f"must be bytes or a size like '8GB', got {_show(value)}")
             return None
         try:
             return parse_memory(value)
@@ -333,7 +378,7 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
     rules = _parse_rules(doc.get("rules", []), bad)
 
     if issues:
-        raise InvalidGridError(issues, source=source)
+        raise _capped(issues, source)
     assert isinstance(name, str)
     grid = Grid(
         name=name,
@@ -358,17 +403,86 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         toml_text=text,
         skipped_algorithms=tuple(skipped),
     )
-    for combo in grid.combinations():
-        values = grid._values(combo, 0)
-        if values["tasks"] < 1 and any(grid.exclusion(a, values) is None for a in algorithms):
-            bad(
-                "percent_tasks",
-                f"{combo['percent_tasks']} % of {combo['robots']} robots is less than one task;"
-                " remove the value or exclude the combination with a rule",
+    if max_trials is not None:  # before anything walks the trials
+        count, exact = grid.count_trials(max_trials)
+        if count > max_trials:
+            raise InvalidGridError(
+                [Issue("$", _too_many(grid, count, exact, max_trials))], source=source
             )
+    _check_trials(grid, bad)
     if issues:
-        raise InvalidGridError(issues, source=source)
+        raise _capped(issues, source)
     return grid
+
+
+def _capped(issues: list[Issue], source: str) -> InvalidGridError:
+    """The error listing the first :data:`MAX_ISSUES` issues and counting the rest."""
+    if len(issues) <= MAX_ISSUES:
+        return InvalidGridError(issues, source=source)
+    return InvalidGridError(
+        issues[:MAX_ISSUES], source=source, more=f"... and {len(issues) - MAX_ISSUES} more"
+    )
+
+
+def _plural(count: int, noun: str, nouns: str | None = None) -> str:
+    return f"{count:,} {noun if count == 1 else nouns or noun + 's'}"
+
+
+def _too_many(grid: Grid, count: int, exact: bool, limit: int) -> str:
+    nets = sum(len(grid.networks(t)) for t in grid.topologies)
+    dims = [
+        _plural(len(grid.robots), "robot size"),
+        _plural(len(grid.percent_tasks), "percent value"),
+        _plural(len(grid.compositions), "composition"),
+        _plural(grid.instances, "instance"),
+        _plural(len(grid.algorithms), "algorithm"),
+        _plural(nets, "topology and network condition", "topologies and network conditions"),
+    ]
+    size = f"{count:,} trials" if exact else f"up to {count:,} trials"
+    return (
+        f"the grid has {size} ({' x '.join(dims)}), more than the limit of {limit:,}: "
+        "make it smaller, or raise the limit (--max-trials N or none)"
+    )
+
+
+def _check_trials(grid: Grid, bad: Any) -> None:
+    """Report every trial parameter that would only fail when the trial runs: a combination
+    of less than one task, a topology the collective size cannot have. Each (robots,
+    percent) pair and each topology is reported once. (Each value was checked on its own
+    already: sizes, service types and compositions are within the generator's ranges.)"""
+    from fractions import Fraction
+
+    comps = grid.compositions
+
+    def runs(n: int, p: int | float, s: int, k: int) -> bool:
+        combo = {"robots": n, "percent_tasks": p, "service_types": s, "services_per_robot": k}
+        values = grid._values(combo, 0)
+        return any(grid.exclusion(a, values) is None for a in grid.algorithms)
+
+    sizes = set(grid.robots)
+    if grid.rules:  # the sizes some trial runs with
+        sizes = {n for n in grid.robots for p in grid.percent_tasks for s, k in comps
+                 if runs(n, p, s, k)}  # fmt: skip
+    for p in grid.percent_tasks:
+        f = Fraction(str(p))
+        for n in grid.robots:
+            # floor(n * p / 100) < 1, in integers (the grid may have a million such pairs)
+            if n * f.numerator < 100 * f.denominator and (
+                not grid.rules or any(runs(n, p, s, k) for s, k in comps)
+            ):
+                bad(
+                    "percent_tasks",
+                    f"{p} % of {n} robots is less than one task;"
+                    " remove the value or exclude the combination with a rule",
+                )
+    for i, spec in enumerate(grid.topologies):
+        where = "topology" if len(grid.topologies) == 1 else f"topology[{i}]"
+        for n in sorted(sizes):
+            try:
+                check_topology_size(spec, n)
+            except TopologyError as exc:
+                bad(where, f"{exc} (robots = {n}); remove the size or the topology")
+                break
 
 
 def _unknown_fields(prefix: str, table: dict[str, Any], valid: set[str], bad: Any) -> None:
@@ -464,7 +578,7 @@ def _parse_condition(where: str, field_name: str, cond: Any, bad: Any) -> Any:
             return None
         for k, v in cond.items():
             if isinstance(v, bool) or not isinstance(v, int | float):
-                bad(f"{where}.{k}", f"must be a number, got {v!r}")
+                bad(f"{where}.{k}", f"must be a number, got {_show(v)}")
                 return None
         return ("bounds", tuple(sorted(cond.items())))
     if isinstance(cond, list):
@@ -475,7 +589,7 @@ def _parse_condition(where: str, field_name: str, cond: Any, bad: Any) -> Any:
             if isinstance(cond, int | float) and not isinstance(cond, bool)
             else cond
         )
-    bad(where, f"must be a value, a list of values or a bounds table, got {cond!r}")
+    bad(where, f"must be a value, a list of values or a bounds table, got {_show(cond)}")
     return None
 
 

@@ -26,6 +26,7 @@ __all__ = [
     "TOPOLOGY_NAMES",
     "Topology",
     "bfs_distances",
+    "check_topology_size",
     "check_topology_spec",
     "geometric_adjacency",
     "geometric_pairs",
@@ -369,6 +370,24 @@ def check_topology_spec(spec: object) -> tuple[str, tuple[float, ...]]:
     return name, (k, p)
 
 
+def check_topology_size(spec: str, n: int) -> None:
+    """Raise :class:`TopologyError` when a collective of ``n`` robots cannot have the topology
+    ``spec`` (checked by :func:`check_topology_spec`): ``small-world:K,P`` needs ``K < n``.
+
+    Examples
+    --------
+    >>> check_topology_size("small-world:30,0.1", 10)
+    Traceback (most recent call last):
+    ...
+    coalform.errors.TopologyError: topology 'small-world:30,0.1': K must be below ... got 30
+    """
+    name, args = check_topology_spec(spec)
+    if name == "small-world" and int(args[0]) >= n:
+        raise TopologyError(
+            f"topology {spec!r}: K must be below the number of robots ({n}), got {int(args[0])}"
+        )
+
+
 def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) -> Topology:
     """Build a topology from a spec string (checked by :func:`check_topology_spec`).
 
@@ -412,10 +431,7 @@ def parse_topology(spec: str, n: int, rng: np.random.Generator | None = None) ->
         return Topology(n, f"geometric:{radius:g}", g, pos, radius)
     k, p = int(args[0]), args[1]
     canonical = f"small-world:{k},{p:g}"
-    if k >= n:
-        raise TopologyError(
-            f"topology {spec!r}: K must be below the number of robots ({n}), got {k}"
-        )
+    check_topology_size(spec, n)
     seed = int(rng.integers(0, 2**31 - 1))
     try:
         g = nx.connected_watts_strogatz_graph(n, k, p, tries=100, seed=seed)
