@@ -3,7 +3,7 @@
 Exit status: 0 solved (the allocation is valid according to the independent checker), 1 an
 infeasible allocation or an algorithm error, 2 bad input or usage (file, field and reason on
 stderr, never a traceback), 3 the time or memory limit reached, 4 the algorithm does not apply
-to the problem.
+to the problem; a signal ends a command with 130 (SIGINT, Ctrl-C) or 143 (SIGTERM).
 
 Every command imports what it needs when it runs, so ``coalform --help`` loads neither numpy
 nor scipy. Every file written goes through :mod:`coalform.output`.

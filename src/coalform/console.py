@@ -17,6 +17,7 @@ if TYPE_CHECKING:
 __all__ = [
     "EXIT_CODES_HELP",
     "EXIT_ERROR",
+    "EXIT_INTERRUPTED",
     "EXIT_LIMIT",
     "EXIT_NOT_APPLICABLE",
     "EXIT_OK",
@@ -39,10 +40,14 @@ EXIT_LIMIT = 3
 """The time or memory limit was reached."""
 EXIT_NOT_APPLICABLE = 4
 """The algorithm does not apply to the problem."""
+EXIT_INTERRUPTED = 130
+"""Interrupted (SIGINT, Ctrl-C): 128 + 2, as shells report it. SIGTERM ends a run with 143
+(128 + 15); neither leaves a partial output file (outputs are renamed into place whole)."""
 
 EXIT_CODES_HELP = (
     "Exit status: 0 solved (the allocation is valid), 1 infeasible allocation or algorithm "
-    "error, 2 bad input or usage, 3 time or memory limit reached, 4 algorithm not applicable."
+    "error, 2 bad input or usage, 3 time or memory limit reached, 4 algorithm not applicable; "
+    "130 interrupted (Ctrl-C, SIGINT), 143 terminated (SIGTERM)."
 )
 
 

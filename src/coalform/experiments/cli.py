@@ -11,10 +11,10 @@ from typing import Annotated, Any
 
 import typer
 
+from coalform.console import EXIT_INTERRUPTED, plural, workers_option
 from coalform.console import err as _err
 from coalform.console import fail as _fail
 from coalform.console import out as _out
-from coalform.console import plural, workers_option
 
 MAX_RETRIES = 100
 """The most retries ``--retries`` accepts."""
@@ -120,7 +120,7 @@ def run(
     except CoalformError as exc:
         _fail(str(exc))
     except KeyboardInterrupt:
-        _fail("interrupted: rerun the same command to resume", code=130)
+        _fail("interrupted: rerun the same command to resume", code=EXIT_INTERRUPTED)
     statuses = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_status.items())) or "none"
     where = summary.scheduler or plural(summary.workers or 0, "local worker")
     _err.print(

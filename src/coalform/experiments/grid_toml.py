@@ -580,7 +580,14 @@ def _parse_condition(where: str, field_name: str, cond: Any, bad: Any) -> Any:
             if isinstance(v, bool) or not isinstance(v, int | float):
                 bad(f"{where}.{k}", f"must be a number, got {_show(v)}")
                 return None
+            if isinstance(v, float) and not math.isfinite(v):
+                bad(f"{where}.{k}", f"must be a finite number, got {v}")
+                return None
         return ("bounds", tuple(sorted(cond.items())))
+    values = cond if isinstance(cond, list) else [cond]
+    if any(isinstance(v, float) and not math.isfinite(v) for v in values):
+        bad(where, f"must hold finite numbers only, got {_show(cond)}")
+        return None
     if isinstance(cond, list):
         return ("in", tuple(_plain_number(v) if isinstance(v, int | float) else v for v in cond))
     if isinstance(cond, bool | int | float | str):
