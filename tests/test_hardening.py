@@ -7,6 +7,7 @@ import hashlib
 import json
 import math
 import os
+import signal
 import socket
 import sqlite3
 import stat
@@ -1295,6 +1296,9 @@ def test_validation_output_is_bounded(tmp_path: Path) -> None:
         ({"base_seed": str(2**63)}, "base_seed: must be an integer in 0..2**63-1"),
         ({"robots": "[" * 5000 + "]" * 5000}, "nested too deeply"),
         ({"robots": "[" * 300 + "]" * 300}, "robots[0]: must be an integer, got [[[["),
+        ({"channel": '"delay=0-99999999999999999999"'}, "channel: delay must be at most"),
+        ({"failures": '"crash=0.5,rejoin=9223372036854775808"'}, "failures: rejoin must be in"),
+        ({"radio": '"latency=1e308s"'}, "radio: latency must be in 0..3600 s"),
     ],
 )  # fmt: skip
 def test_grid_values_that_could_never_run_are_refused_before_any_trial(
@@ -1323,3 +1327,27 @@ def test_a_grid_time_limit_of_a_month_runs(tmp_path: Path) -> None:
     with ResultStore.open_readonly(db) as store:
         frame = store.frame()
     assert list(frame["status"]) == ["ok"] and list(frame["time_limit_s"]) == [720 * 3600.0]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_ends_solve_with_its_documented_status(
+    tmp_path: Path, sig: signal.Signals
+) -> None:
+    problem = tmp_path / "big.json"
+    save_problem(generate(3000, 30, 5, 2, seed=1), problem)
+    out = tmp_path / "a.json"
+    out.write_text("previous")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "coalform.cli", "solve", str(problem), "-a", "sda-sco",
+         "--time-limit", "120", "--allocation-out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    time.sleep(3)
+    proc.send_signal(sig)
+    stdout, stderr = proc.communicate(timeout=60)
+    # 130 or 143 as a shell shows them: Python exits 130 on SIGINT (killed by it, -2, if it
+    # came before the interpreter was up), SIGTERM kills the process (-15)
+    expected = {130, -signal.SIGINT} if sig == signal.SIGINT else {-signal.SIGTERM}
+    assert proc.returncode in expected, (proc.returncode, stderr)
+    assert "Traceback" not in stdout + stderr
+    assert out.read_text() == "previous" and listing(tmp_path) == ["a.json", "big.json"]
