@@ -395,7 +395,8 @@ NON_FINITE = [math.nan, math.inf, -math.inf]
 
 def toml_value(value: Any) -> str:
     """``value`` as TOML text (``nan`` and ``inf`` included; a str is taken as raw TOML when it
-    starts with ``[`` or ``{``, which is how deep nesting gets in)."""
+    starts with ``[`` or ``{`` or is all digits: how deep nesting and 5,000-digit integers get
+    in)."""
     if isinstance(value, bool):
         return "true" if value else "false"
     if isinstance(value, float):
@@ -409,7 +410,8 @@ def toml_value(value: Any) -> str:
     if isinstance(value, int):
         return str(value)
     if isinstance(value, str):
-        return value if value[:1] in "[{" else json.dumps(value)
+        raw = value[:1] in "[{" or value.isdigit()  # deep nesting, an integer too long for int()
+        return value if raw else json.dumps(value)
     if isinstance(value, list):
         return "[" + ", ".join(toml_value(v) for v in value) + "]"
     if isinstance(value, dict):
@@ -421,7 +423,7 @@ grid_number = st.one_of(
     st.sampled_from(NON_FINITE),
     huge_ints,
     st.floats(allow_nan=True, allow_infinity=True),
-    st.sampled_from([0, -1, 1, 0.5, 1e-300, 1e300, "10min", "8GB", "", "nan"]),
+    st.sampled_from([0, -1, 1, 0.5, 1e-300, 1e300, "10min", "8GB", "", "nan", "9" * 5000]),
     st.sampled_from(DEPTHS).map(lambda d: deep_text(min(d, 5_000))),  # tomllib's own limit
 )
 """A value for a numeric grid key: non-finite, huge, tiny, of the wrong type, or deep."""

@@ -1295,6 +1295,7 @@ def test_validation_output_is_bounded(tmp_path: Path) -> None:
         ({"percent_tasks": "[inf]"}, "percent_tasks[0]: must be a finite number, got inf"),
         ({"base_seed": str(2**63)}, "base_seed: must be an integer in 0..2**63-1"),
         ({"robots": "[" * 5000 + "]" * 5000}, "nested too deeply"),
+        ({"robots": "[" + "9" * 5000 + "]"}, "not TOML this program accepts: Exceeds the limit"),
         ({"robots": "[" * 300 + "]" * 300}, "robots[0]: must be an integer, got [[[["),
         ({"channel": '"delay=0-99999999999999999999"'}, "channel: delay must be at most"),
         ({"failures": '"crash=0.5,rejoin=9223372036854775808"'}, "failures: rejoin must be in"),

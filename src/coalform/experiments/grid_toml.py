@@ -156,6 +156,11 @@ def parse_grid(
         raise InvalidGridError(
             [Issue("$", "not TOML this program accepts: nested too deeply")], source=source
         ) from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise InvalidGridError(
+            [Issue("$", f"not TOML this program accepts: {str(exc).split(';')[0]}")],
+            source=source,
+        ) from None
     try:
         return _parse(doc, text=text, source=source, base_dir=base_dir, max_trials=max_trials)
     except RecursionError:  # a value nested deeper than any check can walk
