@@ -492,7 +492,7 @@ def test_hostile_grid_numbers(ws: Workspace, text: str) -> None:
     else:  # accepted: every number the trials carry is finite and within its range
         grid = load_grid(path)
         trials = grid.trials()
-        assert 0 < len(trials) <= MAX_TRIALS
+        assert len(trials) <= MAX_TRIALS  # a rule may exclude every trial: 0 is a grid, too
         for t in trials:
             assert 1 <= t.robots <= MAX_ROBOTS and 0 < t.percent_tasks <= 100 and t.tasks >= 1
             assert 1 <= t.services_per_robot <= t.service_types <= 1000
