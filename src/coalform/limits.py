@@ -65,12 +65,15 @@ def parse_memory(text: str | int | float) -> int:
     (4000000000, 536870912, 1000)
     """
     if isinstance(text, int | float):
-        amount = float(text)
+        # an int past a double's range is just too large (float() would overflow)
+        amount = float(text) if abs(text) < 1e300 else (math.inf if text > 0 else -math.inf)
     else:
         match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([A-Za-z]*)\s*", text)
         if not match or match.group(2).upper() not in _UNITS:
             raise ValueError(f"memory size {text!r}: use a number with B, KB, MB, GB, MiB, GiB...")
         amount = float(match.group(1)) * _UNITS[match.group(2).upper()]
+    if amount <= 0:
+        raise ValueError(f"memory size {text!r} must be positive")
     if not math.isfinite(amount) or amount > MAX_MEMORY:
         raise ValueError(f"memory size {text!r} is too large: at most {MAX_MEMORY} bytes (1 EiB)")
     value = int(amount)
