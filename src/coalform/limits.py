@@ -65,8 +65,10 @@ def parse_memory(text: str | int | float) -> int:
     (4000000000, 536870912, 1000)
     """
     if isinstance(text, int | float):
-        # an int past a double's range is just too large (float() would overflow)
-        amount = float(text) if abs(text) < 1e300 else (math.inf if text > 0 else -math.inf)
+        try:
+            amount = float(text)
+        except OverflowError:  # an int past a double's range
+            amount = math.inf if text > 0 else -math.inf
     else:
         match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([A-Za-z]*)\s*", text)
         if not match or match.group(2).upper() not in _UNITS:

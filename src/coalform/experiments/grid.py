@@ -112,7 +112,10 @@ def parse_duration(value: str | int | float) -> float:
     if isinstance(value, bool):
         raise ValueError("must be a number of seconds or a string like '10min'")
     if isinstance(value, int | float):
-        seconds = float(value) if abs(value) < 1e300 else (math.inf if value > 0 else -math.inf)
+        try:
+            seconds = float(value)
+        except OverflowError:  # an int past a double's range
+            seconds = math.inf if value > 0 else -math.inf
     else:
         match = re.fullmatch(r"\s*([0-9]*\.?[0-9]+)\s*([A-Za-z]*)\s*", value)
         if not match or match.group(2).lower() not in _DURATION_UNITS:
