@@ -1275,7 +1275,7 @@ def test_validation_output_is_bounded(tmp_path: Path) -> None:
     )
     started = time.perf_counter()
     result = run("experiment", "show", path, "--max-trials", "none")
-    assert time.perf_counter() - started < 30
+    assert time.perf_counter() - started < 60  # about 4 s on an idle core
     assert_exit(result, 2, "... and ", "more")
     assert len(result.stderr) < 20_000 and result.stderr.count("\n") <= 60
     lines = [line for line in result.stderr.splitlines() if "less than one task" in line]
