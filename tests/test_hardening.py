@@ -840,8 +840,12 @@ def test_long_waits_are_made_in_chunks(monkeypatch: pytest.MonkeyPatch) -> None:
     [
         ("--channel", "delay=0-99999999999999999999", "channel: delay must be at most"),
         ("--channel", "rate=" + "9" * 5000, "(5000 digits) is too large"),
-        ("--channel", "loss=0.1,burst=1e400", "channel: burst (mean burst length in rounds)"),
-        ("--failures", "crash=0.5,rejoin=9223372036854775808", "failures: rejoin must be in"),
+        (
+            "--channel",
+            "loss=0.1,burst=1e400",
+            "channel: burst must be at most 1,000,000,000 rounds",
+        ),
+        ("--failures", "crash=0.5,rejoin=9223372036854775808", "failures: rejoin must be at most"),
         ("--failures", "crash=0.5,at=0-99999999999999999999", "failures: at must be at most"),
         ("--radio", "latency=1e308s", "radio: latency must be in 0..3600 s"),
         ("--radio", "rate=1e-300bps", "radio: rate must be in 1..1e+15 bit/s"),
@@ -1301,7 +1305,7 @@ def test_validation_output_is_bounded(tmp_path: Path) -> None:
         ({"memory_limit": "1" + "0" * 400}, "memory_limit: memory size 1000"),
         ({"time_limit": "1" + "0" * 400}, "time_limit: 1000"),
         ({"optimum_time_limit": "-1" + "0" * 400}, "optimum_time_limit: -1000"),
-        ({"failures": '"crash=0.5,rejoin=9223372036854775808"'}, "failures: rejoin must be in"),
+        ({"failures": '"crash=0.5,rejoin=9223372036854775808"'}, "rejoin must be at most"),
         ({"radio": '"latency=1e308s"'}, "radio: latency must be in 0..3600 s"),
     ],
 )  # fmt: skip

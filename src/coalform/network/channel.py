@@ -69,10 +69,13 @@ class ChannelSpec:
         if not 0.0 <= self.loss < 1.0:
             raise InvalidParameterError(f"channel: loss must be in [0, 1), got {self.loss}")
         if self.burst is not None:
-            if not 1.0 <= self.burst <= MAX_ROUNDS:
+            if not self.burst >= 1.0:
                 raise InvalidParameterError(
-                    "channel: burst (mean burst length in rounds) must be in "
-                    f"1..{MAX_ROUNDS:,}, got {self.burst}"
+                    f"channel: burst (mean burst length in rounds) must be >= 1, got {self.burst}"
+                )
+            if self.burst > MAX_ROUNDS:
+                raise InvalidParameterError(
+                    f"channel: burst must be at most {MAX_ROUNDS:,} rounds, got {self.burst}"
                 )
             if self.loss / (self.burst * (1.0 - self.loss)) > 1.0:
                 raise InvalidParameterError(
@@ -86,9 +89,11 @@ class ChannelSpec:
             raise InvalidParameterError(
                 f"channel: delay must be at most {MAX_ROUNDS:,} rounds, got {a}-{b}"
             )
-        if self.rate is not None and not 0 < self.rate <= MAX_RATE:
+        if self.rate is not None and self.rate <= 0:
+            raise InvalidParameterError(f"channel: rate must be > 0 bytes, got {self.rate}")
+        if self.rate is not None and self.rate > MAX_RATE:
             raise InvalidParameterError(
-                f"channel: rate must be in 1..{MAX_RATE:,} bytes per round, got {self.rate}"
+                f"channel: rate must be at most {MAX_RATE:,} bytes per round, got {self.rate}"
             )
 
     @property

@@ -58,9 +58,11 @@ class FailureSpec:
             raise InvalidParameterError(
                 f"failures: at must be at most round {MAX_ROUNDS:,}, got {self.at[0]}-{self.at[1]}"
             )
-        if self.rejoin is not None and not 1 <= self.rejoin <= MAX_ROUNDS:
+        if self.rejoin is not None and self.rejoin < 1:
+            raise InvalidParameterError(f"failures: rejoin must be >= 1 round, got {self.rejoin}")
+        if self.rejoin is not None and self.rejoin > MAX_ROUNDS:
             raise InvalidParameterError(
-                f"failures: rejoin must be in 1..{MAX_ROUNDS:,} rounds, got {self.rejoin}"
+                f"failures: rejoin must be at most {MAX_ROUNDS:,} rounds, got {self.rejoin}"
             )
 
     @property
