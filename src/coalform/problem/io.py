@@ -568,7 +568,8 @@ def problem_from_dict(doc: Any, *, source: str | None = None) -> Problem:
     if "format" not in doc:
         issues.append(Issue("format", f"missing; expected {FORMAT!r}"))
     elif fmt != FORMAT:
-        issues.append(Issue("format", f"expected {FORMAT!r}, got {fmt!r}"))
+        shown = repr(fmt) if len(repr(fmt)) <= 60 else repr(fmt)[:57] + "..."  # bounded
+        issues.append(Issue("format", f"expected {FORMAT!r}, got {shown}"))
     S = doc.get("service_types")
     if "service_types" not in doc:
         issues.append(Issue("service_types", "missing"))
