@@ -3,7 +3,7 @@
 Exit status: 0 solved (the allocation is valid according to the independent checker), 1 an
 infeasible allocation or an algorithm error, 2 bad input or usage (file, field and reason on
 stderr, never a traceback), 3 the time or memory limit reached, 4 the algorithm does not apply
-to the problem.
+to the problem; a signal ends a command with 130 (SIGINT, Ctrl-C) or 143 (SIGTERM).
 
 Every command imports what it needs when it runs, so ``coalform --help`` loads neither numpy
 nor scipy. Every file written goes through :mod:`coalform.output`.
@@ -311,7 +311,14 @@ def solve(
     ] = False,
     allocation_out: Annotated[
         str | None,
-        typer.Option("--allocation-out", metavar="FILE", help="Also write the allocation JSON."),
+        typer.Option(
+            "--allocation-out",
+            metavar="FILE",
+            help=(
+                "Also write the allocation (JSON; Parquet for FILE.parquet), only when the run "
+                "ends ok (exit 0): any other run leaves FILE as it was."
+            ),
+        ),
     ] = None,
     allocation_format: Annotated[
         str, typer.Option("--allocation-format", metavar="FORM", help=_ALLOCATION_FORMAT_HELP)
@@ -359,7 +366,15 @@ def solve(
     if outcome.status.value == "error" and outcome.message.startswith("TopologyError: "):
         # --topology is input, too (the child's traceback, if any, is not for the user)
         fail(outcome.message.removeprefix("TopologyError: ").splitlines()[0])
-    if alloc_path is not None:
+    status = exit_status(outcome)
+    if alloc_path is not None and status != EXIT_OK:
+        # a run that did not end ok has no allocation to give: an existing file keeps its own
+        err.print(
+            f"--allocation-out: {alloc_path} not written: the run ended {outcome.status.value}",
+            markup=False,
+            soft_wrap=True,
+        )
+    elif alloc_path is not None:
         from coalform.allocation import Allocation, dump_allocation
 
         form = "parquet" if alloc_path.lower().endswith(".parquet") else allocation_format
@@ -372,7 +387,7 @@ def solve(
         _print_outcome_json(outcome, problem, allocation_format)
     else:
         _print_outcome(outcome)
-    raise typer.Exit(exit_status(outcome))
+    raise typer.Exit(status)
 
 
 def _print_outcome_json(outcome: Any, problem: Any, form: str) -> None:
