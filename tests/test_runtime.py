@@ -11,9 +11,13 @@ import pytest
 
 
 def _registered_in_a_fresh_process() -> list[str]:
-    """What a fresh interpreter's registry lists (built-ins and installed entry points), not
-    the algorithms other test modules registered in this one."""
-    code = "from coalform.algorithms.registry import available; print(' '.join(available()))"
+    """The built-in algorithms a fresh interpreter's registry lists, not the algorithms other
+    test modules registered in this one. Installed plugins are left out: their first run is
+    theirs to keep free of imports (``Algorithm.lazy_imports``), not a property of coalform."""
+    code = (
+        "from coalform.algorithms.registry import _BUILTIN, available;"
+        " print(' '.join(n for n in available() if n in _BUILTIN))"
+    )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return proc.stdout.split()
 
