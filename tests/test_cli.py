@@ -217,3 +217,18 @@ def test_the_installed_command_exits_2_without_traceback(tmp_path: Path) -> None
     assert "Traceback" not in proc.stderr
     assert f"{bad}: 3 problem(s) found" in proc.stderr
     assert "service_types: missing" in proc.stderr
+
+
+def test_solve_takes_a_network_seed_apart_from_the_run_seed(mission: Path) -> None:
+    def failed(*extra: str) -> list[int]:
+        args = ["solve", mission, "-a", "sda-m", "--failures", "crash=0.1,at=0-2", "--json"]
+        result = run(*args, *extra)
+        assert result.exit_code == 0, result.stderr
+        return json.loads(result.stdout)["failed_robots"]
+
+    default = failed("--seed", "4")
+    assert failed("--seed", "4", "--network-seed", "4") == default  # default: the run seed
+    assert failed("--seed", "9", "--network-seed", "4") == default  # the crashes follow it
+    assert failed("--seed", "4", "--network-seed", "5") != default
+    assert len(default) == 6  # floor(0.1 x 60 + 1/2)
+    assert_bad_input(run("solve", mission, "--network-seed", "-1"), "--network-seed: must be")

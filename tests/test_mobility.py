@@ -41,7 +41,9 @@ runs pin ``transport=end-to-end``, the transport they were recorded with (custod
 the default on multi-hop networks since, sends other messages). The ``rachna`` and
 ``rachna-dt`` entries were re-recorded, the engine unchanged, when the auction's recovery
 changed (salary answers to offers not taken, the jump rebid, the roll call at once;
-``coalform.algorithms.rachna``)."""
+``coalform.algorithms.rachna``). ``network_time_s`` alone was re-recorded (issue 23) when the
+radio model stopped charging messages between agents on one robot as a transmission (every
+other field reproduced exactly before it was)."""
 
 R = AgentKind.ROBOT
 PING = message_type("ping", R, R, fields={"x": "int"})

@@ -22,7 +22,7 @@ from coalform.allocation import Allocation, check
 from coalform.errors import InvalidParameterError
 from coalform.network import AgentKind, Engine, Topology, message_type, parse_topology
 from coalform.network.channel import ChannelSpec, GilbertElliott, parse_channel
-from coalform.network.failures import FailureSchedule, FailureSpec, parse_failures
+from coalform.network.failures import FailureSchedule, FailureSpec, crash_count, parse_failures
 from coalform.network.mobility import MobilitySpec, Waypoint, parse_mobility
 from coalform.network.model import Network
 from coalform.network.radio import RadioSpec, parse_radio
@@ -469,6 +469,31 @@ def test_failure_schedule_draws() -> None:
         FailureSchedule.draw(FailureSpec(0.1), 10, rng)
 
 
+@pytest.mark.parametrize(
+    ("fraction", "n", "want"),
+    [
+        (0.05, 50, 3),  # 2.5: half up (the issue's case; round-half-even would give 2)
+        (0.05, 30, 2),  # 1.5 -> 2 (half-even would give 2 too)
+        (0.05, 70, 4),  # 3.5 -> 4
+        (0.01, 1000, 10),
+        (0.05, 1000, 50),
+        (0.285, 100, 29),  # 28.5 exactly in decimal; 28.499999999999996 in floating point
+        (0.145, 100, 15),  # 14.5 (14.499999999999998 in floating point)
+        (0.014, 100, 1),  # 1.4 -> 1
+        (0.016, 100, 2),  # 1.6 -> 2
+        (0.999, 3, 3),  # 2.997 -> 3
+        (0.0, 10, 0),
+        (1e-9, 10**6, 0),  # 0.001 -> 0
+    ],
+)
+def test_crash_count_rounds_half_up_on_the_decimal_fraction(
+    fraction: float, n: int, want: int
+) -> None:
+    assert crash_count(fraction, n) == want
+    s = FailureSchedule.draw(FailureSpec(fraction, at=(0, 0)), n, np.random.default_rng(0))
+    assert len(s.robots) == want
+
+
 def test_a_down_robot_neither_sends_nor_receives_until_it_rejoins() -> None:
     sched = FailureSchedule(
         3, np.array([1]), np.array([1]), np.array([3])
@@ -707,6 +732,80 @@ def test_network_time_follows_the_documented_formula() -> None:
     assert eng.stats().network_time_s == pytest.approx(
         t1 + 16 * 8 / 8000 + 0.002 + 16 * 8 / 8000 + 0.006
     )
+
+
+MS = RadioSpec(latency_s=0.002, rate_bps=8000.0)  # 1 byte per ms, 2 ms per transmission
+
+
+def radio_engine(topology: Topology, network: bool, *, m: int = 1, **kw: Any) -> Engine:
+    """An engine with the 1-byte-per-ms radio: on the perfect network (``network=False``) or
+    on a network model (a channel with the given ``kw``) over ``topology``."""
+    net = None
+    if network:
+        rng = np.random.default_rng(0)
+        net = Network(topology, channel_rng=rng, mobility_rng=np.random.default_rng(1), **kw)
+    n = topology.n
+    return Engine(n_robots=n, n_tasks=m, n_services=1, topology=topology, network=net, radio=MS)
+
+
+@pytest.mark.parametrize("network", [False, True], ids=["perfect", "network-model"])
+def test_radio_time_counts_custody_acknowledgements_by_hand(network: bool) -> None:
+    # one 16-byte ping from robot 0 to robot 3 on a 4-robot path, with custody transfer:
+    # 0 -> 1, ack 1 -> 0, 1 -> 2, ack 2 -> 1, 2 -> 3, ack 3 -> 2 (the destination's): six
+    # transmissions one after another, 6 x 2 ms; robot 0 transmits its 16 bytes (16 ms), the
+    # destination its 12-byte acknowledgement (relays are not charged: module docstring)
+    eng = radio_engine(path(4), network)
+    eng.send(PING, src=0, dst=3, fields={"x": 0}, hop_retries=3)
+    eng.deliver()
+    st = eng.stats()
+    assert st.network_time_s == pytest.approx(0.016 + 6 * 0.002)  # was 0.016 + 3 * 0.002
+    assert st.bytes == st.radio_bytes == 3 * 16 + 3 * 12
+    # one hop: data and acknowledgement, 2 x 2 ms; robot 1's ack (12 B) below robot 0's 16 B
+    eng.send(PING, src=0, dst=1, fields={"x": 0}, hop_retries=0)
+    eng.deliver()
+    assert eng.stats().network_time_s == pytest.approx(0.028 + 0.016 + 2 * 0.002)
+    # the destination's acknowledgements are its own transmissions: on the complete network
+    # robot 3 acknowledges three pings (36 B, the busiest) while each sender sends one (16 B)
+    eng = radio_engine(Topology(4), network)
+    eng.send(PING, src=[0, 1, 2], dst=3, fields={"x": 0}, hop_retries=1)
+    eng.deliver()
+    assert eng.stats().network_time_s == pytest.approx(0.036 + 2 * 0.002)
+    assert eng.stats().radio_bytes == 3 * 16 + 3 * 12
+
+
+@pytest.mark.parametrize("network", [False, True], ids=["perfect", "network-model"])
+def test_agents_on_one_robot_talk_off_the_air(network: bool) -> None:
+    # 2 robots, 2 task agents: task agent j on robot j. Robot 0 -> task 0 is 0 hops.
+    eng = radio_engine(Topology(2), network, m=2)
+    eng.send(TELL, src=0, dst=0, fields={"x": 1})
+    eng.deliver()
+    st = eng.stats()
+    assert (st.bytes, st.transmissions, st.radio_bytes) == (16, 1, 0)  # the paper's count kept
+    assert st.network_time_s == 0.0  # nothing on the air
+    eng.send(TELL, src=[0, 0], dst=[0, 1], fields={"x": 1}, hop_retries=3)
+    eng.deliver()
+    st = eng.stats()
+    assert (st.bytes, st.radio_bytes) == (16 + 32 + 12, 16 + 12)  # one hop, one ack
+    assert st.network_time_s == pytest.approx(0.016 + 2 * 0.002)  # robot 0 airs 16 B, not 32
+
+
+def test_radio_time_under_loss_is_every_attempt_and_acknowledgement() -> None:
+    # at an infinitely fast rate the round lasts its transmissions' latency: for one message
+    # with custody transfer, every attempt (its bytes / 16) and every acknowledgement (/ 12)
+    fast = RadioSpec(latency_s=0.001, rate_bps=1e15)
+    seen = set()
+    for seed in range(40):
+        rng, topo = np.random.default_rng(seed), path(6)
+        net = Network(topo, channel=ChannelSpec(loss=0.3), channel_rng=rng)
+        eng = Engine(n_robots=6, n_tasks=1, n_services=1, topology=topo, network=net, radio=fast)
+        eng.send(PING, src=0, dst=5, fields={"x": 0}, hop_retries=2)
+        eng.deliver()
+        st = eng.stats()
+        data, acks = st.bytes_by_type["ping"] // 16, st.bytes_by_type.get("custody-ack", 0) // 12
+        assert st.network_time_s == pytest.approx(0.001 * (data + acks), abs=1e-9)
+        assert st.radio_bytes == st.bytes
+        seen.add((data, acks))
+    assert len(seen) > 5  # resends and lost acknowledgements did happen
 
 
 def test_outcome_reports_the_network_fields() -> None:

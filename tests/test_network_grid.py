@@ -5,12 +5,16 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from coalform.algorithms import create
 from coalform.errors import InvalidGridError
 from coalform.experiments.grid import load_grid
 from coalform.experiments.grid_toml import parse_grid
+from coalform.problem import generate
+from coalform.solve import setup_run, solve
 
 BASE = [
     'name = "net"',
@@ -110,3 +114,39 @@ def test_a_network_trial_runs_and_stores_its_columns(tmp_path: Path) -> None:
     assert row["robots_failed"] == 3 and len(json.loads(row["failed_robots"])) == 3
     assert row["messages_lost"] > 0 and row["network_time_s"] > 0
     assert row["optimal_utility_survivors"] is not None
+    # radio_bytes: what went on the air, the messages between agents on one robot left out
+    assert 0 < row["radio_bytes"] <= row["communication_bytes"]
+    from coalform.experiments.store import ResultStore
+
+    with ResultStore(tmp_path / "r.db") as store:
+        store.record(row)
+        frame = store.frame()
+        out = store.export(tmp_path / "r.csv")
+    assert frame["radio_bytes"].tolist() == [row["radio_bytes"]]
+    assert "radio_bytes" in out.read_text().splitlines()[0].split(",")
+
+
+def test_radio_bytes_leave_out_the_messages_between_agents_on_one_robot() -> None:
+    # recount independently, from every batch the engine counts: the bytes of unicasts whose
+    # sender and receiver share a host robot are in communication_bytes, not in radio_bytes
+    p = generate(30, 20, 2, 1, seed=3)
+    total_off = 0
+    for name in ("rachna", "sda-m", "service-flow"):
+        engine, rng = setup_run(p, seed=1)
+        off = [0]
+
+        def count(batch: Any, tx: Any, engine: Any = engine, off: list[int] = off) -> None:
+            if batch.scope == "unicast":
+                src = engine.host(batch.type.sender, batch.src)
+                dst = engine.host(batch.type.receiver, batch.dst)
+                size = batch.type.fixed_size + batch.counts * batch.type.item_size
+                off[0] += int((size * tx)[src == dst].sum())
+
+        engine.observe(count)
+        create(name).run(p, engine=engine, rng=rng)
+        st = engine.stats()
+        assert st.radio_bytes == st.bytes - off[0], name
+        total_off += off[0]
+        out = solve(p, name, seed=1)
+        assert (out.communication_bytes, out.radio_bytes) == (st.bytes, st.radio_bytes)
+    assert total_off > 0  # agents did talk on one robot

@@ -258,6 +258,15 @@ def solve(
         ),
     ] = "optimal",
     seed: Annotated[int, typer.Option(metavar="SEED", help="Seed of the run, 0..2**63-1.")] = 0,
+    network_seed: Annotated[
+        int | None,
+        typer.Option(
+            "--network-seed",
+            metavar="SEED",
+            help="Seed of the network's draws (who crashes when, how robots move), "
+            "0..2**63-1; default: --seed.",
+        ),
+    ] = None,
     param: Annotated[
         list[str] | None,
         typer.Option(
@@ -329,6 +338,8 @@ def solve(
     if allocation_format not in FORMS:
         fail(f"--allocation-format: expected one of {', '.join(FORMS)}, got {allocation_format!r}")
     check_seed_option(seed)
+    if network_seed is not None:
+        check_seed_option(network_seed, "--network-seed")
     limit_s = parse_time_limit(time_limit)
     mem = parse_memory_limit(memory_limit)
     params = _parse_params(param or [])
@@ -351,6 +362,7 @@ def solve(
             failures=failures,
             mobility=mobility,
             radio=radio,
+            network_seed=network_seed,
             time_limit=limit_s,
             memory_limit=mem,
         )

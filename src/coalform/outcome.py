@@ -53,7 +53,9 @@ class Outcome:
 
     ``runtime_s`` is the sequential simulation wall time (what the paper measured);
     ``critical_path_s`` estimates the time a collective computing in parallel would need.
-    ``communication_bytes`` counts every transmission (each hop of a relayed message).
+    ``communication_bytes`` counts every transmission (each hop of a relayed message; a
+    message between two agents on one robot once: the paper's count); ``radio_bytes`` is what
+    went on the air (the same without the messages between agents on one robot).
     ``extras`` holds the algorithm-specific values of :attr:`RunResult.extras
     <coalform.algorithms.base.RunResult.extras>` (JSON-compatible: see :func:`json_extras`;
     documented per algorithm in its docstring).
@@ -100,6 +102,7 @@ class Outcome:
     failures: str = "none"
     mobility: str = "none"
     radio: str = "latency=2ms,rate=250kbps"
+    radio_bytes: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", Status(self.status))
@@ -282,6 +285,7 @@ RESULT_COLUMNS: tuple[tuple[str, str], ...] = (
     ("critical_path_s", "real"),
     ("network_time_s", "real"),
     ("communication_bytes", "int"),
+    ("radio_bytes", "int"),
     ("messages", "int"),
     ("messages_lost", "int"),
     ("transmissions", "int"),

@@ -447,6 +447,7 @@ def solve(
         "critical_path_s": stats.critical_path_s,
         "network_time_s": stats.network_time_s,
         "communication_bytes": stats.bytes,
+        "radio_bytes": stats.radio_bytes,
         "messages": stats.messages,
         "messages_lost": stats.messages_lost,
         "transmissions": stats.transmissions,

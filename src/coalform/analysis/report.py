@@ -615,13 +615,19 @@ MEASURES: dict[str, str] = {
     "critical_path_s": "an estimate of the wall time of a collective computing in parallel: "
     "each phase's time scaled by the busiest agent's share of the work, summed over rounds",
     "network_time_s": "the time a real collective's radio would need for the run's messages: "
-    "per round, the busiest robot's bytes at the link rate plus the longest route's per-hop "
-    "latency, summed over the rounds (docs/network.md, radio time; default 2 ms per hop, "
-    "250 kbit/s)",
-    "communication": "total size of every transmission in MB (10^6 bytes), from one size model: "
-    "12-byte header, 4 bytes per integer, 8 per float, 1 per boolean, lists 4 bytes plus their "
-    "records; a unicast costs one transmission per hop (see Methods, message-size model, and "
-    "docs/architecture.md)",
+    "per round, the busiest robot's bytes on the air at the link rate (its own messages, resends "
+    "and the acknowledgements it sends as a destination) plus the per-transmission latency of "
+    "the longest chain of transmissions along a route (every hop, and with custody transfer "
+    "every resend and acknowledgement), summed over the rounds (docs/network.md, radio time; "
+    "default 2 ms per transmission, 250 kbit/s)",
+    "communication": "total size of every transmission in MB (10^6 bytes), the paper's count "
+    "(communication_bytes), from one size model: 12-byte header, 4 bytes per integer, 8 per "
+    "float, 1 per boolean, lists 4 bytes plus their records; a unicast costs one transmission "
+    "per hop and at least one, so a message between two agents on one robot counts once (see "
+    "Methods, message-size model, and docs/architecture.md)",
+    "radio_bytes": "what goes on the air, in bytes: communication_bytes without the messages "
+    "between two agents hosted on one robot, which need no radio (docs/network.md, radio "
+    "time)",
     "percent utility": "the solution's utility as a percentage of the exact optimum of the same "
     "problem",
 }

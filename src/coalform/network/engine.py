@@ -7,7 +7,9 @@ round, agents *post* messages (vectorised batches: one call posts many messages 
 :class:`Inbox`. Counting happens at posting, with sizes from :mod:`coalform.network.message`:
 
 * a unicast travels ``max(1, hops)`` transmissions between the sender's and the receiver's host
-  nodes (one on the fully connected network); every hop is counted;
+  nodes (one on the fully connected network); every hop is counted; between two agents on one
+  robot (0 hops) it is counted once in ``bytes`` (the paper's count) and not at all in
+  ``radio_bytes`` (nothing goes on the air);
 * a ``neighbours`` broadcast (robots only) is one transmission heard by the sender's neighbours;
 * an ``all`` broadcast reaches every agent of the receiving kind: one transmission on the
   complete network, ``n`` (flooding) on any other topology;
@@ -101,7 +103,10 @@ class CommStats:
     """Communication and time counters of one run.
 
     ``bytes`` counts every transmission of every message (each hop of a relayed one, up to the
-    hop where a lost one was lost); ``bytes_by_kind`` splits it by the *sender's* agent kind;
+    hop where a lost one was lost; a message between two agents on one robot once: the
+    paper's count); ``radio_bytes`` is what went on the air: the same, but a message between
+    two agents on one robot costs nothing; ``bytes_by_kind`` splits ``bytes`` by the
+    *sender's* agent kind;
     ``rounds`` counts :meth:`Engine.deliver` calls; ``critical_path_s`` is the parallel-time
     estimate. ``messages_lost`` counts messages posted by an agent that was up but never
     delivered (lost on the channel, no route, receiver down, sender down while queued);
@@ -119,11 +124,13 @@ class CommStats:
     messages_by_type: Mapping[str, int]
     messages_lost: int = 0
     network_time_s: float = 0.0
+    radio_bytes: int = 0
 
 
 @dataclass
 class _Counters:
     bytes: int = 0
+    radio_bytes: int = 0
     messages: int = 0
     transmissions: int = 0
     bytes_by_kind: dict[str, int] = field(default_factory=lambda: defaultdict(int))
@@ -304,11 +311,14 @@ class Engine:
         src_node = self.host(mtype.sender, batch.src)
         dst_node = self.host(mtype.receiver, batch.dst)
         hops = self._topology.hops(src_node, dst_node)
-        tx = np.maximum(hops, 1)
-        self._count(batch, tx)
-        if hop_retries is not None:
+        self._count(batch, np.maximum(hops, 1), air=hops)
+        on_air = (hops > 0).astype(_I64)
+        latency = hops
+        if hop_retries is not None:  # one acknowledgement per hop, the destination's last
             self._count_hop_acks(src_node, dst_node, hops)
-        self._note_radio(src_node, batch, int(hops.max(initial=0)))
+            self._note_acks(dst_node, on_air)
+            latency = 2 * hops
+        self._note_radio(src_node, batch, int(latency.max(initial=0)), on_air)
         self._queue(batch, self._round)
 
     def broadcast(
@@ -461,12 +471,21 @@ class Engine:
         if len(idx) and (idx.min() < 0 or idx.max() >= self.sizes[kind]):
             raise ValueError(f"{name}: {kind.value} index out of range 0..{self.sizes[kind] - 1}")
 
-    def _count(self, batch: Batch, transmissions: NDArray[np.int64]) -> None:
+    def _count(
+        self,
+        batch: Batch,
+        transmissions: NDArray[np.int64],
+        *,
+        air: NDArray[np.int64] | None = None,
+    ) -> None:
+        """Count ``transmissions[k]`` copies of message ``k`` (the paper's count, at least one
+        per message); ``air[k]`` (default: the same) of them went on the air."""
         mtype = batch.type
         sizes = mtype.fixed_size + batch.counts * mtype.item_size
         total = int((sizes * transmissions).sum())
         c = self._c
         c.bytes += total
+        c.radio_bytes += total if air is None else int((sizes * air).sum())
         c.messages += len(batch)
         c.transmissions += int(transmissions.sum())
         c.bytes_by_kind[mtype.sender.value] += total
@@ -484,7 +503,13 @@ class Engine:
         if not len(has):
             return
         ack = self._make(CUSTODY_ACK, "unicast", dst_node[has], src_node[has], None, None, None)
-        self._count(ack, acks[has].astype(_I64))
+        self._count(ack, acks[has].astype(_I64))  # (only radio hops are acknowledged)
+
+    def _note_acks(self, dst_node: NDArray[np.int64], acks: NDArray[np.int64]) -> None:
+        """Remember the custody acknowledgements the destinations transmit this round
+        (``acks[k]`` of 12 bytes by robot ``dst_node[k]``), for the radio model."""
+        self._load_nodes.append(dst_node)
+        self._load_bytes.append(acks * CUSTODY_ACK.fixed_size)
 
     def _queue(self, batch: Batch, round: int) -> None:
         for when, delivered in self.channel.transmit(batch, round):
@@ -498,7 +523,8 @@ class Engine:
         times: NDArray[np.int64] | None = None,
     ) -> None:
         """Remember what each sender transmits this round (``times[k]`` copies of message
-        ``k``, default one), for the radio model."""
+        ``k`` on the air, default one) and the longest route's transmissions (``hops``), for
+        the radio model."""
         mtype = batch.type
         size = mtype.fixed_size + batch.counts * mtype.item_size
         self._load_nodes.append(src_node)
@@ -531,22 +557,31 @@ class Engine:
         src_node = self.host(mtype.sender, batch.src)
         ep = net.epoch()
         route = ep.topology
-        own: NDArray[np.int64] | None = None  # the sender's own copies (custody retries)
+        own: NDArray[np.int64] | None = None  # the sender's own copies on the air
+        air: NDArray[np.int64] | None = None
         if batch.scope == "unicast":
             dst_node = self.host(mtype.receiver, batch.dst)
             hops = route.hops(src_node, dst_node)
             hops = np.where(net.down[dst_node], -1, hops)
             no_route = hops < 0
+            radio = hops > 0  # (0 hops: two agents on one robot, nothing on the air)
             if hop_retries is None:
                 lost, tx = net.lose_unicast(src_node, np.maximum(hops, 0))
+                tx = np.where(no_route, 0, tx)
+                own = radio.astype(_I64)
+                latency = np.where(radio, tx, 0)
             else:  # (a message with no route was given 0 hops: no acknowledgement)
                 cus = net.custody_unicast(src_node, np.maximum(hops, 0), hop_retries)
-                lost, tx, own = cus.lost, cus.data, np.where(no_route, 0, cus.first)
+                lost, tx = cus.lost, np.where(no_route, 0, cus.data)
+                own = np.where(radio, cus.first, 0)
                 self._count_hop_acks(src_node, dst_node, cus.acks)
-            tx = np.where(no_route, 0, tx)
+                self._note_acks(dst_node, cus.last)
+                # every attempt and acknowledgement along the route, one after another
+                latency = np.where(radio, tx + cus.acks, 0)
+            air = np.where(radio, tx, 0)
             lost |= no_route
             reach = None
-            max_hops = int(tx.max(initial=0))  # with custody: the attempts along the route
+            max_hops = int(latency.max(initial=0))
         else:
             lost = net.lose_broadcast(src_node)
             if batch.scope == "neighbours" or route.complete:
@@ -562,7 +597,7 @@ class Engine:
             )
             flood = batch.scope == "all" and not route.complete
             max_hops = route.diameter_estimate() if flood else 1
-        self._count(batch, tx)
+        self._count(batch, tx, air=air)
         self._note_radio(src_node, batch, max_hops, own)
         sent = np.flatnonzero(~lost)
         self._c.messages_lost += k - len(sent)
@@ -716,4 +751,5 @@ class Engine:
             messages_by_type=dict(c.messages_by_type),
             messages_lost=c.messages_lost,
             network_time_s=self._network_time + self._open_round_time(),
+            radio_bytes=c.radio_bytes,
         )

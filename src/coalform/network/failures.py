@@ -1,8 +1,10 @@
 """Robots that crash (and optionally rejoin): the spec, and the schedule drawn from a run's
 ``failures`` stream, independently of the algorithm (every algorithm faces the same failures).
 
-Spec grammar: ``crash=F[,at=A-B][,rejoin=T]`` (``none`` for no failures). ``round(F * n)``
-robots (half up) crash, each at a round uniform in ``[A, B]``; with ``rejoin=T`` each comes back
+Spec grammar: ``crash=F[,at=A-B][,rejoin=T]`` (``none`` for no failures).
+:func:`crash_count` robots crash: ``floor(F n + 1/2)``, ``F n`` rounded half up, computed exactly
+on the decimal ``F`` (``0.05 x 50 = 2.5`` gives 3, ``0.285 x 100 = 28.5`` gives 29), each at a
+round uniform in ``[A, B]``; with ``rejoin=T`` each comes back
 ``T`` rounds after its crash (a temporary disconnection). A crashed robot is *down* from the
 start of its crash round: it sends nothing and receives nothing, nor do the agents it hosts.
 
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,7 +28,7 @@ from numpy.typing import NDArray
 from coalform.errors import InvalidParameterError
 from coalform.network.channel import parse_float, parse_int, parse_pairs, parse_range
 
-__all__ = ["FailureSchedule", "FailureSpec", "default_window", "parse_failures"]
+__all__ = ["FailureSchedule", "FailureSpec", "crash_count", "default_window", "parse_failures"]
 
 
 @dataclass(frozen=True)
@@ -106,6 +109,21 @@ def default_window(lossless_rounds: int) -> tuple[int, int]:
     return 0, max(0, math.ceil(lossless_rounds / 2) - 1)
 
 
+def crash_count(fraction: float, n: int) -> int:
+    """How many of ``n`` robots crash at ``crash=fraction``: ``floor(F n + 1/2)``, the
+    product rounded half up, computed exactly on ``F`` as written in decimal (its shortest
+    repr), so that a product ending in .5 in decimal rounds up even where floating point
+    multiplication falls just below (``0.285 * 100`` is ``28.499999999999996``).
+
+    Examples
+    --------
+    >>> crash_count(0.05, 50), crash_count(0.285, 100), crash_count(0.05, 1000)
+    (3, 29, 50)
+    """
+    exact = Fraction(repr(float(fraction))) * n
+    return min(n, math.floor(exact + Fraction(1, 2)))
+
+
 @dataclass(frozen=True, eq=False)
 class FailureSchedule:
     """Which robots go down when: ``robots`` (sorted ids 0..n-1), ``crash_round`` and
@@ -145,7 +163,7 @@ class FailureSchedule:
             raise InvalidParameterError(
                 "failures: no crash window: give at=A-B or the lossless run's rounds"
             )
-        k = min(n, math.floor(spec.crash * n + 0.5))
+        k = crash_count(spec.crash, n)
         order = rng.permutation(n)
         u = rng.random(n)  # drawn for every robot: the chosen ones' draws do not depend on k
         robots = np.sort(order[:k]).astype(np.int64)

@@ -58,13 +58,17 @@ class NetworkEpoch:
 class Custody:
     """What unicasts relayed with custody transfer did (:meth:`Network.custody_unicast`), per
     message: ``lost``; ``data`` transmissions of the message (every attempt at every hop it
-    reached: also its latency in hops for the radio model); ``acks`` hop acknowledgements
-    transmitted; ``first`` the sender's own attempts (the first hop's)."""
+    reached); ``acks`` hop acknowledgements transmitted; ``first`` the sender's own attempts
+    (the first hop's); ``last`` the acknowledgements the destination transmitted (the last
+    hop's; 0 when the message was lost before it). For the radio model the message's latency
+    is ``data + acks`` transmissions (every attempt and every acknowledgement, one after
+    another along the route)."""
 
     lost: NDArray[np.bool_]
     data: NDArray[np.int64]
     acks: NDArray[np.int64]
     first: NDArray[np.int64]
+    last: NDArray[np.int64]
 
 
 class _Links:
@@ -308,7 +312,9 @@ class Network:
         h = np.asarray(hops, dtype=_I64)
         k = len(h)
         data = np.maximum(h, 1).astype(_I64)
-        out = Custody(np.zeros(k, dtype=bool), data, h.copy(), np.ones(k, _I64))
+        out = Custody(
+            np.zeros(k, dtype=bool), data, h.copy(), np.ones(k, _I64), (h >= 1).astype(_I64)
+        )
         p = self.channel.loss
         radio = np.flatnonzero(h >= 1)
         if p == 0 or not len(radio):
@@ -340,6 +346,8 @@ class Network:
         out.data[radio] = np.add.reduceat(np.where(counted, tries, 0), starts)
         out.acks[radio] = np.add.reduceat(np.where(counted, late + acked, 0), starts)
         out.first[radio] = tries[starts]
+        ends = starts + hr - 1
+        out.last[radio] = np.where(counted[ends], late[ends] + acked[ends], 0)
         return out
 
     def lose_broadcast(self, src_node: NDArray[np.int64]) -> NDArray[np.bool_]:

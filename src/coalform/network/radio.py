@@ -10,13 +10,16 @@ it sends, plus the latency of the longest route used in it::
     t_round = max_i(8 * bytes_i / rate) + latency * max_hops
     network_time_s = sum of t_round over the run's rounds
 
-``bytes_i`` is what robot ``i`` transmits itself in the round (the messages of every agent it
-hosts; relaying is not attributed to the relays; with custody transfer, the sender's own copies
-on the first hop); ``max_hops`` is the largest hop count of a unicast transmitted in the round
-(with custody transfer: its attempts along the route), 1 for a single-hop broadcast, and for a
-flood (an ``all``
-broadcast on a multi-hop network) the network's double-sweep diameter estimate. A round where
-nothing is transmitted takes no time.
+``bytes_i`` is what robot ``i`` transmits itself in the round: the messages of every agent it
+hosts that go on the air (with custody transfer, its own copies on the first hop) and the
+custody acknowledgements it sends as a message's destination; relaying, and the relays'
+acknowledgements, are not attributed to the relays; a message between two agents on one robot
+goes on no air. ``max_hops`` is the largest number of transmissions one after another along a
+route in the round: a unicast's hops (with custody transfer, every attempt and every
+acknowledgement along the route, the destination's included: ``2 h`` over ``h`` hops on the
+perfect network), 1 for a single-hop broadcast, and for a flood (an ``all`` broadcast on a
+multi-hop network) the network's double-sweep diameter estimate. A round where nothing is
+transmitted takes no time.
 """
 
 from __future__ import annotations
