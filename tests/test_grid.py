@@ -10,6 +10,7 @@ import textwrap
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 import pytest
 from hypothesis import given
@@ -460,3 +461,104 @@ def test_parse_duration_refuses_more_than_a_year() -> None:
     for bad in (1e300, "400d", MAX_TIME_LIMIT_S * 2):
         with pytest.raises(ValueError, match="longer than a year"):
             parse_duration(bad)
+
+
+@register
+class _Transported(Algorithm):
+    """Stands in for an algorithm taking ``transport=raw|reliable`` (never run here)."""
+
+    name = "test-grid-transported"
+    summary = "assigns nothing"
+    source = "coalform"
+
+    @dataclass(frozen=True)
+    class Params:
+        transport: Literal["raw", "reliable"] = "raw"
+        x: int = 0
+
+    def run(self, problem, *, engine, rng):  # type: ignore[no-untyped-def]
+        return RunResult(Allocation.empty(problem.n_robots))
+
+
+TRANSPORT_GRID = """
+    name = "t"
+    robots = [10]
+    percent_tasks = [50]
+    compositions = [[1, 1]]
+    channel = ["none", "loss=0.1"]
+    time_limit = "1min"
+    {transport}
+    [[algorithms]]
+    name = "test-grid-transported"
+    label = "tt"
+    params = {{ x = 2 }}
+    [[algorithms]]
+    name = "test-grid-transported"
+    label = "fixed"
+    params = {{ transport = "reliable" }}
+    [[algorithms]]
+    name = "test-grid-stand-in"
+"""
+
+
+def test_the_transport_key_adds_reliable_variants_and_leaves_raw_trials_as_they_were(
+    tmp_path: Path,
+) -> None:
+    plain = load_grid(write(tmp_path, TRANSPORT_GRID.format(transport=""), "a.toml")).trials()
+    both = load_grid(
+        write(tmp_path, TRANSPORT_GRID.format(transport='transport = ["raw", "reliable"]'))
+    )
+    assert both.transports == ("raw", "reliable")
+    trials = both.trials()
+    assert Counter(t.algorithm for t in trials) == {
+        "tt": 2,
+        "tt+reliable": 2,
+        "fixed": 2,  # sets its transport itself: run once, as given
+        "test-grid-stand-in": 2,  # takes no transport: run once
+    }
+    # the raw trials are exactly those of the grid without the key (keys, seeds, hashes)
+    raw = [t for t in trials if not t.algorithm.endswith("+reliable")]
+    assert [(t.key, t.spec_hash, t.run_seed) for t in raw] == [
+        (t.key, t.spec_hash, t.run_seed) for t in plain
+    ]
+    by_key = {t.key: t for t in trials}
+    for t in trials:
+        if t.algorithm == "tt+reliable":
+            twin = by_key[t.key.replace("tt+reliable|", "tt|")]
+            assert dict(t.params) == {"x": 2, "transport": "reliable"}
+            assert (t.run_seed, t.network_seed, t.seed) == (
+                twin.run_seed,
+                twin.network_seed,
+                twin.seed,
+            )
+            assert t.spec_hash != twin.spec_hash
+    only = load_grid(write(tmp_path, TRANSPORT_GRID.format(transport='transport = "reliable"')))
+    assert {t.algorithm for t in only.trials()} == {"tt+reliable", "fixed", "test-grid-stand-in"}
+
+
+@pytest.mark.parametrize(
+    ("line", "field"),
+    [
+        ('transport = "tcp"', "transport"),
+        ('transport = ["raw", "raw"]', "transport[1]"),
+        ("transport = []", "transport"),
+        ("network_base_seed = -1", "network_base_seed"),
+    ],
+)
+def test_bad_transport_and_network_seed_keys(tmp_path: Path, line: str, field: str) -> None:
+    with pytest.raises(InvalidGridError) as info:
+        load_grid(write(tmp_path, TRANSPORT_GRID.format(transport=line)))
+    assert field in {i.path for i in info.value.issues}
+
+
+def test_network_base_seed_redraws_the_network_only(tmp_path: Path) -> None:
+    a = load_grid(write(tmp_path, TRANSPORT_GRID.format(transport=""), "a.toml")).trials()
+    b = load_grid(write(tmp_path, TRANSPORT_GRID.format(transport="network_base_seed = 7")))
+    for s, t in zip(a, b.trials(), strict=True):
+        assert (s.key, s.seed, s.run_seed, s.topology_seed) == (
+            t.key,
+            t.seed,
+            t.run_seed,
+            t.topology_seed,
+        )
+        assert s.network_seed != t.network_seed

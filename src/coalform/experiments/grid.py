@@ -19,8 +19,9 @@ on the order in which trials are scheduled.
 Network conditions (``channel``, ``failures``, ``mobility``, ``radio``; see docs/network.md)
 are dimensions too. A trial on a condition other than the default adds it to its key and to its
 run seed (the defaults leave keys, seeds and spec hashes exactly as they were); its *network
-seed* (who crashes when, how robots move) is ``derive_seed(base_seed, robots, percent_tasks,
-service_types, services_per_robot, instance, "network", topology)``, shared by every algorithm
+seed* (who crashes when, how robots move) is ``derive_seed(network_base_seed, robots,
+percent_tasks, service_types, services_per_robot, instance, "network", topology)``
+(``network_base_seed`` defaults to ``base_seed``), shared by every algorithm
 and every condition of an instance: a paired comparison, and nested crash sets across crash
 fractions. The default crash window (the first half of the algorithm's lossless run) comes from
 the algorithm's *lossless trial* on the instance, topology and radio (:meth:`Trial.reference`,
@@ -322,6 +323,10 @@ class Grid:
     mobilities: tuple[str, ...] = ("none",)
     radios: tuple[str, ...] = (DEFAULT_RADIO,)
     """The network conditions (canonical spec strings), dimensions of the grid."""
+    transports: tuple[str, ...] = ("raw",)
+    """The ``transport`` key (its variants are already among :attr:`algorithms`)."""
+    network_base_seed: int | None = None
+    """The base of the network seeds (None: :attr:`base_seed`)."""
 
     def networks(self, topology: str) -> list[dict[str, str]]:
         """Every combination of network conditions run on ``topology`` (mobility only on a
@@ -387,6 +392,7 @@ class Grid:
         True
         """
         out: list[Trial] = []
+        net_base = self.base_seed if self.network_base_seed is None else self.network_base_seed
         for combo in self.combinations():
             n, p = combo["robots"], combo["percent_tasks"]
             s, k = combo["service_types"], combo["services_per_robot"]
@@ -433,9 +439,7 @@ class Grid:
                                 ),
                                 optimum_time_limit_s=self.optimum_time_limit_s,
                                 plugins=self.plugins,
-                                network_seed=derive_seed(
-                                    self.base_seed, n, p, s, k, i, "network", topo
-                                ),
+                                network_seed=derive_seed(net_base, n, p, s, k, i, "network", topo),
                                 lossless_seed=derive_seed(
                                     self.base_seed, n, p, s, k, i, spec.name, *radio
                                 ),

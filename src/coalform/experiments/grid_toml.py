@@ -21,6 +21,8 @@ and ``[[algorithms]]`` is optional)::
     failures = "none"                    #   docs/network.md; each list is a dimension of the
     mobility = "none"                    #   grid; mobility applies to geometric topologies,
     radio = "latency=2ms,rate=250kbps"   #   other topologies run with mobility "none" only)
+    transport = ["raw", "reliable"]      # the algorithms' transport (default "raw"); see below
+    network_base_seed = 7                # seeds the network draws (default: base_seed)
     time_limit = "10min"                 # seconds, or "90s", "10min", "12h"
     memory_limit = "8GB"                 # bytes or "512MiB", "8GB"; optional
     optimum_time_limit = 60              # the MILP's limit (optimum, survivors' optimum)
@@ -37,6 +39,18 @@ and ``[[algorithms]]`` is optional)::
     when = { percent_tasks = 1 }         # ... and to trials matching this (default: all)
     require = { service_types = 1 }      # what such a trial must satisfy
     reason = "GRAPE has no services model"
+
+``transport`` (a name or a list of ``raw``, ``reliable``) is a dimension for the algorithms
+whose parameters take ``transport=raw|reliable`` (``grape``, ``grape-paper``, ``rachna``,
+``rachna-dt``, ``sda-sco``, ``sda-m``; :mod:`coalform.algorithms.transport`) and do not set it
+in their ``params``: each such entry runs once per value, ``raw`` as the entry itself (label,
+parameters, keys and seeds unchanged) and ``reliable`` as a variant labelled
+``<label>+reliable`` with ``transport = "reliable"`` added to its parameters (same run seeds:
+a paired comparison; rules naming the entry's name apply to both, rules naming the variant's
+label to it alone). Other algorithms run once, as given.
+
+``network_base_seed`` replaces ``base_seed`` in the network seeds (who crashes when, how
+robots move): another draw of the failures on the same problems and run seeds.
 
 Conditions map a trial field (``robots``, ``percent_tasks``, ``service_types``,
 ``services_per_robot``, ``tasks``, ``homogeneous``, ``instance``) to a value (equality), a list
@@ -90,6 +104,8 @@ _TOP_KEYS = {
     "failures",
     "mobility",
     "radio",
+    "transport",
+    "network_base_seed",
     "time_limit",
     "memory_limit",
     "optimum_time_limit",
@@ -164,6 +180,7 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         return value
 
     base_seed = integer("base_seed", 0, 0)
+    network_base_seed = integer("network_base_seed", base_seed, 0)
     instances = integer("instances", 1, 1)
 
     def number_list(
@@ -330,6 +347,8 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         plugins.append(plugin)
 
     algorithms, skipped = _parse_algorithms(doc.get("algorithms"), bad, duration, memory)
+    transports = _parse_transports(doc.get("transport", "raw"), bad)
+    algorithms = _transport_variants(algorithms, transports, bad)
     rules = _parse_rules(doc.get("rules", []), bad)
 
     if issues:
@@ -357,6 +376,8 @@ def _parse(doc: dict[str, Any], *, text: str, source: str, base_dir: Path) -> Gr
         source=source,
         toml_text=text,
         skipped_algorithms=tuple(skipped),
+        transports=transports,
+        network_base_seed=network_base_seed,
     )
     for combo in grid.combinations():
         values = grid._values(combo, 0)
@@ -451,6 +472,62 @@ def _parse_algorithms(
         )
         specs.append(AlgorithmSpec(name, label, typed, t, m))
     return specs, skipped
+
+
+def _parse_transports(raw: Any, bad: Any) -> tuple[str, ...]:
+    """The ``transport`` key: a name or a non-empty list of distinct names."""
+    from coalform.algorithms.transport import TRANSPORTS
+
+    values = [raw] if isinstance(raw, str) else raw
+    if not isinstance(values, list) or not values:
+        bad("transport", f"must be one of {', '.join(TRANSPORTS)} or a non-empty list of them")
+        return ("raw",)
+    out: list[str] = []
+    for i, v in enumerate(values):
+        where = "transport" if isinstance(raw, str) else f"transport[{i}]"
+        if v not in TRANSPORTS:
+            bad(where, f"must be one of {', '.join(TRANSPORTS)}, got {v!r}")
+        elif v in out:
+            bad(where, f"duplicate transport {v!r}")
+        else:
+            out.append(v)
+    return tuple(out) or ("raw",)
+
+
+def _transport_variants(
+    specs: list[AlgorithmSpec], transports: tuple[str, ...], bad: Any
+) -> list[AlgorithmSpec]:
+    """Each entry whose algorithm takes ``transport=raw|reliable`` (and does not set it) once
+    per transport: ``raw`` as given, the others as ``<label>+<transport>`` variants."""
+    from coalform.algorithms.registry import get
+
+    if transports == ("raw",):
+        return specs
+    out: list[AlgorithmSpec] = []
+    labels = {s.label for s in specs}
+    for spec in specs:
+        given = spec.params_dict
+        try:
+            takes = "transport" not in given and all(
+                get(spec.name).parse_params({**given, "transport": t}).transport == t
+                for t in transports
+            )
+        except CoalformError:
+            takes = False
+        if not takes:
+            out.append(spec)
+            continue
+        for t in transports:
+            if t == "raw":
+                out.append(spec)
+                continue
+            label = f"{spec.label}+{t}"
+            if label in labels:
+                bad("transport", f"the variant label {label!r} is already an entry's label")
+                continue
+            params = tuple(sorted((*spec.params, ("transport", t))))
+            out.append(dataclasses.replace(spec, label=label, params=params))
+    return out
 
 
 def _parse_condition(where: str, field_name: str, cond: Any, bad: Any) -> Any:
