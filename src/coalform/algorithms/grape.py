@@ -120,6 +120,8 @@ from numpy.typing import NDArray
 
 from coalform.algorithms.arrays import segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
+from coalform.algorithms.transport import DOC as TRANSPORT_DOC
+from coalform.algorithms.transport import Transport, check_transport, over
 from coalform.allocation import Allocation
 from coalform.network.engine import Batch, Engine, SharedItems
 from coalform.network.message import AgentKind, message_type
@@ -259,8 +261,10 @@ class GrapeParams:
         default=10,
         metadata={"doc": "rounds of silence before a neighbour is presumed failed; >= 1"},
     )
+    transport: Transport = field(default="raw", metadata={"doc": TRANSPORT_DOC})
 
     def __post_init__(self) -> None:
+        check_transport(self.transport)
         if self.recovery not in _RECOVERIES:
             raise ValueError(
                 f"recovery must be one of {', '.join(_RECOVERIES)}, got {self.recovery!r}"
@@ -304,6 +308,8 @@ class _GrapeRun(RunState[GrapeParams]):
     def __init__(
         self, problem: Problem, params: GrapeParams, *, engine: Engine, rng: np.random.Generator
     ) -> None:
+        # transport=reliable: the same protocol through the reliable-delivery layer
+        engine = over(engine, params.transport)
         super().__init__(problem, params, engine=engine, rng=rng)
         n, m = problem.n_robots, problem.n_tasks
         self.n, self.m = n, m

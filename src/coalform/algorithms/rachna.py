@@ -89,6 +89,8 @@ from coalform.algorithms.recovery import (
     roll_call,
     roll_call_tries,
 )
+from coalform.algorithms.transport import DOC as TRANSPORT_DOC
+from coalform.algorithms.transport import Transport, check_transport, over
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Batch, Engine
@@ -396,9 +398,11 @@ class RachnaParams:
     timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
     retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
     rebid: Rebid = field(default="double", metadata={"doc": _DOC_REBID})
+    transport: Transport = field(default="raw", metadata={"doc": TRANSPORT_DOC})
 
     def __post_init__(self) -> None:
         check_recovery(self.recovery, self.timeout, self.retries)
+        check_transport(self.transport)
         eps = self.eps_inc
         if eps is not None and not (math.isfinite(eps) and eps > 0):
             raise ValueError(f"eps_inc must be a finite number > 0, got {eps}")
@@ -535,6 +539,8 @@ class Auction(RunState[RachnaParams]):
         engine: Engine,
         rng: np.random.Generator,
     ) -> None:
+        # transport=reliable: the same protocol through the reliable-delivery layer
+        engine = over(engine, params.transport)
         super().__init__(problem, params, engine=engine, rng=rng)
         self.eps = params.eps_for(problem)
         check_eps("rachna", problem, self.eps)

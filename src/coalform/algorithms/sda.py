@@ -33,6 +33,8 @@ from coalform.algorithms.recovery import (
     roll_call,
     roll_call_tries,
 )
+from coalform.algorithms.transport import DOC as TRANSPORT_DOC
+from coalform.algorithms.transport import Transport, check_transport, over
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
@@ -293,10 +295,12 @@ class SdaParams:
     recovery: Recovery = field(default="retransmit", metadata={"doc": _DOC_RECOVERY})
     timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
     retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
+    transport: Transport = field(default="raw", metadata={"doc": TRANSPORT_DOC})
 
     def __post_init__(self) -> None:
         check_recovery(self.recovery, self.timeout, self.retries)
         eps = self.eps_dec
+        check_transport(self.transport)
         if isinstance(eps, bool) or not (
             isinstance(eps, int | float) and math.isfinite(eps) and eps > 0
         ):
@@ -374,6 +378,8 @@ class _SdaRun(RunState[SdaParams]):
     def __init__(
         self, problem: Problem, params: SdaParams, *, engine: Engine, rng: np.random.Generator
     ) -> None:
+        # transport=reliable: the same protocol through the reliable-delivery layer
+        engine = over(engine, params.transport)
         super().__init__(problem, params, engine=engine, rng=rng)
         self.n, self.m, self.S = problem.n_robots, problem.n_tasks, problem.service_types
         self.trace: list[dict[str, Any]] | None = [] if params.trace else None

@@ -16,6 +16,12 @@ summarises the successful trials, as the paper's tables do: median ``percent_uti
 :func:`network_viability` judges each such cell by the viability criteria, percent utility taken
 against the survivors' optimum, and :func:`viability_by_level` says per loss and crash level
 which algorithms still meet all four in every panel where they ran.
+
+Transport (``transport = raw | reliable``, :mod:`coalform.algorithms.transport`): a grid's
+reliable variants are algorithms of their own (``<label>+reliable``), so every table and figure
+counts them; :func:`transport_comparison` pairs each with its raw entry (same registry name,
+same parameters but ``transport``) and says per loss and crash level how much of the raw
+protocol's loss-induced utility drop the reliable transport wins back.
 """
 
 from __future__ import annotations
@@ -35,6 +41,8 @@ __all__ = [
     "network_cells",
     "network_frame",
     "network_viability",
+    "transport_comparison",
+    "transport_display",
     "viability_by_level",
 ]
 
@@ -382,3 +390,139 @@ def viability_detail(nviab: pd.DataFrame) -> pd.DataFrame:
 
 def _detail_label(label: str) -> str:
     return "percent utility (survivors)" if label == "percent utility" else label
+
+
+def _transport_of(params: Any) -> tuple[str, str]:
+    """``(transport, the other parameters as canonical JSON)`` of a trial's ``params`` (JSON
+    text or a mapping); ``raw`` when it sets none.
+
+    Examples
+    --------
+    >>> _transport_of('{"eps_inc": 1, "transport": "reliable"}'), _transport_of(None)
+    (('reliable', '{"eps_inc": 1}'), ('raw', '{}'))
+    """
+    import json
+
+    if isinstance(params, str):
+        try:
+            params = json.loads(params)
+        except ValueError:
+            params = {}
+    values = dict(params) if isinstance(params, dict) else {}
+    transport = values.pop("transport", "raw")
+    return str(transport), json.dumps(values, sort_keys=True)
+
+
+def transport_comparison(nframe: pd.DataFrame) -> pd.DataFrame:
+    """Raw against reliable transport, per paired algorithm and loss and crash level.
+
+    A reliable trial (``transport = "reliable"`` in its parameters) is paired with the raw
+    trials of the same registry name and the same other parameters; pairs are named by the raw
+    entry's label. Per pair and level: ``trials_raw`` / ``trials_reliable`` (applicable),
+    ``success_raw`` / ``success_reliable`` (%), and ``utility_raw`` / ``utility_reliable``, the
+    **mean** percent of the survivors' optimum over the applicable trials, an unsuccessful
+    trial counting 0 (a timeout gives nothing); ``drop`` is the raw protocol's loss-induced
+    drop, ``utility_raw`` at loss 0 and the same crash level minus ``utility_raw``, and
+    ``explained`` the share of it the reliable transport wins back, ``(utility_reliable -
+    utility_raw) / drop`` (NaN at loss 0 or where the drop is under 0.5 points). Empty when the
+    frame has no reliable trial (or no ``registry_name`` and ``params`` columns).
+
+    Examples
+    --------
+    >>> df = pd.DataFrame({"algorithm": ["a", "a", "a+reliable", "a+reliable"],
+    ...     "registry_name": "a", "params": ["{}"] * 2 + ['{"transport": "reliable"}'] * 2,
+    ...     "loss": [0.0, 0.1, 0.0, 0.1], "crash": 0.0,
+    ...     "status": "ok", "success": True, "percent_utility_survivors": [100.0, 40, 100, 85]})
+    >>> row = transport_comparison(df).iloc[1]
+    >>> row.algorithm, float(row.utility_raw), float(row.utility_reliable), float(row.explained)
+    ('a', 40.0, 85.0, 0.75)
+    """
+    columns = [
+        "algorithm",
+        "reliable_label",
+        "loss",
+        "crash",
+        "trials_raw",
+        "trials_reliable",
+        "success_raw",
+        "success_reliable",
+        "utility_raw",
+        "utility_reliable",
+        "drop",
+        "explained",
+    ]
+    if not {"registry_name", "params"} <= set(nframe.columns) or nframe.empty:
+        return pd.DataFrame(columns=columns)
+    df = nframe[nframe["status"] != "not_applicable"].copy()
+    parsed = [_transport_of(p) for p in df["params"]]
+    df["_transport"] = [t for t, _ in parsed]
+    df["_pair"] = [f"{r}\n{rest}" for r, (_, rest) in zip(df["registry_name"], parsed, strict=True)]
+    pus = pd.to_numeric(df["percent_utility_survivors"], errors="coerce").fillna(0.0)
+    df["_value"] = np.where(df["success"].astype(bool), pus, 0.0)
+    rows: list[dict[str, Any]] = []
+    for _, grp in df.groupby("_pair", sort=True):
+        raw, rel = grp[grp["_transport"] == "raw"], grp[grp["_transport"] == "reliable"]
+        if raw.empty or rel.empty:
+            continue
+        raw_label, rel_label = str(raw["algorithm"].iloc[0]), str(rel["algorithm"].iloc[0])
+        base = raw[raw["loss"] == 0.0].groupby("crash")["_value"].mean()
+        levels = sorted(set(zip(grp["loss"], grp["crash"], strict=True)))
+        for loss, crash in levels:
+            a = raw[(raw["loss"] == loss) & (raw["crash"] == crash)]
+            b = rel[(rel["loss"] == loss) & (rel["crash"] == crash)]
+            if a.empty or b.empty:
+                continue
+            u_a, u_b = float(a["_value"].mean()), float(b["_value"].mean())
+            drop = float(base.get(crash, np.nan)) - u_a if loss > 0 else float("nan")
+            share = (u_b - u_a) / drop if loss > 0 and drop >= 0.5 else float("nan")
+            rows.append(
+                {
+                    "algorithm": raw_label,
+                    "reliable_label": rel_label,
+                    "loss": float(loss),
+                    "crash": float(crash),
+                    "trials_raw": len(a),
+                    "trials_reliable": len(b),
+                    "success_raw": 100.0 * float(a["success"].astype(bool).mean()),
+                    "success_reliable": 100.0 * float(b["success"].astype(bool).mean()),
+                    "utility_raw": u_a,
+                    "utility_reliable": u_b,
+                    "drop": drop,
+                    "explained": share,
+                }
+            )
+    return pd.DataFrame(rows, columns=columns)
+
+
+def transport_display(comparison: pd.DataFrame) -> pd.DataFrame:
+    """:func:`transport_comparison` for people: one row per loss and crash level, one column
+    per algorithm, ``raw -> reliable`` mean percent of the survivors' optimum and, under loss,
+    the share of the raw drop won back.
+
+    Examples
+    --------
+    >>> c = pd.DataFrame({"algorithm": "a", "loss": [0.0, 0.1], "crash": 0.0,
+    ...     "utility_raw": [100.0, 40.0], "utility_reliable": [100.0, 85.0],
+    ...     "explained": [float("nan"), 0.75]})
+    >>> transport_display(c).to_dict("records")[1]
+    {'loss': '10 %', 'crash': '0 %', 'a': '40.0 → 85.0 % (75 % of the drop)'}
+    """
+    if comparison.empty:
+        return pd.DataFrame(columns=["loss", "crash"])
+    algs = list(dict.fromkeys(comparison["algorithm"]))
+    rows: list[dict[str, Any]] = []
+    for (loss, crash), grp in comparison.groupby(["loss", "crash"], sort=True):
+        loss_text, crash_text = level_label(float(loss), float(crash))
+        row: dict[str, Any] = {"loss": loss_text, "crash": crash_text}
+        for alg in algs:
+            mine = grp[grp["algorithm"] == alg]
+            if mine.empty:
+                row[alg] = "n/a"
+                continue
+            r = mine.iloc[0]
+            text = f"{r['utility_raw']:.1f} → {r['utility_reliable']:.1f} %"
+            if not np.isnan(float(r["explained"])):
+                text += f" ({100 * float(r['explained']):.0f} % of the drop)"
+            row[alg] = text
+        rows.append(row)
+    return pd.DataFrame(rows)

@@ -34,6 +34,8 @@ from coalform.analysis.networks import (
     network_cells,
     network_frame,
     network_viability,
+    transport_comparison,
+    transport_display,
     viability_by_level,
     viability_detail,
 )
@@ -726,6 +728,8 @@ class _Networks:
     """With the hidden ``_<algorithm>`` share columns."""
     detail: pd.DataFrame
     algorithms: tuple[str, ...]
+    transport: pd.DataFrame
+    """Raw against reliable transport (:func:`transport_comparison`; empty without pairs)."""
 
     @property
     def by_level_display(self) -> pd.DataFrame:
@@ -743,6 +747,7 @@ class _Networks:
             viability_by_level(nviab, algorithms),
             viability_detail(nviab),
             algorithms,
+            transport_comparison(nframe),
         )
 
 
@@ -825,8 +830,22 @@ def _network_context(net: _Networks, figs: Sequence[FigureFiles], th: Thresholds
         wrap=["panel"],
         filters=("algorithm", "panel", "loss", "crash"),
     )
+    transport = None
+    if len(net.transport):
+        shown = transport_display(net.transport)
+        transport = _table(
+            shown,
+            id="table-network-transport",
+            caption="Raw -> reliable transport: mean percent of the survivors' optimum over the "
+            "applicable trials of the level (an unsuccessful trial counts 0), and under loss the "
+            "share of the raw protocol's drop from loss 0 (same crash level) that the reliable "
+            "transport wins back",
+            wrap=[c for c in shown.columns if c not in ("loss", "crash")],
+            filters=("loss", "crash"),
+        )
     return {
         "panels": panels,
+        "transport": transport,
         "levels": level_table,
         "cells": cells_table,
         "detail": detail_table,
@@ -956,6 +975,8 @@ def build_report(
         named["network_cells"] = (net.cells, _network_cells_display(net.cells))
         named["network_viability"] = (net.viability, net.by_level_display)
         named["network_viability_cells"] = (net.viability, net.detail)
+        if len(net.transport):
+            named["network_transport"] = (net.transport, transport_display(net.transport))
     for name, (csv_form, md_form) in named.items():
         path = tables_dir / f"{name}.csv"
         _write_text(path, csv_form.to_csv(index=False))
