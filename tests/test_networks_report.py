@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from collections import Counter
 from pathlib import Path
 
@@ -19,14 +20,14 @@ from coalform.analysis.networks import (
 from coalform.analysis.report import build_report, load_results
 from coalform.analysis.stats import prepare
 from coalform.cli import app
-from coalform.experiments.grid import PROFILES, load_grid
+from coalform.experiments.grid import PROFILES, load_grid, profile_path
 from coalform.experiments.runner import run_experiment
 
 LOSS = ("none", "loss=0.01", "loss=0.05", "loss=0.1", "loss=0.2")
 CRASH = ("none", "crash=0.01", "crash=0.05")
 
 
-def test_robustness_profile_loads_and_expands_to_the_issue_grid() -> None:
+def test_robustness_profile_loads_and_expands_to_the_issue_grid(tmp_path: Path) -> None:
     assert "robustness" in PROFILES
     grid = load_grid("robustness")
     assert grid.robots == (1000,) and grid.percent_tasks == (10,)
@@ -38,19 +39,34 @@ def test_robustness_profile_loads_and_expands_to_the_issue_grid() -> None:
     conditions = 2 * len(LOSS) * len(CRASH)  # topologies x loss x crash
     counts = Counter((t.algorithm, t.service_types) for t in trials)
     per_cell = 10 * conditions
+    reduced = 2 * conditions  # the reliable variants: instances 0 and 1
     assert counts == {
         **{(a, 1): per_cell for a in ("grape", "grape-paper")},
+        **{(f"{a}+reliable", 1): reduced for a in ("grape", "grape-paper")},
         **{
             (a, s): per_cell
             for a in ("rachna", "rachna-dt", "sda-m", "service-flow")
             for s in (1, 10)
         },
+        **{
+            (f"{a}+reliable", s): reduced for a in ("rachna", "rachna-dt", "sda-m") for s in (1, 10)
+        },
     }
-    assert len(trials) == 10 * per_cell == 3000
+    assert len(trials) == 10 * per_cell + 8 * reduced == 3000 + 480
     assert len({t.key for t in trials}) == len(trials)
+    assert grid.transports == ("raw", "reliable")
+    # the raw trials are the profile's as before the transport key (keys, seeds, hashes)
+    for t in trials:
+        assert ("+reliable" in t.algorithm) == (dict(t.params).get("transport") == "reliable")
+    text = profile_path("robustness").read_text(encoding="utf-8")
+    (tmp_path / "raw.toml").write_text(re.sub(r"^transport = .*$", "", text, flags=re.M))
+    before = [(t.key, t.spec_hash, t.run_seed) for t in load_grid(tmp_path / "raw.toml").trials()]
+    assert before == [(t.key, t.spec_hash, t.run_seed) for t in trials if "+" not in t.algorithm]
     # SDA_SCO is in the grid only to be excluded, with the reason, at this size
     excluded = {label for label, _, _ in grid.excluded()}
-    assert excluded == {"sda-sco", "grape", "grape-paper"}
+    assert excluded == {"sda-sco", "grape", "grape-paper"} | {
+        f"{a}+reliable" for a in ("sda-sco", "grape", "grape-paper")
+    }
     # paired: one network seed per instance and topology, whatever the algorithm and levels
     seeds: dict[tuple[int, int, str], set[int]] = {}
     for t in trials:
@@ -64,7 +80,7 @@ def test_robustness_profile_loads_and_expands_to_the_issue_grid() -> None:
     for t in trials:
         assert t.seed == viability[(1000, 10, t.service_types, t.services_per_robot, t.instance)]
     # 10 s per trial, 20 s for GRAPE (its geometric:0.1 runs need 6-7 CPU-s: a margin for load)
-    limits = {(t.algorithm, t.time_limit_s) for t in trials}
+    limits = {(t.algorithm.removesuffix("+reliable"), t.time_limit_s) for t in trials}
     assert grid.time_limit_s == 10
     assert limits == {
         *((a, 20.0) for a in ("grape", "grape-paper")),
@@ -82,6 +98,7 @@ percent_tasks = [50]
 compositions = [[2, 1]]
 channel = ["none", "loss=0.1"]
 failures = ["none", "crash=0.2"]
+transport = ["raw", "reliable"]
 time_limit = "30s"
 optimum_time_limit = 10
 
@@ -100,7 +117,7 @@ def net_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
     (root / "net.toml").write_text(NET_GRID, encoding="utf-8")
     db = root / "results.db"
     summary = run_experiment(load_grid(root / "net.toml"), db, workers=2, progress=False)
-    assert summary.failed == 0 and summary.completed == 3 * 2 * 4
+    assert summary.failed == 0 and summary.completed == 5 * 2 * 4  # sda-m, rachna twice
     return db
 
 
@@ -158,8 +175,8 @@ def test_network_viability_levels_agree_with_the_trials(net_db: Path, net_report
             assert rec["value"] == pytest.approx(ok["pus"].min())
             assert (rec["verdict"] == "met") == bool((ok["pus"] > 95).all())
     summary = (net_report / "tables" / "network_viability.md").read_text(encoding="utf-8")
-    for alg in ("rachna", "sda-m", "service-flow"):
-        assert alg in summary.splitlines()[0]
+    for alg in ("rachna", "rachna+reliable", "sda-m", "sda-m+reliable", "service-flow"):
+        assert alg in summary.splitlines()[0]  # the viability table counts both transports
     # a level where every trial of an algorithm failed never counts as met
     whole = levels[levels["criterion"] == "all"]
     for rec in whole.to_dict("records"):
@@ -172,6 +189,34 @@ def test_network_viability_levels_agree_with_the_trials(net_db: Path, net_report
         ]
         if success["value"].iloc[0] < 100:
             assert rec["verdict"] != "met"
+
+
+def test_raw_against_reliable_transport(net_db: Path, net_report: Path) -> None:
+    page = (net_report / "index.html").read_text(encoding="utf-8")
+    assert 'id="table-network-transport"' in page and "Raw against reliable" in page
+    comp = pd.read_csv(net_report / "tables" / "network_transport.csv")
+    assert set(comp["algorithm"]) == {"rachna", "sda-m"}  # service-flow has no variant
+    assert set(comp["reliable_label"]) == {"rachna+reliable", "sda-m+reliable"}
+    assert len(comp) == 2 * 4 and (comp["trials_raw"] == 2).all()
+    # recomputed from the trials: the mean percent of the survivors' optimum, failures as 0
+    frame, _ = load_results(net_db)
+    df = prepare(frame)
+    value = pd.to_numeric(df["percent_utility_survivors"], errors="coerce").fillna(0.0)
+    df["v"] = value.where(df["success"], 0.0)
+    for rec in comp.to_dict("records"):
+        chan = "none" if rec["loss"] == 0 else f"loss={rec['loss']:g}"
+        fail = "none" if rec["crash"] == 0 else f"crash={rec['crash']:g}"
+        level = (df["channel"] == chan) & (df["failures"] == fail)
+        for label, col in ((rec["algorithm"], "raw"), (rec["reliable_label"], "reliable")):
+            want = df[level & (df["algorithm"] == label)]["v"].mean()
+            assert rec[f"utility_{col}"] == pytest.approx(want)
+        if rec["loss"] == 0 and rec["crash"] == 0:  # the perfect network: the same runs
+            assert rec["utility_raw"] == rec["utility_reliable"]
+        if rec["loss"] > 0 and rec["crash"] == 0:  # no crash: the lossless utility kept
+            lossless = comp[(comp["algorithm"] == rec["algorithm"]) & (comp["loss"] == 0)]
+            assert rec["utility_reliable"] == pytest.approx(
+                lossless[lossless["crash"] == 0]["utility_raw"].iloc[0]
+            )
 
 
 def test_timing_csv_puts_the_three_times_side_by_side(net_report: Path) -> None:
