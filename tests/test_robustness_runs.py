@@ -18,7 +18,9 @@ from coalform.testing import outcome_key
 PINS = Path(__file__).parent / "data" / "grape_fault_pins.json"
 """GRAPE outcomes (rows without timings, allocation) on multi-hop networks under loss, delay,
 crashes, rejoins and mobility, recorded at commit 5a97d11, before the silence watch used a
-link-indexed scratch instead of ``np.unique``/``np.isin`` per round."""
+link-indexed scratch instead of ``np.unique``/``np.isin`` per round. Re-digested (issue 23)
+when the row gained ``radio_bytes`` and ``param_transport``: every other field, the allocation
+and ``network_time_s`` checked equal to the outcomes the pinned digests were made from."""
 
 
 def _digest(out: Any) -> str:
