@@ -34,6 +34,8 @@ from coalform.analysis.networks import (
     network_cells,
     network_frame,
     network_viability,
+    transport_comparison,
+    transport_display,
     viability_by_level,
     viability_detail,
 )
@@ -617,13 +619,19 @@ MEASURES: dict[str, str] = {
     "critical_path_s": "an estimate of the wall time of a collective computing in parallel: "
     "each phase's time scaled by the busiest agent's share of the work, summed over rounds",
     "network_time_s": "the time a real collective's radio would need for the run's messages: "
-    "per round, the busiest robot's bytes at the link rate plus the longest route's per-hop "
-    "latency, summed over the rounds (docs/network.md, radio time; default 2 ms per hop, "
-    "250 kbit/s)",
-    "communication": "total size of every transmission in MB (10^6 bytes), from one size model: "
-    "12-byte header, 4 bytes per integer, 8 per float, 1 per boolean, lists 4 bytes plus their "
-    "records; a unicast costs one transmission per hop (see Methods, message-size model, and "
-    "docs/architecture.md)",
+    "per round, the busiest robot's bytes on the air at the link rate (its own messages, resends "
+    "and the acknowledgements it sends as a destination) plus the per-transmission latency of "
+    "the longest chain of transmissions along a route (every hop, and with custody transfer "
+    "every resend and acknowledgement), summed over the rounds (docs/network.md, radio time; "
+    "default 2 ms per transmission, 250 kbit/s)",
+    "communication": "total size of every transmission in MB (10^6 bytes), the paper's count "
+    "(communication_bytes), from one size model: 12-byte header, 4 bytes per integer, 8 per "
+    "float, 1 per boolean, lists 4 bytes plus their records; a unicast costs one transmission "
+    "per hop and at least one, so a message between two agents on one robot counts once (see "
+    "Methods, message-size model, and docs/architecture.md)",
+    "radio_bytes": "what goes on the air, in bytes: communication_bytes without the messages "
+    "between two agents hosted on one robot, which need no radio (docs/network.md, radio "
+    "time)",
     "percent utility": "the solution's utility as a percentage of the exact optimum of the same "
     "problem",
 }
@@ -722,6 +730,8 @@ class _Networks:
     """With the hidden ``_<algorithm>`` share columns."""
     detail: pd.DataFrame
     algorithms: tuple[str, ...]
+    transport: pd.DataFrame
+    """Raw against reliable transport (:func:`transport_comparison`; empty without pairs)."""
 
     @property
     def by_level_display(self) -> pd.DataFrame:
@@ -739,6 +749,7 @@ class _Networks:
             viability_by_level(nviab, algorithms),
             viability_detail(nviab),
             algorithms,
+            transport_comparison(nframe),
         )
 
 
@@ -821,8 +832,22 @@ def _network_context(net: _Networks, figs: Sequence[FigureFiles], th: Thresholds
         wrap=["panel"],
         filters=("algorithm", "panel", "loss", "crash"),
     )
+    transport = None
+    if len(net.transport):
+        shown = transport_display(net.transport)
+        transport = _table(
+            shown,
+            id="table-network-transport",
+            caption="Raw -> reliable transport: mean percent of the survivors' optimum over the "
+            "applicable trials of the level (an unsuccessful trial counts 0), and under loss the "
+            "share of the raw protocol's drop from loss 0 (same crash level) that the reliable "
+            "transport wins back",
+            wrap=[c for c in shown.columns if c not in ("loss", "crash")],
+            filters=("loss", "crash"),
+        )
     return {
         "panels": panels,
+        "transport": transport,
         "levels": level_table,
         "cells": cells_table,
         "detail": detail_table,
@@ -952,6 +977,8 @@ def build_report(
         named["network_cells"] = (net.cells, _network_cells_display(net.cells))
         named["network_viability"] = (net.viability, net.by_level_display)
         named["network_viability_cells"] = (net.viability, net.detail)
+        if len(net.transport):
+            named["network_transport"] = (net.transport, transport_display(net.transport))
     for name, (csv_form, md_form) in named.items():
         path = tables_dir / f"{name}.csv"
         _write_text(path, csv_form.to_csv(index=False))
