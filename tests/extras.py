@@ -14,7 +14,7 @@ from importlib.metadata import PackageNotFoundError, distribution
 #: extra -> (modules, ``dist:NAME`` distributions or ``exe:NAME`` programs it brings, and the
 #: command that installs it)
 EXTRAS: dict[str, tuple[tuple[str, ...], str]] = {
-    "docs": (("griffe", "mkdocs", "mkdocstrings"), "pip install '.[docs]'"),
+    "docs": (("griffe", "mkdocs", "mkdocstrings", "mathjax"), "pip install '.[docs]'"),
     "example": (("dist:coalform-greedy",), "pip install -e examples/coalform-greedy"),
     "browser": (("exe:chromium",), "apt-get install chromium"),
 }

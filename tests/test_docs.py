@@ -143,12 +143,12 @@ def test_formulas_are_math_not_code_spans() -> None:
     assert "$D_s = \\sum_j n_{j,s}$" in (DOCS / "service-flow.md").read_text(encoding="utf-8")
 
 
+@pytest.mark.extra("docs")
 def test_mathjax_is_served_from_the_docs_extra_not_a_cdn(tmp_path: Path) -> None:
     config = (ROOT / "mkdocs.yml").read_text(encoding="utf-8")
     assert "pymdownx.arithmatex" in config and "docs/hooks/mathjax.py" in config
     scripts = config.split("extra_javascript:", 1)[1].split("\n\n", 1)[0]
     assert "assets/mathjax/tex-chtml.js" in scripts and "://" not in scripts
-    pytest.importorskip("mathjax", reason="the docs extra (django-static-mathjax) is not installed")
     hook = _load("mathjax")
     out = hook.copy_mathjax(tmp_path)
     assert (out / "tex-chtml.js").stat().st_size > 100_000
