@@ -58,10 +58,20 @@ def _first_and_later(name: str, *, limited: bool = False, repeats: int = 3) -> l
     return runs
 
 
+SLACK_S = 0.010
+"""What the first run may take beyond the later runs' median however short they are: a fork's
+first touch of its pages and numpy's first calls cost a few ms, any import on the clock far more
+(scipy.sparse about 50 ms, scipy.optimize about 190 ms)."""
+
+
 def _ratio(runs: list[list[float]], column: int) -> float:
-    """The first run's figure over the median of the later runs'."""
+    """The first run's figure over the median of the later runs' (1.0 when it exceeds that
+    median by no more than :data:`SLACK_S`: runs of 1-5 ms are all noise at that scale)."""
     later = sorted(r[column] for r in runs[1:])
-    return runs[0][column] / max(later[len(later) // 2], 1e-9)
+    median = later[len(later) // 2]
+    if runs[0][column] - median <= SLACK_S:
+        return 1.0
+    return runs[0][column] / max(median, 1e-9)
 
 
 @pytest.mark.parametrize("name", _registered_in_a_fresh_process())
