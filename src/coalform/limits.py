@@ -243,6 +243,17 @@ that a call freed but the allocator keeps mapped would count towards the next ca
 
 
 def _serve(conn: Any) -> None:
+    """The reused child's process: :func:`_serve_calls`, with nothing escaping to
+    multiprocessing (which would print a traceback on stderr); the parent reads the closed pipe
+    as a child that died without a result."""
+    try:
+        _serve_calls(conn)
+    except BaseException:
+        os._exit(1)
+    os._exit(0)
+
+
+def _serve_calls(conn: Any) -> None:
     """The reused child: run ``(fn, args, kwargs, memory)`` calls from ``conn`` until EOF.
 
     Each report is followed by a flag: True when the child is fit for another call (no
