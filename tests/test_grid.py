@@ -562,3 +562,16 @@ def test_network_base_seed_redraws_the_network_only(tmp_path: Path) -> None:
             t.topology_seed,
         )
         assert s.network_seed != t.network_seed
+
+
+@pytest.mark.timeout(60)
+def test_a_huge_grid_whose_rules_exclude_every_trial_lists_none_at_once(tmp_path: Path) -> None:
+    """2**53 + 1 instances of one combination that a rule excludes: no trial, and no walk over
+    the instances (this hung `experiment show`)."""
+    path = tmp_path / "g.toml"
+    path.write_text(
+        'name = "g"\ninstances = 9007199254740993\nrobots = [6]\npercent_tasks = [50]\n'
+        'compositions = [[2, 1]]\ntime_limit = 30\n[[algorithms]]\nname = "service-flow"\n'
+        "[[rules]]\nrequire = {robots = [7]}\n"
+    )
+    assert load_grid(path).trials() == []

@@ -444,6 +444,8 @@ class Grid:
             )
             first = self._values(combo, 0)
             runs = {spec.label: self.exclusion(spec, first) is None for spec in self.algorithms}
+            if not per_instance and not any(runs.values()):
+                continue  # nothing runs in any instance: do not walk them (2**53 of them, say)
             for i in range(self.instances):
                 values = self._values(combo, i)
                 seed = derive_seed(self.base_seed, n, p, s, k, i)
