@@ -33,7 +33,23 @@ from coalform.console import (
     plural,
 )
 from coalform.errors import CoalformError
-from coalform.limits import MAX_TIME_LIMIT_S
+from coalform.options import (
+    DEFAULT_TIME_LIMIT,
+    MAX_SEED,  # noqa: F401 - re-exported: the seed bound of every command
+    ChannelOption,
+    FailuresOption,
+    MemoryLimitOption,
+    MobilityOption,
+    NetworkSeedOption,
+    RadioOption,
+    SeedOption,
+    TimeLimitOption,
+    TopologyOption,
+    check_seed_option,
+    parse_memory_limit,  # noqa: F401 - re-exported for the other commands
+    parse_time_limit,  # noqa: F401 - re-exported for the other commands
+    scenario_from_cli_options,
+)
 
 if TYPE_CHECKING:
     from coalform.outcome import Outcome
@@ -43,10 +59,6 @@ __all__ = ["app", "main"]
 CONTEXT = {"help_option_names": ["-h", "--help"], "max_content_width": 100}
 """Every command takes ``-h``; help is wrapped to the terminal, at most 100 columns."""
 
-MAX_SEED = 2**63 - 1
-"""Seeds are integers in ``0..MAX_SEED`` (they are stored as SQLite integers)."""
-DEFAULT_TIME_LIMIT = "3600"
-"""``solve``'s default time limit (seconds): no run goes on for ever by accident."""
 
 app = typer.Typer(
     name="coalform",
@@ -111,41 +123,6 @@ def _parse_params(pairs: list[str]) -> dict[str, str]:
         return parse_param_pairs(pairs)
     except InvalidParameterError as exc:
         fail(str(exc))
-
-
-def check_seed_option(seed: int, option: str = "--seed") -> int:
-    """A seed in ``0..MAX_SEED``, or exit 2."""
-    if not 0 <= seed <= MAX_SEED:
-        fail(f"{option}: must be an integer >= 0 and < 2**63, got {seed}")
-    return seed
-
-
-def parse_time_limit(text: str, option: str = "--time-limit") -> float | None:
-    """Seconds in ``(0, MAX_TIME_LIMIT_S]``, or None for ``none``; else exit 2."""
-    if text.strip().lower() in ("none", "off"):
-        return None
-    try:
-        value = float(text)
-    except ValueError:
-        fail(f"{option}: {text!r} is not a number of seconds (or 'none')")
-    if not math.isfinite(value) or not 0 < value <= MAX_TIME_LIMIT_S:
-        fail(
-            f"{option}: must be > 0 seconds and at most {MAX_TIME_LIMIT_S:.0f} (a year), "
-            f"got {text!r}; 'none' lifts the limit"
-        )
-    return value
-
-
-def parse_memory_limit(text: str | None, option: str = "--memory-limit") -> int | None:
-    """Bytes from ``4GB``, ``512MiB`` (at most 1 EiB), or None for ``none``; else exit 2."""
-    from coalform.limits import parse_memory
-
-    if text is None or text.strip().lower() in ("none", "off"):
-        return None
-    try:
-        return parse_memory(text)
-    except ValueError as exc:
-        fail(f"{option}: {exc}")
 
 
 def finite(value: float, option: str, *, low: float, high: float, low_open: bool) -> float:
@@ -236,10 +213,6 @@ _ALLOCATION_FORMAT_HELP = (
 
 
 _ALGORITHM_HELP = "Registered algorithm: " + ", ".join(available()) + "."
-_TOPOLOGY_HELP = (
-    "Network: complete, geometric:RADIUS (0 < RADIUS <= 1.414), grid, ring, path, "
-    "small-world:K,P (even K >= 2, 0 <= P <= 1)."
-)
 
 
 @app.command(epilog=EXIT_CODES_HELP)
@@ -257,16 +230,8 @@ def solve(
             autocompletion=_complete_algorithm,
         ),
     ] = "optimal",
-    seed: Annotated[int, typer.Option(metavar="SEED", help="Seed of the run, 0..2**63-1.")] = 0,
-    network_seed: Annotated[
-        int | None,
-        typer.Option(
-            "--network-seed",
-            metavar="SEED",
-            help="Seed of the network's draws (who crashes when, how robots move), "
-            "0..2**63-1; default: --seed.",
-        ),
-    ] = None,
+    seed: SeedOption = 0,
+    network_seed: NetworkSeedOption = None,
     param: Annotated[
         list[str] | None,
         typer.Option(
@@ -275,46 +240,13 @@ def solve(
             help="Algorithm parameter (repeat for several; `coalform algorithms` lists them).",
         ),
     ] = None,
-    topology: Annotated[str, typer.Option(metavar="SPEC", help=_TOPOLOGY_HELP)] = "complete",
-    channel: Annotated[
-        str | None,
-        typer.Option(
-            metavar="SPEC", help="Channel: loss=P,burst=L,delay=A-B,rate=BYTES (default: perfect)."
-        ),
-    ] = None,
-    failures: Annotated[
-        str | None,
-        typer.Option(
-            metavar="SPEC", help="Robot failures: crash=F,at=A-B,rejoin=T (default: none)."
-        ),
-    ] = None,
-    mobility: Annotated[
-        str | None,
-        typer.Option(
-            metavar="SPEC", help="waypoint:V (speed per round; needs --topology geometric:R)."
-        ),
-    ] = None,
-    radio: Annotated[
-        str | None,
-        typer.Option(
-            metavar="SPEC",
-            help="Radio for network_time_s: latency=2ms,rate=250kbps (the defaults).",
-        ),
-    ] = None,
-    time_limit: Annotated[
-        str,
-        typer.Option(
-            "--time-limit",
-            metavar="SECONDS",
-            help="Wall-clock limit, at most a year; 'none' lifts it.",
-        ),
-    ] = DEFAULT_TIME_LIMIT,
-    memory_limit: Annotated[
-        str | None,
-        typer.Option(
-            "--memory-limit", metavar="SIZE", help="Memory limit, e.g. 4GB or 512MiB (<= 1 EiB)."
-        ),
-    ] = None,
+    topology: TopologyOption = "complete",
+    channel: ChannelOption = None,
+    failures: FailuresOption = None,
+    mobility: MobilityOption = None,
+    radio: RadioOption = None,
+    time_limit: TimeLimitOption = DEFAULT_TIME_LIMIT,
+    memory_limit: MemoryLimitOption = None,
     as_json: Annotated[
         bool, typer.Option("--json", metavar="", help="Print the outcome as JSON.")
     ] = False,
@@ -338,45 +270,34 @@ def solve(
 ) -> None:
     """Run an algorithm on a problem file; the allocation is checked independently."""
     from coalform.allocation import FORMS
-    from coalform.network.topology import check_topology_spec
     from coalform.problem.io import write_atomic
     from coalform.solve import solve as run
 
     if allocation_format not in FORMS:
         fail(f"--allocation-format: expected one of {', '.join(FORMS)}, got {allocation_format!r}")
-    check_seed_option(seed)
-    if network_seed is not None:
-        check_seed_option(network_seed, "--network-seed")
-    limit_s = parse_time_limit(time_limit)
-    mem = parse_memory_limit(memory_limit)
+    scenario = scenario_from_cli_options(
+        topology=topology,
+        channel=channel,
+        failures=failures,
+        mobility=mobility,
+        radio=radio,
+        seed=seed,
+        network_seed=network_seed,
+        time_limit=time_limit,
+        memory_limit=memory_limit,
+    )
     params = _parse_params(param or [])
     alloc_path = (
         None if allocation_out is None else _output_path(allocation_out, "--allocation-out")
     )
-    try:
-        check_topology_spec(topology)
-    except CoalformError as exc:
-        fail(str(exc))
     problem = _load(problem_file, max_input_bytes)
     try:
-        outcome = run(
-            problem,
-            algorithm,
-            params=params,
-            seed=seed,
-            topology=topology,
-            channel=channel,
-            failures=failures,
-            mobility=mobility,
-            radio=radio,
-            network_seed=network_seed,
-            time_limit=limit_s,
-            memory_limit=mem,
-        )
+        outcome = run(problem, algorithm, params=params, scenario=scenario)
     except CoalformError as exc:
         fail(str(exc))
-    if outcome.status.value == "error" and outcome.message.startswith("TopologyError: "):
-        # --topology is input, too (the child's traceback, if any, is not for the user)
+    if outcome.error_type == "TopologyError":
+        # --topology is input, too: this collective cannot have it (the child's traceback, if
+        # any, is not for the user)
         fail(outcome.message.removeprefix("TopologyError: ").splitlines()[0])
     status = exit_status(outcome)
     if alloc_path is not None and status != EXIT_OK:

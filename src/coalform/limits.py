@@ -105,6 +105,17 @@ class Limited:
     value: Any = None
     message: str = ""
     elapsed_s: float = 0.0
+    error_type: str = ""
+    """The class name of the exception the call raised (status ``error``; empty when the child
+    died or its result could not be sent back)."""
+
+
+def _limited(status: LimitStatus, value: Any, message: str, elapsed: float) -> Limited:
+    """The record of a child's report: an ``error`` report carries the exception's class name
+    in place of the value (:func:`_call`)."""
+    if status == "error":
+        return Limited(status, None, message, elapsed, value if isinstance(value, str) else "")
+    return Limited(status, value, message, elapsed)
 
 
 def _address_space() -> int:
@@ -147,7 +158,8 @@ _OUT_OF_MEMORY = ("memory", None, "memory limit reached (MemoryError)")
 def _call(
     fn: Callable[..., Any], args: tuple[Any, ...], kwargs: dict[str, Any], limited: bool
 ) -> tuple[str, Any, str]:
-    """``(status, value, message)`` of the call, whatever it raises."""
+    """``(status, value, message)`` of the call, whatever it raises (for ``error``, the value
+    is the exception's class name)."""
     # the report is sent after the except blocks, once the failed call's frames (and whatever
     # memory they hold) are released, so a child at its memory limit can still report
     report: tuple[str, Any, str]
@@ -159,7 +171,7 @@ def _call(
         if _is_memory(exc, limited):
             report = ("memory", None, f"memory limit reached ({type(exc).__name__}: {exc})")
         else:
-            report = ("error", None, describe_exception(exc))
+            report = ("error", type(exc).__name__, describe_exception(exc))
     return report
 
 
@@ -407,7 +419,7 @@ def _run_reused(call: bytes, time_limit: float | None) -> Limited | None:
             fit = bool(reused.conn.recv()) and status == "ok"
         except EOFError:
             fit = False
-        return Limited(status, value, message, elapsed)
+        return _limited(status, value, message, elapsed)
     finally:
         if not fit:
             _retire()
@@ -456,7 +468,7 @@ def run_limited(
             status, value, message = parent.recv()
         except EOFError:
             return _died(proc, t0, limited=memory_limit is not None)
-        return Limited(status, value, message, time.perf_counter() - t0)
+        return _limited(status, value, message, time.perf_counter() - t0)
     finally:
         parent.close()
         _kill(proc)

@@ -103,6 +103,10 @@ class Outcome:
     mobility: str = "none"
     radio: str = "latency=2ms,rate=250kbps"
     radio_bytes: int = 0
+    error_type: str = ""
+    """The class name of the exception an ``error`` run raised (``TopologyError``); empty for
+    any other outcome, an infeasible allocation included. Not a column: the message starts
+    with it."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "status", Status(self.status))

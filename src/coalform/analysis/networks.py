@@ -33,6 +33,8 @@ import numpy as np
 import pandas as pd
 
 from coalform.analysis.viability import CRITERIA, Thresholds, Verdict, cell_verdicts
+from coalform.scenario import NETWORK_COLUMNS as _SCENARIO_NETWORK_COLUMNS
+from coalform.scenario import NetworkSpecs
 
 __all__ = [
     "NETWORK_COLUMNS",
@@ -46,15 +48,11 @@ __all__ = [
     "viability_by_level",
 ]
 
-NETWORK_COLUMNS: tuple[str, ...] = ("channel", "failures", "mobility", "radio")
-"""The network dimensions of a trial (canonical spec strings)."""
+NETWORK_COLUMNS: tuple[str, ...] = _SCENARIO_NETWORK_COLUMNS
+"""The network dimensions of a trial (canonical spec strings;
+:data:`coalform.scenario.NETWORK_COLUMNS`)."""
 
-_DEFAULTS = {
-    "channel": "none",
-    "failures": "none",
-    "mobility": "none",
-    "radio": "latency=2ms,rate=250kbps",
-}
+_DEFAULTS = NetworkSpecs().to_columns()
 
 NETWORK_METRICS: dict[str, str] = {
     "percent_utility_survivors": "percent utility of the survivors' optimum (%)",

@@ -46,11 +46,14 @@ import sys
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from coalform.errors import InvalidGridError, Issue
 from coalform.limits import MAX_TIME_LIMIT_S
 from coalform.seeding import derive_seed
+
+if TYPE_CHECKING:
+    from coalform.scenario import Scenario
 
 DEFAULT_RADIO = "latency=2ms,rate=250kbps"
 """The canonical radio spec of the defaults (:class:`coalform.network.radio.RadioSpec`)."""
@@ -250,6 +253,33 @@ class Trial:
             return None
         return dataclasses.replace(
             self, channel="none", failures="none", mobility="none", run_seed=self.lossless_seed
+        )
+
+    def scenario(self) -> Scenario:
+        """The trial's :class:`~coalform.scenario.Scenario`: its topology (drawn from
+        :attr:`topology_seed`), network conditions, run and network seeds, and limits.
+
+        Examples
+        --------
+        >>> t = next(t for t in load_grid("robustness").trials() if t.failures != "none")
+        >>> s = t.scenario()
+        >>> (str(s.network.failures), s.seed == t.run_seed, s.to_columns()["topology_seed"]
+        ...  == t.topology_seed)
+        ('crash=0.01', True, True)
+        """
+        from coalform.scenario import Scenario
+
+        return Scenario.parse(
+            topology=self.topology,
+            seed=self.run_seed,
+            topology_seed=self.topology_seed,
+            network_seed=self.network_seed,
+            time_limit=self.time_limit_s,
+            memory_limit=self.memory_limit_bytes,
+            channel=self.channel,
+            failures=self.failures,
+            mobility=self.mobility,
+            radio=self.radio,
         )
 
     def network(self) -> dict[str, str]:

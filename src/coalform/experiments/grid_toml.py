@@ -82,13 +82,10 @@ from coalform.experiments.grid import (
     parse_duration,
 )
 from coalform.limits import parse_memory
-from coalform.network.channel import parse_channel
-from coalform.network.failures import parse_failures
-from coalform.network.mobility import parse_mobility
-from coalform.network.radio import parse_radio
 from coalform.network.topology import check_topology_size, check_topology_spec
 from coalform.problem.io import MAX_ISSUES
 from coalform.problem.model import MAX_SERVICE_TYPES
+from coalform.scenario import NETWORK_PARSERS
 
 __all__ = ["parse_grid"]
 
@@ -117,12 +114,6 @@ _TOP_KEYS = {
     "plugins",
     "algorithms",
     "rules",
-}
-_NETWORK_PARSERS: dict[str, Any] = {
-    "channel": parse_channel,
-    "failures": parse_failures,
-    "mobility": parse_mobility,
-    "radio": parse_radio,
 }
 _ALGO_KEYS = {"name", "label", "params", "time_limit", "memory_limit", "optional"}
 _RULE_KEYS = {"algorithms", "when", "require", "reason"}
@@ -322,7 +313,7 @@ def _parse(
             topologies.append(t)
 
     networks: dict[str, tuple[str, ...]] = {}
-    for key, parser in _NETWORK_PARSERS.items():
+    for key, parser in NETWORK_PARSERS.items():
         raw = doc.get(key, None)
         if raw is None:
             networks[key] = (str(parser(None)),)

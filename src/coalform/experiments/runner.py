@@ -32,14 +32,15 @@ from collections import Counter, OrderedDict
 from collections.abc import Callable, Generator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeAlias
+from typing import TYPE_CHECKING, Any
 
 from coalform.errors import CoalformError
 from coalform.experiments.grid import Grid, Trial, load_plugins
 from coalform.experiments.store import ResultStore, StoreError
 
 if TYPE_CHECKING:
-    from coalform.outcome import Outcome
+    from coalform.scenario import Scenario
+    from coalform.solve import Reference
 
 __all__ = [
     "RunSummary",
@@ -183,10 +184,6 @@ def _allow_children() -> None:
         proc._config["daemon"] = False
 
 
-Reference: TypeAlias = "int | Outcome"
-"""What a crash trial knows of its lossless reference run (:meth:`Trial.reference`): its
-rounds (an int), or its outcome when it hit a limit (an :class:`~coalform.outcome.Outcome`)."""
-
 _REFERENCES: OrderedDict[tuple[str, str], Reference] = OrderedDict()
 """Lossless reference runs made by this worker process, by the reference trial's key and spec
 hash (its rounds, or its failed outcome), so the crash trials of one algorithm, instance and
@@ -214,13 +211,13 @@ def reference_of(row: dict[str, Any]) -> Reference | None:
 
 
 def _lossless_reference(
-    trial: Trial, problem: Any, topology: Any, opt: float, proven: bool
+    trial: Trial, problem: Any, scenario: Scenario, opt: float, proven: bool
 ) -> Reference:
     """The lossless reference of ``trial`` (which needs one), made here unless this process
-    made it already: the reference trial's own run, so its rounds equal what that trial
-    records, whichever process runs it and in whatever order."""
-    from coalform.outcome import Status
-    from coalform.solve import solve
+    made it already: the reference trial's own run (:func:`coalform.solve.lossless_reference`
+    with its run seed), so its rounds equal what that trial records, whichever process runs
+    it and in whatever order."""
+    from coalform.solve import lossless_reference
 
     ref = trial.reference()
     assert ref is not None
@@ -229,22 +226,14 @@ def _lossless_reference(
     if hit is not None:
         _REFERENCES.move_to_end(key)
         return hit
-    out = solve(
+    value = lossless_reference(
         problem,
         ref.registry_name,
+        scenario,
         params=dict(ref.params),
         seed=ref.run_seed,
-        topology=topology,
-        radio=ref.radio,
-        time_limit=ref.time_limit_s,
-        memory_limit=ref.memory_limit_bytes,
         optimal_value=opt,
         optimal_proven=proven,
-    )
-    value: Reference = (
-        out.rounds
-        if out.status in (Status.OK, Status.NO_ASSIGNMENT) or out.allocation is not None
-        else out
     )
     _REFERENCES[key] = value
     if len(_REFERENCES) > _REFERENCES_KEPT:
@@ -268,9 +257,7 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
     >>> row["status"], row["percent_utility"], row["key"] == t.key
     ('ok', 100.0, True)
     """
-    from coalform.network.topology import parse_topology
     from coalform.outcome import Outcome, Status
-    from coalform.seeding import make_rng
     from coalform.solve import solve
 
     _allow_children()
@@ -289,21 +276,13 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
         "homogeneous": trial.service_types == trial.services_per_robot,
         "instance": trial.instance,
         "seed": trial.seed,
-        "run_seed": trial.run_seed,
-        "topology_seed": trial.topology_seed,
-        "topology": trial.topology,
-        "channel": trial.channel,
-        "failures": trial.failures,
-        "mobility": trial.mobility,
-        "radio": trial.radio,
-        "network_seed": trial.network_seed,
-        "time_limit_s": trial.time_limit_s,
-        "memory_limit_bytes": trial.memory_limit_bytes,
         "tasks": trial.tasks,
         "params": trial.params_json,
         "worker": f"{socket.gethostname()}:{os.getpid()}",
     }
     try:
+        scenario = trial.scenario()
+        row.update(scenario.to_columns())
         load_plugins(trial.plugins)
         problem, gen_s, opt, proven, opt_s = _instance(
             trial.robots,
@@ -314,29 +293,16 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
             trial.optimum_time_limit_s,
         )
         row.update(generate_s=gen_s, optimum_s=opt_s)
-        topology: Any = trial.topology
-        if trial.topology.strip().lower() != "complete":
-            topology = parse_topology(
-                trial.topology, problem.n_robots, make_rng(trial.topology_seed)
-            )
         if reference is None and trial.needs_reference:
-            reference = _lossless_reference(trial, problem, topology, opt, proven)
+            reference = _lossless_reference(trial, problem, scenario, opt, proven)
         outcome = solve(
             problem,
             trial.registry_name,
             params=dict(trial.params),
-            seed=trial.run_seed,
-            topology=topology,
-            channel=trial.channel,
-            failures=trial.failures,
-            mobility=trial.mobility,
-            radio=trial.radio,
-            network_seed=trial.network_seed,
+            scenario=scenario,
             lossless_rounds=reference if trial.needs_reference else None,
             lossless_seed=trial.lossless_seed,
             survivors_time_limit=trial.optimum_time_limit_s,
-            time_limit=trial.time_limit_s,
-            memory_limit=trial.memory_limit_bytes,
             optimal_value=opt,
             optimal_proven=proven,
         )

@@ -37,6 +37,7 @@ from urllib.parse import quote
 from coalform.errors import CoalformError
 from coalform.outcome import RESULT_COLUMNS
 from coalform.output import open_output
+from coalform.scenario import SCENARIO_COLUMNS
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -67,21 +68,14 @@ TRIAL_COLUMNS: tuple[tuple[str, str], ...] = (
     ("seed", "int"),
     ("tasks", "int"),
     ("homogeneous", "bool"),
-    ("topology", "text"),
     ("registry_name", "text"),
     ("params", "json"),
-    ("run_seed", "int"),
-    ("topology_seed", "int"),
-    ("channel", "text"),
-    ("failures", "text"),
-    ("mobility", "text"),
-    ("radio", "text"),
-    ("network_seed", "int"),
-    ("time_limit_s", "real"),
-    ("memory_limit_bytes", "int"),
+    *SCENARIO_COLUMNS,
 )
 """What a trial ran (name, kind), copied from its :class:`~coalform.experiments.grid.Trial`
-(``algorithm`` is the grid's label, ``seed`` the instance's seed)."""
+(``algorithm`` is the grid's label, ``seed`` the instance's seed): the instance, the
+algorithm, then its :class:`~coalform.scenario.Scenario`'s columns (:meth:`Scenario.to_columns
+<coalform.scenario.Scenario.to_columns>`)."""
 
 PROVENANCE_COLUMNS: tuple[tuple[str, str], ...] = (
     ("trial_wall_s", "real"),
