@@ -1,0 +1,259 @@
+"""The report: one self-contained HTML page plus the tables (CSV, Markdown) and figures (PNG, SVG).
+
+The page is a Jinja2 template (``templates/report.html.j2``, autoescaped) that includes one
+partial per section (``templates/report/<section>.html.j2``, with the shared macros of
+``templates/report/macros.html.j2``); this package prepares the data they lay out, one module
+per section. ``index.html`` embeds its figures as ``data:`` URIs, its CSS and its small table
+script (sorting, filtering) inline, so it needs nothing but itself: no network. Every file is
+written atomically (a temporary file in the same folder, then a rename); ``index.html`` is
+written last, so a complete page always refers to complete tables.
+
+Adding a section takes three things:
+
+1. a module here, ``<name>.py``, with ``build(data: ReportData) -> Part | None`` (the
+   variables its partial reads, its tables and figures; None leaves the section out of a
+   report that has nothing for it) and ``SECTION = Section("<name>", "<title>", build)``;
+2. its partial, ``templates/report/<name>.html.j2``, starting with
+   ``{%- from "report/macros.html.j2" import table, figure, kv %}`` on its own line, then its
+   ``<section id="<name>">`` ... ``</section>``;
+3. its line in :data:`SECTIONS`, in page order (the navigation follows it).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import sqlite3
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from coalform.analysis.report import (
+    figures,
+    methods,
+    metrics,
+    networks,
+    overview,
+    reproduction,
+    statistics,
+    success,
+    viability,
+)
+from coalform.analysis.report.base import Part, ReportData, Section
+from coalform.analysis.stats import VARIABLES, InvalidResultsError, prepare
+from coalform.analysis.tables import to_markdown
+from coalform.analysis.viability import Thresholds
+from coalform.errors import CoalformError
+
+__all__ = ["SECTIONS", "Report", "build_report", "load_results", "render_page", "report_from_db"]
+
+log = logging.getLogger(__name__)
+
+SECTIONS: tuple[Section, ...] = (
+    overview.SECTION,
+    reproduction.SECTION,
+    success.SECTION,
+    figures.SECTION,
+    metrics.SECTION,
+    statistics.SECTION,
+    viability.SECTION,
+    networks.SECTION,
+    methods.SECTION,
+)
+"""The page's sections, in order (see the module docstring to add one)."""
+
+
+@dataclass(frozen=True)
+class Report:
+    """What :func:`build_report` wrote."""
+
+    index: Path
+    files: tuple[Path, ...]
+
+
+def _write_bytes(path: Path, data: bytes) -> None:
+    from coalform.output import write_output
+
+    write_output(path, data)
+
+
+def _write_text(path: Path, text: str) -> None:
+    _write_bytes(path, text.encode("utf-8"))
+
+
+def load_results(db: str | os.PathLike[str]) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """Read the trials and metadata of a results database (the experiment store).
+
+    Raises
+    ------
+    InvalidResultsError
+        When the file does not exist, is not a results database, or holds no trial.
+
+    Examples
+    --------
+    >>> load_results("no-such-results.db")
+    Traceback (most recent call last):
+    ...
+    coalform.analysis.stats.InvalidResultsError: no-such-results.db: results database not found
+    """
+    path = Path(db)
+    try:
+        from coalform.experiments.store import ResultStore
+    except ImportError as exc:  # the harness is an optional part of a partial checkout
+        raise InvalidResultsError(f"{path}: the experiment store is not available: {exc}") from exc
+    try:
+        with ResultStore.open_readonly(path) as store:  # never changes the file
+            frame = store.frame()
+            metadata = dict(store.metadata() or {})
+    except CoalformError as exc:  # its message names the file and the reason
+        raise InvalidResultsError(str(exc)) from exc
+    except (sqlite3.Error, KeyError, ValueError) as exc:
+        raise InvalidResultsError(f"{path}: not a readable results database: {exc}") from exc
+    if len(frame) == 0:
+        raise InvalidResultsError(f"{path}: the database holds no trials")
+    return frame, metadata
+
+
+def report_from_db(
+    db: str | os.PathLike[str],
+    out_dir: str | os.PathLike[str],
+    *,
+    thresholds: Thresholds | None = None,
+) -> Report:
+    """Build the report of a results database into ``out_dir`` (see :func:`build_report`).
+
+    Examples
+    --------
+    >>> report_from_db("no-such-results.db", "report")
+    Traceback (most recent call last):
+    ...
+    coalform.analysis.stats.InvalidResultsError: no-such-results.db: results database not found
+    """
+    frame, metadata = load_results(db)
+    metadata.setdefault("database", str(Path(db).resolve()))
+    return build_report(frame, out_dir, metadata=metadata, thresholds=thresholds)
+
+
+def render_page(context: Mapping[str, Any]) -> str:
+    """Render the page template with ``context`` (autoescaped; see ``templates/``)."""
+    import jinja2
+
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("coalform.analysis", "templates"),
+        autoescape=True,
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=False,
+        lstrip_blocks=False,
+        keep_trailing_newline=True,
+    )
+    return env.get_template("report.html.j2").render(**context)
+
+
+def build_report(
+    frame: pd.DataFrame,
+    out_dir: str | os.PathLike[str],
+    *,
+    metadata: Mapping[str, Any] | None = None,
+    thresholds: Thresholds | None = None,
+    combinations: Iterable[tuple[Any, ...]] | None = None,
+    with_figures: bool = True,
+) -> Report:
+    """Write ``out_dir/index.html``, ``out_dir/tables/*.{csv,md}`` and ``out_dir/figures/*``.
+
+    Parameters
+    ----------
+    frame
+        One row per trial with the experiment store's columns (see
+        :data:`coalform.analysis.stats.REQUIRED_COLUMNS`; ``version``, ``commit``,
+        ``time_limit_s``, ``memory_limit_bytes``, ``topology``, ``rounds`` and
+        ``critical_path_s`` are used when present).
+    out_dir
+        Created if needed; files of a previous report are replaced one by one, atomically.
+    metadata
+        The store's metadata (grid name and TOML, version, commit, times, machine).
+    thresholds
+        Viability thresholds (default: the paper's).
+    combinations
+        The grid's combinations for the viability tables (default: those in ``frame``).
+    with_figures
+        Draw the figures (the slow part); False writes tables and page only.
+
+    Raises
+    ------
+    InvalidResultsError
+        When the frame lacks a required column or has no rows.
+
+    Examples
+    --------
+    >>> import tempfile
+    >>> from coalform import generate, solve
+    >>> rows = []
+    >>> for n in (6, 12):
+    ...     row = solve(generate(n, 50, 2, 1, seed=n), "optimal").to_row()
+    ...     rows.append({**row, "percent_tasks": 50, "service_types": 2,
+    ...                  "services_per_robot": 1})
+    >>> out = build_report(pd.DataFrame(rows), tempfile.mkdtemp(), with_figures=False)
+    >>> out.index.name, sorted(p.name for p in out.files)[:2]
+    ('index.html', ['cells.csv', 'cells.md'])
+    """
+    data = ReportData(
+        prepare(frame),
+        dict(metadata or {}),
+        thresholds or Thresholds(),
+        combinations=combinations,
+        with_figures=with_figures,
+    )
+    out = Path(out_dir)
+    tables_dir, figures_dir = out / "tables", out / "figures"
+    written: list[Path] = []
+    built = [(section, section.build(data)) for section in SECTIONS]
+    parts = [(section, part) for section, part in built if part is not None]
+    for _, part in parts:
+        # each file holds its own measure, the per-cell keys first
+        for name, (csv_form, md_form, formats) in part.tables.items():
+            path = tables_dir / f"{name}.csv"
+            _write_text(path, csv_form.to_csv(index=False))
+            written.append(path)
+            path = tables_dir / f"{name}.md"
+            _write_text(path, to_markdown(md_form, formatters=dict(formats or {}) or None) + "\n")
+            written.append(path)
+    for _, part in parts:
+        for fig in part.figures:
+            for suffix, payload in (("png", fig.png), ("svg", fig.svg.encode("utf-8"))):
+                path = figures_dir / f"{fig.name}.{suffix}"
+                _write_bytes(path, payload)
+                written.append(path)
+    index = out / "index.html"
+    _write_text(index, render_page(_page_context(data, parts)))
+    written.append(index)
+    log.info("report written to %s (%d files)", index, len(written))
+    return Report(index=index, files=tuple(written))
+
+
+def _page_context(data: ReportData, parts: Sequence[tuple[Section, Part]]) -> dict[str, Any]:
+    """The page's own variables (title, lead, navigation, the sections to include) and every
+    section's."""
+    df = data.df
+    algorithms = sorted(df["algorithm"].unique())
+    combos = df[list(VARIABLES)].drop_duplicates().shape[0]
+    now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
+    lead = (
+        f"{len(df)} trials of {len(algorithms)} algorithms ({', '.join(algorithms)}) over "
+        f"{combos} combinations; generated {now}."
+    )
+    context: dict[str, Any] = {
+        "grid": data.grid,
+        "lead": lead,
+        "nav": [(section.name, section.title) for section, _ in parts],
+        "sections": [section.name for section, _ in parts],
+    }
+    for section, part in parts:
+        clash = sorted(set(part.context) & set(context))
+        if clash:
+            raise ValueError(f"report section {section.name}: variables taken: {clash}")
+        context.update(part.context)
+    return context
