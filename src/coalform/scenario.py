@@ -226,7 +226,7 @@ class Scenario:
         if not specs.mobility.static and not topology.strip().lower().startswith("geometric:"):
             raise InvalidParameterError(
                 f"mobility {specs.mobility} needs a geometric topology (geometric:R), got"
-                f" {topology}"
+                f" {topology!r}"
             )
         return cls(
             topology=topology,
