@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from coalform.analysis.networks import NETWORK_COLUMNS
 from coalform.analysis.report.base import Part, ReportData, Section
 from coalform.analysis.report.html import (
     _doc,
@@ -48,7 +49,7 @@ def _limits(frame: pd.DataFrame) -> list[tuple[str, str]]:
     topo = _unique(frame, "topology")
     if topo:
         out.append(("network topology", ", ".join(map(str, topo))))
-    for name in ("channel", "failures", "mobility", "radio"):
+    for name in NETWORK_COLUMNS:
         values = _unique(frame, name)
         if values and values != ["none"]:
             out.append((f"network {name}", ", ".join(map(str, values))))
