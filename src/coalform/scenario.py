@@ -21,6 +21,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from coalform.errors import InvalidParameterError
 from coalform.network.channel import ChannelSpec, parse_channel
 from coalform.network.failures import FailureSpec, parse_failures
@@ -120,6 +122,11 @@ def _seed(value: Any, name: str) -> int | None:
         return None
     if isinstance(value, bool) or (not isinstance(value, int) and not _integral(value)):
         raise InvalidParameterError(f"{name}: must be an integer in 0..2**63-1, got {value!r}")
+    if isinstance(value, float | np.floating) and abs(value) > 2**53:
+        raise InvalidParameterError(
+            f"{name}: {value!r} is a float past 2**53, which need not be the seed it was"
+            " (read the column as integers)"
+        )
     seed = int(value)
     if not 0 <= seed <= MAX_SEED:
         raise InvalidParameterError(f"{name}: must be an integer in 0..2**63-1, got {value!r}")
@@ -128,10 +135,6 @@ def _seed(value: Any, name: str) -> int | None:
 
 def _integral(value: Any) -> bool:
     """A numpy integer, or a float of a table column holding an integer."""
-    try:
-        import numpy as np
-    except ImportError:  # pragma: no cover - a dependency
-        return False
     if isinstance(value, np.integer):
         return True
     return isinstance(value, float | np.floating) and float(value).is_integer()

@@ -251,9 +251,8 @@ class Trial:
         """
         if not self.needs_reference:
             return None
-        return dataclasses.replace(
-            self, channel="none", failures="none", mobility="none", run_seed=self.lossless_seed
-        )
+        lossless = self.scenario().network.lossless()  # the one rule of what a reference keeps
+        return dataclasses.replace(self, **lossless.to_columns(), run_seed=self.lossless_seed)
 
     def scenario(self) -> Scenario:
         """The trial's :class:`~coalform.scenario.Scenario`: its topology (drawn from
