@@ -122,7 +122,7 @@ def _seed(value: Any, name: str) -> int | None:
         return None
     if isinstance(value, bool) or (not isinstance(value, int) and not _integral(value)):
         raise InvalidParameterError(f"{name}: must be an integer in 0..2**63-1, got {value!r}")
-    if isinstance(value, float | np.floating) and abs(value) > 2**53:
+    if isinstance(value, float | np.floating) and abs(float(value)) > 2**53:
         raise InvalidParameterError(
             f"{name}: {value!r} is a float past 2**53, which need not be the seed it was"
             " (read the column as integers)"

@@ -251,8 +251,9 @@ class Trial:
         """
         if not self.needs_reference:
             return None
-        lossless = self.scenario().network.lossless()  # the one rule of what a reference keeps
-        return dataclasses.replace(self, **lossless.to_columns(), run_seed=self.lossless_seed)
+        # the one rule of what a reference keeps: NetworkSpecs.lossless
+        network: dict[str, Any] = self.scenario().network.lossless().to_columns()
+        return dataclasses.replace(self, **network, run_seed=self.lossless_seed)
 
     def scenario(self) -> Scenario:
         """The trial's :class:`~coalform.scenario.Scenario`: its topology (drawn from
