@@ -236,3 +236,21 @@ def test_bad_input_exits_2_with_a_clear_error(tmp_path: Path) -> None:
     assert r.exit_code == 2 and "--threshold" in r.output
     with pytest.raises(InvalidResultsError, match="missing column"):
         build_report(pd.DataFrame({"algorithm": ["a"]}), tmp_path / "o2")
+
+
+def test_each_section_is_a_module_a_partial_and_a_registration(report_dir: Path) -> None:
+    from importlib.resources import files
+
+    from coalform.analysis.report import SECTIONS
+
+    names = [s.name for s in SECTIONS]
+    assert len(names) == len(set(names))
+    partials = files("coalform.analysis") / "templates" / "report"
+    assert all((partials / f"{name}.html.j2").is_file() for name in names)
+    html = (report_dir / "index.html").read_text(encoding="utf-8")
+    nav = re.findall(r"<nav>(.*?)</nav>", html, re.S)[0]
+    shown = re.findall(r'href="#([\w-]+)"', nav)
+    # every section the store has something for, in registration order; the perfect network's
+    # sweep has no Networks section, so neither its partial nor its navigation entry
+    assert shown == [n for n in names if n != "networks"]
+    assert re.findall(r'<section id="([\w-]+)">', html) == shown
