@@ -102,10 +102,7 @@ _TOP_KEYS = {
     "service_types",
     "services_per_robot",
     "topology",
-    "channel",
-    "failures",
-    "mobility",
-    "radio",
+    *NETWORK_PARSERS,  # channel, failures, mobility, radio: one key per network condition
     "transport",
     "network_base_seed",
     "time_limit",
