@@ -324,7 +324,7 @@ def test_no_code_is_executed(tmp_path: Path) -> None:
 
 
 # ---------------------------------------------------------------- fast paths, bounds, Parquet
-from coalform.problem import io as problem_io  # noqa: E402
+from coalform.problem import json_codec  # noqa: E402
 from coalform.problem.io import MAX_ISSUES, problem_from_bytes, read_bounded  # noqa: E402
 from strategies import arbitrary_problems  # noqa: E402
 
@@ -332,7 +332,7 @@ from strategies import arbitrary_problems  # noqa: E402
 def strict(data: bytes) -> Problem | str:
     """The reference: the standard library's strict decoder and the entry-by-entry checks."""
     try:
-        return problem_from_dict(problem_io._decode_strict(data, "f"), source="f")
+        return problem_from_dict(json_codec.decode_json(data, "f"), source="f")
     except InvalidProblemError as exc:
         return str(exc)
 
@@ -354,7 +354,7 @@ def same(a: Problem | str, b: Problem | str) -> bool:
 @given(arbitrary_problems(max_robots=12, max_services=12, max_tasks=6, max_count=3))
 def test_the_writers_layout_is_scanned_from_the_bytes(p: Problem) -> None:
     data = dump_problem(p).encode()
-    scanned = problem_io._scan_problem(data)
+    scanned = json_codec._scan_problem(data)
     assert scanned is not None
     assert same(scanned, p) and same(strict(data), p)
 
@@ -379,6 +379,29 @@ def test_every_fast_path_agrees_with_the_strict_decoder(p: Problem, edits: list[
             data[k:k] = what
     blob = bytes(data)
     assert same(fast(blob), strict(blob)), blob
+
+
+@pytest.mark.parametrize(
+    ("old", "new"),
+    [
+        ('{"id": 3, ', '{", 9id": 3, '),  # a ", " and a number inside a key
+        ('[0, 2]},\n    {"id": 4', '[0, 2], 5},\n    {"id": 4'),  # a number after the services
+        ('[0, 2]},\n    {"id": 4', '[0, 2]}, 5,\n    {"id": 4'),  # a number after a robot
+        ('    {"id": 3', '  , 9  {"id": 3'),  # a number in the indent
+        ('{"id": 3, ', '{"i9d": , '),  # the id's digits inside its key
+    ],
+)
+def test_the_byte_scan_refuses_what_only_looks_like_the_writers_layout(old: str, new: str) -> None:
+    """Text that matches the layout once its digits and ", " are deleted, with as many numbers
+    as the layout has places: the scan declines it, and the strict verdict stands."""
+    # ten service types, six robots of services [0, 2]: the numbers put in are valid ones
+    p = Problem.from_arrays([[1, 0, 1] + [0] * 7] * 6, [[1, 0, 1] + [0] * 7], [5])
+    text = dump_problem(p)
+    assert text.count(old) == 1
+    blob = text.replace(old, new).encode()
+    assert json_codec._scan_problem(blob) is None
+    assert isinstance(strict(blob), str)
+    assert fast(blob) == strict(blob)
 
 
 def test_duplicate_keys_in_the_writers_layout_are_found() -> None:

@@ -32,7 +32,11 @@ from coalform.errors import (
     InvalidProblemError,
     Issue,
 )
+from coalform.problem.format import int64_column
+from coalform.problem.io import MAX_INPUT_BYTES, read_bounded
+from coalform.problem.json_codec import colon_count, decode_json
 from coalform.problem.model import Problem
+from coalform.problem.parquet_codec import read_parquet_table
 
 __all__ = [
     "ALLOCATION_FORMAT",
@@ -391,9 +395,7 @@ def _fast_columns(
     problem: Problem, robots: list[Any], tasks: list[Any], services: list[Any]
 ) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
     """Task and service arrays of well-formed id columns; None when any entry is not."""
-    from coalform.problem.io import _ints
-
-    rid, tid, svc = _ints(robots), _ints(tasks), _ints(services)
+    rid, tid, svc = int64_column(robots), int64_column(tasks), int64_column(services)
     if rid is None or tid is None or svc is None:
         return None
     i = _positions(rid, problem.robot_ids)
@@ -429,21 +431,19 @@ def _fast_records(
 def _colons_of(doc: Any, inner: Any) -> int | None:
     """The ``:`` of the JSON text of ``doc``, an allocation the fast path accepted (``inner``:
     its records or columns), if no object in it repeated a key (see
-    :func:`coalform.problem.io._colons`); fast on the records and the id columns."""
-    from coalform.problem.io import _colons
-
+    :func:`coalform.problem.json_codec.colon_count`); fast on the records and the id columns."""
     total = 0
     if inner is not doc:  # {"allocation": inner, ...}
-        rest = _colons({k: v for k, v in doc.items() if k != "allocation"})
+        rest = colon_count({k: v for k, v in doc.items() if k != "allocation"})
         if rest is None:
             return None
         total += rest + 1
     if type(inner) is list:
         if all(len(r) == 3 for r in inner):  # robot, task, service: integers, no colon
             return total + 3 * len(inner)
-        sub = _colons(inner)
+        sub = colon_count(inner)
         return None if sub is None else total + sub
-    rest = _colons({k: v for k, v in inner.items() if k not in ("robot", "task", "service")})
+    rest = colon_count({k: v for k, v in inner.items() if k not in ("robot", "task", "service")})
     return None if rest is None else total + rest + 3
 
 
@@ -523,8 +523,6 @@ def load_allocation(
 
     Raises :class:`InvalidAllocationError` naming the file, the entry and the reason.
     """
-    from coalform.problem.io import MAX_INPUT_BYTES, _decode_strict, read_bounded
-
     source = str(path)
     limit = MAX_INPUT_BYTES if max_bytes is None else max_bytes
     try:
@@ -550,7 +548,7 @@ def load_allocation(
             return Allocation(*fast)  # no object repeated a key (the strict path words that)
         del doc
     try:
-        strict = _decode_strict(data, source)
+        strict = decode_json(data, source)
     except InvalidProblemError as exc:
         raise InvalidAllocationError(exc.issues, source=source) from None
     return Allocation.from_records(problem, strict, source=source)
@@ -559,9 +557,7 @@ def load_allocation(
 def _parquet_allocation(problem: Problem, data: bytes, source: str) -> Allocation:
     import pyarrow as pa
 
-    from coalform.problem.columnar import _read_table
-
-    table = _read_table(data, source, InvalidAllocationError)
+    table = read_parquet_table(data, source, InvalidAllocationError)
     issues = [
         Issue(key, "missing")
         for key in ("robot", "task", "service")

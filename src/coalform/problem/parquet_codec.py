@@ -1,4 +1,4 @@
-"""The columnar (Parquet) encoding of ``coalform.problem/1``, chosen by the ``.parquet`` suffix.
+"""The Parquet codec of ``coalform.problem/1``, the columnar encoding of the format.
 
 One table, one row per robot and then one per task:
 
@@ -13,25 +13,32 @@ column        type               robots / tasks
 ============  =================  ===================================================
 
 The schema metadata holds ``format``, ``service_types`` and, when present, ``generator`` (JSON
-text). Validation is the JSON encoding's: a well-formed table is checked column by column; any
-other is turned into the document it stands for (robots and tasks in row order, a null as a
-missing field) and checked entry by entry, so the same defect gets the same path and message
-in both encodings (``robots[3].services[1]: service 0 listed twice``).
+text). Validation is the format's (:mod:`coalform.problem.format`): a well-formed table is
+checked column by column; any other is turned into the document it stands for (robots and
+tasks in row order, a null as a missing field) and checked entry by entry, so the same
+defect gets the same path and message in both encodings
+(``robots[3].services[1]: service 0 listed twice``).
 """
 
 from __future__ import annotations
 
 import io
 import json
-import os
 from typing import Any
 
 import numpy as np
 
 from coalform.errors import InvalidAllocationError, InvalidProblemError, Issue
+from coalform.problem.format import (
+    FORMAT,
+    fast_problem,
+    json_object,
+    problem_from_dict,
+    robot_columns,
+)
 from coalform.problem.model import MAX_SERVICE_TYPES, Problem
 
-__all__ = ["load_parquet_problem", "problem_to_parquet"]
+__all__ = ["problem_from_parquet", "problem_to_parquet", "read_parquet_table"]
 
 _ENCODING = b"coalform.problem/1+parquet"
 
@@ -40,8 +47,6 @@ def problem_to_parquet(problem: Problem) -> bytes:
     """The Parquet bytes of a problem (deterministic for one pyarrow version)."""
     import pyarrow as pa
     import pyarrow.parquet as pq
-
-    from coalform.problem.io import FORMAT
 
     n, m = problem.n_robots, problem.n_tasks
     r_rows, r_cols = np.nonzero(problem.capability)
@@ -87,13 +92,19 @@ def problem_to_parquet(problem: Problem) -> bytes:
     return sink.getvalue()
 
 
-def load_parquet_problem(path: str | os.PathLike[str], *, max_bytes: int) -> Problem:
-    """Load and validate a ``.parquet`` problem file (see the module docstring)."""
-    from coalform.problem.io import _fast_problem, problem_from_dict, read_bounded
+def problem_from_parquet(data: bytes, *, source: str) -> Problem:
+    """Decode and validate the bytes of a Parquet problem file (see the module docstring).
 
-    source = str(path)
-    data = read_bounded(path, what="problem file", max_bytes=max_bytes)
-    table = _read_table(data, source, InvalidProblemError)
+    Raises :class:`InvalidProblemError` naming ``source`` with every issue found, each with
+    the path and reason the same defect gets in JSON.
+
+    Examples
+    --------
+    >>> from coalform.problem.generate import generate
+    >>> problem_from_parquet(problem_to_parquet(generate(20, 10, 3, 2, seed=1)), source="p")
+    Problem(service_types=3, robots=20, tasks=2)
+    """
+    table = read_parquet_table(data, source, InvalidProblemError)
     meta = table.schema.metadata or {}
     header: dict[str, Any] = {}
     for key in ("format", "service_types", "generator"):
@@ -121,16 +132,19 @@ def load_parquet_problem(path: str | os.PathLike[str], *, max_bytes: int) -> Pro
         )
     fast = _fast_table(table, header)
     if fast is not None:
-        problem = _fast_problem(fast[0], fast[1])
+        problem = fast_problem(fast[0], fast[1])
         if problem is not None:
             return problem
     return problem_from_dict(_as_document(table, header), source=source)
 
 
-def _read_table(
+def read_parquet_table(
     data: bytes, source: str, error: type[InvalidProblemError | InvalidAllocationError]
 ) -> Any:
-    """The Arrow table in the Parquet bytes ``data``; ``error`` (an issues error) if it is none."""
+    """The Arrow table in the Parquet bytes ``data``.
+
+    Raises ``error`` (naming ``source``, path ``$``) when ``data`` is not a Parquet file.
+    """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -153,8 +167,6 @@ def _kinds(table: Any) -> Any:
 def _fast_table(table: Any, header: dict[str, Any]) -> tuple[dict[str, Any], Any] | None:
     """The document head and the robots' columns of a well-formed table, else None."""
     import pyarrow as pa
-
-    from coalform.problem.io import _robot_columns
 
     S = header.get("service_types")
     if type(S) is not int or not 1 <= S <= MAX_SERVICE_TYPES:
@@ -183,10 +195,10 @@ def _fast_table(table: Any, header: dict[str, Any]) -> tuple[dict[str, Any], Any
     flat = values.to_numpy().astype(np.int64)
     lens = np.diff(offsets)
     id_arr = ids.to_numpy().astype(np.int64)
-    robots = _robot_columns(id_arr[:n], lens[:n], flat[: offsets[n] - offsets[0]], S)
+    robots = robot_columns(id_arr[:n], lens[:n], flat[: offsets[n] - offsets[0]], S)
     if robots is None:
         return None
-    # Tasks go through the document path of _fast_problem: it is m rows, not n.
+    # Tasks go through the document path of fast_problem: it is m rows, not n.
     tasks = _task_records(table, n)
     if tasks is None:
         return None
@@ -216,14 +228,7 @@ def _task_records(table: Any, start: int) -> list[dict[str, Any]] | None:
 
 def _requirements(services: list[Any], counts: list[Any]) -> dict[str, Any]:
     """``{"s": count}``; a service given twice is kept twice in spirit: the key repeats."""
-    from coalform.problem.io import _Object
-
-    pairs = [(str(s), c) for s, c in zip(services, counts, strict=True)]
-    obj = _Object(pairs)
-    if len(obj) != len(pairs):
-        seen: set[str] = set()
-        obj.duplicates = tuple(k for k, _ in pairs if k in seen or seen.add(k))  # type: ignore[func-returns-value]
-    return obj
+    return json_object([(str(s), c) for s, c in zip(services, counts, strict=True)])
 
 
 def _as_document(table: Any, header: dict[str, Any]) -> dict[str, Any]:
