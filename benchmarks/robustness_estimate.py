@@ -51,7 +51,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from coalform.experiments.grid import load_grid, parse_duration, profile_path
+from coalform.experiments.grid import parse_duration, profile_path
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment, run_trial
 from coalform.experiments.store import ResultStore
 

@@ -26,7 +26,7 @@ from typing import Any
 import numpy as np
 
 from coalform.algorithms.registry import create
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.network.engine import Engine
 from coalform.network.message import HEADER_BYTES
 from coalform.problem import Problem, generate

@@ -23,7 +23,8 @@ from concurrent.futures import ProcessPoolExecutor
 from math import nan
 from typing import Any
 
-from coalform.experiments.grid import Trial, load_grid
+from coalform.experiments.grid import Trial
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_trial
 
 

@@ -20,7 +20,8 @@ import sys
 import tempfile
 from pathlib import Path
 
-from coalform.experiments.grid import load_grid, profile_path
+from coalform.experiments.grid import profile_path
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment
 from coalform.experiments.store import ResultStore
 

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment
 from coalform.experiments.store import ResultStore
 

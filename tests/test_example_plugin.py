@@ -16,7 +16,7 @@ from pathlib import Path
 import pytest
 
 from coalform.algorithms import available, get
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment
 from coalform.testing import check_algorithm
 

@@ -14,7 +14,7 @@ import pytest
 
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.allocation import Allocation
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_trial
 from coalform.experiments.store import COLUMNS, PROVENANCE_COLUMNS, TRIAL_COLUMNS, ResultStore
 from coalform.outcome import OUTCOME_FIELDS, RESULT_COLUMNS, Outcome, Status, json_extras

@@ -24,7 +24,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from coalform.cli import app
-from coalform.experiments.grid import MAX_ROBOTS, MAX_TRIALS, load_grid
+from coalform.experiments.grid import MAX_ROBOTS, MAX_TRIALS
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment
 from coalform.limits import MAX_TIME_LIMIT_S
 from coalform.problem.generate import generate

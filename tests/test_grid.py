@@ -19,7 +19,8 @@ from hypothesis import strategies as st
 from coalform.algorithms import Algorithm, RunResult, register
 from coalform.allocation import Allocation
 from coalform.errors import InvalidGridError
-from coalform.experiments.grid import PROFILES, load_grid, parse_duration, profile_path
+from coalform.experiments.grid import PROFILES, parse_duration, profile_path
+from coalform.experiments.grid_toml import load_grid
 from coalform.seeding import derive_seed
 
 PAPER_ALGOS = ("grape", "rachna", "rachna-dt", "sda-sco", "sda-m")
@@ -187,7 +188,7 @@ def test_trials_are_stable_across_processes(tmp_path: Path) -> None:
         [t.key, t.seed, t.run_seed, t.topology_seed, t.spec_hash] for t in load_grid(path).trials()
     ]
     code = (
-        "import json; from coalform.experiments.grid import load_grid;"
+        "import json; from coalform.experiments.grid_toml import load_grid;"
         "print(json.dumps([[t.key, t.seed, t.run_seed, t.topology_seed, t.spec_hash]"
         f" for t in load_grid({str(path)!r}).trials()]))"
     )

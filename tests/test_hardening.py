@@ -30,7 +30,7 @@ from coalform.algorithms.base import parse_param_value
 from coalform.allocation import Allocation
 from coalform.cli import app
 from coalform.errors import InvalidGridError, TopologyError
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment
 from coalform.experiments.store import ResultStore, StoreError
 from coalform.network.topology import TOPOLOGY_NAMES, check_topology_spec, parse_topology
@@ -957,7 +957,7 @@ def _killed_run(db: Path, *, keep_shm: bool) -> None:
     script = textwrap.dedent(
         f"""
         import os
-        from coalform.experiments.grid import load_grid
+        from coalform.experiments.grid_toml import load_grid
         from coalform.experiments.runner import run_experiment
         from coalform.experiments.store import ResultStore
 

@@ -167,7 +167,7 @@ _TIMED = {"runtime_s", "critical_path_s", "network_time_s", "optimal_survivors_s
 def test_a_sweep_on_reused_children_records_what_fresh_children_give(tmp_path: Path) -> None:
     # every field but the timings and provenance, byte for byte, whatever ran before a trial
     # in its child and on whichever worker it landed
-    from coalform.experiments.grid import load_grid
+    from coalform.experiments.grid_toml import load_grid
     from coalform.experiments.runner import run_experiment, run_trial
     from coalform.experiments.store import ResultStore
 

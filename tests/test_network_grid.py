@@ -11,8 +11,7 @@ import pytest
 
 from coalform.algorithms import create
 from coalform.errors import InvalidGridError
-from coalform.experiments.grid import load_grid
-from coalform.experiments.grid_toml import parse_grid
+from coalform.experiments.grid_toml import load_grid, parse_grid
 from coalform.problem import generate
 from coalform.solve import setup_run, solve
 

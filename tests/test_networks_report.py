@@ -20,7 +20,8 @@ from coalform.analysis.networks import (
 from coalform.analysis.report import build_report, load_results
 from coalform.analysis.stats import prepare
 from coalform.cli import app
-from coalform.experiments.grid import PROFILES, load_grid, profile_path
+from coalform.experiments.grid import PROFILES, profile_path
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment
 
 LOSS = ("none", "loss=0.01", "loss=0.05", "loss=0.1", "loss=0.2")

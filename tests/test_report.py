@@ -16,7 +16,7 @@ from coalform.analysis.report import build_report, load_results
 from coalform.analysis.reproduction import load_findings
 from coalform.analysis.stats import METRICS, InvalidResultsError
 from coalform.cli import app
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment
 from coalform.experiments.store import ResultStore
 

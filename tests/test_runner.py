@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_experiment, run_trial
 from coalform.experiments.store import ResultStore
 
@@ -266,7 +266,7 @@ def test_run_trial_is_deterministic_across_processes(tmp_path: Path, fakes: Path
     (trial,) = grid.trials()
     here = run_trial(trial)
     code = (
-        "import json, sys; from coalform.experiments.grid import load_grid;"
+        "import json, sys; from coalform.experiments.grid_toml import load_grid;"
         "from coalform.experiments.runner import run_trial;"
         f"t = load_grid({str(tmp_path / 'g.toml')!r}).trials()[0];"
         "r = run_trial(t); print(json.dumps([r['utility'], r['seed'], r['run_seed'], r['key']]))"

@@ -9,7 +9,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from coalform.experiments.grid import load_grid
+from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import _Lock, git_commit, run_experiment
 from coalform.experiments.store import (
     EXPORT_FIRST,

@@ -1,13 +1,19 @@
 """The algorithm registry: stable names -> algorithm classes, imported lazily.
 
 Built-in algorithms are listed by module path so that ``import coalform`` stays cheap; third
-parties register with :func:`register` or through the ``coalform.algorithms`` entry-point group.
+parties register with :func:`register` or through the ``coalform.algorithms`` entry-point group,
+or ship a plugin (a module or a ``.py`` file) that registers on import (:func:`load_plugins`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import importlib
+import importlib.util
+import sys
+from collections.abc import Sequence
 from importlib.metadata import entry_points
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from coalform.errors import UnknownAlgorithmError
@@ -15,7 +21,7 @@ from coalform.errors import UnknownAlgorithmError
 if TYPE_CHECKING:  # the base classes load numpy and the engine: not needed to list names
     from coalform.algorithms.base import Algorithm
 
-__all__ = ["available", "create", "get", "register"]
+__all__ = ["available", "create", "get", "load_plugins", "register"]
 
 _BUILTIN: dict[str, str] = {
     "optimal": "coalform.algorithms.optimal:Optimal",
@@ -90,3 +96,32 @@ def get(name: str) -> type[Algorithm[Any]]:
 def create(name: str, options: dict[str, Any] | None = None) -> Algorithm[Any]:
     """An instance of algorithm ``name`` with parameters parsed from ``options``."""
     return get(name).from_options(options)
+
+
+_PLUGINS_LOADED: dict[str, object] = {}
+
+
+def load_plugins(plugins: Sequence[str]) -> None:
+    """Import plugin modules (dotted names) or files (paths ending in ``.py``), once each.
+
+    Importing a plugin registers its algorithms (``coalform.algorithms.register``).
+    """
+    for plugin in plugins:
+        if plugin in _PLUGINS_LOADED:
+            continue
+        if plugin.endswith(".py"):
+            path = Path(plugin)
+            mod_name = "coalform_plugin_" + hashlib.sha256(str(path).encode()).hexdigest()[:12]
+            spec = importlib.util.spec_from_file_location(mod_name, path)
+            if spec is None or spec.loader is None:
+                raise ImportError(f"cannot load plugin file {path}")
+            module = importlib.util.module_from_spec(spec)
+            sys.modules[mod_name] = module
+            try:
+                spec.loader.exec_module(module)
+            except BaseException:
+                del sys.modules[mod_name]
+                raise
+        else:
+            module = importlib.import_module(plugin)
+        _PLUGINS_LOADED[plugin] = module

@@ -121,7 +121,7 @@ def demo(
     """Run the `quick` experiment profile and write its report (rerun to resume)."""
     from coalform.analysis.report import report_from_db
     from coalform.errors import CoalformError
-    from coalform.experiments.grid import load_grid
+    from coalform.experiments.grid_toml import load_grid
     from coalform.experiments.runner import run_experiment
     from coalform.output import output_dir
 

@@ -38,7 +38,7 @@ experiment_app = typer.Typer(
 
 def _grid(spec: str, max_trials: str):  # type: ignore[no-untyped-def]
     from coalform.errors import CoalformError
-    from coalform.experiments.grid import load_grid
+    from coalform.experiments.grid_toml import load_grid
 
     try:
         grid = load_grid(spec, max_trials=_max_trials(max_trials))

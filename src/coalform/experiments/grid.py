@@ -4,10 +4,10 @@ A :class:`Grid` names its algorithms (:class:`AlgorithmSpec`, with parameters), 
 sizes, percent tasks and compositions ``(service_types, services_per_robot)``, the instances
 per combination, a base seed, per-trial time and memory limits, the network topologies, and
 *applicability rules* written as data (:class:`Rule`); :meth:`Grid.trials` expands it into
-:class:`Trial` records. :func:`load_grid` finds a grid (a built-in profile or a TOML file) and
-has :mod:`coalform.experiments.grid_toml` parse and validate it (the file format is documented
-there); every problem is reported with the file, the field and the reason
-(:class:`~coalform.errors.InvalidGridError`).
+:class:`Trial` records. The model knows no file: :mod:`coalform.experiments.grid_toml` reads
+a grid (a built-in profile or a TOML file, :func:`~coalform.experiments.grid_toml.load_grid`)
+and validates it into a :class:`Grid` (the file format is documented there); every problem is
+reported with the file, the field and the reason (:class:`~coalform.errors.InvalidGridError`).
 
 Seeds: an instance's problem seed is ``derive_seed(base_seed, robots, percent_tasks,
 service_types, services_per_robot, instance)``, so every algorithm sees the same problems; an
@@ -35,20 +35,16 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import importlib
 import importlib.resources
-import importlib.util
 import itertools
 import json
 import math
 import re
-import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from coalform.errors import InvalidGridError, Issue
 from coalform.limits import MAX_TIME_LIMIT_S
 from coalform.seeding import derive_seed
 
@@ -71,8 +67,6 @@ __all__ = [
     "Grid",
     "Rule",
     "Trial",
-    "load_grid",
-    "load_plugins",
     "parse_duration",
     "profile_path",
 ]
@@ -241,6 +235,7 @@ class Trial:
 
         Examples
         --------
+        >>> from coalform.experiments.grid_toml import load_grid
         >>> t = next(t for t in load_grid("robustness").trials() if t.failures != "none")
         >>> ref = t.reference()
         >>> (ref.channel, ref.failures, ref.run_seed == t.lossless_seed, ref.reference())
@@ -372,6 +367,7 @@ class Grid:
 
         Examples
         --------
+        >>> from coalform.experiments.grid_toml import load_grid
         >>> g = load_grid("quick")
         >>> g.count_trials() == (len(g.trials()), True), g.count_trials(10**6)[1]
         (True, False)
@@ -429,6 +425,7 @@ class Grid:
 
         Examples
         --------
+        >>> from coalform.experiments.grid_toml import load_grid
         >>> g = load_grid("quick")
         >>> ts = g.trials()
         >>> len(ts) == len({t.key for t in ts})
@@ -498,71 +495,3 @@ def profile_path(name: str) -> Path:
     """The TOML file of a built-in profile."""
     ref = importlib.resources.files("coalform.experiments") / "profiles" / f"{name}.toml"
     return Path(str(ref))
-
-
-_PLUGINS_LOADED: dict[str, object] = {}
-
-
-def load_plugins(plugins: Sequence[str]) -> None:
-    """Import plugin modules (dotted names) or files (paths ending in ``.py``), once each.
-
-    Importing a plugin registers its algorithms (``coalform.algorithms.register``).
-    """
-    for plugin in plugins:
-        if plugin in _PLUGINS_LOADED:
-            continue
-        if plugin.endswith(".py"):
-            path = Path(plugin)
-            mod_name = "coalform_plugin_" + hashlib.sha256(str(path).encode()).hexdigest()[:12]
-            spec = importlib.util.spec_from_file_location(mod_name, path)
-            if spec is None or spec.loader is None:
-                raise ImportError(f"cannot load plugin file {path}")
-            module = importlib.util.module_from_spec(spec)
-            sys.modules[mod_name] = module
-            try:
-                spec.loader.exec_module(module)
-            except BaseException:
-                del sys.modules[mod_name]
-                raise
-        else:
-            module = importlib.import_module(plugin)
-        _PLUGINS_LOADED[plugin] = module
-
-
-def load_grid(name_or_path: str | Path, *, max_trials: int | None = MAX_TRIALS) -> Grid:
-    """Load and validate a grid: a built-in profile name (see :data:`PROFILES`) or a TOML path.
-
-    Every problem found is reported at once, each with the file, the field and the reason;
-    every trial's parameters are checked before any trial runs. A grid of more than
-    ``max_trials`` trials (None: no limit) is refused at once, with its size.
-
-    Examples
-    --------
-    >>> g = load_grid("quick")
-    >>> g.name, g.time_limit_s, "optimal" in [a.label for a in g.algorithms]
-    ('quick', 5.0, True)
-    >>> load_grid("no-such-profile")
-    Traceback (most recent call last):
-    ...
-    coalform.errors.InvalidGridError: no-such-profile: 1 problem(s) found
-      $: not a file and not a built-in profile (paper, viability, quick, reproduction, robustness)
-    """
-    text_name = str(name_or_path)
-    path = Path(name_or_path)
-    if isinstance(name_or_path, str) and name_or_path in PROFILES and not path.is_file():
-        path = profile_path(name_or_path)
-        source = str(path)
-    elif path.is_file():
-        source = str(path)
-    else:
-        raise InvalidGridError(
-            [Issue("$", f"not a file and not a built-in profile ({', '.join(PROFILES)})")],
-            source=text_name,
-        )
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InvalidGridError([Issue("$", f"cannot read: {exc}")], source=source) from exc
-    from coalform.experiments.grid_toml import parse_grid  # it builds on this module
-
-    return parse_grid(text, source=source, base_dir=path.resolve().parent, max_trials=max_trials)

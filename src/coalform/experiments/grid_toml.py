@@ -1,7 +1,7 @@
-"""The TOML form of an experiment grid: parsing and validation into a
+"""The TOML form of an experiment grid: finding the file, parsing and validation into a
 :class:`~coalform.experiments.grid.Grid` (the data model lives in
-:mod:`coalform.experiments.grid`; :func:`~coalform.experiments.grid.load_grid` is the entry
-point). Every problem found is reported at once, each with the file, the field and the reason
+:mod:`coalform.experiments.grid`; :func:`load_grid` is the entry point). Every problem found
+is reported at once, each with the file, the field and the reason
 (:class:`~coalform.errors.InvalidGridError`).
 
 File format (every key but ``name``, ``robots``, ``percent_tasks``, a composition, ``time_limit``
@@ -68,18 +68,20 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from coalform.algorithms.registry import load_plugins
 from coalform.errors import CoalformError, InvalidGridError, Issue, TopologyError
 from coalform.experiments.grid import (
     DEFAULT_RADIO,
     MAX_INT,
     MAX_ROBOTS,
     MAX_TRIALS,
+    PROFILES,
     TRIAL_FIELDS,
     AlgorithmSpec,
     Grid,
     Rule,
-    load_plugins,
     parse_duration,
+    profile_path,
 )
 from coalform.limits import parse_memory
 from coalform.network.channel import parse_channel
@@ -87,10 +89,10 @@ from coalform.network.failures import parse_failures
 from coalform.network.mobility import parse_mobility
 from coalform.network.radio import parse_radio
 from coalform.network.topology import check_topology_size, check_topology_spec
-from coalform.problem.io import MAX_ISSUES
+from coalform.problem.format import MAX_ISSUES
 from coalform.problem.model import MAX_SERVICE_TYPES
 
-__all__ = ["parse_grid"]
+__all__ = ["load_grid", "parse_grid"]
 
 log = logging.getLogger(__name__)
 
@@ -146,6 +148,44 @@ def _plain_number(x: float | int) -> int | float:
     return x
 
 
+def load_grid(name_or_path: str | Path, *, max_trials: int | None = MAX_TRIALS) -> Grid:
+    """Load and validate a grid: a built-in profile name
+    (see :data:`~coalform.experiments.grid.PROFILES`) or a TOML path.
+
+    Every problem found is reported at once, each with the file, the field and the reason;
+    every trial's parameters are checked before any trial runs. A grid of more than
+    ``max_trials`` trials (None: no limit) is refused at once, with its size.
+
+    Examples
+    --------
+    >>> g = load_grid("quick")
+    >>> g.name, g.time_limit_s, "optimal" in [a.label for a in g.algorithms]
+    ('quick', 5.0, True)
+    >>> load_grid("no-such-profile")
+    Traceback (most recent call last):
+    ...
+    coalform.errors.InvalidGridError: no-such-profile: 1 problem(s) found
+      $: not a file and not a built-in profile (paper, viability, quick, reproduction, robustness)
+    """
+    text_name = str(name_or_path)
+    path = Path(name_or_path)
+    if isinstance(name_or_path, str) and name_or_path in PROFILES and not path.is_file():
+        path = profile_path(name_or_path)
+        source = str(path)
+    elif path.is_file():
+        source = str(path)
+    else:
+        raise InvalidGridError(
+            [Issue("$", f"not a file and not a built-in profile ({', '.join(PROFILES)})")],
+            source=text_name,
+        )
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InvalidGridError([Issue("$", f"cannot read: {exc}")], source=source) from exc
+    return parse_grid(text, source=source, base_dir=path.resolve().parent, max_trials=max_trials)
+
+
 def parse_grid(
     text: str, *, source: str, base_dir: Path, max_trials: int | None = MAX_TRIALS
 ) -> Grid:
@@ -154,7 +194,7 @@ def parse_grid(
     limit) is refused before anything is expanded.
 
     Raises :class:`~coalform.errors.InvalidGridError` listing every problem found (at most
-    :data:`~coalform.problem.io.MAX_ISSUES`, the rest counted).
+    :data:`~coalform.problem.format.MAX_ISSUES`, the rest counted).
 
     Examples
     --------

@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TypeAlias
 
+from coalform.algorithms.registry import load_plugins
 from coalform.errors import CoalformError
-from coalform.experiments.grid import Grid, Trial, load_plugins
+from coalform.experiments.grid import Grid, Trial
 from coalform.experiments.store import ResultStore, StoreError
 
 if TYPE_CHECKING:
@@ -262,7 +263,7 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
 
     Examples
     --------
-    >>> from coalform.experiments.grid import load_grid
+    >>> from coalform.experiments.grid_toml import load_grid
     >>> t = next(t for t in load_grid("quick").trials() if t.algorithm == "optimal")
     >>> row = run_trial(t)
     >>> row["status"], row["percent_utility"], row["key"] == t.key
@@ -619,7 +620,7 @@ def run_experiment(
     Parameters
     ----------
     grid
-        From :func:`coalform.experiments.grid.load_grid`.
+        From :func:`coalform.experiments.grid_toml.load_grid`.
     db_path
         The SQLite results file (created if missing; resumed if it holds this grid or one it
         extends, refused otherwise: :class:`~coalform.experiments.store.GridMismatchError`).
@@ -637,7 +638,7 @@ def run_experiment(
     Examples
     --------
     >>> import os, tempfile
-    >>> from coalform.experiments.grid import load_grid
+    >>> from coalform.experiments.grid_toml import load_grid
     >>> db = os.path.join(tempfile.mkdtemp(), "q.db")
     >>> g = load_grid("quick")
     >>> s = run_experiment(g, db, workers=1, progress=False)  # doctest: +SKIP

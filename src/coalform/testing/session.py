@@ -96,8 +96,7 @@ class Session:
         spawn_executor: Executor | None = None,
         max_entries: int = DEFAULT_MAX_ENTRIES,
     ) -> None:
-        from coalform.algorithms.registry import get
-        from coalform.experiments.grid import load_plugins
+        from coalform.algorithms.registry import get, load_plugins
 
         if max_entries < 1:
             raise ValueError(f"max_entries must be at least 1, got {max_entries}")

@@ -58,7 +58,7 @@ def spawned_solve(
 ) -> tuple[dict[str, Any], list[int], list[int]]:
     """In a fresh process: import the algorithm (and the plugins), solve, return the
     :func:`~coalform.testing.outcome_key`."""
-    from coalform.experiments.grid import load_plugins
+    from coalform.algorithms.registry import load_plugins
 
     load_plugins(plugins)
     cls = _import_located(*located)
