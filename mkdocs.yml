@@ -119,7 +119,7 @@ nav:
   - API reference:
       - api/index.md
       - coalform.problem: api/problem.md
-      - coalform.solve: api/solve.md
+      - coalform.pipeline: api/pipeline.md
       - coalform.allocation: api/allocation.md
       - coalform.optimum: api/optimum.md
       - coalform.algorithms: api/algorithms.md

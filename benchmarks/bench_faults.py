@@ -18,8 +18,8 @@ import statistics
 import time
 from typing import Any
 
+from coalform.pipeline import optimal_utility, solve
 from coalform.problem import generate
-from coalform.solve import optimal_utility, solve
 
 ALGORITHMS: dict[str, tuple[int, int]] = {
     "grape": (1, 1),

@@ -70,7 +70,10 @@ print(json.dumps(out))
 
 TRIALS = r"""
 import json, statistics, sys, time
-from coalform.experiments.grid_toml import load_grid
+try:
+    from coalform.experiments.grid_toml import load_grid
+except ImportError:  # revisions whose grid.py holds load_grid
+    from coalform.experiments.grid import load_grid
 import coalform.experiments.runner as runner
 trials = load_grid(sys.argv[1]).trials()[: int(sys.argv[2])]
 run = getattr(runner, "_pooled_trial", runner.run_trial)  # as a worker runs it
@@ -89,7 +92,10 @@ print(json.dumps({
 
 RUN_SWEEP = r"""
 import hashlib, json, os, sqlite3, statistics, sys, time
-from coalform.experiments.grid_toml import load_grid
+try:
+    from coalform.experiments.grid_toml import load_grid
+except ImportError:  # revisions whose grid.py holds load_grid
+    from coalform.experiments.grid import load_grid
 from coalform.experiments.runner import run_experiment
 grid, db, workers = load_grid(sys.argv[1]), sys.argv[2], int(sys.argv[3])
 t0 = time.perf_counter()

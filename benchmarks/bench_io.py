@@ -6,7 +6,7 @@ interleaved, so that both see the same machine load:
 
 1. **Breakdown** (in a fresh process per run and size), seconds:
    ``read`` (the file's bytes), ``validate`` (bytes to a validated Problem), ``algorithm``
-   (``coalform.solve.solve(problem, "service-flow")``: the run, the exact optimum and the
+   (``coalform.solve(problem, "service-flow")``: the run, the exact optimum and the
    checker inside solve), ``check`` (allocation file to checked result, as ``coalform check``
    does after loading the problem), ``write`` (problem file and allocation file).
 2. **Whole process** (``coalform generate``, ``solve -a service-flow``, ``solve -a optimal``,
@@ -41,7 +41,7 @@ t = {}
 path, alloc_path, out_dir = Path(sys.argv[1]), Path(sys.argv[2]), Path(sys.argv[3])
 import coalform.problem.io as pio
 from coalform.allocation import Allocation, check
-from coalform.solve import solve
+from coalform import solve
 
 t0 = time.perf_counter()
 data = path.read_bytes()

@@ -41,7 +41,7 @@ FAILURES = "crash=0.05"
 WORKER = r"""
 import hashlib, json, sys, time
 from coalform.problem import generate
-from coalform.solve import solve
+from coalform import solve
 spec = json.loads(sys.argv[1])
 pct, S, k = spec["cell"]
 p = generate(spec["robots"], pct, S, k, seed=spec["seed"])

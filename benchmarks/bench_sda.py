@@ -28,9 +28,9 @@ import numpy as np
 from coalform.algorithms.registry import create
 from coalform.limits import run_limited
 from coalform.network.engine import Engine
+from coalform.pipeline import solve
 from coalform.problem import generate
 from coalform.problem.io import save_problem
-from coalform.solve import solve
 
 
 def cli_solve(path: Path, algorithm: str, *extra: str, timeout: float = 900) -> tuple[float, dict]:

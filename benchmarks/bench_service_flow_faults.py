@@ -36,8 +36,8 @@ import time
 import numpy as np
 
 from coalform.allocation import check
+from coalform.pipeline import solve
 from coalform.problem import generate
-from coalform.solve import solve
 
 CHANNEL = "loss=0.1,delay=1-3"
 FAILURES = "crash=0.05"

@@ -8,7 +8,7 @@ Two grids:
   above 100 robots; compositions (1,1), (5,1), (5,5), (10,1), (10,5)), ``--instances`` per cell,
   up to ``--max-robots``.
 
-Every trial is an in-process :func:`coalform.solve.solve` against the optimum (computed once per
+Every trial is an in-process :func:`coalform.pipeline.solve` against the optimum (computed once per
 instance). Prints success and mean percent utility per algorithm by size and by composition,
 and every failure's generate arguments.
 
@@ -28,8 +28,8 @@ import time
 from collections import defaultdict
 from typing import Any
 
+from coalform.pipeline import optimal_utility, solve
 from coalform.problem import generate
-from coalform.solve import optimal_utility, solve
 
 GRIDS: dict[str, dict[str, Any]] = {
     "small": {

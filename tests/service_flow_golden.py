@@ -34,9 +34,9 @@ from typing import Any
 import numpy as np
 
 from coalform.network.engine import Engine
+from coalform.pipeline import solve
 from coalform.problem import generate
 from coalform.problem.model import Problem
-from coalform.solve import solve
 
 GOLDEN = Path(__file__).parent / "data" / "service_flow_golden.json"
 

@@ -77,7 +77,7 @@ def test_sphinx_roles_become_links_or_code() -> None:
     loader = griffe.GriffeLoader(
         extensions=griffe.load_extensions(roles.SphinxRoles()), search_paths=[str(ROOT / "src")]
     )
-    pkg = loader.load("coalform.solve")
+    pkg = loader.load("coalform.pipeline")
     loader.resolve_aliases(implicit=False, external=False)
     roles.SphinxRoles().on_package(pkg=pkg, loader=loader)
     text = " ".join(obj.docstring.value for obj in roles._walk(pkg) if obj.docstring is not None)

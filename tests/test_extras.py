@@ -18,8 +18,8 @@ from coalform.experiments.grid_toml import load_grid
 from coalform.experiments.runner import run_trial
 from coalform.experiments.store import COLUMNS, PROVENANCE_COLUMNS, TRIAL_COLUMNS, ResultStore
 from coalform.outcome import OUTCOME_FIELDS, RESULT_COLUMNS, Outcome, Status, json_extras
+from coalform.pipeline import solve
 from coalform.problem import generate
-from coalform.solve import solve
 
 
 @dataclass(frozen=True)

@@ -22,8 +22,8 @@ from coalform.network.failures import FailureSchedule
 from coalform.network.mobility import MobilitySpec
 from coalform.network.model import Network
 from coalform.network.topology import Topology
+from coalform.pipeline import solve
 from coalform.problem import generate
-from coalform.solve import solve
 from coalform.testing import outcome_key
 
 OURS = ("grape", "grape-paper", "rachna", "rachna-dt", "sda-m", "sda-sco")

@@ -20,9 +20,9 @@ from coalform.algorithms.grape import STATE, Grape, GrapeParams, _GrapeRun
 from coalform.cli import app
 from coalform.errors import InvalidParameterError
 from coalform.network import Engine, parse_topology
+from coalform.pipeline import solve
 from coalform.problem import Problem, generate
 from coalform.problem.io import save_problem
-from coalform.solve import solve
 from coalform.stability import is_nash_stable, member_reward, nash_deviations
 
 POLICIES = [(j, r) for j in ("any", "open") for r in ("equal-share", "marginal")]

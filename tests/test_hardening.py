@@ -789,7 +789,7 @@ def test_start_up_loads_no_heavy_module() -> None:
 
 def test_the_lazy_package_keeps_its_public_functions() -> None:
     code = (
-        "import coalform.solve, coalform.optimum, coalform; import sys;"
+        "import coalform.pipeline, coalform.optimum, coalform; import sys;"
         "assert 'numpy' in sys.modules;"
         "assert callable(coalform.solve) and callable(coalform.optimal);"
         "from coalform import Problem, generate, solve, check, __version__;"
@@ -797,12 +797,25 @@ def test_the_lazy_package_keeps_its_public_functions() -> None:
     )
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert proc.stdout.split() == ["coalform.solve", "coalform.optimum.exact"]
+    assert proc.stdout.split() == ["coalform.pipeline", "coalform.optimum.exact"]
     proc = subprocess.run(
         [sys.executable, "-c", "import coalform, sys; print('numpy' in sys.modules)"],
         capture_output=True, text=True,
     )  # fmt: skip
     assert proc.stdout.strip() == "False"
+
+
+def test_no_submodule_shares_its_name_with_a_public_name() -> None:
+    """Importing a submodule sets it as an attribute of its package: ``coalform.solve`` and
+    ``coalform.optimal`` must be functions, whatever has been imported."""
+    import importlib.util
+    import types
+
+    import coalform
+
+    shadowed = [n for n in coalform.__all__ if importlib.util.find_spec(f"coalform.{n}")]
+    assert shadowed == []
+    assert not any(isinstance(getattr(coalform, n), types.ModuleType) for n in coalform.__all__)
 
 
 def test_experiment_run_refuses_a_non_file_database(tmp_path: Path) -> None:

@@ -1,5 +1,4 @@
-"""The import graph of ``src/coalform``: no cycle beyond the known ones, and no layer importing
-from a layer above it.
+"""The import graph of ``src/coalform``: no cycle, and no layer importing from a layer above it.
 
 Every import statement counts, wherever it sits (module level, inside a function, under
 ``TYPE_CHECKING``): a function-local import is still a dependency, only a later one.
@@ -14,14 +13,6 @@ import pytest
 
 SRC = Path(__file__).resolve().parents[1] / "src"
 PACKAGE = "coalform"
-
-# Cycles that are known and owned by other work; a cycle not listed here, or one that grows
-# beyond its entry, fails.
-KNOWN_CYCLES: tuple[frozenset[str], ...] = (
-    frozenset({"coalform.experiments.grid", "coalform.experiments.grid_toml"}),
-    frozenset({"coalform.problem.columnar", "coalform.problem.io"}),
-)
-
 
 def _modules() -> dict[str, Path]:
     out = {}
@@ -130,9 +121,9 @@ def test_the_graph_sees_function_local_imports() -> None:
     assert "coalform.algorithms.registry" in GRAPH["coalform.testing.suite"]
 
 
-def test_no_import_cycle_beyond_the_known_ones() -> None:
-    unknown = [sorted(c) for c in _cycles(GRAPH) if c not in KNOWN_CYCLES]
-    assert not unknown, f"import cycles: {unknown}"
+def test_no_import_cycle() -> None:
+    cycles = [sorted(c) for c in _cycles(GRAPH)]
+    assert not cycles, f"import cycles: {cycles}"
 
 
 def _layer(module: str) -> str:
@@ -157,7 +148,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("coalform.cli",),
     ("coalform.analysis", "coalform.testing"),
     ("coalform.experiments",),
-    ("coalform.solve",),
+    ("coalform.pipeline",),
     ("coalform.algorithms", "coalform.survivors"),
     ("coalform.network", "coalform.optimum"),
     ("coalform.outcome", "coalform.seeding", "coalform.limits", "coalform.stability"),
@@ -190,13 +181,35 @@ def _below(prefix: str) -> set[str]:
     ("layer", "above"),
     [
         # the optimum sits below the algorithms, the engine and the pipeline
-        ("coalform.optimum", ("coalform.algorithms", "coalform.network", "coalform.solve")),
+        ("coalform.optimum", ("coalform.algorithms", "coalform.network", "coalform.pipeline")),
         # the array helpers are the bottom layer
         ("coalform.arrays", ("coalform",)),
         # the engine knows nothing of the algorithms or the optimum
-        ("coalform.network", ("coalform.algorithms", "coalform.optimum", "coalform.solve")),
+        ("coalform.network", ("coalform.algorithms", "coalform.optimum", "coalform.pipeline")),
         ("coalform.problem", ("coalform.algorithms", "coalform.optimum", "coalform.network")),
         ("coalform.allocation", ("coalform.algorithms", "coalform.optimum", "coalform.network")),
+        # within the problem: model < format < the codecs < files; the codecs apart
+        ("coalform.problem.model", ("coalform.problem",)),
+        (
+            "coalform.problem.format",
+            (
+                "coalform.problem.json_codec",
+                "coalform.problem.parquet_codec",
+                "coalform.problem.io",
+                "coalform.problem.generate",
+            ),
+        ),
+        ("coalform.problem.json_codec", ("coalform.problem.parquet_codec", "coalform.problem.io")),
+        ("coalform.problem.parquet_codec", ("coalform.problem.json_codec", "coalform.problem.io")),
+        # the grid model knows no file, no runner and no store
+        (
+            "coalform.experiments.grid",
+            (
+                "coalform.experiments.grid_toml",
+                "coalform.experiments.runner",
+                "coalform.experiments.store",
+            ),
+        ),
     ],
 )
 def test_no_layer_imports_from_above(layer: str, above: tuple[str, ...]) -> None:

@@ -16,9 +16,9 @@ import pytest
 
 from coalform.limits import parse_memory, run_limited
 from coalform.outcome import Status
+from coalform.pipeline import solve
 from coalform.problem import generate
 from coalform.problem.io import save_problem
-from coalform.solve import solve
 
 MB = 1_000_000
 

@@ -28,8 +28,8 @@ from coalform.network.topology import (
     geometric_adjacency,
     pairs_adjacency,
 )
+from coalform.pipeline import solve
 from coalform.problem import generate
-from coalform.solve import solve
 
 BASELINE = Path(__file__).parent / "data" / "mobile_network_baseline.json"
 """Mobile runs (several algorithms, two geometric radii, with and without loss, delay, rate

@@ -27,9 +27,9 @@ from coalform.network.mobility import MobilitySpec, Waypoint, parse_mobility
 from coalform.network.model import Network
 from coalform.network.radio import RadioSpec, parse_radio
 from coalform.network.topology import geometric_adjacency
+from coalform.pipeline import solve
 from coalform.problem import generate
 from coalform.seeding import run_generators
-from coalform.solve import solve
 
 R, T, S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
 PING = message_type("ping", R, R, fields={"x": "int"})  # 16 bytes

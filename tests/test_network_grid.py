@@ -12,8 +12,8 @@ import pytest
 from coalform.algorithms import create
 from coalform.errors import InvalidGridError
 from coalform.experiments.grid_toml import load_grid, parse_grid
+from coalform.pipeline import setup_run, solve
 from coalform.problem import generate
-from coalform.solve import setup_run, solve
 
 BASE = [
     'name = "net"',

@@ -16,9 +16,9 @@ from coalform.algorithms.optimal import Optimal
 from coalform.allocation import check
 from coalform.errors import InvalidParameterError, NotApplicableError
 from coalform.optimum import optimal, type_service_flow
+from coalform.pipeline import solve
 from coalform.problem.generate import generate
 from coalform.problem.model import Problem
-from coalform.solve import solve
 
 # the module whose ``milp`` the selection program calls (replaced by fakes below)
 selection_module = importlib.import_module("coalform.optimum.selection")

@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
+from coalform.pipeline import solve
 from coalform.problem import generate
-from coalform.solve import solve
 from coalform.testing import outcome_key
 
 PINS = Path(__file__).parent / "data" / "grape_fault_pins.json"

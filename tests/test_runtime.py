@@ -26,7 +26,7 @@ FIRST_AND_LATER = textwrap.dedent(
     """
     import json, sys
     from coalform.problem import generate
-    from coalform.solve import solve
+    from coalform.pipeline import solve
 
     name, repeats, limited = sys.argv[1], int(sys.argv[2]), sys.argv[3] == "limited"
     homogeneous = name.startswith("grape")  # GRAPE has no services model

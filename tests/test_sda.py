@@ -48,8 +48,8 @@ from coalform.allocation import check
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
 from coalform.outcome import Status
+from coalform.pipeline import solve
 from coalform.problem import Problem, generate
-from coalform.solve import solve
 from strategies import arbitrary_problems
 
 ALGOS = ("sda-m", "sda-sco")

@@ -19,9 +19,9 @@ from coalform.network.batch import Batch
 from coalform.network.engine import Channel, Engine
 from coalform.network.topology import parse_topology
 from coalform.optimum import optimal, type_service_flow
+from coalform.pipeline import solve
 from coalform.problem import generate
 from coalform.problem.model import Problem
-from coalform.solve import solve
 from strategies import arbitrary_problems
 
 

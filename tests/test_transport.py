@@ -10,8 +10,8 @@ from coalform.errors import InvalidParameterError
 from coalform.network import AgentKind, Engine, Topology, message_type
 from coalform.network.channel import ChannelSpec
 from coalform.network.model import Network
+from coalform.pipeline import solve
 from coalform.problem import generate
-from coalform.solve import solve
 
 PAPER = ("grape", "grape-paper", "rachna", "rachna-dt", "sda-sco", "sda-m")
 R, T = AgentKind.ROBOT, AgentKind.TASK

@@ -2,7 +2,7 @@
 
 coalform's docstrings are numpydoc with Sphinx roles (``:func:`solve```, ``:class:`~x.Y```),
 because the report renders some module docstrings with docutils. mkdocstrings renders Markdown,
-so each role becomes a cross-reference ``[`solve`][coalform.solve.solve]`` when its target
+so each role becomes a cross-reference ``[`solve`][coalform.pipeline.solve]`` when its target
 resolves to a public object of the package (autorefs then links it, and ``mkdocs build
 --strict`` fails if the page that should hold it does not), and plain code otherwise
 (private names, third-party objects). A reStructuredText literal block (a paragraph ending in

@@ -3,7 +3,8 @@
 The robot services model (:mod:`coalform.problem`), an independent checker
 (:mod:`coalform.allocation`), exact optima (:mod:`coalform.optimum`), a counted message-passing
 engine (:mod:`coalform.network`), distributed algorithms behind one protocol
-(:mod:`coalform.algorithms`) and the pipeline that runs them (:func:`solve`).
+(:mod:`coalform.algorithms`) and the pipeline that runs them (:func:`solve`, of
+:mod:`coalform.pipeline`).
 
 The public names are imported on first use (PEP 562), so ``import coalform`` and the command
 line start without loading numpy, scipy or networkx.
@@ -12,8 +13,6 @@ line start without loading numpy, scipy or networkx.
 from __future__ import annotations
 
 import importlib
-import sys
-import types
 from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
@@ -22,8 +21,8 @@ if TYPE_CHECKING:
     from coalform.errors import CoalformError
     from coalform.optimum import optimal
     from coalform.outcome import Outcome, Status
+    from coalform.pipeline import solve
     from coalform.problem import Problem, Robot, Task, generate
-    from coalform.solve import solve
 
 __version__ = "0.1.0"
 
@@ -45,7 +44,7 @@ _LAZY: dict[str, str] = {
     "Robot": "coalform.problem",
     "Task": "coalform.problem",
     "generate": "coalform.problem",
-    "solve": "coalform.solve",
+    "solve": "coalform.pipeline",
 }
 
 __all__ = [
@@ -69,20 +68,6 @@ __all__ = [
     "register",
     "solve",
 ]
-
-
-class _Package(types.ModuleType):
-    """``coalform``: importing the submodule ``coalform.solve`` must not replace the function
-    ``coalform.solve`` (the import system sets a package attribute per submodule). The one
-    module that shares its name with a public function; no other public name is guarded."""
-
-    def __setattr__(self, name: str, value: Any) -> None:
-        if name == "solve" and isinstance(value, types.ModuleType):
-            return
-        super().__setattr__(name, value)
-
-
-sys.modules[__name__].__class__ = _Package
 
 
 def __getattr__(name: str) -> Any:

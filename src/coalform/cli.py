@@ -339,8 +339,8 @@ def solve(
     """Run an algorithm on a problem file; the allocation is checked independently."""
     from coalform.allocation import FORMS
     from coalform.network.topology import check_topology_spec
+    from coalform.pipeline import solve as run
     from coalform.problem.io import write_atomic
-    from coalform.solve import solve as run
 
     if allocation_format not in FORMS:
         fail(f"--allocation-format: expected one of {', '.join(FORMS)}, got {allocation_format!r}")

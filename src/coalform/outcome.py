@@ -183,7 +183,7 @@ class Outcome:
         Examples
         --------
         >>> from coalform.problem import generate
-        >>> from coalform.solve import solve
+        >>> from coalform.pipeline import solve
         >>> p = generate(10, 20, 2, 1, seed=0)
         >>> doc = solve(p, "optimal").to_json(p)
         >>> doc["status"], doc["success"], doc["percent_utility"], len(doc["allocation"])

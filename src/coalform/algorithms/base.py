@@ -20,7 +20,7 @@ An algorithm runs on a problem through the message engine, with an explicit
 ``numpy.random.Generator``; it never creates generators, never touches global state, and
 never talks to other agents except through the engine. It declares the work its agents do
 with :meth:`Engine.compute <coalform.network.engine.Engine.compute>`. It does not check its
-own allocation: :func:`coalform.solve.solve` does, independently.
+own allocation: :func:`coalform.pipeline.solve` does, independently.
 
 ``not_applicable`` (the problem is outside what the algorithm can express, e.g. GRAPE with
 several service types) is the algorithm's own rule and holds wherever it runs; a grid's
@@ -72,7 +72,7 @@ class RunResult:
     ``round_cap_hit`` is True when the algorithm stopped at its safety round cap rather than by
     its own termination rule; ``extras`` carries algorithm-specific, JSON-serialisable values
     (plain int/float/str/bool/None, lists and string-keyed dicts; documented per algorithm in
-    its docstring): :func:`coalform.solve.solve` copies them into
+    its docstring): :func:`coalform.pipeline.solve` copies them into
     :attr:`Outcome.extras <coalform.outcome.Outcome.extras>`, hence into the results database
     and its exports. ``optimal_proven`` is for exact algorithms only: ``False`` says the
     algorithm could not prove its own allocation optimal (e.g. its MILP stopped at a time
@@ -126,7 +126,7 @@ class Algorithm(ABC, Generic[P]):
     """Where it applies, in words."""
     distributed: ClassVar[bool] = True
     """False for a centralised oracle that exchanges no messages (``optimal``): it sees no
-    network, so it cannot learn of robot failures, and :func:`coalform.solve.solve` reports it
+    network, so it cannot learn of robot failures, and :func:`coalform.pipeline.solve` reports it
     not applicable under ``failures`` (the reference there is the survivors' optimum)."""
     Params: ClassVar[type[Any]] = NoParams
     """Frozen dataclass of keyword parameters with defaults."""
@@ -190,7 +190,7 @@ class Algorithm(ABC, Generic[P]):
     def prepare(cls) -> None:
         """Do this algorithm's one-time setup in this process: import :attr:`lazy_imports`.
 
-        :func:`coalform.solve.solve` and the experiment harness call it before the clock of a
+        :func:`coalform.pipeline.solve` and the experiment harness call it before the clock of a
         run starts, so that ``runtime_s`` measures the algorithm, not the imports of the first
         run in a process. It must be idempotent and cheap once done; a subclass with more
         one-time setup (tables, compilation) overrides it and calls ``super().prepare()``.

@@ -1312,7 +1312,7 @@ class Rachna(Algorithm[RachnaParams]):
     Examples
     --------
     >>> from coalform.problem import generate
-    >>> from coalform.solve import solve
+    >>> from coalform.pipeline import solve
     >>> out = solve(generate(20, 25, 2, 1, seed=3), "rachna")
     >>> out.status.value, out.round_cap_hit
     ('ok', False)
@@ -1343,7 +1343,7 @@ class RachnaDT(Rachna):
     Examples
     --------
     >>> from coalform.problem import generate
-    >>> from coalform.solve import solve
+    >>> from coalform.pipeline import solve
     >>> out = solve(generate(20, 25, 2, 2, seed=3), "rachna-dt")
     >>> out.status.value, out.percent_utility > 0
     ('ok', True)

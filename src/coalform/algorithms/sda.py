@@ -1255,7 +1255,7 @@ class SdaM(_SdaBase[SdaParams]):
     Examples
     --------
     >>> from coalform.problem import generate
-    >>> from coalform.solve import solve
+    >>> from coalform.pipeline import solve
     >>> out = solve(generate(40, 10, 3, 2, seed=1), "sda-m")
     >>> out.status.value, out.success
     ('ok', True)
@@ -1295,7 +1295,7 @@ class SdaSco(_SdaBase[SdaScoParams]):
     Examples
     --------
     >>> from coalform.problem import generate
-    >>> from coalform.solve import solve
+    >>> from coalform.pipeline import solve
     >>> out = solve(generate(20, 50, 3, 2, seed=1), "sda-sco")
     >>> out.status.value, out.success
     ('ok', True)

@@ -2,7 +2,7 @@
 
 Each trial (:func:`run_trial`, executed on a worker) generates its instance, computes the exact
 optimum, then runs the algorithm in a child process under the trial's OS-enforced wall-clock and
-memory limits (:func:`coalform.solve.solve`, hence :func:`coalform.limits.run_limited`; one child
+memory limits (:func:`coalform.pipeline.solve`, hence :func:`coalform.limits.run_limited`; one child
 serves a worker's trials one after another, replaced after any trial that does not end well); a
 timeout, a memory overrun, an exception or a crash of the algorithm becomes a row with its
 status and reason. Only the coordinating process (:func:`run_experiment`) writes to the
@@ -154,8 +154,8 @@ def _instance(
     robots: int, percent_tasks: float, s: int, k: int, seed: int, opt_limit: float
 ) -> tuple[Any, float, float, bool, float]:
     """Problem, generation time, optimum, proven flag, optimum time (cached per process)."""
+    from coalform.pipeline import optimal_utility
     from coalform.problem.generate import generate
-    from coalform.solve import optimal_utility
 
     t0 = time.perf_counter()
     problem = generate(robots, percent_tasks, s, k, seed)
@@ -221,7 +221,7 @@ def _lossless_reference(
     made it already: the reference trial's own run, so its rounds equal what that trial
     records, whichever process runs it and in whatever order."""
     from coalform.outcome import Status
-    from coalform.solve import solve
+    from coalform.pipeline import solve
 
     ref = trial.reference()
     assert ref is not None
@@ -271,8 +271,8 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
     """
     from coalform.network.topology import parse_topology
     from coalform.outcome import Outcome, Status
+    from coalform.pipeline import solve
     from coalform.seeding import make_rng
-    from coalform.solve import solve
 
     _allow_children()
     t0 = time.perf_counter()

@@ -27,7 +27,7 @@ holds under ``python -O``. The checks (:data:`CHECKS`), one function each
     The algorithm applies to at least one case (a case it declares not applicable is skipped by
     the per-case checks, with its reason).
 ``not-applicable``
-    Where it declares a case not applicable, :func:`~coalform.solve.solve` returns an
+    Where it declares a case not applicable, :func:`~coalform.pipeline.solve` returns an
     unsuccessful ``not_applicable`` outcome carrying that reason.
 ``valid``
     The allocation passes the independent checker (:func:`coalform.allocation.check`).
@@ -50,20 +50,20 @@ holds under ``python -O``. The checks (:data:`CHECKS`), one function each
     ``RunResult.extras`` is JSON-serialisable (:func:`coalform.outcome.json_extras`).
 ``terminates``
     It stops by its own rule (no round cap hit) within :data:`TIME_BUDGET_S`, within its own
-    ``max_rounds`` (engine rounds), and :func:`~coalform.solve.solve` reports ``ok`` or
+    ``max_rounds`` (engine rounds), and :func:`~coalform.pipeline.solve` reports ``ok`` or
     ``no_assignment``.
 ``max-rounds``
     Where ``Params`` has ``max_rounds``: run with a cap below the rounds it needs, it stops
     within the cap, says ``round_cap_hit``, and still returns a valid allocation.
 ``reproducible``
     Two runs from one seed give identical outcome rows (timings aside) and allocations, and
-    :func:`~coalform.solve.solve` agrees with a direct observed run.
+    :func:`~coalform.pipeline.solve` agrees with a direct observed run.
 ``spawned``
     The same outcome in a freshly spawned process (the algorithm is re-imported there: from its
     module, or from the plugin file it came from).
 
 Runs are observed through an :class:`~coalform.network.engine.Engine` subclass built by
-:func:`coalform.solve.setup_run`, the same set-up :func:`~coalform.solve.solve` uses. A
+:func:`coalform.pipeline.setup_run`, the same set-up :func:`~coalform.pipeline.solve` uses. A
 :class:`Session` holds the algorithm under test and the runs its checks share, in caches of
 bounded size that belong to it; :func:`check_algorithm` makes one per call unless given one.
 

@@ -151,7 +151,7 @@ def check_applies(session: Session, cases: Sequence[Case]) -> None:
 
 def check_not_applicable(session: Session, case: Case) -> None:
     """``not-applicable``: on a case the algorithm declares not applicable,
-    :func:`~coalform.solve.solve` returns an unsuccessful ``not_applicable`` outcome whose
+    :func:`~coalform.pipeline.solve` returns an unsuccessful ``not_applicable`` outcome whose
     message is that (non-empty) reason.
 
     Raises
@@ -317,7 +317,7 @@ def check_extras(session: Session, case: Case) -> None:
 def check_terminates(session: Session, case: Case) -> None:
     """``terminates``: the run stops by its own rule (no round cap hit) within
     :data:`TIME_BUDGET_S` and within its own ``max_rounds`` (engine rounds), and
-    :func:`~coalform.solve.solve` reports ``ok`` or ``no_assignment``.
+    :func:`~coalform.pipeline.solve` reports ``ok`` or ``no_assignment``.
 
     Raises
     ------
@@ -367,7 +367,7 @@ def check_max_rounds(session: Session, case: Case) -> None:
 
 
 def check_reproducible(session: Session, case: Case) -> None:
-    """``reproducible``: two :func:`~coalform.solve.solve` runs from one seed give identical
+    """``reproducible``: two :func:`~coalform.pipeline.solve` runs from one seed give identical
     outcome rows (timings aside) and allocations, which a direct observed run matches.
 
     Raises

@@ -1,7 +1,7 @@
 """Observing one run: an engine that logs compute phases and posts, and what a run leaves.
 
-:class:`ObservedEngine` is built by :func:`coalform.solve.setup_run`, the same set-up
-:func:`~coalform.solve.solve` uses, so an observed run is the run ``solve`` makes.
+:class:`ObservedEngine` is built by :func:`coalform.pipeline.setup_run`, the same set-up
+:func:`~coalform.pipeline.solve` uses, so an observed run is the run ``solve`` makes.
 """
 
 from __future__ import annotations
@@ -20,8 +20,8 @@ from numpy.typing import ArrayLike, NDArray
 from coalform.algorithms.base import Algorithm, RunResult
 from coalform.network.engine import CUSTODY_ACK, Batch, CommStats, Engine
 from coalform.network.message import AgentKind, MessageType
+from coalform.pipeline import setup_run
 from coalform.problem.model import Problem
-from coalform.solve import setup_run
 from coalform.testing.cases import Case, deep_fingerprint
 
 __all__ = ["ObservedEngine", "ObservedRun", "observe_run", "work_per_agent_violations"]
@@ -92,7 +92,7 @@ def _global_rng_state() -> bytes:
 
 
 def observe_run(algorithm: Algorithm[Any], case: Case) -> ObservedRun:
-    """Run ``algorithm`` on ``case`` as :func:`coalform.solve.solve` does (same engine set-up,
+    """Run ``algorithm`` on ``case`` as :func:`coalform.pipeline.solve` does (same engine set-up,
     same seed and topology), observing everything.
 
     Examples

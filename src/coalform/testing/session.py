@@ -14,7 +14,7 @@ from typing import Any, Generic, TypeVar
 
 from coalform.algorithms.base import Algorithm
 from coalform.outcome import Outcome
-from coalform.solve import solve
+from coalform.pipeline import solve
 from coalform.testing.cases import Case
 from coalform.testing.observe import ObservedRun, observe_run
 
@@ -127,11 +127,11 @@ class Session:
         return self._runs.get(case, lambda: observe_run(self.make(), case))
 
     def solved(self, case: Case) -> Outcome:
-        """The :func:`~coalform.solve.solve` outcome of ``case`` (solved once, then kept)."""
+        """The :func:`~coalform.pipeline.solve` outcome of ``case`` (solved once, then kept)."""
         return self._solved.get(case, lambda: self.solve(case))
 
     def solve(self, case: Case) -> Outcome:
-        """A fresh :func:`~coalform.solve.solve` outcome of ``case`` (never kept)."""
+        """A fresh :func:`~coalform.pipeline.solve` outcome of ``case`` (never kept)."""
         return solve(case.problem(), self.make(), seed=case.seed, topology=case.topology)
 
     def not_applicable(self, case: Case) -> str | None:

@@ -16,8 +16,8 @@ from contextlib import contextmanager
 from typing import Any
 
 from coalform.algorithms.base import Algorithm
+from coalform.pipeline import solve
 from coalform.problem.model import Problem
-from coalform.solve import solve
 from coalform.testing.cases import outcome_key
 
 __all__ = ["spawn_pool"]

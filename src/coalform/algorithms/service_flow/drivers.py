@@ -194,7 +194,7 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
     Examples
     --------
     >>> from coalform.problem import generate
-    >>> from coalform.solve import solve
+    >>> from coalform.pipeline import solve
     >>> out = solve(generate(60, 10, 5, 2, seed=1), "service-flow", seed=3)
     >>> out.status.value, out.percent_utility
     ('ok', 100.0)
