@@ -55,7 +55,7 @@ class NetworkSpecs:
     """The network conditions of a run, parsed (see :mod:`coalform.network`).
 
     ``off`` is True for the perfect network (no channel effect, no failures, no mobility):
-    the engine then runs exactly as it always has.
+    the engine then delivers every message in the next round, and nothing fails or moves.
     """
 
     channel: ChannelSpec = field(default_factory=ChannelSpec)

@@ -75,7 +75,7 @@ exactly ``n + 1`` engine rounds on the complete network: one accepted join per r
 paper's "about n iterations"). ``marginal`` does as well there, but replaces the reward the
 paper states; ``docs/grape.md`` has the evidence.
 
-Imperfect networks (``recovery``, issue 13). The mutex is already robust to loss and delay:
+Imperfect networks (``recovery``; docs/network.md). The mutex is already robust to loss and delay:
 a lost or late state is stale and loses to a newer one (higher evolution number), and every
 robot re-broadcasts its whole state every round, so there is nothing to retransmit. What GRAPE
 as published lacks is any notion of a robot that stops: a crashed robot keeps its place in

@@ -31,7 +31,7 @@ parameter of :class:`RachnaParams` or a documented fixed rule (``docs/policies.m
   engine rounds;
 * only fully staffed tasks count; robots of incomplete tasks are reported unassigned.
 
-Imperfect networks (``recovery``, issue 13; :mod:`coalform.algorithms.recovery`). The published
+Imperfect networks (``recovery``; :mod:`coalform.algorithms.recovery`). The published
 auction is lockstep: a lost or late message is missing from its phase, and a crashed robot that
 had joined a task stays in the allocation (``recovery="none"``). ``retransmit`` (default) adds
 the least it needs to end by its own rule with robots that are up: every phase waits up to
@@ -65,7 +65,8 @@ is the threshold and no roll call is made: every policy gives the published resu
 against recorded values).
 
 The paper's results (RACHNA_dt staffs every task of every achievable mission it reports) need
-``pick="matching"``: with the greedy pick RACHNA_dt fails on tight missions (issue #17).
+``pick="matching"``: the greedy pick can miss a bundle that exists, so RACHNA_dt fails on
+tight missions (docs/guide/algorithms.md has the measurements).
 """
 
 from __future__ import annotations

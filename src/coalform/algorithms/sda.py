@@ -230,7 +230,7 @@ _DOC_END = (
     "how the auction ends at its floor salary (0, or the last positive salary with "
     "bid_at_zero=false): exhausted (default; further sub-rounds at the floor, every task "
     "re-planning from the unsold robots, until no task bids) or at-floor (after one round at the "
-    "floor, the rule before issue 11)"
+    "floor, a single round)"
 )
 _DOC_MAX_ROUNDS = (
     "safety cap on engine rounds, an integer >= 6 (strict; a bundle is bought whole or not at "
@@ -1164,8 +1164,8 @@ _DOCSTRING_COMMON = """
     round through the engine in which every task re-plans its bundle from the unsold robots,
     until a sub-round without a bid (no active task can form, or afford, a complete bundle);
     each sub-round with a bid staffs a task, so there are at most ``m``
-    (``extras['floor_rounds']``). ``at-floor`` stops after one round at the floor (the rule
-    before issue 11). **The paper's results need** ``exhausted``: at 1 % tasks a bundle is
+    (``extras['floor_rounds']``). ``at-floor`` stops after one round at the floor (a single
+    round). **The paper's results need** ``exhausted``: at 1 % tasks a bundle is
     affordable only at salary 0, every task bids in that one round, and ``at-floor`` leaves
     most of them unstaffed (500 robots, (10,5): median 35 % of the optimum, against the
     paper's 100 % success and near-optimal utility); in a homogeneous achievable mission

@@ -18,7 +18,7 @@ on the order in which trials are scheduled.
 
 Network conditions (``channel``, ``failures``, ``mobility``, ``radio``; see docs/network.md)
 are dimensions too. A trial on a condition other than the default adds it to its key and to its
-run seed (the defaults leave keys, seeds and spec hashes exactly as they were); its *network
+run seed (the defaults add nothing to keys, seeds and spec hashes); its *network
 seed* (who crashes when, how robots move) is ``derive_seed(network_base_seed, robots,
 percent_tasks, service_types, services_per_robot, instance, "network", topology)``
 (``network_base_seed`` defaults to ``base_seed``), shared by every algorithm
