@@ -125,9 +125,10 @@ _DIGITS = b"0123456789"
 _TO_SPACES = bytes(c if c in _DIGITS else 32 for c in range(256))
 _HEAD = b'    {"id": |'
 _TAIL = b"]}"
-_COMMA, _SPACE, _BAR, _ZERO, _NINE = ord(","), ord(" "), ord("|"), ord("0"), ord("9")
-_OPENERS = np.frombuffer(b" [", dtype=np.uint8)
-_CLOSERS = np.frombuffer(b",]", dtype=np.uint8)
+_TO_MARKS = bytes(35 if c in _DIGITS else c for c in range(256)).translate(
+    bytes.maketrans(b"[]", b" ,")
+)  # a digit is "#", an opening bracket a space, a closing one a comma
+_COMMA, _SPACE, _CLOSE = ord(","), ord(" "), ord("]")
 
 
 def _scan_robots(block: bytes, S: int) -> RobotColumns | None:
@@ -136,29 +137,22 @@ def _scan_robots(block: bytes, S: int) -> RobotColumns | None:
     Only the exact layout the writer produces is accepted (``    {"id": 3, "services":
     [0, 2]}``, one per line, comma-separated, integers without sign or leading zeros, below
     10**18); anything else returns None and the general decoder takes the file. The text with
-    its digits deleted must be exactly the layout's, its ``, `` only between the services; every
-    run of digits must sit in a number's place (after ``": "``, ``[`` or ``, ``, before ``,`` or
-    ``]``); and the runs must be as many as the layout has places for (so no place is empty).
+    its digits deleted must be exactly the layout's, its ``, `` only between the services; the
+    runs of digits must be as many as the layout has places for, and each in a place (after
+    ``": "``, ``[`` or ``, ``, before ``,`` or ``]``), so that every place holds one.
     """
     skeleton = block.translate(None, _DIGITS).replace(b', "services": [', b"|")
     lines = skeleton.count(b"\n") + 1
     if skeleton.replace(b", ", b"") != (_HEAD + _TAIL + b",\n") * (lines - 1) + _HEAD + _TAIL:
         return None
     # A ", " anywhere else (in a key, the indent, after a line) vanishes from that comparison
-    # too: each must follow the "|" of _HEAD or another ", ".
-    padded = np.frombuffer(b"  " + skeleton, dtype=np.uint8)
+    # too: each must be followed by another or by the "]" of _TAIL.
+    padded = np.frombuffer(skeleton + b"\0\0", dtype=np.uint8)
     at = np.flatnonzero((padded[:-1] == _COMMA) & (padded[1:] == _SPACE))
-    before = padded[at - 1]
-    if not bool(((before == _BAR) | ((before == _SPACE) & (padded[at - 2] == _COMMA))).all()):
+    after = padded[at + 2]
+    if not bool(((after == _CLOSE) | ((after == _COMMA) & (padded[at + 3] == _SPACE))).all()):
         return None
-    raw = np.frombuffer(b"\0" + block + b"\0", dtype=np.uint8)
-    digit = (raw >= _ZERO) & (raw <= _NINE)
-    change = digit[1:] != digit[:-1]
-    starts = np.flatnonzero(change & digit[1:])  # the byte before each run of digits
-    ends = np.flatnonzero(change & digit[:-1]) + 1  # the byte after each run
-    if not bool(np.isin(raw[starts], _OPENERS).all() and np.isin(raw[ends], _CLOSERS).all()):
-        return None
-    del raw, digit, change, starts, ends
+    del padded, at, after
     spaced = block.translate(_TO_SPACES)
     if spaced.count(b" 0") != spaced.count(b" 0 ") + spaced.endswith(b" 0"):
         return None  # a leading zero
@@ -173,6 +167,12 @@ def _scan_robots(block: bytes, S: int) -> RobotColumns | None:
     per_line = (widths - len(_HEAD) - len(_TAIL)) // 2 + 2  # the id and the services
     if len(values) != int(per_line.sum()) or (len(values) and int(values.max()) >= 10**18):
         return None
+    # Every run of digits (one per value) in a number's place: after ": ", "[" or ", ", before
+    # "," or "]" (in that skeleton nothing else is so placed), not in a key or the indent.
+    marked = block.translate(_TO_MARKS)
+    if marked.count(b" #") != len(values) or marked.count(b"#,") != len(values):
+        return None
+    del marked
     first = np.cumsum(per_line) - per_line
     is_id = np.zeros(len(values), dtype=bool)
     is_id[first] = True
