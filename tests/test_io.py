@@ -389,6 +389,8 @@ def test_every_fast_path_agrees_with_the_strict_decoder(p: Problem, edits: list[
         ('[0, 2]},\n    {"id": 4', '[0, 2]}, 5,\n    {"id": 4'),  # a number after a robot
         ('    {"id": 3', '  , 9  {"id": 3'),  # a number in the indent
         ('{"id": 3, ', '{"i9d": , '),  # the id's digits inside its key
+        ('{"id": 3, ', '{"id": 3, 7, '),  # a second number in the id's place
+        ('[0, 2]},\n    {"id": 4', '[0, 2]}, 5, 6,\n    {"id": 4'),  # numbers after a robot
     ],
 )
 def test_the_byte_scan_refuses_what_only_looks_like_the_writers_layout(old: str, new: str) -> None:

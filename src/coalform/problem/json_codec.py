@@ -123,12 +123,10 @@ _ROBOTS_OPEN = b'\n  "robots": [\n'
 _ROBOTS_CLOSE = b"\n  ],\n"
 _DIGITS = b"0123456789"
 _TO_SPACES = bytes(c if c in _DIGITS else 32 for c in range(256))
-_HEAD = b'    {"id": |'
+_LINE_HEAD = b'    {"id": , "services": ['  # with its digits deleted
+_HEAD = b"|"
 _TAIL = b"]}"
-_TO_MARKS = bytes(35 if c in _DIGITS else c for c in range(256)).translate(
-    bytes.maketrans(b"[]", b" ,")
-)  # a digit is "#", an opening bracket a space, a closing one a comma
-_COMMA, _SPACE, _CLOSE = ord(","), ord(" "), ord("]")
+_TO_MARKS = bytes(35 if c in _DIGITS else 32 if c == 91 else c for c in range(256))
 
 
 def _scan_robots(block: bytes, S: int) -> RobotColumns | None:
@@ -136,23 +134,18 @@ def _scan_robots(block: bytes, S: int) -> RobotColumns | None:
 
     Only the exact layout the writer produces is accepted (``    {"id": 3, "services":
     [0, 2]}``, one per line, comma-separated, integers without sign or leading zeros, below
-    10**18); anything else returns None and the general decoder takes the file. The text with
-    its digits deleted must be exactly the layout's, its ``, `` only between the services; the
-    runs of digits must be as many as the layout has places for, and each in a place (after
-    ``": "``, ``[`` or ``, ``, before ``,`` or ``]``), so that every place holds one.
+    10**18); anything else returns None and the general decoder takes the file. With its
+    digits deleted, every line must open with ``    {"id": , "services": [`` and the text must
+    be the layout's once every ``, `` is deleted too; the runs of digits must be as many as the
+    layout's places for numbers (``k + 2`` on a line of ``k`` separators: the id and the
+    services), and each must open after a space or ``[`` and close before ``, `` or ``]``.
+    Text outside the services then holds fewer such runs than separators, or nothing, so the
+    count leaves no run outside a place and no place empty.
     """
-    skeleton = block.translate(None, _DIGITS).replace(b', "services": [', b"|")
+    skeleton = block.translate(None, _DIGITS).replace(_LINE_HEAD, b"|")
     lines = skeleton.count(b"\n") + 1
     if skeleton.replace(b", ", b"") != (_HEAD + _TAIL + b",\n") * (lines - 1) + _HEAD + _TAIL:
         return None
-    # A ", " anywhere else (in a key, the indent, after a line) vanishes from that comparison
-    # too: each must be followed by another or by the "]" of _TAIL.
-    padded = np.frombuffer(skeleton + b"\0\0", dtype=np.uint8)
-    at = np.flatnonzero((padded[:-1] == _COMMA) & (padded[1:] == _SPACE))
-    after = padded[at + 2]
-    if not bool(((after == _CLOSE) | ((after == _COMMA) & (padded[at + 3] == _SPACE))).all()):
-        return None
-    del padded, at, after
     spaced = block.translate(_TO_SPACES)
     if spaced.count(b" 0") != spaced.count(b" 0 ") + spaced.endswith(b" 0"):
         return None  # a leading zero
@@ -167,10 +160,10 @@ def _scan_robots(block: bytes, S: int) -> RobotColumns | None:
     per_line = (widths - len(_HEAD) - len(_TAIL)) // 2 + 2  # the id and the services
     if len(values) != int(per_line.sum()) or (len(values) and int(values.max()) >= 10**18):
         return None
-    # Every run of digits (one per value) in a number's place: after ": ", "[" or ", ", before
-    # "," or "]" (in that skeleton nothing else is so placed), not in a key or the indent.
-    marked = block.translate(_TO_MARKS)
-    if marked.count(b" #") != len(values) or marked.count(b"#,") != len(values):
+    marked = block.translate(_TO_MARKS)  # one "#" per digit, "[" as a space
+    if marked.count(b" #") != len(values):
+        return None
+    if marked.count(b"#, ") + marked.count(b"#]") != len(values):
         return None
     del marked
     first = np.cumsum(per_line) - per_line
