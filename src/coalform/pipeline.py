@@ -55,7 +55,8 @@ class NetworkSpecs:
     """The network conditions of a run, parsed (see :mod:`coalform.network`).
 
     ``off`` is True for the perfect network (no channel effect, no failures, no mobility):
-    the engine then delivers every message in the next round, and nothing fails or moves.
+    every message is then delivered at the end of the round it was posted in, and nothing fails
+    or moves.
     """
 
     channel: ChannelSpec = field(default_factory=ChannelSpec)

@@ -154,7 +154,8 @@ class Engine:
     network
         The imperfect network (:class:`~coalform.network.model.Network`: channel loss, bursts,
         delay, rate, failures, mobility); ``None`` (default) is the perfect network, on which
-        the engine behaves exactly as before the network model existed.
+        every message is delivered at the end of the round it was posted in, and nothing fails
+        or moves.
     radio
         The radio model for ``network_time_s`` (default: 2 ms per hop, 250 kbit/s).
 
