@@ -1,7 +1,7 @@
-"""The experiment harness: TOML grids of trials (:mod:`~coalform.experiments.grid`), a
-resumable SQLite results store (:mod:`~coalform.experiments.store`) and the runner that executes
-trials under OS-enforced limits on a local process pool or a Dask cluster
-(:mod:`~coalform.experiments.runner`).
+"""The experiment harness: grids of trials (the model, :mod:`~coalform.experiments.grid`; the
+TOML file, :mod:`~coalform.experiments.grid_toml`), a resumable SQLite results store
+(:mod:`~coalform.experiments.store`) and the runner that executes trials under OS-enforced
+limits on a local process pool or a Dask cluster (:mod:`~coalform.experiments.runner`).
 """
 
 from __future__ import annotations
