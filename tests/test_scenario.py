@@ -18,10 +18,10 @@ from coalform.experiments.runner import run_trial
 from coalform.experiments.store import TRIAL_COLUMNS
 from coalform.network.topology import check_topology_spec
 from coalform.options import scenario_from_cli_options
+from coalform.pipeline import lossless_reference, solve
 from coalform.problem.generate import generate
 from coalform.problem.io import save_problem
 from coalform.scenario import NETWORK_COLUMNS, SCENARIO_COLUMNS, NetworkSpecs, Scenario
-from coalform.solve import lossless_reference, solve
 
 _TIMING = {"runtime_s", "critical_path_s", "optimal_survivors_s"}
 

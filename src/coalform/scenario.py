@@ -2,7 +2,7 @@
 
 A :class:`Scenario` is parsed and validated once, where it enters (the command line's
 ``scenario_from_cli_options``, a grid's :meth:`~coalform.experiments.grid.Trial.scenario`, the
-keywords of :func:`coalform.solve.solve`), and travels whole through the pipeline.
+keywords of :func:`coalform.pipeline.solve`), and travels whole through the pipeline.
 :meth:`Scenario.to_columns` is its one flat form, the columns of :data:`SCENARIO_COLUMNS` (the
 results table, the runner's row and the report read them); :meth:`Scenario.from_columns` reads
 them back, and :meth:`Scenario.parse` / :meth:`Scenario.format` convert from and to the string

@@ -2,7 +2,7 @@
 
 Each trial (:func:`run_trial`, executed on a worker) generates its instance, computes the exact
 optimum, then runs the algorithm in a child process under the trial's OS-enforced wall-clock and
-memory limits (:func:`coalform.solve.solve`, hence :func:`coalform.limits.run_limited`; one child
+memory limits (:func:`coalform.pipeline.solve`, hence :func:`coalform.limits.run_limited`; one child
 serves a worker's trials one after another, replaced after any trial that does not end well); a
 timeout, a memory overrun, an exception or a crash of the algorithm becomes a row with its
 status and reason. Only the coordinating process (:func:`run_experiment`) writes to the
@@ -34,13 +34,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from coalform.algorithms.registry import load_plugins
 from coalform.errors import CoalformError
-from coalform.experiments.grid import Grid, Trial, load_plugins
+from coalform.experiments.grid import Grid, Trial
 from coalform.experiments.store import ResultStore, StoreError
 
 if TYPE_CHECKING:
+    from coalform.pipeline import Reference
     from coalform.scenario import Scenario
-    from coalform.solve import Reference
 
 __all__ = [
     "RunSummary",
@@ -154,8 +155,8 @@ def _instance(
     robots: int, percent_tasks: float, s: int, k: int, seed: int, opt_limit: float
 ) -> tuple[Any, float, float, bool, float]:
     """Problem, generation time, optimum, proven flag, optimum time (cached per process)."""
+    from coalform.pipeline import optimal_utility
     from coalform.problem.generate import generate
-    from coalform.solve import optimal_utility
 
     t0 = time.perf_counter()
     problem = generate(robots, percent_tasks, s, k, seed)
@@ -214,10 +215,10 @@ def _lossless_reference(
     trial: Trial, problem: Any, scenario: Scenario, opt: float, proven: bool
 ) -> Reference:
     """The lossless reference of ``trial`` (which needs one), made here unless this process
-    made it already: the reference trial's own run (:func:`coalform.solve.lossless_reference`
+    made it already: the reference trial's own run (:func:`coalform.pipeline.lossless_reference`
     with its run seed), so its rounds equal what that trial records, whichever process runs
     it and in whatever order."""
-    from coalform.solve import lossless_reference
+    from coalform.pipeline import lossless_reference
 
     ref = trial.reference()
     assert ref is not None
@@ -251,14 +252,14 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
 
     Examples
     --------
-    >>> from coalform.experiments.grid import load_grid
+    >>> from coalform.experiments.grid_toml import load_grid
     >>> t = next(t for t in load_grid("quick").trials() if t.algorithm == "optimal")
     >>> row = run_trial(t)
     >>> row["status"], row["percent_utility"], row["key"] == t.key
     ('ok', 100.0, True)
     """
     from coalform.outcome import Outcome, Status
-    from coalform.solve import solve
+    from coalform.pipeline import solve
 
     _allow_children()
     t0 = time.perf_counter()
@@ -585,7 +586,7 @@ def run_experiment(
     Parameters
     ----------
     grid
-        From :func:`coalform.experiments.grid.load_grid`.
+        From :func:`coalform.experiments.grid_toml.load_grid`.
     db_path
         The SQLite results file (created if missing; resumed if it holds this grid or one it
         extends, refused otherwise: :class:`~coalform.experiments.store.GridMismatchError`).
@@ -603,7 +604,7 @@ def run_experiment(
     Examples
     --------
     >>> import os, tempfile
-    >>> from coalform.experiments.grid import load_grid
+    >>> from coalform.experiments.grid_toml import load_grid
     >>> db = os.path.join(tempfile.mkdtemp(), "q.db")
     >>> g = load_grid("quick")
     >>> s = run_experiment(g, db, workers=1, progress=False)  # doctest: +SKIP

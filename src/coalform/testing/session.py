@@ -14,7 +14,7 @@ from typing import Any, Generic, TypeVar
 
 from coalform.algorithms.base import Algorithm
 from coalform.outcome import Outcome
-from coalform.solve import solve
+from coalform.pipeline import solve
 from coalform.testing.cases import Case
 from coalform.testing.observe import ObservedRun, observe_run
 
@@ -96,8 +96,7 @@ class Session:
         spawn_executor: Executor | None = None,
         max_entries: int = DEFAULT_MAX_ENTRIES,
     ) -> None:
-        from coalform.algorithms.registry import get
-        from coalform.experiments.grid import load_plugins
+        from coalform.algorithms.registry import get, load_plugins
 
         if max_entries < 1:
             raise ValueError(f"max_entries must be at least 1, got {max_entries}")
@@ -128,11 +127,11 @@ class Session:
         return self._runs.get(case, lambda: observe_run(self.make(), case))
 
     def solved(self, case: Case) -> Outcome:
-        """The :func:`~coalform.solve.solve` outcome of ``case`` (solved once, then kept)."""
+        """The :func:`~coalform.pipeline.solve` outcome of ``case`` (solved once, then kept)."""
         return self._solved.get(case, lambda: self.solve(case))
 
     def solve(self, case: Case) -> Outcome:
-        """A fresh :func:`~coalform.solve.solve` outcome of ``case`` (never kept)."""
+        """A fresh :func:`~coalform.pipeline.solve` outcome of ``case`` (never kept)."""
         return solve(case.problem(), self.make(), seed=case.seed, topology=case.topology)
 
     def not_applicable(self, case: Case) -> str | None:
