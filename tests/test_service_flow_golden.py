@@ -2,8 +2,9 @@
 (``tests/service_flow_golden.py``: allocation, communication bytes and rounds, hashed).
 
 The suite checks the small cases (random problems that cannot all be staffed, and generated
-missions of 40 robots) under every recorded condition; ``python tests/service_flow_golden.py``
-checks all of them."""
+missions of 40 robots) under every recorded condition, except the one recorded as a run to the
+round cap (``random5|ring|cheapest|faults|s5``: about 100,000 rounds, a minute of CPU, no
+assignment); ``python tests/service_flow_golden.py`` checks all of them."""
 
 from __future__ import annotations
 
@@ -14,11 +15,16 @@ import pytest
 import service_flow_golden as golden
 
 RECORDED = json.loads(golden.GOLDEN.read_text())
+MAX_ROUNDS_IN_SUITE = 20_000
+"""Cases recorded with more rounds than this ran to the round cap; the script checks them."""
 SMALL = [
     c
     for c in golden.cases()
-    if ("random" in c["problem"] and c["problem"]["random"] < 6)
-    or ("gen" in c["problem"] and c["problem"]["gen"][0] == 40)
+    if (
+        ("random" in c["problem"] and c["problem"]["random"] < 6)
+        or ("gen" in c["problem"] and c["problem"]["gen"][0] == 40)
+    )
+    and RECORDED[golden.key(c)]["rounds"] <= MAX_ROUNDS_IN_SUITE
 ]
 
 

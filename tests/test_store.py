@@ -212,7 +212,9 @@ def test_cli_status_export_show_and_errors(ran: tuple[Path, Path], tmp_path: Pat
     grid_path, db = ran
     cli = CliRunner()
     res = cli.invoke(app, ["experiment", "status", "--db", str(db)])
-    assert res.exit_code == 0 and "4 of 4 trials done" in res.stdout and "optimal" in res.stdout
+    # rich wraps the first line at the terminal's width, where a long temporary path may fall
+    status = " ".join(res.stdout.split())
+    assert res.exit_code == 0 and "4 of 4 trials done" in status and "optimal" in status
     out = tmp_path / "r.parquet"
     res = cli.invoke(app, ["experiment", "export", "--db", str(db), "-o", str(out)])
     assert res.exit_code == 0 and len(pd.read_parquet(out)) == 4
