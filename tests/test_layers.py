@@ -157,6 +157,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("coalform.cli",),
     ("coalform.analysis", "coalform.testing"),
     ("coalform.experiments",),
+    ("coalform.dynamics",),
     ("coalform.solve",),
     ("coalform.algorithms", "coalform.survivors"),
     ("coalform.network", "coalform.optimum"),

@@ -615,6 +615,7 @@ from coalform.experiments.cli import experiment_app  # noqa: E402 - cheap: typer
 
 app.add_typer(experiment_app, name="experiment")
 __import__("coalform.analysis.cli", fromlist=["register"]).register(app)  # report, demo
+__import__("coalform.dynamics.cli", fromlist=["register"]).register(app)  # missions
 
 
 def main() -> None:

@@ -52,6 +52,7 @@ __all__ = [
     "NoParams",
     "RunResult",
     "RunState",
+    "WarmStart",
     "parse_param_pairs",
     "parse_param_value",
 ]
@@ -85,6 +86,27 @@ class RunResult:
     message: str = ""
     extras: Mapping[str, Any] = field(default_factory=dict)
     optimal_proven: bool | None = None
+    memory: Any = field(default=None, repr=False, compare=False)
+    """What the agents remember after the run, for a later :meth:`Algorithm.warm_start`
+    (algorithm-specific, keyed by robot and task *ids*; never serialised). ``None``: nothing."""
+
+
+@dataclass(frozen=True)
+class WarmStart:
+    """What a warm re-formation starts from (dynamic missions, :mod:`coalform.dynamics`).
+
+    ``memory`` is :attr:`RunResult.memory` of the algorithm's previous run, on the mission's
+    previous state. The id arrays say what changed since: tasks that arrived and left, robots
+    that joined and failed. The agents of the new problem know only their own part of this
+    (a new task knows it is new, a service agent knows which of its robots failed): an
+    implementation must still learn everything else through the engine.
+    """
+
+    memory: Any
+    arrived_tasks: Sequence[int] = ()
+    left_tasks: Sequence[int] = ()
+    joined_robots: Sequence[int] = ()
+    failed_robots: Sequence[int] = ()
 
 
 class RunState(ABC, Generic[P]):
@@ -209,6 +231,22 @@ class Algorithm(ABC, Generic[P]):
     def run(self, problem: Problem, *, engine: Engine, rng: np.random.Generator) -> RunResult:
         """Form coalitions for ``problem``, communicating only through ``engine``."""
         return self.State(problem, self.params, engine=engine, rng=rng).run()
+
+    supports_warm: ClassVar[bool] = False
+    """True when :meth:`warm_start` can re-form from a standing assignment."""
+
+    def warm_start(
+        self, problem: Problem, warm: WarmStart, *, engine: Engine, rng: np.random.Generator
+    ) -> RunResult | None:
+        """Re-form coalitions for ``problem`` from the agents' state after their last run.
+
+        A warm re-formation is a run of the distributed protocol through ``engine`` (every
+        message counted), resuming from :attr:`WarmStart.memory` instead of from nothing. It
+        returns ``None`` when it cannot resume here (no memory, or a deployment it does not
+        handle warm): the caller then runs :meth:`run` from scratch and records that it did.
+        The default (``supports_warm`` False) always returns ``None``.
+        """
+        return None
 
     @classmethod
     def describe(cls) -> dict[str, Any]:

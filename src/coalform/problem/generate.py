@@ -30,11 +30,19 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coalform.errors import InvalidParameterError
 from coalform.problem.model import MAX_SERVICE_TYPES, Problem
 
-__all__ = ["UTILITY_RANGE", "GeneratorParams", "check_memory", "generate", "memory_needed"]
+__all__ = [
+    "UTILITY_RANGE",
+    "GeneratorParams",
+    "check_memory",
+    "generate",
+    "memory_needed",
+    "plant_tasks",
+]
 
 UTILITY_RANGE = (1, 50)
 """Inclusive range of task utilities (the paper's experimental design)."""
@@ -142,8 +150,35 @@ def generate(
         services[lo : lo + len(keys)] = np.argsort(keys, axis=1, kind="stable")[:, :k]
     capability = np.zeros((n, S), dtype=bool)
     np.put_along_axis(capability, services, True, axis=1)
-    planted_service = np.take_along_axis(services, rng.integers(0, k, n)[:, None], axis=1)[:, 0]
+    requirements, utilities = plant_tasks(services, S, m, rng)
     del services
+    return Problem.from_arrays(capability, requirements, utilities, generator=params.to_dict())
+
+
+def plant_tasks(
+    services: NDArray[np.integer[Any]], service_types: int, tasks: int, rng: np.random.Generator
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Steps 3 to 6 of the procedure: ``tasks`` tasks planted on the robots ``services`` lists.
+
+    ``services[i]`` lists robot ``i``'s ``k`` services (any order: the planted one is drawn
+    uniformly among them). Every robot is planted at one task (each task gets at least one), so
+    the requirements sum to the number of robots. Returns ``(requirements, utilities)``, of
+    shapes ``(tasks, service_types)`` and ``(tasks,)``. :func:`generate` calls it on the robots
+    it draws; :func:`coalform.dynamics.generate_timeline` on the collective of a mission, to draw
+    the tasks that arrive from the same distribution.
+
+    Examples
+    --------
+    >>> req, util = plant_tasks(np.array([[0, 1], [1, 2], [2, 0]]), 3, 2, np.random.default_rng(0))
+    >>> req.shape, int(req.sum()), bool(((util >= 1) & (util <= 50)).all())
+    ((2, 3), 3, True)
+    """
+    n, k = services.shape
+    m, S = tasks, service_types
+    if not 1 <= m <= n:
+        raise InvalidParameterError(f"plant_tasks: tasks must be in 1..{n} (robots), got {m}")
+    picks = rng.integers(0, k, n).reshape(n, 1)
+    planted_service = np.take_along_axis(services, picks, axis=1)[:, 0]
     order = rng.permutation(n)
     planted_task = np.empty(n, dtype=np.int64)
     planted_task[order[:m]] = np.arange(m)
@@ -154,7 +189,7 @@ def generate(
     ).reshape(m, S)
     lo, hi = UTILITY_RANGE
     utilities = rng.integers(lo, hi + 1, m)
-    return Problem.from_arrays(capability, requirements, utilities, generator=params.to_dict())
+    return requirements.astype(np.int64), utilities.astype(np.int64)
 
 
 _BLOCK_KEYS = 1 << 22
