@@ -369,3 +369,60 @@ def test_random_timelines_keep_the_invariants(
             assert e["churn"] >= e["min_churn"] >= 0
     s = r.summary()
     assert 0.0 <= s["availability"] <= 1.0
+
+
+# -- warm start ------------------------------------------------------------------------------
+def test_warm_start_without_a_change_sends_nothing_and_moves_nobody() -> None:
+    from coalform.algorithms.base import WarmStart
+    from coalform.algorithms.registry import create
+    from coalform.solve import setup_run
+
+    p = generate(60, 10, 5, 2, seed=1)
+    algo = create("service-flow")
+    engine, rng = setup_run(p, seed=1)
+    first = algo.run(p, engine=engine, rng=rng)
+    engine, rng = setup_run(p, seed=2)
+    again = algo.warm_start(p, WarmStart(first.memory), engine=engine, rng=rng)
+    assert again is not None
+    assert engine.stats().bytes == 0
+    assert (again.allocation.task == first.allocation.task).all()
+    assert (again.allocation.service == first.allocation.service).all()
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("seed", range(3))
+def test_warm_reaches_the_utility_of_restart_on_a_perfect_network(seed: int) -> None:
+    p = generate(50, 10, 4, 2, seed=seed)
+    t = _timeline(p, seed, arrival_rate=0.3, horizon=20.0)
+    runs = {
+        s: run_mission(p, t, "service-flow", strategy=s, seed=seed) for s in ("warm", "restart")
+    }
+    for strategy, r in runs.items():
+        assert r.all_valid, strategy
+        ran = [e for e in (r.initial, *r.events) if "rounds" in e]
+        # every re-formation of either strategy staffs the optimum of its state
+        assert all(e["utility"] == e["optimum"] for e in ran), strategy
+    warm = [e for e in runs["warm"].events if "rounds" in e]
+    assert all(e["strategy_used"] == "warm" for e in warm)
+    assert sum(e["communication_bytes"] for e in warm) < sum(
+        e["communication_bytes"] for e in runs["restart"].events if "rounds" in e
+    )
+    assert (
+        runs["warm"].summary()["median_churn_ratio"]
+        <= runs["restart"].summary()["median_churn_ratio"]
+    )
+
+
+def test_warm_falls_back_to_restart_where_it_cannot_resume() -> None:
+    from coalform.dynamics import MissionNetwork
+
+    p = generate(30, 10, 3, 2, seed=4)
+    t = _timeline(p, 1, horizon=10.0)
+    r = run_mission(
+        p, t, "service-flow", strategy="warm", network=MissionNetwork(channel="loss=0.1")
+    )
+    ran = [e for e in r.events if "rounds" in e]
+    assert ran and all(e["strategy_used"] == "restart" for e in ran)
+    assert r.all_valid
+    r = run_mission(p, t, "sda-m", strategy="warm")
+    assert all(e["strategy_used"] == "restart" for e in r.events if "rounds" in e)

@@ -403,9 +403,7 @@ def run_mission(
     advance(timeline.horizon)
     final = state.snapshot()
     final_alloc = state.standing(final) if final.problem is not None else None
-    final_problem = None
-    if final.problem is not None:
-        final_problem = _with_ids(final)
+    final_problem = final.problem
     return MissionResult(
         algorithm=algo.name,
         strategy=strategy,
@@ -421,24 +419,6 @@ def run_mission(
         final_allocation=final_alloc,
         all_valid=all_valid,
     )
-
-
-def _with_ids(snap: Snapshot) -> Problem:
-    """The snapshot's problem with the mission's own robot and task ids (for output)."""
-    from coalform.problem.model import Robot, Task
-
-    p = snap.problem
-    assert p is not None
-    cap, req, util = p.capability, p.requirements, p.utilities
-    robots = [
-        Robot(int(rid), frozenset(np.flatnonzero(cap[i]).tolist()))
-        for i, rid in enumerate(snap.robot_ids.tolist())
-    ]
-    tasks = [
-        Task(int(tid), int(util[j]), {int(s): int(c) for s, c in enumerate(req[j].tolist()) if c})
-        for j, tid in enumerate(snap.task_ids.tolist())
-    ]
-    return Problem(p.service_types, robots, tasks)
 
 
 def mission_records(result: MissionResult) -> Sequence[dict[str, Any]]:

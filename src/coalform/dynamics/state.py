@@ -103,7 +103,13 @@ class MissionState:
         tasks = np.flatnonzero(self.t_on).astype(_I64)
         problem = None
         if len(robots) and len(tasks):
-            problem = Problem.from_arrays(self.r_cap[robots], self.t_req[tasks], self.t_util[tasks])
+            problem = Problem.from_arrays(
+                self.r_cap[robots],
+                self.t_req[tasks],
+                self.t_util[tasks],
+                robot_ids=self.r_id[robots],
+                task_ids=self.t_id[tasks],
+            )
         self._snap = Snapshot(problem, robots, tasks, self.r_id[robots], self.t_id[tasks])
         return self._snap
 

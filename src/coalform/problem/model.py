@@ -368,8 +368,11 @@ class Problem:
         utilities: Sequence[int] | NDArray[np.integer[Any]],
         *,
         generator: Mapping[str, Any] | None = None,
+        robot_ids: NDArray[np.integer[Any]] | None = None,
+        task_ids: NDArray[np.integer[Any]] | None = None,
     ) -> Problem:
-        """Build a problem with ids ``0..n-1`` and ``0..m-1`` from its matrices.
+        """Build a problem from its matrices, with ids ``0..n-1`` and ``0..m-1`` unless
+        ``robot_ids`` / ``task_ids`` give them (unique integers in ``0..MAX_ID``).
 
         Examples
         --------
@@ -418,15 +421,23 @@ class Problem:
         # Validated as arrays above (the same rules as _validate): the objects are built from
         # the views on first use.
         n, m = cap.shape[0], req.shape[0]
-        return cls._from_columns(
-            S,
-            np.arange(n, dtype=np.int64),
-            cap.copy(),
-            np.arange(m, dtype=np.int64),
-            req.copy(),
-            util.copy(),
-            generator,
-        )
+        ids = []
+        for name, given, count in (("robot_ids", robot_ids, n), ("task_ids", task_ids, m)):
+            if given is None:
+                ids.append(np.arange(count, dtype=np.int64))
+                continue
+            arr = np.asarray(given)
+            if (
+                arr.shape != (count,)
+                or arr.dtype.kind not in "iu"
+                or (count and (arr.min() < 0 or arr.max() > MAX_ID))
+                or len(np.unique(arr)) != count
+            ):
+                raise InvalidProblemError(
+                    [Issue(name, f"must be {count} unique integers in 0..{MAX_ID}")]
+                )
+            ids.append(arr.astype(np.int64).copy())
+        return cls._from_columns(S, ids[0], cap.copy(), ids[1], req.copy(), util.copy(), generator)
 
     # ------------------------------------------------------------------ sizes
     @property

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coalform.algorithms.base import Algorithm, RunResult, RunState
+from coalform.algorithms.base import Algorithm, RunResult, RunState, WarmStart
 from coalform.algorithms.service_flow.finish import Finish
 from coalform.algorithms.service_flow.params import (
     DROP_ROUNDS,
@@ -21,6 +21,7 @@ from coalform.algorithms.service_flow.repair import FaultTolerance
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind
+from coalform.problem.model import Problem
 
 __all__ = ["ServiceFlow", "fault_tolerant"]
 
@@ -206,3 +207,19 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
     applies_to = "any services-model problem (optimal whenever all tasks can be staffed at once)"
     Params = ServiceFlowParams
     State = ServiceFlowRun
+    supports_warm = True
+
+    def warm_start(
+        self, problem: Problem, warm: WarmStart, *, engine: Engine, rng: np.random.Generator
+    ) -> RunResult | None:
+        """Resume from the agents' state after their last run (docs/service-flow.md, "Warm
+        start"): on the perfect deployment with ``drop=exact``; ``None`` elsewhere."""
+        from coalform.algorithms.service_flow.warm import WarmRun
+
+        if (
+            warm.memory is None
+            or self.params.drop != "exact"
+            or fault_tolerant(self.params, engine)
+        ):
+            return None
+        return WarmRun(problem, self.params, engine=engine, rng=rng, warm=warm).run()

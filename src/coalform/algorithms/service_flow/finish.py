@@ -208,7 +208,27 @@ class Finish(Selection):
             extras["selections"] = self.selections
             extras["selections_unproven"] = self.selections_unproven
         extras.update(self._extras())
-        return RunResult(Allocation(task, service), cap_hit, message, extras)
+        return RunResult(Allocation(task, service), cap_hit, message, extras, memory=self._memory())
+
+    def _registered(self) -> NDArray[np.int64]:
+        """Per robot, the service its registration is with after the run (``-1``: none). After
+        a run from scratch only robots with a task are: the others were released."""
+        return self.r_service.copy()
+
+    def _memory(self) -> dict[str, Any]:
+        """What the agents keep for a warm start (docs/service-flow.md, "Warm start"), by id:
+        each robot's registration (:meth:`_registered`) and task, and the utilities each
+        service has learnt (per task and service, NaN where unknown)."""
+        util = np.full((self.m, self.S), np.nan)
+        util[self.s_rec_task, self.s_rec_svc] = self.s_rec_util
+        task_ids = np.asarray(self.problem.task_ids)
+        return {
+            "robot_ids": np.asarray(self.problem.robot_ids).copy(),
+            "registered": self._registered(),
+            "task_id": np.where(self.r_task >= 0, task_ids[np.maximum(self.r_task, 0)], -1),
+            "task_ids": task_ids.copy(),
+            "utility_known": util,
+        }
 
     def _extras(self) -> dict[str, Any]:
         """The variant's own entries of ``RunResult.extras`` (none for the lossless one)."""

@@ -64,8 +64,7 @@ class FlowPulses(Registration):
             dead = np.flatnonzero(active & (new_h >= S))
             rel: list[NDArray[np.int64]] = []
             for u in dead:  # no residual path to any short service: these robots are surplus
-                mem = np.flatnonzero(self.s_member == u)
-                out = self.rng.permutation(mem)[: int(excess[u])]
+                out = self._give_up_order(int(u))[: int(excess[u])]
                 self.s_member[out] = -1
                 excess[u] = 0
                 if self.exact:  # kept aside, not released: the leader's census counts them,
@@ -94,6 +93,12 @@ class FlowPulses(Registration):
         rb = inbox.get(self.mt["release"])
         with eng.compute(_R):
             self.r_service[rb.dst] = UNASSIGNED
+
+    def _give_up_order(self, u: int) -> NDArray[np.int64]:
+        """The order in which service ``u`` gives up its registrations (pushed on, or set
+        aside as surplus): a uniform random order of its own registry. A warm start
+        (:mod:`~coalform.algorithms.service_flow.warm`) gives up robots without a task first."""
+        return self.rng.permutation(np.flatnonzero(self.s_member == u))
 
     def _hear_status(self, inbox: Inbox) -> None:
         b = inbox.get(self.mt["status"])
@@ -139,7 +144,7 @@ class FlowPulses(Registration):
                 if not len(targets):
                     continue
                 targets = targets[np.argsort(self.s_view_x[u, targets], kind="stable")]
-                mem = self.rng.permutation(np.flatnonzero(self.s_member == u))
+                mem = self._give_up_order(int(u))
                 taken = np.zeros(len(mem), dtype=bool)
                 left = int(excess[u])
                 for v in targets:

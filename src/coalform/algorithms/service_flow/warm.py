@@ -1,0 +1,268 @@
+"""Warm start (docs/service-flow.md, "Warm start"): a re-formation after a mission event that
+resumes from the agents' state after their last run instead of from nothing.
+
+The agents keep what they knew: every robot its registration and its task, every service its
+demand records, the robots registered with it and the utilities it has learnt, every task its
+rosters. Only the agents the event concerns send anything before the flow resumes:
+
+* a task that arrived sends ``demand`` to each service it needs;
+* a task that left is announced to each service that staffed it by one of its robots
+  (``sf-leave``, 12 bytes); its robots stay registered, now in excess;
+* a robot that joined (or was released by the last run) registers with one of its services
+  (``join``), drawn uniformly: the flow pushes it on if it is needed elsewhere;
+* a robot that failed leaves its service's registry and its task's roster (failure detection
+  belongs to the network layer, as the event itself: no message here); its task is short.
+
+Every present task is live again (a task left out earlier may fit now). Heights restart at 0,
+a valid labelling because every present robot is registered. Then the lossless protocol's
+phases run unchanged: flow pulses, which move only the excess; the leader's selection when a
+shortage remains; and an incremental finish that keeps every robot whose task still has room
+for it, tells only the robots whose task or service changed (``assign`` / ``release``), sends
+rosters only for the (service, task) pairs that changed, and keeps idle robots registered for
+the next event. Services give up robots without a task first, so staffed robots move only when
+the flow needs them.
+
+The warm start runs on the perfect deployment with ``drop=exact`` (the default). Elsewhere
+:meth:`ServiceFlow.warm_start` returns ``None`` and the mission runner starts from scratch,
+which it records per event.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coalform.algorithms.arrays import weighted_choice
+from coalform.algorithms.base import WarmStart
+from coalform.algorithms.service_flow.drivers import LosslessRun
+from coalform.algorithms.service_flow.messages import encode
+from coalform.algorithms.service_flow.params import ServiceFlowParams
+from coalform.allocation import UNASSIGNED
+from coalform.network.engine import Engine
+from coalform.network.message import AgentKind, MessageType, message_type
+from coalform.problem.model import Problem
+
+__all__ = ["WarmRun", "leave_message"]
+
+_I64 = np.int64
+_R, _T, _S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
+
+
+@functools.lru_cache(maxsize=1)
+def leave_message() -> MessageType:
+    """``sf-leave``: a robot of a task that left -> a service that staffed it."""
+    return message_type(
+        "sf-leave",
+        _R,
+        _S,
+        fields={"task": "int"},
+        doc="robot of a task that left -> each service that staffed it: forget the task",
+    )
+
+
+class WarmRun(LosslessRun):
+    """The lossless protocol resumed from :class:`~coalform.algorithms.base.WarmStart`."""
+
+    def __init__(
+        self,
+        problem: Problem,
+        params: ServiceFlowParams,
+        *,
+        engine: Engine,
+        rng: np.random.Generator,
+        warm: WarmStart,
+    ) -> None:
+        super().__init__(problem, params, engine=engine, rng=rng)
+        self.warm = warm
+        self.r_old_service = np.full(self.n, UNASSIGNED, dtype=_I64)
+        self.t_roster_svc = np.full(self.n, UNASSIGNED, dtype=_I64)  # robot -> its roster's service
+
+    def _give_up_order(self, u: int) -> NDArray[np.int64]:
+        mem = self.rng.permutation(np.flatnonzero(self.s_member == u))
+        return mem[np.argsort(self.s_conf[mem] >= 0, kind="stable")]
+
+    def _mode(self) -> str:
+        """As the lossless protocol decides, except that a surplus with no shortage anywhere
+        (every service heard every non-zero excess, and none is negative) is set aside at
+        once: the flow could only push it around until the heights reach ``S``."""
+        if (self.s_view_x > 0).any() and not (self.s_view_x < 0).any():
+            with self.engine.compute(_S):
+                for u in np.flatnonzero(self.s_excess > 0):
+                    out = self._give_up_order(int(u))[: int(self.s_excess[u])]
+                    self.s_member[out] = -1
+                    self.s_spare[out] = u
+                self.s_excess[:] = 0
+            return "assign"
+        return super()._mode()
+
+    def _setup(self) -> None:
+        """The agents' remembered state, and the messages of the agents the event concerns."""
+        eng, mt, S, m = self.engine, self.mt, self.S, self.m
+        mem: dict[str, Any] = self.warm.memory
+        p = self.problem
+        old_robots = np.asarray(mem["robot_ids"], dtype=_I64)
+        old_tasks = np.asarray(mem["task_ids"], dtype=_I64)
+        rpos = _positions(np.asarray(p.robot_ids), old_robots)  # old robot -> new position
+        tpos = _positions(np.asarray(p.task_ids), old_tasks)  # old task -> new position
+        alive = rpos >= 0
+        reg = np.asarray(mem["registered"], dtype=_I64)
+        old_task_id = np.asarray(mem["task_id"], dtype=_I64)
+        old_tpos = np.where(
+            old_task_id >= 0, _positions(np.asarray(p.task_ids), old_task_id), UNASSIGNED
+        )
+        # robots: their registration and task, as they remember them
+        with eng.compute(_R):
+            here = rpos[alive]
+            self.r_service[here] = reg[alive]
+            self.r_task[here] = np.where(reg[alive] >= 0, old_tpos[alive], UNASSIGNED)
+            held = np.flatnonzero(self.r_service >= 0)  # a robot back with other services
+            bad = held[~self.r_caps[held, self.r_service[held]]]  # registers afresh
+            self.r_service[bad] = UNASSIGNED
+            self.r_task[bad] = UNASSIGNED
+            self.r_old_service = self.r_service.copy()
+        # a task that left: one robot per (task, service) that staffed it tells the service
+        gone = np.flatnonzero(alive & (old_task_id >= 0) & (old_tpos < 0) & (reg >= 0))
+        key = old_task_id[gone] * S + reg[gone]
+        _, first = np.unique(key, return_index=True)
+        leave = gone[first]
+        self.net.send(leave_message(), rpos[leave], reg[leave], fields={"task": old_task_id[leave]})
+        # a task that arrived: its demand
+        new_tasks = np.flatnonzero(~np.isin(np.asarray(p.task_ids), old_tasks, assume_unique=True))
+        with eng.compute(_T, work=(self.t_req > 0).sum(1)):
+            tj, ts = np.nonzero(self.t_req[new_tasks])
+            tj = new_tasks[tj]
+        self.net.send(mt["demand"], tj, ts, fields={"count": self.t_req[tj, ts]})
+        # a robot not registered (joined, or released by the last run): it registers
+        with eng.compute(_R):
+            joins = np.flatnonzero(self.r_service < 0)
+            pick = weighted_choice(self.rng, self.r_caps[joins].astype(float)).astype(_I64)
+            self.r_service[joins] = pick
+            self.r_task[joins] = UNASSIGNED
+        self.net.send(mt["join"], joins, pick, fields=encode(self.r_caps[joins], self.words))
+        self.net.exchange()
+        # services: records of every present task (kept, or from the demands just heard),
+        # utilities learnt before, every present robot registered; tasks: their rosters
+        with eng.compute(_S, work=np.bincount(self.r_service, minlength=S) + 1):
+            rj, rs = np.nonzero(self.t_req)
+            q = len(rj)
+            self.s_rec_task, self.s_rec_svc = rj.astype(_I64), rs.astype(_I64)
+            self.s_rec_count = self.t_req[rj, rs].astype(_I64)
+            self.s_rec_live = np.ones(q, dtype=bool)
+            self.s_rec_dropped_here = np.zeros(q, dtype=bool)
+            self.s_rec_index[:] = -1
+            self.s_rec_index[rs, rj] = np.arange(q, dtype=_I64)
+            util = np.full(q, np.nan)
+            known = np.asarray(mem["utility_known"], dtype=float)
+            kept = tpos >= 0
+            if kept.any():
+                table = np.full((m, S), np.nan)
+                table[tpos[kept]] = known[kept]
+                util = table[rj, rs]
+            self.s_rec_util = util
+            self.s_demand = np.bincount(rs, weights=self.s_rec_count, minlength=S).astype(_I64)
+            self.s_member[:] = self.r_service
+            self.s_caps[:] = self.r_caps
+            self.s_conf[:] = self.r_task
+        with eng.compute(_T):
+            on = self.r_task >= 0
+            np.add.at(self.t_got, (self.r_task[on], self.r_service[on]), 1)
+            self.t_roster[on] = self.r_task[on]
+            self.t_roster_svc[on] = self.r_service[on]
+        self.r_heard[:] = self.s_demand
+        self.registry = self.s_member.copy()
+
+    def _registered(self) -> NDArray[np.int64]:
+        return self.registry
+
+    def _finish(self) -> None:
+        """Incremental staffing: a robot keeps its task while the task has room for it at its
+        service; only changed robots and changed (service, task) rosters are told."""
+        eng, mt, S, m = self.engine, self.mt, self.S, self.m
+        new_task = np.full(self.n, UNASSIGNED, dtype=_I64)
+        with eng.compute(_S, work=self._members() + 1):
+            for s in range(S):
+                mem = np.flatnonzero(self.s_member == s)
+                recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
+                counts = self.s_rec_count[recs]
+                fits = np.cumsum(counts) <= len(mem)
+                recs, counts = recs[fits], counts[fits]
+                quota = np.zeros(m, dtype=_I64)
+                quota[self.s_rec_task[recs]] = counts
+                conf = self.s_conf[mem]
+                stay = np.zeros(len(mem), dtype=bool)
+                ok = (conf >= 0) & (self.r_old_service[mem] == s)
+                if ok.any():
+                    idx = np.flatnonzero(ok)
+                    order = idx[np.argsort(conf[idx], kind="stable")]
+                    ct = conf[order]
+                    rank = np.arange(len(order)) - np.searchsorted(ct, ct, side="left")
+                    stay[order[rank < quota[ct]]] = True
+                    np.subtract.at(quota, conf[stay], 1)
+                new_task[mem[stay]] = conf[stay]
+                free = self.rng.permutation(mem[~stay])
+                slots = np.repeat(np.arange(m, dtype=_I64), quota)
+                new_task[free[: len(slots)]] = slots
+            spare = np.flatnonzero(self.s_spare >= 0)
+            holder = np.where(self.s_member >= 0, self.s_member, self.s_spare)
+            changed = (new_task != self.s_conf) | ((new_task >= 0) & (holder != self.r_old_service))
+            assign = np.flatnonzero(changed & (new_task >= 0))
+            release = np.flatnonzero(changed & (new_task < 0) & (self.s_conf >= 0))
+            self.registry = holder.copy()  # every present robot stays registered
+            # rosters: the (service, task) pairs whose robots changed
+            before = self.s_conf >= 0
+            touched = np.zeros((m, S), dtype=bool)
+            touched[self.s_conf[before & changed], self.r_old_service[before & changed]] = True
+            touched[new_task[assign], holder[assign]] = True
+            self.s_conf = new_task.copy()
+            self.s_member[spare] = self.s_spare[spare]  # idle robots stay registered
+            self.s_spare[:] = -1
+            tj, ts = np.nonzero(touched)
+            rost = [
+                np.flatnonzero((new_task == j) & (holder == s)) for j, s in zip(tj, ts, strict=True)
+            ]
+        self.net.send(mt["assign"], holder[assign], assign, fields={"task": new_task[assign]})
+        self.net.send(mt["release"], holder[release], release)
+        cat = np.concatenate
+        self.net.send(
+            mt["roster"],
+            ts,
+            tj,
+            items={"robot": cat(rost) if rost else np.zeros(0, _I64)},
+            counts=[len(r) for r in rost],
+        )
+        inbox = self.net.exchange()
+        a, ro, rel = inbox.get(mt["assign"]), inbox.get(mt["roster"]), inbox.get(mt["release"])
+        with eng.compute(_R):
+            self.r_task[a.dst] = a.fields["task"]
+            self.r_service[a.dst] = a.src
+            self.r_task[rel.dst] = UNASSIGNED  # still registered with its service
+        with eng.compute(_T, work=np.bincount(ro.dst, minlength=m) if len(ro) else None):
+            self.t_got[ro.dst, ro.src] = ro.counts
+            robots = np.asarray(ro.items["robot"], dtype=_I64)
+            msg = ro.item_message()
+            heard = np.zeros((m, S), dtype=bool)
+            heard[ro.dst, ro.src] = True
+            listed = np.flatnonzero(self.t_roster >= 0)
+            stale = listed[heard[self.t_roster[listed], self.t_roster_svc[listed]]]
+            self.t_roster[stale] = UNASSIGNED  # a new roster replaces the pair's old one
+            self.t_roster[robots] = ro.dst[msg]
+            self.t_roster_svc[robots] = ro.src[msg]
+            complete = (self.t_got == self.t_req).all(axis=1) & ~self.t_dropped
+            bad = np.flatnonzero((self.t_roster >= 0) & ~complete[np.maximum(self.t_roster, 0)])
+        self.net.send(mt["dismiss"], self.t_roster[bad], bad)
+        b = self.net.exchange().get(mt["dismiss"])
+        with eng.compute(_R):
+            self.r_task[b.dst] = UNASSIGNED
+
+
+def _positions(ids: NDArray[np.int64], query: NDArray[np.int64]) -> NDArray[np.int64]:
+    """The position of each ``query`` id in ``ids`` (``-1`` where absent)."""
+    if not len(ids):
+        return np.full(len(query), -1, dtype=_I64)
+    order = np.argsort(ids, kind="stable")
+    ranked = ids[order]
+    at = np.minimum(np.searchsorted(ranked, query), len(ids) - 1)
+    return np.where(ranked[at] == query, order[at], -1).astype(_I64)
