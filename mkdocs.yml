@@ -109,6 +109,7 @@ nav:
       - service-flow: service-flow.md
       - Policies: policies.md
       - The network model: network.md
+      - Dynamic missions: guide/missions.md
       - Adding an algorithm: adding-an-algorithm.md
       - Experiments: guide/experiments.md
       - Slurm: slurm.md
@@ -125,6 +126,7 @@ nav:
       - coalform.algorithms: api/algorithms.md
       - Built-in algorithms: api/builtin-algorithms.md
       - coalform.network: api/network.md
+      - coalform.dynamics: api/dynamics.md
       - coalform.experiments: api/experiments.md
       - coalform.analysis: api/analysis.md
       - coalform.testing: api/testing.md
