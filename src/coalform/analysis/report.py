@@ -148,9 +148,15 @@ def report_from_db(
     ...
     coalform.analysis.stats.InvalidResultsError: no-such-results.db: results database not found
     """
+    from coalform.analysis.dynamics_report import missions_only, write_dynamics_page
+
+    if missions_only(db):  # a database of dynamic missions: the Dynamics section alone
+        return Report(index=write_dynamics_page(db, out_dir), files=())  # type: ignore[arg-type]
     frame, metadata = load_results(db)
     metadata.setdefault("database", str(Path(db).resolve()))
-    return build_report(frame, out_dir, metadata=metadata, thresholds=thresholds)
+    report = build_report(frame, out_dir, metadata=metadata, thresholds=thresholds)
+    write_dynamics_page(db, out_dir)  # the Dynamics section, beside index.html, when any
+    return report
 
 
 def _doc(module: str) -> str:
