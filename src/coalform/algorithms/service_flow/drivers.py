@@ -18,12 +18,13 @@ from coalform.algorithms.service_flow.params import (
     ServiceFlowParams,
 )
 from coalform.algorithms.service_flow.repair import FaultTolerance
+from coalform.algorithms.service_flow.warm import WarmPhases
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind
 from coalform.problem.model import Problem
 
-__all__ = ["ServiceFlow", "fault_tolerant"]
+__all__ = ["ServiceFlow", "WarmRun", "fault_tolerant"]
 
 _I64 = np.int64
 _S, _T = AgentKind.SERVICE, AgentKind.TASK
@@ -82,6 +83,10 @@ class LosslessRun(Finish):
         task = self.r_task.copy()
         service = np.where(task >= 0, self.r_service, UNASSIGNED)
         return self._result(task, service, cap_hit)
+
+
+class WarmRun(WarmPhases, LosslessRun):
+    """The lossless driver over the warm start's phases (docs/service-flow.md, "Warm start")."""
 
 
 class FaultTolerantRun(FaultTolerance):
@@ -214,8 +219,6 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
     ) -> RunResult | None:
         """Resume from the agents' state after their last run (docs/service-flow.md, "Warm
         start"): on the perfect deployment with ``drop=exact``; ``None`` elsewhere."""
-        from coalform.algorithms.service_flow.warm import WarmRun
-
         if (
             warm.memory is None
             or self.params.drop != "exact"

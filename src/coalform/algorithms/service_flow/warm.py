@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from coalform.algorithms.arrays import weighted_choice
 from coalform.algorithms.base import WarmStart
-from coalform.algorithms.service_flow.drivers import LosslessRun
+from coalform.algorithms.service_flow.finish import Finish
 from coalform.algorithms.service_flow.messages import encode
 from coalform.algorithms.service_flow.params import ServiceFlowParams
 from coalform.allocation import UNASSIGNED
@@ -45,7 +45,7 @@ from coalform.network.engine import Engine
 from coalform.network.message import AgentKind, MessageType, message_type
 from coalform.problem.model import Problem
 
-__all__ = ["WarmRun", "leave_message"]
+__all__ = ["WarmPhases", "leave_message"]
 
 _I64 = np.int64
 _R, _T, _S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
@@ -63,8 +63,10 @@ def leave_message() -> MessageType:
     )
 
 
-class WarmRun(LosslessRun):
-    """The lossless protocol resumed from :class:`~coalform.algorithms.base.WarmStart`."""
+class WarmPhases(Finish):
+    """The phases a warm start changes: its setup, the order robots are given up in, the
+    surplus without shortage, the incremental finish. The lossless driver runs them
+    (``drivers.WarmRun``)."""
 
     def __init__(
         self,
