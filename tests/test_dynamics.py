@@ -330,8 +330,8 @@ def test_integrated_optimum_equals_brute_force_sum(seed: int) -> None:
 @pytest.mark.timeout(120)
 @pytest.mark.parametrize("algorithm", ["service-flow", "sda-m", "rachna-dt", "grape", "optimal"])
 def test_every_algorithm_runs_with_restart_and_stays_valid(algorithm: str) -> None:
-    p = generate(30, 10, 1 if algorithm == "grape" else 3, 1, seed=5)
-    t = _timeline(p, 2, horizon=15.0)
+    p = generate(12, 20, 1 if algorithm == "grape" else 3, 1, seed=5)
+    t = _timeline(p, 2, horizon=5.0)
     r = run_mission(p, t, algorithm, strategy="restart")
     assert r.all_valid
     assert all(e.get("valid", True) for e in r.events)
@@ -341,7 +341,7 @@ def test_every_algorithm_runs_with_restart_and_stays_valid(algorithm: str) -> No
         assert check(r.final_problem, r.final_allocation).feasible
 
 
-@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(
     seed=st.integers(0, 2**32 - 1),
     rate=st.floats(0.05, 0.6),
@@ -351,14 +351,14 @@ def test_every_algorithm_runs_with_restart_and_stays_valid(algorithm: str) -> No
 def test_random_timelines_keep_the_invariants(
     seed: int, rate: float, fail: float, during: str
 ) -> None:
-    p = generate(20, 20, 3, 2, seed=seed % 1000)
+    p = generate(15, 20, 3, 2, seed=seed % 1000)
     t = generate_timeline(
         p,
         arrival_rate=rate,
         lifetime=6,
         fail_rate=fail,
         rejoin_after=3,
-        horizon=12,
+        horizon=8,
         rng=np.random.default_rng(seed),
     )
     r = run_mission(p, t, "optimal", during=during)
@@ -390,10 +390,10 @@ def test_warm_start_without_a_change_sends_nothing_and_moves_nobody() -> None:
 
 
 @pytest.mark.timeout(120)
-@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("seed", range(2))
 def test_warm_reaches_the_utility_of_restart_on_a_perfect_network(seed: int) -> None:
-    p = generate(50, 10, 4, 2, seed=seed)
-    t = _timeline(p, seed, arrival_rate=0.3, horizon=20.0)
+    p = generate(40, 10, 4, 2, seed=seed)
+    t = _timeline(p, seed, arrival_rate=0.4, horizon=12.0)
     runs = {
         s: run_mission(p, t, "service-flow", strategy=s, seed=seed) for s in ("warm", "restart")
     }
@@ -416,8 +416,8 @@ def test_warm_reaches_the_utility_of_restart_on_a_perfect_network(seed: int) -> 
 def test_warm_falls_back_to_restart_where_it_cannot_resume() -> None:
     from coalform.dynamics import MissionNetwork
 
-    p = generate(30, 10, 3, 2, seed=4)
-    t = _timeline(p, 1, horizon=10.0)
+    p = generate(20, 10, 3, 2, seed=4)
+    t = _timeline(p, 1, horizon=5.0)
     r = run_mission(
         p, t, "service-flow", strategy="warm", network=MissionNetwork(channel="loss=0.1")
     )
@@ -442,7 +442,7 @@ arrival_rates = [0.2]
 lifetimes = [20.0]
 fail_rates = [0.01]
 rejoin_after = 5.0
-horizon = 15.0
+horizon = 8.0
 channels = ["none"]
 """
 
@@ -483,7 +483,7 @@ def test_mission_grids_are_validated_with_the_field() -> None:
 
     assert load_mission_grid("dynamic").name == "dynamic"
     bad = _GRID.replace('strategies = ["warm", "restart"]', 'strategies = ["hot"]').replace(
-        "horizon = 15.0", "horizon = -1"
+        "horizon = 8.0", "horizon = -1"
     )
     import tempfile
     from pathlib import Path

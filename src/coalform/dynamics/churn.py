@@ -96,10 +96,16 @@ def min_churn(
         return int((task >= 0).sum())
     req, util = problem.requirements, problem.utilities
     m, S = req.shape
+    on = task >= 0
+    got = np.zeros((m, S), dtype=np.int64)
+    np.add.at(got, (task[on], service[on]), 1)
+    exact = (got == req).all(axis=1)
+    offers = np.asarray(problem.capability)[np.flatnonzero(on), service[on]].all()
+    if offers and exact[task[on]].all() and int(util[exact].sum()) == optimum:
+        return 0  # the standing assignment is an exact staffing of optimal utility already
     _, type_of, counts = problem.robot_types
     types = problem.robot_types[0]
     T = len(counts)
-    on = task >= 0
     # supplies: (type, idle) and (type, assigned) pools; keepers: groups (type, j, s) standing
     idle_cnt = np.bincount(type_of[~on], minlength=T)
     asg_cnt = np.bincount(type_of[on], minlength=T)

@@ -84,7 +84,10 @@ class WarmPhases(Finish):
 
     def _give_up_order(self, u: int) -> NDArray[np.int64]:
         mem = self.rng.permutation(np.flatnonzero(self.s_member == u))
-        return mem[np.argsort(self.s_conf[mem] >= 0, kind="stable")]
+        conf = self.s_conf[mem]
+        rec = self.s_rec_index[u, np.maximum(conf, 0)]  # u's own record of the robot's task
+        busy = (conf >= 0) & (rec >= 0) & self.s_rec_live[np.maximum(rec, 0)]
+        return mem[np.argsort(busy, kind="stable")]  # robots without a live task first
 
     def _mode(self) -> str:
         """As the lossless protocol decides, except that a surplus with no shortage anywhere
