@@ -151,7 +151,8 @@ def report_from_db(
     from coalform.analysis.dynamics_report import missions_only, write_dynamics_page
 
     if missions_only(db):  # a database of dynamic missions: the Dynamics section alone
-        return Report(index=write_dynamics_page(db, out_dir), files=())  # type: ignore[arg-type]
+        page = write_dynamics_page(db, out_dir)
+        return Report(index=page, files=(page,))  # type: ignore[arg-type]
     frame, metadata = load_results(db)
     metadata.setdefault("database", str(Path(db).resolve()))
     report = build_report(frame, out_dir, metadata=metadata, thresholds=thresholds)

@@ -4,6 +4,8 @@ re-admission of dropped tasks and the recall of idle robots that starts a new fl
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -121,68 +123,11 @@ class Selection(FlowPulses):
         self.drop_phases += 1
         self.selections += 1
         self._learn_utilities()
-        # the census: each service its demand records and its robots by service set
-        with eng.compute(_S, work=np.bincount(self.s_rec_svc, minlength=S) + 1):
-            order = np.argsort(self.s_rec_svc, kind="stable")
-            order = order[self.s_rec_svc[order] != lead]
-            rsvc = self.s_rec_svc[order]
-            held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
-            holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
-            masks = encode(self.s_caps[held], self.words)
-            key = np.stack([holder] + [masks[f"mask{w}"] for w in range(self.words)], axis=1)
-            groups, per = np.unique(key, axis=0, return_counts=True)
-            away = groups[:, 0] != lead
-        senders, rec_counts = np.unique(rsvc, return_counts=True)
-        self.net.send(
-            mt["census"],
-            senders,
-            lead,
-            items={
-                "task": self.s_rec_task[order],
-                "count": self.s_rec_count[order],
-                "utility": self.s_rec_util[order],
-                "live": self.s_rec_live[order],
-            },
-            counts=rec_counts,
-        )
-        rob_src, rob_counts = np.unique(groups[away, 0], return_counts=True)
-        self.net.send(
-            mt["census-robots"],
-            rob_src,
-            lead,
-            items={
-                **{f"mask{w}": groups[away, 1 + w] for w in range(self.words)},
-                "count": per[away],
-            },
-            counts=rob_counts,
-        )
-        inbox = self.net.exchange()
-        c, r = inbox.get(mt["census"]), inbox.get(mt["census-robots"])
+        census = self._send_census(lead)
         work = np.zeros(S)
         work[lead] = 1.0
         with eng.compute(_S, work=work):  # the leader alone: its own records and the census
-            mine = self.s_rec_svc == lead
-            c_svc = c.src[c.item_message()] if len(c) else np.zeros(0, dtype=_I64)
-            tasks = np.concatenate([np.asarray(c.items["task"], _I64), self.s_rec_task[mine]])
-            svcs = np.concatenate([c_svc.astype(_I64), np.full(int(mine.sum()), lead, _I64)])
-            counts = np.concatenate([np.asarray(c.items["count"], _I64), self.s_rec_count[mine]])
-            utils = np.concatenate([np.asarray(c.items["utility"], float), self.s_rec_util[mine]])
-            live = np.concatenate([np.asarray(c.items["live"], bool), self.s_rec_live[mine]])
-            req = np.zeros((m, S), dtype=_I64)
-            req[tasks, svcs] = counts
-            util = np.zeros(m)
-            util[tasks] = utils
-            was_live = np.zeros(m, dtype=bool)
-            was_live[tasks] = True
-            was_live[tasks[~live]] = False
-            own = groups[~away]
-            words = range(self.words)
-            heard = {f"mask{w}": np.asarray(r.items[f"mask{w}"], _I64) for w in words}
-            kept = {f"mask{w}": own[:, 1 + w] for w in words}
-            caps = np.concatenate([decode(heard, S, self.words), decode(kept, S, self.words)])
-            cnt = np.concatenate([np.asarray(r.items["count"], _I64), per[~away].astype(_I64)])
-            types, inv = np.unique(caps, axis=0, return_inverse=True)
-            tcount = np.bincount(inv.reshape(-1), weights=cnt, minlength=len(types)).astype(_I64)
+            req, util, was_live, types, tcount = self._leader_view(lead, census)
             cand = np.flatnonzero(req.any(axis=1))
             keep, _, solved, _ = selection_program(
                 types.astype(bool),
@@ -238,6 +183,87 @@ class Selection(FlowPulses):
             self.readmitted += int((self.t_dropped[a.dst]).sum())
             self.t_dropped[a.dst] = False
         return Inbox(eng.round, {})
+
+    def _send_census(self, lead: int) -> tuple[Any, ...]:
+        """Every other service sends the leader its demand records and its robots counted by
+        service set (``sf-census``, ``sf-census-robots``); returns what the leader's view is
+        built from (:meth:`_leader_view`)."""
+        eng, mt, S = self.engine, self.mt, self.S
+        # the census: each service its demand records and its robots by service set
+        with eng.compute(_S, work=np.bincount(self.s_rec_svc, minlength=S) + 1):
+            order = np.argsort(self.s_rec_svc, kind="stable")
+            order = order[self.s_rec_svc[order] != lead]
+            rsvc = self.s_rec_svc[order]
+            held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
+            holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
+            masks = encode(self.s_caps[held], self.words)
+            key = np.stack([holder] + [masks[f"mask{w}"] for w in range(self.words)], axis=1)
+            groups, per = np.unique(key, axis=0, return_counts=True)
+            away = groups[:, 0] != lead
+        senders, rec_counts = np.unique(rsvc, return_counts=True)
+        self.net.send(
+            mt["census"],
+            senders,
+            lead,
+            items={
+                "task": self.s_rec_task[order],
+                "count": self.s_rec_count[order],
+                "utility": self.s_rec_util[order],
+                "live": self.s_rec_live[order],
+            },
+            counts=rec_counts,
+        )
+        rob_src, rob_counts = np.unique(groups[away, 0], return_counts=True)
+        self.net.send(
+            mt["census-robots"],
+            rob_src,
+            lead,
+            items={
+                **{f"mask{w}": groups[away, 1 + w] for w in range(self.words)},
+                "count": per[away],
+            },
+            counts=rob_counts,
+        )
+        inbox = self.net.exchange()
+        c, r = inbox.get(mt["census"]), inbox.get(mt["census-robots"])
+        return c, r, groups, per, away
+
+    def _leader_view(
+        self, lead: int, census: tuple[Any, ...]
+    ) -> tuple[
+        NDArray[np.int64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+        NDArray[np.int64],
+    ]:
+        """The leader's view from its own records and the census: per task the requirements,
+        the utility and whether it was live; the robot types and their counts."""
+        S, m = self.S, self.m
+        c, r, groups, per, away = census
+        mine = self.s_rec_svc == lead
+        c_svc = c.src[c.item_message()] if len(c) else np.zeros(0, dtype=_I64)
+        tasks = np.concatenate([np.asarray(c.items["task"], _I64), self.s_rec_task[mine]])
+        svcs = np.concatenate([c_svc.astype(_I64), np.full(int(mine.sum()), lead, _I64)])
+        counts = np.concatenate([np.asarray(c.items["count"], _I64), self.s_rec_count[mine]])
+        utils = np.concatenate([np.asarray(c.items["utility"], float), self.s_rec_util[mine]])
+        live = np.concatenate([np.asarray(c.items["live"], bool), self.s_rec_live[mine]])
+        req = np.zeros((m, S), dtype=_I64)
+        req[tasks, svcs] = counts
+        util = np.zeros(m)
+        util[tasks] = utils
+        was_live = np.zeros(m, dtype=bool)
+        was_live[tasks] = True
+        was_live[tasks[~live]] = False
+        own = groups[~away]
+        words = range(self.words)
+        heard = {f"mask{w}": np.asarray(r.items[f"mask{w}"], _I64) for w in words}
+        kept = {f"mask{w}": own[:, 1 + w] for w in words}
+        caps = np.concatenate([decode(heard, S, self.words), decode(kept, S, self.words)])
+        cnt = np.concatenate([np.asarray(r.items["count"], _I64), per[~away].astype(_I64)])
+        types, inv = np.unique(caps, axis=0, return_inverse=True)
+        tcount = np.bincount(inv.reshape(-1), weights=cnt, minlength=len(types)).astype(_I64)
+        return req, util, was_live, types, tcount
 
     def _dropped_anew(self, tasks: NDArray[np.int64]) -> None:
         """Tasks just dropped by the greedy rule (nothing more to note on the lossless

@@ -38,7 +38,7 @@ from numpy.typing import NDArray
 from coalform.algorithms.arrays import weighted_choice
 from coalform.algorithms.base import WarmStart
 from coalform.algorithms.service_flow.finish import Finish
-from coalform.algorithms.service_flow.messages import encode
+from coalform.algorithms.service_flow.messages import decode, encode
 from coalform.algorithms.service_flow.params import ServiceFlowParams
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine
@@ -81,6 +81,12 @@ class WarmPhases(Finish):
         self.warm = warm
         self.r_old_service = np.full(self.n, UNASSIGNED, dtype=_I64)
         self.t_roster_svc = np.full(self.n, UNASSIGNED, dtype=_I64)  # robot -> its roster's service
+        # the census the leader keeps (= what every other service last sent it), by task id
+        self.census_rec: dict[tuple[int, int], tuple[int, float, bool]] = dict(
+            warm.memory.get("census_rec", {})
+        )
+        self.census_rob: dict[tuple[int, ...], int] = dict(warm.memory.get("census_rob", {}))
+        self.previous_live = dict(self.census_rec)  # the census of the last selection
 
     def _give_up_order(self, u: int) -> NDArray[np.int64]:
         mem = self.rng.permutation(np.flatnonzero(self.s_member == u))
@@ -88,6 +94,171 @@ class WarmPhases(Finish):
         rec = self.s_rec_index[u, np.maximum(conf, 0)]  # u's own record of the robot's task
         busy = (conf >= 0) & (rec >= 0) & self.s_rec_live[np.maximum(rec, 0)]
         return mem[np.argsort(busy, kind="stable")]  # robots without a live task first
+
+    def _send_census(self, lead: int) -> tuple[Any, ...]:
+        """The census as a difference: each service sends the leader only the records and
+        robot counts that changed since its last census (a count of 0 retracts one), by task
+        id; the leader keeps the census it has (:attr:`census_rec`, :attr:`census_rob`)."""
+        eng, mt, S = self.engine, self.mt, self.S
+        ids = np.asarray(self.problem.task_ids, dtype=_I64)
+        with eng.compute(_S, work=np.bincount(self.s_rec_svc, minlength=S) + 1):
+            away_rec = np.flatnonzero(self.s_rec_svc != lead)
+            util = np.where(np.isnan(self.s_rec_util), -1.0, self.s_rec_util)
+            now = {
+                (int(s), int(t)): (int(c), float(u), bool(v))
+                for s, t, c, u, v in zip(
+                    self.s_rec_svc[away_rec].tolist(),
+                    ids[self.s_rec_task[away_rec]].tolist(),
+                    self.s_rec_count[away_rec].tolist(),
+                    util[away_rec].tolist(),
+                    self.s_rec_live[away_rec].tolist(),
+                    strict=True,
+                )
+            }
+            rec = sorted(
+                [(k, v) for k, v in now.items() if self.census_rec.get(k) != v]
+                + [(k, (0, -1.0, False)) for k in self.census_rec if k not in now]
+            )
+            held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
+            holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
+            masks = encode(self.s_caps[held], self.words)
+            key = np.stack([holder] + [masks[f"mask{w}"] for w in range(self.words)], axis=1)
+            groups, per = np.unique(key, axis=0, return_counts=True)
+            away = groups[:, 0] != lead
+            rob_now = {
+                tuple(g): int(c)
+                for g, c in zip(groups[away].tolist(), per[away].tolist(), strict=True)
+            }
+            rob = sorted(
+                [(k, v) for k, v in rob_now.items() if self.census_rob.get(k) != v]
+                + [(k, 0) for k in self.census_rob if k not in rob_now]
+            )
+        src = np.asarray([k[0] for k, _ in rec], dtype=_I64)
+        senders, per_sender = np.unique(src, return_counts=True)
+        self.net.send(
+            mt["census"],
+            senders,
+            lead,
+            items={
+                "task": np.asarray([k[1] for k, _ in rec], dtype=_I64),
+                "count": np.asarray([v[0] for _, v in rec], dtype=_I64),
+                "utility": np.asarray([v[1] for _, v in rec], dtype=float),
+                "live": np.asarray([v[2] for _, v in rec], dtype=bool),
+            },
+            counts=per_sender,
+        )
+        rsrc = np.asarray([k[0] for k, _ in rob], dtype=_I64)
+        rsenders, rper = np.unique(rsrc, return_counts=True)
+        self.net.send(
+            mt["census-robots"],
+            rsenders,
+            lead,
+            items={
+                **{
+                    f"mask{w}": np.asarray([k[1 + w] for k, _ in rob], dtype=_I64)
+                    for w in range(self.words)
+                },
+                "count": np.asarray([v for _, v in rob], dtype=_I64),
+            },
+            counts=rper,
+        )
+        inbox = self.net.exchange()
+        c, r = inbox.get(mt["census"]), inbox.get(mt["census-robots"])
+        work = np.zeros(S)
+        work[lead] = 1.0
+        with eng.compute(_S, work=work):  # the leader updates the census it keeps
+            if len(c):
+                c_src = c.src[c.item_message()].tolist()
+                for s, t, n, u, v in zip(
+                    c_src,
+                    np.asarray(c.items["task"]).tolist(),
+                    np.asarray(c.items["count"]).tolist(),
+                    np.asarray(c.items["utility"]).tolist(),
+                    np.asarray(c.items["live"]).tolist(),
+                    strict=True,
+                ):
+                    if n == 0:
+                        self.census_rec.pop((s, t), None)
+                    else:
+                        self.census_rec[(s, t)] = (n, u, bool(v))
+            if len(r):
+                r_src = r.src[r.item_message()].tolist()
+                words = [np.asarray(r.items[f"mask{w}"]).tolist() for w in range(self.words)]
+                for k, (s, n) in enumerate(
+                    zip(r_src, np.asarray(r.items["count"]).tolist(), strict=True)
+                ):
+                    gkey = (s, *(w[k] for w in words))
+                    if n == 0:
+                        self.census_rob.pop(gkey, None)
+                    else:
+                        self.census_rob[gkey] = n
+        return groups, per, away
+
+    def _leader_view(
+        self, lead: int, census: tuple[Any, ...]
+    ) -> tuple[
+        NDArray[np.int64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+        NDArray[np.int64],
+    ]:
+        """The leader's view from its own records and the census it keeps."""
+        S, m = self.S, self.m
+        groups, per, away = census
+        pos = self.problem.task_index
+        mine = np.flatnonzero(self.s_rec_svc == lead)
+        req = np.zeros((m, S), dtype=_I64)
+        util = np.zeros(m)
+        was_live = np.zeros(m, dtype=bool)
+        entries = [(s, pos[t], n, u, v) for (s, t), (n, u, v) in self.census_rec.items()]
+        entries += [
+            (lead, int(j), int(n), float(u), bool(v))
+            for j, n, u, v in zip(
+                self.s_rec_task[mine].tolist(),
+                self.s_rec_count[mine].tolist(),
+                self.s_rec_util[mine].tolist(),
+                self.s_rec_live[mine].tolist(),
+                strict=True,
+            )
+        ]
+        for s, j, n, u, _ in entries:
+            req[j, s] = n
+            util[j] = u
+            was_live[j] = True
+        for _, j, _, _, v in entries:
+            if not v:
+                was_live[j] = False
+        own = groups[~away]
+        keys = list(self.census_rob)
+        heard = np.asarray([k[1:] for k in keys], dtype=_I64).reshape(len(keys), self.words)
+        words = range(self.words)
+        caps = np.concatenate(
+            [
+                decode({f"mask{w}": heard[:, w] for w in words}, S, self.words),
+                decode({f"mask{w}": own[:, 1 + w] for w in words}, S, self.words),
+            ]
+        )
+        cnt = np.concatenate(
+            [np.asarray([self.census_rob[k] for k in keys], _I64), per[~away].astype(_I64)]
+        )
+        types, inv = np.unique(caps, axis=0, return_inverse=True)
+        tcount = np.bincount(inv.reshape(-1), weights=cnt, minlength=len(types)).astype(_I64)
+        # among the selections of optimal utility, keep what was staffed: every task live in
+        # the last census gains less than 1 / m (utilities are integers, so the optimum of the
+        # utility is unchanged; only ties are broken, towards moving fewer robots)
+        staffed = np.zeros(m, dtype=bool)
+        for (_, t), (_, _, v) in self.previous_live.items():
+            if v and t in pos:
+                staffed[pos[t]] = True
+        util = util + staffed * (0.5 / (m + 1))
+        return req, util, was_live, types, tcount
+
+    def _memory(self) -> dict[str, Any]:
+        out = super()._memory()
+        out["census_rec"] = dict(self.census_rec)
+        out["census_rob"] = dict(self.census_rob)
+        return out
 
     def _mode(self) -> str:
         """As the lossless protocol decides, except that a surplus with no shortage anywhere
