@@ -23,9 +23,14 @@ __all__ = ["dynamics_figures", "has_missions", "missions_only", "write_dynamics_
 
 def has_missions(db: str | os.PathLike[str]) -> bool:
     """Whether ``db`` holds a non-empty ``missions`` table."""
+    import sqlite3
+
     from coalform.dynamics.sweep import load_missions
 
-    return bool(len(load_missions(db)))
+    try:
+        return bool(len(load_missions(db)))
+    except sqlite3.Error:  # not a database: the report's own loader says so
+        return False
 
 
 def missions_only(db: str | os.PathLike[str]) -> bool:
