@@ -494,3 +494,27 @@ def test_mission_grids_are_validated_with_the_field() -> None:
         load_mission_grid(path)
     paths = {i.path for i in info.value.issues}
     assert {"strategies[0]", "horizon"} <= paths
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    rate=st.floats(0.1, 1.0),
+    fail=st.floats(0.0, 0.05),
+    topology=st.sampled_from(["complete", "ring", "geometric:0.6"]),
+)
+def test_warm_service_flow_reaches_every_state_optimum(
+    seed: int, rate: float, fail: float, topology: str
+) -> None:
+    from coalform.dynamics import MissionNetwork
+
+    p = generate(24, 20, 4, 2, seed=seed % 997)
+    t = generate_timeline(
+        p, arrival_rate=rate, lifetime=5, fail_rate=fail, rejoin_after=2, horizon=8,
+        rng=np.random.default_rng(seed),
+    )  # fmt: skip
+    r = run_mission(p, t, "service-flow", strategy="warm", network=MissionNetwork(topology))
+    assert r.all_valid
+    ran = [e for e in (r.initial, *r.events) if "rounds" in e]
+    assert all(e["utility"] == e["optimum"] for e in ran)
+    assert all(e["strategy_used"] == "warm" for e in ran[1:])

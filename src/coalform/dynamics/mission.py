@@ -285,7 +285,7 @@ def run_mission(
             result = RunResult(Allocation.empty(len(snap.robots)))
             record.update(rounds=0, network_time_s=0.0, communication_bytes=0)
             record.update(strategy_used=strategy, churn=0, min_churn=0, churn_ratio=1.0)
-            record["valid"] = True
+            record.update(utility=0, optimum=0, valid=True)  # no task or no robot: nothing to form
             return _Run(index, at, at, snap, result, record)
         reason = algo.not_applicable(snap.problem)
         if reason is not None:
@@ -333,7 +333,8 @@ def run_mission(
     def adopt(run: _Run) -> None:
         nonlocal memory, memory_snap
         state.adopt(run.snap, run.result.allocation)
-        memory, memory_snap = run.result.memory, run.snap
+        if run.snap.problem is not None:  # an empty state ran nothing: the agents remember on
+            memory, memory_snap = run.result.memory, run.snap
 
     events = timeline.events
     records: list[dict[str, Any]] = [
