@@ -116,7 +116,7 @@ def dynamics_figures(frame: Any) -> list[tuple[str, str, bytes, str]]:
     row = (warm if len(warm) else pick).iloc[0]
     series = np.asarray(json.loads(row["series"]), float)
     recs = json.loads(row["records"])[1:]
-    fig = Figure(figsize=(10.0, 4.0), dpi=110)
+    fig = Figure(figsize=(10.0, 4.6), dpi=110)
     ax = fig.add_subplot(1, 1, 1)
     horizon = float(row["horizon"])
     t = np.append(series[:, 0], horizon)
@@ -152,7 +152,7 @@ def dynamics_figures(frame: Any) -> list[tuple[str, str, bytes, str]]:
     ax.set_title(
         f"{_label(row)}: {row['robots']} robots, arrival rate {row['arrival_rate']}/s", fontsize=9
     )
-    ax.legend(fontsize=8, ncol=3, loc="lower right")
+    ax.legend(fontsize=8, ncol=6, loc="upper center", bbox_to_anchor=(0.5, -0.16))
     ax.grid(alpha=0.3)
     fig.tight_layout()
     out.append(
