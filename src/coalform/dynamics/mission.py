@@ -65,27 +65,27 @@ def network_engine(
 ) -> tuple[Engine, np.random.Generator]:
     """The engine and generator of one re-formation: the single place where the mission's
     network conditions meet :func:`coalform.solve.setup_run` (the same path as ``solve``)."""
-    from coalform.solve import NetworkSpecs, setup_run
+    from coalform.solve import setup_run
 
-    specs = NetworkSpecs.parse(
+    return setup_run(problem, topology=network.topology, seed=seed, specs=_specs(network))
+
+
+def _specs(network: MissionNetwork) -> Any:
+    """The parsed conditions (:class:`coalform.solve.NetworkSpecs`)."""
+    from coalform.solve import NetworkSpecs
+
+    return NetworkSpecs.parse(
         channel=network.channel,
         failures=network.failures,
         mobility=network.mobility,
         radio=network.radio,
     )
-    return setup_run(problem, topology=network.topology, seed=seed, specs=specs)
 
 
 def _check_network(network: MissionNetwork) -> None:
     from coalform.network.topology import check_topology_spec
-    from coalform.solve import NetworkSpecs
 
-    specs = NetworkSpecs.parse(
-        channel=network.channel,
-        failures=network.failures,
-        mobility=network.mobility,
-        radio=network.radio,
-    )
+    specs = _specs(network)
     check_topology_spec(network.topology)
     if not specs.failures.none and specs.failures.at is None:
         raise InvalidParameterError(
