@@ -3,8 +3,11 @@ typer app by :func:`register`; the work is in :mod:`coalform.dynamics`)."""
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -20,6 +23,24 @@ def _finite_or_inf(value: float, option: str, *, zero: bool) -> float:
     if math.isnan(value) or value < 0 or (value == 0 and not zero):
         fail(f"{option}: must be {'>= 0' if zero else '> 0'}, got {value}")
     return value
+
+
+@contextlib.contextmanager
+def _native_output_to_stderr() -> Iterator[None]:
+    """Send what native code writes to file descriptor 1 to stderr meanwhile: HiGHS can print
+    solver diagnostics there, which would corrupt ``--json`` on stdout."""
+    sys.stdout.flush()
+    try:
+        saved = os.dup(1)
+        os.dup2(2, 1)
+    except OSError:  # no real descriptors (embedded use): nothing to redirect
+        yield
+        return
+    try:
+        yield
+    finally:
+        os.dup2(saved, 1)
+        os.close(saved)
 
 
 def _check_seed(seed: int) -> None:
@@ -163,7 +184,10 @@ def mission_command(
         fail(str(exc))
     network = MissionNetwork(topology, channel, failures, mobility, radio)
     try:
-        with Progress(console=err, transient=True, disable=not err.is_terminal) as bar:
+        with (
+            _native_output_to_stderr(),
+            Progress(console=err, transient=True, disable=not err.is_terminal) as bar,
+        ):
             job = bar.add_task("mission", total=len(timeline.events))
             result = run_mission(
                 problem,
