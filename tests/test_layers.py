@@ -149,6 +149,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("coalform.cli",),
     ("coalform.analysis", "coalform.testing"),
     ("coalform.experiments",),
+    ("coalform.dynamics",),
     ("coalform.pipeline", "coalform.options"),
     ("coalform.scenario",),
     ("coalform.algorithms", "coalform.survivors"),

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from coalform.algorithms.base import Algorithm, RunResult, RunState
+from coalform.algorithms.base import Algorithm, RunResult, RunState, WarmStart
 from coalform.algorithms.service_flow.finish import Finish
 from coalform.algorithms.service_flow.params import (
     DROP_ROUNDS,
@@ -18,11 +18,13 @@ from coalform.algorithms.service_flow.params import (
     ServiceFlowParams,
 )
 from coalform.algorithms.service_flow.repair import FaultTolerance
+from coalform.algorithms.service_flow.warm import WarmPhases
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind
+from coalform.problem.model import Problem
 
-__all__ = ["ServiceFlow", "fault_tolerant"]
+__all__ = ["ServiceFlow", "WarmRun", "fault_tolerant"]
 
 _I64 = np.int64
 _S, _T = AgentKind.SERVICE, AgentKind.TASK
@@ -81,6 +83,10 @@ class LosslessRun(Finish):
         task = self.r_task.copy()
         service = np.where(task >= 0, self.r_service, UNASSIGNED)
         return self._result(task, service, cap_hit)
+
+
+class WarmRun(WarmPhases, LosslessRun):
+    """The lossless driver over the warm start's phases (docs/service-flow.md, "Warm start")."""
 
 
 class FaultTolerantRun(FaultTolerance):
@@ -206,3 +212,17 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
     applies_to = "any services-model problem (optimal whenever all tasks can be staffed at once)"
     Params = ServiceFlowParams
     State = ServiceFlowRun
+    supports_warm = True
+
+    def warm_start(
+        self, problem: Problem, warm: WarmStart, *, engine: Engine, rng: np.random.Generator
+    ) -> RunResult | None:
+        """Resume from the agents' state after their last run (docs/service-flow.md, "Warm
+        start"): on the perfect deployment with ``drop=exact``; ``None`` elsewhere."""
+        if (
+            warm.memory is None
+            or self.params.drop != "exact"
+            or fault_tolerant(self.params, engine)
+        ):
+            return None
+        return WarmRun(problem, self.params, engine=engine, rng=rng, warm=warm).run()
