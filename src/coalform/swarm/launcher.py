@@ -1,0 +1,400 @@
+"""The launcher of ``coalform swarm``: starts the processes that host the robots, waits for
+quiescence, gathers every robot's final assignment, checks it with the independent checker
+and sets it beside the simulator's outcome on the same problem and seed.
+
+It computes no part of the allocation: it reads the problem only to hand each process its
+own part (:func:`coalform.swarm.deploy.plan`) and to check the result.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import random
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from dataclasses import asdict, dataclass
+from typing import Any
+
+from coalform.errors import CoalformError
+
+__all__ = ["ALGORITHMS", "TRANSPORTS", "SwarmInputError", "parse_kill", "run_swarm"]
+
+ALGORITHMS = ("service-flow",)
+TRANSPORTS = ("inproc", "zenoh")
+
+
+class SwarmInputError(CoalformError):
+    """A bad option of ``coalform swarm`` (exit status 2)."""
+
+
+def parse_kill(spec: str | None) -> tuple[int, float] | None:
+    """``K@T``: kill ``K`` host processes ``T`` seconds after the start."""
+    if spec is None:
+        return None
+    k, at, t = spec.partition("@")
+    try:
+        out = (int(k), float(t))
+    except ValueError:
+        raise SwarmInputError(f"--kill: expected K@T (e.g. 1@0.5), got {spec!r}") from None
+    if not at or out[0] < 0 or not out[1] >= 0:
+        raise SwarmInputError(f"--kill: expected K@T with K >= 0 and T >= 0, got {spec!r}")
+    return out
+
+
+def _free_ports(k: int) -> list[int]:
+    socks = []
+    try:
+        for _ in range(k):
+            s = socket.socket()
+            s.bind(("127.0.0.1", 0))
+            socks.append(s)
+        return [s.getsockname()[1] for s in socks]
+    finally:
+        for s in socks:
+            s.close()
+
+
+def _check_ports(base: int, k: int) -> list[int]:
+    ports = list(range(base, base + k))
+    if base < 1 or ports[-1] > 65535:
+        raise SwarmInputError(f"--port: {base}..{ports[-1]} is not a range of TCP ports")
+    for p in ports:
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", p))
+            except OSError:
+                raise SwarmInputError(f"--port: port {p} on 127.0.0.1 is in use") from None
+    return ports
+
+
+@dataclass
+class _Run:
+    robots: dict[int, tuple[int, int]]
+    counters: list[dict[str, Any]]
+    wall_s: float
+    failed: list[int]
+    killed: list[int]
+    timed_out: bool
+
+
+def run_swarm(
+    problem: Any,
+    *,
+    algorithm: str = "service-flow",
+    transport: str = "inproc",
+    processes: int = 1,
+    kill: tuple[int, float] | None = None,
+    loss: float = 0.0,
+    seed: int = 0,
+    port: int | None = None,
+    timeout: float = 300.0,
+    simulate: bool = True,
+) -> dict[str, Any]:
+    """Run ``algorithm`` on ``problem`` as a swarm and return the result document
+    (``coalform swarm --json``).
+
+    Raises
+    ------
+    SwarmInputError
+        An unknown algorithm or transport, ``processes`` out of range, a bad kill or loss,
+        or a port in use.
+    """
+    from coalform.swarm.service_flow import SwarmParams
+
+    if algorithm not in ALGORITHMS:
+        raise SwarmInputError(
+            f"--algorithm: {algorithm!r} has no swarm runtime; expected one of "
+            f"{', '.join(ALGORITHMS)}"
+        )
+    if transport not in TRANSPORTS:
+        raise SwarmInputError(
+            f"--transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}"
+        )
+    n = problem.n_robots
+    if not 1 <= processes <= max(n, 1):
+        raise SwarmInputError(
+            f"--processes: expected 1..{n} (at most one process per robot), got {processes}"
+        )
+    if not 0.0 <= loss < 1.0:
+        raise SwarmInputError(f"--loss: expected a probability in [0, 1), got {loss}")
+    if kill is not None and kill[0] >= processes:
+        raise SwarmInputError(
+            f"--kill: {kill[0]} of {processes} processes would leave no survivor"
+        )
+    ports = None
+    if transport == "zenoh":
+        ports = _check_ports(port, processes) if port is not None else _free_ports(processes)
+    reliable = loss > 0 or (kill is not None and kill[0] > 0)
+    params = SwarmParams(repeats=3 if reliable else 1)
+    t_cmd = time.monotonic()
+    if transport == "inproc":
+        run = _run_inproc(problem, processes, kill, loss, seed, params, reliable, timeout)
+    else:
+        assert ports is not None
+        run = _run_zenoh(problem, processes, kill, loss, seed, params, reliable, timeout, ports)
+    return _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
+
+
+def _reliable_spec(reliable: bool) -> Any:
+    from coalform.swarm.runtime import ReliableSpec
+
+    return ReliableSpec() if reliable else None
+
+
+def _killed(processes: int, kill: tuple[int, float] | None, seed: int) -> list[int]:
+    if kill is None or kill[0] == 0:
+        return []
+    return sorted(random.Random(seed).sample(range(processes), kill[0]))
+
+
+def _done(services: list[dict[str, Any]], S: int) -> bool:
+    if not services:
+        return False
+    top = max(s["epoch"] for s in services)
+    ok = {s["service"] for s in services if s["epoch"] == top and s["phase"] == "done"}
+    late = {s["service"] for s in services if s["epoch"] == top and s["phase"] != "done"}
+    return len(ok) == S and not late
+
+
+def _run_inproc(problem: Any, processes: int, kill: tuple[int, float] | None, loss: float,
+                seed: int, params: Any, reliable: bool, timeout: float) -> _Run:
+    from coalform.swarm.deploy import blocks, build, plan
+    from coalform.swarm.runtime import InProcTransport, Runtime
+    from coalform.swarm.service_flow import ServiceAgent
+    from coalform.swarm.wire import catalogue
+
+    S = problem.service_types
+    rt = Runtime(InProcTransport(), catalogue((S + 31) // 32),
+                 reliable=_reliable_spec(reliable), loss=loss, seed=seed)
+    parts = plan(problem, processes)
+    t0 = time.monotonic()
+    for part in parts:
+        build(rt, part, params, seed)
+    victims = _killed(processes, kill, seed)
+    failed: list[int] = []
+    bl = blocks(problem.n_robots, processes)
+    quiet = 0.3 if reliable else 0.1
+    state = {"killed": not victims, "timed_out": False}
+
+    def until() -> bool:
+        now = time.monotonic()
+        if not state["killed"] and kill is not None and now - t0 >= kill[1]:
+            for k in victims:
+                failed.extend(bl[k])
+            rt.kill(failed)
+            state["killed"] = True
+        if now - t0 > timeout:
+            state["timed_out"] = True
+            return True
+        if not state["killed"] or rt.pending() or now - rt.last_activity < quiet:
+            return False
+        services = [a.report() for _, a in rt.agents() if isinstance(a, ServiceAgent)]
+        return _done(services, S)
+
+    rt.run(until)
+    robots = {a.address.index: (a.task, a.service) for _, a in rt.agents()  # type: ignore[attr-defined]
+              if a.address.kind == 0}
+    return _Run(robots, [rt.counters.to_dict()], rt.last_activity - t0, failed, victims,
+                state["timed_out"])
+
+
+def _run_zenoh(problem: Any, processes: int, kill: tuple[int, float] | None, loss: float,
+               seed: int, params: Any, reliable: bool, timeout: float,
+               ports: list[int]) -> _Run:
+    from coalform.swarm.deploy import blocks, plan
+
+    S = problem.service_types
+    parts = plan(problem, processes)
+    run_id = f"r{os.getpid()}x{seed}"
+    rel = _reliable_spec(reliable)
+    procs: list[subprocess.Popen[str]] = []
+    victims = _killed(processes, kill, seed)
+    bl = blocks(problem.n_robots, processes)
+    failed: list[int] = []
+    alive = set(range(processes))
+    try:
+        for k, part in enumerate(parts):
+            spec = {
+                "run": run_id,
+                "index": k,
+                "listen": [f"tcp/127.0.0.1:{ports[k]}"],
+                "connect": [f"tcp/127.0.0.1:{p}" for p in ports[:k]],
+                "peers": processes - 1,
+                "part": part,
+                "params": asdict(params),
+                "reliable": None if rel is None else asdict(rel),
+                "loss": loss,
+                "seed": seed,
+            }
+            p = subprocess.Popen(
+                [sys.executable, "-m", "coalform.swarm.worker"],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                text=True,
+                start_new_session=True,
+            )
+            assert p.stdin is not None
+            p.stdin.write(json.dumps(spec) + "\n")
+            p.stdin.flush()
+            procs.append(p)
+        for k, p in enumerate(procs):
+            doc = _ask(p, None)
+            if not doc.get("ready"):
+                raise CoalformError(f"swarm process {k} did not connect to its peers")
+        t0 = time.monotonic()
+        for p in procs:
+            _tell(p, "start")
+        killed = not victims
+        timed_out = False
+        last = t0
+        while True:
+            time.sleep(0.05)
+            now = time.monotonic()
+            if not killed and kill is not None and now - t0 >= kill[1]:
+                for k in victims:
+                    os.killpg(procs[k].pid, signal.SIGKILL)
+                    procs[k].wait()
+                    alive.discard(k)
+                    failed.extend(bl[k])
+                killed = True
+            if now - t0 > timeout:
+                timed_out = True
+                break
+            if not killed:
+                continue
+            polls = [_ask(procs[k], "poll") for k in sorted(alive)]
+            services = [s for d in polls for s in d["services"]]
+            last = max(d["last"] for d in polls)
+            quiet = 0.3 if reliable else 0.15
+            if (all(d["pending"] == 0 for d in polls)
+                    and min(d["now"] - d["last"] for d in polls) >= quiet
+                    and _done(services, S)):
+                break
+        robots: dict[int, tuple[int, int]] = {}
+        counters = []
+        for k in sorted(alive):
+            doc = _ask(procs[k], "report")
+            for r in doc["robots"]:
+                robots[r["robot"]] = (r["task"], r["service"])
+            counters.append(doc["counters"])
+        for k in sorted(alive):
+            _tell(procs[k], "stop")
+        for k in sorted(alive):
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                procs[k].wait(timeout=5)
+        return _Run(robots, counters, last - t0, failed, victims, timed_out)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
+
+
+def _tell(p: subprocess.Popen[str], cmd: str) -> None:
+    assert p.stdin is not None
+    p.stdin.write(cmd + "\n")
+    p.stdin.flush()
+
+
+def _ask(p: subprocess.Popen[str], cmd: str | None) -> dict[str, Any]:
+    if cmd is not None:
+        _tell(p, cmd)
+    assert p.stdout is not None
+    line = p.stdout.readline()
+    if not line:
+        raise CoalformError(f"swarm process {p.pid} exited (status {p.wait()})")
+    doc: dict[str, Any] = json.loads(line)
+    return doc
+
+
+def simulated(problem: Any, seed: int) -> dict[str, Any]:
+    """The simulator's outcome of ``service-flow`` on ``problem`` with ``seed`` (perfect
+    deployment): utility, communication bytes, rounds and messages by type."""
+    from coalform.algorithms.registry import create
+    from coalform.allocation import check
+    from coalform.network.engine import Engine
+    from coalform.seeding import run_generators
+
+    algo = create("service-flow")
+    algo.prepare()
+    engine = Engine(n_robots=problem.n_robots, n_tasks=problem.n_tasks,
+                    n_services=problem.service_types)
+    res = algo.run(problem, engine=engine, rng=run_generators(seed)["algorithm"])
+    st = engine.stats()
+    alloc = res.allocation
+    return {
+        "utility": float(check(problem, alloc).utility),
+        "communication_bytes": int(st.bytes),
+        "rounds": int(st.rounds),
+        "messages_by_type": {k.removeprefix("sf-"): int(v) for k, v in st.messages_by_type.items()},
+        "bytes_by_type": {k.removeprefix("sf-"): int(v) for k, v in st.bytes_by_type.items()},
+    }
+
+
+def _result(problem: Any, algorithm: str, transport: str, processes: int, loss: float,
+            seed: int, run: _Run, t_cmd: float, simulate: bool) -> dict[str, Any]:
+    import numpy as np
+
+    from coalform.allocation import Allocation, allocation_document, check
+    from coalform.optimum import optimal_utility, optimal_utility_survivors
+
+    n = problem.n_robots
+    task = np.full(n, -1, dtype=np.int64)
+    service = np.full(n, -1, dtype=np.int64)
+    for i, (t, s) in run.robots.items():
+        if t >= 0:
+            task[i], service[i] = t, s
+    alloc = Allocation(task, service)
+    ids = [int(problem.robot_ids[i]) for i in run.failed]
+    verdict = check(problem, alloc, failed=ids or None)
+    opt, proven = optimal_utility(problem)
+    msgs: dict[str, int] = defaultdict(int)
+    byts: dict[str, int] = defaultdict(int)
+    for c in run.counters:
+        for k, v in c["messages_by_type"].items():
+            msgs[k] += v
+        for k, v in c["bytes_by_type"].items():
+            byts[k] += v
+    doc: dict[str, Any] = {
+        "algorithm": algorithm,
+        "transport": transport,
+        "processes": processes,
+        "robots": n,
+        "tasks": problem.n_tasks,
+        "seed": seed,
+        "loss": loss,
+        "status": "ok" if verdict.feasible and not run.timed_out else (
+            "timeout" if run.timed_out else "infeasible"),
+        "message": "; ".join(verdict.violations),
+        "success": bool(verdict.feasible and verdict.utility > 0 and not run.timed_out),
+        "utility": float(verdict.utility),
+        "optimal_utility": float(opt),
+        "optimal_proven": bool(proven),
+        "wall_s": round(run.wall_s, 4),
+        "command_s": round(time.monotonic() - t_cmd, 4),
+        "wire_bytes": sum(c["wire_bytes"] for c in run.counters),
+        "transport_bytes": sum(c["transport_bytes"] for c in run.counters),
+        "message_bytes": sum(byts.values()),
+        "frames": sum(c["frames"] for c in run.counters),
+        "frames_lost": sum(c["frames_lost"] for c in run.counters),
+        "resent": sum(c["resent"] for c in run.counters),
+        "messages_by_type": dict(sorted(msgs.items())),
+        "bytes_by_type": dict(sorted(byts.items())),
+        "failed_robots": ids,
+        "killed_processes": run.killed,
+        "allocation": allocation_document(problem, alloc, "records"),
+    }
+    if ids:
+        doc["optimal_utility_survivors"] = float(optimal_utility_survivors(problem, run.failed)[0])
+    else:
+        doc["optimal_utility_survivors"] = float(opt)
+    if simulate:
+        doc["simulated"] = simulated(problem, seed)
+    return doc

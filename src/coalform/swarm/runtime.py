@@ -1,0 +1,463 @@
+"""The event loop of one OS process hosting robots, with the transports under it.
+
+A :class:`Runtime` hosts robots (each with its agents), runs their reactions one at a time on
+its own thread, batches what each robot sends to each other robot within one turn of the loop
+into one frame, and counts every message by type. Its optional **reliable layer**
+(:class:`ReliableSpec`) numbers each robot-to-robot frame, acknowledges cumulatively,
+resends on wall-clock timeouts and delivers in order, so each robot pair is a FIFO link even
+under loss; when a frame stays unacknowledged past its last retry, the sender's agents hear
+``on_peer_down``: silence is the only failure signal. The **loss wrapper** drops each frame a
+robot receives with probability ``loss`` (seeded), at the transport adapter.
+
+Transports: :class:`InProcTransport` (every robot in this process) and
+:class:`coalform.swarm.zenoh_transport.ZenohTransport` (one Zenoh session per process).
+"""
+
+from __future__ import annotations
+
+import heapq
+import itertools
+import queue
+import random
+import time
+from collections import defaultdict, deque
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from typing import Any
+
+from coalform.swarm.agent import Address, Agent, Kind, Message
+from coalform.swarm.wire import (
+    ACK,
+    BCAST,
+    DATA,
+    FRAME_HEADER,
+    MCAST,
+    RDATA,
+    Catalogue,
+    decode_frame,
+    encode_messages,
+    frame_header,
+)
+
+__all__ = ["ALL_ROBOTS", "Counters", "InProcTransport", "ReliableSpec", "Runtime", "Transport"]
+
+ALL_ROBOTS = Address(Kind.ROBOT, (1 << 30) - 1)
+"""The receiver of a broadcast: every robot agent."""
+FALLBACK = Address(Kind.SERVICE, (1 << 30) - 2)
+"""The address of a host's fallback agent."""
+_BCAST_DST = -1
+_MCAST_DST = -2
+ALL_SERVICES = Address(Kind.SERVICE, (1 << 30) - 1)
+"""The receiver of a multicast to the service agents."""
+
+
+@dataclass(frozen=True)
+class ReliableSpec:
+    """The reliable layer's wall-clock settings: first timeout ``rto`` seconds, multiplied by
+    ``backoff`` per resend up to ``max_rto``; a frame is given up after ``retries`` resends."""
+
+    rto: float = 0.3
+    backoff: float = 1.5
+    max_rto: float = 1.0
+    retries: int = 6
+    tick: float = 0.05
+
+    @property
+    def give_up_s(self) -> float:
+        """Seconds from a frame's first sending to its giving up."""
+        return sum(min(self.rto * self.backoff**k, self.max_rto) for k in range(self.retries + 1))
+
+
+@dataclass
+class Counters:
+    """What one runtime sent: messages and their encoded bytes by type (also between agents
+    on one robot), ``wire_bytes`` the frames between robots (each broadcast once),
+    ``transport_bytes`` what went through the transport to other processes, and the frames the
+    loss wrapper dropped."""
+
+    messages_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    bytes_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    wire_bytes: int = 0
+    frames: int = 0
+    transport_bytes: int = 0
+    frames_lost: int = 0
+    resent: int = 0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "messages_by_type": dict(self.messages_by_type),
+            "bytes_by_type": dict(self.bytes_by_type),
+            "wire_bytes": self.wire_bytes,
+            "frames": self.frames,
+            "transport_bytes": self.transport_bytes,
+            "frames_lost": self.frames_lost,
+            "resent": self.resent,
+        }
+
+
+class Transport:
+    """Moves frames between robots; subclasses reach other processes."""
+
+    runtime: Runtime
+
+    def attach(self, runtime: Runtime) -> None:
+        self.runtime = runtime
+
+    def send(self, dst: int, frame: bytes) -> None:
+        """Hand ``frame`` to robot ``dst``."""
+        raise NotImplementedError
+
+    def broadcast(self, frame: bytes) -> None:
+        """Hand ``frame`` to every robot."""
+        raise NotImplementedError
+
+    def multicast(self, frame: bytes) -> None:
+        """Hand ``frame`` to every robot that hosts service agents."""
+        raise NotImplementedError
+
+    def close(self) -> None:
+        """Release the transport's resources."""
+
+
+class InProcTransport(Transport):
+    """Every robot lives in this process: a frame goes straight into the runtime's queue."""
+
+    def send(self, dst: int, frame: bytes) -> None:
+        self.runtime.inbox.put((dst, frame))
+
+    def broadcast(self, frame: bytes) -> None:
+        self.runtime.inbox.put((_BCAST_DST, frame))
+
+    def multicast(self, frame: bytes) -> None:
+        self.runtime.inbox.put((_MCAST_DST, frame))
+
+
+class _Ctx:
+    """An agent's :class:`~coalform.swarm.agent.Context`."""
+
+    __slots__ = ("_h", "_rt", "address", "host")
+
+    def __init__(self, rt: Runtime, h: _Host, address: Address) -> None:
+        self._rt, self._h, self.host, self.address = rt, h, h.id, address
+
+    def now(self) -> float:
+        return self._rt.clock()
+
+    def send(self, host: int, message: Message) -> None:
+        self._rt._post(self._h, host, message)
+
+    def broadcast(self, message: Message) -> None:
+        self._rt._post(self._h, _BCAST_DST, message)
+
+    def multicast(self, message: Message) -> None:
+        self._rt._post(self._h, _MCAST_DST, message)
+
+    def set_timer(self, delay: float, key: str) -> None:
+        rt = self._rt
+        heapq.heappush(rt._timers, (rt.clock() + delay, next(rt._tseq), self.host, self.address, key))
+
+
+class _Host:
+    """One robot of this process: its agents, outbox and reliable-layer state."""
+
+    def __init__(self, hid: int) -> None:
+        self.id = hid
+        self.agents: dict[Address, Agent] = {}
+        self.ctx: dict[Address, _Ctx] = {}
+        self.outbox: dict[int, list[Message]] = defaultdict(list)
+        self.next_seq: dict[int, int] = defaultdict(int)
+        self.outstanding: dict[int, dict[int, list[Any]]] = defaultdict(dict)
+        self.expected: dict[int, int] = defaultdict(int)
+        self.early: dict[int, dict[int, bytes]] = defaultdict(dict)
+        self.ack_due: set[int] = set()
+        self.down: set[int] = set()
+        self.fallback: Agent | None = None
+
+
+class Runtime:
+    """The robots of one process and their event loop.
+
+    Parameters
+    ----------
+    transport
+        Where frames to robots go.
+    catalogue
+        The message types.
+    reliable
+        The reliable layer's settings, or ``None`` for plain frames (a transport that loses
+        nothing: the lossless protocol, as on the simulator's perfect deployment).
+    loss, seed
+        The loss wrapper: each frame a robot receives is dropped with probability ``loss``,
+        drawn from a generator seeded with ``seed``.
+    """
+
+    def __init__(
+        self,
+        transport: Transport,
+        catalogue: Catalogue,
+        *,
+        reliable: ReliableSpec | None = None,
+        loss: float = 0.0,
+        seed: int = 0,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.transport, self.cat, self.reliable, self.loss = transport, catalogue, reliable, loss
+        self.clock = clock
+        self._loss_rng = random.Random(seed)
+        self.hosts: dict[int, _Host] = {}
+        self.inbox: queue.SimpleQueue[tuple[int, bytes]] = queue.SimpleQueue()
+        self._local: deque[tuple[_Host, Message]] = deque()
+        self._timers: list[tuple[float, int, int, Address | None, str]] = []
+        self._tseq = itertools.count()
+        self._dirty: set[int] = set()
+        self._bcast: dict[int, list[Message]] = defaultdict(list)
+        self._mcast: dict[int, list[Message]] = defaultdict(list)
+        self.counters = Counters()
+        self.last_activity = clock()
+        self.stopped = False
+        transport.attach(self)
+
+    # -- hosting -------------------------------------------------------------------------
+    def add_agent(self, host: int, agent: Agent, *, start: bool = True) -> _Ctx:
+        """Host ``agent`` on robot ``host`` of this process (and start it); its context."""
+        h = self.hosts.get(host)
+        if h is None:
+            h = self.hosts[host] = _Host(host)
+        ctx = _Ctx(self, h, agent.address)
+        h.agents[agent.address] = agent
+        h.ctx[agent.address] = ctx
+        if start:
+            agent.on_start(ctx)
+        return ctx
+
+    def set_fallback(self, host: int, agent: Agent) -> None:
+        """``agent`` receives what arrives at robot ``host`` for an agent not hosted there
+        (yet): a host that may take over agents of a silent robot buffers it."""
+        h = self.hosts.get(host)
+        if h is None:
+            h = self.hosts[host] = _Host(host)
+        h.fallback = agent
+        h.ctx[FALLBACK] = _Ctx(self, h, FALLBACK)
+        agent.on_start(h.ctx[FALLBACK])
+
+    def agents(self) -> Iterable[tuple[int, Agent]]:
+        for h in self.hosts.values():
+            for a in h.agents.values():
+                yield h.id, a
+
+    def kill(self, hosts: Iterable[int]) -> None:
+        """Robots ``hosts`` crash: their agents stop, frames to them vanish."""
+        for hid in hosts:
+            self.hosts.pop(hid, None)
+
+    def pending(self) -> int:
+        """Frames sent and not yet acknowledged (0 without the reliable layer)."""
+        return sum(len(o) for h in self.hosts.values() for o in h.outstanding.values())
+
+    # -- sending -------------------------------------------------------------------------
+    def _post(self, h: _Host, dst: int, m: Message) -> None:
+        c = self.counters
+        c.messages_by_type[m.type] += 1
+        c.bytes_by_type[m.type] += self.cat[m.type].size(len(m.items))
+        if dst == h.id:
+            m.via = h.id
+            self._local.append((h, m))
+        elif dst == _BCAST_DST:
+            self._bcast[h.id].append(m)
+            self._dirty.add(h.id)
+        elif dst == _MCAST_DST:
+            self._mcast[h.id].append(m)
+            self._dirty.add(h.id)
+        elif dst not in h.down:
+            h.outbox[dst].append(m)
+            self._dirty.add(h.id)
+
+    def _flush(self) -> None:
+        c, tr, rel = self.counters, self.transport, self.reliable
+        now = self.clock()
+        for hid in self._dirty:
+            h = self.hosts.get(hid)
+            if h is None:
+                continue
+            for dst, msgs in h.outbox.items():
+                body = encode_messages(self.cat, msgs)
+                if rel is None:
+                    frame = frame_header(DATA, hid) + body
+                else:
+                    seq = h.next_seq[dst]
+                    h.next_seq[dst] = seq + 1
+                    frame = frame_header(RDATA, hid, seq) + body
+                    h.outstanding[dst][seq] = [frame, now + rel.rto, 0]
+                c.wire_bytes += len(frame)
+                c.frames += 1
+                tr.send(dst, frame)
+            h.outbox.clear()
+            # after the unicasts: a multicast status follows the handovers it closes
+            for kind, pending, send in ((BCAST, self._bcast, tr.broadcast),
+                                        (MCAST, self._mcast, tr.multicast)):
+                msgs = pending.pop(hid, None)
+                if msgs:
+                    frame = frame_header(kind, hid) + encode_messages(self.cat, msgs)
+                    c.wire_bytes += len(frame)
+                    c.frames += 1
+                    send(frame)
+            for src in h.ack_due:
+                frame = frame_header(ACK, hid, h.expected[src])
+                c.messages_by_type["ack"] += 1
+                c.bytes_by_type["ack"] += len(frame)
+                c.wire_bytes += len(frame)
+                c.frames += 1
+                tr.send(src, frame)
+            h.ack_due.clear()
+        self._dirty.clear()
+
+    # -- receiving -----------------------------------------------------------------------
+    def _receive(self, dst: int, frame: bytes) -> None:
+        if self.loss and self._loss_rng.random() < self.loss:
+            self.counters.frames_lost += 1
+            return
+        if dst < 0:
+            for h in list(self.hosts.values()):
+                self._deliver_frame(h, frame)
+            return
+        h = self.hosts.get(dst)
+        if h is not None:
+            self._deliver_frame(h, frame)
+
+    def _deliver_frame(self, h: _Host, frame: bytes) -> None:
+        kind, src, seq, msgs = decode_frame(self.cat, frame)
+        if kind == ACK:
+            out = h.outstanding.get(src)
+            if out:
+                for s in [s for s in out if s < seq]:  # type: ignore[operator]
+                    del out[s]
+            return
+        self.last_activity = self.clock()
+        if kind == DATA:
+            for m in msgs:
+                m.via = src
+                self._deliver(h, m, False)
+            return
+        if kind == BCAST or kind == MCAST:
+            want = Kind.ROBOT if kind == BCAST else Kind.SERVICE
+            for m in msgs:
+                m.via = src
+                for addr, a in list(h.agents.items()):
+                    if addr.kind is want:
+                        a.on_message(h.ctx[addr], m)
+            return
+        assert seq is not None
+        h.ack_due.add(src)
+        self._dirty.add(h.id)
+        exp = h.expected[src]
+        if seq > exp:
+            h.early[src][seq] = frame
+            return
+        if seq < exp:
+            return  # a duplicate: acknowledged again
+        for m in msgs:
+            m.via = src
+            self._deliver(h, m, False)
+        exp += 1
+        early = h.early[src]
+        while exp in early:
+            for m in decode_frame(self.cat, early.pop(exp))[3]:
+                m.via = src
+                self._deliver(h, m, False)
+            exp += 1
+        h.expected[src] = exp
+
+    def _deliver(self, h: _Host, m: Message, broadcast: bool) -> None:
+        a = h.agents.get(m.dst)
+        if a is not None:
+            a.on_message(h.ctx[m.dst], m)
+        elif h.fallback is not None:
+            h.fallback.on_message(h.ctx[FALLBACK], m)
+
+    # -- the loop ------------------------------------------------------------------------
+    def _tick(self) -> None:
+        rel = self.reliable
+        assert rel is not None
+        now = self.clock()
+        for h in list(self.hosts.values()):
+            for dst in [d for d, o in h.outstanding.items() if o]:
+                out = h.outstanding[dst]
+                for rec in out.values():
+                    if now < rec[1]:
+                        continue
+                    if rec[2] >= rel.retries:
+                        self._give_up(h, dst)
+                        break
+                    rec[2] += 1
+                    rec[1] = now + min(rel.rto * rel.backoff ** rec[2], rel.max_rto)
+                    self.counters.resent += 1
+                    self.counters.wire_bytes += len(rec[0])
+                    self.transport.send(dst, rec[0])
+
+    def _give_up(self, h: _Host, dst: int) -> None:
+        h.outstanding.pop(dst, None)
+        h.down.add(dst)
+        for addr, a in list(h.agents.items()):
+            a.on_peer_down(h.ctx[addr], dst)
+
+    def run(self, until: Callable[[], bool], *, poll: float = 0.05) -> None:
+        """Run the loop until ``until()`` is true (checked at least every ``poll`` seconds)."""
+        next_tick = self.clock()
+        while not self.stopped and not until():
+            self.step(poll)
+            if self.reliable is not None and self.clock() >= next_tick:
+                self._tick()
+                self._flush()
+                next_tick = self.clock() + self.reliable.tick
+
+    def step(self, wait: float) -> None:
+        """One turn: the frames that arrived, local messages, due timers, then the flush;
+        blocks up to ``wait`` seconds when nothing is to be done."""
+        busy = False
+        for _ in range(10_000):
+            try:
+                dst, frame = self.inbox.get_nowait()
+            except queue.Empty:
+                break
+            busy = True
+            self._receive(dst, frame)
+            self._drain_local()
+        self._drain_local()
+        now = self.clock()
+        timers = self._timers
+        while timers and timers[0][0] <= now:
+            _, _, hid, addr, key = heapq.heappop(timers)
+            h = self.hosts.get(hid)
+            if h is None or addr is None or addr not in h.agents:
+                continue
+            busy = True
+            h.agents[addr].on_timer(h.ctx[addr], key)
+            self._drain_local()
+        if self._dirty:
+            self._flush()
+            self.last_activity = self.clock()
+            busy = True
+        if busy:
+            return
+        timeout = wait if not timers else max(0.0, min(wait, timers[0][0] - self.clock()))
+        try:
+            dst, frame = self.inbox.get(timeout=timeout)
+        except queue.Empty:
+            return
+        self._receive(dst, frame)
+        self._drain_local()
+        if self._dirty:
+            self._flush()
+
+    def _drain_local(self) -> None:
+        local = self._local
+        while local:
+            h, m = local.popleft()
+            if h.id in self.hosts:
+                self.last_activity = self.clock()
+                self._deliver(h, m, False)
+
+
+def frame_overhead() -> int:
+    """Bytes of a frame header (without a sequence number)."""
+    return FRAME_HEADER

@@ -1,0 +1,663 @@
+"""``service-flow`` as independent agents (docs/service-flow.md; docs/guide/deploying.md):
+robots, task agents and service agents reacting to messages, on wall-clock timers.
+
+The phases are the simulator's: setup (demand, open, join), flow pulses (relabel with
+``status``, push with ``handover``), the leader's exact selection when the demand cannot all be
+met (``census``, ``census-robots``, ``select``), and the finish (``assign``, ``roster``,
+``dismiss``). What replaces the simulator's shared round clock:
+
+* the service agents advance in **pulses**: each sends its ``status`` (with the pulse number)
+  to every other service, and decides the pulse when it holds every peer's status, so all of
+  them decide alike; ``handover`` of a pulse is expected from every active service one level
+  above (an empty one when it moves nothing there), and links are FIFO, so a peer's next
+  status follows its handovers;
+* a ``status`` also carries the robots a service holds and whether its join window (a
+  wall-clock timer) has closed: the flow may end only once every robot alive has registered,
+  or every window is closed;
+* **recovery**: the host's reliable layer reports a robot gone silent; its service agents
+  announce the silent robots (``restart``); the agents of those robots are re-hosted by a
+  fixed rule (service ``s`` on the first live one of the primary hosts of ``s, s+1, ...``;
+  task ``j`` with service ``j mod S``, from the copy of its definition kept on the next
+  service's host) and everything starts again in a new **epoch** (the number of robots known
+  silent), from the definitions: tasks demand, services open, live robots join.
+"""
+
+from __future__ import annotations
+
+import random
+from collections import defaultdict
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from coalform.swarm.agent import Address, Agent, Context, Kind, Message
+
+__all__ = ["Keeper", "Placement", "RobotAgent", "ServiceAgent", "SwarmParams", "TaskAgent"]
+
+_R, _T, _S = Kind.ROBOT, Kind.TASK, Kind.SERVICE
+UNASSIGNED = -1
+
+
+@dataclass(frozen=True)
+class SwarmParams:
+    """Wall-clock settings of the agents: ``join_window`` seconds after its ``open`` a service
+    stops waiting for registrations; a robot registers ``open_wait`` seconds after the first
+    ``open`` it heard even if some of its services stayed silent; ``nudge`` debounces status
+    rounds while registrations arrive; ``repeats`` copies of each broadcast go ``repeat_gap``
+    apart (more than one only over the reliable layer); silent robots are collected for
+    ``collect`` seconds before a restart."""
+
+    join_window: float = 3.0
+    open_wait: float = 0.5
+    nudge: float = 0.05
+    repeats: int = 1
+    repeat_gap: float = 0.1
+    collect: float = 0.3
+    select_time: float = 60.0
+    select_nodes: int = 20_000
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where agents run: deployment knowledge every agent has (not part of the problem).
+
+    ``primary[s]`` is the robot that hosts service agent ``s`` at the start; a robot set
+    ``dead`` (known silent) moves it to the first live one of ``primary[s], primary[s+1], ...``.
+    Task agent ``j`` lives with service agent ``j mod S``.
+    """
+
+    n_robots: int
+    primary: tuple[int, ...]
+
+    @property
+    def S(self) -> int:  # noqa: N802 - the protocol's name
+        return len(self.primary)
+
+    def service_host(self, s: int, dead: frozenset[int] | set[int]) -> int | None:
+        S = self.S
+        for k in range(S):
+            h = self.primary[(s + k) % S]
+            if h not in dead:
+                return h
+        return None
+
+    def task_host(self, j: int, dead: frozenset[int] | set[int]) -> int | None:
+        return self.service_host(j % self.S, dead)
+
+    def replica_hosts(self, j: int, copies: int = 2) -> list[int]:
+        """The robots that keep task ``j``'s definition."""
+        S = self.S
+        return list(dict.fromkeys(self.primary[(j + k) % S] for k in range(min(copies, S))))
+
+
+def _bits(mask: int, S: int) -> list[int]:
+    return [v for v in range(S) if mask >> v & 1]
+
+
+class RobotAgent(Agent):
+    """A robot: knows its own service set; registers with one of its services in demand (in
+    proportion to the demands it heard) and applies ``assign``, ``release`` and ``dismiss``."""
+
+    def __init__(self, index: int, services: Sequence[int], n_services: int,
+                 rng: random.Random, params: SwarmParams) -> None:
+        self.address = Address(_R, index)
+        self.words = (n_services + 31) // 32
+        self.services = sorted(services)
+        self.mask = sum(1 << s for s in self.services)
+        self.rng, self.params = rng, params
+        self.epoch = -1
+        self.heard: dict[int, tuple[int, int]] = {}
+        self.joined: int | None = None
+        self.task = UNASSIGNED
+        self.service = UNASSIGNED
+
+    def on_message(self, ctx: Context, m: Message) -> None:
+        if m.epoch < self.epoch:
+            return
+        if m.epoch > self.epoch:
+            self.epoch, self.heard, self.joined = m.epoch, {}, None
+            self.task = self.service = UNASSIGNED
+            ctx.set_timer(self.params.open_wait, f"join:{m.epoch}")
+        t = m.type
+        if t == "open":
+            s = m.src.index
+            if s in self.services:
+                self.heard[s] = (m.fields["demand"], m.via)
+                if self.joined is None and len(self.heard) == len(self.services):
+                    self._join(ctx)
+        elif t == "assign":
+            self.task, self.service = m.fields["task"], m.src.index
+        elif t in ("release", "dismiss"):
+            self.task = self.service = UNASSIGNED
+
+    def on_timer(self, ctx: Context, key: str) -> None:
+        if key == f"join:{self.epoch}" and self.joined is None and self.heard:
+            self._join(ctx)
+
+    def _join(self, ctx: Context) -> None:
+        heard = sorted(self.heard)
+        weights = [max(self.heard[s][0], 0) for s in heard]
+        if sum(weights) > 0:
+            s = self.rng.choices(heard, weights=weights)[0]
+        else:  # no service of mine is in demand: register with the first, which keeps me spare
+            s = heard[0]
+        self.joined = s
+        words = {f"mask{w}": (self.mask >> (32 * w)) & 0xFFFFFFFF for w in range(self.words)}
+        ctx.send(self.heard[s][1], Message("join", self.address, Address(_S, s), self.epoch,
+                                           words))
+
+    def report(self) -> dict[str, Any]:
+        return {"robot": self.address.index, "task": self.task, "service": self.service}
+
+
+class TaskAgent(Agent):
+    """A task: knows its requirements and utility; demands its robots from each service it
+    needs, and dismisses its robots when its rosters fall short."""
+
+    def __init__(self, index: int, requirements: dict[int, int], utility: float,
+                 keeper: Keeper) -> None:
+        self.address = Address(_T, index)
+        self.req = {s: c for s, c in requirements.items() if c > 0}
+        self.utility, self.keeper = utility, keeper
+        self.epoch = -1
+        self.rosters: dict[int, list[int]] = {}
+        self.dropped = False
+        self.done = False
+
+    def begin_epoch(self, ctx: Context, epoch: int) -> None:
+        self.epoch, self.rosters, self.dropped, self.done = epoch, {}, False, False
+        for s, c in sorted(self.req.items()):
+            host = self.keeper.service_host(s)
+            if host is not None:
+                ctx.send(host, Message("demand", self.address, Address(_S, s), epoch,
+                                       {"count": c, "utility": float(self.utility)}))
+
+    def on_message(self, ctx: Context, m: Message) -> None:
+        if m.epoch != self.epoch:
+            return
+        if m.type == "drop":
+            self.dropped = True
+        elif m.type == "readmit":
+            self.dropped = False
+        elif m.type == "roster":
+            self.rosters[m.src.index] = [r for (r,) in m.items]
+            if set(self.rosters) >= set(self.req):
+                short = any(len(self.rosters[s]) < c for s, c in self.req.items())
+                if short:
+                    for s, robots in self.rosters.items():
+                        for r in robots:
+                            ctx.send(r, Message("dismiss", self.address, Address(_R, r),
+                                                self.epoch))
+                self.done = True
+
+
+class ServiceAgent(Agent):
+    """A service agent: knows its type and only what it is sent; runs the flow pulses, takes
+    part in the leader's selection (the leader is service 0) and staffs its tasks."""
+
+    def __init__(self, index: int, keeper: Keeper, rng: random.Random) -> None:
+        self.address = Address(_S, index)
+        self.s, self.keeper, self.rng = index, keeper, rng
+        self.S = keeper.placement.S
+        self.words = (self.S + 31) // 32
+        self.epoch = -1
+        self.dirty = False
+        self.phase = "idle"
+        self.future: list[Message] = []
+        self.pending_dead: set[int] = set()
+
+    # -- epochs --------------------------------------------------------------------------
+    def begin_epoch(self, ctx: Context, epoch: int) -> None:
+        S = self.S
+        self.epoch = epoch
+        self.records: dict[int, list[Any]] = {}  # task -> [count, utility, live]
+        self.members: dict[int, int] = {}  # robot -> service-set mask
+        self.spares: dict[int, int] = {}
+        self.D = 0
+        self.h = 0
+        self.pulse = 0
+        self.view_h = [0] * S
+        self.view_x = [0] * S
+        self.status: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
+        self.last_status: dict[int, int] = {}
+        self.got_handover: dict[int, set[int]] = defaultdict(set)
+        self.census: dict[int, dict[str, list[Any]]] = defaultdict(dict)
+        self.expect: set[int] = set()
+        self.pool: list[int] = []
+        self.excess = 0
+        self.closed = False
+        self.nudging = False
+        self.mode = "setup"
+        self.select_msg: Message | None = None
+        self.phase = "setup"
+        self._send_status(ctx, 0)
+        future, self.future = self.future, []
+        for m in future:
+            if m.epoch == epoch:
+                self.on_message(ctx, m)
+            elif m.epoch > epoch:
+                self.future.append(m)
+        self._progress(ctx)
+
+    def _peers(self) -> list[int]:
+        return [v for v in range(self.S) if v != self.s]
+
+    def _to_service(self, ctx: Context, v: int, type_: str, fields: dict[str, Any] | None = None,
+                    items: list[tuple[Any, ...]] | None = None) -> None:
+        host = self.keeper.service_host(v)
+        if host is not None:
+            ctx.send(host, Message(type_, self.address, Address(_S, v), self.epoch,
+                                   fields or {}, items or []))
+
+    def _send_status(self, ctx: Context, pulse: int) -> None:
+        self.pulse = pulse
+        held = len(self.members) + len(self.spares)
+        f = {"pulse": pulse, "height": self.h, "excess": self.excess, "held": held,
+             "closed": self.closed}
+        self.status[pulse][self.s] = f
+        if self.keeper.multicast:  # the lossless protocol: one transmission to all services
+            ctx.multicast(Message("status", self.address, Address(_S, (1 << 30) - 1),
+                                  self.epoch, f))
+            return
+        for v in self._peers():
+            self._to_service(ctx, v, "status", f)
+
+    # -- reactions -----------------------------------------------------------------------
+    def on_message(self, ctx: Context, m: Message) -> None:
+        if m.type == "restart":
+            self.keeper.learn(ctx, {h for (h,) in m.items})
+            return
+        if m.epoch < self.epoch:
+            return
+        if m.epoch > self.epoch:
+            self.future.append(m)
+            return
+        t = m.type
+        if t == "demand":
+            rec = self.records.get(m.src.index)
+            if rec is None:
+                self.records[m.src.index] = [m.fields["count"], m.fields["utility"], True]
+        elif t == "join":
+            self.members[m.src.index] = _mask(m.fields)
+            self.spares.pop(m.src.index, None)
+            self._changed(ctx)
+        elif t == "status":
+            v = m.src.index
+            if v == self.s:
+                return
+            self.status[m.fields["pulse"]][v] = m.fields
+            self.last_status[v] = m.fields["pulse"]
+        elif t == "handover":
+            v = m.src.index
+            self.got_handover[self.last_status.get(v, -1)].add(v)
+            for rec in m.items:
+                self.members[rec[0]] = _mask_items(rec[1:])
+            if m.items:
+                self._changed(ctx)
+        elif t in ("census", "census-robots"):
+            self.census[m.src.index][t] = m.items
+        elif t == "select":
+            self.select_msg = m
+        self._progress(ctx)
+
+    def on_timer(self, ctx: Context, key: str) -> None:
+        ep, _, what = key.partition(":")
+        if int(ep) != self.epoch:
+            return
+        if what == "window":
+            self.closed = True
+            if self.mode == "wait":
+                self._next_pulse(ctx)
+        elif what == "nudge":
+            self.nudging = False
+            if self.mode == "wait":
+                self._next_pulse(ctx)
+        elif what.startswith("open"):
+            self._broadcast_open(ctx)
+        elif what == "collect":
+            dead, self.pending_dead = self.pending_dead, set()
+            self.keeper.learn(ctx, dead)
+        self._progress(ctx)
+
+    def on_peer_down(self, ctx: Context, host: int) -> None:
+        if host in self.keeper.dead:
+            return
+        if not self.pending_dead:
+            ctx.set_timer(self.keeper.params.collect, f"{self.epoch}:collect")
+        self.pending_dead.add(host)
+
+    def _changed(self, ctx: Context) -> None:
+        self.dirty = True
+        if self.mode == "wait" and not self.nudging:
+            self.nudging = True
+            ctx.set_timer(self.keeper.params.nudge, f"{self.epoch}:nudge")
+
+    # -- the pulses ----------------------------------------------------------------------
+    def _have_all(self, pulse: int) -> bool:
+        got = self.status.get(pulse, {})
+        return all(v in got for v in range(self.S))
+
+    def _progress(self, ctx: Context) -> None:
+        for _ in range(4 * self.S + 8):
+            if not self._advance(ctx):
+                return
+
+    def _advance(self, ctx: Context) -> bool:
+        mode, p = self.mode, self.pulse
+        if mode == "setup" and self._have_all(0):
+            self.D = sum(c for c, _, live in self.records.values() if live)
+            self._broadcast_open(ctx, first=True)
+            ctx.set_timer(self.keeper.params.join_window, f"{self.epoch}:window")
+            self._relabel(ctx, 1)
+            return True
+        if mode == "flow" and self._have_all(p):
+            self._decide(ctx, p)
+            return True
+        if mode == "push" and self.got_handover[p] >= self.expect:
+            self._relabel(ctx, p + 1)
+            return True
+        if mode == "wait" and self.status.get(p + 1):
+            self._relabel(ctx, p + 1)
+            return True
+        if mode == "census" and self.s == 0 and len(self.census) == self.S - 1 and all(
+            len(c) == 2 for c in self.census.values()
+        ):
+            self._select(ctx)
+            return True
+        if mode == "census" and self.select_msg is not None:
+            m, self.select_msg = self.select_msg, None
+            self._apply_select(ctx, {t for (t,) in m.items}, bool(m.fields["final"]))
+            return True
+        return False
+
+    def _broadcast_open(self, ctx: Context, first: bool = False) -> None:
+        ctx.broadcast(Message("open", self.address, Address(_R, (1 << 30) - 1), self.epoch,
+                              {"demand": self.D}))
+        prm = self.keeper.params
+        if first and prm.repeats > 1:
+            for k in range(1, prm.repeats):
+                ctx.set_timer(k * prm.repeat_gap, f"{self.epoch}:open{k}")
+
+    def _relabel(self, ctx: Context, pulse: int) -> None:
+        S = self.S
+        excess = len(self.members) - self.D
+        cnt = [0] * S
+        for mask in self.members.values():
+            for v in range(S):
+                if mask >> v & 1 and v != self.s:
+                    cnt[v] += 1
+        if excess > 0 and self.h < S:
+            adm = any(cnt[v] and self.view_h[v] == self.h - 1 for v in range(S))
+            if not adm:
+                reach = [self.view_h[v] for v in range(S) if cnt[v]]
+                self.h = min(min(reach) + 1, S) if reach else S
+        if excess > 0 and self.h >= S:  # no residual path to a short service: kept spare
+            self.h = S
+            out = self.rng.sample(sorted(self.members), excess)
+            for r in out:
+                self.spares[r] = self.members.pop(r)
+            excess = 0
+        self.excess = excess
+        self.dirty = False
+        self.pool = sorted(self.members)
+        self.mode = "flow"
+        self._send_status(ctx, pulse)
+
+    def _decide(self, ctx: Context, p: int) -> None:
+        st = self.status[p]
+        for v, f in st.items():
+            self.view_h[v], self.view_x[v] = f["height"], f["excess"]
+        xs = [st[v]["excess"] for v in range(self.S)]
+        held = sum(st[v]["held"] for v in range(self.S))
+        joined = held >= self.keeper.n_live() or all(st[v]["closed"] for v in range(self.S))
+        if any(x > 0 for x in xs):
+            self._push(ctx, p)
+        elif not joined:
+            self.mode = "wait"
+            if self.status.get(p + 1) or self.closed and not st[self.s]["closed"]:
+                self._relabel(ctx, p + 1)
+            elif self.dirty and not self.nudging:
+                self.nudging = True
+                ctx.set_timer(self.keeper.params.nudge, f"{self.epoch}:nudge")
+        elif any(x < 0 for x in xs):
+            self._census(ctx)
+        else:
+            self._finish(ctx)
+
+    def _push(self, ctx: Context, p: int) -> None:
+        S, h = self.S, self.h
+        self.expect = {
+            u for u in self._peers()
+            if self.view_x[u] > 0 and self.view_h[u] < S and self.view_h[u] == h + 1
+        }
+        self.mode = "push"
+        if not (self.excess > 0 and h < S):
+            return
+        below = [v for v in self._peers() if self.view_h[v] == h - 1]
+        targets = sorted(below, key=lambda v: (self.view_x[v], v))
+        pool = list(self.pool)
+        self.rng.shuffle(pool)
+        taken: set[int] = set()
+        left = self.excess
+        for v in targets:
+            recs = []
+            if left > 0:
+                for r in pool:
+                    if r not in taken and r in self.members and self.members[r] >> v & 1:
+                        taken.add(r)
+                        recs.append((r, *_split(self.members.pop(r), self.words)))
+                        left -= 1
+                        if left == 0:
+                            break
+            self._to_service(ctx, v, "handover", items=recs)
+
+    # -- shortage: the leader's exact selection ------------------------------------------
+    def _census_items(self) -> tuple[list[tuple[Any, ...]], list[tuple[Any, ...]]]:
+        recs = [(j, c, float(u), bool(live)) for j, (c, u, live) in sorted(self.records.items())]
+        groups: dict[int, int] = defaultdict(int)
+        for mask in (*self.members.values(), *self.spares.values()):
+            groups[mask] += 1
+        robots = [(*_split(mask, self.words), k) for mask, k in sorted(groups.items())]
+        return recs, robots
+
+    def _census(self, ctx: Context) -> None:
+        self.mode = "census"
+        if self.s != 0:
+            recs, robots = self._census_items()
+            self._to_service(ctx, 0, "census", items=recs)
+            self._to_service(ctx, 0, "census-robots", items=robots)
+
+    def _select(self, ctx: Context) -> None:
+        import numpy as np
+
+        from coalform.optimum.selection import selection_program
+
+        S = self.S
+        recs, robots = self._census_items()
+        all_recs = [(self.s, r) for r in recs]
+        all_robots = list(robots)
+        for v, c in self.census.items():
+            all_recs += [(v, r) for r in c["census"]]
+            all_robots += list(c["census-robots"])
+        self.census = defaultdict(dict)
+        tasks = sorted({r[0] for _, r in all_recs})
+        pos = {j: k for k, j in enumerate(tasks)}
+        req = np.zeros((len(tasks), S), dtype=np.int64)
+        util = np.zeros(len(tasks))
+        live = np.ones(len(tasks), dtype=bool)
+        for v, (j, c, u, lv) in all_recs:
+            req[pos[j], v] = c
+            util[pos[j]] = u
+            live[pos[j]] &= bool(lv)
+        groups: dict[int, int] = defaultdict(int)
+        for rec in all_robots:
+            groups[_mask_items(rec[:-1])] += int(rec[-1])
+        masks = sorted(groups)
+        types = np.array([[bool(mk >> v & 1) for v in range(S)] for mk in masks], dtype=bool)
+        counts = np.array([groups[mk] for mk in masks], dtype=np.int64)
+        keep = None
+        if len(tasks) and len(masks):
+            keep, _, _, _ = selection_program(
+                types.reshape(len(masks), S), counts, req, util,
+                time_limit=self.keeper.params.select_time,
+                node_limit=self.keeper.params.select_nodes,
+            )
+        elif len(tasks):
+            keep = np.zeros(len(tasks), dtype=bool)
+        final = keep is None or bool(np.array_equal(keep, live))
+        kept = live if keep is None else keep
+        out = [(tasks[k],) for k in range(len(tasks)) if not kept[k]]
+        for v in self._peers():
+            self._to_service(ctx, v, "select", {"final": final}, out)
+        if not final:
+            for k, j in enumerate(tasks):
+                if bool(kept[k]) != bool(live[k]):
+                    host = self.keeper.task_host(j)
+                    if host is not None:
+                        ctx.send(host, Message("drop" if live[k] else "readmit", self.address,
+                                               Address(_T, j), self.epoch))
+        self._apply_select(ctx, {t for (t,) in out}, final)
+
+    def _apply_select(self, ctx: Context, out: set[int], final: bool) -> None:
+        if final:
+            self._finish(ctx)
+            return
+        for j, rec in self.records.items():
+            rec[2] = j not in out
+        self.D = sum(c for c, _, live in self.records.values() if live)
+        self.members.update(self.spares)
+        self.spares = {}
+        self.h = 0
+        self.view_h = [0] * self.S
+        self._relabel(ctx, self.pulse + 1)
+
+    def _next_pulse(self, ctx: Context) -> None:
+        self._relabel(ctx, self.pulse + 1)
+
+    # -- finish --------------------------------------------------------------------------
+    def _finish(self, ctx: Context) -> None:
+        self.mode = self.phase = "done"
+        avail = sorted(self.members)
+        self.rng.shuffle(avail)
+        k = 0
+        for j, (c, _, live) in sorted(self.records.items()):
+            if not live:
+                continue
+            staff: list[int] = []
+            if len(avail) - k >= c:
+                staff = avail[k : k + c]
+                k += c
+            for r in staff:
+                ctx.send(r, Message("assign", self.address, Address(_R, r), self.epoch,
+                                    {"task": j}))
+            host = self.keeper.task_host(j)
+            if host is not None:
+                ctx.send(host, Message("roster", self.address, Address(_T, j), self.epoch,
+                                       items=[(r,) for r in staff]))
+        for r in avail[k:]:
+            ctx.send(r, Message("release", self.address, Address(_R, r), self.epoch))
+
+    def report(self) -> dict[str, Any]:
+        return {"service": self.s, "epoch": self.epoch, "phase": self.phase}
+
+
+def _mask(fields: dict[str, Any]) -> int:
+    out, w = 0, 0
+    while f"mask{w}" in fields:
+        out |= int(fields[f"mask{w}"]) << (32 * w)
+        w += 1
+    return out
+
+
+def _mask_items(words: Sequence[int]) -> int:
+    out = 0
+    for w, v in enumerate(words):
+        out |= int(v) << (32 * w)
+    return out
+
+
+def _split(mask: int, words: int) -> tuple[int, ...]:
+    return tuple((mask >> (32 * w)) & 0xFFFFFFFF for w in range(words))
+
+
+@dataclass
+class Keeper(Agent):
+    """A robot's steward of the task and service agents it hosts (or may host): it knows the
+    placement, the robots known silent and the definitions of the tasks it keeps copies of;
+    on news of a silent robot it re-hosts and starts the new epoch. It receives what arrives
+    for agents not hosted here yet."""
+
+    host: int
+    placement: Placement
+    tasks: dict[int, tuple[dict[int, int], float]]
+    params: SwarmParams
+    spawn: Callable[[Agent], Context]
+    seed: int
+    multicast: bool = False
+    dead: set[int] = field(default_factory=set)
+    hosted: dict[Address, Agent] = field(default_factory=dict)
+    held: dict[Address, list[Message]] = field(default_factory=lambda: defaultdict(list))
+    def __post_init__(self) -> None:
+        self.address = Address(_S, (1 << 30) - 2)
+
+    def n_live(self) -> int:
+        return self.placement.n_robots - len(self.dead)
+
+    def service_host(self, s: int) -> int | None:
+        return self.placement.service_host(s, self.dead)
+
+    def task_host(self, j: int) -> int | None:
+        return self.placement.task_host(j, self.dead)
+
+    def on_start(self, ctx: Context) -> None:
+        self.ctx = ctx
+        self._apply(ctx)
+
+    def on_message(self, ctx: Context, m: Message) -> None:
+        if m.type == "restart":
+            self.learn(ctx, {h for (h,) in m.items})
+        elif m.dst.kind in (_S, _T):
+            self.held[m.dst].append(m)
+
+    def learn(self, ctx: Context, dead: set[int]) -> None:
+        """Robots ``dead`` are silent: tell every service (once per news), re-host, restart."""
+        new = dead - self.dead - {self.host}
+        if not new:
+            return
+        self.dead |= new
+        items = [(h,) for h in sorted(self.dead)]
+        for v in range(self.placement.S):
+            host = self.service_host(v)
+            if host is not None:
+                self.ctx.send(host, Message("restart", self.address, Address(_S, v),
+                                            len(self.dead), items=items))
+        self._apply(self.ctx)
+
+    def _apply(self, ctx: Context) -> None:
+        epoch = len(self.dead)
+        S = self.placement.S
+        mine_t = [j for j in sorted(self.tasks) if self.task_host(j) == self.host]
+        mine_s = [s for s in range(S) if self.service_host(s) == self.host]
+        started = []
+        for j in mine_t:
+            a = Address(_T, j)
+            if a not in self.hosted:
+                req, util = self.tasks[j]
+                self.hosted[a] = TaskAgent(j, req, util, self)
+                self.contexts[a] = self.spawn(self.hosted[a])
+            started.append(a)
+        for s in mine_s:
+            a = Address(_S, s)
+            if a not in self.hosted:
+                rng = random.Random(self.seed * 1_000_003 + 7919 * s + 1)
+                self.hosted[a] = ServiceAgent(s, self, rng)
+                self.contexts[a] = self.spawn(self.hosted[a])
+            started.append(a)
+        for a in started:
+            agent = self.hosted[a]
+            actx = self.contexts[a]
+            agent.begin_epoch(actx, epoch)  # type: ignore[attr-defined]
+            for m in self.held.pop(a, []):
+                agent.on_message(actx, m)
+
+    contexts: dict[Address, Context] = field(default_factory=dict)
