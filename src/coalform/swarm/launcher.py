@@ -154,12 +154,12 @@ def _killed(processes: int, kill: tuple[int, float] | None, seed: int) -> list[i
 
 
 def _done(services: list[dict[str, Any]], S: int) -> bool:
+    """Every service agent of the newest epoch has finished (those of crashed robots report
+    nothing: with every frame acknowledged and nothing happening, no one is left to act)."""
     if not services:
         return False
     top = max(s["epoch"] for s in services)
-    ok = {s["service"] for s in services if s["epoch"] == top and s["phase"] == "done"}
-    late = {s["service"] for s in services if s["epoch"] == top and s["phase"] != "done"}
-    return len(ok) == S and not late
+    return all(s["phase"] == "done" for s in services if s["epoch"] == top)
 
 
 def _run_inproc(problem: Any, processes: int, kill: tuple[int, float] | None, loss: float,
@@ -192,7 +192,7 @@ def _run_inproc(problem: Any, processes: int, kill: tuple[int, float] | None, lo
         if now - t0 > timeout:
             state["timed_out"] = True
             return True
-        if not state["killed"] or rt.pending() or now - rt.last_activity < quiet:
+        if rt.pending() or now - rt.last_activity < quiet:
             return False
         services = [a.report() for _, a in rt.agents() if isinstance(a, ServiceAgent)]
         return _done(services, S)
@@ -265,9 +265,10 @@ def _run_zenoh(problem: Any, processes: int, kill: tuple[int, float] | None, los
                 killed = True
             if now - t0 > timeout:
                 timed_out = True
+                if os.environ.get("COALFORM_SWARM_DEBUG"):
+                    for k in sorted(alive):
+                        print(_ask(procs[k], "poll"), file=sys.stderr)
                 break
-            if not killed:
-                continue
             polls = [_ask(procs[k], "poll") for k in sorted(alive)]
             services = [s for d in polls for s in d["services"]]
             last = max(d["last"] for d in polls)

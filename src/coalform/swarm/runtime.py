@@ -212,6 +212,7 @@ class Runtime:
         self._dirty: set[int] = set()
         self._bcast: dict[int, list[Message]] = defaultdict(list)
         self._mcast: dict[int, list[Message]] = defaultdict(list)
+        self._by_kind: dict[Kind, list[tuple[int, Address]]] = defaultdict(list)
         self.counters = Counters()
         self.last_activity = clock()
         self.stopped = False
@@ -224,6 +225,8 @@ class Runtime:
         if h is None:
             h = self.hosts[host] = _Host(host)
         ctx = _Ctx(self, h, agent.address)
+        if agent.address not in h.agents:
+            self._by_kind[agent.address.kind].append((host, agent.address))
         h.agents[agent.address] = agent
         h.ctx[agent.address] = ctx
         if start:
@@ -247,8 +250,11 @@ class Runtime:
 
     def kill(self, hosts: Iterable[int]) -> None:
         """Robots ``hosts`` crash: their agents stop, frames to them vanish."""
-        for hid in hosts:
+        gone = set(hosts)
+        for hid in gone:
             self.hosts.pop(hid, None)
+        for k, lst in self._by_kind.items():
+            self._by_kind[k] = [(h, a) for h, a in lst if h not in gone]
 
     def pending(self) -> int:
         """Frames sent and not yet acknowledged (0 without the reliable layer)."""
@@ -316,9 +322,21 @@ class Runtime:
         if self.loss and self._loss_rng.random() < self.loss:
             self.counters.frames_lost += 1
             return
-        if dst < 0:
-            for h in list(self.hosts.values()):
-                self._deliver_frame(h, frame)
+        if dst < 0:  # decoded once, heard by every robot (or every service agent) here
+            kind, src, _, it = decode_frame(self.cat, frame)
+            msgs = list(it)
+            want = Kind.ROBOT if kind == BCAST else Kind.SERVICE
+            self.last_activity = self.clock()
+            for m in msgs:
+                m.via = src
+            hosts = self.hosts
+            for hid, addr in list(self._by_kind[want]):
+                h = hosts.get(hid)
+                if h is None:
+                    continue
+                a, ctx = h.agents[addr], h.ctx[addr]
+                for m in msgs:
+                    a.on_message(ctx, m)
             return
         h = self.hosts.get(dst)
         if h is not None:

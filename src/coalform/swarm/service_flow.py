@@ -8,9 +8,10 @@ met (``census``, ``census-robots``, ``select``), and the finish (``assign``, ``r
 
 * the service agents advance in **pulses**: each sends its ``status`` (with the pulse number)
   to every other service, and decides the pulse when it holds every peer's status, so all of
-  them decide alike; ``handover`` of a pulse is expected from every active service one level
-  above (an empty one when it moves nothing there), and links are FIFO, so a peer's next
-  status follows its handovers;
+  them decide alike; ``handover`` (with its pulse number) is expected from every active
+  service one level above (an empty one when it moves nothing there); the demands of the
+  tasks hosted with a service precede its first status on their common link (FIFO per robot
+  pair: one key expression per robot; Zenoh keeps no order across keys);
 * a ``status`` also carries the robots a service holds and whether its join window (a
   wall-clock timer) has closed: the flow may end only once every robot alive has registered,
   or every window is closed;
@@ -255,7 +256,9 @@ class ServiceAgent(Agent):
         f = {"pulse": pulse, "height": self.h, "excess": self.excess, "held": held,
              "closed": self.closed}
         self.status[pulse][self.s] = f
-        if self.keeper.multicast:  # the lossless protocol: one transmission to all services
+        if self.keeper.multicast and pulse > 0:
+            # the lossless protocol: one transmission to all services. (Pulse 0 goes by
+            # unicast: on one link it follows the demands of the tasks hosted with it.)
             ctx.multicast(Message("status", self.address, Address(_S, (1 << 30) - 1),
                                   self.epoch, f))
             return
@@ -289,7 +292,7 @@ class ServiceAgent(Agent):
             self.last_status[v] = m.fields["pulse"]
         elif t == "handover":
             v = m.src.index
-            self.got_handover[self.last_status.get(v, -1)].add(v)
+            self.got_handover[m.fields["pulse"]].add(v)
             for rec in m.items:
                 self.members[rec[0]] = _mask_items(rec[1:])
             if m.items:
@@ -449,7 +452,7 @@ class ServiceAgent(Agent):
                         left -= 1
                         if left == 0:
                             break
-            self._to_service(ctx, v, "handover", items=recs)
+            self._to_service(ctx, v, "handover", {"pulse": p}, recs)
 
     # -- shortage: the leader's exact selection ------------------------------------------
     def _census_items(self) -> tuple[list[tuple[Any, ...]], list[tuple[Any, ...]]]:
@@ -558,7 +561,14 @@ class ServiceAgent(Agent):
             ctx.send(r, Message("release", self.address, Address(_R, r), self.epoch))
 
     def report(self) -> dict[str, Any]:
-        return {"service": self.s, "epoch": self.epoch, "phase": self.phase}
+        out = {"service": self.s, "epoch": self.epoch, "phase": self.phase}
+        if self.phase != "idle":
+            p = self.pulse
+            out["debug"] = {"mode": self.mode, "pulse": p,
+                            "have": sorted(self.status.get(p, {})),
+                            "expect": sorted(self.expect),
+                            "got": sorted(self.got_handover.get(p, set()))}
+        return out
 
 
 def _mask(fields: dict[str, Any]) -> int:

@@ -87,6 +87,7 @@ def _addr(a: Address) -> int:
     return (int(a.kind) << _KIND_SHIFT) | a.index
 
 
+@functools.lru_cache(maxsize=1 << 16)
 def _unaddr(v: int) -> Address:
     return Address(Kind(v >> _KIND_SHIFT), v & ((1 << _KIND_SHIFT) - 1))
 
@@ -154,7 +155,7 @@ def catalogue(mask_words: int = 1) -> Catalogue:
     --------
     >>> cat = catalogue(1)
     >>> cat["join"].size(), cat["handover"].size(3), cat["assign"].size()
-    (15, 39, 15)
+    (15, 41, 15)
     """
     masks = tuple((f"mask{w}", "I") for w in range(mask_words))
     specs = [
@@ -166,7 +167,7 @@ def catalogue(mask_words: int = 1) -> Catalogue:
             4,
             (("pulse", "H"), ("height", "H"), ("excess", "i"), ("held", "i"), ("closed", "?")),
         ),
-        MsgSpec("handover", 5, items=(("robot", "I"), *masks)),
+        MsgSpec("handover", 5, (("pulse", "H"),), items=(("robot", "I"), *masks)),
         MsgSpec("release", 6),
         MsgSpec("assign", 7, (("task", "i"),)),
         MsgSpec("roster", 8, items=(("robot", "I"),)),

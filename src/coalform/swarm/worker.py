@@ -58,8 +58,7 @@ def main() -> None:
     rt = Runtime(tr, catalogue((part["S"] + 31) // 32), reliable=rel, loss=spec["loss"],
                  seed=spec["seed"] * 7919 + spec["index"])
     tr.subscribe([i for i, _ in part["robots"]])
-    ok = tr.wait_peers(spec["peers"], 30.0)
-    time.sleep(0.3)  # the subscriptions of the others reach this session
+    ok, greeting = tr.rendezvous(spec["index"], spec["peers"] + 1, 60.0)
     _reply({"ready": ok})
     params = SwarmParams(**spec["params"])
     started = False
@@ -71,6 +70,7 @@ def main() -> None:
                 rt.run(lambda: not ctl.empty())
             continue
         if cmd == "start":
+            greeting.set()
             build(rt, part, params, spec["seed"])
             started = True
         elif cmd == "poll":

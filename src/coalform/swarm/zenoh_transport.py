@@ -72,6 +72,33 @@ class ZenohTransport(Transport):
         self._subs.append(self.session.declare_subscriber(f"{self.prefix}/services", mcast))
         self._local = local
 
+    def rendezvous(self, index: int, processes: int, timeout: float) -> tuple[bool, Any]:
+        """Greet every other process on ``coalform/<run>/ready/<k>`` until each has been
+        heard from (their puts reach this session's subscriptions); the greeting goes on
+        (for the others) until the returned stop event is set."""
+        import threading
+
+        heard: set[int] = set()
+        sub = self.session.declare_subscriber(
+            f"{self.prefix}/ready/{index}", lambda s: heard.add(int(s.payload.to_bytes()))
+        )
+        self._subs.append(sub)
+        stop = threading.Event()
+        me = str(index).encode()
+        others = [k for k in range(processes) if k != index]
+
+        def greet() -> None:
+            while not stop.is_set():
+                for k in others:
+                    self.session.put(f"{self.prefix}/ready/{k}", me)
+                stop.wait(0.05)
+
+        threading.Thread(target=greet, daemon=True).start()
+        end = time.monotonic() + timeout
+        while len(heard) < len(others) and time.monotonic() < end:
+            time.sleep(0.01)
+        return len(heard) >= len(others), stop
+
     def peers(self) -> int:
         """How many other sessions this one is connected to."""
         return len(list(self.session.info.peers_zid()))
