@@ -532,6 +532,70 @@ def check(
         raise typer.Exit(EXIT_ERROR)
 
 
+@app.command(epilog="Exit status: 0 feasible, 1 infeasible or timed out, 2 bad input or usage.")
+def swarm(
+    problem_file: Annotated[
+        Path, typer.Argument(metavar="PROBLEM", help="Problem file.", show_default=False)
+    ],
+    algorithm: Annotated[
+        str, typer.Option("--algorithm", "-a", metavar="NAME", help="Protocol: service-flow.")
+    ] = "service-flow",
+    transport: Annotated[
+        str, typer.Option(metavar="NAME", help="inproc (one process) or zenoh (loopback TCP).")
+    ] = "inproc",
+    processes: Annotated[
+        int, typer.Option(metavar="P", help="OS processes hosting the robots (zenoh).")
+    ] = 1,
+    kill: Annotated[
+        str | None,
+        typer.Option(metavar="K@T", help="Kill K host processes T seconds after the start."),
+    ] = None,
+    loss: Annotated[
+        float, typer.Option(metavar="P", help="Drop each frame with probability P (seeded).")
+    ] = 0.0,
+    seed: Annotated[int, typer.Option(metavar="SEED", help="Seed of the run.")] = 0,
+    port: Annotated[
+        int | None,
+        typer.Option(metavar="PORT", help="First TCP port on 127.0.0.1 (zenoh; default: free)."),
+    ] = None,
+    timeout: Annotated[
+        float, typer.Option(metavar="SECONDS", help="Give up after this long.")
+    ] = 300.0,
+    as_json: Annotated[
+        bool, typer.Option("--json", metavar="", help="Print the result as JSON.")
+    ] = False,
+) -> None:
+    """Run a protocol as independent agents over a real transport; the launcher checks the
+    robots' final assignments and sets them beside the simulator's outcome."""
+    from coalform.swarm.launcher import format_result, parse_kill, run_swarm
+
+    check_seed_option(seed)
+    try:
+        kill_at = parse_kill(kill)
+        problem = _load(problem_file)
+        doc = run_swarm(
+            problem,
+            algorithm=algorithm,
+            transport=transport,
+            processes=processes,
+            kill=kill_at,
+            loss=loss,
+            seed=seed,
+            port=port,
+            timeout=timeout,
+        )
+    except CoalformError as exc:
+        fail(str(exc))
+    except KeyboardInterrupt:
+        err.print("interrupted: the host processes were ended", markup=False)
+        raise typer.Exit(130) from None
+    if as_json:
+        _print_json(doc, indent=None)
+    else:
+        out.print(format_result(doc), markup=False, soft_wrap=True)
+    raise typer.Exit(0 if doc["status"] == "ok" else 1)
+
+
 def _param_lines(params: dict[str, Any]) -> str:
     if not params:
         return "-"

@@ -129,6 +129,12 @@ def run_swarm(
         )
     ports = None
     if transport == "zenoh":
+        import importlib.util
+
+        if importlib.util.find_spec("zenoh") is None:
+            raise SwarmInputError(
+                "--transport zenoh needs the swarm extra: pip install 'coalform[swarm]'"
+            )
         ports = _check_ports(port, processes) if port is not None else _free_ports(processes)
     reliable = loss > 0 or (kill is not None and kill[0] > 0)
     params = SwarmParams(repeats=3 if reliable else 1)
@@ -137,8 +143,54 @@ def run_swarm(
         run = _run_inproc(problem, processes, kill, loss, seed, params, reliable, timeout)
     else:
         assert ports is not None
-        run = _run_zenoh(problem, processes, kill, loss, seed, params, reliable, timeout, ports)
+        with _terminate_as_exit():
+            run = _run_zenoh(problem, processes, kill, loss, seed, params, reliable, timeout,
+                             ports)
     return _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
+
+
+@contextlib.contextmanager
+def _terminate_as_exit() -> Any:
+    """SIGTERM unwinds like Ctrl-C, so the host processes are ended on the way out."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def stop(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    old = signal.signal(signal.SIGTERM, stop)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def format_result(doc: dict[str, Any]) -> str:
+    """The human summary of :func:`run_swarm`'s result, beside the simulator's."""
+    sim = doc.get("simulated", {})
+    lines = [
+        f"{doc['algorithm']} over {doc['transport']}: {doc['robots']} robots, "
+        f"{doc['tasks']} tasks, {doc['processes']} process(es)",
+        f"status      {doc['status']}{': ' + doc['message'] if doc['message'] else ''}",
+        f"utility     {doc['utility']:g} (optimum {doc['optimal_utility']:g}"
+        + (f", survivors' optimum {doc['optimal_utility_survivors']:g}"
+           if doc["failed_robots"] else "")
+        + f"; simulator {sim.get('utility', float('nan')):g})",
+        f"wall        {doc['wall_s']:.3f} s to quiescence ({doc['command_s']:.2f} s in all)",
+        f"wire bytes  {doc['wire_bytes']:,} (simulator {sim.get('communication_bytes', 0):,}"
+        f" in {sim.get('rounds', 0)} rounds)",
+    ]
+    if doc["failed_robots"]:
+        lines.append(f"failed      {len(doc['failed_robots'])} robots (processes "
+                     f"{', '.join(map(str, doc['killed_processes']))})")
+    sim_m = sim.get("messages_by_type", {})
+    lines.append("messages    type: swarm (simulator)")
+    for k, v in doc["messages_by_type"].items():
+        lines.append(f"  {k:<14} {v:>8,} ({sim_m.get(k, 0):,})")
+    return "\n".join(lines)
 
 
 def _reliable_spec(reliable: bool) -> Any:
