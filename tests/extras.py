@@ -17,6 +17,7 @@ EXTRAS: dict[str, tuple[tuple[str, ...], str]] = {
     "docs": (("griffe", "mkdocs", "mkdocstrings", "mathjax"), "pip install '.[docs]'"),
     "example": (("dist:coalform-greedy",), "pip install -e examples/coalform-greedy"),
     "browser": (("exe:chromium",), "apt-get install chromium"),
+    "swarm": (("zenoh",), "pip install '.[swarm]'"),
 }
 
 

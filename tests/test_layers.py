@@ -156,7 +156,7 @@ def test_no_cycle_between_layers() -> None:
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("coalform.cli",),
     ("coalform.analysis", "coalform.testing"),
-    ("coalform.experiments",),
+    ("coalform.experiments", "coalform.swarm"),
     ("coalform.solve",),
     ("coalform.algorithms", "coalform.survivors"),
     ("coalform.network", "coalform.optimum"),

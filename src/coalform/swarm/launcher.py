@@ -95,9 +95,17 @@ def run_swarm(
     port: int | None = None,
     timeout: float = 300.0,
     simulate: bool = True,
+    params: Any = None,
+    reliable_spec: Any = None,
 ) -> dict[str, Any]:
     """Run ``algorithm`` on ``problem`` as a swarm and return the result document
     (``coalform swarm --json``).
+
+    ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and ``reliable_spec``
+    (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the reliable layer's
+    timers; the reliable layer runs when frames can be lost (``loss > 0``) or robots crash
+    (``kill``), as the simulator's fault-tolerant protocol runs only off the perfect
+    deployment.
 
     Raises
     ------
@@ -124,9 +132,7 @@ def run_swarm(
     if not 0.0 <= loss < 1.0:
         raise SwarmInputError(f"--loss: expected a probability in [0, 1), got {loss}")
     if kill is not None and kill[0] >= processes:
-        raise SwarmInputError(
-            f"--kill: {kill[0]} of {processes} processes would leave no survivor"
-        )
+        raise SwarmInputError(f"--kill: {kill[0]} of {processes} processes would leave no survivor")
     ports = None
     if transport == "zenoh":
         import importlib.util
@@ -137,15 +143,16 @@ def run_swarm(
             )
         ports = _check_ports(port, processes) if port is not None else _free_ports(processes)
     reliable = loss > 0 or (kill is not None and kill[0] > 0)
-    params = SwarmParams(repeats=3 if reliable else 1)
+    if params is None:
+        params = SwarmParams(repeats=3 if reliable else 1)
+    rel = (reliable_spec or _reliable_spec(True)) if reliable else None
     t_cmd = time.monotonic()
     if transport == "inproc":
-        run = _run_inproc(problem, processes, kill, loss, seed, params, reliable, timeout)
+        run = _run_inproc(problem, processes, kill, loss, seed, params, rel, timeout)
     else:
         assert ports is not None
         with _terminate_as_exit():
-            run = _run_zenoh(problem, processes, kill, loss, seed, params, reliable, timeout,
-                             ports)
+            run = _run_zenoh(problem, processes, kill, loss, seed, params, rel, timeout, ports)
     return _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
 
 
@@ -176,16 +183,21 @@ def format_result(doc: dict[str, Any]) -> str:
         f"{doc['tasks']} tasks, {doc['processes']} process(es)",
         f"status      {doc['status']}{': ' + doc['message'] if doc['message'] else ''}",
         f"utility     {doc['utility']:g} (optimum {doc['optimal_utility']:g}"
-        + (f", survivors' optimum {doc['optimal_utility_survivors']:g}"
-           if doc["failed_robots"] else "")
+        + (
+            f", survivors' optimum {doc['optimal_utility_survivors']:g}"
+            if doc["failed_robots"]
+            else ""
+        )
         + f"; simulator {sim.get('utility', float('nan')):g})",
         f"wall        {doc['wall_s']:.3f} s to quiescence ({doc['command_s']:.2f} s in all)",
         f"wire bytes  {doc['wire_bytes']:,} (simulator {sim.get('communication_bytes', 0):,}"
         f" in {sim.get('rounds', 0)} rounds)",
     ]
     if doc["failed_robots"]:
-        lines.append(f"failed      {len(doc['failed_robots'])} robots (processes "
-                     f"{', '.join(map(str, doc['killed_processes']))})")
+        lines.append(
+            f"failed      {len(doc['failed_robots'])} robots (processes "
+            f"{', '.join(map(str, doc['killed_processes']))})"
+        )
     sim_m = sim.get("messages_by_type", {})
     lines.append("messages    type: swarm (simulator)")
     for k, v in doc["messages_by_type"].items():
@@ -214,16 +226,23 @@ def _done(services: list[dict[str, Any]], S: int) -> bool:
     return all(s["phase"] == "done" for s in services if s["epoch"] == top)
 
 
-def _run_inproc(problem: Any, processes: int, kill: tuple[int, float] | None, loss: float,
-                seed: int, params: Any, reliable: bool, timeout: float) -> _Run:
+def _run_inproc(
+    problem: Any,
+    processes: int,
+    kill: tuple[int, float] | None,
+    loss: float,
+    seed: int,
+    params: Any,
+    rel: Any,
+    timeout: float,
+) -> _Run:
     from coalform.swarm.deploy import blocks, build, plan
     from coalform.swarm.runtime import InProcTransport, Runtime
-    from coalform.swarm.service_flow import ServiceAgent
+    from coalform.swarm.service_flow import RobotAgent, ServiceAgent
     from coalform.swarm.wire import catalogue
 
     S = problem.service_types
-    rt = Runtime(InProcTransport(), catalogue((S + 31) // 32),
-                 reliable=_reliable_spec(reliable), loss=loss, seed=seed)
+    rt = Runtime(InProcTransport(), catalogue((S + 31) // 32), reliable=rel, loss=loss, seed=seed)
     parts = plan(problem, processes)
     t0 = time.monotonic()
     for part in parts:
@@ -231,7 +250,7 @@ def _run_inproc(problem: Any, processes: int, kill: tuple[int, float] | None, lo
     victims = _killed(processes, kill, seed)
     failed: list[int] = []
     bl = blocks(problem.n_robots, processes)
-    quiet = 0.3 if reliable else 0.1
+    quiet = 0.3 if rel is not None else 0.1
     state = {"killed": not victims, "timed_out": False}
 
     def until() -> bool:
@@ -250,21 +269,30 @@ def _run_inproc(problem: Any, processes: int, kill: tuple[int, float] | None, lo
         return _done(services, S)
 
     rt.run(until)
-    robots = {a.address.index: (a.task, a.service) for _, a in rt.agents()  # type: ignore[attr-defined]
-              if a.address.kind == 0}
-    return _Run(robots, [rt.counters.to_dict()], rt.last_activity - t0, failed, victims,
-                state["timed_out"])
+    robots = {
+        a.address.index: (a.task, a.service) for _, a in rt.agents() if isinstance(a, RobotAgent)
+    }
+    return _Run(
+        robots, [rt.counters.to_dict()], rt.last_activity - t0, failed, victims, state["timed_out"]
+    )
 
 
-def _run_zenoh(problem: Any, processes: int, kill: tuple[int, float] | None, loss: float,
-               seed: int, params: Any, reliable: bool, timeout: float,
-               ports: list[int]) -> _Run:
+def _run_zenoh(
+    problem: Any,
+    processes: int,
+    kill: tuple[int, float] | None,
+    loss: float,
+    seed: int,
+    params: Any,
+    rel: Any,
+    timeout: float,
+    ports: list[int],
+) -> _Run:
     from coalform.swarm.deploy import blocks, plan
 
     S = problem.service_types
     parts = plan(problem, processes)
-    run_id = f"r{os.getpid()}x{seed}"
-    rel = _reliable_spec(reliable)
+    run_id = f"r{os.getpid()}x{seed}x{int(time.time() * 1000) % 10**8}"
     procs: list[subprocess.Popen[str]] = []
     victims = _killed(processes, kill, seed)
     bl = blocks(problem.n_robots, processes)
@@ -285,7 +313,7 @@ def _run_zenoh(problem: Any, processes: int, kill: tuple[int, float] | None, los
                 "seed": seed,
             }
             p = subprocess.Popen(
-                [sys.executable, "-m", "coalform.swarm.worker"],
+                [sys.executable, "-m", "coalform.swarm.worker", run_id],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 text=True,
@@ -324,15 +352,22 @@ def _run_zenoh(problem: Any, processes: int, kill: tuple[int, float] | None, los
             polls = [_ask(procs[k], "poll") for k in sorted(alive)]
             services = [s for d in polls for s in d["services"]]
             last = max(d["last"] for d in polls)
-            quiet = 0.3 if reliable else 0.15
-            if (all(d["pending"] == 0 for d in polls)
-                    and min(d["now"] - d["last"] for d in polls) >= quiet
-                    and _done(services, S)):
+            quiet = 0.3 if rel is not None else 0.15
+            if (
+                all(d["pending"] == 0 for d in polls)
+                and min(d["now"] - d["last"] for d in polls) >= quiet
+                and _done(services, S)
+            ):
                 break
         robots: dict[int, tuple[int, int]] = {}
         counters = []
+        if os.environ.get("COALFORM_SWARM_DEBUG"):
+            for k in sorted(alive):
+                print(_ask(procs[k], "poll"), file=sys.stderr)
         for k in sorted(alive):
             doc = _ask(procs[k], "report")
+            if os.environ.get("COALFORM_SWARM_DEBUG"):
+                print(doc["robots"], file=sys.stderr)
             for r in doc["robots"]:
                 robots[r["robot"]] = (r["task"], r["service"])
             counters.append(doc["counters"])
@@ -348,6 +383,10 @@ def _run_zenoh(problem: Any, processes: int, kill: tuple[int, float] | None, los
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(p.pid, signal.SIGKILL)
                 p.wait()
+            for f in (p.stdin, p.stdout):
+                if f is not None:
+                    with contextlib.suppress(OSError):
+                        f.close()
 
 
 def _tell(p: subprocess.Popen[str], cmd: str) -> None:
@@ -377,8 +416,9 @@ def simulated(problem: Any, seed: int) -> dict[str, Any]:
 
     algo = create("service-flow")
     algo.prepare()
-    engine = Engine(n_robots=problem.n_robots, n_tasks=problem.n_tasks,
-                    n_services=problem.service_types)
+    engine = Engine(
+        n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
+    )
     res = algo.run(problem, engine=engine, rng=run_generators(seed)["algorithm"])
     st = engine.stats()
     alloc = res.allocation
@@ -391,8 +431,17 @@ def simulated(problem: Any, seed: int) -> dict[str, Any]:
     }
 
 
-def _result(problem: Any, algorithm: str, transport: str, processes: int, loss: float,
-            seed: int, run: _Run, t_cmd: float, simulate: bool) -> dict[str, Any]:
+def _result(
+    problem: Any,
+    algorithm: str,
+    transport: str,
+    processes: int,
+    loss: float,
+    seed: int,
+    run: _Run,
+    t_cmd: float,
+    simulate: bool,
+) -> dict[str, Any]:
     import numpy as np
 
     from coalform.allocation import Allocation, allocation_document, check
@@ -423,8 +472,9 @@ def _result(problem: Any, algorithm: str, transport: str, processes: int, loss: 
         "tasks": problem.n_tasks,
         "seed": seed,
         "loss": loss,
-        "status": "ok" if verdict.feasible and not run.timed_out else (
-            "timeout" if run.timed_out else "infeasible"),
+        "status": "ok"
+        if verdict.feasible and not run.timed_out
+        else ("timeout" if run.timed_out else "infeasible"),
         "message": "; ".join(verdict.violations),
         "success": bool(verdict.feasible and verdict.utility > 0 and not run.timed_out),
         "utility": float(verdict.utility),

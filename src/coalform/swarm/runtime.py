@@ -154,7 +154,9 @@ class _Ctx:
 
     def set_timer(self, delay: float, key: str) -> None:
         rt = self._rt
-        heapq.heappush(rt._timers, (rt.clock() + delay, next(rt._tseq), self.host, self.address, key))
+        heapq.heappush(
+            rt._timers, (rt.clock() + delay, next(rt._tseq), self.host, self.address, key)
+        )
 
 
 class _Host:
@@ -299,9 +301,11 @@ class Runtime:
                 tr.send(dst, frame)
             h.outbox.clear()
             # after the unicasts: a multicast status follows the handovers it closes
-            for kind, pending, send in ((BCAST, self._bcast, tr.broadcast),
-                                        (MCAST, self._mcast, tr.multicast)):
-                msgs = pending.pop(hid, None)
+            for kind, pending, send in (
+                (BCAST, self._bcast, tr.broadcast),
+                (MCAST, self._mcast, tr.multicast),
+            ):
+                msgs = pending.pop(hid, [])
                 if msgs:
                     frame = frame_header(kind, hid) + encode_messages(self.cat, msgs)
                     c.wire_bytes += len(frame)

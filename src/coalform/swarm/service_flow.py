@@ -71,7 +71,7 @@ class Placement:
     primary: tuple[int, ...]
 
     @property
-    def S(self) -> int:  # noqa: N802 - the protocol's name
+    def S(self) -> int:
         return len(self.primary)
 
     def service_host(self, s: int, dead: frozenset[int] | set[int]) -> int | None:
@@ -99,8 +99,14 @@ class RobotAgent(Agent):
     """A robot: knows its own service set; registers with one of its services in demand (in
     proportion to the demands it heard) and applies ``assign``, ``release`` and ``dismiss``."""
 
-    def __init__(self, index: int, services: Sequence[int], n_services: int,
-                 rng: random.Random, params: SwarmParams) -> None:
+    def __init__(
+        self,
+        index: int,
+        services: Sequence[int],
+        n_services: int,
+        rng: random.Random,
+        params: SwarmParams,
+    ) -> None:
         self.address = Address(_R, index)
         self.words = (n_services + 31) // 32
         self.services = sorted(services)
@@ -144,19 +150,24 @@ class RobotAgent(Agent):
             s = heard[0]
         self.joined = s
         words = {f"mask{w}": (self.mask >> (32 * w)) & 0xFFFFFFFF for w in range(self.words)}
-        ctx.send(self.heard[s][1], Message("join", self.address, Address(_S, s), self.epoch,
-                                           words))
+        ctx.send(self.heard[s][1], Message("join", self.address, Address(_S, s), self.epoch, words))
 
     def report(self) -> dict[str, Any]:
-        return {"robot": self.address.index, "task": self.task, "service": self.service}
+        return {
+            "robot": self.address.index,
+            "task": self.task,
+            "service": self.service,
+            "epoch": self.epoch,
+        }
 
 
 class TaskAgent(Agent):
     """A task: knows its requirements and utility; demands its robots from each service it
     needs, and dismisses its robots when its rosters fall short."""
 
-    def __init__(self, index: int, requirements: dict[int, int], utility: float,
-                 keeper: Keeper) -> None:
+    def __init__(
+        self, index: int, requirements: dict[int, int], utility: float, keeper: Keeper
+    ) -> None:
         self.address = Address(_T, index)
         self.req = {s: c for s, c in requirements.items() if c > 0}
         self.utility, self.keeper = utility, keeper
@@ -170,8 +181,16 @@ class TaskAgent(Agent):
         for s, c in sorted(self.req.items()):
             host = self.keeper.service_host(s)
             if host is not None:
-                ctx.send(host, Message("demand", self.address, Address(_S, s), epoch,
-                                       {"count": c, "utility": float(self.utility)}))
+                ctx.send(
+                    host,
+                    Message(
+                        "demand",
+                        self.address,
+                        Address(_S, s),
+                        epoch,
+                        {"count": c, "utility": float(self.utility)},
+                    ),
+                )
 
     def on_message(self, ctx: Context, m: Message) -> None:
         if m.epoch != self.epoch:
@@ -185,10 +204,11 @@ class TaskAgent(Agent):
             if set(self.rosters) >= set(self.req):
                 short = any(len(self.rosters[s]) < c for s, c in self.req.items())
                 if short:
-                    for s, robots in self.rosters.items():
+                    for robots in self.rosters.values():
                         for r in robots:
-                            ctx.send(r, Message("dismiss", self.address, Address(_R, r),
-                                                self.epoch))
+                            ctx.send(
+                                r, Message("dismiss", self.address, Address(_R, r), self.epoch)
+                            )
                 self.done = True
 
 
@@ -243,24 +263,38 @@ class ServiceAgent(Agent):
     def _peers(self) -> list[int]:
         return [v for v in range(self.S) if v != self.s]
 
-    def _to_service(self, ctx: Context, v: int, type_: str, fields: dict[str, Any] | None = None,
-                    items: list[tuple[Any, ...]] | None = None) -> None:
+    def _to_service(
+        self,
+        ctx: Context,
+        v: int,
+        type_: str,
+        fields: dict[str, Any] | None = None,
+        items: list[tuple[Any, ...]] | None = None,
+    ) -> None:
         host = self.keeper.service_host(v)
         if host is not None:
-            ctx.send(host, Message(type_, self.address, Address(_S, v), self.epoch,
-                                   fields or {}, items or []))
+            ctx.send(
+                host,
+                Message(type_, self.address, Address(_S, v), self.epoch, fields or {}, items or []),
+            )
 
     def _send_status(self, ctx: Context, pulse: int) -> None:
         self.pulse = pulse
         held = len(self.members) + len(self.spares)
-        f = {"pulse": pulse, "height": self.h, "excess": self.excess, "held": held,
-             "closed": self.closed}
+        f = {
+            "pulse": pulse,
+            "height": self.h,
+            "excess": self.excess,
+            "held": held,
+            "closed": self.closed,
+        }
         self.status[pulse][self.s] = f
         if self.keeper.multicast and pulse > 0:
             # the lossless protocol: one transmission to all services. (Pulse 0 goes by
             # unicast: on one link it follows the demands of the tasks hosted with it.)
-            ctx.multicast(Message("status", self.address, Address(_S, (1 << 30) - 1),
-                                  self.epoch, f))
+            ctx.multicast(
+                Message("status", self.address, Address(_S, (1 << 30) - 1), self.epoch, f)
+            )
             return
         for v in self._peers():
             self._to_service(ctx, v, "status", f)
@@ -293,8 +327,8 @@ class ServiceAgent(Agent):
         elif t == "handover":
             v = m.src.index
             self.got_handover[m.fields["pulse"]].add(v)
-            for rec in m.items:
-                self.members[rec[0]] = _mask_items(rec[1:])
+            for item in m.items:
+                self.members[item[0]] = _mask_items(item[1:])
             if m.items:
                 self._changed(ctx)
         elif t in ("census", "census-robots"):
@@ -362,8 +396,11 @@ class ServiceAgent(Agent):
         if mode == "wait" and self.status.get(p + 1):
             self._relabel(ctx, p + 1)
             return True
-        if mode == "census" and self.s == 0 and len(self.census) == self.S - 1 and all(
-            len(c) == 2 for c in self.census.values()
+        if (
+            mode == "census"
+            and self.s == 0
+            and len(self.census) == self.S - 1
+            and all(len(c) == 2 for c in self.census.values())
         ):
             self._select(ctx)
             return True
@@ -374,8 +411,11 @@ class ServiceAgent(Agent):
         return False
 
     def _broadcast_open(self, ctx: Context, first: bool = False) -> None:
-        ctx.broadcast(Message("open", self.address, Address(_R, (1 << 30) - 1), self.epoch,
-                              {"demand": self.D}))
+        ctx.broadcast(
+            Message(
+                "open", self.address, Address(_R, (1 << 30) - 1), self.epoch, {"demand": self.D}
+            )
+        )
         prm = self.keeper.params
         if first and prm.repeats > 1:
             for k in range(1, prm.repeats):
@@ -417,7 +457,7 @@ class ServiceAgent(Agent):
             self._push(ctx, p)
         elif not joined:
             self.mode = "wait"
-            if self.status.get(p + 1) or self.closed and not st[self.s]["closed"]:
+            if self.status.get(p + 1) or (self.closed and not st[self.s]["closed"]):
                 self._relabel(ctx, p + 1)
             elif self.dirty and not self.nudging:
                 self.nudging = True
@@ -430,7 +470,8 @@ class ServiceAgent(Agent):
     def _push(self, ctx: Context, p: int) -> None:
         S, h = self.S, self.h
         self.expect = {
-            u for u in self._peers()
+            u
+            for u in self._peers()
             if self.view_x[u] > 0 and self.view_h[u] < S and self.view_h[u] == h + 1
         }
         self.mode = "push"
@@ -501,7 +542,10 @@ class ServiceAgent(Agent):
         keep = None
         if len(tasks) and len(masks):
             keep, _, _, _ = selection_program(
-                types.reshape(len(masks), S), counts, req, util,
+                types.reshape(len(masks), S),
+                counts,
+                req,
+                util,
                 time_limit=self.keeper.params.select_time,
                 node_limit=self.keeper.params.select_nodes,
             )
@@ -517,8 +561,15 @@ class ServiceAgent(Agent):
                 if bool(kept[k]) != bool(live[k]):
                     host = self.keeper.task_host(j)
                     if host is not None:
-                        ctx.send(host, Message("drop" if live[k] else "readmit", self.address,
-                                               Address(_T, j), self.epoch))
+                        ctx.send(
+                            host,
+                            Message(
+                                "drop" if live[k] else "readmit",
+                                self.address,
+                                Address(_T, j),
+                                self.epoch,
+                            ),
+                        )
         self._apply_select(ctx, {t for (t,) in out}, final)
 
     def _apply_select(self, ctx: Context, out: set[int], final: bool) -> None:
@@ -551,12 +602,21 @@ class ServiceAgent(Agent):
                 staff = avail[k : k + c]
                 k += c
             for r in staff:
-                ctx.send(r, Message("assign", self.address, Address(_R, r), self.epoch,
-                                    {"task": j}))
+                ctx.send(
+                    r, Message("assign", self.address, Address(_R, r), self.epoch, {"task": j})
+                )
             host = self.keeper.task_host(j)
             if host is not None:
-                ctx.send(host, Message("roster", self.address, Address(_T, j), self.epoch,
-                                       items=[(r,) for r in staff]))
+                ctx.send(
+                    host,
+                    Message(
+                        "roster",
+                        self.address,
+                        Address(_T, j),
+                        self.epoch,
+                        items=[(r,) for r in staff],
+                    ),
+                )
         for r in avail[k:]:
             ctx.send(r, Message("release", self.address, Address(_R, r), self.epoch))
 
@@ -564,10 +624,13 @@ class ServiceAgent(Agent):
         out = {"service": self.s, "epoch": self.epoch, "phase": self.phase}
         if self.phase != "idle":
             p = self.pulse
-            out["debug"] = {"mode": self.mode, "pulse": p,
-                            "have": sorted(self.status.get(p, {})),
-                            "expect": sorted(self.expect),
-                            "got": sorted(self.got_handover.get(p, set()))}
+            out["debug"] = {
+                "mode": self.mode,
+                "pulse": p,
+                "have": sorted(self.status.get(p, {})),
+                "expect": sorted(self.expect),
+                "got": sorted(self.got_handover.get(p, set())),
+            }
         return out
 
 
@@ -607,6 +670,7 @@ class Keeper(Agent):
     dead: set[int] = field(default_factory=set)
     hosted: dict[Address, Agent] = field(default_factory=dict)
     held: dict[Address, list[Message]] = field(default_factory=lambda: defaultdict(list))
+
     def __post_init__(self) -> None:
         self.address = Address(_S, (1 << 30) - 2)
 
@@ -639,8 +703,10 @@ class Keeper(Agent):
         for v in range(self.placement.S):
             host = self.service_host(v)
             if host is not None:
-                self.ctx.send(host, Message("restart", self.address, Address(_S, v),
-                                            len(self.dead), items=items))
+                self.ctx.send(
+                    host,
+                    Message("restart", self.address, Address(_S, v), len(self.dead), items=items),
+                )
         self._apply(self.ctx)
 
     def _apply(self, ctx: Context) -> None:

@@ -55,9 +55,21 @@ def main() -> None:
     part = spec["part"]
     tr = ZenohTransport(spec["run"], spec["listen"], spec["connect"])
     rel = ReliableSpec(**spec["reliable"]) if spec["reliable"] is not None else None
-    rt = Runtime(tr, catalogue((part["S"] + 31) // 32), reliable=rel, loss=spec["loss"],
-                 seed=spec["seed"] * 7919 + spec["index"])
+    rt = Runtime(
+        tr,
+        catalogue((part["S"] + 31) // 32),
+        reliable=rel,
+        loss=spec["loss"],
+        seed=spec["seed"] * 7919 + spec["index"],
+    )
     tr.subscribe([i for i, _ in part["robots"]])
+    # the leader's selection program needs scipy: imported now, not while peers wait for acks
+    # (an import of a second or more would look like a crash to them)
+    mine = {i for i, _ in part["robots"]}
+    may_lead = part["primary"][0] in mine or (rel is not None and mine & set(part["primary"]))
+    if may_lead:
+        import scipy.optimize  # noqa: F401
+
     ok, greeting = tr.rendezvous(spec["index"], spec["peers"] + 1, 60.0)
     _reply({"ready": ok})
     params = SwarmParams(**spec["params"])
@@ -75,8 +87,14 @@ def main() -> None:
             started = True
         elif cmd == "poll":
             services = [a.report() for _, a in rt.agents() if isinstance(a, ServiceAgent)]
-            _reply({"services": services, "pending": rt.pending(),
-                    "last": rt.last_activity, "now": time.monotonic()})
+            _reply(
+                {
+                    "services": services,
+                    "pending": rt.pending(),
+                    "last": rt.last_activity,
+                    "now": time.monotonic(),
+                }
+            )
         elif cmd == "report":
             robots = [a.report() for _, a in rt.agents() if a.address.kind == 0]
             _reply({"robots": robots, "counters": rt.counters.to_dict()})
