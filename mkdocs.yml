@@ -109,6 +109,7 @@ nav:
       - service-flow: service-flow.md
       - Policies: policies.md
       - The network model: network.md
+      - Deploying on robots: guide/deploying.md
       - Adding an algorithm: adding-an-algorithm.md
       - Experiments: guide/experiments.md
       - Slurm: slurm.md
@@ -123,6 +124,7 @@ nav:
       - coalform.allocation: api/allocation.md
       - coalform.optimum: api/optimum.md
       - coalform.algorithms: api/algorithms.md
+      - coalform.swarm: api/swarm.md
       - Built-in algorithms: api/builtin-algorithms.md
       - coalform.network: api/network.md
       - coalform.experiments: api/experiments.md

@@ -148,7 +148,7 @@ def _messages(cat: Catalogue, buf: bytes, pos: int) -> Iterator[Message]:
 
 @functools.lru_cache(maxsize=8)
 def catalogue(mask_words: int = 1) -> Catalogue:
-    """The swarm's message types (service-flow's and GRAPE's); a robot's service set travels
+    """The swarm's message types (service-flow's); a robot's service set travels
     as ``mask_words`` 4-byte bitmask words.
 
     Examples
@@ -182,13 +182,6 @@ def catalogue(mask_words: int = 1) -> Catalogue:
         MsgSpec("drop", 13),
         MsgSpec("readmit", 14),
         MsgSpec("restart", 15, items=(("host", "I"),)),
-        # GRAPE: a robot's local view of the partition, with the evolution-number mutex
-        MsgSpec(
-            "grape-view",
-            40,
-            (("evolution", "I"), ("stamp", "d")),
-            items=(("task", "i"), ("satisfied", "?")),
-        ),
     ]
     return Catalogue(specs)
 

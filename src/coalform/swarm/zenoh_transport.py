@@ -32,12 +32,15 @@ def zenoh_config(listen: list[str], connect: list[str]) -> str:
 
 class ZenohTransport(Transport):
     """Frames to robots of other processes go through one Zenoh session; to robots of this
-    process, straight into the runtime's queue."""
+    process, straight into the runtime's queue. ``prefix`` roots every key expression (a ROS 2
+    namespace, say: ``0/fleet/coalform``)."""
 
-    def __init__(self, run: str, listen: list[str], connect: list[str]) -> None:
+    def __init__(
+        self, run: str, listen: list[str], connect: list[str], *, prefix: str = "coalform"
+    ) -> None:
         import zenoh
 
-        self.prefix = f"coalform/{run}"
+        self.prefix = f"{prefix}/{run}"
         self.session: Any = zenoh.open(zenoh.Config.from_json5(zenoh_config(listen, connect)))
         self._subs: list[Any] = []
         self._pubs: dict[int, Any] = {}

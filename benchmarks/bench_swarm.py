@@ -1,0 +1,69 @@
+"""The swarm runtime's goals, measured (docs/guide/deploying.md, "Measured").
+
+Each case runs the whole launcher (processes, rendezvous, run, collection, checker) on a
+generated mission ((S, k) = (10, 5), tasks 10 % of the robots) and prints one line per run and
+the medians: wall time to quiescence, the whole command's time, the verdict against the
+optimum (or the survivors' optimum), wire bytes against the simulator's counted bytes.
+
+    python benchmarks/bench_swarm.py [--runs 3] [--cases zenoh-100,zenoh-1000,...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+
+from coalform.problem import generate
+from coalform.swarm.launcher import run_swarm
+
+CASES = {
+    # name: (robots, transport, processes, kill, loss)
+    "zenoh-100": (100, "zenoh", 4, None, 0.0),
+    "zenoh-1000": (1000, "zenoh", 4, None, 0.0),
+    "inproc-10000": (10000, "inproc", 1, None, 0.0),
+    "zenoh-100-kill": (100, "zenoh", 4, (1, 0.05), 0.0),
+    "zenoh-100-loss": (100, "zenoh", 4, None, 0.1),
+    "inproc-1000-loss": (1000, "inproc", 1, None, 0.1),
+    "zenoh-20-one-per-process": (20, "zenoh", 20, None, 0.0),
+}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--cases", default=",".join(CASES))
+    args = ap.parse_args()
+    for name in args.cases.split(","):
+        n, transport, procs, kill, loss = CASES[name]
+        rows = []
+        for run in range(args.runs):
+            p = generate(n, 10, 10, 5, seed=run)
+            load = os.getloadavg()[0]
+            t = time.perf_counter()
+            d = run_swarm(p, transport=transport, processes=procs, kill=kill, loss=loss, seed=run)
+            whole = time.perf_counter() - t
+            target = d["optimal_utility_survivors"] if kill else d["optimal_utility"]
+            ratio = d["wire_bytes"] / d["simulated"]["communication_bytes"]
+            ok = d["status"] == "ok" and d["utility"] == target
+            rows.append((d["wall_s"], whole, ratio, ok))
+            print(
+                f"{name} run {run}: {'optimal' if ok else 'NOT optimal'} "
+                f"utility {d['utility']:g}/{target:g}, wall {d['wall_s']:.2f} s, "
+                f"command {whole:.2f} s, wire {d['wire_bytes']:,} B = {ratio:.2f}x simulator "
+                f"({d['simulated']['communication_bytes']:,} B), failed "
+                f"{len(d['failed_robots'])}, load {load:.1f}",
+                flush=True,
+            )
+        print(
+            f"{name} median: wall {statistics.median(r[0] for r in rows):.2f} s, command "
+            f"{statistics.median(r[1] for r in rows):.2f} s, wire "
+            f"{statistics.median(r[2] for r in rows):.2f}x, optimal {sum(r[3] for r in rows)}/"
+            f"{len(rows)}, load {os.getloadavg()[0]:.1f}",
+            flush=True,
+        )
+
+
+if __name__ == "__main__":
+    main()
