@@ -3,7 +3,8 @@
 Each case runs the whole launcher (processes, rendezvous, run, collection, checker) on a
 generated mission ((S, k) = (10, 5), tasks 10 % of the robots) and prints one line per run and
 the medians: wall time to quiescence, the whole command's time, the verdict against the
-optimum (or the survivors' optimum), wire bytes against the simulator's counted bytes.
+target (the optimum; the survivors' optimum after a kill; for GRAPE, the simulator's utility
+on the same seed), wire bytes against the simulator's counted bytes.
 
     python benchmarks/bench_swarm.py [--runs 3] [--cases zenoh-100,zenoh-1000,...]
 """
@@ -27,6 +28,7 @@ CASES = {
     "zenoh-100-loss": (100, "zenoh", 4, None, 0.1),
     "inproc-1000-loss": (1000, "inproc", 1, None, 0.1),
     "zenoh-20-one-per-process": (20, "zenoh", 20, None, 0.0),
+    "zenoh-100-grape": (100, "zenoh", 4, None, 0.0),
 }
 
 
@@ -39,17 +41,29 @@ def main() -> None:
         n, transport, procs, kill, loss = CASES[name]
         rows = []
         for run in range(args.runs):
-            p = generate(n, 10, 10, 5, seed=run)
+            grape = name.endswith("grape")
+            # GRAPE's model has one service type: the generator's (S, k) = (1, 1) missions
+            p = generate(n, 10, 1, 1, seed=run) if grape else generate(n, 10, 10, 5, seed=run)
             load = os.getloadavg()[0]
             t = time.perf_counter()
-            d = run_swarm(p, transport=transport, processes=procs, kill=kill, loss=loss, seed=run)
+            d = run_swarm(
+                p,
+                algorithm="grape" if grape else "service-flow",
+                transport=transport,
+                processes=procs,
+                kill=kill,
+                loss=loss,
+                seed=run,
+            )
             whole = time.perf_counter() - t
             target = d["optimal_utility_survivors"] if kill else d["optimal_utility"]
+            if grape:  # GRAPE is a hedonic game: the target is the simulator's utility
+                target = d["simulated"]["utility"]
             ratio = d["wire_bytes"] / d["simulated"]["communication_bytes"]
             ok = d["status"] == "ok" and d["utility"] == target
             rows.append((d["wall_s"], whole, ratio, ok))
             print(
-                f"{name} run {run}: {'optimal' if ok else 'NOT optimal'} "
+                f"{name} run {run}: {'on target' if ok else 'OFF TARGET'} "
                 f"utility {d['utility']:g}/{target:g}, wall {d['wall_s']:.2f} s, "
                 f"command {whole:.2f} s, wire {d['wire_bytes']:,} B = {ratio:.2f}x simulator "
                 f"({d['simulated']['communication_bytes']:,} B), failed "
@@ -59,7 +73,7 @@ def main() -> None:
         print(
             f"{name} median: wall {statistics.median(r[0] for r in rows):.2f} s, command "
             f"{statistics.median(r[1] for r in rows):.2f} s, wire "
-            f"{statistics.median(r[2] for r in rows):.2f}x, optimal {sum(r[3] for r in rows)}/"
+            f"{statistics.median(r[2] for r in rows):.2f}x, on target {sum(r[3] for r in rows)}/"
             f"{len(rows)}, load {os.getloadavg()[0]:.1f}",
             flush=True,
         )

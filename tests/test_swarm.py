@@ -290,3 +290,46 @@ def test_no_host_process_outlives_the_launcher(
     while time.monotonic() < end and set(_workers()) - before:
         time.sleep(0.05)
     assert not set(_workers()) - before
+
+
+# -- GRAPE, the second protocol ------------------------------------------------------------
+
+
+def _one_service(n: int, seed: int) -> Problem:
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    m = max(1, n // 8)
+    sizes = rng.integers(1, 8, m).reshape(-1, 1)
+    return Problem.from_arrays(np.ones((n, 1), bool), sizes, rng.integers(10, 100, m))
+
+
+@pytest.mark.timeout(60)
+def test_grape_per_agent_reaches_a_nash_stable_partition() -> None:
+    from coalform.stability import is_nash_stable
+
+    p = _one_service(40, 3)
+    doc = run_swarm(p, algorithm="grape", transport="inproc", processes=2, seed=1)
+    _verify(p, doc)
+    tasks = _allocation(p, doc).task
+    assert is_nash_stable(p, tasks)
+    # the robots speak only when they move: fewer broadcasts than the simulator's every-round
+    assert 0 < doc["messages_by_type"]["grape_state"] <= doc["simulated"]["messages_by_type"][
+        "grape_state"
+    ]
+
+
+def test_grape_refuses_several_service_types() -> None:
+    with pytest.raises(SwarmInputError, match="one service type"):
+        run_swarm(generate(10, 10, 2, 1, seed=0), algorithm="grape")
+
+
+@swarm_extra
+@pytest.mark.timeout(120)
+def test_grape_over_zenoh_is_nash_stable() -> None:
+    from coalform.stability import is_nash_stable
+
+    p = _one_service(24, 4)
+    doc = run_swarm(p, algorithm="grape", transport="zenoh", processes=3, seed=0)
+    _verify(p, doc)
+    assert is_nash_stable(p, _allocation(p, doc).task)

@@ -538,7 +538,10 @@ def swarm(
         Path, typer.Argument(metavar="PROBLEM", help="Problem file.", show_default=False)
     ],
     algorithm: Annotated[
-        str, typer.Option("--algorithm", "-a", metavar="NAME", help="Protocol: service-flow.")
+        str,
+        typer.Option(
+            "--algorithm", "-a", metavar="NAME", help="Protocol: service-flow, or grape (S = 1)."
+        ),
     ] = "service-flow",
     transport: Annotated[
         str, typer.Option(metavar="NAME", help="inproc (one process) or zenoh (loopback TCP).")

@@ -40,10 +40,26 @@ def primary_hosts(n: int, n_services: int, processes: int) -> tuple[int, ...]:
     return tuple(out)
 
 
-def plan(problem: Any, processes: int) -> list[dict[str, Any]]:
+def plan(problem: Any, processes: int, algorithm: str = "service-flow") -> list[dict[str, Any]]:
     """Each process's part: its robots (index and services), the placement, and the task
-    definitions its robots keep."""
+    definitions its robots keep (``grape``: every robot knows every task's utility and size,
+    as GRAPE's robots do)."""
     n, S = problem.n_robots, problem.service_types
+    if algorithm == "grape":
+        tasks = [
+            [float(u), int(k)] for u, k in zip(problem.utilities, problem.task_sizes, strict=True)
+        ]
+        return [
+            {
+                "algorithm": "grape",
+                "n": n,
+                "S": S,
+                "primary": [],
+                "tasks": tasks,
+                "robots": [[i, [0]] for i in b],
+            }
+            for b in blocks(n, processes)
+        ]
     primary = primary_hosts(n, S, processes)
     place = Placement(n, primary)
     caps = problem.capability
@@ -57,8 +73,17 @@ def plan(problem: Any, processes: int) -> list[dict[str, Any]]:
     parts = []
     for b in blocks(n, processes):
         robots = [[i, [int(s) for s in caps[i].nonzero()[0]]] for i in b]
-        tasks = {str(h): {str(j): v for j, v in keep[h].items()} for h in b if h in keep}
-        parts.append({"n": n, "S": S, "primary": list(primary), "robots": robots, "tasks": tasks})
+        kept = {str(h): {str(j): v for j, v in keep[h].items()} for h in b if h in keep}
+        parts.append(
+            {
+                "algorithm": "service-flow",
+                "n": n,
+                "S": S,
+                "primary": list(primary),
+                "robots": robots,
+                "tasks": kept,
+            }
+        )
     return parts
 
 
@@ -66,6 +91,14 @@ def build(rt: Runtime, part: dict[str, Any], params: SwarmParams, seed: int) -> 
     """Host the part's robots and, on the robots that host or keep task and service agents,
     their keepers (which start those agents)."""
     S = part["S"]
+    if part.get("algorithm") == "grape":
+        from coalform.swarm.grape import GrapeRobot
+
+        mission = [(u, k) for u, k in part["tasks"]]
+        for i, _ in part["robots"]:
+            rng = random.Random(seed * 1_000_003 + 2 * i)
+            rt.add_agent(i, GrapeRobot(i, part["n"], mission, rng))
+        return []
     place = Placement(part["n"], tuple(part["primary"]))
     for i, services in part["robots"]:
         rng = random.Random(seed * 1_000_003 + 2 * i)

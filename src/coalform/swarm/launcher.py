@@ -25,7 +25,7 @@ from coalform.errors import CoalformError
 
 __all__ = ["ALGORITHMS", "TRANSPORTS", "SwarmInputError", "parse_kill", "run_swarm"]
 
-ALGORITHMS = ("service-flow",)
+ALGORITHMS = ("service-flow", "grape")
 TRANSPORTS = ("inproc", "zenoh")
 
 
@@ -125,6 +125,15 @@ def run_swarm(
             f"--transport: expected one of {', '.join(TRANSPORTS)}, got {transport!r}"
         )
     n = problem.n_robots
+    if algorithm == "grape" and problem.service_types != 1:
+        raise SwarmInputError(
+            f"--algorithm grape: needs one service type (GRAPE's model), the problem has "
+            f"{problem.service_types}"
+        )
+    if algorithm == "grape" and (loss > 0 or (kill is not None and kill[0] > 0)):
+        raise SwarmInputError(
+            "--algorithm grape: runs on a perfect transport only (no --loss, no --kill)"
+        )
     if not 1 <= processes <= max(n, 1):
         raise SwarmInputError(
             f"--processes: expected 1..{n} (at most one process per robot), got {processes}"
@@ -148,11 +157,13 @@ def run_swarm(
     rel = (reliable_spec or _reliable_spec(True)) if reliable else None
     t_cmd = time.monotonic()
     if transport == "inproc":
-        run = _run_inproc(problem, processes, kill, loss, seed, params, rel, timeout)
+        run = _run_inproc(problem, processes, kill, loss, seed, params, rel, timeout, algorithm)
     else:
         assert ports is not None
         with _terminate_as_exit():
-            run = _run_zenoh(problem, processes, kill, loss, seed, params, rel, timeout, ports)
+            run = _run_zenoh(
+                problem, processes, kill, loss, seed, params, rel, timeout, ports, algorithm
+            )
     return _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
 
 
@@ -217,9 +228,12 @@ def _killed(processes: int, kill: tuple[int, float] | None, seed: int) -> list[i
     return sorted(random.Random(seed).sample(range(processes), kill[0]))
 
 
-def _done(services: list[dict[str, Any]], S: int) -> bool:
+def _done(services: list[dict[str, Any]], algorithm: str) -> bool:
     """Every service agent of the newest epoch has finished (those of crashed robots report
-    nothing: with every frame acknowledged and nothing happening, no one is left to act)."""
+    nothing: with every frame acknowledged and nothing happening, no one is left to act);
+    GRAPE's robots act only on what they hear, so its quiet alone is its end."""
+    if algorithm == "grape":
+        return True
     if not services:
         return False
     top = max(s["epoch"] for s in services)
@@ -235,15 +249,17 @@ def _run_inproc(
     params: Any,
     rel: Any,
     timeout: float,
+    algorithm: str,
 ) -> _Run:
+    from coalform.swarm.agent import Kind
     from coalform.swarm.deploy import blocks, build, plan
     from coalform.swarm.runtime import InProcTransport, Runtime
-    from coalform.swarm.service_flow import RobotAgent, ServiceAgent
+    from coalform.swarm.service_flow import ServiceAgent
     from coalform.swarm.wire import catalogue
 
     S = problem.service_types
     rt = Runtime(InProcTransport(), catalogue((S + 31) // 32), reliable=rel, loss=loss, seed=seed)
-    parts = plan(problem, processes)
+    parts = plan(problem, processes, algorithm)
     t0 = time.monotonic()
     for part in parts:
         build(rt, part, params, seed)
@@ -266,11 +282,13 @@ def _run_inproc(
         if rt.pending() or now - rt.last_activity < quiet:
             return False
         services = [a.report() for _, a in rt.agents() if isinstance(a, ServiceAgent)]
-        return _done(services, S)
+        return _done(services, algorithm)
 
     rt.run(until)
     robots = {
-        a.address.index: (a.task, a.service) for _, a in rt.agents() if isinstance(a, RobotAgent)
+        a.address.index: (a.task, a.service)  # type: ignore[attr-defined]
+        for _, a in rt.agents()
+        if a.address.kind is Kind.ROBOT
     }
     return _Run(
         robots, [rt.counters.to_dict()], rt.last_activity - t0, failed, victims, state["timed_out"]
@@ -287,11 +305,11 @@ def _run_zenoh(
     rel: Any,
     timeout: float,
     ports: list[int],
+    algorithm: str,
 ) -> _Run:
     from coalform.swarm.deploy import blocks, plan
 
-    S = problem.service_types
-    parts = plan(problem, processes)
+    parts = plan(problem, processes, algorithm)
     run_id = f"r{os.getpid()}x{seed}x{int(time.time() * 1000) % 10**8}"
     procs: list[subprocess.Popen[str]] = []
     victims = _killed(processes, kill, seed)
@@ -356,7 +374,7 @@ def _run_zenoh(
             if (
                 all(d["pending"] == 0 for d in polls)
                 and min(d["now"] - d["last"] for d in polls) >= quiet
-                and _done(services, S)
+                and _done(services, algorithm)
             ):
                 break
         robots: dict[int, tuple[int, int]] = {}
@@ -406,15 +424,15 @@ def _ask(p: subprocess.Popen[str], cmd: str | None) -> dict[str, Any]:
     return doc
 
 
-def simulated(problem: Any, seed: int) -> dict[str, Any]:
-    """The simulator's outcome of ``service-flow`` on ``problem`` with ``seed`` (perfect
+def simulated(problem: Any, seed: int, algorithm: str = "service-flow") -> dict[str, Any]:
+    """The simulator's outcome of ``algorithm`` on ``problem`` with ``seed`` (perfect
     deployment): utility, communication bytes, rounds and messages by type."""
     from coalform.algorithms.registry import create
     from coalform.allocation import check
     from coalform.network.engine import Engine
     from coalform.seeding import run_generators
 
-    algo = create("service-flow")
+    algo = create(algorithm)
     algo.prepare()
     engine = Engine(
         n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
@@ -499,5 +517,5 @@ def _result(
     else:
         doc["optimal_utility_survivors"] = float(opt)
     if simulate:
-        doc["simulated"] = simulated(problem, seed)
+        doc["simulated"] = simulated(problem, seed, algorithm)
     return doc

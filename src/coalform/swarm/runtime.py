@@ -425,8 +425,10 @@ class Runtime:
     def run(self, until: Callable[[], bool], *, poll: float = 0.05) -> None:
         """Run the loop until ``until()`` is true (checked at least every ``poll`` seconds)."""
         next_tick = self.clock()
-        while not self.stopped and not until():
+        while not self.stopped:
             self.step(poll)
+            if until():
+                break
             if self.reliable is not None and self.clock() >= next_tick:
                 self._tick()
                 self._flush()

@@ -41,12 +41,15 @@ UNASSIGNED = -1
 
 @dataclass(frozen=True)
 class SwarmParams:
-    """Wall-clock settings of the agents: ``join_window`` seconds after its ``open`` a service
-    stops waiting for registrations; a robot registers ``open_wait`` seconds after the first
-    ``open`` it heard even if some of its services stayed silent; ``nudge`` debounces status
-    rounds while registrations arrive; ``repeats`` copies of each broadcast go ``repeat_gap``
-    apart (more than one only over the reliable layer); silent robots are collected for
-    ``collect`` seconds before a restart."""
+    """Wall-clock settings of the agents.
+
+    ``join_window``: seconds after its ``open``, and after the last registration it received,
+    a service stops waiting for registrations (only over the reliable layer: on the perfect
+    transport no robot can crash, so it waits for all); a robot registers ``open_wait``
+    seconds after the first ``open`` it heard even if some of its services stayed silent;
+    ``nudge`` debounces status rounds while registrations arrive; ``repeats`` copies of each
+    broadcast go ``repeat_gap`` apart (more than one only over the reliable layer); silent
+    robots are collected for ``collect`` seconds before a restart."""
 
     join_window: float = 3.0
     open_wait: float = 0.5
@@ -247,6 +250,7 @@ class ServiceAgent(Agent):
         self.pool: list[int] = []
         self.excess = 0
         self.closed = False
+        self.last_join = 0.0
         self.nudging = False
         self.mode = "setup"
         self.select_msg: Message | None = None
@@ -315,6 +319,7 @@ class ServiceAgent(Agent):
             if rec is None:
                 self.records[m.src.index] = [m.fields["count"], m.fields["utility"], True]
         elif t == "join":
+            self.last_join = ctx.now()
             self.members[m.src.index] = _mask(m.fields)
             self.spares.pop(m.src.index, None)
             self._changed(ctx)
@@ -342,6 +347,10 @@ class ServiceAgent(Agent):
         if int(ep) != self.epoch:
             return
         if what == "window":
+            left = self.last_join + self.keeper.params.join_window - ctx.now()
+            if left > 0:  # registrations still arrive: the window stays open
+                ctx.set_timer(left, f"{self.epoch}:window")
+                return
             self.closed = True
             if self.mode == "wait":
                 self._next_pulse(ctx)
@@ -384,7 +393,11 @@ class ServiceAgent(Agent):
         if mode == "setup" and self._have_all(0):
             self.D = sum(c for c, _, live in self.records.values() if live)
             self._broadcast_open(ctx, first=True)
-            ctx.set_timer(self.keeper.params.join_window, f"{self.epoch}:window")
+            self.last_join = ctx.now()
+            if not self.keeper.multicast:
+                # robots can crash only off the perfect transport: there, stop waiting for
+                # registrations after a quiet window
+                ctx.set_timer(self.keeper.params.join_window, f"{self.epoch}:window")
             self._relabel(ctx, 1)
             return True
         if mode == "flow" and self._have_all(p):

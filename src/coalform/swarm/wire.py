@@ -141,14 +141,14 @@ def _messages(cat: Catalogue, buf: bytes, pos: int) -> Iterator[Message]:
             (n,) = _LEN.unpack_from(buf, pos)
             pos += _LEN.size
             it = spec.item
-            items = [it.unpack_from(buf, pos + k * it.size) for k in range(n)]
+            items = list(it.iter_unpack(buf[pos : pos + n * it.size])) if n else []
             pos += n * it.size
         yield Message(spec.name, _unaddr(src), _unaddr(dst), epoch, fields, items)
 
 
 @functools.lru_cache(maxsize=8)
 def catalogue(mask_words: int = 1) -> Catalogue:
-    """The swarm's message types (service-flow's); a robot's service set travels
+    """The swarm's message types (service-flow's and GRAPE's); a robot's service set travels
     as ``mask_words`` 4-byte bitmask words.
 
     Examples
@@ -182,6 +182,9 @@ def catalogue(mask_words: int = 1) -> Catalogue:
         MsgSpec("drop", 13),
         MsgSpec("readmit", 14),
         MsgSpec("restart", 15, items=(("host", "I"),)),
+        # GRAPE: a robot's belief about the partition (every robot's task, -1 void), with the
+        # evolution number and time stamp of the distributed mutex
+        MsgSpec("grape_state", 40, (("evolution", "I"), ("stamp", "d")), items=(("task", "i"),)),
     ]
     return Catalogue(specs)
 

@@ -66,7 +66,8 @@ def main() -> None:
     # the leader's selection program needs scipy: imported now, not while peers wait for acks
     # (an import of a second or more would look like a crash to them)
     mine = {i for i, _ in part["robots"]}
-    may_lead = part["primary"][0] in mine or (rel is not None and mine & set(part["primary"]))
+    lead = part["primary"][:1]
+    may_lead = bool(set(lead) & mine) or (rel is not None and bool(mine & set(part["primary"])))
     if may_lead:
         import scipy.optimize  # noqa: F401
 
