@@ -369,8 +369,9 @@ class Runtime:
                         a.on_message(h.ctx[addr], m)
             return
         assert seq is not None
+        # acknowledged at the next tick, cumulatively: one acknowledgement covers every frame
+        # from ``src`` that arrived within ``tick`` seconds
         h.ack_due.add(src)
-        self._dirty.add(h.id)
         exp = h.expected[src]
         if seq > exp:
             h.early[src][seq] = frame
@@ -402,6 +403,8 @@ class Runtime:
         assert rel is not None
         now = self.clock()
         for h in list(self.hosts.values()):
+            if h.ack_due:
+                self._dirty.add(h.id)
             for dst in [d for d, o in h.outstanding.items() if o]:
                 out = h.outstanding[dst]
                 for rec in out.values():
