@@ -12,6 +12,8 @@ import time
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from coalform.allocation import Allocation, check
 from coalform.optimum import optimal_utility, optimal_utility_survivors
@@ -22,6 +24,7 @@ from coalform.swarm.launcher import SwarmInputError, run_swarm
 from coalform.swarm.runtime import ReliableSpec
 from coalform.swarm.service_flow import SwarmParams
 from coalform.swarm.wire import catalogue, decode_frame, encode_messages, frame_header, size_table
+from strategies import arbitrary_problems
 
 swarm_extra = pytest.mark.extra("swarm")
 # loopback timers for the crash tests: a silent robot is given up in 1.6 s
@@ -132,6 +135,24 @@ def test_inproc_killed_process_gives_the_survivors_optimum() -> None:
     failed = [int(p.robot_index[i]) for i in ids]
     assert doc["utility"] == doc["optimal_utility_survivors"]
     assert doc["utility"] == optimal_utility_survivors(p, failed)[0]
+
+
+@pytest.mark.timeout(120)
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(problem=arbitrary_problems(), processes=st.integers(1, 3), seed=st.integers(0, 3))
+def test_any_small_problem_gets_the_exact_optimum(
+    problem: Problem, processes: int, seed: int
+) -> None:
+    # achievable or not, S = 1 included: the leader's selection makes the staffing optimal
+    doc = run_swarm(
+        problem,
+        transport="inproc",
+        processes=min(processes, problem.n_robots),
+        seed=seed,
+        simulate=False,
+    )
+    _verify(problem, doc)
+    assert doc["utility"] == optimal_utility(problem)[0]
 
 
 @pytest.mark.parametrize(
@@ -314,9 +335,11 @@ def test_grape_per_agent_reaches_a_nash_stable_partition() -> None:
     tasks = _allocation(p, doc).task
     assert is_nash_stable(p, tasks)
     # the robots speak only when they move: fewer broadcasts than the simulator's every-round
-    assert 0 < doc["messages_by_type"]["grape_state"] <= doc["simulated"]["messages_by_type"][
-        "grape_state"
-    ]
+    assert (
+        0
+        < doc["messages_by_type"]["grape_state"]
+        <= doc["simulated"]["messages_by_type"]["grape_state"]
+    )
 
 
 def test_grape_refuses_several_service_types() -> None:

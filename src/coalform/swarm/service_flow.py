@@ -292,7 +292,13 @@ class ServiceAgent(Agent):
             "held": held,
             "closed": self.closed,
         }
-        self.status[pulse][self.s] = f
+        if pulse == 0:
+            # its own first status counts once the demands of the tasks hosted with it are
+            # in: they wait in the host's local queue, which runs before its timers
+            self.own0 = f
+            ctx.set_timer(0.0, f"{self.epoch}:self0")
+        else:
+            self.status[pulse][self.s] = f
         if self.keeper.multicast and pulse > 0:
             # the lossless protocol: one transmission to all services. (Pulse 0 goes by
             # unicast: on one link it follows the demands of the tasks hosted with it.)
@@ -346,7 +352,9 @@ class ServiceAgent(Agent):
         ep, _, what = key.partition(":")
         if int(ep) != self.epoch:
             return
-        if what == "window":
+        if what == "self0":
+            self.status[0][self.s] = self.own0
+        elif what == "window":
             left = self.last_join + self.keeper.params.join_window - ctx.now()
             if left > 0:  # registrations still arrive: the window stays open
                 ctx.set_timer(left, f"{self.epoch}:window")

@@ -106,14 +106,6 @@ class ZenohTransport(Transport):
         """How many other sessions this one is connected to."""
         return len(list(self.session.info.peers_zid()))
 
-    def wait_peers(self, n: int, timeout: float) -> bool:
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            if self.peers() >= n:
-                return True
-            time.sleep(0.02)
-        return False
-
     def send(self, dst: int, frame: bytes) -> None:
         if dst in self._local:
             self.runtime.inbox.put((dst, frame))
