@@ -110,6 +110,7 @@ nav:
       - Policies: policies.md
       - The network model: network.md
       - Dynamic missions: guide/missions.md
+      - Deploying on robots: guide/deploying.md
       - Adding an algorithm: adding-an-algorithm.md
       - Experiments: guide/experiments.md
       - Slurm: slurm.md
@@ -124,6 +125,7 @@ nav:
       - coalform.allocation: api/allocation.md
       - coalform.optimum: api/optimum.md
       - coalform.algorithms: api/algorithms.md
+      - coalform.swarm: api/swarm.md
       - Built-in algorithms: api/builtin-algorithms.md
       - coalform.network: api/network.md
       - coalform.dynamics: api/dynamics.md

@@ -148,7 +148,7 @@ def test_no_cycle_between_layers() -> None:
 LAYERS: tuple[tuple[str, ...], ...] = (
     ("coalform.cli",),
     ("coalform.analysis", "coalform.testing"),
-    ("coalform.experiments",),
+    ("coalform.experiments", "coalform.swarm"),
     ("coalform.dynamics",),
     ("coalform.pipeline", "coalform.options"),
     ("coalform.scenario",),
