@@ -231,7 +231,7 @@ def test_a_task_whose_agent_crashed_after_staffing_is_reported_lost(name: str) -
     [
         ("sda-m", {"recovery": "sometimes"}),
         ("rachna", {"timeout": 0}),
-        ("sda-sco", {"retries": 0}),
+        ("sda-sco", {"roll_call_tries": 0}),
         ("grape", {"recovery": "retransmit"}),
         ("grape-paper", {"timeout": 0}),
         ("rachna-dt", {"rebid": "sometimes"}),

@@ -1,9 +1,10 @@
 """MkDocs hook: fill the registered-algorithms page from the registry at build time.
 
 The marker ``<!-- registered-algorithms -->`` in a page is replaced by one section per
-registered algorithm with its summary, source, applicability and parameters: the same data as
-``coalform algorithms --json`` (``get(name).describe()`` for every ``available()`` name), so the
-page cannot drift from the code.
+registered algorithm with its summary, source, applicability and parameters (type, bounds and
+meaning, from each parameter field's declaration): the same data as ``coalform algorithms
+--json`` (``get(name).describe()`` for every ``available()`` name), so the page cannot drift
+from the code.
 """
 
 from __future__ import annotations
@@ -44,8 +45,10 @@ def render() -> str:
             continue
         lines += ["| parameter | default | type | meaning |", "| --- | --- | --- | --- |"]
         for pname, p in params.items():
+            # the bounds and the doc line are the field's own metadata (coalform.algorithms.params)
+            kind = p["type"] + (f", {p['bounds']}" if p.get("bounds") else "")
             lines.append(
-                f"| `{pname}` | {_default(p['default'])} | {_cell(p['type'])} | {_cell(p['doc'])} |"
+                f"| `{pname}` | {_default(p['default'])} | {_cell(kind)} | {_cell(p['doc'])} |"
             )
     return "\n".join(lines) + "\n"
 

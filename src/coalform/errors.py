@@ -69,7 +69,30 @@ class InvalidGridError(_IssuesError):
 
 
 class InvalidParameterError(CoalformError, ValueError):
-    """An algorithm or generator parameter has a bad name or value."""
+    """An algorithm or generator parameter has a bad name or value.
+
+    Raised by the declarative parameter checks (:mod:`coalform.algorithms.params`) with what
+    they found, so that a caller can tell which parameter was refused without parsing the
+    message: ``param`` (the field), ``value`` (as given), ``reason`` (``"must be >= 1, got
+    0"``) and ``owner`` (the algorithm's registry name, or the parameters class when built
+    directly); each is None when the error is not about one field. It is a ``ValueError``, as
+    any refused value is in Python, and the CLI reports it with exit status 2.
+    """
+
+    def __init__(
+        self,
+        message: str,
+        *,
+        owner: str | None = None,
+        param: str | None = None,
+        value: object = None,
+        reason: str | None = None,
+    ) -> None:
+        super().__init__(message)
+        self.owner = owner
+        self.param = param
+        self.value = value
+        self.reason = reason
 
 
 class UnknownAlgorithmError(CoalformError, KeyError):

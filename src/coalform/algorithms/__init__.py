@@ -6,7 +6,8 @@ A plugin imports from here only::
     from coalform.algorithms import Algorithm, RunResult, RunState, AgentKind, message_type
 
 * the template: :class:`Algorithm`, :class:`RunState`, :class:`RunResult`, :class:`NoParams`
-  (:mod:`coalform.algorithms.base`);
+  (:mod:`coalform.algorithms.base`), and :class:`Params` with :func:`param`, the declarative
+  parameters (:mod:`coalform.algorithms.params`);
 * the registry: :func:`register`, :func:`get`, :func:`create`, :func:`available`
   (:mod:`coalform.algorithms.registry`);
 * messages and the engine: :class:`AgentKind`, :func:`message_type`, :class:`MessageType`,
@@ -30,6 +31,7 @@ from coalform.algorithms.registry import available, create, get, register
 
 if TYPE_CHECKING:
     from coalform.algorithms.base import Algorithm, NoParams, RunResult, RunState
+    from coalform.algorithms.params import Params, param
     from coalform.allocation import UNASSIGNED, Allocation
     from coalform.arrays import (
         first_of_runs,
@@ -50,6 +52,8 @@ _LAZY: dict[str, str] = {
     "NoParams": "coalform.algorithms.base",
     "RunResult": "coalform.algorithms.base",
     "RunState": "coalform.algorithms.base",
+    "Params": "coalform.algorithms.params",
+    "param": "coalform.algorithms.params",
     "UNASSIGNED": "coalform.allocation",
     "Allocation": "coalform.allocation",
     "first_of_runs": "coalform.arrays",
@@ -81,6 +85,7 @@ __all__ = [
     "InvalidParameterError",
     "MessageType",
     "NoParams",
+    "Params",
     "Problem",
     "RunResult",
     "RunState",
@@ -92,6 +97,7 @@ __all__ = [
     "group_by",
     "message_type",
     "offsets",
+    "param",
     "ranges",
     "rank_within_runs",
     "register",

@@ -2,8 +2,10 @@
 
 An algorithm is two classes and a dataclass:
 
-* a frozen dataclass of parameters (module level, e.g. ``SdaParams``), every field with a
-  default and a ``metadata={"doc": ...}`` line;
+* a frozen dataclass of parameters (module level, e.g. ``SdaParams``) deriving from
+  :class:`~coalform.algorithms.params.Params`, every field declared with
+  :func:`~coalform.algorithms.params.param`: its default, bounds or choices, and doc line,
+  checked and documented by the template (:mod:`coalform.algorithms.params`);
 * a :class:`RunState` subclass: the state of *one* run (the agents' arrays, the auction's
   price, ...), built from the problem, the parameters, the engine and the generator, with one
   method per agent kind or phase and :meth:`RunState.run` returning a :class:`RunResult`;
@@ -32,16 +34,22 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
-import math
-import types
-import typing
 from abc import ABC, abstractmethod
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 
+from coalform.algorithms.params import (
+    Params,
+    check_params,
+    describe_params,
+    param,
+    parse_options,
+    parse_param_pairs,
+    parse_param_value,
+)
 from coalform.allocation import Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
@@ -50,8 +58,10 @@ from coalform.problem.model import Problem
 __all__ = [
     "Algorithm",
     "NoParams",
+    "Params",
     "RunResult",
     "RunState",
+    "param",
     "parse_param_pairs",
     "parse_param_value",
 ]
@@ -61,7 +71,7 @@ P = TypeVar("P")
 
 
 @dataclass(frozen=True)
-class NoParams:
+class NoParams(Params):
     """Parameters of an algorithm that takes none."""
 
 
@@ -129,7 +139,9 @@ class Algorithm(ABC, Generic[P]):
     network, so it cannot learn of robot failures, and :func:`coalform.solve.solve` reports it
     not applicable under ``failures`` (the reference there is the survivors' optimum)."""
     Params: ClassVar[type[Any]] = NoParams
-    """Frozen dataclass of keyword parameters with defaults."""
+    """Frozen dataclass of keyword parameters with defaults (a
+    :class:`~coalform.algorithms.params.Params` subclass, or any frozen dataclass whose fields
+    carry the same metadata)."""
     lazy_imports: ClassVar[tuple[str, ...]] = ()
     """Modules a run imports lazily (so that listing algorithms stays cheap), imported by
     :meth:`prepare` before the clock starts, e.g. ``("scipy.optimize",)``."""
@@ -144,6 +156,8 @@ class Algorithm(ABC, Generic[P]):
             raise InvalidParameterError(
                 f"{self.name}: params must be {self.Params.__name__}, got {type(params).__name__}"
             )
+        if not isinstance(self.params, Params):  # a plain dataclass is checked here instead
+            check_params(self.params, owner=self.name)
 
     @classmethod
     def from_options(cls, options: Mapping[str, Any] | None = None) -> Algorithm[Any]:
@@ -152,24 +166,9 @@ class Algorithm(ABC, Generic[P]):
 
     @classmethod
     def parse_params(cls, options: Mapping[str, Any]) -> Any:
-        """Validate names and convert values to the ``Params`` field types."""
-        fields = {f.name: f for f in dataclasses.fields(cls.Params)}
-        hints = typing.get_type_hints(cls.Params)
-        values: dict[str, Any] = {}
-        for key, raw in options.items():
-            if key not in fields:
-                valid = ", ".join(sorted(fields)) or "none"
-                raise InvalidParameterError(
-                    f"{cls.name}: unknown parameter {key!r}; valid parameters: {valid}"
-                )
-            try:
-                values[key] = parse_param_value(raw, hints[key])
-            except (TypeError, ValueError) as exc:
-                raise InvalidParameterError(f"{cls.name}: parameter {key}: {exc}") from exc
-        try:
-            return cls.Params(**values)
-        except (TypeError, ValueError) as exc:
-            raise InvalidParameterError(f"{cls.name}: {exc}") from exc
+        """Validate names, convert values to the ``Params`` field types and check their bounds
+        (:func:`~coalform.algorithms.params.parse_options`); errors name the algorithm."""
+        return parse_options(cls.Params, options, owner=cls.name)
 
     def param_dict(self) -> dict[str, Any]:
         """The parameters as a flat dict (for outcome rows)."""
@@ -212,135 +211,13 @@ class Algorithm(ABC, Generic[P]):
 
     @classmethod
     def describe(cls) -> dict[str, Any]:
-        """``{name, summary, source, applies_to, params}`` for ``coalform algorithms --json``."""
-        params = {}
-        for f in dataclasses.fields(cls.Params):
-            default = f.default if f.default is not dataclasses.MISSING else None
-            params[f.name] = {
-                "default": default,
-                "type": _type_name(typing.get_type_hints(cls.Params)[f.name]),
-                "doc": f.metadata.get("doc", ""),
-            }
+        """``{name, summary, source, applies_to, params}`` for ``coalform algorithms --json``;
+        ``params`` maps each parameter to its ``default``, ``type``, ``bounds`` and ``doc``
+        (:func:`~coalform.algorithms.params.describe_params`)."""
         return {
             "name": cls.name,
             "summary": cls.summary,
             "source": cls.source,
             "applies_to": cls.applies_to,
-            "params": params,
+            "params": describe_params(cls.Params),
         }
-
-
-def _type_name(hint: Any) -> str:
-    """``int``, ``float | None``, ``one of any|open``: a parameter's type for humans."""
-    origin = typing.get_origin(hint)
-    if origin is typing.Literal:
-        return "one of " + "|".join(str(a) for a in typing.get_args(hint))
-    if origin in (typing.Union, types.UnionType):
-        return " | ".join(_type_name(a) for a in typing.get_args(hint))
-    if hint is type(None):
-        return "None"
-    return str(getattr(hint, "__name__", hint))
-
-
-def parse_param_pairs(pairs: Sequence[str]) -> dict[str, str]:
-    """``["key=value", ...]`` (the CLI's repeated ``--param``) as ``{key: value}``, stripped.
-
-    Examples
-    --------
-    >>> parse_param_pairs(["eps_inc = 2", "trace=true"])
-    {'eps_inc': '2', 'trace': 'true'}
-    >>> parse_param_pairs(["oops"])
-    Traceback (most recent call last):
-    ...
-    coalform.errors.InvalidParameterError: --param 'oops': use KEY=VALUE
-    >>> parse_param_pairs(["a=1", "a=2"])
-    Traceback (most recent call last):
-    ...
-    coalform.errors.InvalidParameterError: --param a: given more than once ('1' and '2')
-    """
-    params: dict[str, str] = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        key = key.strip()
-        if not sep or not key:
-            raise InvalidParameterError(f"--param {pair!r}: use KEY=VALUE")
-        if key in params:  # silently keeping the last one hides a typo
-            raise InvalidParameterError(
-                f"--param {key}: given more than once ({params[key]!r} and {value.strip()!r})"
-            )
-        params[key] = value.strip()
-    return params
-
-
-def parse_param_value(raw: Any, hint: Any) -> Any:
-    """Convert ``raw`` (often a string) to the annotated type ``hint``.
-
-    Supports ``int`` (within int64: ``|x| < 2**63``), ``float`` (finite: ``nan`` and ``inf``
-    are refused, as is a decimal that overflows, like ``1e400``), ``bool``, ``str``,
-    ``Literal[...]`` and ``X | None`` (``none``, ``null`` or empty for None). Ranges beyond
-    these are each parameter's own rule (its dataclass's ``__post_init__``).
-
-    Examples
-    --------
-    >>> parse_param_value("2.5", float), parse_param_value("none", int | None)
-    (2.5, None)
-    >>> parse_param_value("inf", float)
-    Traceback (most recent call last):
-    ...
-    ValueError: must be a finite number, got 'inf'
-    """
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        args = [a for a in typing.get_args(hint) if a is not type(None)]
-        if raw is None or (isinstance(raw, str) and raw.lower() in ("none", "null", "")):
-            return None
-        return parse_param_value(raw, args[0])
-    if origin is typing.Literal:
-        allowed = typing.get_args(hint)
-        if raw not in allowed:
-            raise ValueError(f"must be one of {', '.join(map(str, allowed))}, got {raw!r}")
-        return raw
-    if hint is bool:
-        if isinstance(raw, bool):
-            return raw
-        text = str(raw).strip().lower()
-        if text in ("1", "true", "yes", "on"):
-            return True
-        if text in ("0", "false", "no", "off"):
-            return False
-        raise ValueError(f"must be true or false, got {raw!r}")
-    if hint is int:
-        if isinstance(raw, bool) or isinstance(raw, float):
-            raise ValueError(f"must be an integer, got {raw!r}")
-        if isinstance(raw, int):
-            value = raw
-        else:
-            text = str(raw).strip()
-            if len(text.lstrip("+-")) > 19:  # beyond int64 (and no huge int parsing)
-                raise ValueError(f"must be an integer with |x| < 2**63, got {text[:24]!r}...")
-            try:
-                value = int(text)
-            except ValueError:
-                raise ValueError(f"must be an integer, got {raw!r}") from None
-        if not -(2**63) < value < 2**63:
-            raise ValueError(f"must be an integer with |x| < 2**63, got {value}")
-        return value
-    if hint is float:
-        if isinstance(raw, bool):
-            raise ValueError(f"must be a number, got {raw!r}")
-        if isinstance(raw, int | float):
-            try:
-                number = float(raw)
-            except OverflowError:
-                raise ValueError(f"must be a finite number, got {raw!r}") from None
-        else:
-            try:
-                number = float(str(raw).strip())
-            except ValueError:
-                raise ValueError(f"must be a number, got {raw!r}") from None
-        if not math.isfinite(number):
-            raise ValueError(f"must be a finite number, got {raw!r}")
-        return number
-    if hint is str:
-        return str(raw)
-    raise TypeError(f"unsupported parameter type {hint!r}")

@@ -111,17 +111,16 @@ robot joins once and no robot ever moves twice, so the run takes ``n + 1`` round
 from __future__ import annotations
 
 import logging
-import math
-from dataclasses import dataclass, field
-from typing import Literal, get_args
+from dataclasses import dataclass
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from coalform.algorithms.arrays import segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
-from coalform.algorithms.transport import DOC as TRANSPORT_DOC
-from coalform.algorithms.transport import Transport, check_transport, over
+from coalform.algorithms.params import Params, param
+from coalform.algorithms.transport import Transport, over, transport_param
 from coalform.allocation import Allocation
 from coalform.network.engine import Batch, Engine, SharedItems
 from coalform.network.message import AgentKind, message_type
@@ -146,9 +145,6 @@ STATE = message_type(
 JoinPolicy = Literal["any", "open"]
 RewardPolicy = Literal["equal-share", "marginal"]
 GrapeRecovery = Literal["timeout", "none"]
-_JOINS: tuple[str, ...] = get_args(JoinPolicy)
-_REWARDS: tuple[str, ...] = get_args(RewardPolicy)
-_RECOVERIES: tuple[str, ...] = get_args(GrapeRecovery)
 
 
 def coalition_reward(
@@ -229,71 +225,38 @@ class _Versions:
 
 
 @dataclass(frozen=True)
-class GrapeParams:
+class GrapeParams(Params):
     """Parameters of ``grape`` (eq. 1 as printed: any coalition may be joined, equal shares)."""
 
-    join: JoinPolicy = field(
-        default="any",
-        metadata={"doc": "any: join any coalition (eq. 1); open: only under-sized ones"},
+    join: JoinPolicy = param(
+        "any", doc="any: join any coalition (eq. 1); open: only under-sized ones"
     )
-    reward: RewardPolicy = field(
-        default="equal-share",
-        metadata={"doc": "equal-share: eq. 1; marginal: change in coalition peaked reward"},
+    reward: RewardPolicy = param(
+        "equal-share", doc="equal-share: eq. 1; marginal: change in coalition peaked reward"
     )
-    max_rounds: int | None = field(
-        default=None,
-        metadata={"doc": "engine round cap (None: 4 n^2 ecc + 100, ecc >= diameter / 2)"},
+    max_rounds: int | None = param(
+        None, ge=1, doc="engine round cap (None: 4 n^2 ecc + 100, ecc >= diameter / 2)"
     )
-    tolerance: float = field(
-        default=1e-9,
-        metadata={"doc": "a move needs a gain above tolerance x max(1, |v|); 0 <= tolerance < 1"},
+    tolerance: float = param(
+        1e-9, ge=0, lt=1, doc="a move needs a gain above tolerance x max(1, |v|)"
     )
-    recovery: GrapeRecovery = field(
-        default="timeout",
-        metadata={
-            "doc": "timeout (default): a robot presumes a neighbour silent for `timeout` rounds "
-            "failed and moves it to the void in its belief; once a silence was heard the run "
-            "stops after timeout + 1 quiet rounds; none: GRAPE as published (a crashed robot "
-            "keeps its place)"
-        },
+    recovery: GrapeRecovery = param(
+        "timeout",
+        doc="timeout (default): a robot presumes a neighbour silent for `timeout` rounds "
+        "failed and moves it to the void in its belief; once a silence was heard the run "
+        "stops after timeout + 1 quiet rounds; none: GRAPE as published (a crashed robot "
+        "keeps its place)",
     )
-    timeout: int = field(
-        default=10,
-        metadata={"doc": "rounds of silence before a neighbour is presumed failed; >= 1"},
-    )
-    transport: Transport = field(default="raw", metadata={"doc": TRANSPORT_DOC})
-
-    def __post_init__(self) -> None:
-        check_transport(self.transport)
-        if self.recovery not in _RECOVERIES:
-            raise ValueError(
-                f"recovery must be one of {', '.join(_RECOVERIES)}, got {self.recovery!r}"
-            )
-        if isinstance(self.timeout, bool) or not isinstance(self.timeout, int) or self.timeout < 1:
-            raise ValueError(f"timeout must be an integer >= 1, got {self.timeout!r}")
-        if self.join not in _JOINS:
-            raise ValueError(f"join must be one of {', '.join(_JOINS)}, got {self.join!r}")
-        if self.reward not in _REWARDS:
-            raise ValueError(f"reward must be one of {', '.join(_REWARDS)}, got {self.reward!r}")
-        if self.max_rounds is not None and (
-            isinstance(self.max_rounds, bool)
-            or not isinstance(self.max_rounds, int)
-            or self.max_rounds < 1
-        ):
-            raise ValueError(f"max_rounds must be an integer >= 1, got {self.max_rounds!r}")
-        if isinstance(self.tolerance, bool) or not isinstance(self.tolerance, int | float):
-            raise ValueError(f"tolerance must be a number, got {self.tolerance!r}")
-        if not (math.isfinite(self.tolerance) and 0.0 <= self.tolerance < 1.0):
-            raise ValueError(f"tolerance must be finite and in [0, 1), got {self.tolerance}")
+    timeout: int = param(10, ge=1, doc="rounds of silence before a neighbour is presumed failed")
+    transport: Transport = transport_param()
 
 
 @dataclass(frozen=True)
 class GrapePaperParams(GrapeParams):
     """Parameters of ``grape-paper``: as ``grape`` but ``join="open"`` by default."""
 
-    join: JoinPolicy = field(
-        default="open",
-        metadata={"doc": "open (default here): only under-sized coalitions; any: eq. 1 as printed"},
+    join: JoinPolicy = param(
+        "open", doc="open (default here): only under-sized coalitions; any: eq. 1 as printed"
     )
 
 

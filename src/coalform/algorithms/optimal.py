@@ -3,10 +3,10 @@ registered like any other algorithm (a centralised oracle: no agents, no message
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from coalform.algorithms.base import Algorithm, RunResult, RunState
-from coalform.errors import InvalidParameterError
+from coalform.algorithms.params import Params, param
 from coalform.optimum import Method, optimal, type_service_flow
 from coalform.problem.model import Problem
 
@@ -14,19 +14,11 @@ __all__ = ["Optimal", "OptimalParams"]
 
 
 @dataclass(frozen=True)
-class OptimalParams:
+class OptimalParams(Params):
     """Parameters of ``optimal``."""
 
-    time_limit: float | None = field(
-        default=60.0, metadata={"doc": "MILP seconds (None: no limit)"}
-    )
-    method: Method = field(default="auto", metadata={"doc": "auto: max-flow then MILP; flow; milp"})
-
-    def __post_init__(self) -> None:
-        if self.time_limit is not None and not self.time_limit > 0:
-            raise InvalidParameterError(f"time_limit must be > 0, got {self.time_limit}")
-        if self.method not in ("auto", "flow", "milp"):
-            raise InvalidParameterError(f"method must be auto, flow or milp: {self.method!r}")
+    time_limit: float | None = param(60.0, gt=0, doc="MILP seconds (None: no limit)")
+    method: Method = param("auto", doc="auto: max-flow then MILP; flow; milp")
 
 
 class _OptimalRun(RunState[OptimalParams]):

@@ -43,7 +43,7 @@ reservation was cancelled, or the offer was below its salary because its agent m
 salary notice) answers that service agent with its salary (``rachna.salary``), so that a
 service agent that hears nothing from a robot offered a job ``timeout`` rounds in a row can
 presume it down and stop listing it (listed again when it speaks); and the run ends with a
-roll call (task agents poll their members, ``retries`` copies at once, the run's last
+roll call (task agents poll their members, ``roll_call_tries`` copies at once, the run's last
 exchange; a task keeps them only if the answering members staff it). ``timeout`` is the same
 with one copy of each poll. Task and service agents are not re-hosted: a crashed task agent's
 task is lost (its members are never polled), a crashed service agent sells nobody.
@@ -73,7 +73,7 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -82,15 +82,9 @@ from numpy.typing import NDArray
 from coalform.algorithms.arrays import first_of_runs, ranges, rank_within_runs, segment_ids
 from coalform.algorithms.base import Algorithm, RunResult, RunState
 from coalform.algorithms.bundles import matching_assignment
-from coalform.algorithms.recovery import (
-    Recovery,
-    check_recovery,
-    gather,
-    roll_call,
-    roll_call_tries,
-)
-from coalform.algorithms.transport import DOC as TRANSPORT_DOC
-from coalform.algorithms.transport import Transport, check_transport, over
+from coalform.algorithms.params import param
+from coalform.algorithms.recovery import RecoveryParams, gather, roll_call
+from coalform.algorithms.transport import Transport, over, transport_param
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Batch, Engine
@@ -307,86 +301,72 @@ def _budget_ticks(utilities: NDArray[Any], eps_inc: float) -> NDArray[np.int64]:
 
 
 # ---------------------------------------------------------------------------- parameters
-_DOC_EPS = (
-    "wage increase per robot per accepted bid, finite and > 0, with 2 n floor(u_max / eps_inc)"
-    " + 1 <= 2**53 (checked per problem); None: 1/n (n robots)"
-)
-_DOC_PICK = (
-    "matching: the cheapest complete assignment of the open slots (weighted bipartite "
-    "matching; the paper's results need it); greedy: per service, cheapest first"
-)
-_DOC_ACCEPT = (
-    "atomic: a task gains its whole bundle or nothing (robots reserve, the task commits or "
-    "cancels); per-service: each service agent's acceptance stands on its own"
-)
-_DOC_LISTING = (
-    "full: each listing carries all of the service agent's robots (the paper's O(n) messages); "
-    "prefix: only the task's size worth of cheapest robots (same bids, less traffic)"
-)
-_DOC_TIE = "order among bids of equal surplus: index (task index) or random (seeded lottery)"
-_DOC_AUCTION_CAP = (
-    "auction-round cap, >= 0; None: the proven bound 2 n floor(u_max / eps_inc) + 1 (never reached)"
-)
-_DOC_CAP = "engine-round cap (registration included), >= 1; None: no cap beyond the auction's"
-_DOC_END = (
-    "quiet: stop at the first round with no bid and no withdrawal; "
-    "no-bids: at the first round with no bid"
-)
-_DOC_TRACE = "record every round's requests, bids, decisions and hires in extras['trace']"
-_DOC_RECOVERY = (
-    "what the auction does about lost, late and silent messages: retransmit (default: phases "
-    "wait up to `timeout` rounds for late replies; a task missing a listing waits, and after "
-    "`timeout` rounds presumes that service agent gone; the auction ends after `timeout` quiet "
-    "rounds; a robot offered a job it does not take answers with its salary, and one silent "
-    "to `timeout` offers in a row is presumed down; on an unreliable network a final roll "
-    "call polls every member with `retries` copies at once), timeout (the same with a single "
-    "poll), none (the published auction)"
-)
-_DOC_TIMEOUT = "engine rounds a phase waits, and auction rounds of silence or quiet; >= 1"
-_DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; >= 1"
-_DOC_REBID = (
-    "how a task bids after a member is hired away, on an unreliable network with recovery != "
-    "none: double (default: a jump bid, each robot's salary plus twice the larger of the task's"
-    " last step and the raise its rival paid, so the step doubles along a chain of robberies "
-    "and the bidding war a crash starts, when the survivors cannot staff every task, ends in "
-    "O(log(u / eps_inc)) hires instead of O(n u / eps_inc)); threshold (the published bid, "
-    "exactly the threshold); the perfect network always bids the threshold"
-)
-
-
 @dataclass(frozen=True)
-class RachnaParams:
-    """Parameters of ``rachna`` (``eps_inc = 1``); :class:`RachnaDtParams` for ``rachna-dt``."""
+class RachnaParams(RecoveryParams):
+    """Parameters of ``rachna`` (``eps_inc = 1``), with the auctions' recovery knobs
+    (:class:`~coalform.algorithms.recovery.RecoveryParams`); :class:`RachnaDtParams` for
+    ``rachna-dt``. :meth:`Rachna.check_params` also refuses an ``eps_inc`` whose round bound
+    exceeds ``2**53`` on the problem (:func:`check_eps`)."""
 
-    eps_inc: float | None = field(default=1.0, metadata={"doc": _DOC_EPS})
-    pick: Pick = field(default="matching", metadata={"doc": _DOC_PICK})
-    acceptance: Acceptance = field(default="atomic", metadata={"doc": _DOC_ACCEPT})
-    listing: Listing = field(default="full", metadata={"doc": _DOC_LISTING})
-    tie_break: TieBreak = field(default="index", metadata={"doc": _DOC_TIE})
-    end: End = field(default="quiet", metadata={"doc": _DOC_END})
-    max_auction_rounds: int | None = field(default=None, metadata={"doc": _DOC_AUCTION_CAP})
-    max_rounds: int | None = field(default=None, metadata={"doc": _DOC_CAP})
-    trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
-    recovery: Recovery = field(default="retransmit", metadata={"doc": _DOC_RECOVERY})
-    timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
-    retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
-    rebid: Rebid = field(default="double", metadata={"doc": _DOC_REBID})
-    transport: Transport = field(default="raw", metadata={"doc": TRANSPORT_DOC})
-
-    def __post_init__(self) -> None:
-        check_recovery(self.recovery, self.timeout, self.retries)
-        check_transport(self.transport)
-        eps = self.eps_inc
-        if eps is not None and not (math.isfinite(eps) and eps > 0):
-            raise ValueError(f"eps_inc must be a finite number > 0, got {eps}")
-        if self.max_auction_rounds is not None and not (
-            0 <= self.max_auction_rounds <= ROUND_LIMIT
-        ):
-            raise ValueError(
-                f"max_auction_rounds must be in [0, 2**53], got {self.max_auction_rounds}"
-            )
-        if self.max_rounds is not None and not (1 <= self.max_rounds <= ROUND_LIMIT):
-            raise ValueError(f"max_rounds must be in [1, 2**53], got {self.max_rounds}")
+    eps_inc: float | None = param(
+        1.0,
+        gt=0,
+        doc="wage increase per robot per accepted bid, with 2 n floor(u_max / eps_inc) + 1 <= "
+        "2**53 (checked per problem); None: 1/n (n robots)",
+    )
+    pick: Pick = param(
+        "matching",
+        doc="matching: the cheapest complete assignment of the open slots (weighted bipartite "
+        "matching; the paper's results need it); greedy: per service, cheapest first",
+    )
+    acceptance: Acceptance = param(
+        "atomic",
+        doc="atomic: a task gains its whole bundle or nothing (robots reserve, the task commits "
+        "or cancels); per-service: each service agent's acceptance stands on its own",
+    )
+    listing: Listing = param(
+        "full",
+        doc="full: each listing carries all of the service agent's robots (the paper's O(n) "
+        "messages); prefix: only the task's size worth of cheapest robots (same bids, less "
+        "traffic)",
+    )
+    tie_break: TieBreak = param(
+        "index",
+        doc="order among bids of equal surplus: index (task index) or random (seeded lottery)",
+    )
+    end: End = param(
+        "quiet",
+        doc="quiet: stop at the first round with no bid and no withdrawal; no-bids: at the "
+        "first round with no bid",
+    )
+    max_auction_rounds: int | None = param(
+        None,
+        ge=0,
+        le=ROUND_LIMIT,
+        doc="auction-round cap; None: the proven bound 2 n floor(u_max / eps_inc) + 1 (never "
+        "reached)",
+    )
+    max_rounds: int | None = param(
+        None,
+        ge=1,
+        le=ROUND_LIMIT,
+        doc="engine-round cap (registration included); None: no cap beyond the auction's",
+    )
+    trace: bool = param(
+        False,
+        doc="record every round's requests, bids, decisions and hires in extras['trace']",
+    )
+    rebid: Rebid = param(
+        "double",
+        doc="how a task bids after a member is hired away, on an unreliable network with "
+        "recovery != none: double (default: a jump bid, each robot's salary plus twice the "
+        "larger of the task's last step and the raise its rival paid, so the step doubles along "
+        "a chain of robberies and the bidding war a crash starts, when the survivors cannot "
+        "staff every task, ends in O(log(u / eps_inc)) hires instead of O(n u / eps_inc)); "
+        "threshold (the published bid, exactly the threshold); the perfect network always bids "
+        "the threshold",
+    )
+    transport: Transport = transport_param()
 
     def eps_for(self, problem: Problem) -> float:
         """The wage increase on ``problem``: ``eps_inc``, or ``1/n`` when it is None."""
@@ -397,7 +377,12 @@ class RachnaParams:
 class RachnaDtParams(RachnaParams):
     """Parameters of ``rachna-dt``: those of :class:`RachnaParams`, ``eps_inc`` = 1/n."""
 
-    eps_inc: float | None = field(default=None, metadata={"doc": _DOC_EPS})
+    eps_inc: float | None = param(
+        None,
+        gt=0,
+        doc="wage increase per robot per accepted bid, with 2 n floor(u_max / eps_inc) + 1 <= "
+        "2**53 (checked per problem); None (default here): 1/n (n robots)",
+    )
 
 
 # ---------------------------------------------------------------------------- trace records
@@ -794,7 +779,7 @@ class Auction(RunState[RachnaParams]):
             service=service,
             robot_task=self.r_task,
             robot_service=self.r_service,
-            tries=roll_call_tries(p.recovery, p.retries),
+            tries=p.tries(),
             wait=p.timeout,
             cap=p.max_rounds,
             schedule="at-once",

@@ -16,7 +16,12 @@ robots that are up (see each algorithm's docstring for its own timeouts):
     that answer.
 ``retransmit``
     as ``timeout``, and what was lost is sent again: the roll call polls silent members up to
-    ``retries`` times (and each algorithm re-sends the state its partners need).
+    ``roll_call_tries`` times (and each algorithm re-sends the state its partners need).
+
+The three knobs are one parameters class, :class:`RecoveryParams`, that the auctions' own
+parameters derive from. ``roll_call_tries`` counts the roll call's polls; it is not the
+reliable layer's ``retries`` (resends of one message, e.g. ``service-flow``'s), and a user who
+asks an auction for ``retries`` is pointed to it.
 
 On the perfect network no phase waits (the engine is idle after every delivery), no partner is
 ever silent and the roll call is skipped, so every policy gives exactly the published result.
@@ -33,11 +38,12 @@ is in flight, at most ``B`` rounds).
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Literal, get_args
+from typing import ClassVar, Literal, get_args
 
 import numpy as np
 from numpy.typing import NDArray
 
+from coalform.algorithms.params import Params, param
 from coalform.allocation import UNASSIGNED
 from coalform.network.batch import Inbox, concat_batches
 from coalform.network.engine import Batch, Engine
@@ -47,12 +53,11 @@ __all__ = [
     "RECOVERIES",
     "ROLL_CALL_SCHEDULES",
     "Recovery",
+    "RecoveryParams",
     "RollCall",
     "RollCallSchedule",
-    "check_recovery",
     "gather",
     "roll_call",
-    "roll_call_tries",
 ]
 
 Recovery = Literal["none", "timeout", "retransmit"]
@@ -66,25 +71,46 @@ ROLL_CALL_SCHEDULES: tuple[str, ...] = get_args(RollCallSchedule)
 _I64 = np.int64
 
 
-def check_recovery(recovery: str, timeout: int, retries: int) -> None:
-    """Raise :class:`ValueError` for a recovery policy or bound out of range."""
-    if recovery not in RECOVERIES:
-        raise ValueError(f"recovery must be one of {', '.join(RECOVERIES)}, got {recovery!r}")
-    for name, value in (("timeout", timeout), ("retries", retries)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+@dataclass(frozen=True)
+class RecoveryParams(Params):
+    """The auctions' recovery knobs (``sda*``, ``rachna*``): the policy, how long a phase
+    waits, and the roll call's polls; each algorithm's docstring says what its phases do."""
 
+    suggest: ClassVar[dict[str, str]] = {"retries": "roll_call_tries"}
 
-def roll_call_tries(recovery: str, retries: int) -> int:
-    """How many polls a :func:`roll_call` makes under ``recovery``: ``retries`` when lost polls
-    are sent again (``retransmit``), else one.
+    recovery: Recovery = param(
+        "retransmit",
+        doc="what the auction does about lost, late and silent messages: retransmit (default: "
+        "phases wait up to `timeout` rounds for late replies, a partner silent to `timeout` "
+        "attempts in a row is presumed gone, and on an unreliable network the run ends with a "
+        "roll call of up to `roll_call_tries` polls per member), timeout (the same "
+        "with a single poll), none (the published auction: nothing; a crashed robot stays in "
+        "the allocation)",
+    )
+    timeout: int = param(
+        3,
+        ge=1,
+        doc="engine rounds a phase waits for late replies, and unanswered attempts (bids, "
+        "offers, quiet auction rounds) before a silent partner is presumed gone",
+    )
+    roll_call_tries: int = param(
+        3,
+        ge=1,
+        doc="recovery=retransmit: tries of the final roll call, each a poll of every member "
+        "still silent (sda, one after another) or a copy of every poll (rachna, all at once); "
+        "timeout: one",
+    )
 
-    Examples
-    --------
-    >>> roll_call_tries("retransmit", 3), roll_call_tries("timeout", 3)
-    (3, 1)
-    """
-    return retries if recovery == "retransmit" else 1
+    def tries(self) -> int:
+        """The ``tries`` of the final :func:`roll_call` under ``recovery``: ``roll_call_tries``
+        when lost polls are sent again (``retransmit``), else one.
+
+        Examples
+        --------
+        >>> RecoveryParams().tries(), RecoveryParams(recovery="timeout").tries()
+        (3, 1)
+        """
+        return self.roll_call_tries if self.recovery == "retransmit" else 1
 
 
 def gather(engine: Engine, wait: int) -> Inbox:

@@ -12,8 +12,8 @@ import logging
 import math
 import time
 from abc import abstractmethod
-from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar
+from dataclasses import dataclass
+from typing import Any, Literal, TypeVar, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,15 +26,9 @@ from coalform.algorithms.bundles import (
     matching_bundle,
     staffing_roles,
 )
-from coalform.algorithms.recovery import (
-    Recovery,
-    check_recovery,
-    gather,
-    roll_call,
-    roll_call_tries,
-)
-from coalform.algorithms.transport import DOC as TRANSPORT_DOC
-from coalform.algorithms.transport import Transport, check_transport, over
+from coalform.algorithms.params import param
+from coalform.algorithms.recovery import RecoveryParams, gather, roll_call
+from coalform.algorithms.transport import Transport, over, transport_param
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine, Inbox
@@ -51,11 +45,11 @@ _R, _T, _S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
 TieBreak = Literal["fewest-services", "random", "least-contended", "lowest-id"]
 EndRule = Literal["exhausted", "at-floor"]
 CoalitionBids = Literal["bundle", "evaluated"]
-COALITION_BIDS: tuple[str, ...] = ("bundle", "evaluated")
+COALITION_BIDS: tuple[str, ...] = get_args(CoalitionBids)
 """What an ``sda-sco`` task agent sends about the coalitions it enumerates (``coalition_bids``)."""
-END_RULES: tuple[str, ...] = ("exhausted", "at-floor")
+END_RULES: tuple[str, ...] = get_args(EndRule)
 """How the auction ends at its floor salary (see the ``end`` parameter)."""
-TIE_BREAKS: tuple[str, ...] = ("fewest-services", "random", "least-contended", "lowest-id")
+TIE_BREAKS: tuple[str, ...] = get_args(TieBreak)
 """The tie-break policies that decide *which* robots a task takes among equally cheap bundles."""
 
 MAX_SERVICE_TYPES = 32
@@ -217,108 +211,68 @@ _ENGINE_ROUNDS_PER_AUCTION_ROUND = 4
 
 
 # ---------------------------------------------------------------------------- parameters
-_DOC_EPS = "salary decrement per round, finite and > 0 (the paper: 1)"
-_DOC_TIE = (
-    "which robots a task takes among equally cheap bundles (every task ranks robots and takes "
-    "the staffable bundle of least total rank): fewest-services (fewer services first, then the "
-    "task's own random order), random (the task's own random order), least-contended (lowest sum "
-    "of demand/supply over the robot's services, then fewer services, then random), lowest-id "
-    "(lowest robot index)"
-)
-_DOC_ZERO = "hold a last round at salary 0, where every task can afford any bundle"
-_DOC_END = (
-    "how the auction ends at its floor salary (0, or the last positive salary with "
-    "bid_at_zero=false): exhausted (default; further sub-rounds at the floor, every task "
-    "re-planning from the unsold robots, until no task bids) or at-floor (after one round at the "
-    "floor, the rule before issue 11)"
-)
-_DOC_MAX_ROUNDS = (
-    "safety cap on engine rounds, an integer >= 6 (strict; a bundle is bought whole or not at "
-    "all; parameters "
-    "whose descent to the floor needs more are refused before the run)"
-)
-_DOC_TRACE = "record every round (price, bids, purchases) in RunResult.extras['trace']"
-_DOC_COAL_BIDS = (
-    "what a task agent sends about the coalitions it enumerates: bundle (default; only its "
-    "chosen bundle, as purchase requests, the paper's O((m+n)|S|) per round) or evaluated (also "
-    "every coalition it evaluated, one sda.coalition message each, every round it is active; a "
-    "model of the paper's measured SDA_SCO communication, docs/sda.md)"
-)
-_DOC_RECOVERY = (
-    "what the auction does about lost, late and silent messages: retransmit (default: phases "
-    "wait up to `timeout` rounds for late replies, a task presumes a robot gone after `timeout` "
-    "unanswered bids on it, and on an unreliable network the run ends with a roll call that "
-    "polls silent members up to `retries` times), timeout (the same with a single poll), none "
-    "(the published auction: nothing; a crashed robot stays in the allocation)"
-)
-_DOC_TIMEOUT = (
-    "engine rounds a phase waits for late replies, and unanswered bids before a task presumes "
-    "a robot gone; an integer >= 1"
-)
-_DOC_RETRIES = "roll call polls of a silent member with recovery=retransmit; an integer >= 1"
-_DOC_MAX_COAL = (
-    "safety valve: coalitions examined per search at most, an integer >= 1 (None: all; with a "
-    "cap the search is no longer exact)"
-)
+_MIN_ENGINE_ROUNDS = _SETUP_ENGINE_ROUNDS + _ENGINE_ROUNDS_PER_AUCTION_ROUND
+"""The fewest engine rounds any run takes: setup and one auction round."""
 
 
 @dataclass(frozen=True)
-class SdaParams:
-    """Parameters of ``sda-m`` (and the ones ``sda-sco`` shares).
+class SdaParams(RecoveryParams):
+    """Parameters of ``sda-m`` (and the ones ``sda-sco`` shares), with the auctions' recovery
+    knobs (:class:`~coalform.algorithms.recovery.RecoveryParams`).
 
-    Ranges: ``eps_dec`` finite and > 0; ``max_rounds`` an integer >= 6 (setup and one
-    auction round). :meth:`SdaM.check_params` also refuses an ``eps_dec`` whose descent from
+    :meth:`SdaM.check_params` also refuses an ``eps_dec`` whose descent from
     ``u_max + eps_dec`` to the floor salary needs more engine rounds than ``max_rounds``.
     """
 
-    eps_dec: float = field(default=1.0, metadata={"doc": _DOC_EPS})
-    tie_break: TieBreak = field(default="fewest-services", metadata={"doc": _DOC_TIE})
-    bid_at_zero: bool = field(default=True, metadata={"doc": _DOC_ZERO})
-    end: EndRule = field(default="exhausted", metadata={"doc": _DOC_END})
-    max_rounds: int = field(default=1_000_000, metadata={"doc": _DOC_MAX_ROUNDS})
-    trace: bool = field(default=False, metadata={"doc": _DOC_TRACE})
-    recovery: Recovery = field(default="retransmit", metadata={"doc": _DOC_RECOVERY})
-    timeout: int = field(default=3, metadata={"doc": _DOC_TIMEOUT})
-    retries: int = field(default=3, metadata={"doc": _DOC_RETRIES})
-    transport: Transport = field(default="raw", metadata={"doc": TRANSPORT_DOC})
-
-    def __post_init__(self) -> None:
-        check_recovery(self.recovery, self.timeout, self.retries)
-        eps = self.eps_dec
-        check_transport(self.transport)
-        if isinstance(eps, bool) or not (
-            isinstance(eps, int | float) and math.isfinite(eps) and eps > 0
-        ):
-            raise ValueError(f"eps_dec must be a finite number > 0, got {eps!r}")
-        if self.tie_break not in TIE_BREAKS:
-            raise ValueError(
-                f"tie_break must be one of {', '.join(TIE_BREAKS)}, got {self.tie_break!r}"
-            )
-        if self.end not in END_RULES:
-            raise ValueError(f"end must be one of {', '.join(END_RULES)}, got {self.end!r}")
-        floor = _SETUP_ENGINE_ROUNDS + _ENGINE_ROUNDS_PER_AUCTION_ROUND
-        if isinstance(self.max_rounds, bool) or not isinstance(self.max_rounds, int):
-            raise ValueError(f"max_rounds must be an integer, got {self.max_rounds!r}")
-        if self.max_rounds < floor:
-            raise ValueError(f"max_rounds must be >= {floor}, got {self.max_rounds}")
+    eps_dec: float = param(1.0, gt=0, doc="salary decrement per round (the paper: 1)")
+    tie_break: TieBreak = param(
+        "fewest-services",
+        doc="which robots a task takes among equally cheap bundles (every task ranks robots "
+        "and takes the staffable bundle of least total rank): fewest-services (fewer services "
+        "first, then the task's own random order), random (the task's own random order), "
+        "least-contended (lowest sum of demand/supply over the robot's services, then fewer "
+        "services, then random), lowest-id (lowest robot index)",
+    )
+    bid_at_zero: bool = param(
+        True, doc="hold a last round at salary 0, where every task can afford any bundle"
+    )
+    end: EndRule = param(
+        "exhausted",
+        doc="how the auction ends at its floor salary (0, or the last positive salary with "
+        "bid_at_zero=false): exhausted (default; further sub-rounds at the floor, every task "
+        "re-planning from the unsold robots, until no task bids) or at-floor (after one round "
+        "at the floor)",
+    )
+    max_rounds: int = param(
+        1_000_000,
+        ge=_MIN_ENGINE_ROUNDS,
+        doc="safety cap on engine rounds (strict; a bundle is bought whole or not at all; "
+        "parameters whose descent to the floor needs more are refused before the run)",
+    )
+    trace: bool = param(
+        False, doc="record every round (price, bids, purchases) in RunResult.extras['trace']"
+    )
+    transport: Transport = transport_param()
 
 
 @dataclass(frozen=True)
 class SdaScoParams(SdaParams):
     """Parameters of ``sda-sco``: those of ``sda-m`` and the enumeration's safety valve."""
 
-    max_coalitions: int | None = field(default=None, metadata={"doc": _DOC_MAX_COAL})
-    coalition_bids: CoalitionBids = field(default="bundle", metadata={"doc": _DOC_COAL_BIDS})
-
-    def __post_init__(self) -> None:
-        super().__post_init__()
-        if self.coalition_bids not in COALITION_BIDS:
-            raise ValueError(
-                f"coalition_bids must be one of {', '.join(COALITION_BIDS)}, "
-                f"got {self.coalition_bids!r}"
-            )
-        if self.max_coalitions is not None and self.max_coalitions < 1:
-            raise ValueError(f"max_coalitions must be >= 1, got {self.max_coalitions}")
+    max_coalitions: int | None = param(
+        None,
+        ge=1,
+        doc="safety valve: coalitions examined per search at most (None: all; with a cap the "
+        "search is no longer exact)",
+    )
+    coalition_bids: CoalitionBids = param(
+        "bundle",
+        doc="what a task agent sends about the coalitions it enumerates: bundle (default; only "
+        "its chosen bundle, as purchase requests, the paper's O((m+n)|S|) per round) or "
+        "evaluated (also every coalition it evaluated, one sda.coalition message each, every "
+        "round it is active; a model of the paper's measured SDA_SCO communication, "
+        "docs/sda.md)",
+    )
 
 
 def descent_rounds(u_max: float, eps_dec: float, *, bid_at_zero: bool = True) -> int:
@@ -845,7 +799,7 @@ class _SdaRun(RunState[SdaParams]):
             service=service,
             robot_task=self.r_task,
             robot_service=self.r_service,
-            tries=roll_call_tries(p.recovery, p.retries),
+            tries=p.tries(),
             wait=p.timeout,
             cap=p.max_rounds,
         )
@@ -1193,12 +1147,12 @@ _DOCSTRING_COMMON = """
     (presumed gone: lost requests, or its home agent down); at the floor the end rule reads the
     bids that arrived (a crashed task agent's never do); a late purchase of an already sold
     robot is refused; and on an unreliable network the run ends with a roll call: every task
-    agent polls the robots it bought (up to ``retries`` times; ``timeout``: once) and keeps its
-    bundle only if all answer. Agents are not re-hosted: a crashed task agent's task is lost, a
-    crashed service agent's robots cannot be sold. ``extras['tasks_lost_to_crash']`` lists the
-    bought tasks the roll call found short, ``robots_timed_out`` and ``roll_call_polls`` count
-    the rest. On the perfect network nothing of this fires: every policy gives the published
-    result.
+    agent polls the robots it bought (up to ``roll_call_tries`` times; ``timeout``: once) and
+    keeps its bundle only if all answer. Agents are not re-hosted: a crashed task agent's task
+    is lost, a crashed service agent's robots cannot be sold. ``extras['tasks_lost_to_crash']``
+    lists the bought tasks the roll call found short, ``robots_timed_out`` and
+    ``roll_call_polls`` count the rest. On the perfect network nothing of this fires: every
+    policy gives the published result.
 
     Auction rounds are at most ``ceil(u_max / eps_dec) + 1`` plus the floor sub-rounds; each
     takes at least 4 engine rounds (``extras['auction_rounds']`` has the auction's own count).

@@ -49,39 +49,66 @@ from typing import Any, Literal, get_args
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from coalform.algorithms.params import param
+from coalform.errors import InvalidParameterError
 from coalform.network.batch import Batch, Inbox, SharedItems, concat_batches
 from coalform.network.engine import CommStats, Engine
 from coalform.network.message import AgentKind, MessageType, message_type
 from coalform.network.reliable import ReliableSpec, ReliableTransport, stamped
 from coalform.network.topology import Topology
 
-__all__ = ["SPEC", "TRANSPORTS", "ReliableEngine", "Transport", "check_transport", "over"]
+__all__ = [
+    "SPEC",
+    "TRANSPORTS",
+    "ReliableEngine",
+    "Transport",
+    "check_transport",
+    "over",
+    "transport_param",
+]
 
 Transport = Literal["raw", "reliable"]
 """The transports of the paper's algorithms (see the module docstring)."""
 TRANSPORTS: tuple[str, ...] = get_args(Transport)
 
-DOC = (
-    "raw (default): the published protocol on the bare channel; reliable: the same messages "
-    "over the network's reliable-delivery layer (acknowledged, retransmitted, deduplicated; "
-    "custody on multi-hop networks), so a lost message only delays"
-)
-"""The parameter's documentation line (``metadata={"doc": DOC}``)."""
+
+def transport_param() -> Transport:
+    """The ``transport`` field of the paper's algorithms' parameters (``raw`` by default).
+
+    Examples
+    --------
+    >>> import dataclasses
+    >>> @dataclasses.dataclass(frozen=True)
+    ... class Demo:
+    ...     transport: Transport = transport_param()
+    >>> dataclasses.fields(Demo)[0].metadata["doc"].split(":")[0]
+    'raw (default)'
+    """
+    return param(
+        "raw",
+        doc="raw (default): the published protocol on the bare channel; reliable: the same "
+        "messages over the network's reliable-delivery layer (acknowledged, retransmitted, "
+        "deduplicated; custody on multi-hop networks), so a lost message only delays",
+    )
 
 
 def check_transport(transport: str) -> None:
-    """Raise :class:`ValueError` unless ``transport`` is one of :data:`TRANSPORTS`.
+    """Raise :class:`~coalform.errors.InvalidParameterError` unless ``transport`` is one of
+    :data:`TRANSPORTS`.
 
     Examples
     --------
     >>> check_transport("reliable")
-    >>> check_transport("tcp")
+    >>> check_transport("tcp")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    ValueError: transport must be one of raw, reliable, got 'tcp'
+    coalform.errors.InvalidParameterError: parameter transport: must be one of raw, reliable, ...
     """
     if transport not in TRANSPORTS:
-        raise ValueError(f"transport must be one of {', '.join(TRANSPORTS)}, got {transport!r}")
+        reason = f"must be one of {', '.join(TRANSPORTS)}, got {transport!r}"
+        raise InvalidParameterError(
+            f"parameter transport: {reason}", param="transport", value=transport, reason=reason
+        )
 
 
 SPEC = ReliableSpec(retries=10)

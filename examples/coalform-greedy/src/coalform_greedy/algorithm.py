@@ -22,7 +22,7 @@ complete tasks keep robots.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -35,11 +35,12 @@ from coalform.algorithms import (
     Batch,
     Engine,
     Inbox,
-    InvalidParameterError,
+    Params,
     Problem,
     RunResult,
     RunState,
     message_type,
+    param,
     rank_within_runs,
 )
 
@@ -76,26 +77,17 @@ RELEASE = message_type(
 
 
 @dataclass(frozen=True)
-class GreedyClaimParams:
-    """Parameters of ``greedy-claim``."""
+class GreedyClaimParams(Params):
+    """Parameters of ``greedy-claim``: bounds and docs are declared, the template checks them."""
 
-    order: Literal["value", "index"] = field(
-        default="value",
-        metadata={
-            "doc": "how a robot ranks the tasks it can help: 'value' highest utility per "
-            "required robot first (ties at random), 'index' lowest task index first"
-        },
+    order: Literal["value", "index"] = param(
+        "value",
+        doc="how a robot ranks the tasks it can help: 'value' highest utility per required "
+        "robot first (ties at random), 'index' lowest task index first",
     )
-    max_rounds: int = field(
-        default=10_000,
-        metadata={"doc": "round cap (engine rounds, at least 2); reaching it sets round_cap_hit"},
+    max_rounds: int = param(
+        10_000, ge=2, doc="round cap (engine rounds); reaching it sets round_cap_hit"
     )
-
-    def __post_init__(self) -> None:
-        if self.order not in ("value", "index"):
-            raise InvalidParameterError(f"order must be value or index, got {self.order!r}")
-        if isinstance(self.max_rounds, bool) or self.max_rounds < 2:
-            raise InvalidParameterError(f"max_rounds must be >= 2, got {self.max_rounds}")
 
 
 class _GreedyClaimRun(RunState[GreedyClaimParams]):

@@ -6,7 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from coalform.errors import InvalidParameterError
+from coalform.algorithms.params import Params
 from coalform.network.reliable import ReliableSpec
 
 __all__ = ["ServiceFlowParams"]
@@ -19,14 +19,16 @@ READMIT_ROUNDS = 5  # candidate, readmit, reinstate, recall, join
 
 
 @dataclass(frozen=True)
-class ServiceFlowParams:
-    """Parameters of ``service-flow``."""
+class ServiceFlowParams(Params):
+    """Parameters of ``service-flow``; ``retries`` counts resends of one message (the reliable
+    layer's), not the auctions' roll-call tries."""
 
     max_rounds: int = field(
         default=100_000,
         metadata={
+            "ge": SETUP_ROUNDS + FINISH_ROUNDS,
             "doc": "safety round cap (engine rounds); at the cap the services staff what they "
-            "hold, incomplete tasks release their robots, and round_cap_hit is reported"
+            "hold, incomplete tasks release their robots, and round_cap_hit is reported",
         },
     )
     initial: Literal["demand", "uniform"] = field(
@@ -51,15 +53,17 @@ class ServiceFlowParams:
     select_nodes: int = field(
         default=20_000,
         metadata={
+            "ge": 1,
             "doc": "drop=exact: branch-and-bound nodes the leader's integer program may explore "
-            "(a deterministic budget); past it the best selection found is used"
+            "(a deterministic budget); past it the best selection found is used",
         },
     )
     select_time: float = field(
         default=60.0,
         metadata={
+            "gt": 0,
             "doc": "drop=exact: wall-clock seconds the leader's integer program may take, a "
-            "safety net behind select_nodes (the only limit that depends on the machine)"
+            "safety net behind select_nodes (the only limit that depends on the machine)",
         },
     )
 
@@ -92,18 +96,25 @@ class ServiceFlowParams:
     )
     rto: int = field(
         default=4,
-        metadata={"doc": "recovery: rounds a sender waits for an acknowledgement before resending"},
+        metadata={
+            "ge": 1,
+            "doc": "recovery: rounds a sender waits for an acknowledgement before resending",
+        },
     )
     retries: int = field(
         default=40,
         metadata={
+            "ge": 0,
             "doc": "recovery=retransmit: resends of an unacknowledged message before its "
-            "receiver is declared failed"
+            "receiver is declared failed",
         },
     )
     repeats: int = field(
         default=3,
-        metadata={"doc": "recovery: rounds in which each broadcast (open, recall) is repeated"},
+        metadata={
+            "ge": 1,
+            "doc": "recovery: rounds in which each broadcast (open, recall) is repeated",
+        },
     )
     transport: Literal["auto", "custody", "end-to-end"] = field(
         default="auto",
@@ -118,26 +129,11 @@ class ServiceFlowParams:
     hop_retries: int = field(
         default=3,
         metadata={
+            "ge": 0,
             "doc": "transport=custody: resends per radio hop before the hop gives the message "
-            "up (3: IEEE 802.15.4's macMaxFrameRetries)"
+            "up (3: IEEE 802.15.4's macMaxFrameRetries)",
         },
     )
-
-    def __post_init__(self) -> None:
-        for name in ("rto", "repeats"):
-            if getattr(self, name) < 1:
-                raise InvalidParameterError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.retries < 0:
-            raise InvalidParameterError(f"retries must be >= 0, got {self.retries}")
-        if self.hop_retries < 0:
-            raise InvalidParameterError(f"hop_retries must be >= 0, got {self.hop_retries}")
-        if self.select_nodes < 1:
-            raise InvalidParameterError(f"select_nodes must be >= 1, got {self.select_nodes}")
-        if not self.select_time > 0:
-            raise InvalidParameterError(f"select_time must be > 0, got {self.select_time}")
-        floor = SETUP_ROUNDS + FINISH_ROUNDS
-        if self.max_rounds < floor:
-            raise InvalidParameterError(f"max_rounds must be >= {floor}, got {self.max_rounds}")
 
     def reliable_spec(self) -> ReliableSpec:
         """The reliable layer's settings for the fault-tolerant protocol: ``recovery=timeout``
