@@ -284,3 +284,34 @@ def test_solve_with_a_bad_parameter_exits_2_with_a_clear_message(tmp_path: Path)
         assert result.exit_code == 2, (args, result.stderr)
         assert fragment in result.stderr and "Traceback" not in result.stderr, result.stderr
         assert result.stdout == ""
+
+
+def test_a_grid_file_refuses_a_parameter_the_same_way(tmp_path: Path) -> None:
+    from coalform.errors import InvalidGridError
+    from coalform.experiments.grid_toml import parse_grid
+
+    text = """
+name = "t"
+instances = 1
+robots = [10]
+percent_tasks = [50]
+compositions = [[1, 1]]
+time_limit = "10s"
+[[algorithms]]
+name = "rachna"
+params = { retries = 2 }
+[[algorithms]]
+name = "sda-m"
+params = { roll_call_tries = 0 }
+[[algorithms]]
+name = "grape"
+params = { timeout = 4 }
+"""
+    with pytest.raises(InvalidGridError) as info:
+        parse_grid(text, source="t.toml", base_dir=tmp_path)
+    reasons = {i.path: i.reason for i in info.value.issues}
+    assert set(reasons) == {"algorithms[0].params", "algorithms[1].params"}, reasons
+    assert "did you mean 'roll_call_tries'" in reasons["algorithms[0].params"]
+    assert reasons["algorithms[1].params"] == (
+        "sda-m: parameter roll_call_tries: must be >= 1, got 0"
+    )
