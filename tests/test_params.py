@@ -56,6 +56,8 @@ class Knobs(Params):
         ("at_least", True, "must be an integer, got True"),
         ("above", float("nan"), "must be a finite number, got nan"),
         ("above", "1", "must be a number, got '1'"),
+        ("above", 10**400, f"must be a finite number, got {10**400}"),
+        ("at_least", 2**63, f"must be an integer with |x| < 2**63, got {2**63}"),
         ("flag", 1, "must be true or false, got 1"),
         ("pick", 3, "must be a string, got 3"),
         ("cap", 1, "must be >= 2, got 1"),

@@ -25,7 +25,7 @@ import difflib
 import math
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar, TypeVar
 
@@ -228,6 +228,80 @@ def _error(owner: str, name: str, value: Any, reason: str) -> InvalidParameterEr
     )
 
 
+def _fast_type(hint: Any) -> Callable[[Any], bool] | None:
+    """A quick test that accepts the common values of ``hint`` (exact built-in types); None
+    when there is none. A value it does not accept goes through :func:`_type_reason`."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        arms = [a for a in typing.get_args(hint) if a is not type(None)]
+        inner = _fast_type(arms[0]) if len(arms) == 1 else None
+        if inner is None:
+            return None
+        return lambda v: v is None or inner(v)
+    if origin is typing.Literal:
+        allowed = typing.get_args(hint)
+        if not all(type(a) is str for a in allowed):
+            return None
+        names = frozenset(allowed)
+        return lambda v: type(v) is str and v in names
+    if hint is int:
+        return lambda v: type(v) is int and -_INT64 < v < _INT64
+    if hint is float:
+        return lambda v: (
+            (type(v) is float and math.isfinite(v)) or (type(v) is int and -_INT64 < v < _INT64)
+        )
+    if hint in (bool, str):
+        return lambda v: type(v) is hint
+    return None
+
+
+def _fast_bounds(meta: Mapping[str, Any]) -> Callable[[Any], bool]:
+    """A quick test of the numeric bounds and choices (for a value of the right type)."""
+    lo, lo_open = (meta["gt"], True) if meta.get("gt") is not None else (meta.get("ge"), False)
+    hi, hi_open = (meta["lt"], True) if meta.get("lt") is not None else (meta.get("le"), False)
+    choices = meta.get("choices")
+    if choices is not None:
+        return lambda v: v is None or any(_same(v, c) for c in choices)
+    if lo is None and hi is None:
+        return lambda v: True
+    if meta.get("ge") is not None and meta.get("gt") is not None:  # both: the slow path
+        return lambda v: False
+    if meta.get("le") is not None and meta.get("lt") is not None:
+        return lambda v: False
+
+    def inside(v: Any) -> bool:
+        if v is None:
+            return True
+        if lo is not None and not (v > lo if lo_open else v >= lo):
+            return False
+        return hi is None or (v < hi if hi_open else v <= hi)
+
+    return inside
+
+
+_Rule = tuple[str, Callable[[Any], bool], Any, Mapping[str, Any]]
+_RULES: dict[type, tuple[_Rule, ...]] = {}
+
+
+def _rules(cls: type) -> tuple[_Rule, ...]:
+    """Per field of ``cls``: its name, a quick acceptance test, its hint and its metadata
+    (built once per class: checking the parameters is on every algorithm's construction)."""
+    rules = _RULES.get(cls)
+    if rules is None:
+        hints = _hints(cls)
+        built = []
+        for f in _fields(cls):
+            fast_type = _fast_type(hints[f.name])
+            fast_bounds = _fast_bounds(f.metadata)
+            if fast_type is None:
+                accept: Callable[[Any], bool] = lambda v: False  # noqa: E731
+            else:
+                accept = (lambda t, b: lambda v: t(v) and b(v))(fast_type, fast_bounds)
+            built.append((f.name, accept, hints[f.name], f.metadata))
+        rules = _RULES[cls] = tuple(built)
+    return rules
+
+
 def check_params(params: Any, *, owner: str | None = None) -> None:
     """Check every field of the dataclass instance ``params`` against its type and metadata.
 
@@ -238,13 +312,13 @@ def check_params(params: Any, *, owner: str | None = None) -> None:
         class's name), the field, the value and what it must be.
     """
     cls = type(params)
-    who = owner or cls.__qualname__
-    hints = _hints(cls)
-    for f in _fields(cls):
-        value = getattr(params, f.name)
-        reason = _type_reason(value, hints[f.name]) or _bound_reason(value, f.metadata)
+    for name, accept, hint, meta in _rules(cls):
+        value = getattr(params, name)
+        if accept(value):
+            continue
+        reason = _type_reason(value, hint) or _bound_reason(value, meta)
         if reason is not None:
-            raise _error(who, f.name, value, reason)
+            raise _error(owner or cls.__qualname__, name, value, reason)
 
 
 def _unknown(cls: type, key: str, owner: str) -> InvalidParameterError:
