@@ -157,7 +157,7 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("coalform.outcome", "coalform.seeding", "coalform.limits", "coalform.stability"),
     ("coalform.allocation",),
     ("coalform.problem",),
-    ("coalform.output",),
+    ("coalform.output", "coalform.readonly"),
     ("coalform.arrays", "coalform.errors", "coalform.console"),
 )
 

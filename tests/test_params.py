@@ -256,7 +256,9 @@ def test_no_doc_constants_remain_apart_from_their_fields() -> None:
     assert not found, found
 
 
-@pytest.mark.parametrize("name", available())
+@pytest.mark.parametrize(
+    "name", [n for n in available() if get(n).__module__.startswith("coalform.")]
+)
 def test_every_builtin_parameter_is_documented_and_described(name: str) -> None:
     described = get(name).describe()["params"]
     assert described

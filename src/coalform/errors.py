@@ -13,6 +13,7 @@ __all__ = [
     "AlgorithmError",
     "CoalformError",
     "ConformanceError",
+    "DatabaseError",
     "InvalidAllocationError",
     "InvalidGridError",
     "InvalidParameterError",
@@ -66,6 +67,10 @@ class InvalidAllocationError(_IssuesError):
 
 class InvalidGridError(_IssuesError):
     """An experiment grid (TOML) is malformed."""
+
+
+class DatabaseError(CoalformError):
+    """A database file cannot be read (missing, not SQLite, unreadable, another schema)."""
 
 
 class InvalidParameterError(CoalformError, ValueError):

@@ -26,25 +26,28 @@ def has_missions(db: str | os.PathLike[str]) -> bool:
     import sqlite3
 
     from coalform.dynamics.sweep import load_missions
+    from coalform.errors import DatabaseError
 
     try:
         return bool(len(load_missions(db)))
-    except sqlite3.Error:  # not a database: the report's own loader says so
+    except (sqlite3.Error, DatabaseError):  # not a database: the report's own loader says so
         return False
 
 
 def missions_only(db: str | os.PathLike[str]) -> bool:
     """Whether ``db`` holds dynamic missions and no trial of the experiment store."""
-    import sqlite3
 
     if not has_missions(db):
         return False
-    con = sqlite3.connect(f"file:{Path(db)}?mode=ro", uri=True)
+    from coalform.errors import DatabaseError
+    from coalform.readonly import close_readonly, open_readonly
+
+    con = open_readonly(Path(db), error=DatabaseError)
     try:
         named = con.execute("SELECT name FROM sqlite_master WHERE name='trials'").fetchone()
         return named is None or con.execute("SELECT COUNT(*) FROM trials").fetchone()[0] == 0
     finally:
-        con.close()
+        close_readonly(con)
 
 
 def _save(fig: Any) -> tuple[bytes, str]:

@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-from coalform.errors import InvalidGridError, Issue
+from coalform.errors import DatabaseError, InvalidGridError, Issue
+from coalform.readonly import close_readonly, open_readonly
 from coalform.seeding import derive_seed
 
 __all__ = [
@@ -417,7 +418,7 @@ def load_missions(db: str | os.PathLike[str]) -> Any:
     path = Path(db)
     if not path.is_file():
         return pd.DataFrame(columns=list(MISSION_COLUMNS))
-    con = sqlite3.connect(f"file:{path}?mode=ro", uri=True)
+    con = open_readonly(path, error=DatabaseError)
     try:
         have = con.execute(
             "SELECT name FROM sqlite_master WHERE type='table' AND name='missions'"
@@ -426,7 +427,7 @@ def load_missions(db: str | os.PathLike[str]) -> Any:
             return pd.DataFrame(columns=list(MISSION_COLUMNS))
         return pd.read_sql_query("SELECT * FROM missions", con)
     finally:
-        con.close()
+        close_readonly(con)
 
 
 def export_missions(db: str | os.PathLike[str], path: str | os.PathLike[str]) -> int:

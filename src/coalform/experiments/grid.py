@@ -256,6 +256,7 @@ class Trial:
 
         Examples
         --------
+        >>> from coalform.experiments.grid_toml import load_grid
         >>> t = next(t for t in load_grid("robustness").trials() if t.failures != "none")
         >>> s = t.scenario()
         >>> (str(s.network.failures), s.seed == t.run_seed, s.to_columns()["topology_seed"]

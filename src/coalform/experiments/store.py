@@ -26,17 +26,16 @@ from __future__ import annotations
 import json
 import os
 import sqlite3
-import stat
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-from urllib.parse import quote
 
-from coalform.errors import CoalformError
+from coalform.errors import DatabaseError
 from coalform.outcome import RESULT_COLUMNS
 from coalform.output import open_output
+from coalform.readonly import close_readonly, open_readonly
 from coalform.scenario import SCENARIO_COLUMNS
 
 if TYPE_CHECKING:
@@ -132,7 +131,7 @@ _NAMES = tuple(name for name, _ in COLUMNS)
 _QUOTED = ", ".join(f'"{n}"' for n in _NAMES)
 
 
-class StoreError(CoalformError):
+class StoreError(DatabaseError):
     """The results database is unusable (not a coalform database, newer schema, locked, ...)."""
 
 
@@ -145,94 +144,6 @@ class _Plan:
     key: str
     spec_hash: str
     algorithm: str
-
-
-def _open_readonly(path: Path) -> sqlite3.Connection:
-    """A read-only connection to an existing SQLite file (see :meth:`ResultStore.open_readonly`)."""
-    try:
-        st = path.stat()
-    except FileNotFoundError:
-        raise StoreError(f"{path}: results database not found") from None
-    except OSError as exc:
-        raise StoreError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if stat.S_ISDIR(st.st_mode):
-        raise StoreError(f"{path}: is a directory, not a results database")
-    if not stat.S_ISREG(st.st_mode):
-        raise StoreError(f"{path}: not a regular file, not a results database")
-    if st.st_size == 0:
-        raise StoreError(f"{path}: an empty file, not a results database")
-    try:
-        with open(path, "rb") as fh:
-            header = fh.read(16)
-    except OSError as exc:
-        raise StoreError(f"{path}: cannot read: {exc.strerror or exc}") from None
-    if header != b"SQLite format 3\x00":
-        raise StoreError(f"{path}: not a results database (not an SQLite file)")
-    folder = path.absolute().parent
-    wal = path.with_name(path.name + "-wal")
-    side_files = any(path.with_name(path.name + suffix).exists() for suffix in ("-wal", "-journal"))
-    writable = os.access(folder, os.W_OK)
-    base = f"file:{quote(str(path.absolute()))}?mode=ro"
-    try:
-        if not side_files or (not writable and not _nonempty(wal)):
-            return _connect_ro(base + "&immutable=1")  # nothing outside the file to read
-        if writable:
-            return _connect_ro(base)
-        # read-only storage, and committed rows may still be in the -wal (a killed run):
-        # SQLite reads them in place when the -shm is there too, else from a private copy
-        try:
-            return _connect_ro(base, probe=True)
-        except sqlite3.Error:
-            return _snapshot(path, wal)
-    except (sqlite3.Error, OSError) as exc:
-        raise StoreError(f"{path}: cannot open the results database: {exc}") from exc
-
-
-def _nonempty(path: Path) -> bool:
-    try:
-        return path.stat().st_size > 0
-    except OSError:
-        return False
-
-
-def _connect_ro(uri: str, *, probe: bool = False) -> sqlite3.Connection:
-    db = sqlite3.connect(uri, uri=True, timeout=60, isolation_level=None)
-    try:
-        db.execute("PRAGMA query_only=1")
-        if probe:
-            db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()
-    except BaseException:
-        db.close()
-        raise
-    return db
-
-
-def _snapshot(path: Path, wal: Path) -> sqlite3.Connection:
-    """A connection to a private copy of the database and its ``-wal`` (in a temporary
-    directory, removed when the store closes, or at exit): SQLite recovers
-    the committed rows of the copied log there, and the original files are only read."""
-    import atexit
-    import shutil
-    import tempfile
-
-    folder = Path(tempfile.mkdtemp(prefix="coalform-ro-"))
-    try:
-        shutil.copyfile(path, folder / "r.db")
-        shutil.copyfile(wal, folder / "r.db-wal")
-        db = sqlite3.connect(str(folder / "r.db"), timeout=60, isolation_level=None)
-        db.execute("SELECT COUNT(*) FROM sqlite_master").fetchone()  # recovers the log
-        db.execute("PRAGMA query_only=1")
-    except BaseException:
-        shutil.rmtree(folder, ignore_errors=True)
-        raise
-    atexit.register(shutil.rmtree, folder, True)
-    _SNAPSHOTS[id(db)] = folder
-    return db
-
-
-_SNAPSHOTS: dict[int, Path] = {}
-"""The private copy of each snapshot connection, by its id (removed by
-:meth:`ResultStore.close`)."""
 
 
 def _same_file(a: Path, b: Path) -> bool:
@@ -264,7 +175,7 @@ class ResultStore:
         self.path = Path(path)
         self.readonly = readonly
         if readonly:
-            self._db = _open_readonly(self.path)
+            self._db = open_readonly(self.path, error=StoreError)
             try:
                 self._verify()
             except sqlite3.DatabaseError as exc:
@@ -384,12 +295,7 @@ class ResultStore:
 
     def close(self) -> None:
         """Close the connection (and remove a private copy of read-only storage's log)."""
-        self._db.close()
-        copy = _SNAPSHOTS.pop(id(self._db), None)
-        if copy is not None:
-            import shutil
-
-            shutil.rmtree(copy, ignore_errors=True)
+        close_readonly(self._db)
 
     def __enter__(self) -> ResultStore:
         return self
