@@ -6,6 +6,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import re
 
 import numpy as np
 import pytest
@@ -449,7 +450,7 @@ channels = ["none"]
 
 @pytest.mark.timeout(120)
 def test_mission_grid_runs_resumes_exports_and_reports(tmp_path) -> None:
-    from coalform.analysis.dynamics_report import missions_only, write_dynamics_page
+    from coalform.analysis.report import report_from_db
     from coalform.dynamics.sweep import (
         export_missions,
         load_mission_grid,
@@ -471,9 +472,14 @@ def test_mission_grid_runs_resumes_exports_and_reports(tmp_path) -> None:
     }  # fmt: skip
     assert (ok["all_valid"] == 1).all()
     assert export_missions(db, tmp_path / "m.csv") == 8
-    assert missions_only(db)
-    page = write_dynamics_page(db, tmp_path / "report")
-    assert page is not None and "Dynamics" in page.read_text()
+    # a database of missions only: index.html with the Dynamics section alone
+    report = report_from_db(db, tmp_path / "report")
+    html = report.index.read_text()
+    assert report.index.name == "index.html"
+    assert re.findall(r'<section id="([\w-]+)">', html) == ["dynamics"]
+    assert re.findall(r'href="#([\w-]+)"', re.findall(r"<nav>(.*?)</nav>", html, re.S)[0]) == [
+        "dynamics"
+    ]
     assert (tmp_path / "report" / "figures" / "dynamics_timeline.png").is_file()
 
 

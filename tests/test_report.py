@@ -251,6 +251,47 @@ def test_each_section_is_a_module_a_partial_and_a_registration(report_dir: Path)
     nav = re.findall(r"<nav>(.*?)</nav>", html, re.S)[0]
     shown = re.findall(r'href="#([\w-]+)"', nav)
     # every section the store has something for, in registration order; the perfect network's
-    # sweep has no Networks section, so neither its partial nor its navigation entry
-    assert shown == [n for n in names if n != "networks"]
+    # sweep has no Networks section and no dynamic missions, so neither partial nor navigation
+    assert shown == [n for n in names if n not in ("networks", "dynamics")]
     assert re.findall(r'<section id="([\w-]+)">', html) == shown
+
+
+_MISSIONS = """
+name = "tiny-missions"
+robots = [12]
+percent_tasks = [20]
+compositions = [[2, 1]]
+algorithms = ["service-flow"]
+strategies = ["warm"]
+arrival_rates = [0.3]
+lifetimes = [10.0]
+fail_rates = [0.0]
+rejoin_after = 5.0
+horizon = 6.0
+channels = ["none"]
+"""
+
+
+@pytest.mark.timeout(120)
+def test_dynamics_is_a_section_of_the_page_when_the_store_has_missions(
+    sweep: Path, tmp_path: Path
+) -> None:
+    import shutil
+
+    from coalform.dynamics.sweep import load_mission_grid, run_mission_grid
+
+    db = tmp_path / "both.db"
+    shutil.copy(sweep, db)
+    (tmp_path / "m.toml").write_text(_MISSIONS, encoding="utf-8")
+    assert run_mission_grid(load_mission_grid(tmp_path / "m.toml"), db) == 1
+    out = tmp_path / "report"
+    result = CliRunner().invoke(app, ["report", "--db", str(db), "-o", str(out)])
+    assert result.exit_code == 0, result.output
+    html = (out / "index.html").read_text(encoding="utf-8")
+    sections = re.findall(r'<section id="([\w-]+)">', html)
+    assert "dynamics" in sections and "overview" in sections
+    assert sections.index("dynamics") == len(sections) - 2  # before Methods, after the rest
+    assert 'id="fig-dynamics_timeline"' in html and 'id="dynamics-table"' in html
+    assert (out / "figures" / "dynamics_timeline.png").is_file()
+    assert (out / "tables" / "dynamics.csv").stat().st_size > 0
+    assert not (out / "dynamics.html").exists()  # one page

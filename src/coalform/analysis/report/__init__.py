@@ -33,6 +33,7 @@ from typing import Any
 import pandas as pd
 
 from coalform.analysis.report import (
+    dynamics,
     figures,
     methods,
     metrics,
@@ -62,6 +63,7 @@ SECTIONS: tuple[Section, ...] = (
     statistics.SECTION,
     viability.SECTION,
     networks.SECTION,
+    dynamics.SECTION,
     methods.SECTION,
 )
 """The page's sections, in order (see the module docstring to add one)."""
@@ -133,16 +135,28 @@ def report_from_db(
     ...
     coalform.analysis.stats.InvalidResultsError: no-such-results.db: results database not found
     """
-    from coalform.analysis.dynamics_report import missions_only, write_dynamics_page
-
-    if missions_only(db):  # a database of dynamic missions: the Dynamics section alone
-        page = write_dynamics_page(db, out_dir)
-        return Report(index=page, files=(page,))  # type: ignore[arg-type]
-    frame, metadata = load_results(db)
+    missions = dynamics.missions_frame(db)
+    try:
+        frame, metadata = load_results(db)
+    except InvalidResultsError:
+        if missions is None or not _no_trials(db):
+            raise
+        # a database of dynamic missions only: a page with the sections that need no trial
+        frame, metadata = None, {"grid": Path(db).stem}
     metadata.setdefault("database", str(Path(db).resolve()))
-    report = build_report(frame, out_dir, metadata=metadata, thresholds=thresholds)
-    write_dynamics_page(db, out_dir)  # the Dynamics section, beside index.html, when any
-    return report
+    return build_report(
+        frame, out_dir, metadata=metadata, thresholds=thresholds, missions=missions
+    )
+
+
+def _no_trials(db: str | os.PathLike[str]) -> bool:
+    """Whether ``db`` (a readable SQLite file) has no trial: no trials table, or an empty one."""
+    con = sqlite3.connect(f"file:{Path(db)}?mode=ro", uri=True)
+    try:
+        named = con.execute("SELECT name FROM sqlite_master WHERE name='trials'").fetchone()
+        return named is None or con.execute("SELECT COUNT(*) FROM trials").fetchone()[0] == 0
+    finally:
+        con.close()
 
 
 def render_page(context: Mapping[str, Any]) -> str:
@@ -161,13 +175,14 @@ def render_page(context: Mapping[str, Any]) -> str:
 
 
 def build_report(
-    frame: pd.DataFrame,
+    frame: pd.DataFrame | None,
     out_dir: str | os.PathLike[str],
     *,
     metadata: Mapping[str, Any] | None = None,
     thresholds: Thresholds | None = None,
     combinations: Iterable[tuple[Any, ...]] | None = None,
     with_figures: bool = True,
+    missions: pd.DataFrame | None = None,
 ) -> Report:
     """Write ``out_dir/index.html``, ``out_dir/tables/*.{csv,md}`` and ``out_dir/figures/*``.
 
@@ -177,7 +192,8 @@ def build_report(
         One row per trial with the experiment store's columns (see
         :data:`coalform.analysis.stats.REQUIRED_COLUMNS`; ``version``, ``commit``,
         ``time_limit_s``, ``memory_limit_bytes``, ``topology``, ``rounds`` and
-        ``critical_path_s`` are used when present).
+        ``critical_path_s`` are used when present); None for a report of dynamic missions
+        only (``missions``), which has the sections that read no trial.
     out_dir
         Created if needed; files of a previous report are replaced one by one, atomically.
     metadata
@@ -188,6 +204,9 @@ def build_report(
         The grid's combinations for the viability tables (default: those in ``frame``).
     with_figures
         Draw the figures (the slow part); False writes tables and page only.
+    missions
+        The database's dynamic missions (:func:`coalform.dynamics.sweep.load_missions`), for
+        the Dynamics section; None: no such section.
 
     Raises
     ------
@@ -207,17 +226,21 @@ def build_report(
     >>> out.index.name, sorted(p.name for p in out.files)[:2]
     ('index.html', ['cells.csv', 'cells.md'])
     """
+    if frame is None and missions is None:
+        raise InvalidResultsError("the report needs trials or dynamic missions")
     data = ReportData(
-        prepare(frame),
+        prepare(frame) if frame is not None else pd.DataFrame(),
         dict(metadata or {}),
         thresholds or Thresholds(),
         combinations=combinations,
         with_figures=with_figures,
+        missions=missions,
     )
+    sections = SECTIONS if frame is not None else tuple(s for s in SECTIONS if not s.trials)
     out = Path(out_dir)
     tables_dir, figures_dir = out / "tables", out / "figures"
     written: list[Path] = []
-    built = [(section, section.build(data)) for section in SECTIONS]
+    built = [(section, section.build(data)) for section in sections]
     parts = [(section, part) for section, part in built if part is not None]
     for _, part in parts:
         # each file holds its own measure, the per-cell keys first
@@ -245,13 +268,21 @@ def _page_context(data: ReportData, parts: Sequence[tuple[Section, Part]]) -> di
     """The page's own variables (title, lead, navigation, the sections to include) and every
     section's."""
     df = data.df
-    algorithms = sorted(df["algorithm"].unique())
-    combos = df[list(VARIABLES)].drop_duplicates().shape[0]
     now = datetime.now(UTC).strftime("%Y-%m-%d %H:%M UTC")
-    lead = (
-        f"{len(df)} trials of {len(algorithms)} algorithms ({', '.join(algorithms)}) over "
-        f"{combos} combinations; generated {now}."
-    )
+    if len(df):
+        algorithms = sorted(df["algorithm"].unique())
+        combos = df[list(VARIABLES)].drop_duplicates().shape[0]
+        lead = (
+            f"{len(df)} trials of {len(algorithms)} algorithms ({', '.join(algorithms)}) over "
+            f"{combos} combinations; generated {now}."
+        )
+    else:
+        missions = data.missions if data.missions is not None else pd.DataFrame()
+        algorithms = sorted(missions["algorithm"].dropna().unique()) if len(missions) else []
+        lead = (
+            f"{len(missions)} dynamic missions of {len(algorithms)} algorithms"
+            f" ({', '.join(algorithms)}); generated {now}."
+        )
     context: dict[str, Any] = {
         "grid": data.grid,
         "lead": lead,

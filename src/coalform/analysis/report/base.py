@@ -25,13 +25,16 @@ __all__ = ["Part", "ReportData", "Section"]
 class ReportData:
     """The input of every section: the prepared trials (:func:`coalform.analysis.stats.prepare`),
     the store's metadata, the viability thresholds, the grid's combinations (None: those in
-    ``df``) and whether to draw figures. The shared tables are properties, computed once."""
+    ``df``), whether to draw figures and the dynamic missions (None: none). The shared tables
+    are properties, computed once."""
 
     df: pd.DataFrame
     meta: Mapping[str, Any]
     th: Thresholds
     combinations: Iterable[tuple[Any, ...]] | None = None
     with_figures: bool = True
+    missions: pd.DataFrame | None = None
+    """The database's dynamic missions (:func:`coalform.dynamics.sweep.load_missions`), if any."""
 
     @property
     def grid(self) -> str:
@@ -85,8 +88,11 @@ class Part:
 @dataclass(frozen=True)
 class Section:
     """One section of the page: its anchor and partial ``templates/report/<name>.html.j2``, its
-    title in the navigation, and ``build`` (None: the section is left out of this report)."""
+    title in the navigation, and ``build`` (None: the section is left out of this report).
+    ``trials``: whether it reads the trials (a report of a database without any, only of
+    dynamic missions, has just the sections that do not)."""
 
     name: str
     title: str
     build: Callable[[ReportData], Part | None]
+    trials: bool = True

@@ -1,50 +1,36 @@
-"""The report's Dynamics section: dynamic missions (the ``missions`` table of a results
-database, :mod:`coalform.dynamics.sweep`), written as ``dynamics.html`` beside the report's
-``index.html``, with its figures and tables.
-
-It shows the integrated utility against the arrival rate, each re-formation's latency
-(``network_time_s``) and bytes, the churn ratio, and for one mission a timeline of the utility
-against the optimum over time with the events marked.
+"""The Dynamics section (only for a results database with dynamic missions, the ``missions``
+table of :mod:`coalform.dynamics.sweep`): the integrated utility against the arrival rate,
+each re-formation's latency (``network_time_s``) and bytes, the churn ratio, and for one
+mission a timeline of the utility against the optimum over time with the events marked.
 """
 
 from __future__ import annotations
 
-import base64
 import io
 import json
 import os
-from pathlib import Path
+import sqlite3
 from typing import Any
 
 import numpy as np
+import pandas as pd
 
-__all__ = ["dynamics_figures", "has_missions", "missions_only", "write_dynamics_page"]
+from coalform.analysis.plots import FigureFiles
+from coalform.analysis.report.base import Part, ReportData, Section
+from coalform.analysis.report.html import _figure, _fmt_bytes, _table
+
+__all__ = ["SECTION", "build", "dynamics_figures", "dynamics_table", "missions_frame"]
 
 
-def has_missions(db: str | os.PathLike[str]) -> bool:
-    """Whether ``db`` holds a non-empty ``missions`` table."""
-    import sqlite3
-
+def missions_frame(db: str | os.PathLike[str]) -> pd.DataFrame | None:
+    """The ``missions`` table of ``db`` (opened read-only), or None when it has none."""
     from coalform.dynamics.sweep import load_missions
 
     try:
-        return bool(len(load_missions(db)))
+        frame = load_missions(db)
     except sqlite3.Error:  # not a database: the report's own loader says so
-        return False
-
-
-def missions_only(db: str | os.PathLike[str]) -> bool:
-    """Whether ``db`` holds dynamic missions and no trial of the experiment store."""
-    import sqlite3
-
-    if not has_missions(db):
-        return False
-    con = sqlite3.connect(f"file:{Path(db)}?mode=ro", uri=True)
-    try:
-        named = con.execute("SELECT name FROM sqlite_master WHERE name='trials'").fetchone()
-        return named is None or con.execute("SELECT COUNT(*) FROM trials").fetchone()[0] == 0
-    finally:
-        con.close()
+        return None
+    return frame if len(frame) else None
 
 
 def _save(fig: Any) -> tuple[bytes, str]:
@@ -58,13 +44,13 @@ def _label(row: Any) -> str:
     return f"{row['algorithm']} ({row['strategy']})"
 
 
-def dynamics_figures(frame: Any) -> list[tuple[str, str, bytes, str]]:
-    """The section's figures as ``(name, title, png, svg)`` from the ok rows of ``frame``."""
+def dynamics_figures(frame: pd.DataFrame) -> list[FigureFiles]:
+    """The section's figures, from the ok rows of ``frame`` (the missions table)."""
     from matplotlib.figure import Figure
 
     ok = frame[frame["status"] == "ok"].copy()
     ok["label"] = ok.apply(_label, axis=1)
-    out = []
+    out: list[FigureFiles] = []
     # 1. integrated utility against the arrival rate
     fig = Figure(figsize=(9.0, 4.0), dpi=110)
     ax = fig.add_subplot(1, 1, 1)
@@ -76,7 +62,7 @@ def dynamics_figures(frame: Any) -> list[tuple[str, str, bytes, str]]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    out.append(("dynamics_utility", "Integrated utility against the arrival rate", *_save(fig)))
+    out.append(FigureFiles("dynamics_utility", "Integrated utility against the arrival rate", *_save(fig)))
     # 2. per-event latency and bytes
     per: dict[str, tuple[list[float], list[float]]] = {}
     ratios: dict[str, list[float]] = {}
@@ -97,7 +83,7 @@ def dynamics_figures(frame: Any) -> list[tuple[str, str, bytes, str]]:
         ax.set_title(title)
         ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
-    out.append(("dynamics_events", "Per-event latency and bytes", *_save(fig)))
+    out.append(FigureFiles("dynamics_events", "Per-event latency and bytes", *_save(fig)))
     # 3. churn ratio
     fig = Figure(figsize=(9.0, 3.8), dpi=110)
     ax = fig.add_subplot(1, 1, 1)
@@ -109,7 +95,7 @@ def dynamics_figures(frame: Any) -> list[tuple[str, str, bytes, str]]:
     ax.set_ylabel("median churn ratio (churn / min churn)")
     ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
-    out.append(("dynamics_churn", "Churn ratio (median over events)", *_save(fig)))
+    out.append(FigureFiles("dynamics_churn", "Churn ratio (median over events)", *_save(fig)))
     # 4. one mission's timeline: the warm service-flow run of the busiest mission, else any
     pick = ok.sort_values(["arrival_rate", "key"], ascending=[False, True])
     warm = pick[pick["strategy"] == "warm"]
@@ -156,14 +142,15 @@ def dynamics_figures(frame: Any) -> list[tuple[str, str, bytes, str]]:
     ax.grid(alpha=0.3)
     fig.tight_layout()
     out.append(
-        ("dynamics_timeline", "Utility over time against the optimum, events marked", *_save(fig))
+        FigureFiles(
+            "dynamics_timeline", "Utility over time against the optimum, events marked", *_save(fig)
+        )
     )
     return out
 
 
-def _table(frame: Any) -> Any:
-    import pandas as pd
-
+def dynamics_table(frame: pd.DataFrame) -> pd.DataFrame:
+    """Medians per algorithm, strategy, composition, arrival and failure rate (ok rows)."""
     ok = frame[frame["status"] == "ok"]
     keys = [
         "algorithm",
@@ -174,7 +161,7 @@ def _table(frame: Any) -> Any:
         "fail_rate",
     ]
     g = ok.groupby(keys, dropna=False)
-    table = pd.DataFrame(
+    return pd.DataFrame(
         {
             "missions": g.size(),
             "% integrated optimum": g["percent_integrated_utility"].median(),
@@ -185,51 +172,66 @@ def _table(frame: Any) -> Any:
             "valid": g["all_valid"].sum(),
         }
     ).reset_index()
-    return table
 
 
-def write_dynamics_page(db: str | os.PathLike[str], out_dir: str | os.PathLike[str]) -> Path | None:
-    """Write ``out_dir/dynamics.html`` (and its figures and tables) from ``db``'s missions;
-    ``None`` (nothing written) when the database holds none."""
-    import jinja2
-
-    from coalform.analysis.tables import to_markdown
-    from coalform.dynamics.sweep import load_missions
-    from coalform.output import write_output
-
-    frame = load_missions(db)
-    if not len(frame) or not (frame["status"] == "ok").any():
-        return None
-    out = Path(out_dir)
-    figs = []
-    for name, title, png, svg in dynamics_figures(frame):
-        write_output(out / "figures" / f"{name}.png", png)
-        write_output(out / "figures" / f"{name}.svg", svg)
-        uri = "data:image/png;base64," + base64.b64encode(png).decode("ascii")
-        figs.append({"name": name, "title": title, "uri": uri})
-    table = _table(frame)
-    write_output(out / "tables" / "dynamics.csv", table.to_csv(index=False))
-    write_output(out / "tables" / "dynamics.md", to_markdown(table) + "\n")
-    env = jinja2.Environment(
-        loader=jinja2.PackageLoader("coalform.analysis", "templates"),
-        autoescape=True,
-        undefined=jinja2.StrictUndefined,
-    )
-    rows = [[_cell(v) for v in r] for r in table.itertuples(index=False)]
-    html = env.get_template("dynamics.html.j2").render(
-        figures=figs,
-        columns=list(table.columns),
-        rows=rows,
-        missions=len(frame),
-        not_applicable=int((frame["status"] != "ok").sum()),
-        database=str(Path(db).resolve()),
-    )
-    page = out / "dynamics.html"
-    write_output(page, html)
-    return page
-
-
-def _cell(value: Any) -> str:
+def _fmt(value: Any) -> str:
     if isinstance(value, float):
         return "" if value != value else f"{value:.4g}"
     return str(value)
+
+
+def _display(table: pd.DataFrame) -> pd.DataFrame:
+    """The medians as shown: the composition in one column, short headers, bytes with units."""
+    return pd.DataFrame(
+        {
+            "algorithm": table["algorithm"].to_numpy(),
+            "strategy": table["strategy"].to_numpy(),
+            "composition": [
+                f"S={s}, k={k}"
+                for s, k in zip(table["service_types"], table["services_per_robot"], strict=True)
+            ],
+            "arrival rate (/s)": table["arrival_rate"].to_numpy(float),
+            "fail rate (/robot/s)": table["fail_rate"].to_numpy(float),
+            "missions": table["missions"].to_numpy(),
+            "% integrated optimum": table["% integrated optimum"].to_numpy(float),
+            "availability": table["availability"].to_numpy(float),
+            "median churn ratio": table["median churn ratio"].to_numpy(float),
+            "bytes per event": [
+                "" if v != v else _fmt_bytes(round(v)) for v in table["bytes per event"]
+            ],
+            "latency per event (s)": table["latency per event (s)"].to_numpy(float),
+            "valid": table["valid"].to_numpy(),
+        }
+    )
+
+
+def build(data: ReportData) -> Part | None:
+    """The section, when the database holds dynamic missions that ran (None otherwise)."""
+    frame = data.missions
+    if frame is None or not len(frame) or not (frame["status"] == "ok").any():
+        return None
+    table = dynamics_table(frame)
+    shown = _display(table)
+    figs = dynamics_figures(frame) if data.with_figures else []
+    numeric = [c for c in shown.columns if c not in ("algorithm", "strategy", "composition")]
+    return Part(
+        {
+            "dynamics": {
+                "missions": len(frame),
+                "not_applicable": int((frame["status"] != "ok").sum()),
+                "table": _table(
+                    shown,
+                    id="dynamics-table",
+                    formatters={c: _fmt for c in shown.columns},
+                    numeric=numeric,
+                    filters=("algorithm", "strategy", "composition"),
+                ),
+                "figures": [_figure(f) for f in figs],
+            }
+        },
+        tables={"dynamics": (table, shown, None)},
+        figures=tuple(figs),
+    )
+
+
+SECTION = Section("dynamics", "Dynamics", build, trials=False)
