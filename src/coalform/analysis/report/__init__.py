@@ -144,9 +144,7 @@ def report_from_db(
         # a database of dynamic missions only: a page with the sections that need no trial
         frame, metadata = None, {"grid": Path(db).stem}
     metadata.setdefault("database", str(Path(db).resolve()))
-    return build_report(
-        frame, out_dir, metadata=metadata, thresholds=thresholds, missions=missions
-    )
+    return build_report(frame, out_dir, metadata=metadata, thresholds=thresholds, missions=missions)
 
 
 def _no_trials(db: str | os.PathLike[str]) -> bool:

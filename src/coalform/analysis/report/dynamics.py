@@ -62,7 +62,9 @@ def dynamics_figures(frame: pd.DataFrame) -> list[FigureFiles]:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="best")
     fig.tight_layout()
-    out.append(FigureFiles("dynamics_utility", "Integrated utility against the arrival rate", *_save(fig)))
+    out.append(
+        FigureFiles("dynamics_utility", "Integrated utility against the arrival rate", *_save(fig))
+    )
     # 2. per-event latency and bytes
     per: dict[str, tuple[list[float], list[float]]] = {}
     ratios: dict[str, list[float]] = {}
