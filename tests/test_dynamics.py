@@ -241,7 +241,7 @@ def _small_problem(rng: np.random.Generator) -> Problem:
     return Problem.from_arrays(cap, req, rng.integers(1, 10, m))
 
 
-@pytest.mark.parametrize("seed", range(12))
+@pytest.mark.parametrize("seed", range(24))
 def test_min_churn_equals_brute_force(seed: int) -> None:
     rng = np.random.default_rng(seed)
     p = _small_problem(rng)
@@ -253,15 +253,19 @@ def test_min_churn_equals_brute_force(seed: int) -> None:
         if rng.random() < 0.7:
             task[i] = rng.integers(0, p.n_tasks)
             service[i] = rng.choice(np.flatnonzero(cap[i]))
-    best = min(
+    churns = [
         sum(
             (a, b) != (int(task[i]), int(service[i])) and not (a < 0 and task[i] < 0)
             for i, (a, b) in enumerate(choice)
         )
         for choice, u in _brute_staffings(p)
         if u == opt
-    )
+    ]
+    best = min(churns)
     assert min_churn(p, task, service, opt) == best
+    # a known optimal staffing's churn as the upper bound (the worst one too) changes nothing
+    assert min_churn(p, task, service, opt, upper=max(churns)) == best
+    assert min_churn(p, task, service, opt, upper=best) == best
 
 
 def _replayed_brute_optimum(p: Problem, timeline) -> float:
@@ -524,3 +528,45 @@ def test_warm_service_flow_reaches_every_state_optimum(
     ran = [e for e in (r.initial, *r.events) if "rounds" in e]
     assert all(e["utility"] == e["optimum"] for e in ran)
     assert all(e["strategy_used"] == "warm" for e in ran[1:])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_reused_optimum_equals_a_fresh_one(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The runner skips the optimum where an event cannot change it (an idle robot fails, an
+    unstaffed task leaves); every breakpoint still equals the optimum solved afresh."""
+    import coalform.dynamics.mission as mission_mod
+    from coalform.dynamics.state import MissionState
+    from coalform.optimum import optimal
+
+    p = generate(40, 30, 3, 2, seed=seed)
+    t = generate_timeline(
+        p,
+        arrival_rate=1.0,
+        lifetime=20,
+        fail_rate=0.01,
+        rejoin_after=3,
+        horizon=20,
+        rng=np.random.default_rng(seed),
+    )
+    calls = []
+    real = mission_mod.optimal
+
+    def counted(problem, **kw):  # type: ignore[no-untyped-def]
+        calls.append(1)
+        return real(problem, **kw)
+
+    monkeypatch.setattr(mission_mod, "optimal", counted)
+    r = run_mission(p, t, "service-flow", strategy="warm")
+    state = MissionState(p)
+    fresh = [optimal(state.snapshot().problem, cache=False).utility]
+    for e in t.events:
+        state.apply(e)
+        snap = state.snapshot()
+        fresh.append(0 if snap.problem is None else optimal(snap.problem, cache=False).utility)
+    # a breakpoint per event (after it) and per adoption (the state, so the optimum, unchanged)
+    seen: dict[float, list[int]] = {}
+    for time_, _, o in r.series:
+        seen.setdefault(time_, []).append(o)
+    assert [seen[e.time][-1] for e in t.events] == fresh[1:]
+    assert r.series[0][2] == fresh[0]
+    assert len(calls) < 1 + len(t.events)  # some events reused the optimum

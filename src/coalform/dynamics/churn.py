@@ -71,13 +71,16 @@ def min_churn(
     service: NDArray[np.int64],
     optimum: int,
     *,
+    upper: int | None = None,
     time_limit: float | None = 60.0,
 ) -> int:
     """The fewest robots to move from the standing pairs ``(task, service)`` (positions in
     ``problem``; ``-1`` idle) to an exact staffing of utility ``optimum``.
 
     ``optimum`` must be the optimum of ``problem`` (:func:`coalform.optimum.optimal`). See the
-    module docstring for the program.
+    module docstring for the program. ``upper``, when given, must be the churn of some exact
+    staffing of utility ``optimum`` (e.g. the one a re-formation adopted): an upper bound, so
+    that 0 needs no program; the answer is the same either way.
 
     Examples
     --------
@@ -94,6 +97,8 @@ def min_churn(
     service = np.asarray(service, dtype=np.int64)
     if optimum <= 0:  # the best is to staff nothing: every assigned robot becomes idle
         return int((task >= 0).sum())
+    if upper == 0:
+        return 0
     req, util = problem.requirements, problem.utilities
     m, S = req.shape
     on = task >= 0
@@ -175,16 +180,17 @@ def min_churn(
             (util.astype(float), (np.zeros(m, int), o_y + np.arange(m))), shape=(1, nv)
         )
         rows.append(LinearConstraint(a_opt, float(optimum) - 0.5, np.inf))
-    upper = np.concatenate(
+    caps = np.concatenate(
         [counts[tt].astype(float), counts[tt].astype(float), gc.astype(float), np.ones(m)]
     )
     options: dict[str, Any] = {"disp": False, "mip_rel_gap": 0.0}
     if time_limit is not None:
         options["time_limit"] = float(time_limit)
+    bounds = Bounds(np.concatenate([np.zeros(nv - m), y_lo]), caps)
     res = milp(
         c,
         integrality=np.concatenate([np.zeros(nv - m), np.zeros(m) if achievable else np.ones(m)]),
-        bounds=Bounds(np.concatenate([np.zeros(nv - m), y_lo]), upper),
+        bounds=bounds,
         constraints=rows,
         options=options,
     )

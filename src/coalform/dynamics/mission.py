@@ -30,13 +30,14 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
+from numpy.typing import NDArray
 
 from coalform.algorithms.base import Algorithm, RunResult, WarmStart
 from coalform.algorithms.registry import create
 from coalform.allocation import Allocation, check
 from coalform.dynamics.churn import churn, effective, min_churn
 from coalform.dynamics.state import MissionState, Snapshot
-from coalform.dynamics.timeline import Timeline
+from coalform.dynamics.timeline import Event, Timeline
 from coalform.errors import InvalidParameterError
 from coalform.network.engine import Engine
 from coalform.optimum import optimal
@@ -207,10 +208,63 @@ def _utility(snap: Snapshot, state: MissionState) -> int:
     return int(np.asarray(snap.problem.utilities)[done].sum())
 
 
-def _optimum(snap: Snapshot) -> int:
-    if snap.problem is None:
-        return 0
-    return int(optimal(snap.problem).utility)
+def _exact(problem: Problem, pairs: tuple[NDArray[np.int64], NDArray[np.int64]]) -> bool:
+    """Whether the effective ``pairs`` staff every task they staff with exactly its robots."""
+    task, service = pairs
+    on = task >= 0
+    got = np.zeros(problem.requirements.shape, dtype=np.int64)
+    np.add.at(got, (task[on], service[on]), 1)
+    staffed = got.any(axis=1)
+    return bool((got[staffed] == problem.requirements[staffed]).all())
+
+
+class _Optimum:
+    """The optimum of the current state, with an optimal assignment of it kept in global
+    indices, so that an event that cannot change the optimum costs no integer program: a robot
+    that fails while idle in that assignment, or a task that leaves while unstaffed in it.
+    The assignment stays feasible without them, and removing a robot or a task never raises
+    the optimum, so the value is exact (the tests compare it with brute force)."""
+
+    def __init__(self) -> None:
+        self.snap: Snapshot | None = None
+        self.value = 0
+        self.robot_task: dict[int, int] = {}  # global robot -> global task, assigned only
+        self.staffed: set[int] = set()
+
+    def of(self, snap: Snapshot) -> int:
+        """The optimum of ``snap``'s state (computed once per snapshot)."""
+        if snap is not self.snap:
+            self._solve(snap)
+        return self.value
+
+    def after(self, snap: Snapshot, kind: str, index: int) -> int:
+        """The optimum of ``snap``, the state right after an event of ``kind`` on the robot
+        or task of global ``index`` was applied to the state of the last call."""
+        if self.snap is not None and snap.problem is not None and self.value > 0:
+            if (kind == "robot-fail" and index not in self.robot_task) or (
+                kind == "task-leave" and index not in self.staffed
+            ):
+                self.robot_task.pop(index, None)
+                self.snap = snap
+                return self.value
+        self._solve(snap)
+        return self.value
+
+    def _solve(self, snap: Snapshot) -> None:
+        self.snap = snap
+        self.robot_task, self.staffed = {}, set()
+        if snap.problem is None:
+            self.value = 0
+            return
+        sol = optimal(snap.problem)
+        self.value = int(sol.utility)
+        if not sol.proven:
+            self.snap = None  # a bound only: nothing to reuse
+            return
+        on = np.flatnonzero(np.asarray(sol.allocation.task) >= 0)
+        tasks = snap.tasks[np.asarray(sol.allocation.task)[on]]
+        self.robot_task = dict(zip(snap.robots[on].tolist(), tasks.tolist(), strict=True))
+        self.staffed = set(tasks.tolist())
 
 
 def run_mission(
@@ -266,6 +320,7 @@ def run_mission(
     algo = algorithm if isinstance(algorithm, Algorithm) else create(algorithm, dict(params or {}))
     algo.prepare()
     state = MissionState(problem)
+    optimum = _Optimum()
     runs = 0
     memory: Any = None
     memory_snap: Snapshot | None = None
@@ -308,11 +363,13 @@ def run_mission(
         assert result is not None
         checked = check(snap.problem, result.allocation)
         all_valid = all_valid and checked.feasible
-        opt = _optimum(snap)
+        opt = optimum.of(snap)
         assert before is not None
         after = effective(snap.problem, result.allocation.task, result.allocation.service)
         c = churn((before.task, before.service), after)
-        mc = min_churn(snap.problem, before.task, before.service, opt)
+        reached = checked.feasible and checked.utility == opt and _exact(snap.problem, after)
+        upper = c if reached else None  # the adopted staffing bounds the minimum from above
+        mc = min_churn(snap.problem, before.task, before.service, opt, upper=upper)
         record.update(
             rounds=int(stats.rounds),
             network_time_s=float(stats.network_time_s),
@@ -343,7 +400,7 @@ def run_mission(
     queued: list[int] = []
     t = 0.0
     snap = state.snapshot()
-    u_now, opt_now = _utility(snap, state), _optimum(snap)
+    u_now, opt_now = _utility(snap, state), optimum.of(snap)
     series: list[tuple[float, int, int]] = [(0.0, u_now, opt_now)]
     integral_u = integral_opt = at_opt = 0.0
 
@@ -358,10 +415,11 @@ def run_mission(
                 at_opt += dt
             t = to
 
-    def measure() -> None:
+    def measure(event: Event) -> None:
         nonlocal u_now, opt_now, snap
         snap = state.snapshot()
-        u_now, opt_now = _utility(snap, state), _optimum(snap)
+        u_now = _utility(snap, state)
+        opt_now = optimum.after(snap, event.kind, state.index_of(event))
         series.append((t, u_now, opt_now))
 
     k = 0
@@ -385,7 +443,7 @@ def run_mission(
             break
         advance(next_time)
         state.apply(events[k])
-        measure()
+        measure(events[k])
         if current is None:
             current = start(t, k)
             records[k].update(current.record)

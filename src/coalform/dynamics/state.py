@@ -94,6 +94,12 @@ class MissionState:
                 self.r_on[known] = True
                 self.r_cap[known] = cap
 
+    def index_of(self, event: Event) -> int:
+        """The global index of the robot or task an (applied) event concerns."""
+        if event.kind in ("task-arrive", "task-leave"):
+            return self._task_at[event.ident]
+        return self._robot_at[event.ident]
+
     def snapshot(self) -> Snapshot:
         """The present robots and tasks as a static problem (positions in global order); the
         same object until the next event, so that per-problem caches (the optimum) apply."""
