@@ -48,6 +48,7 @@ def _label(row: Any) -> str:
 def dynamics_figures(frame: pd.DataFrame) -> list[FigureFiles]:
     """The section's figures, from the ok rows of ``frame`` (the missions table)."""
     from matplotlib.figure import Figure
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
 
     ok = frame[frame["status"] == "ok"].copy()
     ok["label"] = ok.apply(_label, axis=1)
@@ -91,9 +92,18 @@ def dynamics_figures(frame: pd.DataFrame) -> list[FigureFiles]:
     fig = Figure(figsize=(9.0, 3.8), dpi=110)
     ax = fig.add_subplot(1, 1, 1)
     med = [float(np.median(ratios[lab])) if ratios[lab] else np.nan for lab in labels]
-    ax.bar(range(len(labels)), med)
+    bars = ax.bar(range(len(labels)), med)
+    ax.bar_label(bars, labels=[f"{v:.3g}" for v in med], fontsize=8, padding=2)
     ax.set_xticks(range(len(labels)), labels, rotation=30, ha="right", fontsize=8)
     ax.set_yscale("log")
+    finite = [v for v in med if np.isfinite(v) and v > 0]
+    if finite:  # headroom for the labels; the floor 1 (no needless move) always shown
+        lo, hi = min(0.9, min(finite) / 1.2), max(1.1, max(finite)) * 1.6
+        ax.set_ylim(lo, hi)
+        steps = (1, 1.5, 2, 3, 5, 10, 20, 50, 100, 200, 500, 1000, 2000, 5000, 10000)
+        ax.set_yticks([t for t in steps if lo <= t <= hi])
+    ax.yaxis.set_major_formatter(ScalarFormatter())
+    ax.yaxis.set_minor_formatter(NullFormatter())
     ax.axhline(1.0, color="k", lw=0.8)
     ax.set_ylabel("median churn ratio (churn / min churn)")
     ax.grid(alpha=0.3, axis="y")
