@@ -20,6 +20,7 @@ import itertools
 import queue
 import random
 import time
+from abc import ABC, abstractmethod
 from collections import defaultdict, deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
@@ -95,28 +96,29 @@ class Counters:
         }
 
 
-class Transport:
-    """Moves frames between robots; subclasses reach other processes."""
+class Transport(ABC):
+    """Moves frames between robots; each transport (in-process, Zenoh) implements the three
+    ways to send."""
 
     runtime: Runtime
 
     def attach(self, runtime: Runtime) -> None:
         self.runtime = runtime
 
+    @abstractmethod
     def send(self, dst: int, frame: bytes) -> None:
         """Hand ``frame`` to robot ``dst``."""
-        raise NotImplementedError
 
+    @abstractmethod
     def broadcast(self, frame: bytes) -> None:
         """Hand ``frame`` to every robot."""
-        raise NotImplementedError
 
+    @abstractmethod
     def multicast(self, frame: bytes) -> None:
         """Hand ``frame`` to every robot that hosts service agents."""
-        raise NotImplementedError
 
-    def close(self) -> None:
-        """Release the transport's resources."""
+    def close(self) -> None:  # noqa: B027 - optional hook: most transports hold nothing
+        """Release the transport's resources (nothing by default)."""
 
 
 class InProcTransport(Transport):
