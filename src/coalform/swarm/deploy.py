@@ -13,9 +13,9 @@ import random
 from typing import Any
 
 from coalform.swarm.runtime import Runtime
-from coalform.swarm.service_flow import Keeper, Placement, RobotAgent, SwarmParams
+from coalform.swarm.service_flow import Keeper, Placement, RobotAgent, SwarmParams, Warden
 
-__all__ = ["blocks", "build", "plan", "primary_hosts"]
+__all__ = ["blocks", "build", "plan", "primary_hosts", "reserve_hosts"]
 
 
 def blocks(n: int, processes: int) -> list[range]:
@@ -40,6 +40,19 @@ def primary_hosts(n: int, n_services: int, processes: int) -> tuple[int, ...]:
     return tuple(out)
 
 
+def reserve_hosts(n: int, n_services: int, processes: int) -> tuple[int, ...]:
+    """The takeover chain after the primary hosts: the first robot of each process that
+    hosts no service agent, in process order (one per process, so that killing some
+    processes leaves the rest of the chain)."""
+    primary = set(primary_hosts(n, n_services, processes))
+    out = []
+    for b in blocks(n, processes):
+        free = [i for i in b if i not in primary]
+        if free:
+            out.append(free[0])
+    return tuple(out)
+
+
 def plan(problem: Any, processes: int, algorithm: str = "service-flow") -> list[dict[str, Any]]:
     """Each process's part: its robots (index and services), the placement, and the task
     definitions its robots keep (``grape``: every robot knows every task's utility and size,
@@ -61,14 +74,15 @@ def plan(problem: Any, processes: int, algorithm: str = "service-flow") -> list[
             for b in blocks(n, processes)
         ]
     primary = primary_hosts(n, S, processes)
-    place = Placement(n, primary)
+    reserve = reserve_hosts(n, S, processes)
+    place = Placement(n, primary, reserve)
     caps = problem.capability
     req = problem.requirements
     util = problem.utilities
     keep: dict[int, dict[int, list[Any]]] = {}
     for j in range(problem.n_tasks):
         d = {int(s): int(c) for s, c in enumerate(req[j]) if c > 0}
-        for h in place.replica_hosts(j):
+        for h in (*place.replica_hosts(j), *reserve):
             keep.setdefault(h, {})[j] = [d, float(util[j])]
     parts = []
     for b in blocks(n, processes):
@@ -80,6 +94,7 @@ def plan(problem: Any, processes: int, algorithm: str = "service-flow") -> list[
                 "n": n,
                 "S": S,
                 "primary": list(primary),
+                "reserve": list(reserve),
                 "robots": robots,
                 "tasks": kept,
             }
@@ -99,12 +114,12 @@ def build(rt: Runtime, part: dict[str, Any], params: SwarmParams, seed: int) -> 
             rng = random.Random(seed * 1_000_003 + 2 * i)
             rt.add_agent(i, GrapeRobot(i, part["n"], mission, rng))
         return []
-    place = Placement(part["n"], tuple(part["primary"]))
+    place = Placement(part["n"], tuple(part["primary"]), tuple(part.get("reserve", ())))
     for i, services in part["robots"]:
         rng = random.Random(seed * 1_000_003 + 2 * i)
         rt.add_agent(i, RobotAgent(i, services, S, rng, params))
     keepers = []
-    hosts = set(place.primary) | {int(h) for h in part["tasks"]}
+    hosts = set(place.primary) | set(place.reserve) | {int(h) for h in part["tasks"]}
     for i, _ in part["robots"]:
         if i not in hosts:
             continue
@@ -117,4 +132,6 @@ def build(rt: Runtime, part: dict[str, Any], params: SwarmParams, seed: int) -> 
         k = Keeper(i, place, tasks, params, spawn, seed, multicast=rt.reliable is None)
         keepers.append(k)
         rt.set_fallback(i, k)
+        if rt.reliable is not None and i in place.reserve:
+            rt.add_agent(i, Warden(i, k))
     return keepers

@@ -33,7 +33,15 @@ from typing import Any
 
 from coalform.swarm.agent import Address, Agent, Context, Kind, Message
 
-__all__ = ["Keeper", "Placement", "RobotAgent", "ServiceAgent", "SwarmParams", "TaskAgent"]
+__all__ = [
+    "Keeper",
+    "Placement",
+    "RobotAgent",
+    "ServiceAgent",
+    "SwarmParams",
+    "TaskAgent",
+    "Warden",
+]
 
 _R, _T, _S = Kind.ROBOT, Kind.TASK, Kind.SERVICE
 UNASSIGNED = -1
@@ -49,7 +57,9 @@ class SwarmParams:
     seconds after the first ``open`` it heard even if some of its services stayed silent;
     ``nudge`` debounces status rounds while registrations arrive; ``repeats`` copies of each
     broadcast go ``repeat_gap`` apart (more than one only over the reliable layer); silent
-    robots are collected for ``collect`` seconds before a restart."""
+    robots are collected for ``collect`` seconds before a restart; a reserve robot's
+    :class:`Warden` probes the robots before it in the takeover chain every ``watch`` seconds
+    (only over the reliable layer)."""
 
     join_window: float = 3.0
     open_wait: float = 0.5
@@ -59,6 +69,7 @@ class SwarmParams:
     collect: float = 0.3
     select_time: float = 60.0
     select_nodes: int = 20_000
+    watch: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -66,12 +77,15 @@ class Placement:
     """Where agents run: deployment knowledge every agent has (not part of the problem).
 
     ``primary[s]`` is the robot that hosts service agent ``s`` at the start; a robot set
-    ``dead`` (known silent) moves it to the first live one of ``primary[s], primary[s+1], ...``.
+    ``dead`` (known silent) moves it to the first live one of ``primary[s], primary[s+1], ...``;
+    when every primary host is silent, every service agent moves to the first live robot of
+    ``reserve`` (robots that keep a copy of every task's definition for that case).
     Task agent ``j`` lives with service agent ``j mod S``.
     """
 
     n_robots: int
     primary: tuple[int, ...]
+    reserve: tuple[int, ...] = ()
 
     @property
     def S(self) -> int:
@@ -83,7 +97,16 @@ class Placement:
             h = self.primary[(s + k) % S]
             if h not in dead:
                 return h
+        for h in self.reserve:
+            if h not in dead:
+                return h
         return None
+
+    def before(self, robot: int) -> tuple[int, ...]:
+        """The robots that host the service agents before reserve robot ``robot`` takes them
+        over: every primary host and every reserve robot ahead of it."""
+        k = self.reserve.index(robot)
+        return tuple(dict.fromkeys(self.primary)) + self.reserve[:k]
 
     def task_host(self, j: int, dead: frozenset[int] | set[int]) -> int | None:
         return self.service_host(j % self.S, dead)
@@ -698,6 +721,10 @@ class Keeper(Agent):
     def n_live(self) -> int:
         return self.placement.n_robots - len(self.dead)
 
+    def epoch(self) -> int:
+        """The epoch this keeper is in: the number of robots it knows silent."""
+        return len(self.dead)
+
     def service_host(self, s: int) -> int | None:
         return self.placement.service_host(s, self.dead)
 
@@ -711,6 +738,8 @@ class Keeper(Agent):
     def on_message(self, ctx: Context, m: Message) -> None:
         if m.type == "restart":
             self.learn(ctx, {h for (h,) in m.items})
+        elif m.type == "probe":
+            return  # its acknowledgement, by the reliable layer, is the answer
         elif m.dst.kind in (_S, _T):
             self.held[m.dst].append(m)
 
@@ -758,3 +787,62 @@ class Keeper(Agent):
                 agent.on_message(actx, m)
 
     contexts: dict[Address, Context] = field(default_factory=dict)
+
+
+_KEEPER = Address(_S, (1 << 30) - 2)
+
+
+class Warden(Agent):
+    """A reserve robot's watch over the service hosts (only over the reliable layer): when
+    every robot hosting service agents is silent, no service agent is left to detect it, so
+    the robots of the reserve do.
+
+    Reserve robot ``reserve[k]`` probes the robot just before it in the takeover chain
+    (``reserve[k-1]``; for ``k = 0`` every primary host) every ``watch`` seconds: a
+    ``probe`` is acknowledged by the receiving host's reliable layer, so only a silent robot
+    leaves it unacknowledged, and the layer reports that robot down. Once that robot is
+    silent the warden probes the rest of the chain before it; when all of it is silent, its
+    keeper takes every service agent over (with their task agents) and starts the new epoch,
+    as a service agent does on news of a silent peer. The rule for who takes over is the
+    simulator's (the lowest live declarer takes every silent service, one robot for all of
+    them): here the declarers are the reserve robots, in their fixed order."""
+
+    def __init__(self, host: int, keeper: Keeper) -> None:
+        self.address = Address(_T, (1 << 30) - 3)
+        self.host, self.keeper = host, keeper
+        self.chain = keeper.placement.before(host)
+        self.silent: set[int] = set()
+        self.took_over = False
+
+    def on_start(self, ctx: Context) -> None:
+        ctx.set_timer(0.0, "probe")
+
+    def _targets(self) -> list[int]:
+        if self.took_over:
+            return []
+        known = self.silent | self.keeper.dead
+        k = len(self.chain) - len(set(self.keeper.placement.primary))
+        # first the robot just before it (reserve[k-1], or the primary hosts for the first
+        # reserve robot): the rest of the chain only once that one is silent
+        first = list(self.chain[-1:]) if k > 0 else list(self.chain)
+        if not set(first) <= known:
+            return [h for h in first if h not in known]
+        return [h for h in self.chain if h not in known]
+
+    def on_timer(self, ctx: Context, key: str) -> None:
+        if key != "probe" or self.took_over:
+            return
+        for h in self._targets():
+            ctx.send(h, Message("probe", self.address, _KEEPER, self.keeper.epoch()))
+        ctx.set_timer(self.keeper.params.watch, "probe")
+
+    def on_peer_down(self, ctx: Context, host: int) -> None:
+        if host not in self.chain or self.took_over:
+            return
+        self.silent.add(host)
+        if set(self.chain) <= self.silent | self.keeper.dead:
+            self.took_over = True
+            self.keeper.learn(ctx, self.silent)
+        else:  # the next robots of the chain are probed at once
+            for h in self._targets():
+                ctx.send(h, Message("probe", self.address, _KEEPER, self.keeper.epoch()))

@@ -182,6 +182,8 @@ def catalogue(mask_words: int = 1) -> Catalogue:
         MsgSpec("drop", 13),
         MsgSpec("readmit", 14),
         MsgSpec("restart", 15, items=(("host", "I"),)),
+        # a reserve robot's watch over the service hosts: answered by the acknowledgement
+        MsgSpec("probe", 30),
         # GRAPE: a robot's belief about the partition (every robot's task, -1 void), with the
         # evolution number and time stamp of the distributed mutex
         MsgSpec("grape_state", 40, (("evolution", "I"), ("stamp", "d")), items=(("task", "i"),)),

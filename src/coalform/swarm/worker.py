@@ -67,7 +67,8 @@ def main() -> None:
     # (an import of a second or more would look like a crash to them)
     mine = {i for i, _ in part["robots"]}
     lead = part["primary"][:1]
-    may_lead = bool(set(lead) & mine) or (rel is not None and bool(mine & set(part["primary"])))
+    takeover = set(part["primary"]) | set(part.get("reserve", []))
+    may_lead = bool(set(lead) & mine) or (rel is not None and bool(mine & takeover))
     if may_lead:
         import scipy.optimize  # noqa: F401
 
