@@ -107,12 +107,13 @@ def build(rt: Runtime, part: dict[str, Any], params: SwarmParams, seed: int) -> 
     their keepers (which start those agents)."""
     S = part["S"]
     if part.get("algorithm") == "grape":
-        from coalform.swarm.grape import GrapeRobot
+        from coalform.swarm.grape import GrapeRobot, Watch
 
         mission = [(u, k) for u, k in part["tasks"]]
+        watch = None if rt.reliable is None else Watch(params.repeats, params.repeat_gap)
         for i, _ in part["robots"]:
             rng = random.Random(seed * 1_000_003 + 2 * i)
-            rt.add_agent(i, GrapeRobot(i, part["n"], mission, rng))
+            rt.add_agent(i, GrapeRobot(i, part["n"], mission, rng, watch=watch))
         return []
     place = Placement(part["n"], tuple(part["primary"]), tuple(part.get("reserve", ())))
     for i, services in part["robots"]:

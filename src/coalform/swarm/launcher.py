@@ -130,10 +130,6 @@ def run_swarm(
             f"--algorithm grape: needs one service type (GRAPE's model), the problem has "
             f"{problem.service_types}"
         )
-    if algorithm == "grape" and (loss > 0 or (kill is not None and kill[0] > 0)):
-        raise SwarmInputError(
-            "--algorithm grape: runs on a perfect transport only (no --loss, no --kill)"
-        )
     if not 1 <= processes <= max(n, 1):
         raise SwarmInputError(
             f"--processes: expected 1..{n} (at most one process per robot), got {processes}"
@@ -228,12 +224,13 @@ def _killed(processes: int, kill: tuple[int, float] | None, seed: int) -> list[i
     return sorted(random.Random(seed).sample(range(processes), kill[0]))
 
 
-def _done(services: list[dict[str, Any]], algorithm: str) -> bool:
+def _done(services: list[dict[str, Any]], algorithm: str, settled: bool = True) -> bool:
     """Every service agent of the newest epoch has finished (those of crashed robots report
     nothing: with every frame acknowledged and nothing happening, no one is left to act);
-    GRAPE's robots act only on what they hear, so its quiet alone is its end."""
+    GRAPE's robots act only on what they hear, so its quiet is its end once every robot has
+    ``settled`` (off the perfect transport: probed every robot since its last change)."""
     if algorithm == "grape":
-        return True
+        return settled
     if not services:
         return False
     top = max(s["epoch"] for s in services)
@@ -282,7 +279,8 @@ def _run_inproc(
         if rt.pending() or now - rt.last_activity < quiet:
             return False
         services = [a.report() for _, a in rt.agents() if isinstance(a, ServiceAgent)]
-        return _done(services, algorithm)
+        settled = all(getattr(a, "settled", True) for _, a in rt.agents())
+        return _done(services, algorithm, settled)
 
     rt.run(until)
     robots = {
@@ -374,7 +372,7 @@ def _run_zenoh(
             if (
                 all(d["pending"] == 0 for d in polls)
                 and min(d["now"] - d["last"] for d in polls) >= quiet
-                and _done(services, algorithm)
+                and _done(services, algorithm, all(d.get("settled", True) for d in polls))
             ):
                 break
         robots: dict[int, tuple[int, int]] = {}

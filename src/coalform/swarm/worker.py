@@ -93,6 +93,7 @@ def main() -> None:
                 {
                     "services": services,
                     "pending": rt.pending(),
+                    "settled": all(getattr(a, "settled", True) for _, a in rt.agents()),
                     "last": rt.last_activity,
                     "now": time.monotonic(),
                 }
