@@ -59,7 +59,9 @@ class SwarmParams:
     broadcast go ``repeat_gap`` apart (more than one only over the reliable layer); silent
     robots are collected for ``collect`` seconds before a restart; a reserve robot's
     :class:`Warden` probes the robots before it in the takeover chain every ``watch`` seconds
-    (only over the reliable layer)."""
+    (only over the reliable layer). ``drop`` and ``readmit`` are service-flow's parameters of
+    the same names: ``exact`` (the leader's selection), or the greedy rules ``cheapest`` and
+    ``cover`` with re-admission of the dropped tasks (:class:`GreedyDrop`)."""
 
     join_window: float = 3.0
     open_wait: float = 0.5
@@ -70,6 +72,8 @@ class SwarmParams:
     select_time: float = 60.0
     select_nodes: int = 20_000
     watch: float = 2.0
+    drop: str = "exact"
+    readmit: bool = True
 
 
 @dataclass(frozen=True)
@@ -143,12 +147,15 @@ class RobotAgent(Agent):
         self.joined: int | None = None
         self.task = UNASSIGNED
         self.service = UNASSIGNED
+        self.idle = False
+        self.recalls: dict[int, dict[int, tuple[int, int]]] = defaultdict(dict)
 
     def on_message(self, ctx: Context, m: Message) -> None:
         if m.epoch < self.epoch:
             return
         if m.epoch > self.epoch:
             self.epoch, self.heard, self.joined = m.epoch, {}, None
+            self.idle, self.recalls = False, defaultdict(dict)
             self.task = self.service = UNASSIGNED
             ctx.set_timer(self.params.open_wait, f"join:{m.epoch}")
         t = m.type
@@ -162,10 +169,15 @@ class RobotAgent(Agent):
             self.task, self.service = m.fields["task"], m.src.index
         elif t in ("release", "dismiss"):
             self.task = self.service = UNASSIGNED
+            self.idle = t == "release"
+        elif t == "recall":
+            self._recalled(ctx, m)
 
     def on_timer(self, ctx: Context, key: str) -> None:
         if key == f"join:{self.epoch}" and self.joined is None and self.heard:
             self._join(ctx)
+        elif key.startswith(f"recall:{self.epoch}:"):
+            self._rejoin(ctx, int(key.rpartition(":")[2]))
 
     def _join(self, ctx: Context) -> None:
         heard = sorted(self.heard)
@@ -177,6 +189,35 @@ class RobotAgent(Agent):
         self.joined = s
         words = {f"mask{w}": (self.mask >> (32 * w)) & 0xFFFFFFFF for w in range(self.words)}
         ctx.send(self.heard[s][1], Message("join", self.address, Address(_S, s), self.epoch, words))
+
+    def _recalled(self, ctx: Context, m: Message) -> None:
+        """A recall (greedy re-admission): once it heard the recall of the pulse from each of
+        its services, a released robot registers again: with a recalling service it offers
+        (in proportion to the shortfalls), else with one of its services in proportion to the
+        demands it heard at the setup, else with its first service."""
+        p, s = m.fields["pulse"], m.src.index
+        if s not in self.services:
+            return
+        got = self.recalls[p]
+        if not got and self.idle:  # some copies may be lost: it waits open_wait at most
+            ctx.set_timer(self.params.open_wait, f"recall:{self.epoch}:{p}")
+        got[s] = (m.fields["demand"], m.via)
+        if len(got) == len(self.services):
+            self._rejoin(ctx, p)
+
+    def _rejoin(self, ctx: Context, p: int) -> None:
+        got = self.recalls[p]
+        if not self.idle or not got:
+            return
+        heard = sorted(got)
+        weights = [max(got[v][0], 0) for v in heard]
+        hosts = {v: got[v][1] for v in heard}
+        if sum(weights) == 0:
+            weights = [max(self.heard.get(v, (0, 0))[0], 0) for v in heard]
+        v = self.rng.choices(heard, weights=weights)[0] if sum(weights) > 0 else heard[0]
+        self.idle = False
+        words = {f"mask{w}": (self.mask >> (32 * w)) & 0xFFFFFFFF for w in range(self.words)}
+        ctx.send(hosts[v], Message("join", self.address, Address(_S, v), self.epoch, words))
 
     def report(self) -> dict[str, Any]:
         return {
@@ -238,7 +279,190 @@ class TaskAgent(Agent):
                 self.done = True
 
 
-class ServiceAgent(Agent):
+class GreedyDrop:
+    """service-flow's greedy drop rules and re-admission (docs/service-flow.md, "Shortage and
+    task selection"; the simulator's ``drop=cheapest|cover``, ``readmit``) as the service
+    agents' pulses run them. Every decision is taken alike by every service from what all of
+    them heard at the same pulse:
+
+    * **drop phase** (a shortage, no excess, every robot registered): each short service sends
+      every other service its ``candidate`` records for the pulse: ``cheapest``, its live task
+      of least utility per missing slot (one record); ``cover``, its cheapest tasks covering
+      its shortage (every record). Once every short service's candidates are in, each service
+      drops what they name (``cheapest``: the one of least score over all, ties by task), the
+      proposers tell the task ``drop``, and the pulses resume with the smaller demand (no
+      ``withdraw`` is needed: every service heard which task went);
+    * **release**: a service at height ``S`` releases its excess robots (``release``) and
+      counts them as *released* (a robot it accounted for, no longer held);
+    * **re-admission** (``readmit``, after a greedy drop, once the flow fills every service):
+      every service sends its best task dropped there and not tried yet (highest utility), or
+      nothing; the highest of all is tried: its services take its demand back, the proposers
+      tell it ``readmit``, every height goes back to 0 and every service broadcasts
+      ``recall(shortfall)``; every released robot registers again (with a recalling service it
+      offers, in proportion to the shortfalls; otherwise with one of its services in proportion
+      to the demands it heard at the setup). If the flow then cannot fill every service, the
+      try fails and the task is dropped again (its first proposer tells it); the next dropped
+      task is tried, until none is left.
+
+    What differs from the simulator: the robots' draws come from their own generators, so the
+    flow (and with it which services are short) can differ, and with it which task a greedy
+    phase drops; the kept set is maximal either way. Every service broadcasts its recall
+    (zero shortfall included), so that a released robot knows when it heard all of its
+    services; and a released robot with no service in demand registers with its first one
+    (the simulator leaves it idle), which keeps every robot accounted for.
+    """
+
+    S: int
+    s: int
+    epoch: int
+    pulse: int
+    h: int
+    D: int
+    records: dict[int, list[Any]]
+    members: dict[int, int]
+    view_h: list[int]
+    keeper: Keeper
+    mode: str
+
+    def _greedy_init(self) -> None:
+        self.cands: dict[int, dict[int, list[tuple[Any, ...]]]] = defaultdict(dict)
+        self.dropped_here: set[int] = set()
+        self.tried: set[int] = set()
+        self.released: set[int] = set()
+        self.trying = -1
+        self.trying_from = -1
+        self.greedy_phases = 0
+        self.expect_c: set[int] = set()
+        self.recall_fields: dict[str, Any] = {}
+
+    @property
+    def greedy(self) -> bool:
+        return self.keeper.params.drop != "exact"
+
+    def _candidates_out(self, ctx: Context, p: int, items: list[tuple[Any, ...]]) -> None:
+        self.cands[p][self.s] = items
+        for v in range(self.S):
+            if v != self.s:
+                self._to_service(ctx, v, "candidate", {"pulse": p}, items)  # type: ignore[attr-defined]
+
+    def _drop_phase(self, ctx: Context, p: int, xs: list[int]) -> None:
+        """A shortage: a failed try drops the task tried; otherwise the short services send
+        their candidates."""
+        if self.trying >= 0:
+            task, first = self.trying, self.trying_from
+            self.trying = -1
+            self._forget(ctx, {task}, {task} if first == self.s else set())
+            self._relabel(ctx, self.pulse + 1)  # type: ignore[attr-defined]
+            return
+        self.mode = "drop"
+        self.greedy_phases += 1
+        self.expect_c = {v for v in range(self.S) if xs[v] < 0}
+        if self.s in self.expect_c:
+            short = -xs[self.s]
+            live = sorted((u / c, j, c) for j, (c, u, lv) in self.records.items() if lv and c > 0)
+            if self.keeper.params.drop == "cheapest":
+                items = [(j, x) for x, j, _ in live[:1]]
+            else:
+                items, got = [], 0
+                for x, j, c in live:
+                    items.append((j, x))
+                    got += c
+                    if got >= short:
+                        break
+            self._candidates_out(ctx, p, items)
+
+    def _apply_drop(self, ctx: Context, p: int) -> None:
+        got = self.cands.pop(p)
+        if self.keeper.params.drop == "cheapest":
+            props = [(x, j, v) for v, items in got.items() for j, x in items]
+            if not props:
+                self._relabel(ctx, p + 1)  # type: ignore[attr-defined]
+                return
+            _, worst, _ = min(props)
+            out = {worst}
+            mine = {worst} if any(j == worst for j, _ in got.get(self.s, [])) else set()
+        else:
+            out = {j for items in got.values() for j, _ in items}
+            mine = {j for j, _ in got.get(self.s, [])}
+        self._forget(ctx, out, mine)
+        self.tried -= out  # dropped anew: worth one more try
+        self._relabel(ctx, p + 1)  # type: ignore[attr-defined]
+
+    def _forget(self, ctx: Context, tasks: set[int], told: set[int]) -> None:
+        """Every service drops its live records of ``tasks``; it tells those in ``told`` (the
+        ones it proposed) ``drop``, and they count as dropped here."""
+        for j in sorted(tasks):
+            rec = self.records.get(j)
+            if rec is None or not rec[2]:
+                continue
+            rec[2] = False
+            self.D -= rec[0]
+            if j in told:
+                self.dropped_here.add(j)
+                host = self.keeper.task_host(j)
+                if host is not None:
+                    ctx.send(host, Message("drop", Address(_S, self.s), Address(_T, j), self.epoch))
+
+    def _readmit_phase(self, ctx: Context, p: int) -> bool:
+        """The flow filled every service: try the next dropped task (``False`` when the run
+        may finish instead)."""
+        if not (self.keeper.params.readmit and self.greedy_phases):
+            return False
+        self.trying = -1
+        best = sorted(
+            (-self.records[j][1], j)
+            for j in self.dropped_here
+            if j not in self.tried and not self.records[j][2]
+        )
+        self.mode = "readmit"
+        self._candidates_out(ctx, p, [(j, -nu) for nu, j in best[:1]])
+        return True
+
+    def _apply_readmit(self, ctx: Context, p: int) -> None:
+        got = self.cands.pop(p)
+        props = sorted((-u, j, v) for v, items in got.items() for j, u in items)
+        if not props:
+            self._finish(ctx)  # type: ignore[attr-defined]
+            return
+        _, chosen, first = props[0]
+        self.tried.add(chosen)
+        self.trying, self.trying_from = chosen, first
+        rec = self.records.get(chosen)
+        if rec is not None and not rec[2]:
+            rec[2] = True
+            self.D += rec[0]
+        if chosen in self.dropped_here:
+            self.dropped_here.discard(chosen)
+            host = self.keeper.task_host(chosen)
+            if host is not None:
+                ctx.send(
+                    host, Message("readmit", Address(_S, self.s), Address(_T, chosen), self.epoch)
+                )
+        # a new flow problem: heights 0, valid once every released robot is back
+        self.h = 0
+        self.view_h = [0] * self.S
+        self.released = set()
+        prm = self.keeper.params
+        if not self.keeper.multicast:  # over the reliable layer: wait for them again
+            self.closed, self.last_join = False, ctx.now()
+            ctx.set_timer(prm.join_window, f"{self.epoch}:window")
+        fields = {"pulse": p, "demand": max(self.D - len(self.members), 0)}
+        self.recall_fields = fields
+        for k in range(1, prm.repeats):
+            ctx.set_timer(k * prm.repeat_gap, f"{self.epoch}:recall")
+        ctx.broadcast(
+            Message("recall", Address(_S, self.s), Address(_R, (1 << 30) - 1), self.epoch, fields)
+        )
+        self._relabel(ctx, p + 1)  # type: ignore[attr-defined]
+
+    def _release(self, ctx: Context, robots: list[int]) -> None:
+        for r in robots:
+            self.members.pop(r)
+            self.released.add(r)
+            ctx.send(r, Message("release", Address(_S, self.s), Address(_R, r), self.epoch))
+
+
+class ServiceAgent(GreedyDrop, Agent):
     """A service agent: knows its type and only what it is sent; runs the flow pulses, takes
     part in the leader's selection (the leader is service 0) and staffs its tasks."""
 
@@ -277,6 +501,7 @@ class ServiceAgent(Agent):
         self.nudging = False
         self.mode = "setup"
         self.select_msg: Message | None = None
+        self._greedy_init()
         self.phase = "setup"
         self._send_status(ctx, 0)
         future, self.future = self.future, []
@@ -307,7 +532,7 @@ class ServiceAgent(Agent):
 
     def _send_status(self, ctx: Context, pulse: int) -> None:
         self.pulse = pulse
-        held = len(self.members) + len(self.spares)
+        held = len(self.members) + len(self.spares) + len(self.released)
         f = {
             "pulse": pulse,
             "height": self.h,
@@ -351,6 +576,7 @@ class ServiceAgent(Agent):
             self.last_join = ctx.now()
             self.members[m.src.index] = _mask(m.fields)
             self.spares.pop(m.src.index, None)
+            self.released.discard(m.src.index)
             self._changed(ctx)
         elif t == "status":
             v = m.src.index
@@ -369,6 +595,8 @@ class ServiceAgent(Agent):
             self.census[m.src.index][t] = m.items
         elif t == "select":
             self.select_msg = m
+        elif t == "candidate":
+            self.cands[m.fields["pulse"]][m.src.index] = m.items
         self._progress(ctx)
 
     def on_timer(self, ctx: Context, key: str) -> None:
@@ -391,6 +619,16 @@ class ServiceAgent(Agent):
                 self._next_pulse(ctx)
         elif what.startswith("open"):
             self._broadcast_open(ctx)
+        elif what == "recall":  # a repeated copy (over the reliable layer)
+            ctx.broadcast(
+                Message(
+                    "recall",
+                    self.address,
+                    Address(_R, (1 << 30) - 1),
+                    self.epoch,
+                    self.recall_fields,
+                )
+            )
         elif what == "collect":
             dead, self.pending_dead = self.pending_dead, set()
             self.keeper.learn(ctx, dead)
@@ -433,6 +671,12 @@ class ServiceAgent(Agent):
             return True
         if mode == "flow" and self._have_all(p):
             self._decide(ctx, p)
+            return True
+        if mode == "drop" and set(self.cands.get(p, {})) >= self.expect_c:
+            self._apply_drop(ctx, p)
+            return True
+        if mode == "readmit" and len(self.cands.get(p, {})) == self.S:
+            self._apply_readmit(ctx, p)
             return True
         if mode == "push" and self.got_handover[p] >= self.expect:
             self._relabel(ctx, p + 1)
@@ -481,7 +725,9 @@ class ServiceAgent(Agent):
         if excess > 0 and self.h >= S:  # no residual path to a short service: kept spare
             self.h = S
             out = self.rng.sample(sorted(self.members), excess)
-            for r in out:
+            if self.greedy:  # the greedy rules release them (a recall brings them back)
+                self._release(ctx, out)
+            for r in out if not self.greedy else ():
                 self.spares[r] = self.members.pop(r)
             excess = 0
         self.excess = excess
@@ -507,8 +753,11 @@ class ServiceAgent(Agent):
                 self.nudging = True
                 ctx.set_timer(self.keeper.params.nudge, f"{self.epoch}:nudge")
         elif any(x < 0 for x in xs):
-            self._census(ctx)
-        else:
+            if self.greedy:
+                self._drop_phase(ctx, p, xs)
+            else:
+                self._census(ctx)
+        elif not (self.greedy and self._readmit_phase(ctx, p)):
             self._finish(ctx)
 
     def _push(self, ctx: Context, p: int) -> None:

@@ -184,6 +184,10 @@ def catalogue(mask_words: int = 1) -> Catalogue:
         MsgSpec("restart", 15, items=(("host", "I"),)),
         # a reserve robot's watch over the service hosts: answered by the acknowledgement
         MsgSpec("probe", 30),
+        # the greedy drop rules and re-admission: a service's proposals of a pulse, and the
+        # recall of the released robots after a re-admission
+        MsgSpec("candidate", 31, (("pulse", "H"),), items=(("task", "I"), ("score", "d"))),
+        MsgSpec("recall", 32, (("pulse", "H"), ("demand", "i"))),
         # GRAPE: a robot's belief about the partition (every robot's task, -1 void), with the
         # evolution number and time stamp of the distributed mutex
         MsgSpec("grape_state", 40, (("evolution", "I"), ("stamp", "d")), items=(("task", "i"),)),

@@ -1,0 +1,125 @@
+"""service-flow's greedy drop rules (``drop=cheapest|cover``) and re-admission as independent
+agents: valid, maximal (an independent max-flow), and the simulator's utility on most of the
+same problems (the flows differ with the robots' own draws, so a different task can be the
+cheapest to drop: docs/guide/deploying.md)."""
+
+from __future__ import annotations
+
+import networkx as nx
+import numpy as np
+import pytest
+
+from coalform.algorithms.registry import create
+from coalform.allocation import Allocation, check
+from coalform.network.engine import Engine
+from coalform.problem import Problem, generate
+from coalform.seeding import run_generators
+from coalform.swarm.launcher import run_swarm
+from coalform.swarm.runtime import ReliableSpec
+from coalform.swarm.service_flow import SwarmParams
+
+
+def _fits(problem: Problem, tasks: list[int]) -> bool:
+    """Independent check (networkx max-flow): can the robots staff all of ``tasks`` at once?"""
+    need = np.asarray(problem.requirements)[tasks].sum(axis=0)
+    if not len(tasks) or need.sum() == 0:
+        return True
+    g = nx.DiGraph()
+    for i in range(problem.n_robots):
+        g.add_edge("src", ("r", i), capacity=1)
+        for s in np.flatnonzero(np.asarray(problem.capability)[i]):
+            g.add_edge(("r", i), ("s", int(s)), capacity=1)
+    for s in np.flatnonzero(need):
+        g.add_edge(("s", int(s)), "dst", capacity=int(need[s]))
+    return bool(nx.maximum_flow_value(g, "src", "dst") == need.sum())
+
+
+def _kept(problem: Problem, doc: dict) -> list[int]:
+    verdict = check(problem, Allocation.from_records(problem, doc["allocation"]))
+    assert verdict.feasible, verdict.violations
+    assert doc["status"] == "ok"
+    kept = [int(j) for j in np.flatnonzero(verdict.complete)]
+    assert _fits(problem, kept)
+    for j in range(problem.n_tasks):  # maximal: no left-out task fits beside the kept ones
+        if j not in kept:
+            assert not _fits(problem, [*kept, j]), j
+    return kept
+
+
+def _simulated(problem: Problem, seed: int, drop: str) -> float:
+    algo = create("service-flow", {"drop": drop})
+    algo.prepare()
+    engine = Engine(
+        n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
+    )
+    res = algo.run(problem, engine=engine, rng=run_generators(seed)["algorithm"])
+    return float(check(problem, res.allocation).utility)
+
+
+def _unachievable(seed: int) -> Problem:
+    base = generate(30, 10, 4, 2, seed=seed)
+    keep = [i for i in range(base.n_robots) if i % 3]  # a third of the robots gone
+    return Problem.from_arrays(base.capability[keep], base.requirements, base.utilities)
+
+
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize("drop", ["cheapest", "cover"])
+def test_greedy_rules_are_maximal_and_mostly_the_simulators_utility(drop: str) -> None:
+    same = 0
+    seeds = range(4)
+    for seed in seeds:
+        p = _unachievable(seed)
+        doc = run_swarm(
+            p,
+            transport="inproc",
+            processes=2,
+            seed=seed,
+            simulate=False,
+            params=SwarmParams(drop=drop),
+        )
+        _kept(p, doc)
+        assert doc["messages_by_type"].get("drop", 0) >= 1
+        same += doc["utility"] == _simulated(p, seed, drop)
+    # measured: cheapest 6 of 8 and cover 8 of 8 on these problems (seeds 0-7)
+    assert same >= len(seeds) - 1
+
+
+@pytest.mark.timeout(60)
+def test_readmission_recalls_idle_robots_behind_a_full_service() -> None:
+    # the simulator's regression example: tasks {0, 1, 2, 4} fit, task 3 never fits beside
+    # them; trying task 4 again needs a released {0}-robot to register with the full service 0
+    # so that a {0, 1}-robot there can move on to service 1
+    cap = np.zeros((11, 2), bool)
+    cap[:, 0] = True
+    cap[7:, 1] = True
+    req = np.array([[1, 0], [1, 0], [3, 1], [4, 2], [0, 3]])
+    p = Problem.from_arrays(cap, req, [1] * 5)
+    for drop in ("cheapest", "cover"):
+        for seed in range(2):
+            doc = run_swarm(
+                p,
+                transport="inproc",
+                processes=2,
+                seed=seed,
+                simulate=False,
+                params=SwarmParams(drop=drop),
+            )
+            assert sorted(_kept(p, doc)) == [0, 1, 2, 4], (drop, seed)
+
+
+@pytest.mark.timeout(60)
+def test_greedy_under_loss_is_maximal() -> None:
+    p = _unachievable(3)
+    doc = run_swarm(
+        p,
+        transport="inproc",
+        processes=2,
+        seed=3,
+        loss=0.1,
+        simulate=False,
+        params=SwarmParams(drop="cheapest", repeats=3, join_window=0.5),
+        reliable_spec=ReliableSpec(rto=0.1, max_rto=0.4, retries=5),
+    )
+    assert doc["frames_lost"] > 0
+    _kept(p, doc)
+    assert doc["messages_by_type"]["recall"] >= 1
