@@ -9,11 +9,8 @@ import networkx as nx
 import numpy as np
 import pytest
 
-from coalform.algorithms.registry import create
 from coalform.allocation import Allocation, check
-from coalform.network.engine import Engine
 from coalform.problem import Problem, generate
-from coalform.seeding import run_generators
 from coalform.swarm.launcher import run_swarm
 from coalform.swarm.runtime import ReliableSpec
 from coalform.swarm.service_flow import SwarmParams
@@ -46,16 +43,6 @@ def _kept(problem: Problem, doc: dict) -> list[int]:
     return kept
 
 
-def _simulated(problem: Problem, seed: int, drop: str) -> float:
-    algo = create("service-flow", {"drop": drop})
-    algo.prepare()
-    engine = Engine(
-        n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
-    )
-    res = algo.run(problem, engine=engine, rng=run_generators(seed)["algorithm"])
-    return float(check(problem, res.allocation).utility)
-
-
 def _unachievable(seed: int) -> Problem:
     base = generate(30, 10, 4, 2, seed=seed)
     keep = [i for i in range(base.n_robots) if i % 3]  # a third of the robots gone
@@ -70,16 +57,11 @@ def test_greedy_rules_are_maximal_and_mostly_the_simulators_utility(drop: str) -
     for seed in seeds:
         p = _unachievable(seed)
         doc = run_swarm(
-            p,
-            transport="inproc",
-            processes=2,
-            seed=seed,
-            simulate=False,
-            params=SwarmParams(drop=drop),
+            p, transport="inproc", processes=2, seed=seed, params=SwarmParams(drop=drop)
         )
         _kept(p, doc)
         assert doc["messages_by_type"].get("drop", 0) >= 1
-        same += doc["utility"] == _simulated(p, seed, drop)
+        same += doc["utility"] == doc["simulated"]["utility"]  # the simulator's, same drop
     # measured: cheapest 6 of 8 and cover 8 of 8 on these problems (seeds 0-7)
     assert same >= len(seeds) - 1
 

@@ -160,7 +160,12 @@ def run_swarm(
             run = _run_zenoh(
                 problem, processes, kill, loss, seed, params, rel, timeout, ports, algorithm
             )
-    return _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
+    options = None
+    if algorithm == "service-flow" and (params.drop != "exact" or not params.readmit):
+        options = {"drop": params.drop, "readmit": params.readmit}
+    return _result(
+        problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate, options
+    )
 
 
 @contextlib.contextmanager
@@ -422,15 +427,21 @@ def _ask(p: subprocess.Popen[str], cmd: str | None) -> dict[str, Any]:
     return doc
 
 
-def simulated(problem: Any, seed: int, algorithm: str = "service-flow") -> dict[str, Any]:
-    """The simulator's outcome of ``algorithm`` on ``problem`` with ``seed`` (perfect
-    deployment): utility, communication bytes, rounds and messages by type."""
+def simulated(
+    problem: Any,
+    seed: int,
+    algorithm: str = "service-flow",
+    options: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The simulator's outcome of ``algorithm`` (with parameters ``options``) on ``problem``
+    with ``seed`` (perfect deployment): utility, communication bytes, rounds and messages by
+    type."""
     from coalform.algorithms.registry import create
     from coalform.allocation import check
     from coalform.network.engine import Engine
     from coalform.seeding import run_generators
 
-    algo = create(algorithm)
+    algo = create(algorithm, options)
     algo.prepare()
     engine = Engine(
         n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
@@ -457,6 +468,7 @@ def _result(
     run: _Run,
     t_cmd: float,
     simulate: bool,
+    options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     import numpy as np
 
@@ -515,5 +527,5 @@ def _result(
     else:
         doc["optimal_utility_survivors"] = float(opt)
     if simulate:
-        doc["simulated"] = simulated(problem, seed, algorithm)
+        doc["simulated"] = simulated(problem, seed, algorithm, options)
     return doc
