@@ -13,7 +13,7 @@ from coalform.stability import is_nash_stable
 from coalform.swarm.launcher import run_swarm, simulated
 from coalform.swarm.runtime import ReliableSpec
 
-FAST = {"reliable_spec": ReliableSpec(rto=0.1, max_rto=0.4, retries=5), "simulate": False}
+FAST = {"reliable_spec": ReliableSpec(rto=0.05, max_rto=0.2, retries=5), "simulate": False}
 
 
 def _one_service(n: int, seed: int) -> Problem:

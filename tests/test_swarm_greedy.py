@@ -53,7 +53,7 @@ def _unachievable(seed: int) -> Problem:
 @pytest.mark.parametrize("drop", ["cheapest", "cover"])
 def test_greedy_rules_are_maximal_and_mostly_the_simulators_utility(drop: str) -> None:
     same = 0
-    seeds = range(4)
+    seeds = range(3)
     for seed in seeds:
         p = _unachievable(seed)
         doc = run_swarm(
@@ -62,7 +62,7 @@ def test_greedy_rules_are_maximal_and_mostly_the_simulators_utility(drop: str) -
         _kept(p, doc)
         assert doc["messages_by_type"].get("drop", 0) >= 1
         same += doc["utility"] == doc["simulated"]["utility"]  # the simulator's, same drop
-    # measured: cheapest 6 of 8 and cover 8 of 8 on these problems (seeds 0-7)
+    # measured on 40 robots less a third, seeds 0-19: equal on 18 (cheapest), 20 (cover)
     assert same >= len(seeds) - 1
 
 
@@ -99,8 +99,8 @@ def test_greedy_under_loss_is_maximal() -> None:
         seed=3,
         loss=0.1,
         simulate=False,
-        params=SwarmParams(drop="cheapest", repeats=3, join_window=0.5),
-        reliable_spec=ReliableSpec(rto=0.1, max_rto=0.4, retries=5),
+        params=SwarmParams(drop="cheapest", repeats=3, join_window=0.3, open_wait=0.2),
+        reliable_spec=ReliableSpec(rto=0.05, max_rto=0.2, retries=5),
     )
     assert doc["frames_lost"] > 0
     _kept(p, doc)

@@ -20,7 +20,11 @@ met (``census``, ``census-robots``, ``select``), and the finish (``assign``, ``r
   fixed rule (service ``s`` on the first live one of the primary hosts of ``s, s+1, ...``;
   task ``j`` with service ``j mod S``, from the copy of its definition kept on the next
   service's host) and everything starts again in a new **epoch** (the number of robots known
-  silent), from the definitions: tasks demand, services open, live robots join.
+  silent), from the definitions: tasks demand, services open, live robots join; when every
+  service host is silent, the reserve robots' :class:`Warden` finds it and the first live
+  reserve robot takes every agent over;
+* the greedy drop rules and re-admission (``drop=cheapest|cover``) run in the pulses too
+  (:class:`GreedyDrop`).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ from typing import Any
 from coalform.swarm.agent import Address, Agent, Context, Kind, Message
 
 __all__ = [
+    "GreedyDrop",
     "Keeper",
     "Placement",
     "RobotAgent",
