@@ -11,7 +11,7 @@ import pytest
 
 from coalform.allocation import Allocation, check
 from coalform.problem import Problem, generate
-from coalform.swarm.launcher import run_swarm
+from coalform.swarm.launcher import SwarmInputError, run_swarm
 from coalform.swarm.runtime import ReliableSpec
 from coalform.swarm.service_flow import SwarmParams
 
@@ -87,6 +87,11 @@ def test_readmission_recalls_idle_robots_behind_a_full_service() -> None:
                 params=SwarmParams(drop=drop),
             )
             assert sorted(_kept(p, doc)) == [0, 1, 2, 4], (drop, seed)
+
+
+def test_an_unknown_drop_rule_is_refused() -> None:
+    with pytest.raises(SwarmInputError, match="--drop"):
+        run_swarm(generate(10, 10, 2, 1, seed=0), drop="random")
 
 
 @pytest.mark.timeout(60)

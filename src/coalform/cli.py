@@ -478,6 +478,10 @@ def swarm(
         float, typer.Option(metavar="P", help="Drop each frame with probability P (seeded).")
     ] = 0.0,
     seed: Annotated[int, typer.Option(metavar="SEED", help="Seed of the run.")] = 0,
+    drop: Annotated[
+        str,
+        typer.Option(metavar="RULE", help="service-flow's drop rule: exact, cheapest or cover."),
+    ] = "exact",
     port: Annotated[
         int | None,
         typer.Option(metavar="PORT", help="First TCP port on 127.0.0.1 (zenoh; default: free)."),
@@ -507,6 +511,7 @@ def swarm(
             seed=seed,
             port=port,
             timeout=timeout,
+            drop=drop,
         )
     except CoalformError as exc:
         fail(str(exc))

@@ -9,6 +9,7 @@ own part (:func:`coalform.swarm.deploy.plan`) and to check the result.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import random
@@ -97,21 +98,23 @@ def run_swarm(
     simulate: bool = True,
     params: Any = None,
     reliable_spec: Any = None,
+    drop: str | None = None,
 ) -> dict[str, Any]:
     """Run ``algorithm`` on ``problem`` as a swarm and return the result document
     (``coalform swarm --json``).
 
-    ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and ``reliable_spec``
-    (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the reliable layer's
-    timers; the reliable layer runs when frames can be lost (``loss > 0``) or robots crash
-    (``kill``), as the simulator's fault-tolerant protocol runs only off the perfect
-    deployment.
+    ``drop`` is service-flow's drop rule (``exact``, ``cheapest``, ``cover``; it overrides
+    ``params.drop``). ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and
+    ``reliable_spec`` (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the
+    reliable layer's timers; the reliable layer runs when frames can be lost (``loss > 0``)
+    or robots crash (``kill``), as the simulator's fault-tolerant protocol runs only off the
+    perfect deployment.
 
     Raises
     ------
     SwarmInputError
-        An unknown algorithm or transport, ``processes`` out of range, a bad kill or loss,
-        or a port in use.
+        An unknown algorithm, transport or drop rule, ``processes`` out of range, a bad kill
+        or loss, or a port in use.
     """
     from coalform.swarm.service_flow import SwarmParams
 
@@ -136,6 +139,8 @@ def run_swarm(
         )
     if not 0.0 <= loss < 1.0:
         raise SwarmInputError(f"--loss: expected a probability in [0, 1), got {loss}")
+    if drop is not None and drop not in ("exact", "cheapest", "cover"):
+        raise SwarmInputError(f"--drop: expected exact, cheapest or cover, got {drop!r}")
     if kill is not None and kill[0] >= processes:
         raise SwarmInputError(f"--kill: {kill[0]} of {processes} processes would leave no survivor")
     ports = None
@@ -150,6 +155,8 @@ def run_swarm(
     reliable = loss > 0 or (kill is not None and kill[0] > 0)
     if params is None:
         params = SwarmParams(repeats=3 if reliable else 1)
+    if drop is not None:
+        params = dataclasses.replace(params, drop=drop)
     rel = (reliable_spec or _reliable_spec(True)) if reliable else None
     t_cmd = time.monotonic()
     if transport == "inproc":
