@@ -1052,7 +1052,8 @@ class Warden(Agent):
     the robots of the reserve do.
 
     Reserve robot ``reserve[k]`` probes the robot just before it in the takeover chain
-    (``reserve[k-1]``; for ``k = 0`` every primary host) every ``watch`` seconds: a
+    (``reserve[k-1]``; for ``k = 0`` the host of the leader, service 0: while it lives, the
+    service agents detect each other's silence themselves) every ``watch`` seconds: a
     ``probe`` is acknowledged by the receiving host's reliable layer, so only a silent robot
     leaves it unacknowledged, and the layer reports that robot down. Once that robot is
     silent the warden probes the rest of the chain before it; when all of it is silent, its
@@ -1076,9 +1077,10 @@ class Warden(Agent):
             return []
         known = self.silent | self.keeper.dead
         k = len(self.chain) - len(set(self.keeper.placement.primary))
-        # first the robot just before it (reserve[k-1], or the primary hosts for the first
-        # reserve robot): the rest of the chain only once that one is silent
-        first = list(self.chain[-1:]) if k > 0 else list(self.chain)
+        # one robot while all is well: the one just before it (reserve[k-1]; for the first
+        # reserve robot, the leader's host: with it alive, the service agents watch each
+        # other), the rest of the chain only once that one is silent
+        first = list(self.chain[-1:]) if k > 0 else list(self.chain[:1])
         if not set(first) <= known:
             return [h for h in first if h not in known]
         return [h for h in self.chain if h not in known]
