@@ -154,13 +154,14 @@ class RobotAgent(Agent):
         self.service = UNASSIGNED
         self.idle = False
         self.recalls: dict[int, dict[int, tuple[int, int]]] = defaultdict(dict)
+        self.recall_done: set[int] = set()
 
     def on_message(self, ctx: Context, m: Message) -> None:
         if m.epoch < self.epoch:
             return
         if m.epoch > self.epoch:
             self.epoch, self.heard, self.joined = m.epoch, {}, None
-            self.idle, self.recalls = False, defaultdict(dict)
+            self.idle, self.recalls, self.recall_done = False, defaultdict(dict), set()
             self.task = self.service = UNASSIGNED
             ctx.set_timer(self.params.open_wait, f"join:{m.epoch}")
         t = m.type
@@ -201,7 +202,10 @@ class RobotAgent(Agent):
         (in proportion to the shortfalls), else with one of its services in proportion to the
         demands it heard at the setup, else with its first service."""
         p, s = m.fields["pulse"], m.src.index
-        if s not in self.services:
+        if s not in self.services or p in self.recall_done:
+            return
+        if not self.idle:  # registered when the recall came: this recall is not for it
+            self.recall_done.add(p)
             return
         got = self.recalls[p]
         if not got and self.idle:  # some copies may be lost: it waits open_wait at most
@@ -212,8 +216,9 @@ class RobotAgent(Agent):
 
     def _rejoin(self, ctx: Context, p: int) -> None:
         got = self.recalls[p]
-        if not self.idle or not got:
+        if not self.idle or not got or p in self.recall_done:
             return
+        self.recall_done.add(p)
         heard = sorted(got)
         weights = [max(got[v][0], 0) for v in heard]
         hosts = {v: got[v][1] for v in heard}
