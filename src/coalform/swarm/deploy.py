@@ -116,9 +116,11 @@ def build(rt: Runtime, part: dict[str, Any], params: SwarmParams, seed: int) -> 
             rt.add_agent(i, GrapeRobot(i, part["n"], mission, rng, watch=watch))
         return []
     place = Placement(part["n"], tuple(part["primary"]), tuple(part.get("reserve", ())))
+    robots = {}
     for i, services in part["robots"]:
         rng = random.Random(seed * 1_000_003 + 2 * i)
-        rt.add_agent(i, RobotAgent(i, services, S, rng, params))
+        robots[i] = RobotAgent(i, services, S, rng, params)
+        rt.add_agent(i, robots[i])
     keepers = []
     hosts = set(place.primary) | set(place.reserve) | {int(h) for h in part["tasks"]}
     for i, _ in part["robots"]:
@@ -134,5 +136,5 @@ def build(rt: Runtime, part: dict[str, Any], params: SwarmParams, seed: int) -> 
         keepers.append(k)
         rt.set_fallback(i, k)
         if rt.reliable is not None and i in place.reserve:
-            rt.add_agent(i, Warden(i, k))
+            rt.add_agent(i, Warden(i, k, robots[i]))
     return keepers

@@ -155,6 +155,8 @@ class RobotAgent(Agent):
         self.idle = False
         self.recalls: dict[int, dict[int, tuple[int, int]]] = defaultdict(dict)
         self.recall_done: set[int] = set()
+        self.service_hosts: dict[int, int] = {}
+        self.finished = False
 
     def on_message(self, ctx: Context, m: Message) -> None:
         if m.epoch < self.epoch:
@@ -162,9 +164,12 @@ class RobotAgent(Agent):
         if m.epoch > self.epoch:
             self.epoch, self.heard, self.joined = m.epoch, {}, None
             self.idle, self.recalls, self.recall_done = False, defaultdict(dict), set()
+            self.finished = False
             self.task = self.service = UNASSIGNED
             ctx.set_timer(self.params.open_wait, f"join:{m.epoch}")
         t = m.type
+        if t in ("open", "recall"):
+            self.service_hosts[m.src.index] = m.via
         if t == "open":
             s = m.src.index
             if s in self.services:
@@ -173,9 +178,12 @@ class RobotAgent(Agent):
                     self._join(ctx)
         elif t == "assign":
             self.task, self.service = m.fields["task"], m.src.index
+            self.finished = True
         elif t in ("release", "dismiss"):
             self.task = self.service = UNASSIGNED
             self.idle = t == "release"
+            # under the greedy rules a released robot may be recalled: not its final word
+            self.finished = t == "dismiss" or self.params.drop == "exact"
         elif t == "recall":
             self._recalled(ctx, m)
 
@@ -219,6 +227,7 @@ class RobotAgent(Agent):
         if not self.idle or not got or p in self.recall_done:
             return
         self.recall_done.add(p)
+        self.finished = False
         heard = sorted(got)
         weights = [max(got[v][0], 0) for v in heard]
         hosts = {v: got[v][1] for v in heard}
@@ -981,8 +990,16 @@ class Keeper(Agent):
         return self.placement.n_robots - len(self.dead)
 
     def epoch(self) -> int:
-        """The epoch this keeper is in: the number of robots it knows silent."""
-        return len(self.dead)
+        """The epoch this keeper is in: the number of robots it knows silent (plus the
+        offset of a takeover, so that it follows every epoch the robots have seen)."""
+        return len(self.dead) + self.offset
+
+    def take_over(self, ctx: Context, dead: set[int], at_least: int) -> None:
+        """A reserve robot's takeover: robots ``dead`` are silent, and the new epoch is at
+        least ``at_least`` (newer than its robot's)."""
+        new = dead - self.dead - {self.host}
+        self.offset = max(self.offset, at_least - len(self.dead | new))
+        self.learn(ctx, dead)
 
     def service_host(self, s: int) -> int | None:
         return self.placement.service_host(s, self.dead)
@@ -1014,12 +1031,12 @@ class Keeper(Agent):
             if host is not None:
                 self.ctx.send(
                     host,
-                    Message("restart", self.address, Address(_S, v), len(self.dead), items=items),
+                    Message("restart", self.address, Address(_S, v), self.epoch(), items=items),
                 )
         self._apply(self.ctx)
 
     def _apply(self, ctx: Context) -> None:
-        epoch = len(self.dead)
+        epoch = self.epoch()
         S = self.placement.S
         mine_t = [j for j in sorted(self.tasks) if self.task_host(j) == self.host]
         mine_s = [s for s in range(S) if self.service_host(s) == self.host]
@@ -1046,6 +1063,7 @@ class Keeper(Agent):
                 agent.on_message(actx, m)
 
     contexts: dict[Address, Context] = field(default_factory=dict)
+    offset: int = 0
 
 
 _KEEPER = Address(_S, (1 << 30) - 2)
@@ -1056,54 +1074,63 @@ class Warden(Agent):
     every robot hosting service agents is silent, no service agent is left to detect it, so
     the robots of the reserve do.
 
-    Reserve robot ``reserve[k]`` probes the robot just before it in the takeover chain
-    (``reserve[k-1]``; for ``k = 0`` the host of the leader, service 0: while it lives, the
-    service agents detect each other's silence themselves) every ``watch`` seconds: a
-    ``probe`` is acknowledged by the receiving host's reliable layer, so only a silent robot
-    leaves it unacknowledged, and the layer reports that robot down. Once that robot is
-    silent the warden probes the rest of the chain before it; when all of it is silent, its
-    keeper takes every service agent over (with their task agents) and starts the new epoch,
-    as a service agent does on news of a silent peer. The rule for who takes over is the
-    simulator's (the lowest live declarer takes every silent service, one robot for all of
-    them): here the declarers are the reserve robots, in their fixed order."""
+    It reads its own robot's view (:class:`RobotAgent`: the robots the service agents were
+    last heard from, in the open broadcasts, and whether its robot has its final word in
+    the newest epoch) and, while its robot waits, probes every ``watch`` seconds the current
+    host of the leader (service 0) and, for ``reserve[k]`` with ``k > 0``, the reserve robot
+    before it. A ``probe`` is acknowledged by the receiving host's reliable layer, so only a
+    silent robot leaves it unacknowledged, and the layer reports that robot down. While any
+    service agent lives, the service agents find a silent leader themselves and restart, and
+    the robot hears the new epoch's open broadcasts from the new hosts; so only when no new
+    epoch came within ``3 watch`` seconds of the leader's silence does the warden probe every
+    other service host (and the reserve robots before it). When all of them are silent, its
+    keeper takes every service agent over (with their task agents) and starts the next
+    epoch, as a service agent does on news of a silent peer. The rule for who takes over is
+    the simulator's (the lowest live declarer takes every silent service, one robot for all
+    of them): here the declarers are the reserve robots, in their fixed order."""
 
-    def __init__(self, host: int, keeper: Keeper) -> None:
+    def __init__(self, host: int, keeper: Keeper, robot: RobotAgent) -> None:
         self.address = Address(_T, (1 << 30) - 3)
-        self.host, self.keeper = host, keeper
-        self.chain = keeper.placement.before(host)
-        self.silent: set[int] = set()
+        self.host, self.keeper, self.robot = host, keeper, robot
+        place = keeper.placement
+        self.before = place.reserve[: place.reserve.index(host)]
+        self.silent: dict[int, float] = {}
         self.took_over = False
 
     def on_start(self, ctx: Context) -> None:
         ctx.set_timer(0.0, "probe")
 
-    def _targets(self) -> list[int]:
-        if self.took_over:
-            return []
-        known = self.silent | self.keeper.dead
-        k = len(self.chain) - len(set(self.keeper.placement.primary))
-        # one robot while all is well: the one just before it (reserve[k-1]; for the first
-        # reserve robot, the leader's host: with it alive, the service agents watch each
-        # other), the rest of the chain only once that one is silent
-        first = list(self.chain[-1:]) if k > 0 else list(self.chain[:1])
-        if not set(first) <= known:
-            return [h for h in first if h not in known]
-        return [h for h in self.chain if h not in known]
+    def _hosts(self) -> list[int]:
+        """Where the service agents were last heard from (the placement before any open)."""
+        place, seen = self.keeper.placement, self.robot.service_hosts
+        return [seen.get(v, place.primary[v]) for v in range(place.S)]
+
+    def _targets(self, now: float) -> list[int]:
+        hosts = self._hosts()
+        out = [hosts[0], *self.before[-1:]]
+        lead = self.silent.get(hosts[0])
+        if lead is not None and now - lead >= 3 * self.keeper.params.watch:
+            out = [*hosts, *self.before]  # no restart followed: is any service left?
+        return [h for h in dict.fromkeys(out) if h not in self.silent]
+
+    def _probe(self, ctx: Context) -> None:
+        for h in self._targets(ctx.now()):
+            ctx.send(h, Message("probe", self.address, _KEEPER, self.keeper.epoch()))
 
     def on_timer(self, ctx: Context, key: str) -> None:
         if key != "probe" or self.took_over:
             return
-        for h in self._targets():
-            ctx.send(h, Message("probe", self.address, _KEEPER, self.keeper.epoch()))
+        if not self.robot.finished:  # its robot has its final word: nothing to watch
+            self._probe(ctx)
         ctx.set_timer(self.keeper.params.watch, "probe")
 
     def on_peer_down(self, ctx: Context, host: int) -> None:
-        if host not in self.chain or self.took_over:
+        if self.took_over or host in self.silent:
             return
-        self.silent.add(host)
-        if set(self.chain) <= self.silent | self.keeper.dead:
+        self.silent[host] = ctx.now()
+        if set(self._hosts()) | set(self.before) <= set(self.silent):
             self.took_over = True
-            self.keeper.learn(ctx, self.silent)
-        else:  # the next robots of the chain are probed at once
-            for h in self._targets():
-                ctx.send(h, Message("probe", self.address, _KEEPER, self.keeper.epoch()))
+            place = self.keeper.placement
+            # every primary host counts as silent: the services left those not current
+            dead = set(self.silent) | set(place.primary) | set(self.before)
+            self.keeper.take_over(ctx, dead, self.robot.epoch + 1)
