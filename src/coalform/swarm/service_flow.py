@@ -156,7 +156,6 @@ class RobotAgent(Agent):
         self.recalls: dict[int, dict[int, tuple[int, int]]] = defaultdict(dict)
         self.recall_done: set[int] = set()
         self.service_hosts: dict[int, int] = {}
-        self.finished = False
 
     def on_message(self, ctx: Context, m: Message) -> None:
         if m.epoch < self.epoch:
@@ -164,7 +163,6 @@ class RobotAgent(Agent):
         if m.epoch > self.epoch:
             self.epoch, self.heard, self.joined = m.epoch, {}, None
             self.idle, self.recalls, self.recall_done = False, defaultdict(dict), set()
-            self.finished = False
             self.task = self.service = UNASSIGNED
             ctx.set_timer(self.params.open_wait, f"join:{m.epoch}")
         t = m.type
@@ -178,12 +176,9 @@ class RobotAgent(Agent):
                     self._join(ctx)
         elif t == "assign":
             self.task, self.service = m.fields["task"], m.src.index
-            self.finished = True
         elif t in ("release", "dismiss"):
             self.task = self.service = UNASSIGNED
             self.idle = t == "release"
-            # under the greedy rules a released robot may be recalled: not its final word
-            self.finished = t == "dismiss" or self.params.drop == "exact"
         elif t == "recall":
             self._recalled(ctx, m)
 
@@ -227,7 +222,6 @@ class RobotAgent(Agent):
         if not self.idle or not got or p in self.recall_done:
             return
         self.recall_done.add(p)
-        self.finished = False
         heard = sorted(got)
         weights = [max(got[v][0], 0) for v in heard]
         hosts = {v: got[v][1] for v in heard}
@@ -1075,11 +1069,11 @@ class Warden(Agent):
     the robots of the reserve do.
 
     It reads its own robot's view (:class:`RobotAgent`: the robots the service agents were
-    last heard from, in the open broadcasts, and whether its robot has its final word in
-    the newest epoch) and, while its robot waits, probes every ``watch`` seconds the current
-    host of the leader (service 0) and, for ``reserve[k]`` with ``k > 0``, the reserve robot
-    before it. A ``probe`` is acknowledged by the receiving host's reliable layer, so only a
-    silent robot leaves it unacknowledged, and the layer reports that robot down. While any
+    last heard from, in the open broadcasts, and the newest epoch) and probes every ``watch``
+    seconds the current host of the leader (service 0) and, for ``reserve[k]`` with
+    ``k > 0``, the reserve robot before it. A ``probe`` is acknowledged by the receiving
+    host's reliable layer, so only a silent robot leaves it unacknowledged, and the layer
+    reports that robot down. While any
     service agent lives, the service agents find a silent leader themselves and restart, and
     the robot hears the new epoch's open broadcasts from the new hosts; so only when no new
     epoch came within ``3 watch`` seconds of the leader's silence does the warden probe every
@@ -1120,8 +1114,7 @@ class Warden(Agent):
     def on_timer(self, ctx: Context, key: str) -> None:
         if key != "probe" or self.took_over:
             return
-        if not self.robot.finished:  # its robot has its final word: nothing to watch
-            self._probe(ctx)
+        self._probe(ctx)
         ctx.set_timer(self.keeper.params.watch, "probe")
 
     def on_peer_down(self, ctx: Context, host: int) -> None:
