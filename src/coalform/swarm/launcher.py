@@ -9,6 +9,7 @@ own part (:func:`coalform.swarm.deploy.plan`) and to check the result.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import random
@@ -97,21 +98,23 @@ def run_swarm(
     simulate: bool = True,
     params: Any = None,
     reliable_spec: Any = None,
+    drop: str | None = None,
 ) -> dict[str, Any]:
     """Run ``algorithm`` on ``problem`` as a swarm and return the result document
     (``coalform swarm --json``).
 
-    ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and ``reliable_spec``
-    (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the reliable layer's
-    timers; the reliable layer runs when frames can be lost (``loss > 0``) or robots crash
-    (``kill``), as the simulator's fault-tolerant protocol runs only off the perfect
-    deployment.
+    ``drop`` is service-flow's drop rule (``exact``, ``cheapest``, ``cover``; it overrides
+    ``params.drop``). ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and
+    ``reliable_spec`` (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the
+    reliable layer's timers; the reliable layer runs when frames can be lost (``loss > 0``)
+    or robots crash (``kill``), as the simulator's fault-tolerant protocol runs only off the
+    perfect deployment.
 
     Raises
     ------
     SwarmInputError
-        An unknown algorithm or transport, ``processes`` out of range, a bad kill or loss,
-        or a port in use.
+        An unknown algorithm, transport or drop rule, ``processes`` out of range, a bad kill
+        or loss, or a port in use.
     """
     from coalform.swarm.service_flow import SwarmParams
 
@@ -130,16 +133,14 @@ def run_swarm(
             f"--algorithm grape: needs one service type (GRAPE's model), the problem has "
             f"{problem.service_types}"
         )
-    if algorithm == "grape" and (loss > 0 or (kill is not None and kill[0] > 0)):
-        raise SwarmInputError(
-            "--algorithm grape: runs on a perfect transport only (no --loss, no --kill)"
-        )
     if not 1 <= processes <= max(n, 1):
         raise SwarmInputError(
             f"--processes: expected 1..{n} (at most one process per robot), got {processes}"
         )
     if not 0.0 <= loss < 1.0:
         raise SwarmInputError(f"--loss: expected a probability in [0, 1), got {loss}")
+    if drop is not None and drop not in ("exact", "cheapest", "cover"):
+        raise SwarmInputError(f"--drop: expected exact, cheapest or cover, got {drop!r}")
     if kill is not None and kill[0] >= processes:
         raise SwarmInputError(f"--kill: {kill[0]} of {processes} processes would leave no survivor")
     ports = None
@@ -154,6 +155,8 @@ def run_swarm(
     reliable = loss > 0 or (kill is not None and kill[0] > 0)
     if params is None:
         params = SwarmParams(repeats=3 if reliable else 1)
+    if drop is not None:
+        params = dataclasses.replace(params, drop=drop)
     rel = (reliable_spec or _reliable_spec(True)) if reliable else None
     t_cmd = time.monotonic()
     if transport == "inproc":
@@ -164,7 +167,12 @@ def run_swarm(
             run = _run_zenoh(
                 problem, processes, kill, loss, seed, params, rel, timeout, ports, algorithm
             )
-    return _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
+    options = None
+    if algorithm == "service-flow" and (params.drop != "exact" or not params.readmit):
+        options = {"drop": params.drop, "readmit": params.readmit}
+    return _result(
+        problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate, options
+    )
 
 
 @contextlib.contextmanager
@@ -228,12 +236,13 @@ def _killed(processes: int, kill: tuple[int, float] | None, seed: int) -> list[i
     return sorted(random.Random(seed).sample(range(processes), kill[0]))
 
 
-def _done(services: list[dict[str, Any]], algorithm: str) -> bool:
+def _done(services: list[dict[str, Any]], algorithm: str, settled: bool = True) -> bool:
     """Every service agent of the newest epoch has finished (those of crashed robots report
     nothing: with every frame acknowledged and nothing happening, no one is left to act);
-    GRAPE's robots act only on what they hear, so its quiet alone is its end."""
+    GRAPE's robots act only on what they hear, so its quiet is its end once every robot has
+    ``settled`` (off the perfect transport: probed every robot since its last change)."""
     if algorithm == "grape":
-        return True
+        return settled
     if not services:
         return False
     top = max(s["epoch"] for s in services)
@@ -282,7 +291,8 @@ def _run_inproc(
         if rt.pending() or now - rt.last_activity < quiet:
             return False
         services = [a.report() for _, a in rt.agents() if isinstance(a, ServiceAgent)]
-        return _done(services, algorithm)
+        settled = all(getattr(a, "settled", True) for _, a in rt.agents())
+        return _done(services, algorithm, settled)
 
     rt.run(until)
     robots = {
@@ -374,7 +384,7 @@ def _run_zenoh(
             if (
                 all(d["pending"] == 0 for d in polls)
                 and min(d["now"] - d["last"] for d in polls) >= quiet
-                and _done(services, algorithm)
+                and _done(services, algorithm, all(d.get("settled", True) for d in polls))
             ):
                 break
         robots: dict[int, tuple[int, int]] = {}
@@ -424,15 +434,21 @@ def _ask(p: subprocess.Popen[str], cmd: str | None) -> dict[str, Any]:
     return doc
 
 
-def simulated(problem: Any, seed: int, algorithm: str = "service-flow") -> dict[str, Any]:
-    """The simulator's outcome of ``algorithm`` on ``problem`` with ``seed`` (perfect
-    deployment): utility, communication bytes, rounds and messages by type."""
+def simulated(
+    problem: Any,
+    seed: int,
+    algorithm: str = "service-flow",
+    options: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The simulator's outcome of ``algorithm`` (with parameters ``options``) on ``problem``
+    with ``seed`` (perfect deployment): utility, communication bytes, rounds and messages by
+    type."""
     from coalform.algorithms.registry import create
     from coalform.allocation import check
     from coalform.network.engine import Engine
     from coalform.seeding import run_generators
 
-    algo = create(algorithm)
+    algo = create(algorithm, options)
     algo.prepare()
     engine = Engine(
         n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
@@ -459,6 +475,7 @@ def _result(
     run: _Run,
     t_cmd: float,
     simulate: bool,
+    options: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     import numpy as np
 
@@ -517,5 +534,5 @@ def _result(
     else:
         doc["optimal_utility_survivors"] = float(opt)
     if simulate:
-        doc["simulated"] = simulated(problem, seed, algorithm)
+        doc["simulated"] = simulated(problem, seed, algorithm, options)
     return doc
