@@ -183,20 +183,53 @@ def _cli(*args: str, **kw: object) -> subprocess.CompletedProcess[str]:
     )
 
 
-def _workers() -> list[int]:
-    """Pids of the swarm's host processes still running on this machine, from ``/proc``."""
+def _workers(parent: int | None = None) -> list[int]:
+    """Pids of the swarm's host processes still running on this machine, from ``/proc``.
+
+    With ``parent``, only that process's children: other swarm runs on a shared machine then
+    do not count.
+    """
     out = []
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
             cmd = (d / "cmdline").read_bytes().split(b"\0")
-            state = (d / "stat").read_text().split(") ")[-1][:1]
+            fields = (d / "stat").read_text().split(") ")[-1].split()
         except OSError:
             continue
-        if b"coalform.swarm.worker" in cmd and state != "Z":
+        if b"coalform.swarm.worker" not in cmd or fields[0] == "Z":
+            continue
+        if parent is None or int(fields[1]) == parent:
             out.append(int(d.name))
     return out
+
+
+def _orphans() -> list[int]:
+    """Host processes whose launcher is gone (its pid opens the run id, ``r<pid>x...``)."""
+    out = []
+    for pid in _workers():
+        try:
+            run = (Path(f"/proc/{pid}") / "cmdline").read_bytes().split(b"\0")[-2]
+            launcher = int(run[1:].split(b"x")[0])
+        except (OSError, IndexError, ValueError):
+            continue
+        if not _alive({launcher}):
+            out.append(pid)
+    return out
+
+
+def _alive(pids: set[int]) -> set[int]:
+    """Those of ``pids`` that still run (not gone, not a zombie)."""
+    left = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().split(") ")[-1][:1]
+        except OSError:
+            continue
+        if state != "Z":
+            left.add(pid)
+    return left
 
 
 @pytest.fixture
@@ -249,7 +282,7 @@ def test_zenoh_allocation_is_optimal_and_beside_the_simulator(
     assert doc["transport_bytes"] > 0 and doc["wall_s"] > 0
     for t in ("demand", "open", "join", "assign", "roster"):
         assert doc["messages_by_type"][t] == doc["simulated"]["messages_by_type"][t]
-    assert not _workers()
+    assert not _orphans()
 
 
 @swarm_extra
@@ -270,7 +303,7 @@ def test_zenoh_killed_process_gives_the_survivors_optimum() -> None:
     assert ids
     _verify(p, doc, ids)
     assert doc["utility"] == doc["optimal_utility_survivors"]
-    assert not _workers()
+    assert not _workers(os.getpid())
 
 
 @swarm_extra
@@ -279,7 +312,6 @@ def test_zenoh_killed_process_gives_the_survivors_optimum() -> None:
 def test_no_host_process_outlives_the_launcher(
     problem_file: tuple[Problem, Path], sig: signal.Signals
 ) -> None:
-    before = set(_workers())
     proc = subprocess.Popen(
         [
             sys.executable,
@@ -299,18 +331,19 @@ def test_no_host_process_outlives_the_launcher(
         text=True,
     )
     end = time.monotonic() + 60
-    while time.monotonic() < end and len(set(_workers()) - before) < 3:
+    while time.monotonic() < end and len(_workers(proc.pid)) < 3:
         time.sleep(0.02)
-    assert len(set(_workers()) - before) == 3
+    hosts = set(_workers(proc.pid))
+    assert len(hosts) == 3
     os.kill(proc.pid, sig)
     proc.wait(timeout=30)
     if sig == signal.SIGINT:
         assert proc.returncode == 130
         assert "Traceback" not in (proc.stderr.read() if proc.stderr else "")
     end = time.monotonic() + 10
-    while time.monotonic() < end and set(_workers()) - before:
+    while time.monotonic() < end and _alive(hosts):
         time.sleep(0.05)
-    assert not set(_workers()) - before
+    assert not _alive(hosts)
 
 
 # -- GRAPE, the second protocol ------------------------------------------------------------
