@@ -218,11 +218,16 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
         self, problem: Problem, warm: WarmStart, *, engine: Engine, rng: np.random.Generator
     ) -> RunResult | None:
         """Resume from the agents' state after their last run (docs/service-flow.md, "Warm
-        start"): on the perfect deployment with ``drop=exact``; ``None`` elsewhere."""
-        if (
-            warm.memory is None
-            or self.params.drop != "exact"
-            or fault_tolerant(self.params, engine)
-        ):
+        start"): with ``drop=exact``, the lossless protocol on the perfect deployment and the
+        fault-tolerant one elsewhere (with ``recover=partial``); ``None`` otherwise."""
+        if warm.memory is None or self.params.drop != "exact":
             return None
+        if fault_tolerant(self.params, engine):
+            if self.params.recover != "partial":
+                return None
+            from coalform.algorithms.service_flow.warm_lossy import WarmFaultTolerantRun
+
+            return WarmFaultTolerantRun(
+                problem, self.params, engine=engine, rng=rng, warm=warm
+            ).run()
         return WarmRun(problem, self.params, engine=engine, rng=rng, warm=warm).run()

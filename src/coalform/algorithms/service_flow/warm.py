@@ -310,7 +310,7 @@ class WarmPhases(Finish):
         with eng.compute(_T, work=(self.t_req > 0).sum(1)):
             tj, ts = np.nonzero(self.t_req[new_tasks])
             tj = new_tasks[tj]
-        self.net.send(mt["demand"], tj, ts, fields={"count": self.t_req[tj, ts]})
+        self.net.send(mt["demand"], tj, ts, fields=self._demand_fields(tj, ts))
         # a robot not registered (joined, or released by the last run): it registers
         with eng.compute(_R):
             joins = np.flatnonzero(self.r_service < 0)
