@@ -423,8 +423,13 @@ def test_warm_falls_back_to_restart_where_it_cannot_resume() -> None:
 
     p = generate(20, 10, 3, 2, seed=4)
     t = _timeline(p, 1, horizon=5.0)
-    r = run_mission(
-        p, t, "service-flow", strategy="warm", network=MissionNetwork(channel="loss=0.1")
+    r = run_mission(  # the warm start needs drop=exact
+        p,
+        t,
+        "service-flow",
+        strategy="warm",
+        params={"drop": "cheapest"},
+        network=MissionNetwork(channel="loss=0.1"),
     )
     ran = [e for e in r.events if "rounds" in e]
     assert ran and all(e["strategy_used"] == "restart" for e in ran)

@@ -146,6 +146,8 @@ class FaultTolerantRun(FaultTolerance):
                 if trying >= 0:
                     continue
             if not self.full_status:  # before staffing: a heartbeat from every service
+                if self._settled():
+                    break
                 self._relabel_round(full=True)
                 resumed = self._restart_needed()
                 if resumed is not None:
@@ -164,6 +166,11 @@ class FaultTolerantRun(FaultTolerance):
         self.net.deadline = cap - reserve // 3
         task, service = self._roster(cap)
         return self._result(task, service, cap_hit)
+
+    def _settled(self) -> bool:
+        """Whether the staffing the services hold needs no message at all, so that no
+        heartbeat is needed before it (never, from scratch: every robot is told its task)."""
+        return False
 
 
 class ServiceFlowRun(RunState[ServiceFlowParams]):

@@ -99,23 +99,7 @@ class WarmFaultTolerantRun(WarmPhases, FaultTolerantRun):
         with eng.compute(_S, work=self._members() + 1):
             a_src, a_dst, a_task = [], [], []
             for s in range(S):
-                mem = np.flatnonzero(self.s_member == s)
-                recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
-                counts = self.s_rec_count[recs]
-                fits = np.cumsum(counts) <= len(mem)
-                recs, counts = recs[fits], counts[fits]
-                quota = np.zeros(m, dtype=_I64)
-                quota[self.s_rec_task[recs]] = counts
-                conf = self.s_conf[mem]
-                stay = np.zeros(len(mem), dtype=bool)
-                ok = (conf >= 0) & (self.s_conf_svc[mem] == s)
-                if ok.any():  # confirmed robots keep their task while it has room
-                    idx = np.flatnonzero(ok)
-                    order = idx[np.argsort(conf[idx], kind="stable")]
-                    ct = conf[order]
-                    rank = np.arange(len(order)) - np.searchsorted(ct, ct, side="left")
-                    stay[order[rank < quota[ct]]] = True
-                    np.subtract.at(quota, conf[stay], 1)
+                mem, stay, quota = self._plan(s)
                 free = self.rng.permutation(mem[~stay])
                 slots = np.repeat(np.arange(m, dtype=_I64), quota)
                 used = free[: len(slots)]
@@ -151,6 +135,40 @@ class WarmFaultTolerantRun(WarmPhases, FaultTolerantRun):
             self.declared_failed[lost] = True
             self.repaired += len(lost)
         return not len(lost), bool(len(lost))
+
+    def _plan(self, s: int) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
+        """Service ``s``'s staffing of its live tasks (whole tasks only, in record order) from
+        its registrations: the robots it holds, which of them keep the task it confirmed them
+        on, and the slots per task left to fill."""
+        m = self.m
+        mem = np.flatnonzero(self.s_member == s)
+        recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
+        counts = self.s_rec_count[recs]
+        fits = np.cumsum(counts) <= len(mem)
+        recs, counts = recs[fits], counts[fits]
+        quota = np.zeros(m, dtype=_I64)
+        quota[self.s_rec_task[recs]] = counts
+        conf = self.s_conf[mem]
+        stay = np.zeros(len(mem), dtype=bool)
+        ok = (conf >= 0) & (self.s_conf_svc[mem] == s)
+        if ok.any():  # confirmed robots keep their task while it has room
+            idx = np.flatnonzero(ok)
+            order = idx[np.argsort(conf[idx], kind="stable")]
+            ct = conf[order]
+            rank = np.arange(len(order)) - np.searchsorted(ct, ct, side="left")
+            stay[order[rank < quota[ct]]] = True
+            np.subtract.at(quota, conf[stay], 1)
+        return mem, stay, quota
+
+    def _settled(self) -> bool:
+        """Every service's robots stand where its live tasks need them: no slot to fill, no
+        robot to release (a staffing that sends nothing needs no heartbeat before it)."""
+        with self.engine.compute(_S, work=self._members() + 1):
+            for s in range(self.S):
+                mem, stay, quota = self._plan(s)
+                if quota.any() or (self.s_conf[mem[~stay]] >= 0).any():
+                    return False
+            return not ((self.s_spare >= 0) & (self.s_conf >= 0)).any()
 
     def _roster(self, cap: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
         """Incremental rosters: each service sends a task the roster of every (service, task)
