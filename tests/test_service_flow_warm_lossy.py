@@ -120,9 +120,16 @@ def test_a_warm_start_without_a_change_on_a_lossy_network_sends_nothing() -> Non
     assert (again.allocation.service == first.allocation.service).all()
 
 
-def test_a_crash_window_in_a_warm_mission_keeps_every_allocation_valid() -> None:
-    p, t = _mission(1)
-    net = MissionNetwork(channel="loss=0.1", failures="crash=0.1,at=0-6")
-    r = run_mission(p, t, "service-flow", strategy="warm", network=net, seed=1)
+@pytest.mark.timeout(60)
+def test_crashes_on_a_ring_keep_every_warm_allocation_valid() -> None:
+    """Crashed relays cut a ring: some services hear no peer, so the retraction of a departed
+    task's census record never reaches the leader (this mission has two such records)."""
+    p = generate(30, 10, 3, 2, seed=7)
+    t = generate_timeline(
+        p, arrival_rate=0.5, lifetime=6.0, fail_rate=0.01, rejoin_after=3.0, horizon=6.0,
+        rng=np.random.default_rng(7),
+    )  # fmt: skip
+    net = MissionNetwork(topology="ring", channel="loss=0.1", failures="crash=0.1,at=0-6")
+    r = run_mission(p, t, "service-flow", strategy="warm", network=net, seed=7)
     ran = [e for e in (r.initial, *r.events) if "rounds" in e]
     assert r.all_valid and all(e["strategy_used"] == "warm" for e in ran[1:])
