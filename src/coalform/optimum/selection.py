@@ -80,6 +80,9 @@ def selection_program(
     ... )
     >>> keep.tolist(), bound, solved
     ([False, True], 5, True)
+    >>> selection_program(np.zeros((0, 1), bool), np.zeros(0, np.int64), np.zeros((0, 1),
+    ...     np.int64), np.zeros(0), time_limit=None)[:3]
+    (array([], dtype=bool), 0, True)
     """
     import scipy.sparse as sp
     from scipy.optimize import Bounds, LinearConstraint
@@ -89,6 +92,8 @@ def selection_program(
     total = math.floor(float(util.sum()) + 1e-6)
     tt, ts = np.nonzero(types)  # f[T, s]: robots of type T doing service s (T offers s)
     nf = len(tt)
+    if nf + m == 0:  # no task and no robot offering a service: nothing to select
+        return np.zeros(0, dtype=bool), 0, True, "nothing to select"
     # scipy minimises: the objective is -sum u_j y_j; variables [f..., y...].
     c = np.concatenate([np.zeros(nf), -util])
     a_type = sp.csr_array((np.ones(nf), (tt, np.arange(nf))), shape=(len(counts), nf + m))
