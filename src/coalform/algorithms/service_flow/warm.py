@@ -22,7 +22,9 @@ rosters only for the (service, task) pairs that changed, and keeps idle robots r
 the next event. Services give up robots without a task first, so staffed robots move only when
 the flow needs them.
 
-The warm start runs on the perfect deployment with ``drop=exact`` (the default). Elsewhere
+The warm start needs ``drop=exact`` (the default). The lossless driver runs these phases on
+the perfect deployment, the fault-tolerant one on an unreliable deployment
+(:mod:`~coalform.algorithms.service_flow.warm_lossy`). Elsewhere
 :meth:`ServiceFlow.warm_start` returns ``None`` and the mission runner starts from scratch,
 which it records per event.
 """
