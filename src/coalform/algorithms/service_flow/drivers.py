@@ -19,12 +19,13 @@ from coalform.algorithms.service_flow.params import (
 )
 from coalform.algorithms.service_flow.repair import FaultTolerance
 from coalform.algorithms.service_flow.warm import WarmPhases
+from coalform.algorithms.service_flow.warm_lossy import WarmFaultTolerance
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind
 from coalform.problem.model import Problem
 
-__all__ = ["ServiceFlow", "WarmRun", "fault_tolerant"]
+__all__ = ["ServiceFlow", "WarmFaultTolerantRun", "WarmRun", "fault_tolerant"]
 
 _I64 = np.int64
 _S, _T = AgentKind.SERVICE, AgentKind.TASK
@@ -173,6 +174,11 @@ class FaultTolerantRun(FaultTolerance):
         return False
 
 
+class WarmFaultTolerantRun(WarmFaultTolerance, FaultTolerantRun):
+    """The fault-tolerant driver over the warm start's phases (docs/service-flow.md, "On a
+    lossy or faulty network")."""
+
+
 class ServiceFlowRun(RunState[ServiceFlowParams]):
     """One run: the lossless or the fault-tolerant protocol (:func:`fault_tolerant`)."""
 
@@ -232,8 +238,6 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
         if fault_tolerant(self.params, engine):
             if self.params.recover != "partial":
                 return None
-            from coalform.algorithms.service_flow.warm_lossy import WarmFaultTolerantRun
-
             return WarmFaultTolerantRun(
                 problem, self.params, engine=engine, rng=rng, warm=warm
             ).run()

@@ -1,6 +1,7 @@
 """Warm start on an unreliable deployment (docs/service-flow.md, "Warm start", "On a lossy or
 faulty network"): the fault-tolerant protocol resumed from the agents' memory after a mission
-event, as :class:`~coalform.algorithms.service_flow.drivers.WarmRun` resumes the lossless one.
+event (the driver ``drivers.WarmFaultTolerantRun``), as ``drivers.WarmRun`` resumes the
+lossless one.
 
 The warm start's phases (:class:`~coalform.algorithms.service_flow.warm.WarmPhases`: the
 event's messages only, the leader's census as a difference, robots without a task given up
@@ -31,23 +32,24 @@ import numpy as np
 from numpy.typing import NDArray
 
 from coalform.algorithms.base import WarmStart
-from coalform.algorithms.service_flow.drivers import FaultTolerantRun
 from coalform.algorithms.service_flow.params import ServiceFlowParams
+from coalform.algorithms.service_flow.repair import FaultTolerance
 from coalform.algorithms.service_flow.warm import WarmPhases
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind
 from coalform.problem.model import Problem
 
-__all__ = ["WarmFaultTolerantRun"]
+__all__ = ["WarmFaultTolerance"]
 
 _I64 = np.int64
 _R, _T, _S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
 
 
-class WarmFaultTolerantRun(WarmPhases, FaultTolerantRun):
-    """The fault-tolerant driver over the warm start's phases, with incremental staffing and
-    rosters (module docstring)."""
+class WarmFaultTolerance(WarmPhases, FaultTolerance):
+    """The warm start's phases as the fault-tolerant protocol runs them, with incremental
+    staffing and rosters (module docstring); the fault-tolerant driver runs them
+    (``drivers.WarmFaultTolerantRun``)."""
 
     def __init__(
         self,
