@@ -19,12 +19,13 @@ from coalform.algorithms.service_flow.params import (
 )
 from coalform.algorithms.service_flow.repair import FaultTolerance
 from coalform.algorithms.service_flow.warm import WarmPhases
+from coalform.algorithms.service_flow.warm_lossy import WarmFaultTolerance
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind
 from coalform.problem.model import Problem
 
-__all__ = ["ServiceFlow", "WarmRun", "fault_tolerant"]
+__all__ = ["ServiceFlow", "WarmFaultTolerantRun", "WarmRun", "fault_tolerant"]
 
 _I64 = np.int64
 _S, _T = AgentKind.SERVICE, AgentKind.TASK
@@ -146,6 +147,8 @@ class FaultTolerantRun(FaultTolerance):
                 if trying >= 0:
                     continue
             if not self.full_status:  # before staffing: a heartbeat from every service
+                if self._settled():
+                    break
                 self._relabel_round(full=True)
                 resumed = self._restart_needed()
                 if resumed is not None:
@@ -164,6 +167,16 @@ class FaultTolerantRun(FaultTolerance):
         self.net.deadline = cap - reserve // 3
         task, service = self._roster(cap)
         return self._result(task, service, cap_hit)
+
+    def _settled(self) -> bool:
+        """Whether the staffing the services hold needs no message at all, so that no
+        heartbeat is needed before it (never, from scratch: every robot is told its task)."""
+        return False
+
+
+class WarmFaultTolerantRun(WarmFaultTolerance, FaultTolerantRun):
+    """The fault-tolerant driver over the warm start's phases (docs/service-flow.md, "On a
+    lossy or faulty network")."""
 
 
 class ServiceFlowRun(RunState[ServiceFlowParams]):
@@ -218,11 +231,14 @@ class ServiceFlow(Algorithm[ServiceFlowParams]):
         self, problem: Problem, warm: WarmStart, *, engine: Engine, rng: np.random.Generator
     ) -> RunResult | None:
         """Resume from the agents' state after their last run (docs/service-flow.md, "Warm
-        start"): on the perfect deployment with ``drop=exact``; ``None`` elsewhere."""
-        if (
-            warm.memory is None
-            or self.params.drop != "exact"
-            or fault_tolerant(self.params, engine)
-        ):
+        start"): with ``drop=exact``, the lossless protocol on the perfect deployment and the
+        fault-tolerant one elsewhere (with ``recover=partial``); ``None`` otherwise."""
+        if warm.memory is None or self.params.drop != "exact":
             return None
+        if fault_tolerant(self.params, engine):
+            if self.params.recover != "partial":
+                return None
+            return WarmFaultTolerantRun(
+                problem, self.params, engine=engine, rng=rng, warm=warm
+            ).run()
         return WarmRun(problem, self.params, engine=engine, rng=rng, warm=warm).run()

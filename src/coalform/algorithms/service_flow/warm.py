@@ -22,7 +22,9 @@ rosters only for the (service, task) pairs that changed, and keeps idle robots r
 the next event. Services give up robots without a task first, so staffed robots move only when
 the flow needs them.
 
-The warm start runs on the perfect deployment with ``drop=exact`` (the default). Elsewhere
+The warm start needs ``drop=exact`` (the default). The lossless driver runs these phases on
+the perfect deployment, the fault-tolerant one on an unreliable deployment
+(:mod:`~coalform.algorithms.service_flow.warm_lossy`). Elsewhere
 :meth:`ServiceFlow.warm_start` returns ``None`` and the mission runner starts from scratch,
 which it records per event.
 """
@@ -310,7 +312,7 @@ class WarmPhases(Finish):
         with eng.compute(_T, work=(self.t_req > 0).sum(1)):
             tj, ts = np.nonzero(self.t_req[new_tasks])
             tj = new_tasks[tj]
-        self.net.send(mt["demand"], tj, ts, fields={"count": self.t_req[tj, ts]})
+        self.net.send(mt["demand"], tj, ts, fields=self._demand_fields(tj, ts))
         # a robot not registered (joined, or released by the last run): it registers
         with eng.compute(_R):
             joins = np.flatnonzero(self.r_service < 0)
