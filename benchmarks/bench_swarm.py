@@ -4,7 +4,10 @@ Each case runs the whole launcher (processes, rendezvous, run, collection, check
 generated mission ((S, k) = (10, 5), tasks 10 % of the robots) and prints one line per run and
 the medians: wall time to quiescence, the whole command's time, the verdict against the
 target (the optimum; the survivors' optimum after a kill; for GRAPE, the simulator's utility
-on the same seed), wire bytes against the simulator's counted bytes.
+on the same seed), wire bytes against the simulator's counted bytes under the same conditions
+(the same loss, the same robots crashed: its fault-tolerant protocol off the perfect
+deployment), and where the wire bytes go (messages by type; headers, acknowledgements and
+resends).
 
     python benchmarks/bench_swarm.py [--runs 3] [--cases zenoh-100,zenoh-1000,...]
 """
@@ -59,15 +62,19 @@ def main() -> None:
             target = d["optimal_utility_survivors"] if kill else d["optimal_utility"]
             if grape:  # GRAPE is a hedonic game: the target is the simulator's utility
                 target = d["simulated"]["utility"]
-            ratio = d["wire_bytes"] / d["simulated"]["communication_bytes"]
+            sim = d["simulated"]
+            ratio = d["wire_bytes"] / sim["communication_bytes"]
             ok = d["status"] == "ok" and d["utility"] == target
             rows.append((d["wall_s"], whole, ratio, ok))
+            layers = ", ".join(f"{k} {v:,}" for k, v in d["wire_by_layer"].items())
+            top = sorted(d["wire_by_type"].items(), key=lambda kv: -kv[1])[:4]
             print(
                 f"{name} run {run}: {'on target' if ok else 'OFF TARGET'} "
                 f"utility {d['utility']:g}/{target:g}, wall {d['wall_s']:.2f} s, "
                 f"command {whole:.2f} s, wire {d['wire_bytes']:,} B = {ratio:.2f}x simulator "
-                f"({d['simulated']['communication_bytes']:,} B), failed "
-                f"{len(d['failed_robots'])}, load {load:.1f}",
+                f"({sim['communication_bytes']:,} B, {sim['rounds']} rounds, "
+                f"{sim['conditions']}), failed {len(d['failed_robots'])}, load {load:.1f}\n"
+                f"    wire: {layers}; by type: {', '.join(f'{k} {v:,}' for k, v in top)}",
                 flush=True,
             )
         print(

@@ -10,6 +10,7 @@ on a robot, as in the simulator.
 from __future__ import annotations
 
 import enum
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 
@@ -67,8 +68,10 @@ class Context(Protocol):
         """Send ``message`` to every robot agent (one transmission)."""
         ...
 
-    def multicast(self, message: Message) -> None:
-        """Send ``message`` to every service agent (one transmission)."""
+    def multicast(self, message: Message, receivers: Iterable[int] | None = None) -> None:
+        """Send ``message`` to every service agent (one transmission). ``receivers``, the
+        robots that host them, makes it reliable over the reliable layer: each of those
+        robots acknowledges it, and a robot that never does is given up like a unicast's."""
         ...
 
     def set_timer(self, delay: float, key: str) -> None:

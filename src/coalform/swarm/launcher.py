@@ -424,26 +424,83 @@ def _ask(p: subprocess.Popen[str], cmd: str | None) -> dict[str, Any]:
     return doc
 
 
-def simulated(problem: Any, seed: int, algorithm: str = "service-flow") -> dict[str, Any]:
-    """The simulator's outcome of ``algorithm`` on ``problem`` with ``seed`` (perfect
-    deployment): utility, communication bytes, rounds and messages by type."""
+def simulated(
+    problem: Any,
+    seed: int,
+    algorithm: str = "service-flow",
+    *,
+    loss: float = 0.0,
+    failed: list[int] | None = None,
+    crash_round: int | None = None,
+) -> dict[str, Any]:
+    """The simulator's outcome of ``algorithm`` on ``problem`` with ``seed``, under the same
+    conditions as the swarm's run: ``loss`` on the channel (the simulator's ``loss=P``, drawn
+    from the run's ``channel`` stream), robots ``failed`` (positions) down from
+    ``crash_round`` (default: the first round of the flow, once every robot registered:
+    where a kill during the flow pulses strikes). Off the perfect deployment the simulator
+    runs its fault-tolerant protocol, acknowledgements and resends counted. Utility,
+    communication bytes (``radio_bytes``: without the messages between agents on one robot),
+    rounds and messages and bytes by type."""
+    import numpy as np
+
     from coalform.algorithms.registry import create
     from coalform.allocation import check
+    from coalform.network.channel import ChannelSpec
     from coalform.network.engine import Engine
+    from coalform.network.failures import FailureSchedule
+    from coalform.network.model import Network
+    from coalform.network.topology import Topology
     from coalform.seeding import run_generators
 
-    algo = create(algorithm)
-    algo.prepare()
-    engine = Engine(
-        n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
-    )
-    res = algo.run(problem, engine=engine, rng=run_generators(seed)["algorithm"])
-    st = engine.stats()
-    alloc = res.allocation
+    n = problem.n_robots
+    down = np.array(sorted(failed or []), dtype=np.int64)
+
+    def run(at: int | None, observe: bool = False) -> tuple[Any, Any, list[tuple[int, str]]]:
+        algo = create(algorithm)
+        algo.prepare()
+        gens = run_generators(seed)
+        topo = Topology(n)
+        network = None
+        if loss > 0 or len(down):
+            never = np.full(len(down), -1, np.int64)
+            crash = np.full(len(down), 10**9 if at is None else at, np.int64)
+            network = Network(
+                topo,
+                channel=ChannelSpec(loss=loss) if loss > 0 else None,
+                failures=FailureSchedule(n, down, crash, never) if len(down) else None,
+                channel_rng=gens["channel"],
+            )
+        engine = Engine(
+            n_robots=n,
+            n_tasks=problem.n_tasks,
+            n_services=problem.service_types,
+            topology=topo,
+            network=network,
+        )
+        posted: list[tuple[int, str]] = []
+        if observe:
+            engine.observe(lambda batch, _: posted.append((engine.round, batch.type.name)))
+        res = algo.run(problem, engine=engine, rng=gens["algorithm"])
+        return res, engine.stats(), posted
+
+    conditions = {"loss": loss, "failed": len(down), "crash_round": None}
+    if len(down):
+        if crash_round is None:
+            # the first status after the registrations, on a run where nobody crashes yet
+            _, _, posted = run(None, observe=True)
+            joined = max((r for r, t in posted if t.endswith("join")), default=0)
+            crash_round = min(
+                (r for r, t in posted if r > joined and t.endswith("status")), default=joined
+            )
+        conditions["crash_round"] = crash_round
+    res, st, _ = run(crash_round)
+    ids = [int(problem.robot_ids[i]) for i in down] or None
     return {
-        "utility": float(check(problem, alloc).utility),
+        "utility": float(check(problem, res.allocation, failed=ids).utility),
         "communication_bytes": int(st.bytes),
+        "radio_bytes": int(st.radio_bytes),
         "rounds": int(st.rounds),
+        "conditions": conditions,
         "messages_by_type": {k.removeprefix("sf-"): int(v) for k, v in st.messages_by_type.items()},
         "bytes_by_type": {k.removeprefix("sf-"): int(v) for k, v in st.bytes_by_type.items()},
     }
@@ -477,11 +534,17 @@ def _result(
     opt, proven = optimal_utility(problem)
     msgs: dict[str, int] = defaultdict(int)
     byts: dict[str, int] = defaultdict(int)
+    wire_type: dict[str, int] = defaultdict(int)
+    layers: dict[str, int] = defaultdict(int)
     for c in run.counters:
-        for k, v in c["messages_by_type"].items():
-            msgs[k] += v
-        for k, v in c["bytes_by_type"].items():
-            byts[k] += v
+        for total, part in (
+            (msgs, c["messages_by_type"]),
+            (byts, c["bytes_by_type"]),
+            (wire_type, c["wire_by_type"]),
+            (layers, c["wire_by_layer"]),
+        ):
+            for k, v in part.items():
+                total[k] += v
     doc: dict[str, Any] = {
         "algorithm": algorithm,
         "transport": transport,
@@ -502,6 +565,9 @@ def _result(
         "command_s": round(time.monotonic() - t_cmd, 4),
         "wire_bytes": sum(c["wire_bytes"] for c in run.counters),
         "transport_bytes": sum(c["transport_bytes"] for c in run.counters),
+        "wire_by_layer": dict(layers),
+        "wire_by_type": dict(sorted(wire_type.items())),
+        "local_bytes": sum(c["local_bytes"] for c in run.counters),
         "message_bytes": sum(byts.values()),
         "frames": sum(c["frames"] for c in run.counters),
         "frames_lost": sum(c["frames_lost"] for c in run.counters),
@@ -517,5 +583,5 @@ def _result(
     else:
         doc["optimal_utility_survivors"] = float(opt)
     if simulate:
-        doc["simulated"] = simulated(problem, seed, algorithm)
+        doc["simulated"] = simulated(problem, seed, algorithm, loss=loss, failed=run.failed)
     return doc

@@ -32,8 +32,11 @@ from coalform.swarm.wire import (
     BCAST,
     DATA,
     FRAME_HEADER,
+    MACK,
     MCAST,
+    MNAK,
     RDATA,
+    RMCAST,
     Catalogue,
     decode_frame,
     encode_messages,
@@ -50,18 +53,23 @@ _BCAST_DST = -1
 _MCAST_DST = -2
 ALL_SERVICES = Address(Kind.SERVICE, (1 << 30) - 1)
 """The receiver of a multicast to the service agents."""
+_GEN_SHIFT, _GEN_MASK, _N_MASK = 20, (1 << 12) - 1, (1 << 20) - 1
 
 
 @dataclass(frozen=True)
 class ReliableSpec:
     """The reliable layer's wall-clock settings: first timeout ``rto`` seconds, multiplied by
-    ``backoff`` per resend up to ``max_rto``; a frame is given up after ``retries`` resends."""
+    ``backoff`` per resend up to ``max_rto``; a frame is given up after ``retries`` resends.
+    A receiver acknowledges ``ack_delay`` seconds after the first frame it has not yet
+    acknowledged (one cumulative acknowledgement covers what arrives meanwhile); the layer's
+    timers run every ``tick`` seconds."""
 
     rto: float = 0.3
     backoff: float = 1.5
     max_rto: float = 1.0
     retries: int = 6
     tick: float = 0.05
+    ack_delay: float = 0.05
 
     @property
     def give_up_s(self) -> float:
@@ -69,16 +77,28 @@ class ReliableSpec:
         return sum(min(self.rto * self.backoff**k, self.max_rto) for k in range(self.retries + 1))
 
 
+LAYERS = ("payload", "headers", "acks", "resends")
+"""Where the wire bytes go: the messages' own bytes in their first transmission between two
+robots, the frame headers of those transmissions, the acknowledgements (positive and
+negative), and every resent frame (headers and messages)."""
+
+
 @dataclass
 class Counters:
     """What one runtime sent: messages and their encoded bytes by type (also between agents
-    on one robot), ``wire_bytes`` the frames between robots (each broadcast once),
-    ``transport_bytes`` what went through the transport to other processes, and the frames the
-    loss wrapper dropped."""
+    on one robot), ``wire_bytes`` the frames between robots (each broadcast or multicast
+    once, as a radio carries it), split by layer (:data:`LAYERS`) in ``wire_by_layer`` and,
+    for the messages' first transmissions, by type in ``wire_by_type``; ``local_bytes`` the
+    messages between agents on one robot (on no wire); ``transport_bytes`` what went through
+    the transport to other processes; the frames the loss wrapper dropped and the frames
+    resent."""
 
     messages_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
     bytes_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    wire_by_type: dict[str, int] = field(default_factory=lambda: defaultdict(int))
+    wire_by_layer: dict[str, int] = field(default_factory=lambda: dict.fromkeys(LAYERS, 0))
     wire_bytes: int = 0
+    local_bytes: int = 0
     frames: int = 0
     transport_bytes: int = 0
     frames_lost: int = 0
@@ -88,12 +108,33 @@ class Counters:
         return {
             "messages_by_type": dict(self.messages_by_type),
             "bytes_by_type": dict(self.bytes_by_type),
+            "wire_by_type": dict(self.wire_by_type),
+            "wire_by_layer": dict(self.wire_by_layer),
             "wire_bytes": self.wire_bytes,
+            "local_bytes": self.local_bytes,
             "frames": self.frames,
             "transport_bytes": self.transport_bytes,
             "frames_lost": self.frames_lost,
             "resent": self.resent,
         }
+
+    def frame(self, layer: str, nbytes: int) -> None:
+        """Count one frame of ``nbytes`` on the wire, all of it in ``layer``."""
+        self.wire_bytes += nbytes
+        self.wire_by_layer[layer] += nbytes
+        self.frames += 1
+
+    def data_frame(self, cat: Catalogue, frame: bytes, messages: list[Message]) -> None:
+        """Count the first transmission of ``frame``: its header, and each message by type."""
+        body = 0
+        for m in messages:
+            n = cat[m.type].size(len(m.items))
+            self.wire_by_type[m.type] += n
+            body += n
+        self.wire_by_layer["payload"] += body
+        self.wire_by_layer["headers"] += len(frame) - body
+        self.wire_bytes += len(frame)
+        self.frames += 1
 
 
 class Transport(ABC):
@@ -151,8 +192,8 @@ class _Ctx:
     def broadcast(self, message: Message) -> None:
         self._rt._post(self._h, _BCAST_DST, message)
 
-    def multicast(self, message: Message) -> None:
-        self._rt._post(self._h, _MCAST_DST, message)
+    def multicast(self, message: Message, receivers: Iterable[int] | None = None) -> None:
+        self._rt._post_multicast(self._h, message, receivers)
 
     def set_timer(self, delay: float, key: str) -> None:
         rt = self._rt
@@ -173,9 +214,24 @@ class _Host:
         self.outstanding: dict[int, dict[int, list[Any]]] = defaultdict(dict)
         self.expected: dict[int, int] = defaultdict(int)
         self.early: dict[int, dict[int, bytes]] = defaultdict(dict)
-        self.ack_due: set[int] = set()
+        self.ack_due: dict[int, float] = {}
         self.down: set[int] = set()
         self.fallback: Agent | None = None
+        # the reliable multicast, as a sender: the stream's generation (a new one whenever its
+        # receivers change), receivers and next number; the frames some receiver has not
+        # acknowledged: word -> [frame, {receiver still missing it: [deadline, resends]}]
+        self.mgen = -1
+        self.mgroup: frozenset[int] | None = None
+        self.mnext = 0
+        self.mout: dict[int, list[Any]] = {}
+        # as a receiver, per (sender, generation): [watermark, numbers heard above it, time
+        # before which no new negative acknowledgement goes out]
+        self.mrecv: dict[tuple[int, int], list[Any]] = {}
+        self.mack_due: dict[tuple[int, int], float] = {}
+
+
+def _word(gen: int, n: int) -> int:
+    return (gen & _GEN_MASK) << _GEN_SHIFT | n
 
 
 class Runtime:
@@ -216,6 +272,7 @@ class Runtime:
         self._dirty: set[int] = set()
         self._bcast: dict[int, list[Message]] = defaultdict(list)
         self._mcast: dict[int, list[Message]] = defaultdict(list)
+        self._mgroup: dict[int, frozenset[int]] = {}
         self._by_kind: dict[Kind, list[tuple[int, Address]]] = defaultdict(list)
         self.counters = Counters()
         self.last_activity = clock()
@@ -262,35 +319,47 @@ class Runtime:
 
     def pending(self) -> int:
         """Frames sent and not yet acknowledged (0 without the reliable layer)."""
-        return sum(len(o) for h in self.hosts.values() for o in h.outstanding.values())
+        return sum(
+            len(h.mout) + sum(len(o) for o in h.outstanding.values()) for h in self.hosts.values()
+        )
 
     # -- sending -------------------------------------------------------------------------
     def _post(self, h: _Host, dst: int, m: Message) -> None:
         c = self.counters
         c.messages_by_type[m.type] += 1
-        c.bytes_by_type[m.type] += self.cat[m.type].size(len(m.items))
+        size = self.cat[m.type].size(len(m.items))
+        c.bytes_by_type[m.type] += size
         if dst == h.id:
+            c.local_bytes += size
             m.via = h.id
             self._local.append((h, m))
         elif dst == _BCAST_DST:
             self._bcast[h.id].append(m)
             self._dirty.add(h.id)
-        elif dst == _MCAST_DST:
-            self._mcast[h.id].append(m)
-            self._dirty.add(h.id)
         elif dst not in h.down:
             h.outbox[dst].append(m)
             self._dirty.add(h.id)
 
+    def _post_multicast(self, h: _Host, m: Message, receivers: Iterable[int] | None) -> None:
+        c = self.counters
+        c.messages_by_type[m.type] += 1
+        c.bytes_by_type[m.type] += self.cat[m.type].size(len(m.items))
+        self._mcast[h.id].append(m)
+        self._dirty.add(h.id)
+        if self.reliable is not None and receivers is not None:
+            group = frozenset(receivers) - {h.id} - h.down
+            # one frame per turn: a batch goes to every receiver any of its messages names
+            self._mgroup[h.id] = self._mgroup.get(h.id, frozenset()) | group
+
     def _flush(self) -> None:
-        c, tr, rel = self.counters, self.transport, self.reliable
+        c, tr, rel, cat = self.counters, self.transport, self.reliable, self.cat
         now = self.clock()
         for hid in self._dirty:
             h = self.hosts.get(hid)
             if h is None:
                 continue
             for dst, msgs in h.outbox.items():
-                body = encode_messages(self.cat, msgs)
+                body = encode_messages(cat, msgs)
                 if rel is None:
                     frame = frame_header(DATA, hid) + body
                 else:
@@ -298,33 +367,47 @@ class Runtime:
                     h.next_seq[dst] = seq + 1
                     frame = frame_header(RDATA, hid, seq) + body
                     h.outstanding[dst][seq] = [frame, now + rel.rto, 0]
-                c.wire_bytes += len(frame)
-                c.frames += 1
+                c.data_frame(cat, frame, msgs)
                 tr.send(dst, frame)
             h.outbox.clear()
             # after the unicasts: a multicast status follows the handovers it closes
-            for kind, pending, send in (
-                (BCAST, self._bcast, tr.broadcast),
-                (MCAST, self._mcast, tr.multicast),
-            ):
-                msgs = pending.pop(hid, [])
-                if msgs:
-                    frame = frame_header(kind, hid) + encode_messages(self.cat, msgs)
-                    c.wire_bytes += len(frame)
-                    c.frames += 1
-                    send(frame)
-            for src in h.ack_due:
-                frame = frame_header(ACK, hid, h.expected[src])
-                c.messages_by_type["ack"] += 1
-                c.bytes_by_type["ack"] += len(frame)
-                c.wire_bytes += len(frame)
-                c.frames += 1
-                tr.send(src, frame)
-            h.ack_due.clear()
+            msgs = self._bcast.pop(hid, [])
+            if msgs:
+                frame = frame_header(BCAST, hid) + encode_messages(cat, msgs)
+                c.data_frame(cat, frame, msgs)
+                tr.broadcast(frame)
+            msgs = self._mcast.pop(hid, [])
+            if msgs:
+                group = self._mgroup.pop(hid, None)
+                if rel is None or group is None:
+                    frame = frame_header(MCAST, hid) + encode_messages(cat, msgs)
+                else:
+                    if group != h.mgroup:
+                        h.mgen, h.mnext, h.mgroup = h.mgen + 1, 0, group
+                    word = _word(h.mgen, h.mnext)
+                    h.mnext += 1
+                    frame = frame_header(RMCAST, hid, word) + encode_messages(cat, msgs)
+                    if group:
+                        h.mout[word] = [frame, {v: [now + rel.rto, 0] for v in group}]
+                c.data_frame(cat, frame, msgs)
+                tr.multicast(frame)
         self._dirty.clear()
+
+    def _control(self, h: _Host, kind: int, dst: int, word: int) -> None:
+        """Send an acknowledgement (or a negative one) of ``kind`` from ``h`` to ``dst``."""
+        frame = frame_header(kind, h.id, word)
+        c = self.counters
+        name = "ack" if kind == ACK else "mack" if kind == MACK else "mnak"
+        c.messages_by_type[name] += 1
+        c.bytes_by_type[name] += len(frame)
+        c.frame("acks", len(frame))
+        self.transport.send(dst, frame)
 
     # -- receiving -----------------------------------------------------------------------
     def _receive(self, dst: int, frame: bytes) -> None:
+        if dst < 0 and frame[0] == RMCAST:
+            self._multicast_arrival(frame)
+            return
         if self.loss and self._loss_rng.random() < self.loss:
             self.counters.frames_lost += 1
             return
@@ -348,19 +431,89 @@ class Runtime:
         if h is not None:
             self._deliver_frame(h, frame)
 
+    def _multicast_arrival(self, frame: bytes) -> None:
+        """A reliable multicast: each robot here that hosts service agents hears it (or loses
+        it) on its own; the sender's own robot delivers it to its other agents."""
+        _, src, word, it = decode_frame(self.cat, frame)
+        assert word is not None
+        msgs = list(it)
+        for m in msgs:
+            m.via = src
+        for hid in dict.fromkeys(hid for hid, _ in self._by_kind[Kind.SERVICE]):
+            h = self.hosts.get(hid)
+            if h is None:
+                continue
+            if hid == src:
+                self.last_activity = self.clock()
+                self._to_services(h, msgs)
+            elif self.loss and self._loss_rng.random() < self.loss:
+                self.counters.frames_lost += 1
+            else:
+                self._multicast_in(h, src, word, msgs)
+
+    def _to_services(self, h: _Host, msgs: list[Message]) -> None:
+        for addr, a in list(h.agents.items()):
+            if addr.kind is Kind.SERVICE:
+                for m in msgs:
+                    a.on_message(h.ctx[addr], m)
+
+    def _multicast_in(self, h: _Host, src: int, word: int, msgs: list[Message]) -> None:
+        """Robot ``h`` heard frame ``word`` of ``src``'s reliable multicast: delivered once
+        (in any order: the receivers' messages carry their own pulse numbers), acknowledged
+        cumulatively ``ack_delay`` later, and a gap asked for at once."""
+        rel = self.reliable
+        assert rel is not None
+        gen, n = word >> _GEN_SHIFT, word & _N_MASK
+        key = (src, gen)
+        st = h.mrecv.get(key)
+        if st is None:
+            st = h.mrecv[key] = [0, set(), 0.0]
+        now = self.clock()
+        if key not in h.mack_due:
+            h.mack_due[key] = now + rel.ack_delay
+        if n < st[0] or n in st[1]:
+            return  # a duplicate: acknowledged again
+        self.last_activity = now
+        self._to_services(h, msgs)
+        if n == st[0]:
+            wm, seen = n + 1, st[1]
+            while wm in seen:
+                seen.discard(wm)
+                wm += 1
+            st[0] = wm
+            return
+        st[1].add(n)
+        if now >= st[2]:  # frames before this one are missing: resend them from the watermark
+            st[2] = now + rel.rto
+            self._control(h, MNAK, src, _word(gen, st[0]))
+
     def _deliver_frame(self, h: _Host, frame: bytes) -> None:
         kind, src, seq, msgs = decode_frame(self.cat, frame)
         if kind == ACK:
             out = h.outstanding.get(src)
             if out:
-                for s in [s for s in out if s < seq]:  # type: ignore[operator]
+                done = [s for s in out if s < seq]  # type: ignore[operator]
+                for s in done:
                     del out[s]
+                if done and out and self.reliable is not None:  # progress: the next one's turn
+                    out[next(iter(out))][1] = self.clock() + self.reliable.rto
+            return
+        if kind == MACK or kind == MNAK:
+            assert seq is not None
+            self._multicast_feedback(h, src, kind, seq)
             return
         self.last_activity = self.clock()
         if kind == DATA:
             for m in msgs:
                 m.via = src
                 self._deliver(h, m, False)
+            return
+        if kind == RMCAST:  # resent to this robot alone
+            assert seq is not None
+            lst = list(msgs)
+            for m in lst:
+                m.via = src
+            self._multicast_in(h, src, seq, lst)
             return
         if kind == BCAST or kind == MCAST:
             want = Kind.ROBOT if kind == BCAST else Kind.SERVICE
@@ -370,10 +523,10 @@ class Runtime:
                     if addr.kind is want:
                         a.on_message(h.ctx[addr], m)
             return
-        assert seq is not None
-        # acknowledged at the next tick, cumulatively: one acknowledgement covers every frame
-        # from ``src`` that arrived within ``tick`` seconds
-        h.ack_due.add(src)
+        assert seq is not None and self.reliable is not None
+        # acknowledged ``ack_delay`` later, cumulatively: one acknowledgement covers every
+        # frame from ``src`` that arrived meanwhile
+        h.ack_due.setdefault(src, self.clock() + self.reliable.ack_delay)
         exp = h.expected[src]
         if seq > exp:
             h.early[src][seq] = frame
@@ -392,6 +545,36 @@ class Runtime:
             exp += 1
         h.expected[src] = exp
 
+    def _multicast_feedback(self, h: _Host, src: int, kind: int, word: int) -> None:
+        """Robot ``src`` acknowledged ``h``'s multicast frames before ``word`` (``MACK``) or
+        asks for those from ``word`` on (``MNAK``: resent to it alone)."""
+        gen, n = word >> _GEN_SHIFT, word & _N_MASK
+        mine = [w for w in h.mout if w >> _GEN_SHIFT == gen & _GEN_MASK]
+        if kind == MACK:
+            done = False
+            for w in mine:
+                if w & _N_MASK < n and src in h.mout[w][1]:
+                    need = h.mout[w][1]
+                    del need[src]
+                    done = True
+                    if not need:
+                        del h.mout[w]
+            if done and self.reliable is not None:  # progress: the next one's turn
+                for rec in h.mout.values():
+                    if src in rec[1]:
+                        rec[1][src][0] = self.clock() + self.reliable.rto
+                        break
+            return
+        for w in mine:
+            rec = h.mout[w]
+            if w & _N_MASK >= n and src in rec[1]:
+                self._resend(src, rec[0])
+
+    def _resend(self, dst: int, frame: bytes) -> None:
+        self.counters.resent += 1
+        self.counters.frame("resends", len(frame))
+        self.transport.send(dst, frame)
+
     def _deliver(self, h: _Host, m: Message, broadcast: bool) -> None:
         a = h.agents.get(m.dst)
         if a is not None:
@@ -406,24 +589,48 @@ class Runtime:
         now = self.clock()
         for h in list(self.hosts.values()):
             if h.ack_due:
-                self._dirty.add(h.id)
+                for src in [s for s, due in h.ack_due.items() if due <= now]:
+                    del h.ack_due[src]
+                    self._control(h, ACK, src, h.expected[src])
+            if h.mack_due:
+                for key in [k for k, due in h.mack_due.items() if due <= now]:
+                    del h.mack_due[key]
+                    self._control(h, MACK, key[0], _word(key[1], h.mrecv[key][0]))
+            # one timer per receiver, on the oldest frame it has not acknowledged (the later
+            # ones are resent when their turn comes, if the acknowledgements say they are lost)
             for dst in [d for d, o in h.outstanding.items() if o]:
-                out = h.outstanding[dst]
-                for rec in out.values():
-                    if now < rec[1]:
-                        continue
-                    if rec[2] >= rel.retries:
-                        self._give_up(h, dst)
-                        break
-                    rec[2] += 1
-                    rec[1] = now + min(rel.rto * rel.backoff ** rec[2], rel.max_rto)
-                    self.counters.resent += 1
-                    self.counters.wire_bytes += len(rec[0])
-                    self.transport.send(dst, rec[0])
+                rec = next(iter(h.outstanding[dst].values()))
+                if now >= rec[1] and self._retry(h, dst, rec, rel, now):
+                    self._resend(dst, rec[0])
+            heads: set[int] = set()
+            for rec in list(h.mout.values()):
+                for dst in [v for v in rec[1] if v not in heads]:
+                    heads.add(dst)
+                    timer = rec[1][dst]
+                    if now >= timer[0] and self._retry(h, dst, timer, rel, now, 0):
+                        self._resend(dst, rec[0])
+
+    def _retry(
+        self, h: _Host, dst: int, rec: list[Any], rel: ReliableSpec, now: float, at: int = 1
+    ) -> bool:
+        """A frame's timer ran out (its deadline at ``rec[at]``, its resends after it): resend
+        it, or give up on ``dst`` after the last retry."""
+        if rec[at + 1] >= rel.retries:
+            self._give_up(h, dst)
+            return False
+        rec[at + 1] += 1
+        rec[at] = now + min(rel.rto * rel.backoff ** rec[at + 1], rel.max_rto)
+        return True
 
     def _give_up(self, h: _Host, dst: int) -> None:
+        if dst in h.down:
+            return
         h.outstanding.pop(dst, None)
         h.down.add(dst)
+        for w, rec in list(h.mout.items()):
+            rec[1].pop(dst, None)
+            if not rec[1]:
+                del h.mout[w]
         for addr, a in list(h.agents.items()):
             a.on_peer_down(h.ctx[addr], dst)
 

@@ -299,11 +299,14 @@ class ServiceAgent(Agent):
             ctx.set_timer(0.0, f"{self.epoch}:self0")
         else:
             self.status[pulse][self.s] = f
-        if self.keeper.multicast and pulse > 0:
-            # the lossless protocol: one transmission to all services. (Pulse 0 goes by
-            # unicast: on one link it follows the demands of the tasks hosted with it.)
+        if pulse > 0:
+            # one transmission to all services (reliable over the reliable layer: the robots
+            # hosting them acknowledge it). Pulse 0 goes by unicast: on one link it follows
+            # the demands of the tasks hosted with it.
+            hosts = {self.keeper.service_host(v) for v in self._peers()}
             ctx.multicast(
-                Message("status", self.address, Address(_S, (1 << 30) - 1), self.epoch, f)
+                Message("status", self.address, Address(_S, (1 << 30) - 1), self.epoch, f),
+                sorted(h for h in hosts if h is not None),
             )
             return
         for v in self._peers():

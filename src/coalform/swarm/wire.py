@@ -1,10 +1,12 @@
 """The compact binary encoding of the swarm's messages and frames (``struct``, little endian).
 
 A *frame* is what one robot hands the transport for one other robot (or for all, a broadcast):
-a 5-byte frame header (kind, sender robot) and, for the reliable layer's data frames, a 4-byte
-sequence number, followed by messages. A *message* has an 11-byte header: type code (1 byte),
-epoch (2), sender and receiver agents (4 each: the kind in the top two bits, the index below),
-then its fixed fields and, for a type with records, a 4-byte record count and the records.
+a 5-byte frame header (kind, sender robot) and, for the reliable layer's frames, a 4-byte
+sequence number (for a reliable multicast: its stream's generation in the top 12 bits, the
+frame's number in the stream below), followed by messages. A *message* has an 11-byte
+header: type code (1 byte), epoch (2), sender and receiver agents (4 each: the kind in the top
+two bits, the index below), then its fixed fields and, for a type with records, a 4-byte
+record count and the records.
 ``int`` fields are 4 bytes, ``float`` 8, ``bool`` 1, as in the simulator's size model; a few
 fields are narrower (heights and pulse numbers: 2 bytes). :func:`size_table` compares every
 type with the simulator's size model (docs/guide/deploying.md has the table).
@@ -24,9 +26,12 @@ __all__ = [
     "BCAST",
     "DATA",
     "FRAME_HEADER",
+    "MACK",
     "MCAST",
+    "MNAK",
     "MSG_HEADER",
     "RDATA",
+    "RMCAST",
     "Catalogue",
     "MsgSpec",
     "catalogue",
@@ -35,9 +40,11 @@ __all__ = [
     "frame_header",
 ]
 
-DATA, RDATA, ACK, BCAST, MCAST = 0, 1, 2, 3, 4
+DATA, RDATA, ACK, BCAST, MCAST, RMCAST, MACK, MNAK = 0, 1, 2, 3, 4, 5, 6, 7
 """Frame kinds: plain data, reliable data (sequence number), acknowledgement, broadcast to the
-robots, multicast to the service agents."""
+robots, multicast to the service agents; reliable multicast (generation and number), its
+cumulative acknowledgement and its negative acknowledgement (a gap: resend from here)."""
+_SEQUENCED = frozenset((RDATA, ACK, RMCAST, MACK, MNAK))
 _FRAME = struct.Struct("<BI")
 _SEQ = struct.Struct("<I")
 _HDR = struct.Struct("<BHII")
@@ -119,7 +126,7 @@ def decode_frame(cat: Catalogue, frame: bytes) -> tuple[int, int, int | None, It
     kind, src = _FRAME.unpack_from(frame, 0)
     pos = _FRAME.size
     seq = None
-    if kind in (RDATA, ACK):
+    if kind in _SEQUENCED:
         (seq,) = _SEQ.unpack_from(frame, pos)
         pos += _SEQ.size
     return kind, src, seq, _messages(cat, frame, pos)
