@@ -92,15 +92,16 @@ def test_message_counts_match_the_simulator_within_tolerance() -> None:
         assert ours.get(t, 0) == sim.get(t, 0), t
     S = p.service_types
     pulses = (doc["simulated"]["rounds"] - 6) // 2
-    # statuses: pulse 0 by unicast, then one multicast per service per pulse (the simulator
-    # skips services with nothing to say), up to 4 more pulses while registrations arrive
-    assert sim["status"] <= ours["status"] <= S * (S - 1) + S * (pulses + 4)
-    # handovers: also the empty ones that close a pulse towards a service one level down
-    assert (
-        sim.get("handover", 0)
-        <= ours.get("handover", 0)
-        <= sim.get("handover", 0) + S * (S - 1) * (pulses + 4)
-    )
+    # statuses: one multicast per service at pulse 0, then at most one per service per pulse
+    # (the simulator skips services with nothing to say; here the services every service knows
+    # unchanged skip it), up to 4 more pulses while registrations arrive
+    assert S <= ours["status"] <= S * (pulses + 5)
+    # handovers: only those with records (the next status closes a pulse); the flow starts
+    # while registrations arrive, so its pushes differ from the simulator's
+    assert ours.get("handover", 0) <= S * (S - 1) * (pulses + 4)
+    assert doc["bytes_by_type"].get("handover", 0) >= ours.get("handover", 0) * catalogue(1)[
+        "handover"
+    ].size(1)
     assert "ack" not in ours  # the perfect transport: the lossless protocol, no acknowledgements
     assert doc["wire_bytes"] <= 2 * doc["simulated"]["communication_bytes"]
 

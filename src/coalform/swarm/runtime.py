@@ -158,6 +158,13 @@ class Transport(ABC):
     def multicast(self, frame: bytes) -> None:
         """Hand ``frame`` to every robot that hosts service agents."""
 
+    def multicast_to(self, receivers: Iterable[int], frame: bytes) -> None:
+        """Hand ``frame``, one transmission on a radio, to robots ``receivers``, in order with
+        the unicasts to each of them (as one radio's frames reach a receiver in the order sent):
+        by default, a copy to each."""
+        for dst in receivers:
+            self.send(dst, frame)
+
     def close(self) -> None:  # noqa: B027 - optional hook: most transports hold nothing
         """Release the transport's resources (nothing by default)."""
 
@@ -346,7 +353,7 @@ class Runtime:
         c.bytes_by_type[m.type] += self.cat[m.type].size(len(m.items))
         self._mcast[h.id].append(m)
         self._dirty.add(h.id)
-        if self.reliable is not None and receivers is not None:
+        if receivers is not None:
             group = frozenset(receivers) - {h.id} - h.down
             # one frame per turn: a batch goes to every receiver any of its messages names
             self._mgroup[h.id] = self._mgroup.get(h.id, frozenset()) | group
@@ -377,20 +384,30 @@ class Runtime:
                 c.data_frame(cat, frame, msgs)
                 tr.broadcast(frame)
             msgs = self._mcast.pop(hid, [])
-            if msgs:
-                group = self._mgroup.pop(hid, None)
-                if rel is None or group is None:
-                    frame = frame_header(MCAST, hid) + encode_messages(cat, msgs)
-                else:
-                    if group != h.mgroup:
-                        h.mgen, h.mnext, h.mgroup = h.mgen + 1, 0, group
-                    word = _word(h.mgen, h.mnext)
-                    h.mnext += 1
-                    frame = frame_header(RMCAST, hid, word) + encode_messages(cat, msgs)
-                    if group:
-                        h.mout[word] = [frame, {v: [now + rel.rto, 0] for v in group}]
+            if not msgs:
+                continue
+            group = self._mgroup.pop(hid, None)
+            if group is None:  # to every service agent
+                frame = frame_header(MCAST, hid) + encode_messages(cat, msgs)
                 c.data_frame(cat, frame, msgs)
                 tr.multicast(frame)
+                continue
+            for m in msgs:  # the other service agents on this robot hear it at once
+                m.via = hid
+                self._local.append((h, m))
+            if not group:
+                continue
+            if rel is None:
+                frame = frame_header(MCAST, hid) + encode_messages(cat, msgs)
+            else:
+                if group != h.mgroup:
+                    h.mgen, h.mnext, h.mgroup = h.mgen + 1, 0, group
+                word = _word(h.mgen, h.mnext)
+                h.mnext += 1
+                frame = frame_header(RMCAST, hid, word) + encode_messages(cat, msgs)
+                h.mout[word] = [frame, {v: [now + rel.rto, 0] for v in group}]
+            c.data_frame(cat, frame, msgs)
+            tr.multicast_to(sorted(group), frame)
         self._dirty.clear()
 
     def _control(self, h: _Host, kind: int, dst: int, word: int) -> None:
@@ -405,9 +422,6 @@ class Runtime:
 
     # -- receiving -----------------------------------------------------------------------
     def _receive(self, dst: int, frame: bytes) -> None:
-        if dst < 0 and frame[0] == RMCAST:
-            self._multicast_arrival(frame)
-            return
         if self.loss and self._loss_rng.random() < self.loss:
             self.counters.frames_lost += 1
             return
@@ -430,26 +444,6 @@ class Runtime:
         h = self.hosts.get(dst)
         if h is not None:
             self._deliver_frame(h, frame)
-
-    def _multicast_arrival(self, frame: bytes) -> None:
-        """A reliable multicast: each robot here that hosts service agents hears it (or loses
-        it) on its own; the sender's own robot delivers it to its other agents."""
-        _, src, word, it = decode_frame(self.cat, frame)
-        assert word is not None
-        msgs = list(it)
-        for m in msgs:
-            m.via = src
-        for hid in dict.fromkeys(hid for hid, _ in self._by_kind[Kind.SERVICE]):
-            h = self.hosts.get(hid)
-            if h is None:
-                continue
-            if hid == src:
-                self.last_activity = self.clock()
-                self._to_services(h, msgs)
-            elif self.loss and self._loss_rng.random() < self.loss:
-                self.counters.frames_lost += 1
-            else:
-                self._multicast_in(h, src, word, msgs)
 
     def _to_services(self, h: _Host, msgs: list[Message]) -> None:
         for addr, a in list(h.agents.items()):
@@ -508,7 +502,7 @@ class Runtime:
                 m.via = src
                 self._deliver(h, m, False)
             return
-        if kind == RMCAST:  # resent to this robot alone
+        if kind == RMCAST:
             assert seq is not None
             lst = list(msgs)
             for m in lst:
@@ -576,6 +570,9 @@ class Runtime:
         self.transport.send(dst, frame)
 
     def _deliver(self, h: _Host, m: Message, broadcast: bool) -> None:
+        if m.dst == ALL_SERVICES:
+            self._to_services(h, [m])
+            return
         a = h.agents.get(m.dst)
         if a is not None:
             a.on_message(h.ctx[m.dst], m)

@@ -244,6 +244,8 @@ class ServiceAgent(Agent):
         self.view_x = [0] * S
         self.status: dict[int, dict[int, dict[str, Any]]] = defaultdict(dict)
         self.last_status: dict[int, int] = {}
+        self.latest: dict[int, dict[str, Any]] = {}
+        self.quiet: dict[int, frozenset[int]] = {}
         self.got_handover: dict[int, set[int]] = defaultdict(set)
         self.census: dict[int, dict[str, list[Any]]] = defaultdict(dict)
         self.expect: set[int] = set()
@@ -299,10 +301,13 @@ class ServiceAgent(Agent):
             ctx.set_timer(0.0, f"{self.epoch}:self0")
         else:
             self.status[pulse][self.s] = f
-        if pulse > 0:
-            # one transmission to all services (reliable over the reliable layer: the robots
-            # hosting them acknowledge it). Pulse 0 goes by unicast: on one link it follows
-            # the demands of the tasks hosted with it.
+            if self.s in self.quiet.get(pulse, ()):
+                return
+        if pulse > 0 or self.keeper.multicast:
+            # one transmission to all services, in order with the unicasts to each of their
+            # robots, so that a status follows the demands of the tasks hosted with its sender
+            # (over the reliable layer, reliable too: the robots hosting them acknowledge it,
+            # but in a stream of its own, so pulse 0 goes there by unicast)
             hosts = {self.keeper.service_host(v) for v in self._peers()}
             ctx.multicast(
                 Message("status", self.address, Address(_S, (1 << 30) - 1), self.epoch, f),
@@ -392,7 +397,8 @@ class ServiceAgent(Agent):
     # -- the pulses ----------------------------------------------------------------------
     def _have_all(self, pulse: int) -> bool:
         got = self.status.get(pulse, {})
-        return all(v in got for v in range(self.S))
+        quiet = self.quiet.get(pulse, ())
+        return all(v in got or v in quiet for v in range(self.S))
 
     def _progress(self, ctx: Context) -> None:
         for _ in range(4 * self.S + 8):
@@ -409,12 +415,14 @@ class ServiceAgent(Agent):
                 # robots can crash only off the perfect transport: there, stop waiting for
                 # registrations after a quiet window
                 ctx.set_timer(self.keeper.params.join_window, f"{self.epoch}:window")
-            self._relabel(ctx, 1)
+                self._relabel(ctx, 1)
+            else:  # no status before registrations arrive (or a peer's says they did)
+                self.mode = "wait"
             return True
         if mode == "flow" and self._have_all(p):
             self._decide(ctx, p)
             return True
-        if mode == "push" and self.got_handover[p] >= self.expect:
+        if mode == "push" and self._pushed_to(p):
             self._relabel(ctx, p + 1)
             return True
         if mode == "wait" and self.status.get(p + 1):
@@ -472,12 +480,17 @@ class ServiceAgent(Agent):
 
     def _decide(self, ctx: Context, p: int) -> None:
         st = self.status[p]
+        for v in self.quiet.pop(p, ()):
+            st[v] = {**self.latest[v], "pulse": p}
+        self.latest.update(st)
         for v, f in st.items():
             self.view_h[v], self.view_x[v] = f["height"], f["excess"]
         xs = [st[v]["excess"] for v in range(self.S)]
         held = sum(st[v]["held"] for v in range(self.S))
         joined = held >= self.keeper.n_live() or all(st[v]["closed"] for v in range(self.S))
         if any(x > 0 for x in xs):
+            if joined and self.keeper.multicast:
+                self.quiet[p + 1] = self._unchanged()
             self._push(ctx, p)
         elif not joined:
             self.mode = "wait"
@@ -490,6 +503,25 @@ class ServiceAgent(Agent):
             self._census(ctx)
         else:
             self._finish(ctx)
+
+    def _pushed_to(self, p: int) -> bool:
+        """Every service expected to push here in pulse ``p`` did (its handover, or on the
+        lossless protocol its next status, arrived)."""
+        got = self.got_handover[p]
+        if self.keeper.multicast:
+            nxt = self.status.get(p + 1, {})
+            return all(u in got or u in nxt for u in self.expect)
+        return got >= self.expect
+
+    def _unchanged(self) -> frozenset[int]:
+        """The services whose next status every service knows to be the same: once every
+        robot registered, on the lossless protocol, only a service with excess (it pushes,
+        relabels or sets robots aside) or one level below one (it may receive robots) can
+        change; the others send no status, and every service reads their last one."""
+        S, h, x = self.S, self.view_h, self.view_x
+        active = [u for u in range(S) if x[u] > 0]
+        below = {h[u] - 1 for u in active if h[u] < S}
+        return frozenset(v for v in range(S) if x[v] <= 0 and h[v] not in below)
 
     def _push(self, ctx: Context, p: int) -> None:
         S, h = self.S, self.h
@@ -517,7 +549,10 @@ class ServiceAgent(Agent):
                         left -= 1
                         if left == 0:
                             break
-            self._to_service(ctx, v, "handover", {"pulse": p}, recs)
+            if recs or not self.keeper.multicast:
+                # on the lossless protocol, no empty handover: the sender's next status,
+                # which follows any handover on the link, says there is none
+                self._to_service(ctx, v, "handover", {"pulse": p}, recs)
 
     # -- shortage: the leader's exact selection ------------------------------------------
     def _census_items(self) -> tuple[list[tuple[Any, ...]], list[tuple[Any, ...]]]:
