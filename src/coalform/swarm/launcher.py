@@ -97,9 +97,15 @@ def run_swarm(
     simulate: bool = True,
     params: Any = None,
     reliable_spec: Any = None,
+    clock: str = "real",
 ) -> dict[str, Any]:
     """Run ``algorithm`` on ``problem`` as a swarm and return the result document
     (``coalform swarm --json``).
+
+    ``clock="virtual"`` (``inproc`` only) runs the robots on a
+    :class:`~coalform.swarm.runtime.VirtualClock`: no waiting, every frame arriving at once,
+    the whole run (timers, loss draws, bytes) reproducible from ``seed``; ``wall_s``, the kill
+    time and ``timeout`` are then virtual seconds.
 
     ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and ``reliable_spec``
     (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the reliable layer's
@@ -140,6 +146,10 @@ def run_swarm(
         )
     if not 0.0 <= loss < 1.0:
         raise SwarmInputError(f"--loss: expected a probability in [0, 1), got {loss}")
+    if clock not in ("real", "virtual") or (clock == "virtual" and transport != "inproc"):
+        raise SwarmInputError(
+            f"clock: expected 'real', or 'virtual' with the inproc transport, got {clock!r}"
+        )
     if kill is not None and kill[0] >= processes:
         raise SwarmInputError(f"--kill: {kill[0]} of {processes} processes would leave no survivor")
     ports = None
@@ -157,14 +167,18 @@ def run_swarm(
     rel = (reliable_spec or _reliable_spec(True)) if reliable else None
     t_cmd = time.monotonic()
     if transport == "inproc":
-        run = _run_inproc(problem, processes, kill, loss, seed, params, rel, timeout, algorithm)
+        run = _run_inproc(
+            problem, processes, kill, loss, seed, params, rel, timeout, algorithm, clock
+        )
     else:
         assert ports is not None
         with _terminate_as_exit():
             run = _run_zenoh(
                 problem, processes, kill, loss, seed, params, rel, timeout, ports, algorithm
             )
-    return _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
+    doc = _result(problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate)
+    doc["clock"] = clock
+    return doc
 
 
 @contextlib.contextmanager
@@ -250,17 +264,26 @@ def _run_inproc(
     rel: Any,
     timeout: float,
     algorithm: str,
+    clock: str = "real",
 ) -> _Run:
     from coalform.swarm.agent import Kind
     from coalform.swarm.deploy import blocks, build, plan
-    from coalform.swarm.runtime import InProcTransport, Runtime
+    from coalform.swarm.runtime import InProcTransport, Runtime, VirtualClock
     from coalform.swarm.service_flow import ServiceAgent
     from coalform.swarm.wire import catalogue
 
     S = problem.service_types
-    rt = Runtime(InProcTransport(), catalogue((S + 31) // 32), reliable=rel, loss=loss, seed=seed)
+    now_fn = VirtualClock() if clock == "virtual" else time.monotonic
+    rt = Runtime(
+        InProcTransport(),
+        catalogue((S + 31) // 32),
+        reliable=rel,
+        loss=loss,
+        seed=seed,
+        clock=now_fn,
+    )
     parts = plan(problem, processes, algorithm)
-    t0 = time.monotonic()
+    t0 = now_fn()
     for part in parts:
         build(rt, part, params, seed)
     victims = _killed(processes, kill, seed)
@@ -270,7 +293,7 @@ def _run_inproc(
     state = {"killed": not victims, "timed_out": False}
 
     def until() -> bool:
-        now = time.monotonic()
+        now = now_fn()
         if not state["killed"] and kill is not None and now - t0 >= kill[1]:
             for k in victims:
                 failed.extend(bl[k])

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import math
 import queue
 import random
 import time
@@ -43,7 +44,15 @@ from coalform.swarm.wire import (
     frame_header,
 )
 
-__all__ = ["ALL_ROBOTS", "Counters", "InProcTransport", "ReliableSpec", "Runtime", "Transport"]
+__all__ = [
+    "ALL_ROBOTS",
+    "Counters",
+    "InProcTransport",
+    "ReliableSpec",
+    "Runtime",
+    "Transport",
+    "VirtualClock",
+]
 
 ALL_ROBOTS = Address(Kind.ROBOT, (1 << 30) - 1)
 """The receiver of a broadcast: every robot agent."""
@@ -135,6 +144,23 @@ class Counters:
         self.wire_by_layer["headers"] += len(frame) - body
         self.wire_bytes += len(frame)
         self.frames += 1
+
+
+class VirtualClock:
+    """A clock for a runtime whose robots all live in one process (:class:`InProcTransport`):
+    it stands still while anything is to be done and jumps to the next timer when nothing
+    is, so a run takes no waiting, every frame arrives at once, and the run (every timer,
+    loss draw and byte) is reproducible from its seed."""
+
+    def __init__(self, start: float = 0.0) -> None:
+        self.t = start
+
+    def __call__(self) -> float:
+        return self.t
+
+    def advance(self, t: float) -> None:
+        """Move to ``t`` (never back)."""
+        self.t = max(self.t, t)
 
 
 class Transport(ABC):
@@ -283,6 +309,7 @@ class Runtime:
         self._by_kind: dict[Kind, list[tuple[int, Address]]] = defaultdict(list)
         self.counters = Counters()
         self.last_activity = clock()
+        self._next_tick = clock()
         self.stopped = False
         transport.attach(self)
 
@@ -633,15 +660,15 @@ class Runtime:
 
     def run(self, until: Callable[[], bool], *, poll: float = 0.05) -> None:
         """Run the loop until ``until()`` is true (checked at least every ``poll`` seconds)."""
-        next_tick = self.clock()
+        self._next_tick = self.clock()
         while not self.stopped:
             self.step(poll)
             if until():
                 break
-            if self.reliable is not None and self.clock() >= next_tick:
+            if self.reliable is not None and self.clock() >= self._next_tick:
                 self._tick()
                 self._flush()
-                next_tick = self.clock() + self.reliable.tick
+                self._next_tick = self.clock() + self.reliable.tick
 
     def step(self, wait: float) -> None:
         """One turn: the frames that arrived, local messages, due timers, then the flush;
@@ -671,6 +698,12 @@ class Runtime:
             self.last_activity = self.clock()
             busy = True
         if busy:
+            return
+        if isinstance(self.clock, VirtualClock):  # idle: time jumps to what happens next
+            nxt = min(timers[0][0] if timers else math.inf, self.clock() + wait)
+            if self.reliable is not None:
+                nxt = min(nxt, self._next_tick)
+            self.clock.advance(nxt)
             return
         timeout = wait if not timers else max(0.0, min(wait, timers[0][0] - self.clock()))
         try:
