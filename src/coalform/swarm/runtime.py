@@ -133,11 +133,14 @@ class Counters:
         self.wire_by_layer[layer] += nbytes
         self.frames += 1
 
-    def data_frame(self, cat: Catalogue, frame: bytes, messages: list[Message]) -> None:
-        """Count the first transmission of ``frame``: its header, and each message by type."""
+    def data_frame(
+        self, cat: Catalogue, frame: bytes, messages: list[Message], *, group: bool = False
+    ) -> None:
+        """Count the first transmission of ``frame``: its header, and each message by type
+        (``group``: in a broadcast or multicast frame, without their receivers)."""
         body = 0
         for m in messages:
-            n = cat[m.type].size(len(m.items))
+            n = cat[m.type].size(len(m.items), addressed=not group)
             self.wire_by_type[m.type] += n
             body += n
         self.wire_by_layer["payload"] += body
@@ -361,7 +364,7 @@ class Runtime:
     def _post(self, h: _Host, dst: int, m: Message) -> None:
         c = self.counters
         c.messages_by_type[m.type] += 1
-        size = self.cat[m.type].size(len(m.items))
+        size = self.cat[m.type].size(len(m.items), addressed=dst != _BCAST_DST)
         c.bytes_by_type[m.type] += size
         if dst == h.id:
             c.local_bytes += size
@@ -377,7 +380,7 @@ class Runtime:
     def _post_multicast(self, h: _Host, m: Message, receivers: Iterable[int] | None) -> None:
         c = self.counters
         c.messages_by_type[m.type] += 1
-        c.bytes_by_type[m.type] += self.cat[m.type].size(len(m.items))
+        c.bytes_by_type[m.type] += self.cat[m.type].size(len(m.items), addressed=False)
         self._mcast[h.id].append(m)
         self._dirty.add(h.id)
         if receivers is not None:
@@ -407,16 +410,16 @@ class Runtime:
             # after the unicasts: a multicast status follows the handovers it closes
             msgs = self._bcast.pop(hid, [])
             if msgs:
-                frame = frame_header(BCAST, hid) + encode_messages(cat, msgs)
-                c.data_frame(cat, frame, msgs)
+                frame = frame_header(BCAST, hid) + encode_messages(cat, msgs, group=True)
+                c.data_frame(cat, frame, msgs, group=True)
                 tr.broadcast(frame)
             msgs = self._mcast.pop(hid, [])
             if not msgs:
                 continue
             group = self._mgroup.pop(hid, None)
             if group is None:  # to every service agent
-                frame = frame_header(MCAST, hid) + encode_messages(cat, msgs)
-                c.data_frame(cat, frame, msgs)
+                frame = frame_header(MCAST, hid) + encode_messages(cat, msgs, group=True)
+                c.data_frame(cat, frame, msgs, group=True)
                 tr.multicast(frame)
                 continue
             for m in msgs:  # the other service agents on this robot hear it at once
@@ -424,16 +427,17 @@ class Runtime:
                 self._local.append((h, m))
             if not group:
                 continue
+            body = encode_messages(cat, msgs, group=True)
             if rel is None:
-                frame = frame_header(MCAST, hid) + encode_messages(cat, msgs)
+                frame = frame_header(MCAST, hid) + body
             else:
                 if group != h.mgroup:
                     h.mgen, h.mnext, h.mgroup = h.mgen + 1, 0, group
                 word = _word(h.mgen, h.mnext)
                 h.mnext += 1
-                frame = frame_header(RMCAST, hid, word) + encode_messages(cat, msgs)
+                frame = frame_header(RMCAST, hid, word) + body
                 h.mout[word] = [frame, {v: [now + rel.rto, 0] for v in group}]
-            c.data_frame(cat, frame, msgs)
+            c.data_frame(cat, frame, msgs, group=True)
             tr.multicast_to(sorted(group), frame)
         self._dirty.clear()
 

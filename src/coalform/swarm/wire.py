@@ -26,6 +26,7 @@ __all__ = [
     "BCAST",
     "DATA",
     "FRAME_HEADER",
+    "GROUP_KINDS",
     "MACK",
     "MCAST",
     "MNAK",
@@ -45,13 +46,20 @@ DATA, RDATA, ACK, BCAST, MCAST, RMCAST, MACK, MNAK = 0, 1, 2, 3, 4, 5, 6, 7
 robots, multicast to the service agents; reliable multicast (generation and number), its
 cumulative acknowledgement and its negative acknowledgement (a gap: resend from here)."""
 _SEQUENCED = frozenset((RDATA, ACK, RMCAST, MACK, MNAK))
+GROUP_KINDS = frozenset((BCAST, MCAST, RMCAST))
+"""Frame kinds whose messages carry no receiver: every robot agent (a broadcast) or every
+service agent (a multicast)."""
 _FRAME = struct.Struct("<BI")
 _SEQ = struct.Struct("<I")
 _HDR = struct.Struct("<BHII")
+_GROUP_HDR = struct.Struct("<BHI")
 _LEN = struct.Struct("<I")
 FRAME_HEADER = _FRAME.size
 MSG_HEADER = _HDR.size
 _KIND_SHIFT = 30
+_GROUP_INDEX = (1 << _KIND_SHIFT) - 1
+_ALL_ROBOTS = (int(Kind.ROBOT) << _KIND_SHIFT) | _GROUP_INDEX
+_ALL_SERVICES = (int(Kind.SERVICE) << _KIND_SHIFT) | _GROUP_INDEX
 
 
 @dataclass(frozen=True)
@@ -71,9 +79,10 @@ class MsgSpec:
     def item(self) -> struct.Struct:
         return struct.Struct("<" + "".join(c for _, c in self.items))
 
-    def size(self, n_items: int = 0) -> int:
-        """Encoded bytes of one message with ``n_items`` records (without the frame header)."""
-        body = MSG_HEADER + self.fixed.size
+    def size(self, n_items: int = 0, *, addressed: bool = True) -> int:
+        """Encoded bytes of one message with ``n_items`` records (without the frame header);
+        ``addressed=False``: in a broadcast or multicast frame, whose receiver is implied."""
+        body = (MSG_HEADER if addressed else _GROUP_HDR.size) + self.fixed.size
         return body + (_LEN.size + n_items * self.item.size if self.items else 0)
 
 
@@ -99,12 +108,16 @@ def _unaddr(v: int) -> Address:
     return Address(Kind(v >> _KIND_SHIFT), v & ((1 << _KIND_SHIFT) - 1))
 
 
-def encode_messages(cat: Catalogue, messages: list[Message]) -> bytes:
-    """The messages' bytes, one after the other (a frame's body)."""
+def encode_messages(cat: Catalogue, messages: list[Message], *, group: bool = False) -> bytes:
+    """The messages' bytes, one after the other (a frame's body); ``group``: for a broadcast
+    or multicast frame, without the receiver (every robot agent, every service agent)."""
     out = bytearray()
     for m in messages:
         spec = cat.by_name[m.type]
-        out += _HDR.pack(spec.code, m.epoch, _addr(m.src), _addr(m.dst))
+        if group:
+            out += _GROUP_HDR.pack(spec.code, m.epoch, _addr(m.src))
+        else:
+            out += _HDR.pack(spec.code, m.epoch, _addr(m.src), _addr(m.dst))
         if spec.fields:
             out += spec.fixed.pack(*(m.fields[k] for k, _ in spec.fields))
         if spec.items:
@@ -129,14 +142,20 @@ def decode_frame(cat: Catalogue, frame: bytes) -> tuple[int, int, int | None, It
     if kind in _SEQUENCED:
         (seq,) = _SEQ.unpack_from(frame, pos)
         pos += _SEQ.size
-    return kind, src, seq, _messages(cat, frame, pos)
+    group = None if kind not in GROUP_KINDS else _ALL_ROBOTS if kind == BCAST else _ALL_SERVICES
+    return kind, src, seq, _messages(cat, frame, pos, group)
 
 
-def _messages(cat: Catalogue, buf: bytes, pos: int) -> Iterator[Message]:
+def _messages(cat: Catalogue, buf: bytes, pos: int, group: int | None) -> Iterator[Message]:
     end = len(buf)
     while pos < end:
-        code, epoch, src, dst = _HDR.unpack_from(buf, pos)
-        pos += _HDR.size
+        if group is None:
+            code, epoch, src, dst = _HDR.unpack_from(buf, pos)
+            pos += _HDR.size
+        else:
+            code, epoch, src = _GROUP_HDR.unpack_from(buf, pos)
+            dst = group
+            pos += _GROUP_HDR.size
         spec = cat.by_code[code]
         fields = {}
         if spec.fields:
