@@ -588,6 +588,7 @@ def _result(
         "command_s": round(time.monotonic() - t_cmd, 4),
         "wire_bytes": sum(c["wire_bytes"] for c in run.counters),
         "transport_bytes": sum(c["transport_bytes"] for c in run.counters),
+        "rendezvous_bytes": sum(c.get("rendezvous_bytes", 0) for c in run.counters),
         "wire_by_layer": dict(layers),
         "wire_by_type": dict(sorted(wire_type.items())),
         "local_bytes": sum(c["local_bytes"] for c in run.counters),

@@ -98,7 +98,9 @@ def main() -> None:
             )
         elif cmd == "report":
             robots = [a.report() for _, a in rt.agents() if a.address.kind == 0]
-            _reply({"robots": robots, "counters": rt.counters.to_dict()})
+            counters = rt.counters.to_dict()
+            counters["rendezvous_bytes"] = tr.rendezvous_bytes
+            _reply({"robots": robots, "counters": counters})
         elif cmd == "stop":
             break
     tr.close()

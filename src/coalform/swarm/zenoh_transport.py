@@ -1,8 +1,10 @@
 """The Zenoh transport: one session per OS process, peer mode on explicit TCP endpoints of
 this machine's loopback, multicast scouting off. Robot ``i`` is the key expression
 ``coalform/<run>/robot/<i>``; broadcasts to the robots go to ``coalform/<run>/all``, multicasts
-to the service agents to ``coalform/<run>/services``. One session sends its frames to one peer
-in order over one link, so a multicast status still follows the handovers sent before it."""
+to every service agent to ``coalform/<run>/services``. Zenoh keeps the order of one session's
+puts on one key expression, not across keys, so a multicast to named robots
+(:meth:`~coalform.swarm.runtime.Transport.multicast_to`) is put on each of their keys: it
+keeps its order with the unicasts to each, as one radio transmission would."""
 
 from __future__ import annotations
 
@@ -45,6 +47,8 @@ class ZenohTransport(Transport):
         self._subs: list[Any] = []
         self._pubs: dict[int, Any] = {}
         self.bytes_out = 0
+        self.rendezvous_bytes = 0
+        """What the greetings of :meth:`rendezvous` put (before the start, not in any run)."""
 
     def attach(self, runtime: Runtime) -> None:
         super().attach(runtime)
@@ -94,6 +98,7 @@ class ZenohTransport(Transport):
             while not stop.is_set():
                 for k in others:
                     self.session.put(f"{self.prefix}/ready/{k}", me)
+                    self.rendezvous_bytes += len(me)
                 stop.wait(0.05)
 
         threading.Thread(target=greet, daemon=True).start()
