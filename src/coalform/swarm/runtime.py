@@ -67,8 +67,10 @@ _GEN_SHIFT, _GEN_MASK, _N_MASK = 20, (1 << 12) - 1, (1 << 20) - 1
 
 @dataclass(frozen=True)
 class ReliableSpec:
-    """The reliable layer's wall-clock settings: first timeout ``rto`` seconds, multiplied by
-    ``backoff`` per resend up to ``max_rto``; a frame is given up after ``retries`` resends.
+    """The reliable layer's wall-clock settings: first timeout ``rto`` seconds until a round
+    trip to the receiver is measured, then the measured one (at least ``min_rto``), multiplied
+    by ``backoff`` per resend up to ``max_rto``; a robot is given up after ``retries`` resends
+    of one frame and ``give_up_s`` seconds of silence.
     A receiver acknowledges ``ack_delay`` seconds after the first frame it has not yet
     acknowledged (one cumulative acknowledgement covers what arrives meanwhile); the layer's
     timers run every ``tick`` seconds."""
@@ -79,6 +81,7 @@ class ReliableSpec:
     retries: int = 6
     tick: float = 0.05
     ack_delay: float = 0.05
+    min_rto: float = 0.1
 
     @property
     def give_up_s(self) -> float:
@@ -251,11 +254,13 @@ class _Host:
         self.expected: dict[int, int] = defaultdict(int)
         self.early: dict[int, dict[int, bytes]] = defaultdict(dict)
         self.ack_due: dict[int, float] = {}
+        self.rtt: dict[int, list[float]] = {}  # robot -> [smoothed round trip, its variation]
         self.down: set[int] = set()
         self.fallback: Agent | None = None
         # the reliable multicast, as a sender: the stream's generation (a new one whenever its
         # receivers change), receivers and next number; the frames some receiver has not
-        # acknowledged: word -> [frame, {receiver still missing it: [deadline, resends]}]
+        # acknowledged: word -> [frame, {receiver still missing it: [deadline, resends, silent
+        # since]}, sent]; a unicast's is [frame, deadline, resends, silent since, sent]
         self.mgen = -1
         self.mgroup: frozenset[int] | None = None
         self.mnext = 0
@@ -403,7 +408,7 @@ class Runtime:
                     seq = h.next_seq[dst]
                     h.next_seq[dst] = seq + 1
                     frame = frame_header(RDATA, hid, seq) + body
-                    h.outstanding[dst][seq] = [frame, now + rel.rto, 0]
+                    h.outstanding[dst][seq] = [frame, now + self._rto(h, dst), 0, now, now]
                 c.data_frame(cat, frame, msgs)
                 tr.send(dst, frame)
             h.outbox.clear()
@@ -436,7 +441,7 @@ class Runtime:
                 word = _word(h.mgen, h.mnext)
                 h.mnext += 1
                 frame = frame_header(RMCAST, hid, word) + body
-                h.mout[word] = [frame, {v: [now + rel.rto, 0] for v in group}]
+                h.mout[word] = [frame, {v: [now + self._rto(h, v), 0, now] for v in group}, now]
             c.data_frame(cat, frame, msgs, group=True)
             tr.multicast_to(sorted(group), frame)
         self._dirty.clear()
@@ -518,10 +523,14 @@ class Runtime:
             out = h.outstanding.get(src)
             if out:
                 done = [s for s in out if s < seq]  # type: ignore[operator]
+                now = self.clock()
+                if done and out[done[-1]][2] == 0:  # a round trip, of a frame never resent
+                    self._sample(h, src, now - out[done[-1]][4])
                 for s in done:
                     del out[s]
-                if done and out and self.reliable is not None:  # progress: the next one's turn
-                    out[next(iter(out))][1] = self.clock() + self.reliable.rto
+                if done and out:  # progress: the next one's turn, its silence counted anew
+                    head = out[next(iter(out))]
+                    head[1], head[3] = now + self._rto(h, src), now
             return
         if kind == MACK or kind == MNAK:
             assert seq is not None
@@ -576,18 +585,20 @@ class Runtime:
         gen, n = word >> _GEN_SHIFT, word & _N_MASK
         mine = [w for w in h.mout if w >> _GEN_SHIFT == gen & _GEN_MASK]
         if kind == MACK:
-            done = False
+            now = self.clock()
+            last: list[Any] | None = None
             for w in mine:
                 if w & _N_MASK < n and src in h.mout[w][1]:
-                    need = h.mout[w][1]
-                    del need[src]
-                    done = True
-                    if not need:
+                    rec = h.mout[w]
+                    last = [rec[1].pop(src), rec[2]]
+                    if not rec[1]:
                         del h.mout[w]
-            if done and self.reliable is not None:  # progress: the next one's turn
-                for rec in h.mout.values():
+            if last is not None:
+                if last[0][1] == 0:  # a round trip, of a frame never resent
+                    self._sample(h, src, now - last[1])
+                for rec in h.mout.values():  # progress: the next one's turn
                     if src in rec[1]:
-                        rec[1][src][0] = self.clock() + self.reliable.rto
+                        rec[1][src][0], rec[1][src][2] = now + self._rto(h, src), now
                         break
             return
         for w in mine:
@@ -628,7 +639,7 @@ class Runtime:
             # ones are resent when their turn comes, if the acknowledgements say they are lost)
             for dst in [d for d, o in h.outstanding.items() if o]:
                 rec = next(iter(h.outstanding[dst].values()))
-                if now >= rec[1] and self._retry(h, dst, rec, rel, now):
+                if now >= rec[1] and self._retry(h, dst, rec, rel, now, 1):
                     self._resend(dst, rec[0])
             heads: set[int] = set()
             for rec in list(h.mout.values()):
@@ -639,16 +650,37 @@ class Runtime:
                         self._resend(dst, rec[0])
 
     def _retry(
-        self, h: _Host, dst: int, rec: list[Any], rel: ReliableSpec, now: float, at: int = 1
+        self, h: _Host, dst: int, rec: list[Any], rel: ReliableSpec, now: float, at: int
     ) -> bool:
-        """A frame's timer ran out (its deadline at ``rec[at]``, its resends after it): resend
-        it, or give up on ``dst`` after the last retry."""
-        if rec[at + 1] >= rel.retries:
+        """A frame's timer ran out (its deadline at ``rec[at]``, then its resends and the time
+        since which ``dst`` is silent): resend it, or give up on ``dst`` once it has had every
+        retry and ``give_up_s`` of silence (so a shorter measured timeout never gives up on
+        a robot sooner)."""
+        if rec[at + 1] >= rel.retries and now - rec[at + 2] >= rel.give_up_s:
             self._give_up(h, dst)
             return False
         rec[at + 1] += 1
-        rec[at] = now + min(rel.rto * rel.backoff ** rec[at + 1], rel.max_rto)
+        rec[at] = now + min(self._rto(h, dst) * rel.backoff ** rec[at + 1], rel.max_rto)
         return True
+
+    def _rto(self, h: _Host, dst: int) -> float:
+        """The first timeout towards ``dst``: ``rto`` until a round trip was measured, then
+        the smoothed round trip plus four times its variation, within ``[min_rto, max_rto]``
+        (RFC 6298)."""
+        rel = self.reliable
+        assert rel is not None
+        est = h.rtt.get(dst)
+        if est is None:
+            return rel.rto
+        return min(max(est[0] + 4 * est[1], rel.min_rto), rel.max_rto)
+
+    def _sample(self, h: _Host, dst: int, rtt: float) -> None:
+        est = h.rtt.get(dst)
+        if est is None:
+            h.rtt[dst] = [rtt, rtt / 2]
+        else:
+            est[1] = 0.75 * est[1] + 0.25 * abs(est[0] - rtt)
+            est[0] = 0.875 * est[0] + 0.125 * rtt
 
     def _give_up(self, h: _Host, dst: int) -> None:
         if dst in h.down:
