@@ -458,24 +458,29 @@ class Runtime:
 
     # -- receiving -----------------------------------------------------------------------
     def _receive(self, dst: int, frame: bytes) -> None:
-        if self.loss and self._loss_rng.random() < self.loss:
-            self.counters.frames_lost += 1
-            return
-        if dst < 0:  # decoded once, heard by every robot (or every service agent) here
+        if dst < 0:  # decoded once, heard (or lost) by every robot here on its own
             kind, src, _, it = decode_frame(self.cat, frame)
             msgs = list(it)
             want = Kind.ROBOT if kind == BCAST else Kind.SERVICE
             self.last_activity = self.clock()
             for m in msgs:
                 m.via = src
-            hosts = self.hosts
+            hosts, loss, draw = self.hosts, self.loss, self._loss_rng.random
+            heard: dict[int, bool] = {}
             for hid, addr in list(self._by_kind[want]):
                 h = hosts.get(hid)
                 if h is None:
                     continue
-                a, ctx = h.agents[addr], h.ctx[addr]
-                for m in msgs:
-                    a.on_message(ctx, m)
+                if hid not in heard:  # the sender's own robot hears it without the radio
+                    heard[hid] = hid == src or not loss or draw() >= loss
+                    self.counters.frames_lost += not heard[hid]
+                if heard[hid]:
+                    a, ctx = h.agents[addr], h.ctx[addr]
+                    for m in msgs:
+                        a.on_message(ctx, m)
+            return
+        if self.loss and self._loss_rng.random() < self.loss:
+            self.counters.frames_lost += 1
             return
         h = self.hosts.get(dst)
         if h is not None:
