@@ -36,6 +36,8 @@ from coalform.swarm.wire import (
     MACK,
     MCAST,
     MNAK,
+    MPROBE,
+    PROBE,
     RDATA,
     RMCAST,
     Catalogue,
@@ -536,6 +538,18 @@ class Runtime:
                 if done and out:  # progress: the next one's turn, its silence counted anew
                     head = out[next(iter(out))]
                     head[1], head[3] = now + self._rto(h, src), now
+                elif not done and seq in out and out[seq][2] > 0:
+                    self._resend(src, out[seq][0])  # the answer to a probe: the head is lost
+            return
+        if kind == PROBE:  # answered at once
+            h.ack_due.pop(src, None)
+            self._control(h, ACK, src, h.expected[src])
+            return
+        if kind == MPROBE:
+            assert seq is not None
+            key = (src, seq >> _GEN_SHIFT)
+            h.mack_due.pop(key, None)
+            self._control(h, MACK, src, _word(key[1], h.mrecv[key][0] if key in h.mrecv else 0))
             return
         if kind == MACK or kind == MNAK:
             assert seq is not None
@@ -598,13 +612,15 @@ class Runtime:
                     last = [rec[1].pop(src), rec[2]]
                     if not rec[1]:
                         del h.mout[w]
-            if last is not None:
-                if last[0][1] == 0:  # a round trip, of a frame never resent
-                    self._sample(h, src, now - last[1])
-                for rec in h.mout.values():  # progress: the next one's turn
-                    if src in rec[1]:
+            for w, rec in h.mout.items():  # the head for ``src``
+                if src in rec[1]:
+                    if last is not None:  # progress: the next one's turn
                         rec[1][src][0], rec[1][src][2] = now + self._rto(h, src), now
-                        break
+                    elif w == _word(gen, n) and rec[1][src][1] > 0:
+                        self._resend(src, rec[0])  # the answer to a probe: the head is lost
+                    break
+            if last is not None and last[0][1] == 0:  # a round trip, of a frame never resent
+                self._sample(h, src, now - last[1])
             return
         for w in mine:
             rec = h.mout[w]
@@ -642,17 +658,30 @@ class Runtime:
                     self._control(h, MACK, key[0], _word(key[1], h.mrecv[key][0]))
             # one timer per receiver, on the oldest frame it has not acknowledged (the later
             # ones are resent when their turn comes, if the acknowledgements say they are lost)
+            # (resent once; after that a 9-byte probe asks for the acknowledgement, and only
+            # an answer that shows the frame missing has it resent: a silent robot costs
+            # probes, not copies)
             for dst in [d for d, o in h.outstanding.items() if o]:
-                rec = next(iter(h.outstanding[dst].values()))
+                seq, rec = next(iter(h.outstanding[dst].items()))
                 if now >= rec[1] and self._retry(h, dst, rec, rel, now, 1):
-                    self._resend(dst, rec[0])
+                    self._resend_or_probe(h, dst, rec[0], rec[2], PROBE, seq)
             heads: set[int] = set()
-            for rec in list(h.mout.values()):
+            for w, rec in list(h.mout.items()):
                 for dst in [v for v in rec[1] if v not in heads]:
                     heads.add(dst)
                     timer = rec[1][dst]
                     if now >= timer[0] and self._retry(h, dst, timer, rel, now, 0):
-                        self._resend(dst, rec[0])
+                        self._resend_or_probe(h, dst, rec[0], timer[1], MPROBE, w)
+
+    def _resend_or_probe(
+        self, h: _Host, dst: int, frame: bytes, resends: int, probe: int, word: int
+    ) -> None:
+        if resends <= 1:
+            self._resend(dst, frame)
+            return
+        self.counters.resent += 1
+        self.counters.frame("resends", FRAME_HEADER + 4)
+        self.transport.send(dst, frame_header(probe, h.id, word))
 
     def _retry(
         self, h: _Host, dst: int, rec: list[Any], rel: ReliableSpec, now: float, at: int

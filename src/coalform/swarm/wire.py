@@ -30,7 +30,9 @@ __all__ = [
     "MACK",
     "MCAST",
     "MNAK",
+    "MPROBE",
     "MSG_HEADER",
+    "PROBE",
     "RDATA",
     "RMCAST",
     "Catalogue",
@@ -41,11 +43,13 @@ __all__ = [
     "frame_header",
 ]
 
-DATA, RDATA, ACK, BCAST, MCAST, RMCAST, MACK, MNAK = 0, 1, 2, 3, 4, 5, 6, 7
+DATA, RDATA, ACK, BCAST, MCAST, RMCAST, MACK, MNAK, PROBE, MPROBE = range(10)
 """Frame kinds: plain data, reliable data (sequence number), acknowledgement, broadcast to the
 robots, multicast to the service agents; reliable multicast (generation and number), its
-cumulative acknowledgement and its negative acknowledgement (a gap: resend from here)."""
-_SEQUENCED = frozenset((RDATA, ACK, RMCAST, MACK, MNAK))
+cumulative acknowledgement and its negative acknowledgement (a gap: resend from here); and the
+probes that ask a receiver at once for its acknowledgement of a robot pair's frames or of a
+multicast stream."""
+_SEQUENCED = frozenset((RDATA, ACK, RMCAST, MACK, MNAK, PROBE, MPROBE))
 GROUP_KINDS = frozenset((BCAST, MCAST, RMCAST))
 """Frame kinds whose messages carry no receiver: every robot agent (a broadcast) or every
 service agent (a multicast)."""
