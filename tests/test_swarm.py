@@ -242,6 +242,7 @@ def test_zenoh_allocation_is_optimal_and_beside_the_simulator(
     import json
 
     p, path = problem_file
+    before = set(_workers())  # (another run on this machine may have its own)
     r = _cli(str(path), "--transport", "zenoh", "--processes", "3", "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)
@@ -250,7 +251,10 @@ def test_zenoh_allocation_is_optimal_and_beside_the_simulator(
     assert doc["transport_bytes"] > 0 and doc["wall_s"] > 0
     for t in ("demand", "open", "join", "assign", "roster"):
         assert doc["messages_by_type"][t] == doc["simulated"]["messages_by_type"][t]
-    assert not _workers()
+    # a multicast is one frame on the wire, one put per receiving robot through Zenoh
+    assert doc["wire_bytes"] <= 2 * doc["simulated"]["communication_bytes"]
+    assert sum(doc["wire_by_layer"].values()) == doc["wire_bytes"]
+    assert not set(_workers()) - before
 
 
 @swarm_extra
@@ -266,12 +270,13 @@ def test_zenoh_one_robot_per_process() -> None:
 @pytest.mark.timeout(120)
 def test_zenoh_killed_process_gives_the_survivors_optimum() -> None:
     p = generate(30, 10, 4, 2, seed=9)
+    before = set(_workers())
     doc = run_swarm(p, transport="zenoh", processes=3, kill=(1, 0.0), seed=0, **FAST)
     ids = doc["failed_robots"]
     assert ids
     _verify(p, doc, ids)
     assert doc["utility"] == doc["optimal_utility_survivors"]
-    assert not _workers()
+    assert not set(_workers()) - before
 
 
 @swarm_extra
