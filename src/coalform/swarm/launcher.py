@@ -216,7 +216,8 @@ def format_result(doc: dict[str, Any]) -> str:
         + f"; simulator {sim.get('utility', float('nan')):g})",
         f"wall        {doc['wall_s']:.3f} s to quiescence ({doc['command_s']:.2f} s in all)",
         f"wire bytes  {doc['wire_bytes']:,} (simulator {sim.get('communication_bytes', 0):,}"
-        f" in {sim.get('rounds', 0)} rounds)",
+        f" in {sim.get('rounds', 0)} rounds, same conditions)",
+        "  by layer  " + ", ".join(f"{k} {v:,}" for k, v in doc["wire_by_layer"].items()),
     ]
     if doc["failed_robots"]:
         lines.append(
