@@ -479,7 +479,10 @@ def simulated(
     n = problem.n_robots
     down = np.array(sorted(failed or []), dtype=np.int64)
 
-    def run(at: int | None, observe: bool = False) -> tuple[Any, Any, list[tuple[int, str]]]:
+    class _Found(Exception):
+        pass
+
+    def run(at: int | None, find: bool = False) -> tuple[Any, Any, int]:
         algo = create(algorithm)
         algo.prepare()
         gens = run_generators(seed)
@@ -501,21 +504,30 @@ def simulated(
             topology=topo,
             network=network,
         )
-        posted: list[tuple[int, str]] = []
-        if observe:
-            engine.observe(lambda batch, _: posted.append((engine.round, batch.type.name)))
-        res = algo.run(problem, engine=engine, rng=gens["algorithm"])
-        return res, engine.stats(), posted
+        first = {"join": -1, "status": -1}
+
+        def watch(batch: Any, _: Any) -> None:
+            kind = batch.type.name.removeprefix("sf-")
+            if kind == "join" and first["join"] < 0:
+                first["join"] = engine.round
+            elif kind == "status" and 0 <= first["join"] < engine.round:
+                first["status"] = engine.round
+                raise _Found
+
+        if find:
+            engine.observe(watch)
+        try:
+            res = algo.run(problem, engine=engine, rng=gens["algorithm"])
+        except _Found:
+            return None, None, first["status"]
+        return res, engine.stats(), max(first["join"], 0)
 
     conditions = {"loss": loss, "failed": len(down), "crash_round": None}
     if len(down):
         if crash_round is None:
-            # the first status after the registrations, on a run where nobody crashes yet
-            _, _, posted = run(None, observe=True)
-            joined = max((r for r, t in posted if t.endswith("join")), default=0)
-            crash_round = min(
-                (r for r, t in posted if r > joined and t.endswith("status")), default=joined
-            )
+            # the first status after the registrations began, on a run where nobody crashes
+            # (stopped there)
+            crash_round = run(None, find=True)[2]
         conditions["crash_round"] = crash_round
     res, st, _ = run(crash_round)
     ids = [int(problem.robot_ids[i]) for i in down] or None
