@@ -4,6 +4,8 @@ makes an in-process run reproducible from its seed."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import pytest
 
 from coalform.allocation import Allocation, check
@@ -20,7 +22,7 @@ CASES = {
 }
 
 
-def _run(name: str, seed: int) -> dict:
+def _run(name: str, seed: int) -> dict[str, Any]:
     n, processes, kill, loss = CASES[name]
     p = generate(n, 10, 10, 5, seed=seed)
     return run_swarm(
