@@ -473,13 +473,15 @@ class Runtime:
                 h = hosts.get(hid)
                 if h is None:
                     continue
-                if hid not in heard:  # the sender's own robot hears it without the radio
-                    heard[hid] = hid == src or not loss or draw() >= loss
-                    self.counters.frames_lost += not heard[hid]
-                if heard[hid]:
-                    a, ctx = h.agents[addr], h.ctx[addr]
-                    for m in msgs:
-                        a.on_message(ctx, m)
+                if loss:
+                    if hid not in heard:  # the sender's own robot hears it without the radio
+                        heard[hid] = hid == src or draw() >= loss
+                        self.counters.frames_lost += not heard[hid]
+                    if not heard[hid]:
+                        continue
+                a, ctx = h.agents[addr], h.ctx[addr]
+                for m in msgs:
+                    a.on_message(ctx, m)
             return
         if self.loss and self._loss_rng.random() < self.loss:
             self.counters.frames_lost += 1
@@ -633,7 +635,7 @@ class Runtime:
         self.transport.send(dst, frame)
 
     def _deliver(self, h: _Host, m: Message, broadcast: bool) -> None:
-        if m.dst == ALL_SERVICES:
+        if m.dst.index == ALL_SERVICES.index and m.dst.kind is Kind.SERVICE:
             self._to_services(h, [m])
             return
         a = h.agents.get(m.dst)
