@@ -99,16 +99,22 @@ def run_swarm(
     params: Any = None,
     reliable_spec: Any = None,
     drop: str | None = None,
+    clock: str = "real",
 ) -> dict[str, Any]:
     """Run ``algorithm`` on ``problem`` as a swarm and return the result document
     (``coalform swarm --json``).
 
+    ``clock="virtual"`` (``inproc`` only) runs the robots on a
+    :class:`~coalform.swarm.runtime.VirtualClock`: no waiting, every frame arriving at once,
+    the whole run (timers, loss draws, bytes) reproducible from ``seed``; ``wall_s``, the kill
+    time and ``timeout`` are then virtual seconds.
+
     ``drop`` is service-flow's drop rule (``exact``, ``cheapest``, ``cover``; it overrides
-    ``params.drop``). ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and
-    ``reliable_spec`` (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the
-    reliable layer's timers; the reliable layer runs when frames can be lost (``loss > 0``)
-    or robots crash (``kill``), as the simulator's fault-tolerant protocol runs only off the
-    perfect deployment.
+    ``params.drop``). ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and ``reliable_spec``
+    (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the reliable layer's
+    timers; the reliable layer runs when frames can be lost (``loss > 0``) or robots crash
+    (``kill``), as the simulator's fault-tolerant protocol runs only off the perfect
+    deployment.
 
     Raises
     ------
@@ -141,6 +147,10 @@ def run_swarm(
         raise SwarmInputError(f"--loss: expected a probability in [0, 1), got {loss}")
     if drop is not None and drop not in ("exact", "cheapest", "cover"):
         raise SwarmInputError(f"--drop: expected exact, cheapest or cover, got {drop!r}")
+    if clock not in ("real", "virtual") or (clock == "virtual" and transport != "inproc"):
+        raise SwarmInputError(
+            f"clock: expected 'real', or 'virtual' with the inproc transport, got {clock!r}"
+        )
     if kill is not None and kill[0] >= processes:
         raise SwarmInputError(f"--kill: {kill[0]} of {processes} processes would leave no survivor")
     ports = None
@@ -160,7 +170,9 @@ def run_swarm(
     rel = (reliable_spec or _reliable_spec(True)) if reliable else None
     t_cmd = time.monotonic()
     if transport == "inproc":
-        run = _run_inproc(problem, processes, kill, loss, seed, params, rel, timeout, algorithm)
+        run = _run_inproc(
+            problem, processes, kill, loss, seed, params, rel, timeout, algorithm, clock
+        )
     else:
         assert ports is not None
         with _terminate_as_exit():
@@ -170,9 +182,11 @@ def run_swarm(
     options = None
     if algorithm == "service-flow" and (params.drop != "exact" or not params.readmit):
         options = {"drop": params.drop, "readmit": params.readmit}
-    return _result(
+    doc = _result(
         problem, algorithm, transport, processes, loss, seed, run, t_cmd, simulate, options
     )
+    doc["clock"] = clock
+    return doc
 
 
 @contextlib.contextmanager
@@ -210,7 +224,8 @@ def format_result(doc: dict[str, Any]) -> str:
         + f"; simulator {sim.get('utility', float('nan')):g})",
         f"wall        {doc['wall_s']:.3f} s to quiescence ({doc['command_s']:.2f} s in all)",
         f"wire bytes  {doc['wire_bytes']:,} (simulator {sim.get('communication_bytes', 0):,}"
-        f" in {sim.get('rounds', 0)} rounds)",
+        f" in {sim.get('rounds', 0)} rounds, same conditions)",
+        "  by layer  " + ", ".join(f"{k} {v:,}" for k, v in doc["wire_by_layer"].items()),
     ]
     if doc["failed_robots"]:
         lines.append(
@@ -259,17 +274,26 @@ def _run_inproc(
     rel: Any,
     timeout: float,
     algorithm: str,
+    clock: str = "real",
 ) -> _Run:
     from coalform.swarm.agent import Kind
     from coalform.swarm.deploy import blocks, build, plan
-    from coalform.swarm.runtime import InProcTransport, Runtime
+    from coalform.swarm.runtime import InProcTransport, Runtime, VirtualClock
     from coalform.swarm.service_flow import ServiceAgent
     from coalform.swarm.wire import catalogue
 
     S = problem.service_types
-    rt = Runtime(InProcTransport(), catalogue((S + 31) // 32), reliable=rel, loss=loss, seed=seed)
+    now_fn = VirtualClock() if clock == "virtual" else time.monotonic
+    rt = Runtime(
+        InProcTransport(),
+        catalogue((S + 31) // 32),
+        reliable=rel,
+        loss=loss,
+        seed=seed,
+        clock=now_fn,
+    )
     parts = plan(problem, processes, algorithm)
-    t0 = time.monotonic()
+    t0 = now_fn()
     for part in parts:
         build(rt, part, params, seed)
     victims = _killed(processes, kill, seed)
@@ -279,7 +303,7 @@ def _run_inproc(
     state = {"killed": not victims, "timed_out": False}
 
     def until() -> bool:
-        now = time.monotonic()
+        now = now_fn()
         if not state["killed"] and kill is not None and now - t0 >= kill[1]:
             for k in victims:
                 failed.extend(bl[k])
@@ -439,27 +463,91 @@ def simulated(
     seed: int,
     algorithm: str = "service-flow",
     options: dict[str, Any] | None = None,
+    *,
+    loss: float = 0.0,
+    failed: list[int] | None = None,
+    crash_round: int | None = None,
 ) -> dict[str, Any]:
     """The simulator's outcome of ``algorithm`` (with parameters ``options``) on ``problem``
-    with ``seed`` (perfect deployment): utility, communication bytes, rounds and messages by
-    type."""
+    with ``seed``, under the same conditions as the swarm's run: ``loss`` on the channel (the
+    simulator's ``loss=P``, drawn from the run's ``channel`` stream), robots ``failed``
+    (positions) down from ``crash_round`` (default: the first round of the flow, once every
+    robot registered: where a kill during the flow pulses strikes). Off the perfect deployment
+    the simulator runs its fault-tolerant protocol, acknowledgements and resends counted.
+    Utility, communication bytes (``radio_bytes``: without the messages between agents on one
+    robot), rounds and messages and bytes by type."""
+    import numpy as np
+
     from coalform.algorithms.registry import create
     from coalform.allocation import check
+    from coalform.network.channel import ChannelSpec
     from coalform.network.engine import Engine
+    from coalform.network.failures import FailureSchedule
+    from coalform.network.model import Network
+    from coalform.network.topology import Topology
     from coalform.seeding import run_generators
 
-    algo = create(algorithm, options)
-    algo.prepare()
-    engine = Engine(
-        n_robots=problem.n_robots, n_tasks=problem.n_tasks, n_services=problem.service_types
-    )
-    res = algo.run(problem, engine=engine, rng=run_generators(seed)["algorithm"])
-    st = engine.stats()
-    alloc = res.allocation
+    n = problem.n_robots
+    down = np.array(sorted(failed or []), dtype=np.int64)
+
+    class _Found(Exception):
+        pass
+
+    def run(at: int | None, find: bool = False) -> tuple[Any, Any, int]:
+        algo = create(algorithm, options)
+        algo.prepare()
+        gens = run_generators(seed)
+        topo = Topology(n)
+        network = None
+        if loss > 0 or len(down):
+            never = np.full(len(down), -1, np.int64)
+            crash = np.full(len(down), 10**9 if at is None else at, np.int64)
+            network = Network(
+                topo,
+                channel=ChannelSpec(loss=loss) if loss > 0 else None,
+                failures=FailureSchedule(n, down, crash, never) if len(down) else None,
+                channel_rng=gens["channel"],
+            )
+        engine = Engine(
+            n_robots=n,
+            n_tasks=problem.n_tasks,
+            n_services=problem.service_types,
+            topology=topo,
+            network=network,
+        )
+        first = {"join": -1, "status": -1}
+
+        def watch(batch: Any, _: Any) -> None:
+            kind = batch.type.name.removeprefix("sf-")
+            if kind == "join" and first["join"] < 0:
+                first["join"] = engine.round
+            elif kind == "status" and 0 <= first["join"] < engine.round:
+                first["status"] = engine.round
+                raise _Found
+
+        if find:
+            engine.observe(watch)
+        try:
+            res = algo.run(problem, engine=engine, rng=gens["algorithm"])
+        except _Found:
+            return None, None, first["status"]
+        return res, engine.stats(), max(first["join"], 0)
+
+    conditions = {"loss": loss, "failed": len(down), "crash_round": None}
+    if len(down):
+        if crash_round is None:
+            # the first status after the registrations began, on a run where nobody crashes
+            # (stopped there)
+            crash_round = run(None, find=True)[2]
+        conditions["crash_round"] = crash_round
+    res, st, _ = run(crash_round)
+    ids = [int(problem.robot_ids[i]) for i in down] or None
     return {
-        "utility": float(check(problem, alloc).utility),
+        "utility": float(check(problem, res.allocation, failed=ids).utility),
         "communication_bytes": int(st.bytes),
+        "radio_bytes": int(st.radio_bytes),
         "rounds": int(st.rounds),
+        "conditions": conditions,
         "messages_by_type": {k.removeprefix("sf-"): int(v) for k, v in st.messages_by_type.items()},
         "bytes_by_type": {k.removeprefix("sf-"): int(v) for k, v in st.bytes_by_type.items()},
     }
@@ -494,11 +582,17 @@ def _result(
     opt, proven = optimal_utility(problem)
     msgs: dict[str, int] = defaultdict(int)
     byts: dict[str, int] = defaultdict(int)
+    wire_type: dict[str, int] = defaultdict(int)
+    layers: dict[str, int] = defaultdict(int)
     for c in run.counters:
-        for k, v in c["messages_by_type"].items():
-            msgs[k] += v
-        for k, v in c["bytes_by_type"].items():
-            byts[k] += v
+        for total, part in (
+            (msgs, c["messages_by_type"]),
+            (byts, c["bytes_by_type"]),
+            (wire_type, c["wire_by_type"]),
+            (layers, c["wire_by_layer"]),
+        ):
+            for k, v in part.items():
+                total[k] += v
     doc: dict[str, Any] = {
         "algorithm": algorithm,
         "transport": transport,
@@ -519,6 +613,10 @@ def _result(
         "command_s": round(time.monotonic() - t_cmd, 4),
         "wire_bytes": sum(c["wire_bytes"] for c in run.counters),
         "transport_bytes": sum(c["transport_bytes"] for c in run.counters),
+        "rendezvous_bytes": sum(c.get("rendezvous_bytes", 0) for c in run.counters),
+        "wire_by_layer": dict(layers),
+        "wire_by_type": dict(sorted(wire_type.items())),
+        "local_bytes": sum(c["local_bytes"] for c in run.counters),
         "message_bytes": sum(byts.values()),
         "frames": sum(c["frames"] for c in run.counters),
         "frames_lost": sum(c["frames_lost"] for c in run.counters),
@@ -534,5 +632,7 @@ def _result(
     else:
         doc["optimal_utility_survivors"] = float(opt)
     if simulate:
-        doc["simulated"] = simulated(problem, seed, algorithm, options)
+        doc["simulated"] = simulated(
+            problem, seed, algorithm, options, loss=loss, failed=run.failed
+        )
     return doc

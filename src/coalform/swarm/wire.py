@@ -1,10 +1,12 @@
 """The compact binary encoding of the swarm's messages and frames (``struct``, little endian).
 
 A *frame* is what one robot hands the transport for one other robot (or for all, a broadcast):
-a 5-byte frame header (kind, sender robot) and, for the reliable layer's data frames, a 4-byte
-sequence number, followed by messages. A *message* has an 11-byte header: type code (1 byte),
-epoch (2), sender and receiver agents (4 each: the kind in the top two bits, the index below),
-then its fixed fields and, for a type with records, a 4-byte record count and the records.
+a 5-byte frame header (kind, sender robot) and, for the reliable layer's frames, a 4-byte
+sequence number (for a reliable multicast: its stream's generation in the top 12 bits, the
+frame's number in the stream below), followed by messages. A *message* has an 11-byte
+header: type code (1 byte), epoch (2), sender and receiver agents (4 each: the kind in the top
+two bits, the index below), then its fixed fields and, for a type with records, a 4-byte
+record count and the records.
 ``int`` fields are 4 bytes, ``float`` 8, ``bool`` 1, as in the simulator's size model; a few
 fields are narrower (heights and pulse numbers: 2 bytes). :func:`size_table` compares every
 type with the simulator's size model (docs/guide/deploying.md has the table).
@@ -24,9 +26,15 @@ __all__ = [
     "BCAST",
     "DATA",
     "FRAME_HEADER",
+    "GROUP_KINDS",
+    "MACK",
     "MCAST",
+    "MNAK",
+    "MPROBE",
     "MSG_HEADER",
+    "PROBE",
     "RDATA",
+    "RMCAST",
     "Catalogue",
     "MsgSpec",
     "catalogue",
@@ -35,16 +43,27 @@ __all__ = [
     "frame_header",
 ]
 
-DATA, RDATA, ACK, BCAST, MCAST = 0, 1, 2, 3, 4
+DATA, RDATA, ACK, BCAST, MCAST, RMCAST, MACK, MNAK, PROBE, MPROBE = range(10)
 """Frame kinds: plain data, reliable data (sequence number), acknowledgement, broadcast to the
-robots, multicast to the service agents."""
+robots, multicast to the service agents; reliable multicast (generation and number), its
+cumulative acknowledgement and its negative acknowledgement (a gap: resend from here); and the
+probes that ask a receiver at once for its acknowledgement of a robot pair's frames or of a
+multicast stream."""
+_SEQUENCED = frozenset((RDATA, ACK, RMCAST, MACK, MNAK, PROBE, MPROBE))
+GROUP_KINDS = frozenset((BCAST, MCAST, RMCAST))
+"""Frame kinds whose messages carry no receiver: every robot agent (a broadcast) or every
+service agent (a multicast)."""
 _FRAME = struct.Struct("<BI")
 _SEQ = struct.Struct("<I")
 _HDR = struct.Struct("<BHII")
+_GROUP_HDR = struct.Struct("<BHI")
 _LEN = struct.Struct("<I")
 FRAME_HEADER = _FRAME.size
 MSG_HEADER = _HDR.size
 _KIND_SHIFT = 30
+_GROUP_INDEX = (1 << _KIND_SHIFT) - 1
+_ALL_ROBOTS = (int(Kind.ROBOT) << _KIND_SHIFT) | _GROUP_INDEX
+_ALL_SERVICES = (int(Kind.SERVICE) << _KIND_SHIFT) | _GROUP_INDEX
 
 
 @dataclass(frozen=True)
@@ -64,9 +83,10 @@ class MsgSpec:
     def item(self) -> struct.Struct:
         return struct.Struct("<" + "".join(c for _, c in self.items))
 
-    def size(self, n_items: int = 0) -> int:
-        """Encoded bytes of one message with ``n_items`` records (without the frame header)."""
-        body = MSG_HEADER + self.fixed.size
+    def size(self, n_items: int = 0, *, addressed: bool = True) -> int:
+        """Encoded bytes of one message with ``n_items`` records (without the frame header);
+        ``addressed=False``: in a broadcast or multicast frame, whose receiver is implied."""
+        body = (MSG_HEADER if addressed else _GROUP_HDR.size) + self.fixed.size
         return body + (_LEN.size + n_items * self.item.size if self.items else 0)
 
 
@@ -92,12 +112,16 @@ def _unaddr(v: int) -> Address:
     return Address(Kind(v >> _KIND_SHIFT), v & ((1 << _KIND_SHIFT) - 1))
 
 
-def encode_messages(cat: Catalogue, messages: list[Message]) -> bytes:
-    """The messages' bytes, one after the other (a frame's body)."""
+def encode_messages(cat: Catalogue, messages: list[Message], *, group: bool = False) -> bytes:
+    """The messages' bytes, one after the other (a frame's body); ``group``: for a broadcast
+    or multicast frame, without the receiver (every robot agent, every service agent)."""
     out = bytearray()
     for m in messages:
         spec = cat.by_name[m.type]
-        out += _HDR.pack(spec.code, m.epoch, _addr(m.src), _addr(m.dst))
+        if group:
+            out += _GROUP_HDR.pack(spec.code, m.epoch, _addr(m.src))
+        else:
+            out += _HDR.pack(spec.code, m.epoch, _addr(m.src), _addr(m.dst))
         if spec.fields:
             out += spec.fixed.pack(*(m.fields[k] for k, _ in spec.fields))
         if spec.items:
@@ -119,17 +143,23 @@ def decode_frame(cat: Catalogue, frame: bytes) -> tuple[int, int, int | None, It
     kind, src = _FRAME.unpack_from(frame, 0)
     pos = _FRAME.size
     seq = None
-    if kind in (RDATA, ACK):
+    if kind in _SEQUENCED:
         (seq,) = _SEQ.unpack_from(frame, pos)
         pos += _SEQ.size
-    return kind, src, seq, _messages(cat, frame, pos)
+    group = None if kind not in GROUP_KINDS else _ALL_ROBOTS if kind == BCAST else _ALL_SERVICES
+    return kind, src, seq, _messages(cat, frame, pos, group)
 
 
-def _messages(cat: Catalogue, buf: bytes, pos: int) -> Iterator[Message]:
+def _messages(cat: Catalogue, buf: bytes, pos: int, group: int | None) -> Iterator[Message]:
     end = len(buf)
     while pos < end:
-        code, epoch, src, dst = _HDR.unpack_from(buf, pos)
-        pos += _HDR.size
+        if group is None:
+            code, epoch, src, dst = _HDR.unpack_from(buf, pos)
+            pos += _HDR.size
+        else:
+            code, epoch, src = _GROUP_HDR.unpack_from(buf, pos)
+            dst = group
+            pos += _GROUP_HDR.size
         spec = cat.by_code[code]
         fields = {}
         if spec.fields:
