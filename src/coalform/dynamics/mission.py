@@ -36,6 +36,7 @@ from coalform.algorithms.base import Algorithm, RunResult, WarmStart
 from coalform.algorithms.registry import create
 from coalform.allocation import Allocation, check
 from coalform.dynamics.churn import churn, effective, min_churn
+from coalform.dynamics.exact import relaxed_min_churn, relaxed_optimum
 from coalform.dynamics.state import MissionState, Snapshot
 from coalform.dynamics.timeline import Event, Timeline
 from coalform.errors import InvalidParameterError
@@ -218,6 +219,23 @@ def _exact(problem: Problem, pairs: tuple[NDArray[np.int64], NDArray[np.int64]])
     return bool((got[staffed] == problem.requirements[staffed]).all())
 
 
+def _min_churn(
+    problem: Problem,
+    task: NDArray[np.int64],
+    service: NDArray[np.int64],
+    optimum: int,
+    *,
+    upper: int | None,
+) -> int:
+    """:func:`~coalform.dynamics.churn.min_churn`, through the exact relaxation of
+    :mod:`coalform.dynamics.exact` where it answers (the integer program otherwise)."""
+    if optimum > 0 and upper != 0:
+        fast = relaxed_min_churn(problem, task, service, optimum, upper=upper)
+        if fast is not None:
+            return fast
+    return min_churn(problem, task, service, optimum, upper=upper)
+
+
 class _Optimum:
     """The optimum of the current state, with an optimal assignment of it kept in global
     indices, so that an event that cannot change the optimum costs no integer program: a robot
@@ -256,13 +274,17 @@ class _Optimum:
         if snap.problem is None:
             self.value = 0
             return
-        sol = optimal(snap.problem)
-        self.value = int(sol.utility)
-        if not sol.proven:
-            self.snap = None  # a bound only: nothing to reuse
-            return
-        on = np.flatnonzero(np.asarray(sol.allocation.task) >= 0)
-        tasks = snap.tasks[np.asarray(sol.allocation.task)[on]]
+        fast = relaxed_optimum(snap.problem)
+        if fast is not None:
+            self.value, allocation = fast
+        else:
+            sol = optimal(snap.problem)
+            self.value, allocation = int(sol.utility), sol.allocation
+            if not sol.proven:
+                self.snap = None  # a bound only: nothing to reuse
+                return
+        on = np.flatnonzero(np.asarray(allocation.task) >= 0)
+        tasks = snap.tasks[np.asarray(allocation.task)[on]]
         self.robot_task = dict(zip(snap.robots[on].tolist(), tasks.tolist(), strict=True))
         self.staffed = set(tasks.tolist())
 
@@ -369,7 +391,7 @@ def run_mission(
         c = churn((before.task, before.service), after)
         reached = checked.feasible and checked.utility == opt and _exact(snap.problem, after)
         upper = c if reached else None  # the adopted staffing bounds the minimum from above
-        mc = min_churn(snap.problem, before.task, before.service, opt, upper=upper)
+        mc = _min_churn(snap.problem, before.task, before.service, opt, upper=upper)
         record.update(
             rounds=int(stats.rounds),
             network_time_s=float(stats.network_time_s),

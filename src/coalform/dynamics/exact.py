@@ -1,0 +1,254 @@
+"""Exact shortcuts for the runner's two measurements, the optimum of a state and its minimum
+churn, through a relaxation that is solved exactly by dynamic programming and then realised.
+
+Both integer programs (:mod:`coalform.optimum.selection`, :func:`coalform.dynamics.churn.
+min_churn`) constrain a task selection ``Y`` by flows from robot types to services. Dropping
+every flow constraint but the total one (a selection uses at most ``n`` robots, one per slot)
+leaves a 0-1 knapsack over the tasks, with weights ``w_j = sum_s n_{j,s}``, that a dynamic
+program over the robots used solves exactly in ``O(m n)``:
+
+* **optimum**: the knapsack's best utility is an upper bound on the optimum. When the flow
+  staffs the knapsack's selection (one max-flow), the bound is reached: it is the optimum.
+* **minimum churn**: every staffing of ``Y`` keeps at most ``K_j = sum_s min(n_{j,s}, g_{j,s})``
+  robots in place at task ``j`` (``g``: the robots standing at ``(j, s)`` that offer ``s``) and
+  uses ``w(Y)`` robots; with ``a`` robots assigned in the standing assignment, at most ``a -
+  K(Y)`` of them can be reused elsewhere, so its churn is at least ``a - K(Y) + max(0, w(Y) -
+  a)``. A knapsack whose value is ``(a + 1) u_j + K_j`` orders selections by utility first and
+  keepers second, so it finds the least bound over the selections of optimal utility. Two
+  max-flows then staff the selection it found with that churn, or do not.
+
+Either answer is exact or absent (``None``): where the relaxation's selection cannot be staffed
+as it needs, the caller solves the integer program. On the benchmark's missions, whose robots
+offer half the services each, the total is the only binding constraint and the programs are
+almost never needed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from coalform.allocation import UNASSIGNED, Allocation
+from coalform.arrays import rank_within_runs
+from coalform.problem.model import Problem
+
+__all__ = ["knapsack", "max_flow", "relaxed_min_churn", "relaxed_optimum", "selection"]
+
+_I64 = np.int64
+_UNREACHED = np.iinfo(np.int64).min // 4  # below every reachable value, with room to add
+
+
+def knapsack(
+    weights: NDArray[np.int64], values: NDArray[np.int64], capacity: int
+) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """The exact 0-1 knapsack by weight: ``best[c]`` is the largest total value of a subset of
+    total weight exactly ``c`` (``_UNREACHED`` where none has), and ``take`` the decisions
+    (:func:`selection` reads a subset back from them).
+
+    Examples
+    --------
+    >>> best, take = knapsack(np.array([2, 3, 4]), np.array([3, 4, 6]), 5)
+    >>> best[[0, 2, 5]].tolist()
+    [0, 3, 7]
+    >>> np.flatnonzero(selection(take, np.array([2, 3, 4]), 5)).tolist()
+    [0, 1]
+    """
+    w = np.asarray(weights, dtype=_I64)
+    v = np.asarray(values, dtype=_I64)
+    best = np.full(capacity + 1, _UNREACHED, dtype=_I64)
+    best[0] = 0
+    take = np.zeros((len(w), capacity + 1), dtype=bool)
+    for j, (wj, vj) in enumerate(zip(w.tolist(), v.tolist(), strict=True)):
+        if wj > capacity:
+            continue
+        cand = best[: capacity + 1 - wj] + vj  # a copy: the old row, as 0-1 needs
+        better = cand > best[wj:]
+        take[j, wj:] = better
+        np.copyto(best[wj:], cand, where=better)
+    return best, take
+
+
+def selection(
+    take: NDArray[np.bool_], weights: NDArray[np.int64], weight: int
+) -> NDArray[np.bool_]:
+    """The subset of total weight ``weight`` that :func:`knapsack`'s ``best[weight]`` is the
+    value of, as a mask over the items."""
+    w = np.asarray(weights, dtype=_I64).tolist()
+    chosen = np.zeros(len(w), dtype=bool)
+    c = int(weight)
+    for j in range(len(w) - 1, -1, -1):
+        if take[j, c]:
+            chosen[j] = True
+            c -= w[j]
+    return chosen
+
+
+def max_flow(
+    types: NDArray[np.bool_], supply: NDArray[np.int64], demand: NDArray[np.int64]
+) -> tuple[int, NDArray[np.int64]]:
+    """The max-flow from robot types (``supply[T]`` robots, offering ``types[T]``) to services
+    (``demand[s]`` slots): its value and ``f[T, s]``.
+
+    Examples
+    --------
+    >>> value, f = max_flow(np.array([[1, 0], [1, 1]], bool), np.array([1, 1]), np.array([1, 1]))
+    >>> value, f.tolist()
+    (2, [[1, 0], [0, 1]])
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import maximum_flow
+
+    T, S = types.shape
+    f = np.zeros((T, S), dtype=_I64)
+    supply = np.asarray(supply, dtype=_I64)
+    demand = np.asarray(demand, dtype=_I64)
+    live = np.flatnonzero(supply > 0)
+    if not len(live) or int(demand.sum()) == 0:
+        return 0, f
+    sub = types[live]
+    big = int(supply[live].sum()) + 1
+    L = len(live)
+    sink = L + S + 1
+    tt, ss = np.nonzero(sub)  # row-major: the edges come sorted by row, then column
+    # CSR built directly: source -> types, types -> services, services -> sink
+    indices = np.concatenate([1 + np.arange(L), 1 + L + ss, np.full(S, sink)])
+    degree = np.concatenate([[L], np.bincount(tt, minlength=L), np.ones(S, _I64), [0]])
+    indptr = np.concatenate([[0], np.cumsum(degree)])
+    data = np.concatenate([supply[live], np.full(len(tt), big), np.minimum(demand, big)])
+    graph = sp.csr_array(
+        (data.astype(np.int32), indices.astype(np.int32), indptr.astype(np.int32)),
+        shape=(sink + 1, sink + 1),
+    )
+    res = maximum_flow(graph, 0, sink)
+    flow = res.flow.tocoo()
+    r, c, v = flow.row, flow.col, flow.data
+    mid = (r >= 1) & (r <= L) & (c > L) & (c < sink) & (v > 0)
+    np.add.at(f, (live[r[mid] - 1], c[mid] - 1 - L), v[mid])
+    return int(res.flow_value), f
+
+
+def _realise(problem: Problem, chosen: NDArray[np.bool_], f: NDArray[np.int64]) -> Allocation:
+    """The allocation that staffs the ``chosen`` tasks with the type flow ``f`` (which meets
+    their demand exactly): robots of each type take ``f``'s services, lowest positions first,
+    and each service's robots fill the chosen tasks' slots in task order."""
+    _, type_of, _ = problem.robot_types
+    n, S = problem.n_robots, problem.service_types
+    order = np.argsort(type_of, kind="stable")
+    rank = np.empty(n, dtype=_I64)
+    rank[order] = rank_within_runs(type_of[order])
+    # the robot of rank k in type t takes the service whose cumulative count first exceeds k
+    ends = np.cumsum(f, axis=1)[type_of]
+    service = (ends <= rank[:, None]).sum(axis=1).astype(_I64)
+    service[service >= S] = UNASSIGNED
+    task = np.full(n, UNASSIGNED, dtype=_I64)
+    req = np.where(chosen[:, None], problem.requirements, 0)
+    for s in range(S):
+        slots = np.repeat(np.arange(problem.n_tasks), req[:, s])
+        robots = np.flatnonzero(service == s)
+        task[robots[: len(slots)]] = slots[: len(robots)]
+    service[task == UNASSIGNED] = UNASSIGNED
+    return Allocation(task, service)
+
+
+def relaxed_optimum(problem: Problem) -> tuple[int, Allocation] | None:
+    """The optimum of ``problem`` and an exact staffing that reaches it, when the knapsack
+    relaxation's best selection can be staffed (module docstring); else ``None``.
+
+    Examples
+    --------
+    >>> cap, req = np.ones((3, 1), bool), np.array([[2], [2], [1]])
+    >>> p = Problem.from_arrays(cap, req, [3, 5, 1])
+    >>> value, alloc = relaxed_optimum(p)
+    >>> value, alloc.task.tolist()
+    (6, [1, 1, 2])
+    """
+    types, _, counts = problem.robot_types
+    req = np.asarray(problem.requirements, dtype=_I64)
+    util = np.asarray(problem.utilities, dtype=_I64)
+    w = req.sum(axis=1)
+    n = problem.n_robots
+    if int(w.sum()) <= n:  # every task fits the total: the relaxation takes them all
+        chosen = util >= 0
+    else:
+        best, take = knapsack(w, util, n)
+        chosen = selection(take, w, int(np.argmax(best)))
+    demand = req[chosen].sum(axis=0)
+    value, f = max_flow(types, counts, demand)
+    if value != int(demand.sum()):
+        return None
+    return int(util[chosen].sum()), _realise(problem, chosen, f)
+
+
+def relaxed_min_churn(
+    problem: Problem,
+    task: NDArray[np.int64],
+    service: NDArray[np.int64],
+    optimum: int,
+    *,
+    upper: int | None = None,
+) -> int | None:
+    """The minimum churn from the standing pairs ``(task, service)`` to an exact staffing of
+    utility ``optimum`` (the optimum of ``problem``), when the relaxation's bound is reached
+    (module docstring) or equals ``upper`` (the churn of a known optimal staffing); else
+    ``None``.
+
+    Examples
+    --------
+    >>> p = Problem.from_arrays(np.array([[1, 1], [1, 0]], bool), np.array([[1, 1]]), [5])
+    >>> relaxed_min_churn(p, np.array([0, -1]), np.array([1, -1]), 5)  # robot 1 joins at 0
+    1
+    >>> # robot 0 keeps service 0 in the bound, but only it can do 1: the bound (1) is not
+    >>> # reached, and the integer program answers (2)
+    >>> relaxed_min_churn(p, np.array([0, -1]), np.array([0, -1]), 5) is None
+    True
+    """
+    req = np.asarray(problem.requirements, dtype=_I64)
+    util = np.asarray(problem.utilities, dtype=_I64)
+    cap = np.asarray(problem.capability, dtype=bool)
+    m, S = req.shape
+    n = problem.n_robots
+    task = np.asarray(task, dtype=_I64)
+    service = np.asarray(service, dtype=_I64)
+    on = task >= 0
+    a = int(on.sum())
+    scale = a + 1  # keepers never reach it: (value // scale, value % scale) = (utility, keepers)
+    if float(np.abs(util).sum()) * scale >= 2.0**61:
+        return None
+    placed = np.zeros(n, dtype=bool)
+    placed[on] = cap[np.flatnonzero(on), np.maximum(service[on], 0)] & (service[on] >= 0)
+    g = np.zeros((m, S), dtype=_I64)
+    np.add.at(g, (task[placed], service[placed]), 1)
+    keep = np.minimum(req, g)
+    w = req.sum(axis=1)
+    best, take = knapsack(w, util * scale + keep.sum(axis=1), n)
+    reached = best > _UNREACHED // 2
+    u_of = np.where(reached, best // scale, np.iinfo(np.int64).min)
+    if int(u_of.max()) != optimum:  # the relaxation is above the optimum: it orders nothing
+        return None
+    weight = np.arange(n + 1, dtype=_I64)
+    bound = a - best % scale + np.maximum(0, weight - a)
+    bound = np.where(u_of == optimum, bound, np.iinfo(np.int64).max)
+    c = int(np.argmin(bound))
+    lower = int(bound[c])
+    if upper is not None and upper <= lower:
+        return lower
+    chosen = selection(take, w, c)
+    # keep the first min(n_js, g_js) placed robots of every chosen (j, s), reuse the rest
+    cand = np.flatnonzero(placed & chosen[np.maximum(task, 0)])
+    key = task[cand] * S + service[cand]
+    order = np.argsort(key, kind="stable")
+    cand, key = cand[order], key[order]
+    kept = np.zeros(n, dtype=bool)
+    kept[cand[rank_within_runs(key) < req[key // S, key % S]]] = True
+    types, type_of, _ = problem.robot_types
+    T = len(types)
+    pool = np.bincount(type_of[on & ~kept], minlength=T).astype(_I64)
+    idle = np.bincount(type_of[~on], minlength=T).astype(_I64)
+    rest = req[chosen].sum(axis=0) - keep[chosen].sum(axis=0)
+    total = int(rest.sum())
+    reused, _ = max_flow(types, pool, rest)
+    if reused < min(int(pool.sum()), total):
+        return None
+    if reused < total and max_flow(types, pool + idle, rest)[0] < total:
+        return None
+    return lower  # the selection's staffing, built above, reaches the bound
