@@ -6,23 +6,34 @@ model; on the perfect network, and under ``loss=0.1`` with robot failures in the
 For each strategy it reports the integrated utility (% of the integrated optimum), the median
 churn ratio, the mean bytes per event against the mean of a from-scratch re-formation of the
 same mission, validity, and the runner's speed (events per second of ``run_mission``, and the
-whole process), with the load average.
+whole process), with the load average. With ``--cli`` every run is instead a whole
+``coalform mission ... --json`` process (the console script next to this interpreter, on the
+problem and timeline written to a temporary directory): ``runner s`` is then that process's
+wall time, imports included, which is what the speed goal counts.
 
     python benchmarks/bench_mission.py --robots 1000 --seeds 3
     python benchmarks/bench_mission.py --robots 10000 --seeds 1 --strategies warm
+    python benchmarks/bench_mission.py --robots 1000 --seeds 3 --cli
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from coalform.dynamics import MissionNetwork, generate_timeline, run_mission
+from coalform.dynamics import MissionNetwork, generate_timeline, run_mission, save_timeline
 from coalform.problem import generate
+from coalform.problem.io import save_problem
 
 
 def workload(robots: int, seed: int, events: int, failures: bool):  # type: ignore[no-untyped-def]
@@ -46,6 +57,23 @@ def workload(robots: int, seed: int, events: int, failures: bool):  # type: igno
     return problem, timeline
 
 
+def run_cli(
+    problem: Any, timeline: Any, algorithm: str, strategy: str, lossy: bool, seed: int
+) -> tuple[dict[str, Any], float]:
+    """One whole ``coalform mission --json`` process: its summary and its wall time."""
+    with tempfile.TemporaryDirectory() as tmp:
+        p, t = Path(tmp) / "problem.json", Path(tmp) / "timeline.json"
+        save_problem(problem, p)
+        save_timeline(timeline, t)
+        cmd = [str(Path(sys.executable).with_name("coalform")), "mission", str(p), "-t", str(t)]
+        cmd += ["-a", algorithm, "--strategy", strategy, "--seed", str(seed), "--json"]
+        if lossy:
+            cmd += ["--channel", "loss=0.1"]
+        t0 = time.perf_counter()
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        return json.loads(out), time.perf_counter() - t0
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--robots", type=int, default=1000)
@@ -54,6 +82,7 @@ def main() -> None:
     ap.add_argument("--strategies", nargs="+", default=["warm", "restart"])
     ap.add_argument("--conditions", nargs="+", default=["perfect", "lossy"])
     ap.add_argument("--algorithm", default="service-flow")
+    ap.add_argument("--cli", action="store_true", help="time whole coalform mission processes")
     args = ap.parse_args()
     t_proc = time.perf_counter()
     print(f"load average at start: {os.getloadavg()}")
@@ -70,12 +99,22 @@ def main() -> None:
             problem, timeline = workload(args.robots, seed, args.events, cond == "lossy")
             restart_bytes = None
             for strategy in sorted(args.strategies):  # restart first (its bytes are the yardstick)
-                t0 = time.perf_counter()
-                r = run_mission(
-                    problem, timeline, args.algorithm, strategy=strategy, network=network, seed=seed
-                )
-                wall = time.perf_counter() - t0
-                s = r.summary()
+                if args.cli:
+                    s, wall = run_cli(
+                        problem, timeline, args.algorithm, strategy, cond == "lossy", seed
+                    )
+                else:
+                    t0 = time.perf_counter()
+                    r = run_mission(
+                        problem,
+                        timeline,
+                        args.algorithm,
+                        strategy=strategy,
+                        network=network,
+                        seed=seed,
+                    )
+                    wall = time.perf_counter() - t0
+                    s = r.summary()
                 if strategy == "restart":
                     restart_bytes = s["mean_event_bytes"]
                 rb = restart_bytes if restart_bytes is not None else float("nan")
