@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 from coalform.allocation import UNASSIGNED
 from coalform.problem.model import Problem
 
-__all__ = ["churn", "effective", "min_churn"]
+__all__ = ["churn", "effective", "min_churn", "selection_churn"]
 
 
 def effective(
@@ -90,9 +90,6 @@ def min_churn(
     >>> min_churn(p, np.array([0, 0]), np.array([1, 0]), 5)
     0
     """
-    import scipy.sparse as sp
-    from scipy.optimize import Bounds, LinearConstraint, milp
-
     task = np.asarray(task, dtype=np.int64)
     service = np.asarray(service, dtype=np.int64)
     if optimum <= 0:  # the best is to staff nothing: every assigned robot becomes idle
@@ -108,6 +105,47 @@ def min_churn(
     offers = np.asarray(problem.capability)[np.flatnonzero(on), service[on]].all()
     if offers and exact[task[on]].all() and int(util[exact].sum()) == optimum:
         return 0  # the standing assignment is an exact staffing of optimal utility already
+    return _program(problem, task, service, optimum, None, time_limit)
+
+
+def selection_churn(
+    problem: Problem,
+    task: NDArray[np.int64],
+    service: NDArray[np.int64],
+    chosen: NDArray[np.bool_],
+    *,
+    time_limit: float | None = 60.0,
+) -> int:
+    """The fewest robots to move from the standing pairs to an exact staffing of the
+    ``chosen`` tasks (which some staffing must reach): the program of :func:`min_churn` with
+    the selection fixed, a min-cost flow (an LP whose polytope is integral).
+
+    Examples
+    --------
+    >>> p = Problem.from_arrays(np.array([[1, 1], [1, 0]], bool), np.array([[1, 1]]), [5])
+    >>> selection_churn(p, np.array([0, -1]), np.array([0, -1]), np.array([True]))
+    2
+    """
+    task = np.asarray(task, dtype=np.int64)
+    service = np.asarray(service, dtype=np.int64)
+    return _program(problem, task, service, 0, np.asarray(chosen, dtype=bool), time_limit)
+
+
+def _program(
+    problem: Problem,
+    task: NDArray[np.int64],
+    service: NDArray[np.int64],
+    optimum: int,
+    chosen: NDArray[np.bool_] | None,
+    time_limit: float | None,
+) -> int:
+    """The integer program of the module docstring; with ``chosen``, for that selection only."""
+    import scipy.sparse as sp
+    from scipy.optimize import Bounds, LinearConstraint, milp
+
+    req, util = problem.requirements, problem.utilities
+    m, S = req.shape
+    on = task >= 0
     _, type_of, counts = problem.robot_types
     types = problem.robot_types[0]
     T = len(counts)
@@ -173,15 +211,19 @@ def min_churn(
         shape=(len(up), nv),
     )
     rows.append(LinearConstraint(a_keep, -np.inf, 0.0))
-    achievable = int(util.sum()) == optimum
-    y_lo = np.ones(m) if achievable else np.zeros(m)
-    if not achievable:
+    if chosen is not None:
+        y_lo = y_hi = chosen.astype(float)
+        fixed = True
+    else:
+        fixed = int(util.sum()) == optimum  # every task staffed: no choice left
+        y_lo, y_hi = (np.ones(m) if fixed else np.zeros(m)), np.ones(m)
+    if not fixed:
         a_opt = sp.csr_array(
             (util.astype(float), (np.zeros(m, int), o_y + np.arange(m))), shape=(1, nv)
         )
         rows.append(LinearConstraint(a_opt, float(optimum) - 0.5, np.inf))
     caps = np.concatenate(
-        [counts[tt].astype(float), counts[tt].astype(float), gc.astype(float), np.ones(m)]
+        [counts[tt].astype(float), counts[tt].astype(float), gc.astype(float), y_hi]
     )
     options: dict[str, Any] = {"disp": False, "mip_rel_gap": 0.0}
     if time_limit is not None:
@@ -189,11 +231,12 @@ def min_churn(
     bounds = Bounds(np.concatenate([np.zeros(nv - m), y_lo]), caps)
     res = milp(
         c,
-        integrality=np.concatenate([np.zeros(nv - m), np.zeros(m) if achievable else np.ones(m)]),
+        integrality=np.concatenate([np.zeros(nv - m), np.zeros(m) if fixed else np.ones(m)]),
         bounds=bounds,
         constraints=rows,
         options=options,
     )
     if res.x is None:
-        raise RuntimeError(f"min_churn: no staffing reaches the optimum {optimum}: {res.message}")
+        what = "the selection" if chosen is not None else f"the optimum {optimum}"
+        raise RuntimeError(f"min_churn: no staffing reaches {what}: {res.message}")
     return a + round(float(res.fun))

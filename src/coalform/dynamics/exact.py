@@ -36,6 +36,10 @@ __all__ = ["knapsack", "max_flow", "relaxed_min_churn", "relaxed_optimum", "sele
 
 _I64 = np.int64
 _UNREACHED = np.iinfo(np.int64).min // 4  # below every reachable value, with room to add
+_NONE = np.iinfo(np.int64).max
+_ROWS_LIMIT = 4_000_000  # the listing of candidate selections keeps the whole table
+_SUBSETS_LIMIT = 200
+_PROGRAMS_LIMIT = 2  # each costs about as much as the integer program over every selection
 
 
 def knapsack(
@@ -58,13 +62,17 @@ def knapsack(
     best = np.full(capacity + 1, _UNREACHED, dtype=_I64)
     best[0] = 0
     take = np.zeros((len(w), capacity + 1), dtype=bool)
+    cand = np.empty(capacity + 1, dtype=_I64)
+    top = 0  # the largest total weight reached so far: the rows stop there
     for j, (wj, vj) in enumerate(zip(w.tolist(), v.tolist(), strict=True)):
         if wj > capacity:
             continue
-        cand = best[: capacity + 1 - wj] + vj  # a copy: the old row, as 0-1 needs
-        better = cand > best[wj:]
-        take[j, wj:] = better
-        np.copyto(best[wj:], cand, where=better)
+        new_top = min(capacity, top + wj)
+        k = new_top + 1 - wj
+        np.add(best[:k], vj, out=cand[:k])  # from the row before item j, as 0-1 needs
+        np.greater(cand[:k], best[wj : new_top + 1], out=take[j, wj : new_top + 1])
+        np.maximum(best[wj : new_top + 1], cand[:k], out=best[wj : new_top + 1])
+        top = new_top
     return best, take
 
 
@@ -197,10 +205,9 @@ def relaxed_min_churn(
     >>> p = Problem.from_arrays(np.array([[1, 1], [1, 0]], bool), np.array([[1, 1]]), [5])
     >>> relaxed_min_churn(p, np.array([0, -1]), np.array([1, -1]), 5)  # robot 1 joins at 0
     1
-    >>> # robot 0 keeps service 0 in the bound, but only it can do 1: the bound (1) is not
-    >>> # reached, and the integer program answers (2)
-    >>> relaxed_min_churn(p, np.array([0, -1]), np.array([0, -1]), 5) is None
-    True
+    >>> # robot 0 keeps service 0 in the bound (1), but only it can do 1: both move
+    >>> relaxed_min_churn(p, np.array([0, -1]), np.array([0, -1]), 5)
+    2
     """
     req = np.asarray(problem.requirements, dtype=_I64)
     util = np.asarray(problem.utilities, dtype=_I64)
@@ -232,23 +239,139 @@ def relaxed_min_churn(
     lower = int(bound[c])
     if upper is not None and upper <= lower:
         return lower
-    chosen = selection(take, w, c)
-    # keep the first min(n_js, g_js) placed robots of every chosen (j, s), reuse the rest
-    cand = np.flatnonzero(placed & chosen[np.maximum(task, 0)])
-    key = task[cand] * S + service[cand]
-    order = np.argsort(key, kind="stable")
-    cand, key = cand[order], key[order]
-    kept = np.zeros(n, dtype=bool)
-    kept[cand[rank_within_runs(key) < req[key // S, key % S]]] = True
-    types, type_of, _ = problem.robot_types
-    T = len(types)
-    pool = np.bincount(type_of[on & ~kept], minlength=T).astype(_I64)
-    idle = np.bincount(type_of[~on], minlength=T).astype(_I64)
-    rest = req[chosen].sum(axis=0) - keep[chosen].sum(axis=0)
-    total = int(rest.sum())
-    reused, _ = max_flow(types, pool, rest)
-    if reused < min(int(pool.sum()), total):
+    try:
+        churn_of = _StaffingChurn(problem, task, service, placed, keep)
+        found = churn_of(selection(take, w, c))
+        if found == lower:
+            return lower  # the selection's staffing reaches the bound
+        best_known = min(x for x in (upper, found, _NONE) if x is not None)
+        if best_known == _NONE or (m + 1) * (n + 1) > _ROWS_LIMIT:
+            return None
+        # Every selection whose bound is below the best churn known is a candidate: list them all
+        # (within a limit) and take each one's exact churn, the least of which is the minimum.
+        values = util * scale + keep.sum(axis=1)
+        need = optimum * scale + np.maximum(0, a + np.maximum(0, weight - a) - best_known + 1)
+        below = np.flatnonzero(bound < best_known)
+        candidates = _subsets(w, values, _rows(w, values, n), below, need[below])
+        if len(candidates) > _SUBSETS_LIMIT:
+            return None
+        for chosen in candidates:
+            found = churn_of(chosen)
+            if found is not None:
+                best_known = min(best_known, found)
+        return best_known
+    except _TooMany:
         return None
-    if reused < total and max_flow(types, pool + idle, rest)[0] < total:
-        return None
-    return lower  # the selection's staffing, built above, reaches the bound
+
+
+class _StaffingChurn:
+    """The least churn of an exact staffing of one selection (``None`` when none staffs it).
+
+    First with the most robots kept in place, the other assigned robots reused where their
+    types allow, idle robots last: two max-flows. Keeping the most is never worse (releasing
+    ``k`` keepers adds ``k`` moves and at most ``2k`` reuses, one per released robot and slot),
+    so that churn is the least whenever those staffings exist and the keepers are not a choice
+    (no more robots stand at a slot than it needs, or every assigned robot is reused).
+    Otherwise :func:`~coalform.dynamics.churn.selection_churn`, a min-cost flow, answers.
+    """
+
+    def __init__(
+        self,
+        problem: Problem,
+        task: NDArray[np.int64],
+        service: NDArray[np.int64],
+        placed: NDArray[np.bool_],
+        keep: NDArray[np.int64],
+    ) -> None:
+        self.problem, self.task, self.service = problem, task, service
+        self.placed, self.keep = placed, keep
+        self.on = task >= 0
+        self.a = int(self.on.sum())
+        self.types, self.type_of, self.counts = problem.robot_types
+        self.idle = np.bincount(self.type_of[~self.on], minlength=len(self.types)).astype(_I64)
+        self.known: dict[bytes, int | None] = {}
+        self.programs = 0  # min-cost flows solved
+
+    def __call__(self, chosen: NDArray[np.bool_]) -> int | None:
+        key = np.packbits(chosen).tobytes()
+        if key not in self.known:
+            self.known[key] = self._churn(chosen)
+        return self.known[key]
+
+    def _churn(self, chosen: NDArray[np.bool_]) -> int | None:
+        req, task, S = self.problem.requirements, self.task, self.problem.service_types
+        n = len(task)
+        # keep the first min(n_js, g_js) placed robots of every chosen (j, s), reuse the rest
+        cand = np.flatnonzero(self.placed & chosen[np.maximum(task, 0)])
+        key = task[cand] * S + self.service[cand]
+        order = np.argsort(key, kind="stable")
+        cand, key = cand[order], key[order]
+        rank = rank_within_runs(key)
+        kept = np.zeros(n, dtype=bool)
+        kept[cand[rank < req[key // S, key % S]]] = True
+        pool = np.bincount(self.type_of[self.on & ~kept], minlength=len(self.types))
+        pool = pool.astype(_I64)
+        rest = req[chosen].sum(axis=0) - self.keep[chosen].sum(axis=0)
+        total = int(rest.sum())
+        reused, _ = max_flow(self.types, pool, rest)
+        staffed = reused == total or max_flow(self.types, pool + self.idle, rest)[0] == total
+        crowded = bool((rank >= req[key // S, key % S]).any())
+        if staffed and (reused == min(int(pool.sum()), total) or not crowded):
+            return self.a - int(self.keep[chosen].sum()) + total - reused
+        demand = req[chosen].sum(axis=0)
+        if max_flow(self.types, self.counts, demand)[0] < int(demand.sum()):
+            return None  # no staffing of this selection at all
+        if self.programs >= _PROGRAMS_LIMIT:
+            raise _TooMany
+        self.programs += 1
+        from coalform.dynamics.churn import selection_churn
+
+        return selection_churn(self.problem, task, self.service, chosen)
+
+
+class _TooMany(Exception):
+    """More min-cost flows than the integer program over every selection would cost."""
+
+
+def _rows(w: NDArray[np.int64], values: NDArray[np.int64], capacity: int) -> NDArray[np.int64]:
+    """:func:`knapsack`'s table by rows: ``rows[j][c]``, the best value of items ``< j`` at
+    total weight exactly ``c``."""
+    rows = np.full((len(w) + 1, capacity + 1), _UNREACHED, dtype=_I64)
+    rows[0, 0] = 0
+    for j, (wj, vj) in enumerate(zip(w.tolist(), values.tolist(), strict=True)):
+        rows[j + 1] = rows[j]
+        if wj <= capacity:
+            np.maximum(rows[j + 1, wj:], rows[j, : capacity + 1 - wj] + vj, out=rows[j + 1, wj:])
+    return rows
+
+
+def _subsets(
+    w: NDArray[np.int64],
+    values: NDArray[np.int64],
+    rows: NDArray[np.int64],
+    weights: NDArray[np.int64],
+    need: NDArray[np.int64],
+) -> list[NDArray[np.bool_]]:
+    """Every subset of total weight ``weights[i]`` and value at least ``need[i]``, for every
+    ``i``, by a search that ``rows`` prunes exactly; it stops after ``_SUBSETS_LIMIT + 1`` (the
+    caller's sign that there are more)."""
+    m = len(w)
+    wl, vl = w.tolist(), values.tolist()
+    out: list[NDArray[np.bool_]] = []
+    for top, floor in zip(weights.tolist(), need.tolist(), strict=True):
+        stack: list[tuple[int, int, int, tuple[int, ...]]] = [(m, int(top), 0, ())]
+        while stack:
+            j, c, acc, picked = stack.pop()
+            if j == 0:
+                chosen = np.zeros(m, dtype=bool)
+                chosen[list(picked)] = True
+                out.append(chosen)
+                if len(out) > _SUBSETS_LIMIT:
+                    return out
+                continue
+            i = j - 1
+            if rows[i, c] + acc >= floor:
+                stack.append((i, c, acc, picked))
+            if c >= wl[i] and rows[i, c - wl[i]] + vl[i] + acc >= floor:
+                stack.append((i, c - wl[i], acc + vl[i], (*picked, i)))
+    return out

@@ -219,6 +219,16 @@ def _exact(problem: Problem, pairs: tuple[NDArray[np.int64], NDArray[np.int64]])
     return bool((got[staffed] == problem.requirements[staffed]).all())
 
 
+def _ids_only_in(
+    these: NDArray[np.int64], those: NDArray[np.int64], ids: NDArray[np.int64]
+) -> list[int]:
+    """The ids (sorted) of the global indices in ``these`` and not in ``those``."""
+    mask = np.zeros(len(ids), dtype=bool)
+    mask[these] = True
+    mask[those] = False
+    return [int(i) for i in np.sort(ids[mask])]
+
+
 def _min_churn(
     problem: Problem,
     task: NDArray[np.int64],
@@ -372,10 +382,10 @@ def run_mission(
         if strategy == "warm" and memory is not None and memory_snap is not None:
             warm = WarmStart(
                 memory,
-                arrived_tasks=np.setdiff1d(snap.task_ids, memory_snap.task_ids).tolist(),
-                left_tasks=np.setdiff1d(memory_snap.task_ids, snap.task_ids).tolist(),
-                joined_robots=np.setdiff1d(snap.robot_ids, memory_snap.robot_ids).tolist(),
-                failed_robots=np.setdiff1d(memory_snap.robot_ids, snap.robot_ids).tolist(),
+                arrived_tasks=_ids_only_in(snap.tasks, memory_snap.tasks, state.t_id),
+                left_tasks=_ids_only_in(memory_snap.tasks, snap.tasks, state.t_id),
+                joined_robots=_ids_only_in(snap.robots, memory_snap.robots, state.r_id),
+                failed_robots=_ids_only_in(memory_snap.robots, snap.robots, state.r_id),
             )
             result = algo.warm_start(snap.problem, warm, engine=engine, rng=rng)
             used = "warm" if result is not None else "restart"
