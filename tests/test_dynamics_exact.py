@@ -157,3 +157,30 @@ def test_knapsack_is_exact_by_weight(w: list[int], seed: int, capacity: int) -> 
         assert best[c] == max(subsets)
         chosen = selection(take, weights, c)
         assert int(weights[chosen].sum()) == c and int(values[chosen].sum()) == best[c]
+
+
+_SHAPES = [(1, 1), (2, 1), (3, 1), (3, 2), (4, 2), (6, 3), (3, 0)]
+
+
+@pytest.mark.parametrize("seed", [2, 17, 54, 67, 127, 213, 258])
+def test_listed_selections_equal_the_integer_program(
+    seed: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Standing assignments where the bound of the relaxation's selection is not reached: the
+    selections below the best churn known are listed, each one's churn taken exactly."""
+    import coalform.dynamics.exact as exact_mod
+
+    listed = []
+    real = exact_mod._subsets
+
+    def counted(*args):  # type: ignore[no-untyped-def]
+        listed.append(1)
+        return real(*args)
+
+    monkeypatch.setattr(exact_mod, "_subsets", counted)
+    rng = np.random.default_rng(seed)
+    p = _mission(rng, int(rng.integers(2, 30)), int(rng.integers(1, 9)), *_SHAPES[seed % 7])
+    opt = optimal(p, cache=False).utility
+    task, service = _standing(rng, p, rng.random())
+    assert relaxed_min_churn(p, task, service, opt) == min_churn(p, task, service, opt)
+    assert listed
