@@ -9,7 +9,8 @@ same mission, validity, and the runner's speed (events per second of ``run_missi
 whole process), with the load average. With ``--cli`` every run is instead a whole
 ``coalform mission ... --json`` process (the console script next to this interpreter, on the
 problem and timeline written to a temporary directory): ``runner s`` is then that process's
-wall time, imports included, which is what the speed goal counts.
+wall time, imports included, which is what the speed goal counts. ``cpu s`` is the CPU time
+(user and system) of the same work, the figure to compare on a loaded machine.
 
     python benchmarks/bench_mission.py --robots 1000 --seeds 3
     python benchmarks/bench_mission.py --robots 10000 --seeds 1 --strategies warm
@@ -21,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -59,8 +61,8 @@ def workload(robots: int, seed: int, events: int, failures: bool):  # type: igno
 
 def run_cli(
     problem: Any, timeline: Any, algorithm: str, strategy: str, lossy: bool, seed: int
-) -> tuple[dict[str, Any], float]:
-    """One whole ``coalform mission --json`` process: its summary and its wall time."""
+) -> tuple[dict[str, Any], float, float]:
+    """One whole ``coalform mission --json`` process: its summary, wall and CPU time."""
     with tempfile.TemporaryDirectory() as tmp:
         p, t = Path(tmp) / "problem.json", Path(tmp) / "timeline.json"
         save_problem(problem, p)
@@ -69,9 +71,15 @@ def run_cli(
         cmd += ["-a", algorithm, "--strategy", strategy, "--seed", str(seed), "--json"]
         if lossy:
             cmd += ["--channel", "loss=0.1"]
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), _cpu(resource.RUSAGE_CHILDREN)
         out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
-        return json.loads(out), time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, _cpu(resource.RUSAGE_CHILDREN) - c0
+        return json.loads(out), wall, cpu
+
+
+def _cpu(who: int) -> float:
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:
@@ -89,9 +97,9 @@ def main() -> None:
     print(
         "| robots | network | strategy | seed | events | % integrated opt. | availability |"
         " median churn ratio | bytes/event | bytes/event restart | warm events | valid |"
-        " runner s | events/s |"
+        " runner s | cpu s | events/s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     rows: dict[tuple[str, str], list[dict[str, float]]] = {}
     for cond in args.conditions:
         network = MissionNetwork(channel="loss=0.1" if cond == "lossy" else None)
@@ -100,11 +108,11 @@ def main() -> None:
             restart_bytes = None
             for strategy in sorted(args.strategies):  # restart first (its bytes are the yardstick)
                 if args.cli:
-                    s, wall = run_cli(
+                    s, wall, cpu = run_cli(
                         problem, timeline, args.algorithm, strategy, cond == "lossy", seed
                     )
                 else:
-                    t0 = time.perf_counter()
+                    t0, c0 = time.perf_counter(), _cpu(resource.RUSAGE_SELF)
                     r = run_mission(
                         problem,
                         timeline,
@@ -114,6 +122,7 @@ def main() -> None:
                         seed=seed,
                     )
                     wall = time.perf_counter() - t0
+                    cpu = _cpu(resource.RUSAGE_SELF) - c0
                     s = r.summary()
                 if strategy == "restart":
                     restart_bytes = s["mean_event_bytes"]
@@ -126,6 +135,7 @@ def main() -> None:
                     if rb == rb and rb
                     else float("nan"),
                     "eps": len(timeline.events) / wall,
+                    "cpu_eps": len(timeline.events) / cpu,
                 }
                 rows.setdefault((cond, strategy), []).append(row)
                 print(
@@ -133,7 +143,7 @@ def main() -> None:
                     f" {s['percent_integrated_utility']:.2f} | {s['availability']:.3f} |"
                     f" {s['median_churn_ratio']} | {s['mean_event_bytes']:.0f} | {rb:.0f} |"
                     f" {s['warm_reformations']}/{s['reformations']} | {s['all_valid']} |"
-                    f" {wall:.1f} | {row['eps']:.2f} |",
+                    f" {wall:.1f} | {cpu:.1f} | {row['eps']:.2f} |",
                     flush=True,
                 )
     print()
@@ -142,7 +152,7 @@ def main() -> None:
         print(
             f"median {cond} {strategy}: {med['pct']:.2f} % integrated optimum, churn ratio"
             f" {med['churn']:.2f}, bytes/event {med['bytes']:.0f} ({med['ratio']:.3f} of restart),"
-            f" {med['eps']:.2f} events/s"
+            f" {med['eps']:.2f} events/s ({med['cpu_eps']:.2f} per CPU second)"
         )
     total = time.perf_counter() - t_proc
     print(f"whole process {total:.1f} s; load average at end: {os.getloadavg()}")
