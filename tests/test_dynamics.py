@@ -532,8 +532,9 @@ def test_warm_service_flow_reaches_every_state_optimum(
 
 @pytest.mark.parametrize("seed", range(3))
 def test_reused_optimum_equals_a_fresh_one(seed: int, monkeypatch: pytest.MonkeyPatch) -> None:
-    """The runner skips the optimum where an event cannot change it (an idle robot fails, an
-    unstaffed task leaves); every breakpoint still equals the optimum solved afresh."""
+    """The runner skips the optimum where one max-flow proves an event's effect on it (an
+    unstaffed task leaves, the staffing survives a robot failure or takes an arriving task);
+    every breakpoint still equals the optimum solved afresh."""
     import coalform.dynamics.mission as mission_mod
     from coalform.dynamics.state import MissionState
     from coalform.optimum import optimal
@@ -549,13 +550,13 @@ def test_reused_optimum_equals_a_fresh_one(seed: int, monkeypatch: pytest.Monkey
         rng=np.random.default_rng(seed),
     )
     calls = []
-    real = mission_mod.optimal
+    real = mission_mod._Optimum._solve
 
-    def counted(problem, **kw):  # type: ignore[no-untyped-def]
+    def counted(self, snap):  # type: ignore[no-untyped-def]
         calls.append(1)
-        return real(problem, **kw)
+        return real(self, snap)
 
-    monkeypatch.setattr(mission_mod, "optimal", counted)
+    monkeypatch.setattr(mission_mod._Optimum, "_solve", counted)
     r = run_mission(p, t, "service-flow", strategy="warm")
     state = MissionState(p)
     fresh = [optimal(state.snapshot().problem, cache=False).utility]

@@ -184,3 +184,13 @@ def test_listed_selections_equal_the_integer_program(
     task, service = _standing(rng, p, rng.random())
     assert relaxed_min_churn(p, task, service, opt) == min_churn(p, task, service, opt)
     assert listed
+
+
+@given(seed=st.integers(0, 2**32 - 1), S=st.integers(1, 5), T=st.integers(1, 8))
+def test_flow_value_by_cuts_equals_the_max_flow(seed: int, S: int, T: int) -> None:
+    from coalform.dynamics.exact import flow_value, max_flow
+
+    rng = np.random.default_rng(seed)
+    types = rng.random((T, S)) < 0.5
+    supply, demand = rng.integers(0, 5, T), rng.integers(0, 6, S)
+    assert flow_value(types, supply, demand) == max_flow(types, supply, demand)[0]

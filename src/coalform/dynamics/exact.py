@@ -32,13 +32,22 @@ from coalform.allocation import UNASSIGNED, Allocation
 from coalform.arrays import rank_within_runs
 from coalform.problem.model import Problem
 
-__all__ = ["knapsack", "max_flow", "relaxed_min_churn", "relaxed_optimum", "selection"]
+__all__ = [
+    "flow_value",
+    "knapsack",
+    "max_flow",
+    "relaxed_min_churn",
+    "relaxed_optimum",
+    "relaxed_selection",
+    "selection",
+]
 
 _I64 = np.int64
 _UNREACHED = np.iinfo(np.int64).min // 4  # below every reachable value, with room to add
 _NONE = np.iinfo(np.int64).max
 _ROWS_LIMIT = 4_000_000  # the listing of candidate selections keeps the whole table
 _SUBSETS_LIMIT = 200
+_CUT_SERVICES = 12  # up to 4,096 cuts: faster than a max-flow call
 _PROGRAMS_LIMIT = 2  # each costs about as much as the integer program over every selection
 
 
@@ -135,6 +144,33 @@ def max_flow(
     return int(res.flow_value), f
 
 
+def flow_value(
+    types: NDArray[np.bool_], supply: NDArray[np.int64], demand: NDArray[np.int64]
+) -> int:
+    """The value of :func:`max_flow`, by its minimum cut when there are few services: the arcs
+    from types to services are uncapacitated, so a cut is a set ``A`` of services left on the
+    source side, of capacity the demand outside ``A`` plus the supply of the types that offer
+    a service in ``A`` (Gale's theorem); every ``A`` is tried at once.
+
+    Examples
+    --------
+    >>> flow_value(np.array([[1, 0], [1, 1]], bool), np.array([1, 1]), np.array([2, 1]))
+    2
+    """
+    S = types.shape[1]
+    supply = np.asarray(supply, dtype=_I64)
+    demand = np.asarray(demand, dtype=_I64)
+    if S > _CUT_SERVICES:
+        return max_flow(types, supply, demand)[0]
+    live = supply > 0
+    code = types[live].astype(_I64) @ np.left_shift(1, np.arange(S, dtype=_I64))
+    subsets = np.arange(1 << S, dtype=_I64)
+    inside = (subsets[:, None] >> np.arange(S, dtype=_I64)[None, :]) & 1  # (2^S, S)
+    meets = (code[None, :] & subsets[:, None]) != 0
+    cut = int(demand.sum()) - inside @ demand + meets.astype(_I64) @ supply[live]
+    return int(cut.min())
+
+
 def _realise(problem: Problem, chosen: NDArray[np.bool_], f: NDArray[np.int64]) -> Allocation:
     """The allocation that staffs the ``chosen`` tasks with the type flow ``f`` (which meets
     their demand exactly): robots of each type take ``f``'s services, lowest positions first,
@@ -158,17 +194,16 @@ def _realise(problem: Problem, chosen: NDArray[np.bool_], f: NDArray[np.int64]) 
     return Allocation(task, service)
 
 
-def relaxed_optimum(problem: Problem) -> tuple[int, Allocation] | None:
-    """The optimum of ``problem`` and an exact staffing that reaches it, when the knapsack
-    relaxation's best selection can be staffed (module docstring); else ``None``.
+def relaxed_selection(problem: Problem) -> tuple[int, NDArray[np.bool_]] | None:
+    """The optimum of ``problem`` and the tasks of an exact staffing that reaches it, when
+    the knapsack relaxation's best selection can be staffed (module docstring); else ``None``.
 
     Examples
     --------
     >>> cap, req = np.ones((3, 1), bool), np.array([[2], [2], [1]])
-    >>> p = Problem.from_arrays(cap, req, [3, 5, 1])
-    >>> value, alloc = relaxed_optimum(p)
-    >>> value, alloc.task.tolist()
-    (6, [1, 1, 2])
+    >>> value, chosen = relaxed_selection(Problem.from_arrays(cap, req, [3, 5, 1]))
+    >>> value, chosen.tolist()
+    (6, [False, True, True])
     """
     types, _, counts = problem.robot_types
     req = np.asarray(problem.requirements, dtype=_I64)
@@ -181,10 +216,28 @@ def relaxed_optimum(problem: Problem) -> tuple[int, Allocation] | None:
         best, take = knapsack(w, util, n)
         chosen = selection(take, w, int(np.argmax(best)))
     demand = req[chosen].sum(axis=0)
-    value, f = max_flow(types, counts, demand)
-    if value != int(demand.sum()):
+    if flow_value(types, counts, demand) != int(demand.sum()):
         return None
-    return int(util[chosen].sum()), _realise(problem, chosen, f)
+    return int(util[chosen].sum()), chosen
+
+
+def relaxed_optimum(problem: Problem) -> tuple[int, Allocation] | None:
+    """:func:`relaxed_selection` with an allocation that staffs the selection.
+
+    Examples
+    --------
+    >>> cap, req = np.ones((3, 1), bool), np.array([[2], [2], [1]])
+    >>> value, alloc = relaxed_optimum(Problem.from_arrays(cap, req, [3, 5, 1]))
+    >>> value, alloc.task.tolist()
+    (6, [1, 1, 2])
+    """
+    found = relaxed_selection(problem)
+    if found is None:
+        return None
+    value, chosen = found
+    types, _, counts = problem.robot_types
+    _, f = max_flow(types, counts, problem.requirements[chosen].sum(axis=0))
+    return value, _realise(problem, chosen, f)
 
 
 def relaxed_min_churn(
@@ -313,13 +366,13 @@ class _StaffingChurn:
         pool = pool.astype(_I64)
         rest = req[chosen].sum(axis=0) - self.keep[chosen].sum(axis=0)
         total = int(rest.sum())
-        reused, _ = max_flow(self.types, pool, rest)
-        staffed = reused == total or max_flow(self.types, pool + self.idle, rest)[0] == total
+        reused = flow_value(self.types, pool, rest)
+        staffed = reused == total or flow_value(self.types, pool + self.idle, rest) == total
         crowded = bool((rank >= req[key // S, key % S]).any())
         if staffed and (reused == min(int(pool.sum()), total) or not crowded):
             return self.a - int(self.keep[chosen].sum()) + total - reused
         demand = req[chosen].sum(axis=0)
-        if max_flow(self.types, self.counts, demand)[0] < int(demand.sum()):
+        if flow_value(self.types, self.counts, demand) < int(demand.sum()):
             return None  # no staffing of this selection at all
         if self.programs >= _PROGRAMS_LIMIT:
             raise _TooMany

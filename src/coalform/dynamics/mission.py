@@ -36,7 +36,7 @@ from coalform.algorithms.base import Algorithm, RunResult, WarmStart
 from coalform.algorithms.registry import create
 from coalform.allocation import Allocation, check
 from coalform.dynamics.churn import churn, effective, min_churn
-from coalform.dynamics.exact import relaxed_min_churn, relaxed_optimum
+from coalform.dynamics.exact import flow_value, relaxed_min_churn, relaxed_selection
 from coalform.dynamics.state import MissionState, Snapshot
 from coalform.dynamics.timeline import Event, Timeline
 from coalform.errors import InvalidParameterError
@@ -247,17 +247,19 @@ def _min_churn(
 
 
 class _Optimum:
-    """The optimum of the current state, with an optimal assignment of it kept in global
-    indices, so that an event that cannot change the optimum costs no integer program: a robot
-    that fails while idle in that assignment, or a task that leaves while unstaffed in it.
-    The assignment stays feasible without them, and removing a robot or a task never raises
-    the optimum, so the value is exact (the tests compare it with brute force)."""
+    """The optimum of the current state, with the tasks of an optimal staffing kept in global
+    indices, so that an event whose effect on the optimum one max-flow proves costs no
+    program. Removing a robot or a task never raises the optimum, and adding a task raises it
+    by at most that task's utility; so the optimum is unchanged when a task that leaves is not
+    in the staffing or the staffing can still be staffed after a robot fails, and it grows by
+    exactly the new task's utility when the staffing with that task can be staffed. A robot
+    that joins changes nothing when every present task is staffed already. Every value is
+    exact (the tests compare it with brute force and with a fresh optimum)."""
 
     def __init__(self) -> None:
         self.snap: Snapshot | None = None
         self.value = 0
-        self.robot_task: dict[int, int] = {}  # global robot -> global task, assigned only
-        self.staffed: set[int] = set()
+        self.staffed = np.zeros(0, dtype=np.int64)  # global task indices, sorted
 
     def of(self, snap: Snapshot) -> int:
         """The optimum of ``snap``'s state (computed once per snapshot)."""
@@ -268,35 +270,54 @@ class _Optimum:
     def after(self, snap: Snapshot, kind: str, index: int) -> int:
         """The optimum of ``snap``, the state right after an event of ``kind`` on the robot
         or task of global ``index`` was applied to the state of the last call."""
-        if self.snap is not None and snap.problem is not None and self.value > 0:
-            if (kind == "robot-fail" and index not in self.robot_task) or (
-                kind == "task-leave" and index not in self.staffed
-            ):
-                self.robot_task.pop(index, None)
+        if self.snap is not None and snap.problem is not None:
+            keep = False
+            if kind == "task-leave":
+                keep = not bool(np.isin(index, self.staffed))
+            elif kind == "robot-fail":
+                keep = self._staffable(snap, self.staffed)
+            elif kind == "robot-join":
+                keep = self.value == int(np.asarray(snap.problem.utilities).sum())
+            else:
+                grown = np.union1d(self.staffed, [index])
+                if self._staffable(snap, grown):
+                    j = int(np.searchsorted(snap.tasks, index))
+                    self.value += int(np.asarray(snap.problem.utilities)[j])
+                    self.staffed, keep = grown, True
+            if keep:
                 self.snap = snap
                 return self.value
         self._solve(snap)
         return self.value
 
+    @staticmethod
+    def _staffable(snap: Snapshot, tasks: NDArray[np.int64]) -> bool:
+        """Whether the present robots of ``snap`` can staff the (present) global ``tasks``."""
+        assert snap.problem is not None
+        req = np.asarray(snap.problem.requirements)[np.searchsorted(snap.tasks, tasks)]
+        demand = req.sum(axis=0)
+        types, _, counts = snap.problem.robot_types
+        return flow_value(types, counts, demand) == int(demand.sum())
+
     def _solve(self, snap: Snapshot) -> None:
         self.snap = snap
-        self.robot_task, self.staffed = {}, set()
+        self.staffed = np.zeros(0, dtype=np.int64)
         if snap.problem is None:
             self.value = 0
             return
-        fast = relaxed_optimum(snap.problem)
+        fast = relaxed_selection(snap.problem)
         if fast is not None:
-            self.value, allocation = fast
+            self.value, chosen = fast
         else:
             sol = optimal(snap.problem)
-            self.value, allocation = int(sol.utility), sol.allocation
+            self.value = int(sol.utility)
             if not sol.proven:
                 self.snap = None  # a bound only: nothing to reuse
                 return
-        on = np.flatnonzero(np.asarray(allocation.task) >= 0)
-        tasks = snap.tasks[np.asarray(allocation.task)[on]]
-        self.robot_task = dict(zip(snap.robots[on].tolist(), tasks.tolist(), strict=True))
-        self.staffed = set(tasks.tolist())
+            chosen = np.zeros(snap.problem.n_tasks, dtype=bool)
+            task = np.asarray(sol.allocation.task)
+            chosen[task[task >= 0]] = True
+        self.staffed = snap.tasks[chosen]
 
 
 def run_mission(
