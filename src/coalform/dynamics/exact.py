@@ -15,12 +15,14 @@ program over the robots used solves exactly in ``O(m n)``:
   K(Y)`` of them can be reused elsewhere, so its churn is at least ``a - K(Y) + max(0, w(Y) -
   a)``. A knapsack whose value is ``(a + 1) u_j + K_j`` orders selections by utility first and
   keepers second, so it finds the least bound over the selections of optimal utility. Two
-  max-flows then staff the selection it found with that churn, or do not.
+  max-flows staff the selection it found with that churn, or else every selection whose
+  bound is below the best churn known is listed (the dynamic program's table prunes the
+  listing exactly) and each one's least churn is taken, the least of which is the minimum.
 
-Either answer is exact or absent (``None``): where the relaxation's selection cannot be staffed
-as it needs, the caller solves the integer program. On the benchmark's missions, whose robots
-offer half the services each, the total is the only binding constraint and the programs are
-almost never needed.
+Either answer is exact or absent (``None``): where the relaxation's best utility is above the
+optimum or its selection cannot be staffed, or the listing is too long, the caller solves the
+integer program. On the benchmark's missions, whose robots offer half the services each, the
+total is the only binding constraint and the programs are almost never needed.
 """
 
 from __future__ import annotations
