@@ -6,23 +6,36 @@ model; on the perfect network, and under ``loss=0.1`` with robot failures in the
 For each strategy it reports the integrated utility (% of the integrated optimum), the median
 churn ratio, the mean bytes per event against the mean of a from-scratch re-formation of the
 same mission, validity, and the runner's speed (events per second of ``run_mission``, and the
-whole process), with the load average.
+whole process), with the load average. With ``--cli`` every run is instead a whole
+``coalform mission ... --json`` process (the console script next to this interpreter, on the
+problem and timeline written to a temporary directory): ``runner s`` is then that process's
+wall time, imports included, which is what the speed goal counts. ``cpu s`` is the CPU time
+(user and system) of the same work, the figure to compare on a loaded machine.
 
     python benchmarks/bench_mission.py --robots 1000 --seeds 3
     python benchmarks/bench_mission.py --robots 10000 --seeds 1 --strategies warm
+    python benchmarks/bench_mission.py --robots 1000 --seeds 3 --cli
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import resource
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 
-from coalform.dynamics import MissionNetwork, generate_timeline, run_mission
+from coalform.dynamics import MissionNetwork, generate_timeline, run_mission, save_timeline
 from coalform.problem import generate
+from coalform.problem.io import save_problem
 
 
 def workload(robots: int, seed: int, events: int, failures: bool):  # type: ignore[no-untyped-def]
@@ -46,6 +59,29 @@ def workload(robots: int, seed: int, events: int, failures: bool):  # type: igno
     return problem, timeline
 
 
+def run_cli(
+    problem: Any, timeline: Any, algorithm: str, strategy: str, lossy: bool, seed: int
+) -> tuple[dict[str, Any], float, float]:
+    """One whole ``coalform mission --json`` process: its summary, wall and CPU time."""
+    with tempfile.TemporaryDirectory() as tmp:
+        p, t = Path(tmp) / "problem.json", Path(tmp) / "timeline.json"
+        save_problem(problem, p)
+        save_timeline(timeline, t)
+        cmd = [str(Path(sys.executable).with_name("coalform")), "mission", str(p), "-t", str(t)]
+        cmd += ["-a", algorithm, "--strategy", strategy, "--seed", str(seed), "--json"]
+        if lossy:
+            cmd += ["--channel", "loss=0.1"]
+        t0, c0 = time.perf_counter(), _cpu(resource.RUSAGE_CHILDREN)
+        out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+        wall, cpu = time.perf_counter() - t0, _cpu(resource.RUSAGE_CHILDREN) - c0
+        return json.loads(out), wall, cpu
+
+
+def _cpu(who: int) -> float:
+    usage = resource.getrusage(who)
+    return usage.ru_utime + usage.ru_stime
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--robots", type=int, default=1000)
@@ -54,15 +90,16 @@ def main() -> None:
     ap.add_argument("--strategies", nargs="+", default=["warm", "restart"])
     ap.add_argument("--conditions", nargs="+", default=["perfect", "lossy"])
     ap.add_argument("--algorithm", default="service-flow")
+    ap.add_argument("--cli", action="store_true", help="time whole coalform mission processes")
     args = ap.parse_args()
     t_proc = time.perf_counter()
     print(f"load average at start: {os.getloadavg()}")
     print(
         "| robots | network | strategy | seed | events | % integrated opt. | availability |"
         " median churn ratio | bytes/event | bytes/event restart | warm events | valid |"
-        " runner s | events/s |"
+        " runner s | cpu s | events/s |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     rows: dict[tuple[str, str], list[dict[str, float]]] = {}
     for cond in args.conditions:
         network = MissionNetwork(channel="loss=0.1" if cond == "lossy" else None)
@@ -70,12 +107,23 @@ def main() -> None:
             problem, timeline = workload(args.robots, seed, args.events, cond == "lossy")
             restart_bytes = None
             for strategy in sorted(args.strategies):  # restart first (its bytes are the yardstick)
-                t0 = time.perf_counter()
-                r = run_mission(
-                    problem, timeline, args.algorithm, strategy=strategy, network=network, seed=seed
-                )
-                wall = time.perf_counter() - t0
-                s = r.summary()
+                if args.cli:
+                    s, wall, cpu = run_cli(
+                        problem, timeline, args.algorithm, strategy, cond == "lossy", seed
+                    )
+                else:
+                    t0, c0 = time.perf_counter(), _cpu(resource.RUSAGE_SELF)
+                    r = run_mission(
+                        problem,
+                        timeline,
+                        args.algorithm,
+                        strategy=strategy,
+                        network=network,
+                        seed=seed,
+                    )
+                    wall = time.perf_counter() - t0
+                    cpu = _cpu(resource.RUSAGE_SELF) - c0
+                    s = r.summary()
                 if strategy == "restart":
                     restart_bytes = s["mean_event_bytes"]
                 rb = restart_bytes if restart_bytes is not None else float("nan")
@@ -87,6 +135,7 @@ def main() -> None:
                     if rb == rb and rb
                     else float("nan"),
                     "eps": len(timeline.events) / wall,
+                    "cpu_eps": len(timeline.events) / cpu,
                 }
                 rows.setdefault((cond, strategy), []).append(row)
                 print(
@@ -94,7 +143,7 @@ def main() -> None:
                     f" {s['percent_integrated_utility']:.2f} | {s['availability']:.3f} |"
                     f" {s['median_churn_ratio']} | {s['mean_event_bytes']:.0f} | {rb:.0f} |"
                     f" {s['warm_reformations']}/{s['reformations']} | {s['all_valid']} |"
-                    f" {wall:.1f} | {row['eps']:.2f} |",
+                    f" {wall:.1f} | {cpu:.1f} | {row['eps']:.2f} |",
                     flush=True,
                 )
     print()
@@ -103,7 +152,7 @@ def main() -> None:
         print(
             f"median {cond} {strategy}: {med['pct']:.2f} % integrated optimum, churn ratio"
             f" {med['churn']:.2f}, bytes/event {med['bytes']:.0f} ({med['ratio']:.3f} of restart),"
-            f" {med['eps']:.2f} events/s"
+            f" {med['eps']:.2f} events/s ({med['cpu_eps']:.2f} per CPU second)"
         )
     total = time.perf_counter() - t_proc
     print(f"whole process {total:.1f} s; load average at end: {os.getloadavg()}")
