@@ -239,30 +239,52 @@ class Selection(FlowPulses):
     ]:
         """The leader's view from its own records and the census: per task the requirements,
         the utility and whether it was live; the robot types and their counts."""
-        S, m = self.S, self.m
+        S = self.S
         c, r, groups, per, away = census
         mine = self.s_rec_svc == lead
         c_svc = c.src[c.item_message()] if len(c) else np.zeros(0, dtype=_I64)
-        tasks = np.concatenate([np.asarray(c.items["task"], _I64), self.s_rec_task[mine]])
-        svcs = np.concatenate([c_svc.astype(_I64), np.full(int(mine.sum()), lead, _I64)])
-        counts = np.concatenate([np.asarray(c.items["count"], _I64), self.s_rec_count[mine]])
-        utils = np.concatenate([np.asarray(c.items["utility"], float), self.s_rec_util[mine]])
-        live = np.concatenate([np.asarray(c.items["live"], bool), self.s_rec_live[mine]])
-        req = np.zeros((m, S), dtype=_I64)
-        req[tasks, svcs] = counts
-        util = np.zeros(m)
-        util[tasks] = utils
-        was_live = np.zeros(m, dtype=bool)
-        was_live[tasks] = True
-        was_live[tasks[~live]] = False
+        records = (
+            np.concatenate([np.asarray(c.items["task"], _I64), self.s_rec_task[mine]]),
+            np.concatenate([c_svc.astype(_I64), np.full(int(mine.sum()), lead, _I64)]),
+            np.concatenate([np.asarray(c.items["count"], _I64), self.s_rec_count[mine]]),
+            np.concatenate([np.asarray(c.items["utility"], float), self.s_rec_util[mine]]),
+            np.concatenate([np.asarray(c.items["live"], bool), self.s_rec_live[mine]]),
+        )
         own = groups[~away]
         words = range(self.words)
         heard = {f"mask{w}": np.asarray(r.items[f"mask{w}"], _I64) for w in words}
         kept = {f"mask{w}": own[:, 1 + w] for w in words}
         caps = np.concatenate([decode(heard, S, self.words), decode(kept, S, self.words)])
         cnt = np.concatenate([np.asarray(r.items["count"], _I64), per[~away].astype(_I64)])
+        return self._census_view(records, caps, cnt)
+
+    def _census_view(
+        self,
+        records: tuple[NDArray[Any], ...],
+        caps: NDArray[np.bool_],
+        counts: NDArray[np.int64],
+    ) -> tuple[
+        NDArray[np.int64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+        NDArray[np.int64],
+    ]:
+        """The leader's view from a census, whatever its source: ``records`` the demand
+        records ``(task, service, count, utility, live)`` as arrays, ``caps`` and ``counts``
+        the robots counted by service set. Returns per task the requirements, the utility and
+        whether it was live; the robot types and their counts."""
+        S, m = self.S, self.m
+        tasks, svcs, counts_, utils, live = records
+        req = np.zeros((m, S), dtype=_I64)
+        req[tasks, svcs] = counts_
+        util = np.zeros(m)
+        util[tasks] = utils
+        was_live = np.zeros(m, dtype=bool)
+        was_live[tasks] = True
+        was_live[tasks[~live]] = False
         types, inv = np.unique(caps, axis=0, return_inverse=True)
-        tcount = np.bincount(inv.reshape(-1), weights=cnt, minlength=len(types)).astype(_I64)
+        tcount = np.bincount(inv.reshape(-1), weights=counts, minlength=len(types)).astype(_I64)
         return req, util, was_live, types, tcount
 
     def _dropped_anew(self, tasks: NDArray[np.int64]) -> None:

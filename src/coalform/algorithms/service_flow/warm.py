@@ -40,15 +40,43 @@ from coalform.algorithms.base import WarmStart
 from coalform.algorithms.service_flow.finish import Finish
 from coalform.algorithms.service_flow.messages import decode, encode
 from coalform.algorithms.service_flow.params import ServiceFlowParams
+from coalform.algorithms.service_flow.plan import Census, churn_plan
 from coalform.allocation import UNASSIGNED
-from coalform.network.engine import Engine
-from coalform.network.message import AgentKind, MessageType, message_type
+from coalform.network.engine import Engine, Inbox
+from coalform.network.message import AgentKind, FieldKind, MessageType, message_type
 from coalform.problem.model import Problem
 
-__all__ = ["WarmPhases", "leave_message"]
+__all__ = ["WarmPhases", "leave_message", "warm_messages"]
 
 _I64 = np.int64
 _R, _T, _S = AgentKind.ROBOT, AgentKind.TASK, AgentKind.SERVICE
+
+
+@functools.lru_cache(maxsize=16)
+def warm_messages(mask_words: int = 1) -> dict[str, MessageType]:
+    """The warm start's own types beside the lossless protocol's (``sf-leave``,
+    ``sf-census-standing``, ``sf-plan``); service sets as ``mask_words`` bitmask words."""
+    masks: dict[str, FieldKind] = {f"mask{w}": "int" for w in range(mask_words)}
+    specs = [
+        leave_message(),
+        message_type(
+            "sf-census-standing",
+            _S,
+            _S,
+            items={**masks, "task": "int", "count": "int"},
+            doc="warm start: service -> the leader: changed counts of the robots it holds, by "
+            "service set and the task they stand at (-1: idle; a count of 0 retracts one)",
+        ),
+        message_type(
+            "sf-plan",
+            _S,
+            _S,
+            items={**masks, "task": "int", "to": "int", "count": "int"},
+            doc="warm start: the leader -> a service: how many of its robots of a service set "
+            "and standing task go to which service (-1: set aside)",
+        ),
+    ]
+    return {t.name.removeprefix("sf-"): t for t in specs}
 
 
 @functools.lru_cache(maxsize=1)
@@ -86,7 +114,7 @@ class WarmPhases(Finish):
             warm.memory.get("census_rec", {})
         )
         self.census_rob: dict[tuple[int, ...], int] = dict(warm.memory.get("census_rob", {}))
-        self.previous_live = dict(self.census_rec)  # the census of the last selection
+        self.planned = False  # the leader's plan ran in this run
 
     def _give_up_order(self, u: int) -> NDArray[np.int64]:
         mem = self.rng.permutation(np.flatnonzero(self.s_member == u))
@@ -98,7 +126,9 @@ class WarmPhases(Finish):
     def _send_census(self, lead: int) -> tuple[Any, ...]:
         """The census as a difference: each service sends the leader only the records and
         robot counts that changed since its last census (a count of 0 retracts one), by task
-        id; the leader keeps the census it has (:attr:`census_rec`, :attr:`census_rob`)."""
+        id; robots are counted by service set and by the task they stand at
+        (``sf-census-standing``). The leader keeps the census it has (:attr:`census_rec`,
+        :attr:`census_rob`)."""
         eng, mt, S = self.engine, self.mt, self.S
         ids = np.asarray(self.problem.task_ids, dtype=_I64)
         with eng.compute(_S, work=np.bincount(self.s_rec_svc, minlength=S) + 1):
@@ -122,7 +152,11 @@ class WarmPhases(Finish):
             held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
             holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
             masks = encode(self.s_caps[held], self.words)
-            key = np.stack([holder] + [masks[f"mask{w}"] for w in range(self.words)], axis=1)
+            conf = self.s_conf[held]
+            stand = np.where(conf >= 0, ids[np.maximum(conf, 0)], -1)
+            key = np.stack(
+                [holder] + [masks[f"mask{w}"] for w in range(self.words)] + [stand], axis=1
+            )
             groups, per = np.unique(key, axis=0, return_counts=True)
             away = groups[:, 0] != lead
             rob_now = {
@@ -149,8 +183,9 @@ class WarmPhases(Finish):
         )
         rsrc = np.asarray([k[0] for k, _ in rob], dtype=_I64)
         rsenders, rper = np.unique(rsrc, return_counts=True)
+        wt = warm_messages(self.words)
         self.net.send(
-            mt["census-robots"],
+            wt["census-standing"],
             rsenders,
             lead,
             items={
@@ -158,12 +193,13 @@ class WarmPhases(Finish):
                     f"mask{w}": np.asarray([k[1 + w] for k, _ in rob], dtype=_I64)
                     for w in range(self.words)
                 },
+                "task": np.asarray([k[-1] for k, _ in rob], dtype=_I64),
                 "count": np.asarray([v for _, v in rob], dtype=_I64),
             },
             counts=rper,
         )
         inbox = self.net.exchange()
-        c, r = inbox.get(mt["census"]), inbox.get(mt["census-robots"])
+        c, r = inbox.get(mt["census"]), inbox.get(wt["census-standing"])
         work = np.zeros(S)
         work[lead] = 1.0
         with eng.compute(_S, work=work):  # the leader updates the census it keeps
@@ -183,16 +219,55 @@ class WarmPhases(Finish):
                         self.census_rec[(s, t)] = (n, u, bool(v))
             if len(r):
                 r_src = r.src[r.item_message()].tolist()
-                words = [np.asarray(r.items[f"mask{w}"]).tolist() for w in range(self.words)]
+                cols = [np.asarray(r.items[f"mask{w}"]).tolist() for w in range(self.words)]
+                cols.append(np.asarray(r.items["task"]).tolist())
                 for k, (s, n) in enumerate(
                     zip(r_src, np.asarray(r.items["count"]).tolist(), strict=True)
                 ):
-                    gkey = (s, *(w[k] for w in words))
+                    gkey = (s, *(col[k] for col in cols))
                     if n == 0:
                         self.census_rob.pop(gkey, None)
                     else:
                         self.census_rob[gkey] = n
         return groups, per, away
+
+    def _leader_census(
+        self, lead: int, census: tuple[Any, ...]
+    ) -> tuple[
+        NDArray[np.int64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+        NDArray[np.int64],
+        Census,
+    ]:
+        """The leader's view from its own records and the census it keeps: per task the
+        requirements, the utility and whether it was live, the robot counts per type, and the
+        robots by group (holder, type, standing task as a position, ``-1`` idle)."""
+        S = self.S
+        groups, per, away = census
+        pos = self.problem.task_index
+        mine = np.flatnonzero(self.s_rec_svc == lead)
+        heard = list(self.census_rec.items())
+        records = (
+            np.asarray([pos[t] for (_, t), _ in heard] + self.s_rec_task[mine].tolist(), _I64),
+            np.asarray([s for (s, _), _ in heard] + [lead] * len(mine), _I64),
+            np.asarray([v[0] for _, v in heard] + self.s_rec_count[mine].tolist(), _I64),
+            np.asarray([v[1] for _, v in heard] + self.s_rec_util[mine].tolist(), float),
+            np.asarray([v[2] for _, v in heard] + self.s_rec_live[mine].tolist(), bool),
+        )
+        keys = list(self.census_rob)
+        rows = np.concatenate(
+            [np.asarray(keys, dtype=_I64).reshape(len(keys), self.words + 2), groups[~away]]
+        )
+        cnt = np.concatenate(
+            [np.asarray([self.census_rob[k] for k in keys], _I64), per[~away].astype(_I64)]
+        )
+        caps = decode({f"mask{w}": rows[:, 1 + w] for w in range(self.words)}, S, self.words)
+        req, util, was_live, types, tcount = self._census_view(records, caps, cnt)
+        _, inv = np.unique(caps, axis=0, return_inverse=True)
+        stand = np.asarray([pos[t] if t >= 0 else -1 for t in rows[:, -1].tolist()], _I64)
+        cen = Census(types, inv.reshape(-1).astype(_I64), rows[:, 0].astype(_I64), stand, cnt)
+        return req, util, was_live, tcount, cen
 
     def _leader_view(
         self, lead: int, census: tuple[Any, ...]
@@ -203,67 +278,156 @@ class WarmPhases(Finish):
         NDArray[np.bool_],
         NDArray[np.int64],
     ]:
-        """The leader's view from its own records and the census it keeps."""
-        S, m = self.S, self.m
-        groups, per, away = census
-        pos = self.problem.task_index
-        mine = np.flatnonzero(self.s_rec_svc == lead)
-        req = np.zeros((m, S), dtype=_I64)
-        util = np.zeros(m)
-        was_live = np.zeros(m, dtype=bool)
-        entries = [(s, pos[t], n, u, v) for (s, t), (n, u, v) in self.census_rec.items()]
-        entries += [
-            (lead, int(j), int(n), float(u), bool(v))
-            for j, n, u, v in zip(
-                self.s_rec_task[mine].tolist(),
-                self.s_rec_count[mine].tolist(),
-                self.s_rec_util[mine].tolist(),
-                self.s_rec_live[mine].tolist(),
-                strict=True,
-            )
-        ]
-        for s, j, n, u, _ in entries:
-            req[j, s] = n
-            util[j] = u
-            was_live[j] = True
-        for _, j, _, _, v in entries:
-            if not v:
-                was_live[j] = False
-        own = groups[~away]
-        keys = list(self.census_rob)
-        heard = np.asarray([k[1:] for k in keys], dtype=_I64).reshape(len(keys), self.words)
-        words = range(self.words)
-        caps = np.concatenate(
-            [
-                decode({f"mask{w}": heard[:, w] for w in words}, S, self.words),
-                decode({f"mask{w}": own[:, 1 + w] for w in words}, S, self.words),
-            ]
-        )
-        cnt = np.concatenate(
-            [np.asarray([self.census_rob[k] for k in keys], _I64), per[~away].astype(_I64)]
-        )
-        types, inv = np.unique(caps, axis=0, return_inverse=True)
-        tcount = np.bincount(inv.reshape(-1), weights=cnt, minlength=len(types)).astype(_I64)
-        # among the selections of optimal utility, keep what was staffed: every task live in
-        # the last census gains less than 1 / m (utilities are integers, so the optimum of the
-        # utility is unchanged; only ties are broken, towards moving fewer robots)
-        staffed = np.zeros(m, dtype=bool)
-        for (_, t), (_, _, v) in self.previous_live.items():
-            if v and t in pos:
-                staffed[pos[t]] = True
-        util = util + staffed * (0.5 / (m + 1))
-        return req, util, was_live, types, tcount
+        """The leader's view for the lossless selection (:meth:`Selection._select_phase`)."""
+        req, util, was_live, tcount, cen = self._leader_census(lead, census)
+        return req, util, was_live, cen.types, tcount
 
-    def _memory(self) -> dict[str, Any]:
-        out = super()._memory()
-        out["census_rec"] = dict(self.census_rec)
-        out["census_rob"] = dict(self.census_rob)
-        return out
+    def _select_phase(self) -> Inbox:
+        """The leader's plan (docs/service-flow.md, "Warm start"): the census, then among the
+        selections of optimal utility one that moves the fewest robots, and the moves
+        (:func:`~coalform.algorithms.service_flow.plan.churn_plan`). The leader tells every
+        service the tasks left out (``select``), each task whose status changed (``drop`` /
+        ``readmit``), and each service holding robots to move how many of which service set
+        and standing task go where (``plan``); the services hand those robots over and set
+        aside those the plan leaves idle, so that every service holds exactly its demand.
+        A second shortage in one run (which the lossless network cannot cause) runs the
+        lossless protocol's selection instead."""
+        if self.planned:
+            return super()._select_phase()
+        self.planned = True
+        eng, mt, S, m = self.engine, self.mt, self.S, self.m
+        lead = 0
+        self.drop_phases += 1
+        self.selections += 1
+        self._learn_utilities()
+        census = self._send_census(lead)
+        work = np.zeros(S)
+        work[lead] = 1.0
+        with eng.compute(_S, work=work):  # the leader alone: its own records and the census
+            req, util, was_live, _, cen = self._leader_census(lead, census)
+            cand = np.flatnonzero(req.any(axis=1))
+            row = np.full(m, -1, dtype=_I64)
+            row[cand] = np.arange(len(cand), dtype=_I64)
+            on_cand = Census(
+                cen.types, cen.type, cen.holder, np.where(cen.task >= 0, row[cen.task], -1),
+                cen.count,
+            )  # fmt: skip
+            plan = churn_plan(
+                on_cand,
+                req[cand],
+                util[cand],
+                time_limit=self.params.select_time,
+                node_limit=self.params.select_nodes,
+            )
+            self.selections_unproven += int(plan is None or not plan.solved)
+        if plan is None:  # nothing found in the budget: the lossless protocol carries on
+            return Inbox(eng.round, {})
+        keep = plan.keep
+        out_tasks = cand[~keep]
+        to_drop = cand[~keep & was_live[cand]]
+        to_readmit = cand[keep & ~was_live[cand]]
+        peers = np.setdiff1d(np.arange(S, dtype=_I64), [lead])
+        self.net.send(
+            mt["select"],
+            lead,
+            peers,
+            items={"task": np.tile(out_tasks, len(peers))},
+            counts=np.full(len(peers), len(out_tasks)),
+        )
+        self.net.send(mt["drop"], lead, to_drop)
+        self.net.send(mt["readmit"], lead, to_readmit)
+        ids = np.asarray(self.problem.task_ids, dtype=_I64)
+        g = plan.group
+        holder = cen.holder[g]
+        words = encode(cen.types[cen.type[g]], self.words)
+        stand = np.where(cen.task[g] >= 0, ids[np.maximum(cen.task[g], 0)], -1)
+        away = np.flatnonzero(holder != lead)
+        order = away[np.argsort(holder[away], kind="stable")]
+        dst, per_dst = np.unique(holder[order], return_counts=True)
+        wt = warm_messages(self.words)
+        self.net.send(
+            wt["plan"],
+            lead,
+            dst,
+            items={
+                **{f"mask{w}": words[f"mask{w}"][order] for w in range(self.words)},
+                "task": stand[order],
+                "to": plan.to[order],
+                "count": plan.count[order],
+            },
+            counts=per_dst,
+        )
+        inbox = self.net.exchange()
+        b = inbox.get(mt["select"])
+        with eng.compute(_S):  # every service applies the selection
+            out = np.zeros((S, m), dtype=bool)
+            if len(b):
+                out[b.dst[b.item_message()], np.asarray(b.items["task"], _I64)] = True
+            out[lead, out_tasks] = True
+            told = np.zeros(S, dtype=bool)
+            told[b.dst] = True
+            told[lead] = True
+            recs = np.flatnonzero(told[self.s_rec_svc])
+            self.s_rec_live[recs] = ~out[self.s_rec_svc[recs], self.s_rec_task[recs]]
+            self.s_rec_dropped_here[recs] = False
+            live_w = np.where(self.s_rec_live, self.s_rec_count, 0)
+            demand = np.bincount(self.s_rec_svc, weights=live_w, minlength=S).astype(_I64)
+            self.s_demand = np.where(told, demand, self.s_demand)
+            self.s_height[told] = 0
+            self.s_view_h[told] = 0
+            self._unspare()
+        d, a = inbox.get(mt["drop"]), inbox.get(mt["readmit"])
+        with eng.compute(_T):
+            fresh = d.dst[~self.t_dropped[d.dst]]
+            self.dropped += len(np.unique(fresh))
+            self.t_dropped[d.dst] = True
+            self.readmitted += int((self.t_dropped[a.dst]).sum())
+            self.t_dropped[a.dst] = False
+        p = inbox.get(wt["plan"])
+        mine = np.flatnonzero(holder == lead)
+        pos = self.problem.task_index
+        orders = (  # (holder, mask words..., standing task id, to, count) per order
+            np.concatenate([p.dst[p.item_message()], holder[mine]]),
+            *(
+                np.concatenate([np.asarray(p.items[f"mask{w}"], _I64), words[f"mask{w}"][mine]])
+                for w in range(self.words)
+            ),
+            np.concatenate([np.asarray(p.items["task"], _I64), stand[mine]]),
+            np.concatenate([np.asarray(p.items["to"], _I64), plan.to[mine]]),
+            np.concatenate([np.asarray(p.items["count"], _I64), plan.count[mine]]),
+        )
+        with eng.compute(_S, work=np.bincount(orders[0], minlength=S) + 1):
+            src_l, dst_l, rob_l = [], [], []
+            caps_code = encode(self.s_caps, self.words)
+            taken = np.zeros(self.n, dtype=bool)
+            for row_ in zip(*(o.tolist() for o in orders), strict=True):
+                u, task_id, to, count = row_[0], row_[-3], row_[-2], row_[-1]
+                j = pos[task_id] if task_id >= 0 else -1
+                match = (self.s_member == u) & (self.s_conf == j) & ~taken
+                for w in range(self.words):
+                    match &= caps_code[f"mask{w}"] == row_[1 + w]
+                robots = np.flatnonzero(match)[:count]
+                taken[robots] = True
+                self.s_member[robots] = -1
+                if to < 0:
+                    self.s_spare[robots] = u
+                    continue
+                src_l.append(u)
+                dst_l.append(to)
+                rob_l.append(robots)
+                self.pushed += len(robots)
+        if rob_l:
+            robots = np.concatenate(rob_l)
+            items = {"robot": robots, **encode(self.s_caps[robots], self.words)}
+            self.net.send(mt["handover"], src_l, dst_l, items=items, counts=[len(r) for r in rob_l])
+        return self.net.exchange()
 
     def _mode(self) -> str:
         """As the lossless protocol decides, except that a surplus with no shortage anywhere
         (every service heard every non-zero excess, and none is negative) is set aside at
-        once: the flow could only push it around until the heights reach ``S``."""
+        once: the flow could only push it around until the heights reach ``S``; and that a
+        shortage goes to the leader's plan at once (:meth:`_select_phase`), not to the flow,
+        whose pushes need not move the fewest robots."""
         if (self.s_view_x > 0).any() and not (self.s_view_x < 0).any():
             with self.engine.compute(_S):
                 for u in np.flatnonzero(self.s_excess > 0):
@@ -272,7 +436,15 @@ class WarmPhases(Finish):
                     self.s_spare[out] = u
                 self.s_excess[:] = 0
             return "assign"
+        if not self.planned and (self.s_view_x < 0).any():
+            return "drop"
         return super()._mode()
+
+    def _memory(self) -> dict[str, Any]:
+        out = super()._memory()
+        out["census_rec"] = dict(self.census_rec)
+        out["census_rob"] = dict(self.census_rob)
+        return out
 
     def _setup(self) -> None:
         """The agents' remembered state, and the messages of the agents the event concerns."""
