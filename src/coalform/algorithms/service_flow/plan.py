@@ -117,29 +117,34 @@ def churn_plan(
     a = int(asg_t.sum())
     big = float(g_n.sum() + 1)  # more than any number of moves
     keepers = np.flatnonzero(on & types[g_t, g_u] & (requirements[np.maximum(g_j, 0), g_u] > 0))
-    tt, ts = np.nonzero(types)
-    nf, nk = len(tt), len(keepers)
-    o_fi, o_fa, o_k, o_y = 0, nf, 2 * nf, 2 * nf + nk
+    quick = _fill_holes(census, requirements, idle_t, keepers)
+    if quick is not None:
+        return _orders(census, np.ones(m, dtype=bool), quick[0], quick[1], quick[2], a, True)
+    # arcs (type, service) of each pool, only for the types the pool has robots of
+    it, is_ = np.nonzero(types & (idle_t > 0)[:, None])
+    at, as_ = np.nonzero(types & (asg_t > 0)[:, None])
+    ni, na, nk = len(it), len(at), len(keepers)
+    o_fi, o_fa, o_k, o_y = 0, ni, ni + na, ni + na + nk
     nv = o_y + m
     util = np.asarray(utilities, dtype=float)
     c = np.zeros(nv)
-    c[o_fi : o_fi + nf] = 1.0
+    c[o_fi : o_fi + ni] = 1.0
     c[o_k : o_k + nk] = -1.0
     c[o_y:] = -big * util
-    ar_f, ar_k = np.arange(nf), np.arange(nk)
+    ar_i, ar_a, ar_k = np.arange(ni), np.arange(na), np.arange(nk)
     k_t, k_j, k_s = g_t[keepers], g_j[keepers], g_u[keepers]
-    a_idle = sp.csr_array((np.ones(nf), (tt, o_fi + ar_f)), shape=(T, nv))
+    a_idle = sp.csr_array((np.ones(ni), (it, o_fi + ar_i)), shape=(T, nv))
     a_asg = sp.csr_array(
-        (np.ones(nf + nk), (np.concatenate([tt, k_t]), np.concatenate([o_fa + ar_f, o_k + ar_k]))),
+        (np.ones(na + nk), (np.concatenate([at, k_t]), np.concatenate([o_fa + ar_a, o_k + ar_k]))),
         shape=(T, nv),
     )
     jj, ss = np.nonzero(requirements)
     a_svc = sp.csr_array(
         (
-            np.concatenate([np.ones(2 * nf + nk), -requirements[jj, ss].astype(float)]),
+            np.concatenate([np.ones(ni + na + nk), -requirements[jj, ss].astype(float)]),
             (
-                np.concatenate([ts, ts, k_s, ss]),
-                np.concatenate([o_fi + ar_f, o_fa + ar_f, o_k + ar_k, o_y + jj]),
+                np.concatenate([is_, as_, k_s, ss]),
+                np.concatenate([o_fi + ar_i, o_fa + ar_a, o_k + ar_k, o_y + jj]),
             ),
         ),
         shape=(S, nv),
@@ -157,11 +162,12 @@ def churn_plan(
         shape=(len(up), nv),
     )
     upper = np.concatenate(
-        [idle_t[tt].astype(float), asg_t[tt].astype(float), g_n[keepers].astype(float), np.ones(m)]
+        [idle_t[it].astype(float), asg_t[at].astype(float), g_n[keepers].astype(float), np.ones(m)]
     )
     # exact: HiGHS's default relative gap (1e-4) would accept a selection up to 1e-4 of
     # (M + 1) * utility short, i.e. many moves (or even utility) away from the best
-    options: dict[str, Any] = {"disp": False, "mip_rel_gap": 0.0}
+    # presolve off: on these programs (one root node) it costs more than it saves
+    options: dict[str, Any] = {"disp": False, "mip_rel_gap": 0.0, "presolve": False}
     if time_limit is not None:
         options["time_limit"] = float(time_limit)
     if node_limit is not None:
@@ -181,59 +187,88 @@ def churn_plan(
     if res.x is None:
         return None
     keep = np.asarray(np.rint(res.x[o_y:]) > 0, dtype=bool)
-    flow = _min_cost_flow(census, requirements, keep)
-    f_idle, f_asg, kept = flow
-    return _orders(census, keep, f_idle, f_asg, kept, a, bool(res.status == 0))
+    x = np.rint(res.x[:o_y]).astype(_I64)
+    solved = bool(res.status == 0)
+    if not solved or np.abs(res.x[:o_y] - x).max(initial=0.0) > 1e-6:  # re-solve the flow
+        y = keep.astype(float)
+        fx = slice(0, o_y)
+        a_ub = sp.vstack([a_idle[:, fx], a_asg[:, fx], a_pair[:, fx]])
+        b_ub = np.concatenate([idle_t, asg_t, -(a_pair[:, o_y:] @ y)]).astype(float)
+        x = _min_cost_flow(c[fx], a_ub, b_ub, a_svc[:, fx], -(a_svc[:, o_y:] @ y), upper[fx])
+    f_idle = np.zeros((T, S), dtype=_I64)
+    f_asg = np.zeros((T, S), dtype=_I64)
+    f_idle[it, is_] = x[o_fi : o_fi + ni]
+    f_asg[at, as_] = x[o_fa : o_fa + na]
+    kept = np.zeros(len(g_n), dtype=_I64)
+    kept[keepers] = x[o_k : o_k + nk]
+    return _orders(census, keep, f_idle, f_asg, kept, a, solved)
 
 
-def _min_cost_flow(
-    census: Census, requirements: NDArray[np.int64], keep: NDArray[np.bool_]
-) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]:
-    """The fewest moves that staff exactly the tasks ``keep``: a minimum-cost flow (network
-    simplex, integral) on the type/service network. Returns per type and service the idle and
-    the standing robots given a slot (not as keepers), and per census group its keepers."""
-    import networkx as nx
+def _fill_holes(
+    census: Census,
+    requirements: NDArray[np.int64],
+    idle_t: NDArray[np.int64],
+    keepers: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]] | None:
+    """The plan without a program, where it exists: every task staffed (the most utility
+    there is), every standing robot kept, and every empty slot (a *hole*) filled by an idle
+    robot. Each hole needs a robot from outside its pair, at a cost of at least 1, so no plan
+    moves fewer. A small maximum flow (idle types -> services) decides whether the idle robots
+    can fill the holes. Returns the flows and keepers as :func:`churn_plan` has them, or
+    ``None``."""
+    from scipy.sparse import csr_array
+    from scipy.sparse.csgraph import maximum_flow
 
     types = np.asarray(census.types, dtype=bool)
     T, S = types.shape
-    g_t, g_u, g_j, g_n = census.type, census.holder, census.task, census.count
-    on = g_j >= 0
-    demand = (requirements * keep[:, None]).sum(axis=0)
-    total = int(g_n.sum())
-    G = nx.DiGraph()
-    for t in range(T):
-        G.add_node(("i", t), demand=-int(g_n[(g_t == t) & ~on].sum()))
-        G.add_node(("a", t), demand=-int(g_n[(g_t == t) & on].sum()))
-        G.add_edge(("i", t), "idle", weight=0)
-        G.add_edge(("a", t), "idle", weight=0)
-        for s in np.flatnonzero(types[t]).tolist():
-            G.add_edge(("i", t), ("s", s), weight=1)
-            G.add_edge(("a", t), ("s", s), weight=0)
-    for s in range(S):
-        G.add_node(("s", s), demand=int(demand[s]))
-    G.add_node("idle", demand=total - int(demand.sum()))
-    keepers = np.flatnonzero(on & types[g_t, g_u] & keep[np.maximum(g_j, 0)])
-    for g in keepers.tolist():
-        j, s = int(g_j[g]), int(g_u[g])
-        if requirements[j, s] <= 0:
-            continue
-        G.add_edge(("a", int(g_t[g])), ("g", g), weight=-1, capacity=int(g_n[g]))
-        G.add_edge(("g", g), ("p", j, s), weight=0)
-        G.add_edge(("p", j, s), ("s", s), weight=0, capacity=int(requirements[j, s]))
-    _, flow = nx.network_simplex(G)
+    m = len(requirements)
+    g_j, g_u, g_n = census.task, census.holder, census.count
+    standing = np.zeros((m, S), dtype=_I64)
+    np.add.at(standing, (g_j[keepers], g_u[keepers]), g_n[keepers])
+    if (standing > requirements).any():
+        return None
+    holes = (requirements - standing).sum(axis=0)
+    need = int(holes.sum())
+    if need > int(idle_t.sum()):
+        return None
+    it, is_ = np.nonzero(types & (idle_t > 0)[:, None])
+    # nodes: 0 source, 1..T types, T+1..T+S services, T+S+1 sink
+    src = np.concatenate([np.zeros(T, _I64), 1 + it, 1 + T + np.arange(S)])
+    dst = np.concatenate([1 + np.arange(T), 1 + T + is_, np.full(S, 1 + T + S)])
+    cap = np.concatenate([idle_t, np.full(len(it), need), holes]).astype(np.int32)
+    n_nodes = T + S + 2
+    graph = csr_array((cap, (src, dst)), shape=(n_nodes, n_nodes))
+    res = maximum_flow(graph, 0, n_nodes - 1)
+    if int(res.flow_value) < need:
+        return None
+    flow = res.flow.tocsr()
     f_idle = np.zeros((T, S), dtype=_I64)
-    f_asg = np.zeros((T, S), dtype=_I64)
+    f_idle[it, is_] = np.asarray(flow[1 + it, 1 + T + is_]).reshape(-1)
     kept = np.zeros(len(g_n), dtype=_I64)
-    for t in range(T):
-        for node, x in flow[("i", t)].items():
-            if node != "idle":
-                f_idle[t, node[1]] = x
-        for node, x in flow[("a", t)].items():
-            if node != "idle" and node[0] == "s":
-                f_asg[t, node[1]] = x
-            elif node != "idle":
-                kept[node[1]] = x
-    return f_idle, f_asg, kept
+    kept[keepers] = g_n[keepers]
+    return f_idle, np.zeros((T, S), dtype=_I64), kept
+
+
+def _min_cost_flow(
+    cost: NDArray[np.float64],
+    a_ub: Any,
+    b_ub: NDArray[np.float64],
+    a_eq: Any,
+    b_eq: NDArray[np.float64],
+    upper: NDArray[np.float64],
+) -> NDArray[np.int64]:
+    """The flow part of the program with the selection fixed: a minimum-cost flow, solved by
+    the dual simplex, whose basic solutions are integral (a network matrix, integer data)."""
+    from scipy.optimize import linprog
+
+    res = linprog(
+        cost, A_ub=a_ub, b_ub=b_ub, A_eq=a_eq, b_eq=b_eq,
+        bounds=np.stack([np.zeros(len(upper)), upper], axis=1), method="highs-ds",
+    )  # fmt: skip
+    x = np.rint(res.x).astype(_I64) if res.x is not None else None
+    if x is None or res.status != 0 or np.abs(res.x - x).max(initial=0.0) > 1e-6:
+        raise RuntimeError(f"the plan's flow has no integral solution: {res.message}")
+    return np.asarray(x, dtype=_I64)
 
 
 def _orders(
