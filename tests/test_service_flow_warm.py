@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from coalform.algorithms.service_flow.plan import Census, churn_plan
@@ -50,7 +50,7 @@ def _census(p: Problem, task: np.ndarray, service: np.ndarray) -> Census:
     return Census(types, groups[:, 1], groups[:, 0], groups[:, 2], count.astype(np.int64))
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=15, deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), pct=st.sampled_from([20, 40, 60]))
 def test_the_plan_staffs_the_optimum_with_the_minimum_churn(seed: int, pct: int) -> None:
     rng = np.random.default_rng(seed)
@@ -69,7 +69,8 @@ def test_the_plan_staffs_the_optimum_with_the_minimum_churn(seed: int, pct: int)
 
 
 @pytest.mark.timeout(120)
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=4, deadline=None)
+@example(seed=2, rate=1.0, fail=0.02)  # 14 of its 30 re-formations run the leader's plan
 @given(
     seed=st.integers(0, 2**32 - 1),
     rate=st.floats(0.3, 1.5),

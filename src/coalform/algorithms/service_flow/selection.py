@@ -194,12 +194,7 @@ class Selection(FlowPulses):
             order = np.argsort(self.s_rec_svc, kind="stable")
             order = order[self.s_rec_svc[order] != lead]
             rsvc = self.s_rec_svc[order]
-            held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
-            holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
-            masks = encode(self.s_caps[held], self.words)
-            key = np.stack([holder] + [masks[f"mask{w}"] for w in range(self.words)], axis=1)
-            groups, per = np.unique(key, axis=0, return_counts=True)
-            away = groups[:, 0] != lead
+            groups, per, away = self._robot_groups(lead)
         senders, rec_counts = np.unique(rsvc, return_counts=True)
         self.net.send(
             mt["census"],
@@ -227,6 +222,21 @@ class Selection(FlowPulses):
         inbox = self.net.exchange()
         c, r = inbox.get(mt["census"]), inbox.get(mt["census-robots"])
         return c, r, groups, per, away
+
+    def _robot_groups(
+        self, lead: int, stand: NDArray[np.int64] | None = None
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+        """Each service's robots (registered or spare) counted by group: rows (holder, mask
+        words..., and ``stand[robot]`` when given), their counts, and which rows are held away
+        from the leader ``lead``."""
+        held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
+        holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
+        masks = encode(self.s_caps[held], self.words)
+        cols = [holder] + [masks[f"mask{w}"] for w in range(self.words)]
+        if stand is not None:
+            cols.append(stand[held])
+        groups, per = np.unique(np.stack(cols, axis=1), axis=0, return_counts=True)
+        return groups, per, groups[:, 0] != lead
 
     def _leader_view(
         self, lead: int, census: tuple[Any, ...]

@@ -149,16 +149,8 @@ class WarmPhases(Finish):
                 [(k, v) for k, v in now.items() if self.census_rec.get(k) != v]
                 + [(k, (0, -1.0, False)) for k in self.census_rec if k not in now]
             )
-            held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
-            holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
-            masks = encode(self.s_caps[held], self.words)
-            conf = self.s_conf[held]
-            stand = np.where(conf >= 0, ids[np.maximum(conf, 0)], -1)
-            key = np.stack(
-                [holder] + [masks[f"mask{w}"] for w in range(self.words)] + [stand], axis=1
-            )
-            groups, per = np.unique(key, axis=0, return_counts=True)
-            away = groups[:, 0] != lead
+            stand = np.where(self.s_conf >= 0, ids[np.maximum(self.s_conf, 0)], -1)
+            groups, per, away = self._robot_groups(lead, stand)
             rob_now = {
                 tuple(g): int(c)
                 for g, c in zip(groups[away].tolist(), per[away].tolist(), strict=True)
