@@ -88,7 +88,8 @@ def churn_plan(
     Returns
     -------
     Plan or None
-        ``None`` when the solver found no selection within its budget.
+        ``None`` when the solver found no selection within its budget (or no integral flow
+        for it, which the integral polytope rules out).
 
     Examples
     --------
@@ -194,7 +195,10 @@ def churn_plan(
         fx = slice(0, o_y)
         a_ub = sp.vstack([a_idle[:, fx], a_asg[:, fx], a_pair[:, fx]])
         b_ub = np.concatenate([idle_t, asg_t, -(a_pair[:, o_y:] @ y)]).astype(float)
-        x = _min_cost_flow(c[fx], a_ub, b_ub, a_svc[:, fx], -(a_svc[:, o_y:] @ y), upper[fx])
+        flow = _min_cost_flow(c[fx], a_ub, b_ub, a_svc[:, fx], -(a_svc[:, o_y:] @ y), upper[fx])
+        if flow is None:
+            return None
+        x = flow
     f_idle = np.zeros((T, S), dtype=_I64)
     f_asg = np.zeros((T, S), dtype=_I64)
     f_idle[it, is_] = x[o_fi : o_fi + ni]
@@ -256,9 +260,10 @@ def _min_cost_flow(
     a_eq: Any,
     b_eq: NDArray[np.float64],
     upper: NDArray[np.float64],
-) -> NDArray[np.int64]:
+) -> NDArray[np.int64] | None:
     """The flow part of the program with the selection fixed: a minimum-cost flow, solved by
-    the dual simplex, whose basic solutions are integral (a network matrix, integer data)."""
+    the dual simplex, whose basic solutions are integral (a network matrix, integer data);
+    ``None`` if the solver returns no integral solution."""
     from scipy.optimize import linprog
 
     res = linprog(
@@ -267,7 +272,7 @@ def _min_cost_flow(
     )  # fmt: skip
     x = np.rint(res.x).astype(_I64) if res.x is not None else None
     if x is None or res.status != 0 or np.abs(res.x - x).max(initial=0.0) > 1e-6:
-        raise RuntimeError(f"the plan's flow has no integral solution: {res.message}")
+        return None
     return np.asarray(x, dtype=_I64)
 
 

@@ -9,18 +9,21 @@ rosters. Only the agents the event concerns send anything before the flow resume
 * a task that left is announced to each service that staffed it by one of its robots
   (``sf-leave``, 12 bytes); its robots stay registered, now in excess;
 * a robot that joined (or was released by the last run) registers with one of its services
-  (``join``), drawn uniformly: the flow pushes it on if it is needed elsewhere;
+  (``join``), drawn uniformly: the leader's plan moves it if it is needed elsewhere;
 * a robot that failed leaves its service's registry and its task's roster (failure detection
   belongs to the network layer, as the event itself: no message here); its task is short.
 
 Every present task is live again (a task left out earlier may fit now). Heights restart at 0,
-a valid labelling because every present robot is registered. Then the lossless protocol's
-phases run unchanged: flow pulses, which move only the excess; the leader's selection when a
-shortage remains; and an incremental finish that keeps every robot whose task still has room
-for it, tells only the robots whose task or service changed (``assign`` / ``release``), sends
-rosters only for the (service, task) pairs that changed, and keeps idle robots registered for
-the next event. Services give up robots without a task first, so staffed robots move only when
-the flow needs them.
+a valid labelling because every present robot is registered. A relabel round's statuses show
+whether any service is short. If none is, the surplus is set aside at once. If one is, the
+leader's plan runs instead of flow pulses (:mod:`~coalform.algorithms.service_flow.plan`): a
+census of the changes, counting robots by holder, service set and the task they stand at;
+among the selections of optimal utility one that moves the fewest robots, and the
+minimum-cost flow that moves them; orders to the services holding robots to move, which hand
+them over or set them aside. Then an incremental finish keeps every robot whose task still
+has room for it at its service, tells only the robots whose task or service changed
+(``assign`` / ``release``), sends rosters only for the (service, task) pairs that changed,
+and keeps idle robots registered for the next event.
 
 The warm start runs on the perfect deployment with ``drop=exact`` (the default). Elsewhere
 :meth:`ServiceFlow.warm_start` returns ``None`` and the mission runner starts from scratch,
@@ -93,7 +96,7 @@ def leave_message() -> MessageType:
 
 class WarmPhases(Finish):
     """The phases a warm start changes: its setup, the order robots are given up in, the
-    surplus without shortage, the incremental finish. The lossless driver runs them
+    surplus without shortage, a shortage through the leader's plan, the incremental finish. The lossless driver runs them
     (``drivers.WarmRun``)."""
 
     def __init__(
