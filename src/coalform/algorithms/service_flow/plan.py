@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Census", "Plan", "churn_plan"]
+__all__ = ["Census", "Plan", "churn_plan", "fits_all"]
 
 _I64 = np.int64
 
@@ -173,32 +173,40 @@ def churn_plan(
         options["time_limit"] = float(time_limit)
     if node_limit is not None:
         options["node_limit"] = int(node_limit)
-    res = milp(
-        c,
-        integrality=np.concatenate([np.zeros(o_y), np.ones(m)]),
-        bounds=Bounds(np.zeros(nv), upper),
-        constraints=[
-            LinearConstraint(a_idle, -np.inf, idle_t.astype(float)),
-            LinearConstraint(a_asg, -np.inf, asg_t.astype(float)),
-            LinearConstraint(a_svc, 0.0, 0.0),
-            LinearConstraint(a_pair, -np.inf, 0.0),
-        ],
-        options=options,
-    )
-    if res.x is None:
-        return None
-    keep = np.asarray(np.rint(res.x[o_y:]) > 0, dtype=bool)
-    x = np.rint(res.x[:o_y]).astype(_I64)
-    solved = bool(res.status == 0)
-    if not solved or np.abs(res.x[:o_y] - x).max(initial=0.0) > 1e-6:  # re-solve the flow
+    fx = slice(0, o_y)
+
+    def flow_for(keep: NDArray[np.bool_]) -> NDArray[np.int64] | None:
         y = keep.astype(float)
-        fx = slice(0, o_y)
         a_ub = sp.vstack([a_idle[:, fx], a_asg[:, fx], a_pair[:, fx]])
         b_ub = np.concatenate([idle_t, asg_t, -(a_pair[:, o_y:] @ y)]).astype(float)
-        flow = _min_cost_flow(c[fx], a_ub, b_ub, a_svc[:, fx], -(a_svc[:, o_y:] @ y), upper[fx])
-        if flow is None:
+        return _min_cost_flow(c[fx], a_ub, b_ub, a_svc[:, fx], -(a_svc[:, o_y:] @ y), upper[fx])
+
+    if fits_all(census, requirements):  # staffing every task is the most utility there is
+        keep = np.ones(m, dtype=bool)
+        flow, solved = flow_for(keep), True
+    else:
+        res = milp(
+            c,
+            integrality=np.concatenate([np.zeros(o_y), np.ones(m)]),
+            bounds=Bounds(np.zeros(nv), upper),
+            constraints=[
+                LinearConstraint(a_idle, -np.inf, idle_t.astype(float)),
+                LinearConstraint(a_asg, -np.inf, asg_t.astype(float)),
+                LinearConstraint(a_svc, 0.0, 0.0),
+                LinearConstraint(a_pair, -np.inf, 0.0),
+            ],
+            options=options,
+        )
+        if res.x is None:
             return None
-        x = flow
+        keep = np.asarray(np.rint(res.x[o_y:]) > 0, dtype=bool)
+        flow = np.rint(res.x[fx]).astype(_I64)
+        solved = bool(res.status == 0)
+        if not solved or np.abs(res.x[fx] - flow).max(initial=0.0) > 1e-6:  # re-solve the flow
+            flow = flow_for(keep)
+    if flow is None:
+        return None
+    x = flow
     f_idle = np.zeros((T, S), dtype=_I64)
     f_asg = np.zeros((T, S), dtype=_I64)
     f_idle[it, is_] = x[o_fi : o_fi + ni]
@@ -206,6 +214,46 @@ def churn_plan(
     kept = np.zeros(len(g_n), dtype=_I64)
     kept[keepers] = x[o_k : o_k + nk]
     return _orders(census, keep, f_idle, f_asg, kept, a, solved)
+
+
+def _type_flow(
+    types: NDArray[np.bool_], supply: NDArray[np.int64], demand: NDArray[np.int64]
+) -> tuple[int, NDArray[np.int64]]:
+    """A maximum flow from robot types (``supply`` each) to the services they offer (``demand``
+    each): its value and, per type and service, its flow."""
+    from scipy.sparse import csr_array
+    from scipy.sparse.csgraph import maximum_flow
+
+    T, S = types.shape
+    tt, ts = np.nonzero(types & (supply > 0)[:, None])
+    # nodes: 0 source, 1..T types, T+1..T+S services, T+S+1 sink
+    src = np.concatenate([np.zeros(T, _I64), 1 + tt, 1 + T + np.arange(S)])
+    dst = np.concatenate([1 + np.arange(T), 1 + T + ts, np.full(S, 1 + T + S)])
+    cap = np.concatenate([supply, supply[tt], demand]).astype(np.int32)
+    n_nodes = T + S + 2
+    res = maximum_flow(csr_array((cap, (src, dst)), shape=(n_nodes, n_nodes)), 0, n_nodes - 1)
+    flow = np.zeros((T, S), dtype=_I64)
+    flow[tt, ts] = np.asarray(res.flow.tocsr()[1 + tt, 1 + T + ts]).reshape(-1)
+    return int(res.flow_value), flow
+
+
+def fits_all(census: Census, requirements: NDArray[np.int64]) -> bool:
+    """Whether the census's robots can staff every task at once (a maximum flow, robot
+    types -> services; no utility needed).
+
+    Examples
+    --------
+    >>> c = Census(np.array([[True, False]]), np.array([0]), np.array([0]), np.array([-1]),
+    ...            np.array([2]))
+    >>> fits_all(c, np.array([[1, 0], [1, 0]])), fits_all(c, np.array([[1, 1]]))
+    (True, False)
+    """
+    types = np.asarray(census.types, dtype=bool)
+    demand = np.asarray(requirements, dtype=_I64).sum(axis=0)
+    count = np.bincount(census.type, weights=census.count, minlength=len(types)).astype(_I64)
+    if int(demand.sum()) > int(count.sum()):
+        return False
+    return _type_flow(types, count, demand)[0] == int(demand.sum())
 
 
 def _fill_holes(
@@ -220,9 +268,6 @@ def _fill_holes(
     moves fewer. A small maximum flow (idle types -> services) decides whether the idle robots
     can fill the holes. Returns the flows and keepers as :func:`churn_plan` has them, or
     ``None``."""
-    from scipy.sparse import csr_array
-    from scipy.sparse.csgraph import maximum_flow
-
     types = np.asarray(census.types, dtype=bool)
     T, S = types.shape
     m = len(requirements)
@@ -235,19 +280,9 @@ def _fill_holes(
     need = int(holes.sum())
     if need > int(idle_t.sum()):
         return None
-    it, is_ = np.nonzero(types & (idle_t > 0)[:, None])
-    # nodes: 0 source, 1..T types, T+1..T+S services, T+S+1 sink
-    src = np.concatenate([np.zeros(T, _I64), 1 + it, 1 + T + np.arange(S)])
-    dst = np.concatenate([1 + np.arange(T), 1 + T + is_, np.full(S, 1 + T + S)])
-    cap = np.concatenate([idle_t, np.full(len(it), need), holes]).astype(np.int32)
-    n_nodes = T + S + 2
-    graph = csr_array((cap, (src, dst)), shape=(n_nodes, n_nodes))
-    res = maximum_flow(graph, 0, n_nodes - 1)
-    if int(res.flow_value) < need:
+    value, f_idle = _type_flow(types, idle_t, holes)
+    if value < need:
         return None
-    flow = res.flow.tocsr()
-    f_idle = np.zeros((T, S), dtype=_I64)
-    f_idle[it, is_] = np.asarray(flow[1 + it, 1 + T + is_]).reshape(-1)
     kept = np.zeros(len(g_n), dtype=_I64)
     kept[keepers] = g_n[keepers]
     return f_idle, np.zeros((T, S), dtype=_I64), kept
