@@ -43,7 +43,7 @@ from coalform.algorithms.base import WarmStart
 from coalform.algorithms.service_flow.finish import Finish
 from coalform.algorithms.service_flow.messages import decode, encode
 from coalform.algorithms.service_flow.params import ServiceFlowParams
-from coalform.algorithms.service_flow.plan import Census, churn_plan
+from coalform.algorithms.service_flow.plan import Census, churn_plan, fits_all
 from coalform.allocation import UNASSIGNED
 from coalform.network.engine import Engine, Inbox
 from coalform.network.message import AgentKind, FieldKind, MessageType, message_type
@@ -96,8 +96,8 @@ def leave_message() -> MessageType:
 
 class WarmPhases(Finish):
     """The phases a warm start changes: its setup, the order robots are given up in, the
-    surplus without shortage, a shortage through the leader's plan, the incremental finish. The lossless driver runs them
-    (``drivers.WarmRun``)."""
+    surplus without shortage, a shortage through the leader's plan, the incremental finish.
+    The lossless driver runs them (``drivers.WarmRun``)."""
 
     def __init__(
         self,
@@ -118,6 +118,8 @@ class WarmPhases(Finish):
         )
         self.census_rob: dict[tuple[int, ...], int] = dict(warm.memory.get("census_rob", {}))
         self.planned = False  # the leader's plan ran in this run
+        # the utilities the leader has asked for (by task id), kept from run to run
+        self.leader_util: dict[int, float] = dict(warm.memory.get("leader_util", {}))
 
     def _give_up_order(self, u: int) -> NDArray[np.int64]:
         mem = self.rng.permutation(np.flatnonzero(self.s_member == u))
@@ -258,7 +260,9 @@ class WarmPhases(Finish):
             [np.asarray([self.census_rob[k] for k in keys], _I64), per[~away].astype(_I64)]
         )
         caps = decode({f"mask{w}": rows[:, 1 + w] for w in range(self.words)}, S, self.words)
-        req, util, was_live, types, tcount = self._census_view(records, caps, cnt)
+        req, _, was_live, types, tcount = self._census_view(records, caps, cnt)
+        util = np.full(self.m, -1.0)  # per task, any record that knows it (-1: none does)
+        np.maximum.at(util, records[0], np.nan_to_num(records[3], nan=-1.0))
         _, inv = np.unique(caps, axis=0, return_inverse=True)
         stand = np.asarray([pos[t] if t >= 0 else -1 for t in rows[:, -1].tolist()], _I64)
         cen = Census(types, inv.reshape(-1).astype(_I64), rows[:, 0].astype(_I64), stand, cnt)
@@ -294,10 +298,10 @@ class WarmPhases(Finish):
         lead = 0
         self.drop_phases += 1
         self.selections += 1
-        self._learn_utilities()
         census = self._send_census(lead)
         work = np.zeros(S)
         work[lead] = 1.0
+        ids = np.asarray(self.problem.task_ids, dtype=_I64)
         with eng.compute(_S, work=work):  # the leader alone: its own records and the census
             req, util, was_live, _, cen = self._leader_census(lead, census)
             cand = np.flatnonzero(req.any(axis=1))
@@ -307,10 +311,28 @@ class WarmPhases(Finish):
                 cen.types, cen.type, cen.holder, np.where(cen.task >= 0, row[cen.task], -1),
                 cen.count,
             )  # fmt: skip
+            for j in np.flatnonzero(util < 0).tolist():
+                util[j] = self.leader_util.get(int(ids[j]), -1.0)
+            unknown = cand[util[cand] < 0]
+            # utilities matter only when not every task fits: then the leader asks the
+            # tasks whose utility it does not know yet, once per task
+            ask = unknown if len(unknown) and not fits_all(on_cand, req[cand]) else unknown[:0]
+        if len(ask):
+            self.net.send(mt["shortage"], lead, ask)
+            b = self.net.exchange().get(mt["shortage"])
+            with eng.compute(_T):
+                answer = self.t_util[b.dst]
+            self.net.send(mt["bid"], b.dst, b.src, fields={"utility": answer})
+            b = self.net.exchange().get(mt["bid"])
+            with eng.compute(_S, work=work):
+                util[b.src] = b.fields["utility"]
+                learnt = np.asarray(b.fields["utility"]).tolist()
+                self.leader_util.update(zip(ids[b.src].tolist(), learnt, strict=True))
+        with eng.compute(_S, work=work):
             plan = churn_plan(
                 on_cand,
                 req[cand],
-                util[cand],
+                np.maximum(util[cand], 0.0),
                 time_limit=self.params.select_time,
                 node_limit=self.params.select_nodes,
             )
@@ -439,6 +461,7 @@ class WarmPhases(Finish):
         out = super()._memory()
         out["census_rec"] = dict(self.census_rec)
         out["census_rob"] = dict(self.census_rob)
+        out["leader_util"] = dict(self.leader_util)
         return out
 
     def _setup(self) -> None:
