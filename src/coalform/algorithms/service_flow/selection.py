@@ -194,12 +194,7 @@ class Selection(FlowPulses):
             order = np.argsort(self.s_rec_svc, kind="stable")
             order = order[self.s_rec_svc[order] != lead]
             rsvc = self.s_rec_svc[order]
-            held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
-            holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
-            masks = encode(self.s_caps[held], self.words)
-            key = np.stack([holder] + [masks[f"mask{w}"] for w in range(self.words)], axis=1)
-            groups, per = np.unique(key, axis=0, return_counts=True)
-            away = groups[:, 0] != lead
+            groups, per, away = self._robot_groups(lead)
         senders, rec_counts = np.unique(rsvc, return_counts=True)
         self.net.send(
             mt["census"],
@@ -228,6 +223,21 @@ class Selection(FlowPulses):
         c, r = inbox.get(mt["census"]), inbox.get(mt["census-robots"])
         return c, r, groups, per, away
 
+    def _robot_groups(
+        self, lead: int, stand: NDArray[np.int64] | None = None
+    ) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.bool_]]:
+        """Each service's robots (registered or spare) counted by group: rows (holder, mask
+        words..., and ``stand[robot]`` when given), their counts, and which rows are held away
+        from the leader ``lead``."""
+        held = np.flatnonzero((self.s_member >= 0) | (self.s_spare >= 0))
+        holder = np.where(self.s_member[held] >= 0, self.s_member[held], self.s_spare[held])
+        masks = encode(self.s_caps[held], self.words)
+        cols = [holder] + [masks[f"mask{w}"] for w in range(self.words)]
+        if stand is not None:
+            cols.append(stand[held])
+        groups, per = np.unique(np.stack(cols, axis=1), axis=0, return_counts=True)
+        return groups, per, groups[:, 0] != lead
+
     def _leader_view(
         self, lead: int, census: tuple[Any, ...]
     ) -> tuple[
@@ -239,30 +249,52 @@ class Selection(FlowPulses):
     ]:
         """The leader's view from its own records and the census: per task the requirements,
         the utility and whether it was live; the robot types and their counts."""
-        S, m = self.S, self.m
+        S = self.S
         c, r, groups, per, away = census
         mine = self.s_rec_svc == lead
         c_svc = c.src[c.item_message()] if len(c) else np.zeros(0, dtype=_I64)
-        tasks = np.concatenate([np.asarray(c.items["task"], _I64), self.s_rec_task[mine]])
-        svcs = np.concatenate([c_svc.astype(_I64), np.full(int(mine.sum()), lead, _I64)])
-        counts = np.concatenate([np.asarray(c.items["count"], _I64), self.s_rec_count[mine]])
-        utils = np.concatenate([np.asarray(c.items["utility"], float), self.s_rec_util[mine]])
-        live = np.concatenate([np.asarray(c.items["live"], bool), self.s_rec_live[mine]])
-        req = np.zeros((m, S), dtype=_I64)
-        req[tasks, svcs] = counts
-        util = np.zeros(m)
-        util[tasks] = utils
-        was_live = np.zeros(m, dtype=bool)
-        was_live[tasks] = True
-        was_live[tasks[~live]] = False
+        records = (
+            np.concatenate([np.asarray(c.items["task"], _I64), self.s_rec_task[mine]]),
+            np.concatenate([c_svc.astype(_I64), np.full(int(mine.sum()), lead, _I64)]),
+            np.concatenate([np.asarray(c.items["count"], _I64), self.s_rec_count[mine]]),
+            np.concatenate([np.asarray(c.items["utility"], float), self.s_rec_util[mine]]),
+            np.concatenate([np.asarray(c.items["live"], bool), self.s_rec_live[mine]]),
+        )
         own = groups[~away]
         words = range(self.words)
         heard = {f"mask{w}": np.asarray(r.items[f"mask{w}"], _I64) for w in words}
         kept = {f"mask{w}": own[:, 1 + w] for w in words}
         caps = np.concatenate([decode(heard, S, self.words), decode(kept, S, self.words)])
         cnt = np.concatenate([np.asarray(r.items["count"], _I64), per[~away].astype(_I64)])
+        return self._census_view(records, caps, cnt)
+
+    def _census_view(
+        self,
+        records: tuple[NDArray[Any], ...],
+        caps: NDArray[np.bool_],
+        counts: NDArray[np.int64],
+    ) -> tuple[
+        NDArray[np.int64],
+        NDArray[np.float64],
+        NDArray[np.bool_],
+        NDArray[np.bool_],
+        NDArray[np.int64],
+    ]:
+        """The leader's view from a census, whatever its source: ``records`` the demand
+        records ``(task, service, count, utility, live)`` as arrays, ``caps`` and ``counts``
+        the robots counted by service set. Returns per task the requirements, the utility and
+        whether it was live; the robot types and their counts."""
+        S, m = self.S, self.m
+        tasks, svcs, counts_, utils, live = records
+        req = np.zeros((m, S), dtype=_I64)
+        req[tasks, svcs] = counts_
+        util = np.zeros(m)
+        util[tasks] = utils
+        was_live = np.zeros(m, dtype=bool)
+        was_live[tasks] = True
+        was_live[tasks[~live]] = False
         types, inv = np.unique(caps, axis=0, return_inverse=True)
-        tcount = np.bincount(inv.reshape(-1), weights=cnt, minlength=len(types)).astype(_I64)
+        tcount = np.bincount(inv.reshape(-1), weights=counts, minlength=len(types)).astype(_I64)
         return req, util, was_live, types, tcount
 
     def _dropped_anew(self, tasks: NDArray[np.int64]) -> None:
