@@ -275,7 +275,6 @@ def test_zenoh_allocation_is_optimal_and_beside_the_simulator(
     import json
 
     p, path = problem_file
-    before = set(_workers())  # (another run on this machine may have its own)
     r = _cli(str(path), "--transport", "zenoh", "--processes", "3", "--json")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)

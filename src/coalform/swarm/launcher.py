@@ -110,11 +110,11 @@ def run_swarm(
     time and ``timeout`` are then virtual seconds.
 
     ``drop`` is service-flow's drop rule (``exact``, ``cheapest``, ``cover``; it overrides
-    ``params.drop``). ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and ``reliable_spec``
-    (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the reliable layer's
-    timers; the reliable layer runs when frames can be lost (``loss > 0``) or robots crash
-    (``kill``), as the simulator's fault-tolerant protocol runs only off the perfect
-    deployment.
+    ``params.drop``). ``params`` (:class:`~coalform.swarm.service_flow.SwarmParams`) and
+    ``reliable_spec`` (:class:`~coalform.swarm.runtime.ReliableSpec`) tune the agents' and the
+    reliable layer's timers; the reliable layer runs when frames can be lost (``loss > 0``)
+    or robots crash (``kill``), as the simulator's fault-tolerant protocol runs only off the
+    perfect deployment.
 
     Raises
     ------
