@@ -266,7 +266,9 @@ class WarmPhases(Finish):
         util = np.full(self.m, -1.0)  # per task, any record that knows it (-1: none does)
         np.maximum.at(util, records[0], np.nan_to_num(records[3], nan=-1.0))
         _, inv = np.unique(caps, axis=0, return_inverse=True)
-        stand = np.asarray([pos[t] if t >= 0 else -1 for t in rows[:, -1].tolist()], _I64)
+        # a robot standing at a task no longer in the mission (its retraction lost on a
+        # faulty network) stands nowhere: the task freed it
+        stand = np.asarray([pos.get(t, -1) for t in rows[:, -1].tolist()], _I64)
         cen = Census(types, inv.reshape(-1).astype(_I64), rows[:, 0].astype(_I64), stand, cnt)
         return req, util, was_live, tcount, cen
 

@@ -265,14 +265,15 @@ class WarmFaultTolerance(WarmPhases, FaultTolerance):
                 self.previous_live = {}
         return super()._recover(dead, moved)
 
-    def _leader_view(self, lead: int, census: tuple[Any, ...]) -> tuple[Any, ...]:
-        """The leader's view as the warm start builds it, without the census records of tasks
-        no longer in the mission (their retraction was lost with a service that went silent,
-        e.g. cut off by crashed relays)."""
+    def _leader_census(self, lead: int, census: tuple[Any, ...]) -> Any:
+        """The leader's census as the warm start builds it (for its plan and for the
+        selection), without the census records of tasks no longer in the mission (their
+        retraction was lost with a service that went silent, e.g. cut off by crashed
+        relays)."""
         present = set(np.asarray(self.problem.task_ids).tolist())
         for k in [k for k in self.census_rec if k[1] not in present]:
             del self.census_rec[k]
-        return super()._leader_view(lead, census)
+        return super()._leader_census(lead, census)
 
     def _registered(self) -> NDArray[np.int64]:
         """Per robot, the service holding its registration (registered or set aside)."""
