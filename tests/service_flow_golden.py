@@ -265,10 +265,41 @@ def compare(recorded: dict[str, Any]) -> list[str]:
     return [d for case in cases() for d in check_case(case, recorded)]
 
 
+def rerecord(keys: list[str], recorded: dict[str, Any]) -> dict[str, Any]:
+    """``recorded`` with the cases ``keys`` run again, as :func:`check_case` runs them (the
+    fault-tolerant protocol forced on the perfect network where the case asks for recovery;
+    a faulty case's crash window from its recorded ``lossless_rounds``): for a deliberate
+    change of those cases' outcomes, every other case untouched."""
+    by_key = {key(c): c for c in cases()}
+    unknown = sorted(set(keys) - set(by_key))
+    if unknown:
+        raise SystemExit(f"no such case: {', '.join(unknown)}")
+    out = dict(recorded)
+    for k in keys:
+        case = by_key[k]
+        if case["condition"] == "perfect" and asks_recovery(case):
+            with unreliable_deployment():
+                got = run(case)
+        else:
+            got = run(case, lossless_rounds(case, recorded))
+        if "lossless_rounds" in recorded[k]:
+            got["lossless_rounds"] = recorded[k]["lossless_rounds"]
+        out[k] = got
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--record", action="store_true")
+    ap.add_argument(
+        "--rerecord", nargs="+", metavar="KEY", help="run these cases again and record them"
+    )
     args = ap.parse_args()
+    if args.rerecord:
+        data = rerecord(args.rerecord, json.loads(GOLDEN.read_text()))
+        GOLDEN.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
+        print(f"recorded {len(args.rerecord)} cases again into {GOLDEN}")
+        return
     if args.record:
         data = record()
         GOLDEN.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")

@@ -2,9 +2,11 @@
 (``tests/service_flow_golden.py``: allocation, communication bytes and rounds, hashed).
 
 The suite checks the small cases (random problems that cannot all be staffed, and generated
-missions of 40 robots) under every recorded condition, except the one recorded as a run to the
-round cap (``random5|ring|cheapest|faults|s5``: about 100,000 rounds, a minute of CPU, no
-assignment); ``python tests/service_flow_golden.py`` checks all of them."""
+missions of 40 robots) under every recorded condition, except any recorded as a run to the
+round cap; ``python tests/service_flow_golden.py`` checks all of them. Two cases were recorded
+again by design (``--rerecord``): a re-admission under faults counted a record that was still
+live twice in its service's demand, so ``random5|ring|cheapest|faults|s5`` ran to the round cap
+and ``gen150-10-5-5-1|complete|timeout|faults|s1`` staffed less than it could."""
 
 from __future__ import annotations
 
@@ -35,6 +37,14 @@ def test_every_case_is_recorded():
 
 @pytest.mark.parametrize("case", SMALL, ids=golden.key)
 def test_outcome_is_the_recorded_one(case):
+    assert golden.check_case(case, RECORDED) == []
+
+
+def test_a_readmission_under_faults_ends():
+    """The re-admission's reinstated records are counted once: the case that once ran to the
+    round cap (a task dropped, re-admitted, short again, forever) ends with an assignment."""
+    case = next(c for c in SMALL if golden.key(c) == "random5|ring|cheapest|faults|s5")
+    assert RECORDED[golden.key(case)]["status"] == "ok"
     assert golden.check_case(case, RECORDED) == []
 
 

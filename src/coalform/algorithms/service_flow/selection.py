@@ -373,9 +373,12 @@ class Selection(FlowPulses):
         self.net.send(mt["reinstate"], chosen, others)
         b = self.net.exchange().get(mt["reinstate"])
         with eng.compute(_S):
+            # a record still live (its withdraw never came, or a re-hosted service rebuilt it
+            # live) already counts in the demand; a service without the record has none
             recs = self.s_rec_index[b.dst, b.src]
+            recs = recs[(recs >= 0) & ~self.s_rec_live[np.maximum(recs, 0)]]
             self.s_rec_live[recs] = True
-            np.add.at(self.s_demand, b.dst, self.s_rec_count[recs])
+            np.add.at(self.s_demand, self.s_rec_svc[recs], self.s_rec_count[recs])
         return chosen, self._recall()
 
     def _recall(self) -> Inbox:
