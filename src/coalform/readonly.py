@@ -2,8 +2,8 @@
 a database that had none, committed rows of a killed writer's ``-wal`` still read, read-only
 storage readable.
 
-The results database (:mod:`coalform.experiments.store`) and the missions table of dynamic
-missions (:mod:`coalform.dynamics.sweep`) are both read through :func:`open_readonly`.
+The results database (:mod:`coalform.experiments.store`, its trials and its dynamic missions)
+is read through :func:`open_readonly`.
 """
 
 from __future__ import annotations

@@ -227,40 +227,8 @@ def _print(summary: dict[str, Any]) -> None:
     out.print(table, markup=False)
 
 
-def mission_sweep_command(
-    grid: Annotated[
-        str, typer.Argument(metavar="GRID", help="Mission grid TOML, or the profile 'dynamic'.")
-    ],
-    db: Annotated[str, typer.Option("--db", metavar="FILE", help="Results database.")] = (
-        "missions.db"
-    ),
-    workers: Annotated[int, typer.Option(metavar="N", min=1, help="Worker processes.")] = 1,
-    export: Annotated[
-        str | None, typer.Option(metavar="FILE", help="Then export the table (CSV or .parquet).")
-    ] = None,
-) -> None:
-    """Run a grid of dynamic missions into the database's ``missions`` table (resumable)."""
-    from rich.progress import Progress
-
-    from coalform.dynamics.sweep import export_missions, load_mission_grid, run_mission_grid
-
-    try:
-        g = load_mission_grid(grid)
-        with Progress(console=err, transient=True, disable=not err.is_terminal) as bar:
-            job = bar.add_task(g.name, total=None)
-            ran = run_mission_grid(
-                g, db, workers=workers, progress=lambda d, t: bar.update(job, completed=d, total=t)
-            )
-        err.print(f"{db}: {plural(ran, 'mission')} run", markup=False)
-        if export is not None:
-            rows = export_missions(db, export)
-            err.print(f"wrote {export}: {plural(rows, 'row')}", markup=False)
-    except CoalformError as exc:
-        fail(str(exc))
-
-
 def register(app: typer.Typer) -> None:
-    """Add ``generate-timeline``, ``mission`` and ``mission-sweep`` to the ``coalform`` app."""
+    """Add ``generate-timeline`` and ``mission`` to the ``coalform`` app (grids of missions
+    run through ``coalform experiment run``)."""
     app.command("generate-timeline")(generate_timeline_command)
     app.command("mission")(mission_command)
-    app.command("mission-sweep")(mission_sweep_command)

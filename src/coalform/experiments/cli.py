@@ -72,7 +72,10 @@ def _db_path(text: str) -> Path:
     return Path(text)
 
 
-_GRID_HELP = "A profile (paper, viability, quick, reproduction, robustness) or a GRID.toml file."
+_GRID_HELP = (
+    "A profile (paper, viability, quick, reproduction, robustness; dynamic: missions) "
+    "or a GRID.toml file."
+)
 
 
 @experiment_app.command("run")
@@ -104,7 +107,8 @@ def run(
     ] = True,
     max_trials: Annotated[str, _max_trials_option()] = str(_DEFAULT_MAX_TRIALS),
 ) -> None:
-    """Run every trial of a grid not yet in the database (rerun to resume)."""
+    """Run every trial of a grid not yet in the database (rerun to resume). A grid with
+    mission keys (strategy, arrival_rate, lifetime, horizon, ...) plays dynamic missions."""
     from coalform.errors import CoalformError
     from coalform.experiments.runner import run_experiment
 
@@ -122,9 +126,10 @@ def run(
     except KeyboardInterrupt:
         _fail("interrupted: rerun the same command to resume", code=EXIT_INTERRUPTED)
     statuses = ", ".join(f"{k} {v}" for k, v in sorted(summary.by_status.items())) or "none"
+    noun = "trial" if g.mission is None else "mission"
     where = summary.scheduler or plural(summary.workers or 0, "local worker")
     _err.print(
-        f"{summary.grid}: {plural(summary.completed, 'trial')} run ({statuses}), "
+        f"{summary.grid}: {plural(summary.completed, noun)} run ({statuses}), "
         f"{summary.skipped} already done, {summary.remaining} remaining, in "
         f"{summary.wall_s:.1f} s on {where} -> {summary.db}",
         markup=False,
@@ -132,7 +137,7 @@ def run(
     )
     if summary.failed:
         _fail(
-            f"{plural(summary.failed, 'trial')} lost to worker failures (not recorded): "
+            f"{plural(summary.failed, noun)} lost to worker failures (not recorded): "
             "rerun to retry",
             code=1,
         )
@@ -212,9 +217,17 @@ def export(
             "--output", "-o", metavar="FILE", help="The table to write: FILE.csv or FILE.parquet."
         ),
     ],
+    table: Annotated[
+        str,
+        typer.Option(
+            "--table",
+            metavar="trials|missions",
+            help="What to export (default: the trials; the missions when there is no trial).",
+        ),
+    ] = "auto",
 ) -> None:
-    """Export every trial row to CSV or Parquet: the trial's cell, status and measurements
-    first, then its settings and provenance. The database is only read."""
+    """Export every trial row (or every dynamic mission's) to CSV or Parquet: the cell, status
+    and measurements first, then settings and provenance. The database is only read."""
     import sqlite3
 
     from coalform.errors import CoalformError
@@ -226,15 +239,24 @@ def export(
     output = Path(output_text)
     if output.suffix.lower() not in (".csv", ".parquet", ".pq"):
         _fail(f"{output}: the output must end in .csv or .parquet")
+    if table not in ("auto", "trials", "missions"):
+        _fail(f"--table: expected trials or missions, got {table!r}")
     try:
         with ResultStore.open_readonly(db) as store:
-            store.export(output)
-            n = store.count()
+            trials, missions = store.count(), store.count_missions()
+            chosen = (
+                table if table != "auto" else "missions" if missions and not trials else "trials"
+            )
+            store.export(output, table=chosen)
     except CoalformError as exc:
         _fail(str(exc))
     except sqlite3.Error as exc:
         _fail(f"{db}: not a readable results database: {exc}")
-    _err.print(f"wrote {plural(n, 'row')} to {output}", markup=False, soft_wrap=True)
+    n, noun = (missions, "mission") if chosen == "missions" else (trials, "trial")
+    other = ""
+    if table == "auto" and chosen == "trials" and missions:
+        other = f" (the database also holds {plural(missions, 'mission')}: --table missions)"
+    _err.print(f"wrote {plural(n, noun)} to {output}{other}", markup=False, soft_wrap=True)
 
 
 @experiment_app.command("show")
@@ -249,13 +271,14 @@ def show(
     from rich.table import Table
 
     g = _grid(grid, max_trials)
-    trials = g.trials()
+    trials = g.planned()
     by_algo = Counter(t.algorithm for t in trials)
     _out.print(
         f"[bold]{escape(g.name)}[/] ({escape(str(g.source))}): {plural(len(trials), 'trial')}, "
         f"{plural(len(g.combinations()), 'combination')} x {plural(g.instances, 'instance')}, "
         f"time limit {g.time_limit_s:g} s, memory limit "
-        f"{g.memory_limit_bytes if g.memory_limit_bytes is not None else 'none'}",
+        f"{g.memory_limit_bytes if g.memory_limit_bytes is not None else 'none'}"
+        + ("" if g.mission is None else "; dynamic missions"),
         markup=True,
     )
     table = Table()

@@ -29,6 +29,14 @@ run seed :attr:`Trial.lossless_seed`), not from a lossless run with the crash tr
 one window per algorithm, instance and topology, so every loss level of an algorithm faces the
 same crash rounds, and the harness runs that reference once, not once per crash trial.
 Mobility applies to geometric topologies only; other topologies run without it.
+
+A grid with *mission axes* (:class:`MissionAxes`: the strategies and the timeline parameters)
+plays dynamic missions instead (:class:`MissionTrial`, :meth:`Grid.missions`): each instance's
+problem is the start of a mission whose timeline is generated from the axes, replayed by every
+algorithm and strategy. Its timeline seed is ``derive_seed(problem seed, "timeline",
+arrival_rate, lifetime, fail_rate, rejoin_after, horizon)``; its run seed is the problem seed
+(every algorithm and strategy plays the same missions: a paired comparison). A grid plays
+missions or runs static trials, never both; one database may hold both kinds (two grids).
 """
 
 from __future__ import annotations
@@ -65,9 +73,13 @@ __all__ = [
     "MAX_ROBOTS",
     "MAX_TRIALS",
     "PROFILES",
+    "STRATEGIES",
     "TRIAL_FIELDS",
     "AlgorithmSpec",
+    "AnyTrial",
     "Grid",
+    "MissionAxes",
+    "MissionTrial",
     "Rule",
     "Trial",
     "parse_duration",
@@ -82,7 +94,14 @@ MAX_ROBOTS = 10**9
 MAX_INT = 2**63 - 1
 """The largest base seed or instance count (SQLite's integers)."""
 
-PROFILES: tuple[str, ...] = ("paper", "viability", "quick", "reproduction", "robustness")
+PROFILES: tuple[str, ...] = (
+    "paper",
+    "viability",
+    "quick",
+    "reproduction",
+    "robustness",
+    "dynamic",
+)
 """The built-in profiles (``src/coalform/experiments/profiles/NAME.toml``)."""
 
 TRIAL_FIELDS: tuple[str, ...] = (
@@ -334,6 +353,148 @@ class Trial:
         return int(Fraction(self.robots) * Fraction(str(self.percent_tasks)) // 100)
 
 
+STRATEGIES: tuple[str, ...] = ("warm", "restart")
+"""The re-formation strategies of a mission (:func:`coalform.dynamics.run_mission`)."""
+
+
+@dataclass(frozen=True)
+class MissionAxes:
+    """The dimensions of a mission grid beyond a trial grid's: strategies and the timeline
+    generator's parameters (:func:`coalform.dynamics.generate_timeline`)."""
+
+    strategies: tuple[str, ...]
+    arrival_rates: tuple[float, ...]
+    """Tasks arriving per second."""
+    lifetimes: tuple[float, ...]
+    """Mean seconds a task stays."""
+    fail_rates: tuple[float, ...] = (0.0,)
+    """Failures per robot per second."""
+    rejoin_after: float = 20.0
+    """Seconds until a failed robot rejoins."""
+    horizon: float = 100.0
+    """Mission seconds."""
+
+
+@dataclass(frozen=True)
+class MissionTrial:
+    """One dynamic mission of a grid: an algorithm and a strategy playing one instance's
+    generated timeline, under limits.
+
+    ``key`` names every dimension (JSON text, sorted keys; the network conditions and the
+    parameters only where they differ from the defaults), so a rerun skips what is done;
+    ``spec_hash`` fingerprints every setting that could change the outcome.
+    """
+
+    grid: str
+    algorithm: str
+    """The label (the ``algorithm`` column of the missions)."""
+    registry_name: str
+    params: tuple[tuple[str, Any], ...]
+    strategy: str
+    robots: int
+    percent_tasks: float
+    service_types: int
+    services_per_robot: int
+    instance: int
+    arrival_rate: float
+    lifetime: float
+    fail_rate: float
+    rejoin_after: float
+    horizon: float
+    base_seed: int
+    time_limit_s: float
+    memory_limit_bytes: int | None
+    plugins: tuple[str, ...] = field(default=(), compare=False)
+    topology: str = "complete"
+    channel: str = "none"
+    failures: str = "none"
+    mobility: str = "none"
+    radio: str = DEFAULT_RADIO
+
+    needs_reference = False
+    """A mission's crash windows come from its own re-formations: no lossless reference."""
+
+    def reference(self) -> None:
+        """None: a mission needs no lossless reference trial."""
+        return None
+
+    def network(self) -> dict[str, str]:
+        """The conditions that differ from the perfect network's defaults (``complete``
+        topology included)."""
+        out = {} if self.topology == "complete" else {"topology": self.topology}
+        for name in _NETWORK_DEFAULTS:
+            value = getattr(self, name)
+            if value != _NETWORK_DEFAULTS[name]:
+                out[name] = value
+        return out
+
+    @property
+    def key(self) -> str:
+        """The unique, stable mission key."""
+        doc: dict[str, Any] = {
+            "algorithm": self.algorithm,
+            "strategy": self.strategy,
+            "robots": self.robots,
+            "percent_tasks": self.percent_tasks,
+            "service_types": self.service_types,
+            "services_per_robot": self.services_per_robot,
+            "instance": self.instance,
+            "arrival_rate": self.arrival_rate,
+            "lifetime": self.lifetime,
+            "fail_rate": self.fail_rate,
+            "rejoin_after": self.rejoin_after,
+            "horizon": self.horizon,
+            "channel": self.channel,
+        }
+        doc.update({k: v for k, v in self.network().items() if k != "channel"})
+        if self.params:
+            doc["params"] = dict(self.params)
+        return json.dumps(doc, sort_keys=True)
+
+    @property
+    def problem_seed(self) -> int:
+        """The instance's seed (as a static trial's :attr:`Trial.seed`); also the run seed."""
+        return derive_seed(
+            self.base_seed,
+            self.robots,
+            self.percent_tasks,
+            self.service_types,
+            self.services_per_robot,
+            self.instance,
+        )
+
+    @property
+    def timeline_seed(self) -> int:
+        """The seed of the mission's timeline (shared by every algorithm and strategy)."""
+        return derive_seed(
+            self.problem_seed,
+            "timeline",
+            self.arrival_rate,
+            self.lifetime,
+            self.fail_rate,
+            self.rejoin_after,
+            self.horizon,
+        )
+
+    @property
+    def spec_hash(self) -> str:
+        """SHA-256 (16 hex digits) of every outcome-relevant setting."""
+        doc = {
+            "key": self.key,
+            "registry_name": self.registry_name,
+            "seed": self.problem_seed,
+            "timeline_seed": self.timeline_seed,
+            "time_limit_s": self.time_limit_s,
+            "memory_limit_bytes": self.memory_limit_bytes,
+        }
+        text = json.dumps(doc, sort_keys=True).encode()
+        return hashlib.sha256(text).hexdigest()[:16]
+
+
+AnyTrial = Trial | MissionTrial
+"""A static trial or a dynamic mission: what the runner schedules and the store plans."""
+
+
 @dataclass(frozen=True)
 class Grid:
     """A validated experiment grid. :meth:`trials` expands it."""
@@ -366,6 +527,69 @@ class Grid:
     """The ``transport`` key (its variants are already among :attr:`algorithms`)."""
     network_base_seed: int | None = None
     """The base of the network seeds (None: :attr:`base_seed`)."""
+    mission: MissionAxes | None = None
+    """The mission axes of a grid of dynamic missions (None: a grid of static trials)."""
+
+    def planned(self) -> list[Trial] | list[MissionTrial]:
+        """What the grid runs: :meth:`missions` for a mission grid, else :meth:`trials`."""
+        return self.missions() if self.mission is not None else self.trials()
+
+    def missions(self) -> list[MissionTrial]:
+        """Every mission of a mission grid (empty for a grid of static trials), applicability
+        rules applied, in a stable order: by combination, instance, timeline parameters,
+        network, algorithm and strategy. (The order never changes a result.)
+
+        Examples
+        --------
+        >>> from coalform.experiments.grid_toml import load_grid
+        >>> ms = load_grid("dynamic").missions()
+        >>> len(ms) == len({m.key for m in ms}), {m.strategy for m in ms}
+        (True, {'restart', 'warm'})
+        """
+        axes = self.mission
+        if axes is None:
+            return []
+        out: list[MissionTrial] = []
+        for combo in self.combinations():
+            for i in range(self.instances):
+                values = self._values(combo, i)
+                runs = [spec for spec in self.algorithms if self.exclusion(spec, values) is None]
+                for lam, life, fail in itertools.product(
+                    axes.arrival_rates, axes.lifetimes, axes.fail_rates
+                ):
+                    for topo, net in ((t, c) for t in self.topologies for c in self.networks(t)):
+                        for spec in runs:
+                            for strategy in axes.strategies:
+                                out.append(
+                                    MissionTrial(
+                                        grid=self.name,
+                                        algorithm=spec.label,
+                                        registry_name=spec.name,
+                                        params=spec.params,
+                                        strategy=strategy,
+                                        robots=combo["robots"],
+                                        percent_tasks=float(combo["percent_tasks"]),
+                                        service_types=combo["service_types"],
+                                        services_per_robot=combo["services_per_robot"],
+                                        instance=i,
+                                        arrival_rate=lam,
+                                        lifetime=life,
+                                        fail_rate=fail,
+                                        rejoin_after=axes.rejoin_after,
+                                        horizon=axes.horizon,
+                                        base_seed=self.base_seed,
+                                        time_limit_s=spec.time_limit_s or self.time_limit_s,
+                                        memory_limit_bytes=(
+                                            spec.memory_limit_bytes
+                                            if spec.memory_limit_bytes is not None
+                                            else self.memory_limit_bytes
+                                        ),
+                                        plugins=self.plugins,
+                                        topology=topo,
+                                        **net,
+                                    )
+                                )
+        return out
 
     def networks(self, topology: str) -> list[dict[str, str]]:
         """Every combination of network conditions run on ``topology`` (mobility only on a
@@ -404,6 +628,10 @@ class Grid:
         (True, False)
         """
         nets = sum(len(self.networks(t)) for t in self.topologies)
+        if self.mission is not None:  # each network condition plays every timeline, strategy
+            m = self.mission
+            nets *= len(m.strategies) * len(m.arrival_rates) * len(m.lifetimes)
+            nets *= len(m.fail_rates)
         combos = len(self.robots) * len(self.percent_tasks) * len(self.compositions)
         bound = combos * self.instances * len(self.algorithms) * nets
         if not self.rules:
@@ -462,6 +690,8 @@ class Grid:
         >>> len(ts) == len({t.key for t in ts})
         True
         """
+        if self.mission is not None:
+            return []  # a mission grid plays missions: :meth:`missions`
         out: list[Trial] = []
         net_base = self.base_seed if self.network_base_seed is None else self.network_base_seed
         for combo in self.combinations():

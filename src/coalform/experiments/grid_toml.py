@@ -76,9 +76,11 @@ from coalform.experiments.grid import (
     MAX_ROBOTS,
     MAX_TRIALS,
     PROFILES,
+    STRATEGIES,
     TRIAL_FIELDS,
     AlgorithmSpec,
     Grid,
+    MissionAxes,
     Rule,
     parse_duration,
     profile_path,
@@ -114,6 +116,11 @@ _TOP_KEYS = {
     "algorithms",
     "rules",
 }
+_MISSION_KEYS = ("strategy", "arrival_rate", "lifetime", "fail_rate", "rejoin_after", "horizon")
+"""The keys that make a grid a grid of dynamic missions."""
+_NOT_FOR_MISSIONS = ("optimum_time_limit", "network_base_seed")
+"""Trial-grid keys a mission grid has no use for (refused rather than ignored)."""
+_TOP_KEYS |= set(_MISSION_KEYS)
 _ALGO_KEYS = {"name", "label", "params", "time_limit", "memory_limit", "optional"}
 _RULE_KEYS = {"algorithms", "when", "require", "reason"}
 _BOUND_KEYS = {"min", "max", "gt", "lt"}
@@ -424,6 +431,7 @@ def _parse(
             continue
         plugins.append(plugin)
 
+    mission = _parse_mission(doc, bad)
     algorithms, skipped = _parse_algorithms(doc.get("algorithms"), bad, duration, memory)
     transports = _parse_transports(doc.get("transport", "raw"), bad)
     algorithms = _transport_variants(algorithms, transports, bad)
@@ -456,6 +464,7 @@ def _parse(
         skipped_algorithms=tuple(skipped),
         transports=transports,
         network_base_seed=network_base_seed,
+        mission=mission,
     )
     if max_trials is not None:  # before anything walks the trials
         count, exact = grid.count_trials(max_trials)
@@ -467,6 +476,71 @@ def _parse(
     if issues:
         raise _capped(issues, source)
     return grid
+
+
+def _parse_mission(doc: dict[str, Any], bad: Any) -> MissionAxes | None:
+    """The mission axes when the grid has a mission key (None: a grid of static trials).
+
+    ``strategy``, ``arrival_rate`` and ``lifetime`` (a value or a list) and ``horizon`` are
+    required then; ``fail_rate`` (a value or a list) defaults to 0, ``rejoin_after`` to 20 s.
+    """
+    if not any(k in doc for k in _MISSION_KEYS):
+        return None
+    for key in _NOT_FOR_MISSIONS:
+        if key in doc:
+            bad(key, "not used by a grid of dynamic missions (it has mission keys: "
+                     f"{', '.join(k for k in _MISSION_KEYS if k in doc)}); remove it")  # fmt: skip
+    for key in ("strategy", "arrival_rate", "lifetime", "horizon"):
+        if key not in doc:
+            bad(key, "required in a grid of dynamic missions (it has mission keys: "
+                     f"{', '.join(k for k in _MISSION_KEYS if k in doc)})")  # fmt: skip
+
+    def axis(key: str, default: Any, *, positive: bool) -> tuple[float, ...]:
+        raw = doc.get(key, default)
+        values = raw if isinstance(raw, list) else [raw]
+        if not values:
+            bad(key, "must be a number or a non-empty list of numbers")
+        out: list[float] = []
+        for i, x in enumerate(values):
+            where = f"{key}[{i}]" if isinstance(raw, list) else key
+            if isinstance(x, bool) or not isinstance(x, int | float):
+                bad(where, f"must be a number, got {_show(x)}")
+            elif not math.isfinite(x) or (x <= 0 if positive else x < 0):
+                bad(where, f"must be a finite number {'>' if positive else '>='} 0, got {_show(x)}")
+            elif float(x) in out:
+                bad(where, f"duplicate value {_show(x)}")
+            else:
+                out.append(float(x))
+        return tuple(out)
+
+    def scalar(key: str, default: float) -> float:
+        x = doc.get(key, default)
+        if isinstance(x, bool) or not isinstance(x, int | float) or not 0 < x < math.inf:
+            bad(key, f"must be a finite number of seconds > 0, got {_show(x)}")
+            return default
+        return float(x)
+
+    raw = doc.get("strategy", "restart")
+    names = raw if isinstance(raw, list) else [raw]
+    strategies: list[str] = []
+    if not names:
+        bad("strategy", f"must be one of {', '.join(STRATEGIES)} or a non-empty list of them")
+    for i, v in enumerate(names):
+        where = f"strategy[{i}]" if isinstance(raw, list) else "strategy"
+        if v not in STRATEGIES:
+            bad(where, f"must be one of {', '.join(STRATEGIES)}, got {_show(v)}")
+        elif v in strategies:
+            bad(where, f"duplicate strategy {v!r}")
+        else:
+            strategies.append(v)
+    return MissionAxes(
+        strategies=tuple(strategies),
+        arrival_rates=axis("arrival_rate", 0.0, positive=False),
+        lifetimes=axis("lifetime", 1.0, positive=True),
+        fail_rates=axis("fail_rate", 0.0, positive=False),
+        rejoin_after=scalar("rejoin_after", 20.0),
+        horizon=scalar("horizon", 100.0),
+    )
 
 
 def _capped(issues: list[Issue], source: str) -> InvalidGridError:

@@ -36,8 +36,8 @@ from typing import TYPE_CHECKING, Any
 
 from coalform.algorithms.registry import load_plugins
 from coalform.errors import CoalformError
-from coalform.experiments.grid import Grid, Trial
-from coalform.experiments.store import ResultStore, StoreError
+from coalform.experiments.grid import AnyTrial, Grid, MissionTrial, Trial
+from coalform.experiments.store import ResultStore, StoreError, trial_label
 
 if TYPE_CHECKING:
     from coalform.pipeline import Reference
@@ -324,12 +324,18 @@ def run_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any
     return row
 
 
-def _pooled_trial(trial: Trial, reference: Reference | None = None) -> dict[str, Any]:
-    """:func:`run_trial` on a harness worker: its limited calls reuse one child process
+def _pooled_trial(trial: AnyTrial, reference: Reference | None = None) -> dict[str, Any]:
+    """:func:`run_trial` (a mission: :func:`~coalform.experiments.missions.run_mission_trial`)
+    on a harness worker: its limited calls reuse one child process
     (:func:`coalform.limits.reuse_children`) instead of forking one per trial."""
     from coalform.limits import reuse_children
 
     reuse_children()
+    if isinstance(trial, MissionTrial):
+        from coalform.experiments.missions import run_mission_trial
+
+        _allow_children()
+        return run_mission_trial(trial)
     return run_trial(trial, reference)
 
 
@@ -361,12 +367,12 @@ def _worker_init() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the coordinator handles Ctrl-C
 
 
-_Finished = tuple[Trial, dict[str, Any] | None, str | None]
+_Finished = tuple[AnyTrial, dict[str, Any] | None, str | None]
 """A finished trial: its row, or None and the infrastructure failure."""
 
 
 def _local(
-    trials: list[Trial], workers: int, retries: int, known: dict[str, Reference]
+    trials: list[AnyTrial], workers: int, retries: int, known: dict[str, Reference]
 ) -> Generator[_Finished, None, None]:
     """Run trials on a local process pool, at most ``2 * workers`` in flight.
 
@@ -386,7 +392,7 @@ def _local(
     return _drive(new_pool(), new_pool, trials, workers, retries, known)
 
 
-def _reference_keys(trials: list[Trial]) -> dict[str, str]:
+def _reference_keys(trials: Sequence[AnyTrial]) -> dict[str, str]:
     """Each trial's lossless reference trial's key, for the trials that need one."""
     out: dict[str, str] = {}
     for t in trials:
@@ -399,7 +405,7 @@ def _reference_keys(trials: list[Trial]) -> dict[str, str]:
 def _drive(
     pool: cf.ProcessPoolExecutor,
     new_pool: Callable[[], cf.ProcessPoolExecutor],
-    trials: list[Trial],
+    trials: list[AnyTrial],
     workers: int,
     retries: int,
     known: dict[str, Reference],
@@ -410,7 +416,7 @@ def _drive(
     refs = _reference_keys(trials)
     unfinished = {t.key for t in trials}
     queue = [(t, 0) for t in trials]
-    pending: dict[cf.Future[dict[str, Any]], tuple[Trial, int]] = {}
+    pending: dict[cf.Future[dict[str, Any]], tuple[AnyTrial, int]] = {}
 
     def next_ready() -> int | None:
         for i, (t, _) in enumerate(queue):
@@ -482,7 +488,7 @@ def _connect(address: str, timeout: float = 10.0) -> Any:
 
 
 def _dask(
-    client: Any, trials: list[Trial], retries: int, known: dict[str, Reference]
+    client: Any, trials: list[AnyTrial], retries: int, known: dict[str, Reference]
 ) -> Generator[_Finished, None, None]:
     """Submit every trial through ``client``; yield results as they complete; close it.
 
@@ -539,7 +545,7 @@ class _Lock:
         self.fh.close()
 
 
-def check_database(db_path: Path, grid: Grid, trials: Sequence[Trial]) -> None:
+def check_database(db_path: Path, grid: Grid, trials: Sequence[AnyTrial]) -> None:
     """Refuse, with :class:`StoreError`, a results database ``grid`` cannot run on, before
     anything is written: no lock file beside it, no switch to WAL, no table created.
 
@@ -611,7 +617,7 @@ def run_experiment(
     """
     db_path = Path(db_path)
     t0 = time.perf_counter()
-    trials = grid.trials()
+    trials: list[AnyTrial] = list(grid.planned())
     if workers is None:
         workers = default_workers()
     if workers < 1:
@@ -665,7 +671,8 @@ def run_experiment(
                         display.failed(trial)
                     continue
                 row.update(version=version, commit=commit, run_id=run_id)
-                if store.record(row):
+                mission = isinstance(trial, MissionTrial)
+                if store.record_mission(row) if mission else store.record(row):
                     statuses[row["status"]] += 1
                     if display is not None:
                         display.advance(row)
@@ -697,7 +704,7 @@ def run_experiment(
 
 
 def _recorded_references(
-    store: ResultStore, todo: list[Trial], done: set[str]
+    store: ResultStore, todo: list[AnyTrial], done: set[str]
 ) -> dict[str, Reference]:
     """What the recorded lossless reference trials of ``todo``'s crash trials tell them."""
     wanted = {ref for ref in _reference_keys(todo).values() if ref in done}
@@ -723,7 +730,9 @@ def _isna(value: Any) -> bool:
 class _Progress:
     """A rich live display: a bar with ETA and a table of counts by algorithm and status."""
 
-    def __init__(self, grid: Grid, trials: list[Trial], done: set[str], store: ResultStore) -> None:
+    def __init__(
+        self, grid: Grid, trials: list[AnyTrial], done: set[str], store: ResultStore
+    ) -> None:
         from rich.console import Console
         from rich.progress import (
             BarColumn,
@@ -746,11 +755,12 @@ class _Progress:
             console=self.console,
         )
         self.task = self.progress.add_task(grid.name, total=len(trials) - len(done))
-        self.planned: Counter[str] = Counter(t.algorithm for t in trials)
+        self.planned: Counter[str] = Counter(trial_label(t) for t in trials)
         self.counts: dict[str, Counter[str]] = {a: Counter() for a in self.planned}
-        frame = store.frame()
-        for algo, status in zip(frame["algorithm"], frame["status"], strict=True):
-            self.counts.setdefault(algo, Counter())[status] += 1
+        ours = {t.key for t in trials}  # this grid's recorded trials (or missions) only
+        frame = store.missions() if grid.mission is not None else store.frame()
+        for _, row in frame[frame["key"].isin(ours)].iterrows():
+            self.counts.setdefault(_row_label(row), Counter())[row["status"]] += 1
         self.lost: Counter[str] = Counter()
         self.live: Any = None
 
@@ -782,13 +792,13 @@ class _Progress:
         self.live.start()
 
     def advance(self, row: dict[str, Any]) -> None:
-        self.counts.setdefault(row["algorithm"], Counter())[row["status"]] += 1
+        self.counts.setdefault(_row_label(row), Counter())[row["status"]] += 1
         self.progress.advance(self.task)
         if self.live is not None:
             self.live.update(self._render())
 
-    def failed(self, trial: Trial) -> None:
-        self.lost[trial.algorithm] += 1
+    def failed(self, trial: AnyTrial) -> None:
+        self.lost[trial_label(trial)] += 1
         self.progress.advance(self.task)
         if self.live is not None:
             self.live.update(self._render())
@@ -799,3 +809,10 @@ class _Progress:
             self.live.stop()
             if not self.console.is_terminal:  # rich leaves the last frame without a newline
                 self.console.line()
+
+
+def _row_label(row: Any) -> str:
+    """A recorded row's name in the progress display (as :func:`trial_label`)."""
+    strategy = row.get("strategy") if hasattr(row, "get") else None
+    algorithm = str(row["algorithm"])
+    return algorithm if strategy is None or strategy != strategy else f"{algorithm} ({strategy})"

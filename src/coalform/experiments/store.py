@@ -1,18 +1,22 @@
 """The results database: one embedded SQLite file (WAL), one row per finished trial.
 
 Tables: ``trials`` (one row per finished trial, primary key the trial key, so a trial is never
-stored twice), ``plan`` (every trial the grids run on this file asked for, with a hash of its
-settings), ``runs`` (one row per invocation: grid TOML, version, git commit, machine, times) and
-``meta``. Only the coordinating process writes; every write is one transaction, committed
-before the next trial is recorded, so killing the runner at any moment (SIGKILL included)
-loses at most the trials still in flight.
+stored twice), ``missions`` (one row per finished dynamic mission, :data:`MISSION_COLUMNS`,
+primary key the mission key), ``plan`` (every trial the grids run on this file asked for, with
+a hash of its settings), ``runs`` (one row per invocation: grid TOML, version, git commit,
+machine, times) and ``meta``. Only the coordinating process writes; every write is one
+transaction, committed before the next trial is recorded, so killing the runner at any moment
+(SIGKILL included) loses at most the trials still in flight.
 
 **Grid compatibility rule.** A database remembers the plan of every grid run on it. A new grid
 is accepted when it contains *every* planned trial with identical settings (same key: algorithm
 label, robots, percent tasks, composition, topology, instance; and same registry name,
 parameters, seeds, limits); it may add trials (more algorithms, sizes, instances, ...). A grid
 that drops or changes a planned trial is refused with :class:`GridMismatchError`: use a new
-database for it.
+database for it. Static trials and dynamic missions are planned apart (the plan's ``kind``):
+a grid of missions is checked against the planned missions only, a grid of static trials
+against the planned static trials only, so one database holds a static study and a mission
+study side by side, each resumable and extensible on its own.
 
 **Older databases.** A column added since a database was created (``extras``, added after coalform
 0.1.0; ``trial_cpu_s``) is added, empty, when the database is opened; its old rows read
@@ -27,6 +31,7 @@ import json
 import os
 import sqlite3
 import time
+from collections import Counter
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -41,16 +46,19 @@ from coalform.scenario import SCENARIO_COLUMNS
 if TYPE_CHECKING:
     import pandas as pd
 
-    from coalform.experiments.grid import Grid, Trial
+    from coalform.experiments.grid import AnyTrial, Grid
 
 __all__ = [
     "COLUMNS",
     "EXPORT_FIRST",
+    "MISSION_COLUMNS",
     "PROVENANCE_COLUMNS",
     "TRIAL_COLUMNS",
     "GridMismatchError",
     "ResultStore",
     "StoreError",
+    "load_missions",
+    "trial_label",
 ]
 
 SCHEMA_VERSION = 1
@@ -125,6 +133,66 @@ EXPORT_FIRST: tuple[str, ...] = (
     "rounds",
 )
 """The columns every export starts with: the trial's cell, its status and its measurements."""
+
+MISSION_COLUMNS: tuple[tuple[str, str], ...] = (
+    ("key", "TEXT PRIMARY KEY"),
+    ("algorithm", "TEXT NOT NULL"),
+    ("strategy", "TEXT NOT NULL"),
+    ("robots", "INTEGER"),
+    ("percent_tasks", "REAL"),
+    ("service_types", "INTEGER"),
+    ("services_per_robot", "INTEGER"),
+    ("instance", "INTEGER"),
+    ("arrival_rate", "REAL"),
+    ("lifetime", "REAL"),
+    ("fail_rate", "REAL"),
+    ("rejoin_after", "REAL"),
+    ("horizon", "REAL"),
+    ("channel", "TEXT"),
+    ("events", "INTEGER"),
+    ("reformations", "INTEGER"),
+    ("warm_reformations", "INTEGER"),
+    ("integrated_utility", "REAL"),
+    ("integrated_optimum", "REAL"),
+    ("percent_integrated_utility", "REAL"),
+    ("availability", "REAL"),
+    ("median_churn_ratio", "REAL"),
+    ("mean_event_bytes", "REAL"),
+    ("median_event_network_time_s", "REAL"),
+    ("all_valid", "INTEGER"),
+    ("status", "TEXT NOT NULL"),
+    ("runtime_s", "REAL"),
+    ("records", "TEXT"),
+    ("series", "TEXT"),
+    ("message", "TEXT"),
+    ("topology", "TEXT"),
+    ("failures", "TEXT"),
+    ("mobility", "TEXT"),
+    ("radio", "TEXT"),
+    ("registry_name", "TEXT"),
+    ("params", "TEXT"),
+    ("seed", "INTEGER"),
+    ("timeline_seed", "INTEGER"),
+    ("time_limit_s", "REAL"),
+    ("memory_limit_bytes", "INTEGER"),
+    ("trial_wall_s", "REAL"),
+    ("worker", "TEXT"),
+    ("finished_at", "TEXT"),
+    ("version", "TEXT"),
+    ("commit", "TEXT"),
+    ("grid", "TEXT"),
+    ("spec_hash", "TEXT"),
+    ("run_id", "INTEGER"),
+)
+"""Columns of the ``missions`` table (SQL types): the mission's cell, the run's numbers
+(:meth:`coalform.dynamics.MissionResult.summary`), its status (``ok``, ``not-applicable``,
+``timeout``, ``memory``, ``error``) and ``message``, ``records`` (the initial formation and
+one record per event) and ``series`` (``[time, utility, optimum]`` per interval) as JSON text,
+then its settings and provenance. ``runtime_s`` is the mission's own run time."""
+
+_MISSION_NAMES = tuple(name for name, _ in MISSION_COLUMNS)
+_MISSION_JSON = ("records", "series")
+"""The missions' JSON columns, left out of an export (the report reads them from here)."""
 
 _BOOL_COLUMNS = tuple(name for name, kind in _KINDS if kind == "bool")
 _NAMES = tuple(name for name, _ in COLUMNS)
@@ -237,7 +305,11 @@ class ResultStore:
             )
 
     def _trial_columns(self) -> set[str]:
-        return {r[1] for r in self._db.execute("PRAGMA table_info(trials)")}
+        return self._columns("trials")
+
+    def _columns(self, table: str) -> set[str]:
+        """The columns of ``table`` (empty when there is no such table)."""
+        return {r[1] for r in self._db.execute(f"PRAGMA table_info({table})")}
 
     # -- schema -----------------------------------------------------------------------------
     def _create(self) -> None:
@@ -270,8 +342,16 @@ class ResultStore:
                     self._db.execute(f'ALTER TABLE trials ADD COLUMN "{name}" {sql}')
             self._db.execute(
                 "CREATE TABLE IF NOT EXISTS plan (key TEXT PRIMARY KEY, spec_hash TEXT NOT NULL,"
-                " algorithm TEXT NOT NULL, grid TEXT NOT NULL, run_id INTEGER)"
+                " algorithm TEXT NOT NULL, grid TEXT NOT NULL, run_id INTEGER, kind TEXT)"
             )
+            if "kind" not in self._columns("plan"):  # NULL: a static trial
+                self._db.execute("ALTER TABLE plan ADD COLUMN kind TEXT")
+            cols = ", ".join(f'"{n}" {t}' for n, t in MISSION_COLUMNS)
+            self._db.execute(f"CREATE TABLE IF NOT EXISTS missions ({cols})")
+            have = self._columns("missions")
+            for name, sql in MISSION_COLUMNS:
+                if name not in have:
+                    self._db.execute(f'ALTER TABLE missions ADD COLUMN "{name}" {sql}')
             self._db.execute(
                 "CREATE TABLE IF NOT EXISTS runs (id INTEGER PRIMARY KEY AUTOINCREMENT,"
                 " grid TEXT, grid_source TEXT, grid_toml TEXT, started_at TEXT, finished_at TEXT,"
@@ -304,26 +384,29 @@ class ResultStore:
         self.close()
 
     # -- runs and plan ------------------------------------------------------------------------
-    def plan(self) -> dict[str, _Plan]:
-        """Every planned trial, by key."""
-        rows = self._db.execute("SELECT key, spec_hash, algorithm FROM plan").fetchall()
-        return {k: _Plan(k, h, a) for k, h, a in rows}
+    def plan(self, kind: str | None = None) -> dict[str, _Plan]:
+        """Every planned trial, by key; only the static trials (``kind="trial"``) or only the
+        missions (``kind="mission"``) when ``kind`` is given."""
+        kinds = "kind" if "kind" in self._columns("plan") else "NULL"  # NULL: a static trial
+        rows = self._db.execute(f"SELECT key, spec_hash, algorithm, {kinds} FROM plan")
+        return {k: _Plan(k, h, a) for k, h, a, c in rows if kind is None or (c or "trial") == kind}
 
-    def check_grid(self, trials: Sequence[Trial]) -> list[str]:
-        """Why ``trials`` cannot run on this database (empty when compatible; see module doc)."""
+    def check_grid(self, trials: Sequence[AnyTrial], *, kind: str = "trial") -> list[str]:
+        """Why ``trials`` (of ``kind``: ``trial`` or ``mission``) cannot run on this database
+        (empty when compatible; see the module docstring)."""
         new = {t.key: t.spec_hash for t in trials}
         problems = []
-        for key, p in self.plan().items():
+        for key, p in self.plan(kind).items():
             if key not in new:
                 problems.append(f"planned trial {key} is not in the grid")
             elif new[key] != p.spec_hash:
                 problems.append(f"trial {key} has different settings (parameters, seeds, limits)")
         return problems
 
-    def refuse_mismatch(self, grid: Grid, trials: Sequence[Trial]) -> None:
+    def refuse_mismatch(self, grid: Grid, trials: Sequence[AnyTrial]) -> None:
         """Raise :class:`GridMismatchError` unless ``trials`` can run on this database (see
         the module docstring); a read-only store can tell, too."""
-        problems = self.check_grid(trials)
+        problems = self.check_grid(trials, kind=_kind(grid))
         if not problems:
             return
         prior = self._db.execute(
@@ -342,7 +425,7 @@ class ResultStore:
     def begin_run(
         self,
         grid: Grid,
-        trials: Sequence[Trial],
+        trials: Sequence[AnyTrial],
         *,
         version: str,
         commit: str,
@@ -377,10 +460,12 @@ class ResultStore:
             )
             run_id = int(cur.lastrowid or 0)
             planned = self.plan()
+            kind = None if grid.mission is None else "mission"
             self._db.executemany(
-                "INSERT INTO plan VALUES (?, ?, ?, ?, ?)",
+                "INSERT INTO plan (key, spec_hash, algorithm, grid, run_id, kind)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
                 [
-                    (t.key, t.spec_hash, t.algorithm, t.grid, run_id)
+                    (t.key, t.spec_hash, trial_label(t), t.grid, run_id, kind)
                     for t in trials
                     if t.key not in planned
                 ],
@@ -397,8 +482,33 @@ class ResultStore:
 
     # -- trial rows --------------------------------------------------------------------------
     def finished_keys(self) -> set[str]:
-        """Keys of every recorded trial."""
-        return {r[0] for r in self._db.execute("SELECT key FROM trials")}
+        """Keys of every recorded trial and mission."""
+        keys = {r[0] for r in self._db.execute("SELECT key FROM trials")}
+        if self._columns("missions"):
+            keys |= {r[0] for r in self._db.execute("SELECT key FROM missions")}
+        return keys
+
+    def record_mission(self, row: Mapping[str, Any]) -> bool:
+        """Store one mission row in its own transaction; False if the key was already stored."""
+        names = ", ".join(f'"{n}"' for n in _MISSION_NAMES)
+        marks = ", ".join("?" for _ in _MISSION_NAMES)
+        with self._tx():
+            cur = self._db.execute(
+                f"INSERT INTO missions ({names}) VALUES ({marks}) ON CONFLICT(key) DO NOTHING",
+                [row.get(n) for n in _MISSION_NAMES],
+            )
+        return cur.rowcount == 1
+
+    def count_missions(self) -> int:
+        """Number of recorded missions."""
+        if not self._columns("missions"):
+            return 0
+        return int(self._db.execute("SELECT COUNT(*) FROM missions").fetchone()[0])
+
+    def missions(self) -> pd.DataFrame:
+        """Every recorded mission as a DataFrame, columns as :data:`MISSION_COLUMNS` (a column
+        the file lacks reads as None); empty when there is none."""
+        return _missions_frame(self._db)
 
     def record(self, row: Mapping[str, Any]) -> bool:
         """Store one trial row in its own transaction; False if the key was already stored."""
@@ -452,10 +562,12 @@ class ResultStore:
             self._db.execute("SELECT key, algorithm FROM plan").fetchall(),
             columns=["key", "algorithm"],
         )
-        done = pd.DataFrame(
-            self._db.execute("SELECT key, algorithm, status FROM trials").fetchall(),
-            columns=["key", "algorithm", "status"],
-        )
+        rows = self._db.execute("SELECT key, algorithm, status FROM trials").fetchall()
+        if self._columns("missions"):  # a mission counts under "algorithm (strategy)"
+            rows += self._db.execute(
+                "SELECT key, algorithm || ' (' || strategy || ')', status FROM missions"
+            ).fetchall()
+        done = pd.DataFrame(rows, columns=["key", "algorithm", "status"])
         counts = done.pivot_table(
             index="algorithm", columns="status", values="key", aggfunc="count", fill_value=0
         )
@@ -496,9 +608,13 @@ class ResultStore:
             dict(zip(cols, r, strict=True))
             for r in self._db.execute(f"SELECT {', '.join(cols)} FROM runs ORDER BY id")
         ]
-        recorded = dict(
-            self._db.execute("SELECT run_id, COUNT(*) FROM trials GROUP BY run_id").fetchall()
+        recorded: Counter[Any] = Counter(
+            dict(self._db.execute("SELECT run_id, COUNT(*) FROM trials GROUP BY run_id"))
         )
+        if "run_id" in self._columns("missions"):
+            recorded.update(
+                dict(self._db.execute("SELECT run_id, COUNT(*) FROM missions GROUP BY run_id"))
+            )
         for r in runs:
             r["machine"] = json.loads(r["machine"] or "{}")
             # rows actually stored by the run: right even when it was killed before end_run
@@ -515,7 +631,7 @@ class ResultStore:
             "finished_at": last.get("finished_at"),
             "machine": last.get("machine"),
             "planned": len(self.plan()),
-            "finished": self.count(),
+            "finished": self.count() + self.count_missions(),
             "created_at": meta.get("created_at"),
             "schema_version": int(meta.get("schema_version", SCHEMA_VERSION)),
             "runs": runs,
@@ -527,8 +643,10 @@ class ResultStore:
         real = Path(os.path.realpath(self.path))  # SQLite keeps its files beside the target
         return [self.path, *(p.with_name(p.name + x) for p in {self.path, real} for x in side)]
 
-    def export(self, out: str | Path) -> Path:
-        """Write every row to ``out`` (``.csv`` or ``.parquet``), :data:`EXPORT_FIRST` first."""
+    def export(self, out: str | Path, *, table: str = "trials") -> Path:
+        """Write every row of ``table`` to ``out`` (``.csv`` or ``.parquet``): the trials,
+        :data:`EXPORT_FIRST` first, or (``table="missions"``) the missions, in the order of
+        :data:`MISSION_COLUMNS` without the JSON columns ``records`` and ``series``."""
         out = Path(out)
         for own in self._own_files():
             if _same_file(out, own):
@@ -536,9 +654,14 @@ class ResultStore:
                     f"{out}: is {'the results database' if own == self.path else own} itself; "
                     "write the export to another file"
                 )
-        df = self.frame()
-        rest = [c for c in df.columns if c not in EXPORT_FIRST]
-        df = df[list(EXPORT_FIRST) + rest]
+        if table == "missions":
+            df = self.missions().drop(columns=list(_MISSION_JSON))
+        elif table == "trials":
+            df = self.frame()
+            rest = [c for c in df.columns if c not in EXPORT_FIRST]
+            df = df[list(EXPORT_FIRST) + rest]
+        else:
+            raise StoreError(f"{out}: export the table trials or missions, not {table!r}")
         suffix = out.suffix.lower()
         if suffix == ".csv":
             with open_output(out, "w") as fh:
@@ -549,3 +672,47 @@ class ResultStore:
         else:
             raise StoreError(f"{out}: export to .csv or .parquet")
         return out
+
+
+def _kind(grid: Grid) -> str:
+    """What a grid plans: ``trial`` (static trials) or ``mission``."""
+    return "trial" if grid.mission is None else "mission"
+
+
+def trial_label(trial: AnyTrial) -> str:
+    """The name a trial counts under in the plan, the status table and the progress display:
+    its algorithm label, and a mission's strategy in parentheses."""
+    strategy = getattr(trial, "strategy", None)
+    return trial.algorithm if strategy is None else f"{trial.algorithm} ({strategy})"
+
+
+def _missions_frame(db: sqlite3.Connection) -> pd.DataFrame:
+    import pandas as pd
+
+    have = {r[1] for r in db.execute("PRAGMA table_info(missions)")}
+    if not have:
+        return pd.DataFrame(columns=list(_MISSION_NAMES))
+    present = [n for n in _MISSION_NAMES if n in have]
+    quoted = ", ".join(f'"{n}"' for n in present)
+    cur = db.execute(f"SELECT {quoted} FROM missions ORDER BY rowid")
+    df = pd.DataFrame(cur.fetchall(), columns=present)
+    for name in _MISSION_NAMES:
+        if name not in have:
+            df[name] = None
+    return df[list(_MISSION_NAMES)]
+
+
+def load_missions(db: str | os.PathLike[str]) -> pd.DataFrame:
+    """The ``missions`` table of the SQLite file ``db``, opened read-only (empty when the file
+    or the table is missing); :class:`~coalform.errors.DatabaseError` when it is no SQLite
+    file."""
+    import pandas as pd
+
+    path = Path(db)
+    if not path.is_file():
+        return pd.DataFrame(columns=list(_MISSION_NAMES))
+    con = open_readonly(path, error=DatabaseError)
+    try:
+        return _missions_frame(con)
+    finally:
+        close_readonly(con)

@@ -206,7 +206,7 @@ def build_report(
     with_figures
         Draw the figures (the slow part); False writes tables and page only.
     missions
-        The database's dynamic missions (:func:`coalform.dynamics.sweep.load_missions`), for
+        The database's dynamic missions (:func:`coalform.experiments.store.load_missions`), for
         the Dynamics section; None: no such section.
 
     Raises

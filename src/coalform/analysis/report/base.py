@@ -34,7 +34,7 @@ class ReportData:
     combinations: Iterable[tuple[Any, ...]] | None = None
     with_figures: bool = True
     missions: pd.DataFrame | None = None
-    """The database's dynamic missions (:func:`coalform.dynamics.sweep.load_missions`), if any."""
+    """The database's dynamic missions (:func:`coalform.experiments.store.load_missions`)."""
 
     @property
     def grid(self) -> str:

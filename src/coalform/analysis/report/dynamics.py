@@ -1,5 +1,6 @@
-"""The Dynamics section (only for a results database with dynamic missions, the ``missions``
-table of :mod:`coalform.dynamics.sweep`): the integrated utility against the arrival rate,
+"""The Dynamics section (only for a results database with dynamic missions: its ``missions``
+table, :data:`coalform.experiments.store.MISSION_COLUMNS`, written by ``coalform experiment
+run`` on a mission grid): the integrated utility against the arrival rate,
 each re-formation's latency (``network_time_s``) and bytes, the churn ratio, and for one
 mission a timeline of the utility against the optimum over time with the events marked.
 """
@@ -24,8 +25,8 @@ __all__ = ["SECTION", "build", "dynamics_figures", "dynamics_table", "missions_f
 
 def missions_frame(db: str | os.PathLike[str]) -> pd.DataFrame | None:
     """The ``missions`` table of ``db`` (opened read-only), or None when it has none."""
-    from coalform.dynamics.sweep import load_missions
     from coalform.errors import DatabaseError
+    from coalform.experiments.store import load_missions
 
     try:
         frame = load_missions(db)
