@@ -6,7 +6,6 @@ from __future__ import annotations
 import itertools
 import json
 import math
-import re
 
 import numpy as np
 import pytest
@@ -431,79 +430,6 @@ def test_warm_falls_back_to_restart_where_it_cannot_resume() -> None:
     assert r.all_valid
     r = run_mission(p, t, "sda-m", strategy="warm")
     assert all(e["strategy_used"] == "restart" for e in r.events if "rounds" in e)
-
-
-# -- experiments and the report --------------------------------------------------------------
-_GRID = """
-name = "tiny"
-base_seed = 1
-instances = 1
-robots = [20]
-percent_tasks = [10]
-compositions = [[3, 2], [1, 1]]
-algorithms = ["service-flow", "grape"]
-strategies = ["warm", "restart"]
-arrival_rates = [0.2]
-lifetimes = [20.0]
-fail_rates = [0.01]
-rejoin_after = 5.0
-horizon = 8.0
-channels = ["none"]
-"""
-
-
-@pytest.mark.timeout(120)
-def test_mission_grid_runs_resumes_exports_and_reports(tmp_path) -> None:
-    from coalform.analysis.report import report_from_db
-    from coalform.dynamics.sweep import (
-        export_missions,
-        load_mission_grid,
-        load_missions,
-        run_mission_grid,
-    )
-
-    (tmp_path / "g.toml").write_text(_GRID)
-    grid = load_mission_grid(tmp_path / "g.toml")
-    db = tmp_path / "m.db"
-    assert run_mission_grid(grid, db) == 8
-    assert run_mission_grid(grid, db) == 0  # resumed: nothing left
-    frame = load_missions(db)
-    ok = frame[frame["status"] == "ok"]
-    # grape applies to S = 1 only, and has no warm start
-    assert set(zip(ok["algorithm"], ok["strategy"], ok["service_types"], strict=True)) == {
-        ("service-flow", "warm", 3), ("service-flow", "restart", 3),
-        ("service-flow", "warm", 1), ("service-flow", "restart", 1), ("grape", "restart", 1),
-    }  # fmt: skip
-    assert (ok["all_valid"] == 1).all()
-    assert export_missions(db, tmp_path / "m.csv") == 8
-    # a database of missions only: index.html with the Dynamics section alone
-    report = report_from_db(db, tmp_path / "report")
-    html = report.index.read_text()
-    assert report.index.name == "index.html"
-    assert re.findall(r'<section id="([\w-]+)">', html) == ["dynamics"]
-    assert re.findall(r'href="#([\w-]+)"', re.findall(r"<nav>(.*?)</nav>", html, re.S)[0]) == [
-        "dynamics"
-    ]
-    assert (tmp_path / "report" / "figures" / "dynamics_timeline.png").is_file()
-
-
-def test_mission_grids_are_validated_with_the_field() -> None:
-    from coalform.dynamics.sweep import load_mission_grid
-    from coalform.errors import InvalidGridError
-
-    assert load_mission_grid("dynamic").name == "dynamic"
-    bad = _GRID.replace('strategies = ["warm", "restart"]', 'strategies = ["hot"]').replace(
-        "horizon = 8.0", "horizon = -1"
-    )
-    import tempfile
-    from pathlib import Path
-
-    path = Path(tempfile.mkdtemp()) / "bad.toml"
-    path.write_text(bad)
-    with pytest.raises(InvalidGridError) as info:
-        load_mission_grid(path)
-    paths = {i.path for i in info.value.issues}
-    assert {"strategies[0]", "horizon"} <= paths
 
 
 @settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])

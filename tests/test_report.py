@@ -261,14 +261,14 @@ name = "tiny-missions"
 robots = [12]
 percent_tasks = [20]
 compositions = [[2, 1]]
-algorithms = ["service-flow"]
-strategies = ["warm"]
-arrival_rates = [0.3]
-lifetimes = [10.0]
-fail_rates = [0.0]
-rejoin_after = 5.0
+strategy = "warm"
+arrival_rate = 0.3
+lifetime = 10.0
 horizon = 6.0
-channels = ["none"]
+time_limit = "1min"
+
+[[algorithms]]
+name = "service-flow"
 """
 
 
@@ -278,12 +278,21 @@ def test_dynamics_is_a_section_of_the_page_when_the_store_has_missions(
 ) -> None:
     import shutil
 
-    from coalform.dynamics.sweep import load_mission_grid, run_mission_grid
-
     db = tmp_path / "both.db"
     shutil.copy(sweep, db)
     (tmp_path / "m.toml").write_text(_MISSIONS, encoding="utf-8")
-    assert run_mission_grid(load_mission_grid(tmp_path / "m.toml"), db) == 1
+    # a mission grid and a static grid share one database, each planned on its own
+    args = ["experiment", "run", str(tmp_path / "m.toml"), "--db", str(db), "--no-progress"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0 and "1 mission run" in result.output, result.output
+    static = load_grid(sweep.parent / "tiny.toml")
+    again = run_experiment(static, db, workers=1, progress=False)  # resumed: nothing left
+    assert again.completed == 0 and again.skipped == again.planned
+    export = tmp_path / "t.csv"
+    result = CliRunner().invoke(app, ["experiment", "export", "--db", str(db), "-o", str(export)])
+    assert result.exit_code == 0 and "also holds 1 mission" in result.output
+    with ResultStore.open_readonly(db) as store:
+        assert len(pd.read_csv(export)) == store.count() and store.count_missions() == 1
     out = tmp_path / "report"
     result = CliRunner().invoke(app, ["report", "--db", str(db), "-o", str(out)])
     assert result.exit_code == 0, result.output

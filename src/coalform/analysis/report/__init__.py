@@ -142,9 +142,21 @@ def report_from_db(
         if missions is None or not _no_trials(db):
             raise
         # a database of dynamic missions only: a page with the sections that need no trial
-        frame, metadata = None, {"grid": Path(db).stem}
+        frame, metadata = None, _mission_metadata(db)
     metadata.setdefault("database", str(Path(db).resolve()))
     return build_report(frame, out_dir, metadata=metadata, thresholds=thresholds, missions=missions)
+
+
+def _mission_metadata(db: str | os.PathLike[str]) -> dict[str, Any]:
+    """The store's metadata of a results database holding missions only (its grid, version,
+    commit, runs); the file's stem as the grid's name when it is no results database."""
+    from coalform.experiments.store import ResultStore
+
+    try:
+        with ResultStore.open_readonly(Path(db)) as store:
+            return dict(store.metadata())
+    except (CoalformError, sqlite3.Error):
+        return {"grid": Path(db).stem}
 
 
 def _no_trials(db: str | os.PathLike[str]) -> bool:
