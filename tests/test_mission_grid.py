@@ -86,7 +86,7 @@ def test_bad_mission_keys_exit_2_with_the_file_key_and_reason(tmp_path: Path) ->
         .replace("horizon = 8.0", "horizon = -1")
         .replace("arrival_rate = 0.2", "arrival_rate = [0.2, 0.2]")
         .replace("lifetime = 20.0", 'lifetime = "long"')
-    ).replace("time_limit = \"2min\"", "time_limit = \"2min\"\noptimum_time_limit = 5")
+    ).replace('time_limit = "2min"', 'time_limit = "2min"\noptimum_time_limit = 5')
     path = _grid(tmp_path, bad, "bad.toml")
     db = tmp_path / "m.db"
     result = runner.invoke(app, ["experiment", "run", str(path), "--db", str(db)])
