@@ -188,6 +188,19 @@ def status(
     _out.print(table)
 
 
+def _axes(m: Any) -> str:
+    """A mission grid's axes, as ``show`` prints them."""
+
+    def values(xs: Any) -> str:
+        return ", ".join(f"{x:g}" for x in xs)
+
+    return (
+        f"strategies {', '.join(m.strategies)}; arrival rates {values(m.arrival_rates)} /s; "
+        f"lifetimes {values(m.lifetimes)} s; fail rates {values(m.fail_rates)} /robot/s; "
+        f"rejoin after {m.rejoin_after:g} s; horizon {m.horizon:g} s"
+    )
+
+
 def _locked(db: Path) -> bool:
     """Whether a runner currently holds the database's lock (creates nothing)."""
     import fcntl
@@ -274,16 +287,17 @@ def show(
     trials = g.planned()
     by_algo = Counter(t.algorithm for t in trials)
     _out.print(
-        f"[bold]{escape(g.name)}[/] ({escape(str(g.source))}): {plural(len(trials), 'trial')}, "
+        f"[bold]{escape(g.name)}[/] ({escape(str(g.source))}): "
+        f"{plural(len(trials), 'trial' if g.mission is None else 'mission')}, "
         f"{plural(len(g.combinations()), 'combination')} x {plural(g.instances, 'instance')}, "
         f"time limit {g.time_limit_s:g} s, memory limit "
         f"{g.memory_limit_bytes if g.memory_limit_bytes is not None else 'none'}"
-        + ("" if g.mission is None else "; dynamic missions"),
+        + ("" if g.mission is None else f"; {_axes(g.mission)}"),
         markup=True,
     )
     table = Table()
     table.add_column("algorithm")
-    table.add_column("trials", justify="right")
+    table.add_column("trials" if g.mission is None else "missions", justify="right")
     table.add_column("excluded combinations", justify="right")
     excluded = Counter(label for label, _, _ in g.excluded())
     for spec in g.algorithms:

@@ -49,6 +49,18 @@ parameters, keys and seeds unchanged) and ``reliable`` as a variant labelled
 a paired comparison; rules naming the entry's name apply to both, rules naming the variant's
 label to it alone). Other algorithms run once, as given.
 
+**Dynamic missions.** A grid with any of these keys plays missions
+(:class:`~coalform.experiments.grid.MissionTrial`) instead of static trials; ``strategy``,
+``arrival_rate``, ``lifetime`` and ``horizon`` are then required, and ``optimum_time_limit``
+and ``network_base_seed`` refused (a mission has no use for them)::
+
+    strategy = ["warm", "restart"]       # or one name
+    arrival_rate = [0.05, 0.1]           # tasks per second: a number or a list
+    lifetime = 100.0                     # mean seconds a task stays (> 0): a number or a list
+    fail_rate = [0.0, 0.0005]            # failures per robot per second (default 0)
+    rejoin_after = 20.0                  # seconds until a failed robot rejoins (default 20)
+    horizon = 100.0                      # mission seconds
+
 ``network_base_seed`` replaces ``base_seed`` in the network seeds (who crashes when, how
 robots move): another draw of the failures on the same problems and run seeds.
 

@@ -7,6 +7,9 @@ serves a worker's trials one after another, replaced after any trial that does n
 timeout, a memory overrun, an exception or a crash of the algorithm becomes a row with its
 status and reason. Only the coordinating process (:func:`run_experiment`) writes to the
 database, one transaction per trial as results arrive; a rerun skips the recorded trials.
+A grid of dynamic missions runs the same way, each mission
+(:func:`coalform.experiments.missions.run_mission_trial`) in the worker's limited child, its
+row going to the ``missions`` table.
 
 A *worker* that dies (an infrastructure failure, not a trial outcome) has its in-flight trials
 retried (``retries`` times; on Dask through the scheduler's own rescheduling plus
