@@ -172,7 +172,8 @@ def load_grid(name_or_path: str | Path, *, max_trials: int | None = MAX_TRIALS) 
     Traceback (most recent call last):
     ...
     coalform.errors.InvalidGridError: no-such-profile: 1 problem(s) found
-      $: not a file and not a built-in profile (paper, viability, quick, reproduction, robustness)
+      $: not a file and not a built-in profile (paper, viability, quick, reproduction, robustness,
+      dynamic)
     """
     text_name = str(name_or_path)
     path = Path(name_or_path)
