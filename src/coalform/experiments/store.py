@@ -584,8 +584,9 @@ class ResultStore:
     def metadata(self) -> dict[str, Any]:
         """Grid name and TOML text, version, commit, times and machine of the runs.
 
-        The top-level fields describe the latest run (``started_at`` is the first run's start);
-        ``runs`` lists every invocation.
+        The top-level fields describe the latest run (``started_at`` is the first run's start;
+        where several grids ran on the database, ``grid`` names them all, ``grid_source`` and
+        ``grid_toml`` hold each one's latest); ``runs`` lists every invocation.
         """
         cols = [
             "id",
@@ -621,6 +622,17 @@ class ResultStore:
             r["completed"] = int(recorded.get(r["id"], 0))
         meta = dict(self._db.execute("SELECT key, value FROM meta").fetchall())
         last = runs[-1] if runs else {}
+        grids = {r["grid"]: r for r in runs}  # each grid's latest run, in order of first run
+        if len(grids) > 1:  # a static grid and a mission grid share the database, say
+            last = {
+                **last,
+                "grid": " + ".join(map(str, grids)),
+                "grid_source": ", ".join(str(r["grid_source"]) for r in grids.values()),
+                "grid_toml": "\n".join(
+                    f"# {name} ({r['grid_source']})\n{r['grid_toml'] or ''}"
+                    for name, r in grids.items()
+                ),
+            }
         return {
             "grid": last.get("grid"),
             "grid_toml": last.get("grid_toml"),

@@ -285,9 +285,11 @@ def _page_context(data: ReportData, parts: Sequence[tuple[Section, Part]]) -> di
     if len(df):
         algorithms = sorted(df["algorithm"].unique())
         combos = df[list(VARIABLES)].drop_duplicates().shape[0]
+        missions = data.missions if data.missions is not None else pd.DataFrame()
+        also = f" and {len(missions)} dynamic missions (Dynamics)" if len(missions) else ""
         lead = (
             f"{len(df)} trials of {len(algorithms)} algorithms ({', '.join(algorithms)}) over "
-            f"{combos} combinations; generated {now}."
+            f"{combos} combinations{also}; generated {now}."
         )
     else:
         missions = data.missions if data.missions is not None else pd.DataFrame()
