@@ -680,7 +680,8 @@ class Grid:
         """Every trial of the grid, applicability rules applied, in a stable order.
 
         Ordered by combination, then instance, then algorithm, so the algorithms of one
-        instance run close together. (The order never changes a result.)
+        instance run close together. (The order never changes a result.) Empty for a grid of
+        dynamic missions (:meth:`missions`; :meth:`planned` gives either).
 
         Examples
         --------
