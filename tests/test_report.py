@@ -285,6 +285,12 @@ def test_dynamics_is_a_section_of_the_page_when_the_store_has_missions(
     args = ["experiment", "run", str(tmp_path / "m.toml"), "--db", str(db), "--no-progress"]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0 and "1 mission run" in result.output, result.output
+    from coalform.experiments.runner import _Progress
+
+    missions = load_grid(tmp_path / "m.toml")
+    with ResultStore(db) as store:  # the progress bar counts this grid's kind only
+        bar = _Progress(missions, list(missions.planned()), store.finished_keys(), store)
+        assert bar.progress.tasks[0].total == 0 and bar.counts["service-flow (warm)"]["ok"] == 1
     static = load_grid(sweep.parent / "tiny.toml")
     again = run_experiment(static, db, workers=1, progress=False)  # resumed: nothing left
     assert again.completed == 0 and again.skipped == again.planned

@@ -757,7 +757,8 @@ class _Progress:
             TimeRemainingColumn(),
             console=self.console,
         )
-        self.task = self.progress.add_task(grid.name, total=len(trials) - len(done))
+        todo = sum(t.key not in done for t in trials)  # done: the other kind's keys too
+        self.task = self.progress.add_task(grid.name, total=todo)
         self.planned: Counter[str] = Counter(trial_label(t) for t in trials)
         self.counts: dict[str, Counter[str]] = {a: Counter() for a in self.planned}
         ours = {t.key for t in trials}  # this grid's recorded trials (or missions) only
