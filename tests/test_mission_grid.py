@@ -107,6 +107,14 @@ def test_bad_mission_keys_exit_2_with_the_file_key_and_reason(tmp_path: Path) ->
     with pytest.raises(InvalidGridError) as info:
         parse_grid(partial, source="p.toml", base_dir=tmp_path)
     assert {i.path for i in info.value.issues} == {"horizon", "lifetime"}
+    # past a double's range, NaN, an empty list: refused, not a crash
+    odd = GRID.replace("arrival_rate = 0.2", f"arrival_rate = {10**400}")
+    odd = odd.replace("rejoin_after = 5.0", "rejoin_after = nan").replace(
+        'strategy = ["warm", "restart"]', "strategy = []"
+    )
+    with pytest.raises(InvalidGridError) as info:
+        parse_grid(odd, source="o.toml", base_dir=tmp_path)
+    assert {i.path for i in info.value.issues} == {"arrival_rate", "rejoin_after", "strategy"}
 
 
 @pytest.mark.timeout(300)

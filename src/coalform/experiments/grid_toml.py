@@ -491,6 +491,14 @@ def _parse(
     return grid
 
 
+def _finite(x: int | float) -> bool:
+    """Whether ``x`` is a finite double (an integer past a double's range is not)."""
+    try:
+        return math.isfinite(float(x))
+    except OverflowError:
+        return False
+
+
 def _parse_mission(doc: dict[str, Any], bad: Any) -> MissionAxes | None:
     """The mission axes when the grid has a mission key (None: a grid of static trials).
 
@@ -518,7 +526,7 @@ def _parse_mission(doc: dict[str, Any], bad: Any) -> MissionAxes | None:
             where = f"{key}[{i}]" if isinstance(raw, list) else key
             if isinstance(x, bool) or not isinstance(x, int | float):
                 bad(where, f"must be a number, got {_show(x)}")
-            elif not math.isfinite(x) or (x <= 0 if positive else x < 0):
+            elif not _finite(x) or (x <= 0 if positive else x < 0):
                 bad(where, f"must be a finite number {'>' if positive else '>='} 0, got {_show(x)}")
             elif float(x) in out:
                 bad(where, f"duplicate value {_show(x)}")
@@ -528,7 +536,7 @@ def _parse_mission(doc: dict[str, Any], bad: Any) -> MissionAxes | None:
 
     def scalar(key: str, default: float) -> float:
         x = doc.get(key, default)
-        if isinstance(x, bool) or not isinstance(x, int | float) or not 0 < x < math.inf:
+        if isinstance(x, bool) or not isinstance(x, int | float) or not _finite(x) or x <= 0:
             bad(key, f"must be a finite number of seconds > 0, got {_show(x)}")
             return default
         return float(x)
