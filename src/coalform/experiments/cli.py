@@ -161,6 +161,7 @@ def status(
         with ResultStore.open_readonly(db) as store:
             summary = store.summary()
             meta = store.metadata()
+            kinds = (store.count() > 0, store.count_missions() > 0)
     except CoalformError as exc:
         _fail(str(exc))
     except sqlite3.Error as exc:
@@ -171,7 +172,7 @@ def status(
         last["state"] = "killed (no runner holds the database)"
     _out.print(
         f"[bold]{escape(str(db))}[/]: grid {escape(repr(meta['grid']))}, {meta['finished']} of "
-        f"{plural(meta['planned'], 'trial')} done; {plural(len(runs), 'run')}, last "
+        f"{plural(meta['planned'], *_noun(*kinds))} done; {plural(len(runs), 'run')}, last "
         f"{last.get('state', '-')} "
         f"(started {last.get('started_at', '-')}, finished {last.get('finished_at') or '-'}), "
         f"coalform {meta['version']} commit {str(meta['commit'])[:10]}",
@@ -186,6 +187,13 @@ def status(
         totals = summary.sum()
         table.add_row("[bold]total[/]", *(f"[bold]{int(v)}[/]" for v in totals))
     _out.print(table)
+
+
+def _noun(trials: bool, missions: bool) -> tuple[str, str]:
+    """What a database's rows are, singular and plural: trials, missions, or both."""
+    if trials and missions:
+        return "trial or mission", "trials and missions"
+    return ("mission", "missions") if missions else ("trial", "trials")
 
 
 def _axes(m: Any) -> str:
