@@ -142,9 +142,21 @@ def report_from_db(
         if missions is None or not _no_trials(db):
             raise
         # a database of dynamic missions only: a page with the sections that need no trial
-        frame, metadata = None, {"grid": Path(db).stem}
+        frame, metadata = None, _mission_metadata(db)
     metadata.setdefault("database", str(Path(db).resolve()))
     return build_report(frame, out_dir, metadata=metadata, thresholds=thresholds, missions=missions)
+
+
+def _mission_metadata(db: str | os.PathLike[str]) -> dict[str, Any]:
+    """The store's metadata of a results database holding missions only (its grid, version,
+    commit, runs); the file's stem as the grid's name when it is no results database."""
+    from coalform.experiments.store import ResultStore
+
+    try:
+        with ResultStore.open_readonly(Path(db)) as store:
+            return dict(store.metadata())
+    except (CoalformError, sqlite3.Error):
+        return {"grid": Path(db).stem}
 
 
 def _no_trials(db: str | os.PathLike[str]) -> bool:
@@ -206,7 +218,7 @@ def build_report(
     with_figures
         Draw the figures (the slow part); False writes tables and page only.
     missions
-        The database's dynamic missions (:func:`coalform.dynamics.sweep.load_missions`), for
+        The database's dynamic missions (:func:`coalform.experiments.store.load_missions`), for
         the Dynamics section; None: no such section.
 
     Raises
@@ -273,9 +285,11 @@ def _page_context(data: ReportData, parts: Sequence[tuple[Section, Part]]) -> di
     if len(df):
         algorithms = sorted(df["algorithm"].unique())
         combos = df[list(VARIABLES)].drop_duplicates().shape[0]
+        missions = data.missions if data.missions is not None else pd.DataFrame()
+        also = f" and {len(missions)} dynamic missions (Dynamics)" if len(missions) else ""
         lead = (
             f"{len(df)} trials of {len(algorithms)} algorithms ({', '.join(algorithms)}) over "
-            f"{combos} combinations; generated {now}."
+            f"{combos} combinations{also}; generated {now}."
         )
     else:
         missions = data.missions if data.missions is not None else pd.DataFrame()
