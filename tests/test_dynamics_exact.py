@@ -173,9 +173,9 @@ def test_listed_selections_equal_the_integer_program(
     listed = []
     real = exact_mod._subsets
 
-    def counted(*args):  # type: ignore[no-untyped-def]
+    def counted(*args, **kwargs):  # type: ignore[no-untyped-def]
         listed.append(1)
-        return real(*args)
+        return real(*args, **kwargs)
 
     monkeypatch.setattr(exact_mod, "_subsets", counted)
     rng = np.random.default_rng(seed)

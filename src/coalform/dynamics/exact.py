@@ -23,6 +23,9 @@ Either answer is exact or absent (``None``): where the relaxation's best utility
 optimum or its selection cannot be staffed, or the listing is too long, the caller solves the
 integer program. On the benchmark's missions, whose robots offer half the services each, the
 total is the only binding constraint and the programs are almost never needed.
+
+The knapsack, the listing and the flows are :mod:`coalform.optimum.relaxation`'s, which
+service-flow's warm-start plan shares.
 """
 
 from __future__ import annotations
@@ -32,6 +35,10 @@ from numpy.typing import NDArray
 
 from coalform.allocation import UNASSIGNED, Allocation
 from coalform.arrays import rank_within_runs
+from coalform.optimum.relaxation import UNREACHED as _UNREACHED
+from coalform.optimum.relaxation import flow_value, knapsack, max_flow, selection
+from coalform.optimum.relaxation import knapsack_rows as _rows
+from coalform.optimum.relaxation import list_subsets as _subsets
 from coalform.problem.model import Problem
 
 __all__ = [
@@ -45,132 +52,10 @@ __all__ = [
 ]
 
 _I64 = np.int64
-_UNREACHED = np.iinfo(np.int64).min // 4  # below every reachable value, with room to add
 _NONE = np.iinfo(np.int64).max
 _ROWS_LIMIT = 4_000_000  # the listing of candidate selections keeps the whole table
 _SUBSETS_LIMIT = 200
-_CUT_SERVICES = 12  # up to 4,096 cuts: faster than a max-flow call
 _PROGRAMS_LIMIT = 2  # each costs about as much as the integer program over every selection
-
-
-def knapsack(
-    weights: NDArray[np.int64], values: NDArray[np.int64], capacity: int
-) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """The exact 0-1 knapsack by weight: ``best[c]`` is the largest total value of a subset of
-    total weight exactly ``c`` (``_UNREACHED`` where none has), and ``take`` the decisions
-    (:func:`selection` reads a subset back from them).
-
-    Examples
-    --------
-    >>> best, take = knapsack(np.array([2, 3, 4]), np.array([3, 4, 6]), 5)
-    >>> best[[0, 2, 5]].tolist()
-    [0, 3, 7]
-    >>> np.flatnonzero(selection(take, np.array([2, 3, 4]), 5)).tolist()
-    [0, 1]
-    """
-    w = np.asarray(weights, dtype=_I64)
-    v = np.asarray(values, dtype=_I64)
-    best = np.full(capacity + 1, _UNREACHED, dtype=_I64)
-    best[0] = 0
-    take = np.zeros((len(w), capacity + 1), dtype=bool)
-    cand = np.empty(capacity + 1, dtype=_I64)
-    top = 0  # the largest total weight reached so far: the rows stop there
-    for j, (wj, vj) in enumerate(zip(w.tolist(), v.tolist(), strict=True)):
-        if wj > capacity:
-            continue
-        new_top = min(capacity, top + wj)
-        k = new_top + 1 - wj
-        np.add(best[:k], vj, out=cand[:k])  # from the row before item j, as 0-1 needs
-        np.greater(cand[:k], best[wj : new_top + 1], out=take[j, wj : new_top + 1])
-        np.maximum(best[wj : new_top + 1], cand[:k], out=best[wj : new_top + 1])
-        top = new_top
-    return best, take
-
-
-def selection(
-    take: NDArray[np.bool_], weights: NDArray[np.int64], weight: int
-) -> NDArray[np.bool_]:
-    """The subset of total weight ``weight`` that :func:`knapsack`'s ``best[weight]`` is the
-    value of, as a mask over the items."""
-    w = np.asarray(weights, dtype=_I64).tolist()
-    chosen = np.zeros(len(w), dtype=bool)
-    c = int(weight)
-    for j in range(len(w) - 1, -1, -1):
-        if take[j, c]:
-            chosen[j] = True
-            c -= w[j]
-    return chosen
-
-
-def max_flow(
-    types: NDArray[np.bool_], supply: NDArray[np.int64], demand: NDArray[np.int64]
-) -> tuple[int, NDArray[np.int64]]:
-    """The max-flow from robot types (``supply[T]`` robots, offering ``types[T]``) to services
-    (``demand[s]`` slots): its value and ``f[T, s]``.
-
-    Examples
-    --------
-    >>> value, f = max_flow(np.array([[1, 0], [1, 1]], bool), np.array([1, 1]), np.array([1, 1]))
-    >>> value, f.tolist()
-    (2, [[1, 0], [0, 1]])
-    """
-    import scipy.sparse as sp
-    from scipy.sparse.csgraph import maximum_flow
-
-    T, S = types.shape
-    f = np.zeros((T, S), dtype=_I64)
-    supply = np.asarray(supply, dtype=_I64)
-    demand = np.asarray(demand, dtype=_I64)
-    live = np.flatnonzero(supply > 0)
-    if not len(live) or int(demand.sum()) == 0:
-        return 0, f
-    sub = types[live]
-    big = int(supply[live].sum()) + 1
-    L = len(live)
-    sink = L + S + 1
-    tt, ss = np.nonzero(sub)  # row-major: the edges come sorted by row, then column
-    # CSR built directly: source -> types, types -> services, services -> sink
-    indices = np.concatenate([1 + np.arange(L), 1 + L + ss, np.full(S, sink)])
-    degree = np.concatenate([[L], np.bincount(tt, minlength=L), np.ones(S, _I64), [0]])
-    indptr = np.concatenate([[0], np.cumsum(degree)])
-    data = np.concatenate([supply[live], np.full(len(tt), big), np.minimum(demand, big)])
-    graph = sp.csr_array(
-        (data.astype(np.int32), indices.astype(np.int32), indptr.astype(np.int32)),
-        shape=(sink + 1, sink + 1),
-    )
-    res = maximum_flow(graph, 0, sink)
-    flow = res.flow.tocoo()
-    r, c, v = flow.row, flow.col, flow.data
-    mid = (r >= 1) & (r <= L) & (c > L) & (c < sink) & (v > 0)
-    np.add.at(f, (live[r[mid] - 1], c[mid] - 1 - L), v[mid])
-    return int(res.flow_value), f
-
-
-def flow_value(
-    types: NDArray[np.bool_], supply: NDArray[np.int64], demand: NDArray[np.int64]
-) -> int:
-    """The value of :func:`max_flow`, by its minimum cut when there are few services: the arcs
-    from types to services are uncapacitated, so a cut is a set ``A`` of services left on the
-    source side, of capacity the demand outside ``A`` plus the supply of the types that offer
-    a service in ``A`` (Gale's theorem); every ``A`` is tried at once.
-
-    Examples
-    --------
-    >>> flow_value(np.array([[1, 0], [1, 1]], bool), np.array([1, 1]), np.array([2, 1]))
-    2
-    """
-    S = types.shape[1]
-    supply = np.asarray(supply, dtype=_I64)
-    demand = np.asarray(demand, dtype=_I64)
-    if S > _CUT_SERVICES:
-        return max_flow(types, supply, demand)[0]
-    live = supply > 0
-    code = types[live].astype(_I64) @ np.left_shift(1, np.arange(S, dtype=_I64))
-    subsets = np.arange(1 << S, dtype=_I64)
-    inside = (subsets[:, None] >> np.arange(S, dtype=_I64)[None, :]) & 1  # (2^S, S)
-    meets = (code[None, :] & subsets[:, None]) != 0
-    cut = int(demand.sum()) - inside @ demand + meets.astype(_I64) @ supply[live]
-    return int(cut.min())
 
 
 def _realise(problem: Problem, chosen: NDArray[np.bool_], f: NDArray[np.int64]) -> Allocation:
@@ -307,7 +192,8 @@ def relaxed_min_churn(
         values = util * scale + keep.sum(axis=1)
         need = optimum * scale + np.maximum(0, a + np.maximum(0, weight - a) - best_known + 1)
         below = np.flatnonzero(bound < best_known)
-        candidates = _subsets(w, values, _rows(w, values, n), below, need[below])
+        rows = _rows(w, values, n)
+        candidates = _subsets(w, values, rows, below, need[below], limit=_SUBSETS_LIMIT)
         if len(candidates) > _SUBSETS_LIMIT:
             return None
         for chosen in candidates:
@@ -386,47 +272,3 @@ class _StaffingChurn:
 
 class _TooMany(Exception):
     """More min-cost flows than the integer program over every selection would cost."""
-
-
-def _rows(w: NDArray[np.int64], values: NDArray[np.int64], capacity: int) -> NDArray[np.int64]:
-    """:func:`knapsack`'s table by rows: ``rows[j][c]``, the best value of items ``< j`` at
-    total weight exactly ``c``."""
-    rows = np.full((len(w) + 1, capacity + 1), _UNREACHED, dtype=_I64)
-    rows[0, 0] = 0
-    for j, (wj, vj) in enumerate(zip(w.tolist(), values.tolist(), strict=True)):
-        rows[j + 1] = rows[j]
-        if wj <= capacity:
-            np.maximum(rows[j + 1, wj:], rows[j, : capacity + 1 - wj] + vj, out=rows[j + 1, wj:])
-    return rows
-
-
-def _subsets(
-    w: NDArray[np.int64],
-    values: NDArray[np.int64],
-    rows: NDArray[np.int64],
-    weights: NDArray[np.int64],
-    need: NDArray[np.int64],
-) -> list[NDArray[np.bool_]]:
-    """Every subset of total weight ``weights[i]`` and value at least ``need[i]``, for every
-    ``i``, by a search that ``rows`` prunes exactly; it stops after ``_SUBSETS_LIMIT + 1`` (the
-    caller's sign that there are more)."""
-    m = len(w)
-    wl, vl = w.tolist(), values.tolist()
-    out: list[NDArray[np.bool_]] = []
-    for top, floor in zip(weights.tolist(), need.tolist(), strict=True):
-        stack: list[tuple[int, int, int, tuple[int, ...]]] = [(m, int(top), 0, ())]
-        while stack:
-            j, c, acc, picked = stack.pop()
-            if j == 0:
-                chosen = np.zeros(m, dtype=bool)
-                chosen[list(picked)] = True
-                out.append(chosen)
-                if len(out) > _SUBSETS_LIMIT:
-                    return out
-                continue
-            i = j - 1
-            if rows[i, c] + acc >= floor:
-                stack.append((i, c, acc, picked))
-            if c >= wl[i] and rows[i, c - wl[i]] + vl[i] + acc >= floor:
-                stack.append((i, c - wl[i], acc + vl[i], (*picked, i)))
-    return out

@@ -5,6 +5,8 @@ allocation, the errors and the array helpers.
   optimum of an achievable mission;
 * :mod:`~coalform.optimum.selection`: the selection program (HiGHS MILP) for the others;
 * :mod:`~coalform.optimum.exact`: :func:`optimal`, the two combined, kept per problem;
+* :mod:`~coalform.optimum.relaxation`: the knapsack relaxation of a selection and its flows,
+  exact pieces that the mission runner and service-flow's warm-start plan share;
 * :mod:`~coalform.optimum.survivors`: the survivors' optimum after failures, with its cache.
 
 The ``optimal`` algorithm (:class:`coalform.algorithms.optimal.Optimal`) is a thin adapter of

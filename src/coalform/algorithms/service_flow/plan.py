@@ -21,15 +21,28 @@ moves break the ties exactly.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from coalform.optimum.relaxation import (
+    UNREACHED,
+    flow_value,
+    knapsack,
+    knapsack_rows,
+    list_subsets,
+    max_flow,
+    selection,
+)
+
 __all__ = ["Census", "Plan", "churn_plan", "fits_all"]
 
 _I64 = np.int64
+_NONE = np.iinfo(np.int64).max
+_LIST_LIMIT = 8  # min-cost flows of listed selections tried before the integer program
 
 
 @dataclass(frozen=True)
@@ -73,8 +86,12 @@ def churn_plan(
     *,
     time_limit: float | None,
     node_limit: int | None = None,
+    relaxation: bool = True,
 ) -> Plan | None:
     """Among the selections of optimal utility, one with the fewest moves, and its moves.
+
+    The knapsack relaxation answers first where it proves its plan (:func:`_relaxed_plan`),
+    the integer program everywhere else; both answers are exact.
 
     Parameters
     ----------
@@ -84,6 +101,9 @@ def churn_plan(
         The tasks' robots per service and their (integer) utilities.
     time_limit, node_limit
         Budget of the integer program (``None``: none).
+    relaxation
+        Whether the relaxation answers first (``False``: the integer program, or the flow when
+        every task fits, always; the reference the relaxation is tested against).
 
     Returns
     -------
@@ -121,6 +141,14 @@ def churn_plan(
     quick = _fill_holes(census, requirements, idle_t, keepers)
     if quick is not None:
         return _orders(census, np.ones(m, dtype=bool), quick[0], quick[1], quick[2], a, True)
+    every = fits_all(census, requirements)  # staffing every task is the most utility there is
+    listed: _Listing | None = None
+    if relaxation:
+        fast = _relaxed_plan(census, requirements, utilities, idle_t, asg_t, keepers, every)
+        if isinstance(fast, _Listing):
+            listed = fast
+        elif fast is not None:
+            return _orders(census, *fast, a, True)
     # arcs (type, service) of each pool, only for the types the pool has robots of
     it, is_ = np.nonzero(types & (idle_t > 0)[:, None])
     at, as_ = np.nonzero(types & (asg_t > 0)[:, None])
@@ -181,10 +209,17 @@ def churn_plan(
         b_ub = np.concatenate([idle_t, asg_t, -(a_pair[:, o_y:] @ y)]).astype(float)
         return _min_cost_flow(c[fx], a_ub, b_ub, a_svc[:, fx], -(a_svc[:, o_y:] @ y), upper[fx])
 
-    if fits_all(census, requirements):  # staffing every task is the most utility there is
+    keep: NDArray[np.bool_] | None = None
+    flow: NDArray[np.int64] | None = None
+    solved = True
+    if every:
         keep = np.ones(m, dtype=bool)
-        flow, solved = flow_for(keep), True
-    else:
+        flow = flow_for(keep)
+    elif listed is not None:
+        least = listed.least(flow_for, c[fx])
+        if least is not None:
+            keep, flow = least
+    if keep is None:
         res = milp(
             c,
             integrality=np.concatenate([np.zeros(o_y), np.ones(m)]),
@@ -286,6 +321,229 @@ def _fill_holes(
     kept = np.zeros(len(g_n), dtype=_I64)
     kept[keepers] = g_n[keepers]
     return f_idle, np.zeros((T, S), dtype=_I64), kept
+
+
+def _relaxed_plan(
+    census: Census,
+    requirements: NDArray[np.int64],
+    utilities: NDArray[np.float64],
+    idle_t: NDArray[np.int64],
+    asg_t: NDArray[np.int64],
+    keepers: NDArray[np.int64],
+    every: bool,
+) -> (
+    tuple[NDArray[np.bool_], NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]]
+    | _Listing
+    | None
+):
+    """The plan by the knapsack relaxation (:mod:`coalform.optimum.relaxation`), where it
+    proves it: the selection, the flows and the keepers as :func:`churn_plan` has them; a
+    :class:`_Listing` where its selection is optimal in utility but not proven in moves; or
+    ``None`` (the caller solves the integer program).
+
+    Every staffing of a selection ``Y`` keeps at most ``K_j = sum_s min(n_{j,s}, g_{j,s})``
+    robots at task ``j`` (``g``: the keepers standing at ``(j, s)``) and uses ``w(Y)`` robots;
+    at most ``a - K(Y)`` of the ``a`` standing robots can be reused elsewhere, so it moves at
+    least ``a - K(Y) + max(0, w(Y) - a)`` robots. A knapsack over the robots (capacity: all of
+    them) whose values are ``(a + 1) u_j + K_j`` orders selections by utility first and
+    keepers second, its best utility is at least the optimum, and the least bound over the
+    weights of best utility is at most the fewest moves of an optimal selection. When the
+    selection found is staffed at its bound (:func:`_staff_at_bound`), its utility is the
+    optimum and its moves the fewest: the plan is exact. When every task fits, the selection
+    is every task and only its staffing is asked for.
+    """
+    m = len(requirements)
+    a = int(asg_t.sum())
+    if every:
+        chosen = np.ones(m, dtype=bool)
+        staffed = _staff_at_bound(census, requirements, chosen, idle_t, asg_t, keepers)
+        return None if staffed is None else (chosen, *staffed)
+    util = np.asarray(utilities, dtype=float)
+    u = np.rint(util)
+    scale = a + 1  # keepers never reach it: (value // scale, value % scale) = (utility, K)
+    if (u != util).any() or float(np.abs(u).sum()) * scale >= 2.0**61:
+        return None  # the order by utility first needs integer utilities
+    S = requirements.shape[1]
+    g_j, g_u, g_n = census.task, census.holder, census.count
+    standing = np.zeros((m, S), dtype=_I64)
+    np.add.at(standing, (g_j[keepers], g_u[keepers]), g_n[keepers])
+    values = u.astype(_I64) * scale + np.minimum(requirements, standing).sum(axis=1)
+    w = requirements.sum(axis=1).astype(_I64)
+    n = int(census.count.sum())
+    best, take = knapsack(w, values, n)
+    u_of = np.where(best > UNREACHED // 2, best // scale, np.iinfo(np.int64).min)
+    top = int(u_of.max())
+    weight = np.arange(n + 1, dtype=_I64)
+    bound = np.where(u_of == top, a - best % scale + np.maximum(0, weight - a), _NONE)
+    chosen = selection(take, w, int(np.argmin(bound)))
+    staffed = _staff_at_bound(census, requirements, chosen, idle_t, asg_t, keepers)
+    if staffed is not None:
+        return chosen, *staffed
+    types = np.asarray(census.types, dtype=bool)
+    demand = requirements[chosen].sum(axis=0)
+    if flow_value(types, idle_t + asg_t, demand) < int(demand.sum()):
+        return None  # the relaxation's utility may be above the optimum: the program decides
+    return _Listing(chosen, w, values, bound, top, scale, a, n)
+
+
+@dataclass(frozen=True)
+class _Listing:
+    """The relaxation's selection where its bound does not prove it, and the means to list
+    the other selections that could move fewer robots.
+
+    ``chosen`` is staffed and of the relaxation's best utility ``top``, so ``top`` is the
+    optimum. The knapsack's ``values`` are ``scale * u_j + K_j`` over the tasks' ``weights``,
+    and ``bound[c]`` the least bound on the moves of a selection of utility ``top`` and total
+    weight ``c`` (``a`` standing robots, ``n`` in all).
+    """
+
+    chosen: NDArray[np.bool_]
+    weights: NDArray[np.int64]
+    values: NDArray[np.int64]
+    bound: NDArray[np.int64]
+    top: int
+    scale: int
+    a: int
+    n: int
+
+    def below(self, moves: int) -> list[NDArray[np.bool_]] | None:
+        """Every selection of utility ``top`` whose bound is below ``moves``, listed exactly
+        by the knapsack's table, or ``None`` when there are more than ``_LIST_LIMIT``.
+        Its bound ``a - K + max(0, c - a)`` is below ``moves`` exactly when its value is at
+        least ``scale * top + a + max(0, c - a) - moves + 1`` (``K < scale``)."""
+        at = np.flatnonzero(self.bound < moves)
+        if not len(at):
+            return []
+        lowest = self.a + np.maximum(0, at - self.a) - (moves - 1)
+        need = self.scale * self.top + np.maximum(0, lowest)
+        rows = knapsack_rows(self.weights, self.values, self.n)
+        found = list_subsets(self.weights, self.values, rows, at, need, limit=_LIST_LIMIT)
+        return None if len(found) > _LIST_LIMIT else found
+
+    def least(
+        self,
+        flow_for: Callable[[NDArray[np.bool_]], NDArray[np.int64] | None],
+        cost: NDArray[np.float64],
+    ) -> tuple[NDArray[np.bool_], NDArray[np.int64]] | None:
+        """The selection moving the fewest robots and its flow: ``chosen``'s min-cost flow
+        (``flow_for``, of cost ``cost`` per unit, the moves less ``a``), then that of every
+        selection whose bound is below its moves, the least of which is the answer. ``None``
+        when a flow is missing or the listing too long (the caller solves the program)."""
+        best = flow_for(self.chosen)
+        if best is None:
+            return None
+        keep, moves = self.chosen, self.a + round(float(cost @ best))
+        others = self.below(moves)
+        if others is None:
+            return None
+        for other in others:
+            if (other == self.chosen).all():
+                continue
+            flow = flow_for(other)  # None: this selection cannot be staffed
+            if flow is not None and self.a + round(float(cost @ flow)) < moves:
+                keep, best, moves = other, flow, self.a + round(float(cost @ flow))
+        return keep, best
+
+
+def _staff_at_bound(
+    census: Census,
+    requirements: NDArray[np.int64],
+    chosen: NDArray[np.bool_],
+    idle_t: NDArray[np.int64],
+    asg_t: NDArray[np.int64],
+    keepers: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64], NDArray[np.int64]] | None:
+    """A staffing of the ``chosen`` tasks that moves only :func:`_relaxed_plan`'s bound of
+    robots, where two max-flows find one: every pair keeps as many of its keepers as it needs
+    (census groups in order), the standing robots left over fill the most slots they can (a
+    maximum flow: all of them, or every slot), and idle robots the rest. ``None`` when the
+    standing robots fill fewer or the idle ones cannot fill the rest (another staffing may
+    still reach the bound: the caller solves the program). Returns ``(f_idle, f_asg, kept)``
+    as :func:`churn_plan` has them."""
+    types = np.asarray(census.types, dtype=bool)
+    T, S = types.shape
+    g_t, g_u, g_j, g_n = census.type, census.holder, census.task, census.count.astype(_I64)
+    kk = keepers[chosen[g_j[keepers]]]
+    pair = g_j[kk] * S + g_u[kk]
+    order = np.argsort(pair, kind="stable")
+    kk, pair = kk[order], pair[order]
+    cnt = g_n[kk]
+    before = np.cumsum(cnt) - cnt  # robots of the groups ahead, then within the pair's run
+    first = np.ones(len(kk), dtype=bool)
+    first[1:] = pair[1:] != pair[:-1]
+    before -= np.maximum.accumulate(np.where(first, before, 0))
+    kept_k = np.clip(requirements[pair // S, pair % S] - before, 0, cnt)
+    kept = np.zeros(len(g_n), dtype=_I64)
+    kept[kk] = kept_k
+    got = np.zeros(requirements.shape, dtype=_I64)
+    np.add.at(got, (g_j[kk], g_u[kk]), kept_k)
+    rest = (np.where(chosen[:, None], requirements, 0) - got).sum(axis=0).astype(_I64)
+    pool = asg_t - np.bincount(g_t[kk], weights=kept_k, minlength=T).astype(_I64)
+    if int(pool.sum()) >= int(rest.sum()):  # the bound moves no idle robot
+        reused, f_asg = max_flow(types, pool, rest)
+        if reused < int(rest.sum()):
+            return None
+        return np.zeros((T, S), dtype=_I64), f_asg, kept
+    flows = _reuse_all(types, pool, idle_t, rest)
+    if flows is None:
+        return None
+    return flows[1], flows[0], kept
+
+
+def _reuse_all(
+    types: NDArray[np.bool_],
+    pool: NDArray[np.int64],
+    idle: NDArray[np.int64],
+    demand: NDArray[np.int64],
+) -> tuple[NDArray[np.int64], NDArray[np.int64]] | None:
+    """A flow from robot types to services that meets ``demand`` exactly with every robot of
+    ``pool`` and ``demand - pool`` of ``idle`` (per type; ``pool.sum() <= demand.sum()``): a
+    maximum flow whose source gives each ``pool`` type its robots and a shared node the
+    robots still missing, which it spreads over the ``idle`` types; the demand is met exactly
+    when the flow reaches its total. Returns the flows ``(from pool, from idle)`` per type and
+    service, or ``None``.
+
+    Examples
+    --------
+    >>> types = np.array([[1, 1], [1, 0]], bool)
+    >>> f_pool, f_idle = _reuse_all(types, np.array([1, 0]), np.array([0, 1]), np.array([1, 1]))
+    >>> f_pool.tolist(), f_idle.tolist()
+    ([[0, 1], [0, 0]], [[0, 0], [1, 0]])
+    """
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import maximum_flow
+
+    T, S = types.shape
+    total = int(demand.sum())
+    lp, li = np.flatnonzero(pool > 0), np.flatnonzero(idle > 0)
+    P, L = len(lp), len(li)
+    # nodes: 0 source, 1 the shared node, pool types, idle types, services, sink
+    o_p, o_i, o_s = 2, 2 + P, 2 + P + L
+    sink = o_s + S
+    pt, ps = np.nonzero(types[lp])
+    it, is_ = np.nonzero(types[li])
+    big = total + 1
+    src = np.concatenate(
+        [np.zeros(P + 1, _I64), np.ones(L, _I64), o_p + pt, o_i + it, o_s + np.arange(S)]
+    )
+    dst = np.concatenate(
+        [o_p + np.arange(P), [1], o_i + np.arange(L), o_s + ps, o_s + is_, np.full(S, sink)]
+    )
+    cap = np.concatenate(
+        [pool[lp], [total - int(pool.sum())], idle[li], np.full(len(pt) + len(it), big), demand]
+    )
+    graph = sp.csr_array(
+        (np.minimum(cap, big).astype(np.int32), (src, dst)), shape=(sink + 1, sink + 1)
+    )
+    res = maximum_flow(graph, 0, sink)
+    if int(res.flow_value) < total:
+        return None
+    flow = res.flow.tocsr()
+    f_pool = np.zeros((T, S), dtype=_I64)
+    f_idle = np.zeros((T, S), dtype=_I64)
+    f_pool[lp[pt], ps] = np.asarray(flow[o_p + pt, o_s + ps]).reshape(-1)
+    f_idle[li[it], is_] = np.asarray(flow[o_i + it, o_s + is_]).reshape(-1)
+    return f_pool, f_idle
 
 
 def _min_cost_flow(
