@@ -124,9 +124,6 @@ def churn_plan(
     >>> p.keep.tolist(), p.moves, p.group.tolist(), p.to.tolist()
     ([True, False, True], 1, [1], [0])
     """
-    import scipy.sparse as sp
-    from scipy.optimize import Bounds, LinearConstraint, milp
-
     m, S = requirements.shape
     types = np.asarray(census.types, dtype=bool)
     T = len(types)
@@ -149,6 +146,10 @@ def churn_plan(
             listed = fast
         elif fast is not None:
             return _orders(census, *fast, a, True)
+    # the program (scipy.optimize, imported only when the relaxation does not answer)
+    import scipy.sparse as sp
+    from scipy.optimize import Bounds, LinearConstraint, milp
+
     # arcs (type, service) of each pool, only for the types the pool has robots of
     it, is_ = np.nonzero(types & (idle_t > 0)[:, None])
     at, as_ = np.nonzero(types & (asg_t > 0)[:, None])
