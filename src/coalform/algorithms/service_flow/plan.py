@@ -16,7 +16,9 @@ network (pools of idle and standing robots per type -> services, keepers through
 cost -1, idle robots at cost 1), whose polytope is integral. Over the selections it is one
 integer program whose only integers are the ``y``: maximise ``(M + 1) * utility - moves`` with
 ``M`` the number of robots (an upper bound on the moves), so that utility comes first and the
-moves break the ties exactly.
+moves break the ties exactly. A knapsack relaxation of that program (:func:`_relaxed_plan`)
+answers first, with maximum flows and, rarely, minimum-cost flows, wherever it proves its
+plan; the integer program runs only where it does not.
 """
 
 from __future__ import annotations
