@@ -261,8 +261,8 @@ class WarmFaultTolerance(WarmPhases, FaultTolerance):
                 del self.census_rec[k]
             for g in [g for g in self.census_rob if lead_lost or g[0] in down]:
                 del self.census_rob[g]
-            if lead_lost:
-                self.previous_live = {}
+            if lead_lost:  # the re-hosted leader knows no task's utility yet
+                self.leader_util = {}
         return super()._recover(dead, moved)
 
     def _leader_census(self, lead: int, census: tuple[Any, ...]) -> Any:
