@@ -543,8 +543,8 @@ class Grid:
         --------
         >>> from coalform.experiments.grid_toml import load_grid
         >>> ms = load_grid("dynamic").missions()
-        >>> len(ms) == len({m.key for m in ms}), {m.strategy for m in ms}
-        (True, {'restart', 'warm'})
+        >>> len(ms) == len({m.key for m in ms}), sorted({m.strategy for m in ms})
+        (True, ['restart', 'warm'])
         """
         axes = self.mission
         if axes is None:
