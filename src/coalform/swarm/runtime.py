@@ -71,24 +71,36 @@ _GEN_SHIFT, _GEN_MASK, _N_MASK = 20, (1 << 12) - 1, (1 << 20) - 1
 class ReliableSpec:
     """The reliable layer's wall-clock settings: first timeout ``rto`` seconds until a round
     trip to the receiver is measured, then the measured one (at least ``min_rto``), multiplied
-    by ``backoff`` per resend up to ``max_rto``; a robot is given up after ``retries`` resends
-    of one frame and ``give_up_s`` seconds of silence.
+    by ``backoff`` per retry up to ``max_rto`` (up to ``probe_gap`` from the second retry on:
+    the probes); a robot is given up after ``retries`` retries of one frame and ``give_up_s``
+    seconds in which nothing at all was heard from it (silence, not loss: a robot that answers
+    a probe is alive, and one more probe follows).
     A receiver acknowledges ``ack_delay`` seconds after the first frame it has not yet
     acknowledged (one cumulative acknowledgement covers what arrives meanwhile); the layer's
-    timers run every ``tick`` seconds."""
+    timers run every ``tick`` seconds.
+
+    The defaults give a live robot up only when about ``retries + 1`` round trips in a row
+    fail: with loss ``p`` on each way, ``(1 - (1 - p)^2)^17``, 3e-8 per frame at ``p = 0.2``."""
 
     rto: float = 0.3
     backoff: float = 1.5
     max_rto: float = 1.0
-    retries: int = 6
+    retries: int = 16
     tick: float = 0.05
     ack_delay: float = 0.05
     min_rto: float = 0.1
+    probe_gap: float = 0.3
+
+    def timeout(self, rto: float, retry: int) -> float:
+        """The timeout after retry number ``retry`` (0: the first sending) from a first
+        timeout of ``rto``."""
+        return min(rto * self.backoff**retry, self.max_rto if retry <= 1 else self.probe_gap)
 
     @property
     def give_up_s(self) -> float:
-        """Seconds from a frame's first sending to its giving up."""
-        return sum(min(self.rto * self.backoff**k, self.max_rto) for k in range(self.retries + 1))
+        """Seconds from a frame's first sending to its giving up (without a measured round
+        trip)."""
+        return sum(self.timeout(self.rto, k) for k in range(self.retries + 1))
 
 
 LAYERS = ("payload", "headers", "acks", "resends")
@@ -258,6 +270,7 @@ class _Host:
         self.ack_due: dict[int, float] = {}
         self.rtt: dict[int, list[float]] = {}  # robot -> [smoothed round trip, its variation]
         self.down: set[int] = set()
+        self.heard: dict[int, float] = {}  # robot -> when a frame of it last arrived
         self.fallback: Agent | None = None
         # the reliable multicast, as a sender: the stream's generation (a new one whenever its
         # receivers change), receivers and next number; the frames some receiver has not
@@ -528,6 +541,7 @@ class Runtime:
 
     def _deliver_frame(self, h: _Host, frame: bytes) -> None:
         kind, src, seq, msgs = decode_frame(self.cat, frame)
+        h.heard[src] = self.clock()
         if kind == ACK:
             out = h.outstanding.get(src)
             if out:
@@ -690,13 +704,15 @@ class Runtime:
     ) -> bool:
         """A frame's timer ran out (its deadline at ``rec[at]``, then its resends and the time
         since which ``dst`` is silent): resend it, or give up on ``dst`` once it has had every
-        retry and ``give_up_s`` of silence (so a shorter measured timeout never gives up on
-        a robot sooner)."""
-        if rec[at + 1] >= rel.retries and now - rec[at + 2] >= rel.give_up_s:
+        retry and ``give_up_s`` of silence: since the frame's turn came, nothing at all heard
+        from ``dst`` (so a shorter measured timeout never gives up on a robot sooner, and an
+        answered probe keeps a robot that lost the frame or its acknowledgements alive)."""
+        silent = now - max(rec[at + 2], h.heard.get(dst, -math.inf))
+        if rec[at + 1] >= rel.retries and silent >= rel.give_up_s:
             self._give_up(h, dst)
             return False
         rec[at + 1] += 1
-        rec[at] = now + min(self._rto(h, dst) * rel.backoff ** rec[at + 1], rel.max_rto)
+        rec[at] = now + rel.timeout(self._rto(h, dst), rec[at + 1])
         return True
 
     def _rto(self, h: _Host, dst: int) -> float:
