@@ -59,7 +59,8 @@ class SwarmParams:
     ``join_window``: seconds after its ``open``, and after the last registration it received,
     a service stops waiting for registrations (only over the reliable layer: on the perfect
     transport no robot can crash, so it waits for all); a robot registers ``open_wait``
-    seconds after the first ``open`` it heard even if some of its services stayed silent;
+    seconds after the first ``open`` of its own services it heard even if some of them stayed
+    silent;
     ``nudge`` debounces status rounds while registrations arrive; ``repeats`` copies of each
     broadcast go ``repeat_gap`` apart (more than one only over the reliable layer); silent
     robots are collected for ``collect`` seconds before a restart; a reserve robot's
@@ -164,13 +165,14 @@ class RobotAgent(Agent):
             self.epoch, self.heard, self.joined = m.epoch, {}, None
             self.idle, self.recalls, self.recall_done = False, defaultdict(dict), set()
             self.task = self.service = UNASSIGNED
-            ctx.set_timer(self.params.open_wait, f"join:{m.epoch}")
         t = m.type
         if t in ("open", "recall"):
             self.service_hosts[m.src.index] = m.via
         if t == "open":
             s = m.src.index
             if s in self.services:
+                if not self.heard:  # the wait runs from the first open of its own services
+                    ctx.set_timer(self.params.open_wait, f"join:{m.epoch}")
                 self.heard[s] = (m.fields["demand"], m.via)
                 if self.joined is None and len(self.heard) == len(self.services):
                     self._join(ctx)
