@@ -27,7 +27,7 @@ from coalform.swarm.wire import catalogue, decode_frame, encode_messages, frame_
 from strategies import arbitrary_problems
 
 swarm_extra = pytest.mark.extra("swarm")
-# loopback timers for the crash tests: a silent robot is given up in 1.6 s
+# loopback timers for the crash tests: a silent robot is given up in 1.4 s
 FAST = {
     "params": SwarmParams(repeats=3, join_window=1.0),
     "reliable_spec": ReliableSpec(rto=0.1, max_rto=0.4, retries=5),
