@@ -624,6 +624,11 @@ class ServiceAgent(GreedyDrop, Agent):
 
     def on_timer(self, ctx: Context, key: str) -> None:
         ep, _, what = key.partition(":")
+        if what == "collect":  # news of silent robots holds in any epoch (one timer at a time)
+            dead, self.pending_dead = self.pending_dead, set()
+            self.keeper.learn(ctx, dead)
+            self._progress(ctx)
+            return
         if int(ep) != self.epoch:
             return
         if what == "self0":
@@ -652,9 +657,6 @@ class ServiceAgent(GreedyDrop, Agent):
                     self.recall_fields,
                 )
             )
-        elif what == "collect":
-            dead, self.pending_dead = self.pending_dead, set()
-            self.keeper.learn(ctx, dead)
         self._progress(ctx)
 
     def on_peer_down(self, ctx: Context, host: int) -> None:
