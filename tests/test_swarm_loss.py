@@ -80,3 +80,25 @@ def test_small_lossy_runs_are_optimal(seed: int, loss: float) -> None:
     assert verdict.feasible, verdict.violations
     assert doc["status"] == "ok"
     assert verdict.utility == doc["optimal_utility"]
+
+
+@pytest.mark.timeout(30)
+def test_a_kill_under_loss_once_the_crashed_hosts_acknowledged_everything() -> None:
+    # the crashed service hosts had acknowledged every frame sent to them, so no resend could
+    # find them silent: the stalled services' probes do
+    p = generate(20, 10, 10, 5, seed=22)
+    doc = run_swarm(
+        p,
+        transport="inproc",
+        processes=4,
+        loss=0.1,
+        kill=(1, 1.0),
+        seed=22,
+        clock="virtual",
+        simulate=False,
+        timeout=120,
+    )
+    assert doc["failed_robots"]
+    verdict = check(p, Allocation.from_records(p, doc["allocation"]), failed=doc["failed_robots"])
+    assert doc["status"] == "ok" and verdict.feasible, verdict.violations
+    assert verdict.utility == doc["optimal_utility_survivors"]

@@ -64,8 +64,9 @@ class SwarmParams:
     ``nudge`` debounces status rounds while registrations arrive; ``repeats`` copies of each
     broadcast go ``repeat_gap`` apart (more than one only over the reliable layer); silent
     robots are collected for ``collect`` seconds before a restart; a reserve robot's
-    :class:`Warden` probes the robots before it in the takeover chain every ``watch`` seconds
-    (only over the reliable layer). ``drop`` and ``readmit`` are service-flow's parameters of
+    :class:`Warden` probes the robots before it in the takeover chain every ``watch`` seconds,
+    and a service agent that took no step for ``watch`` seconds probes the other service hosts
+    (both only over the reliable layer). ``drop`` and ``readmit`` are service-flow's parameters of
     the same names: ``exact`` (the leader's selection), or the greedy rules ``cheapest`` and
     ``cover`` with re-admission of the dropped tasks (:class:`GreedyDrop`)."""
 
@@ -520,6 +521,9 @@ class ServiceAgent(GreedyDrop, Agent):
         self.select_msg: Message | None = None
         self._greedy_init()
         self.phase = "setup"
+        self.steps = self.stall_mark = 0
+        if not self.keeper.multicast:  # robots can crash: a stall is watched
+            ctx.set_timer(self.keeper.params.watch, f"{epoch}:stall")
         self._send_status(ctx, 0)
         future, self.future = self.future, []
         for m in future:
@@ -631,6 +635,9 @@ class ServiceAgent(GreedyDrop, Agent):
             return
         if int(ep) != self.epoch:
             return
+        if what == "stall":
+            self._watch_stall(ctx)
+            return
         if what == "self0":
             self.status[0][self.s] = self.own0
         elif what == "window":
@@ -682,6 +689,20 @@ class ServiceAgent(GreedyDrop, Agent):
         for _ in range(4 * self.S + 8):
             if not self._advance(ctx):
                 return
+            self.steps += 1
+
+    def _watch_stall(self, ctx: Context) -> None:
+        """No step for ``watch`` seconds: a peer it waits for may have crashed after every
+        frame to it was acknowledged, so that no resend would find it silent; a probe to
+        every other service host (acknowledged by its reliable layer) does."""
+        if self.phase == "done":
+            return
+        if self.steps == self.stall_mark:
+            hosts = {self.keeper.service_host(v) for v in self._peers()}
+            for h in sorted(h for h in hosts if h is not None and h != ctx.host):
+                ctx.send(h, Message("probe", self.address, _KEEPER, self.epoch))
+        self.stall_mark = self.steps
+        ctx.set_timer(self.keeper.params.watch, f"{self.epoch}:stall")
 
     def _advance(self, ctx: Context) -> bool:
         mode, p = self.mode, self.pulse
