@@ -118,7 +118,7 @@ class Selection(FlowPulses):
         """
         from coalform.optimum.selection import selection_program  # scipy, loaded on first use
 
-        eng, mt, S, m = self.engine, self.mt, self.S, self.m
+        eng, mt, S = self.engine, self.mt, self.S
         lead = 0
         self.drop_phases += 1
         self.selections += 1
@@ -157,6 +157,15 @@ class Selection(FlowPulses):
         self.net.send(mt["drop"], lead, to_drop)
         self.net.send(mt["readmit"], lead, to_readmit)
         inbox = self.net.exchange()
+        self._apply_selection(inbox, lead, out_tasks)
+        return Inbox(eng.round, {})
+
+    def _apply_selection(self, inbox: Inbox, lead: int, out_tasks: NDArray[np.int64]) -> None:
+        """Every service that heard the leader's selection (``select``; the leader itself,
+        which chose ``out_tasks``) marks its records of the tasks left out not live, sets its
+        demand from its live records and starts its heights again; each task agent told
+        ``drop`` or ``readmit`` records it."""
+        eng, mt, S, m = self.engine, self.mt, self.S, self.m
         b = inbox.get(mt["select"])
         with eng.compute(_S):  # every service that heard the selection applies it
             out = np.zeros((S, m), dtype=bool)
@@ -182,7 +191,6 @@ class Selection(FlowPulses):
             self.t_dropped[d.dst] = True
             self.readmitted += int((self.t_dropped[a.dst]).sum())
             self.t_dropped[a.dst] = False
-        return Inbox(eng.round, {})
 
     def _send_census(self, lead: int) -> tuple[Any, ...]:
         """Every other service sends the leader its demand records and its robots counted by

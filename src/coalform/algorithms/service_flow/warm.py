@@ -379,31 +379,7 @@ class WarmPhases(Finish):
             counts=per_dst,
         )
         inbox = self.net.exchange()
-        b = inbox.get(mt["select"])
-        with eng.compute(_S):  # every service applies the selection
-            out = np.zeros((S, m), dtype=bool)
-            if len(b):
-                out[b.dst[b.item_message()], np.asarray(b.items["task"], _I64)] = True
-            out[lead, out_tasks] = True
-            told = np.zeros(S, dtype=bool)
-            told[b.dst] = True
-            told[lead] = True
-            recs = np.flatnonzero(told[self.s_rec_svc])
-            self.s_rec_live[recs] = ~out[self.s_rec_svc[recs], self.s_rec_task[recs]]
-            self.s_rec_dropped_here[recs] = False
-            live_w = np.where(self.s_rec_live, self.s_rec_count, 0)
-            demand = np.bincount(self.s_rec_svc, weights=live_w, minlength=S).astype(_I64)
-            self.s_demand = np.where(told, demand, self.s_demand)
-            self.s_height[told] = 0
-            self.s_view_h[told] = 0
-            self._unspare()
-        d, a = inbox.get(mt["drop"]), inbox.get(mt["readmit"])
-        with eng.compute(_T):
-            fresh = d.dst[~self.t_dropped[d.dst]]
-            self.dropped += len(np.unique(fresh))
-            self.t_dropped[d.dst] = True
-            self.readmitted += int((self.t_dropped[a.dst]).sum())
-            self.t_dropped[a.dst] = False
+        self._apply_selection(inbox, lead, out_tasks)
         p = inbox.get(wt["plan"])
         mine = np.flatnonzero(holder == lead)
         pos = self.problem.task_index
