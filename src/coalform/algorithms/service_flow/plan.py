@@ -269,7 +269,9 @@ def _type_flow(
     dst = np.concatenate([1 + np.arange(T), 1 + T + ts, np.full(S, 1 + T + S)])
     cap = np.concatenate([supply, supply[tt], demand]).astype(np.int32)
     n_nodes = T + S + 2
-    res = maximum_flow(csr_array((cap, (src, dst)), shape=(n_nodes, n_nodes)), 0, n_nodes - 1)
+    # maximum_flow needs int32 indices, which scipy before 1.12 does not choose by itself
+    graph = csr_array((cap, (src.astype(np.int32), dst.astype(np.int32))), shape=(n_nodes, n_nodes))
+    res = maximum_flow(graph, 0, n_nodes - 1)
     flow = np.zeros((T, S), dtype=_I64)
     flow[tt, ts] = np.asarray(res.flow.tocsr()[1 + tt, 1 + T + ts]).reshape(-1)
     return int(res.flow_value), flow
@@ -536,7 +538,8 @@ def _reuse_all(
         [pool[lp], [total - int(pool.sum())], idle[li], np.full(len(pt) + len(it), big), demand]
     )
     graph = sp.csr_array(
-        (np.minimum(cap, big).astype(np.int32), (src, dst)), shape=(sink + 1, sink + 1)
+        (np.minimum(cap, big).astype(np.int32), (src.astype(np.int32), dst.astype(np.int32))),
+        shape=(sink + 1, sink + 1),
     )
     res = maximum_flow(graph, 0, sink)
     if int(res.flow_value) < total:
