@@ -118,7 +118,7 @@ class Selection(FlowPulses):
         """
         from coalform.optimum.selection import selection_program  # scipy, loaded on first use
 
-        eng, mt, S = self.engine, self.mt, self.S
+        eng, S = self.engine, self.S
         lead = 0
         self.drop_phases += 1
         self.selections += 1
@@ -143,6 +143,21 @@ class Selection(FlowPulses):
             self.stale = keep is None or bool(np.array_equal(keep, was_live[cand]))
         if keep is None or self.stale:
             return Inbox(eng.round, {})
+        out_tasks = self._send_selection(lead, cand, keep, was_live)
+        inbox = self.net.exchange()
+        self._apply_selection(inbox, lead, out_tasks)
+        return Inbox(eng.round, {})
+
+    def _send_selection(
+        self,
+        lead: int,
+        cand: NDArray[np.int64],
+        keep: NDArray[np.bool_],
+        was_live: NDArray[np.bool_],
+    ) -> NDArray[np.int64]:
+        """The leader tells every other service the tasks of ``cand`` left out (``select``)
+        and each task agent whose task it drops or re-admits; returns the tasks left out."""
+        mt, S = self.mt, self.S
         out_tasks = cand[~keep]
         to_drop = cand[~keep & was_live[cand]]
         to_readmit = cand[keep & ~was_live[cand]]
@@ -156,9 +171,7 @@ class Selection(FlowPulses):
         )
         self.net.send(mt["drop"], lead, to_drop)
         self.net.send(mt["readmit"], lead, to_readmit)
-        inbox = self.net.exchange()
-        self._apply_selection(inbox, lead, out_tasks)
-        return Inbox(eng.round, {})
+        return out_tasks
 
     def _apply_selection(self, inbox: Inbox, lead: int, out_tasks: NDArray[np.int64]) -> None:
         """Every service that heard the leader's selection (``select``; the leader itself,

@@ -344,19 +344,7 @@ class WarmPhases(Finish):
         if plan is None:  # nothing found in the budget: the lossless protocol carries on
             return Inbox(eng.round, {})
         keep = plan.keep
-        out_tasks = cand[~keep]
-        to_drop = cand[~keep & was_live[cand]]
-        to_readmit = cand[keep & ~was_live[cand]]
-        peers = np.setdiff1d(np.arange(S, dtype=_I64), [lead])
-        self.net.send(
-            mt["select"],
-            lead,
-            peers,
-            items={"task": np.tile(out_tasks, len(peers))},
-            counts=np.full(len(peers), len(out_tasks)),
-        )
-        self.net.send(mt["drop"], lead, to_drop)
-        self.net.send(mt["readmit"], lead, to_readmit)
+        out_tasks = self._send_selection(lead, cand, keep, was_live)
         ids = np.asarray(self.problem.task_ids, dtype=_I64)
         g = plan.group
         holder = cen.holder[g]
