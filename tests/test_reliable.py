@@ -259,6 +259,23 @@ def test_duplicates_suppressed_and_every_copy_acknowledged():
     assert b2.fields["x"].tolist() == [7] and b2.fields["step"].tolist() == [2]
 
 
+def test_two_unicasts_of_one_type_between_one_pair_in_one_step_are_refused():
+    """The receiver keeps one copy per (sender, type, step) and an acknowledgement names the
+    pair, so a second message between the same pair would be dropped as a duplicate: the
+    transport refuses it (in one call or across calls) instead of losing it silently."""
+    eng = engine(Topology(2), m=2, channel=ChannelSpec(loss=0.1))
+    tr = ReliableTransport(eng)
+    with pytest.raises(ValueError, match="merge them"):
+        tr.send(PING, [0, 0], [1, 1], fields={"x": [1, 2]})
+    tr.send(PING, 0, 1, fields={"x": 1})
+    with pytest.raises(ValueError, match="merge them"):
+        tr.send(PING, 0, 1, fields={"x": 2})
+    tr.send(PING, 0, 0, fields={"x": 3})  # another receiver: fine
+    tr.send(LIST, 0, 1, items={"v": [4]}, counts=[1])  # another type: fine
+    got = tr.exchange()
+    assert sorted(got.get(PING).fields["x"].tolist()) == [1, 3] and len(got.get(LIST)) == 1
+
+
 def test_reordering_under_delay_is_harmless():
     """Copies overtake each other (delay 0-3): each message arrives once, with its own fields
     and records, in another order than it was posted."""

@@ -133,3 +133,23 @@ def test_crashes_on_a_ring_keep_every_warm_allocation_valid() -> None:
     r = run_mission(p, t, "service-flow", strategy="warm", network=net, seed=7)
     ran = [e for e in (r.initial, *r.events) if "rounds" in e]
     assert r.all_valid and all(e["strategy_used"] == "warm" for e in ran[1:])
+
+
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("seed", [3, 4])
+def test_the_plans_handovers_all_arrive_and_one_selection_reaches_the_optimum(seed: int) -> None:
+    """A task arrives and the leader's plan moves robots of several service sets from one
+    service to another: the handovers of one (holder, service) pair go as one message (two
+    unicasts of one type between one pair in one step would lose one to the receiver's
+    duplicate filter: a service was left short, a second, from-scratch selection ran and on
+    these seeds staffed less than the optimum)."""
+    algo = create("service-flow")
+    p = generate(200, 10, 10, 5, seed=seed)
+    before = _without_task(p, 2)
+    first = algo.run(before, engine=_engine(before, seed), rng=np.random.default_rng(seed))
+    warm = WarmStart(first.memory, arrived_tasks=[int(p.task_ids[2])])
+    out = algo.warm_start(p, warm, engine=_engine(p, seed + 1), rng=np.random.default_rng(1))
+    assert out is not None and out.extras["selections"] == 1
+    checked = check(p, out.allocation)
+    assert checked.feasible, checked.violations
+    assert checked.utility == optimal(p).utility

@@ -308,6 +308,17 @@ class ReliableTransport:
                 raise ValueError(f"{mtype.name}: carries records, so counts are required")
             cnt = np.broadcast_to(np.asarray(counts, dtype=_I64), (k,)).copy()
             its = {name: np.asarray(v).reshape(-1) for name, v in items.items()}
+        # a receiver keeps one copy per (sender, type, step), and an acknowledgement names
+        # the pair: two unicasts of one type between one pair in one step would lose one
+        n_recv = self.engine.sizes[mtype.receiver]
+        keys = [src_a * n_recv + dst_a]
+        keys += [o.src * n_recv + o.dst for o in self._out if o.mtype.name == mtype.name]
+        flat = np.concatenate(keys) if len(keys) > 1 else keys[0]
+        if len(np.unique(flat)) < len(flat):
+            raise ValueError(
+                f"{mtype.name}: two unicasts between one pair of agents in one step (a receiver "
+                "keeps one copy per sender and step): merge them into one message"
+            )
         now = self.engine.round
         self._out.append(
             _Outgoing(

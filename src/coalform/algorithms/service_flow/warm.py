@@ -401,10 +401,19 @@ class WarmPhases(Finish):
                 dst_l.append(to)
                 rob_l.append(robots)
                 self.pushed += len(robots)
-        if rob_l:
-            robots = np.concatenate(rob_l)
+        if rob_l:  # one handover per (holder, service): a receiver keeps one copy per sender
+            pair = np.asarray(src_l, dtype=_I64) * S + np.asarray(dst_l, dtype=_I64)
+            pairs, which = np.unique(pair, return_inverse=True)
+            per_pair = [
+                np.concatenate([rob_l[k] for k in np.flatnonzero(which == i)])
+                for i in range(len(pairs))
+            ]
+            robots = np.concatenate(per_pair)
             items = {"robot": robots, **encode(self.s_caps[robots], self.words)}
-            self.net.send(mt["handover"], src_l, dst_l, items=items, counts=[len(r) for r in rob_l])
+            self.net.send(
+                mt["handover"], pairs // S, pairs % S, items=items,
+                counts=[len(r) for r in per_pair],
+            )  # fmt: skip
         return self.net.exchange()
 
     def _mode(self) -> str:

@@ -68,6 +68,9 @@ class WarmFaultTolerance(WarmPhases, FaultTolerance):
         self.resend_task = np.zeros(self.m, dtype=bool)
         self.final_task = np.full(self.n, UNASSIGNED, dtype=_I64)
         self.s_host = np.zeros(self.S, dtype=_I64)  # the service agents' robots (set up at _setup)
+        # the next status exchange is a heartbeat (see _relabel_round): at once after an event
+        changes = (warm.arrived_tasks, warm.left_tasks, warm.joined_robots, warm.failed_robots)
+        self.beat_next = any(len(c) for c in changes)
 
     def _setup(self) -> None:
         """The warm start's setup over the reliable layer; a robot whose ``join`` was given up
@@ -87,6 +90,26 @@ class WarmFaultTolerance(WarmPhases, FaultTolerance):
             # the new tasks' utilities, carried by their demands (fault-tolerant demands do)
             unknown = np.isnan(self.s_rec_util)
             self.s_rec_util[unknown] = self.t_util[self.s_rec_task[unknown]]
+
+    def _relabel_round(self, full: bool = False) -> None:
+        """A relabel round whose statuses come from every service (a heartbeat) when it is
+        the first of a re-formation after a mission event (every agent takes part in it), or
+        the first after the leader's plan: an event that ends in a shortage needs a heartbeat
+        before the census (the leader must be alive, and every service whose census it needs)
+        and another before the staffing, and these rounds carry them, so that neither costs a
+        status exchange of its own. The phase every service concludes is the same (a service
+        that sends no status is heard as zero excess). A warm start told of no change (no
+        event) sends nothing unless something is short."""
+        full = full or self.beat_next
+        self.beat_next = False
+        super()._relabel_round(full)
+
+    def _select_phase(self) -> Inbox:
+        planned = self.planned
+        inbox = super()._select_phase()
+        if not planned and self.planned:
+            self.beat_next = True
+        return inbox
 
     def _staff(self) -> tuple[bool, bool]:
         """Incremental staffing: every service staffs its live tasks (whole tasks only) from
