@@ -6,7 +6,7 @@ import itertools
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from coalform.algorithms.arrays import (
@@ -16,6 +16,7 @@ from coalform.algorithms.arrays import (
     ranges,
     rank_within_runs,
     segment_ids,
+    unique_rows,
     weighted_choice,
 )
 
@@ -118,3 +119,29 @@ def test_weighted_choice_never_picks_a_weightless_column_under_rounding() -> Non
     assert weighted_choice(_Top(), w).tolist() == [9]  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="2-D"):
         weighted_choice(np.random.default_rng(0), [1.0, 2.0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.integers(0, 40),
+    st.integers(1, 5),
+    st.sampled_from(["bool", "small", "signed"]),
+    st.integers(0, 2**32 - 1),
+)
+def test_unique_rows_is_numpys_unique_along_rows(n: int, k: int, kind: str, seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    if kind == "bool":
+        a = rng.random((n, k)) < 0.5
+    elif kind == "small":
+        a = rng.integers(0, 3, size=(n, k))
+    else:
+        a = rng.integers(-(2**40), 2**40, size=(n, k)) // rng.integers(1, 2**38, size=(n, k))
+    u, inv, cnt = unique_rows(a)
+    ref = np.unique(a, axis=0, return_inverse=True, return_counts=True)
+    assert u.dtype == a.dtype and np.array_equal(u, ref[0])
+    assert np.array_equal(inv, ref[1].reshape(-1)) and np.array_equal(cnt, ref[2])
+
+
+def test_unique_rows_needs_a_matrix() -> None:
+    with pytest.raises(ValueError, match="2-D"):
+        unique_rows([1, 2, 3])

@@ -9,6 +9,8 @@ generator it is given, exactly one uniform per row.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -19,6 +21,7 @@ __all__ = [
     "ranges",
     "rank_within_runs",
     "segment_ids",
+    "unique_rows",
     "weighted_choice",
 ]
 
@@ -126,6 +129,36 @@ def group_by(keys: ArrayLike, n_groups: int) -> tuple[NDArray[np.int64], NDArray
     k = np.asarray(keys, dtype=_I64).reshape(-1)
     order = np.argsort(k, kind="stable").astype(_I64)
     return order, offsets(np.bincount(k, minlength=n_groups)[:n_groups])
+
+
+def unique_rows(
+    rows: ArrayLike,
+) -> tuple[NDArray[Any], NDArray[np.int64], NDArray[np.int64]]:
+    """``np.unique(rows, axis=0, return_inverse=True, return_counts=True)`` for a 2-D array of
+    integers or booleans, by a lexicographic sort of its columns: the distinct rows in the same
+    (lexicographic) order, each row's index among them, and how often each occurs. Several
+    times faster than ``np.unique`` along an axis, which sorts the rows as opaque records.
+
+    Examples
+    --------
+    >>> u, inv, n = unique_rows([[1, 0], [0, 2], [1, 0]])
+    >>> u.tolist(), inv.tolist(), n.tolist()
+    ([[0, 2], [1, 0]], [1, 0, 1], [1, 2])
+    """
+    a = np.asarray(rows)
+    if a.ndim != 2:
+        raise ValueError(f"unique_rows: a 2-D array is required, got shape {a.shape}")
+    if not len(a):
+        return a[:0].copy(), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    order = np.lexsort(a.T[::-1]) if a.shape[1] else np.zeros(len(a), dtype=np.int64)
+    s = a[order]
+    new = np.ones(len(s), dtype=bool)
+    new[1:] = (s[1:] != s[:-1]).any(axis=1)
+    inverse = np.empty(len(a), dtype=np.int64)
+    inverse[order] = np.cumsum(new) - 1
+    starts = np.flatnonzero(new)
+    counts = np.diff(np.append(starts, len(s))).astype(np.int64)
+    return s[new], inverse, counts
 
 
 def weighted_choice(rng: np.random.Generator, weights: ArrayLike) -> NDArray[np.int64]:

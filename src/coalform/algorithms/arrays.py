@@ -13,6 +13,7 @@ from coalform.arrays import (
     ranges,
     rank_within_runs,
     segment_ids,
+    unique_rows,
     weighted_choice,
 )
 
@@ -23,5 +24,6 @@ __all__ = [
     "ranges",
     "rank_within_runs",
     "segment_ids",
+    "unique_rows",
     "weighted_choice",
 ]

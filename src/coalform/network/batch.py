@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any, Literal
 
 import numpy as np
@@ -308,9 +309,9 @@ class Batch:
     def __len__(self) -> int:
         return int(self.src.shape[0])
 
-    @property
+    @cached_property
     def counts(self) -> NDArray[np.int64]:
-        """Records per message."""
+        """Records per message (computed once: a batch does not change)."""
         return np.diff(self.offsets)
 
     def item_message(self) -> NDArray[np.int64]:
@@ -351,6 +352,8 @@ class Batch:
     def select(self, mask: NDArray[np.bool_]) -> Batch:
         """The messages where ``mask`` is true (used by channels that lose messages)."""
         keep = np.flatnonzero(mask)
+        if len(keep) == len(self):  # every message: the batch itself (batches do not change)
+            return self
         counts = self.counts[keep]
         offsets = _offsets(counts)
         if self.shared is not None:

@@ -17,6 +17,7 @@ from __future__ import annotations
 import enum
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import Literal
 
 __all__ = [
@@ -89,13 +90,13 @@ class MessageType:
             if f.kind not in _SIZES:
                 raise ValueError(f"message type {self.name!r}: unknown field kind {f.kind!r}")
 
-    @property
+    @cached_property
     def fixed_size(self) -> int:
         """Bytes of a message with no records (header, fixed fields, list length if any)."""
         size = HEADER_BYTES + sum(f.size for f in self.fields)
         return size + (LENGTH_BYTES if self.items else 0)
 
-    @property
+    @cached_property
     def item_size(self) -> int:
         """Bytes per record (0 when the type carries no list)."""
         return sum(f.size for f in self.items)

@@ -207,6 +207,10 @@ class _Outgoing:
     attempts: NDArray[np.int64]
     due: NDArray[np.int64]
     sent: NDArray[np.int64]
+    # no message is due for a (re)send before this round (a bound: kept exact when it passes)
+    next_due: int = 0
+    # every message acknowledged or given up (final: both only ever become true)
+    finished: bool = False
 
 
 class ReliableTransport:
@@ -400,6 +404,7 @@ class ReliableTransport:
         self._out, self._bout = [], []
         for o in outs:
             o.due[:] = eng.round
+            o.next_due = eng.round
         got: dict[str, list[Batch]] = {}
         seen: dict[str, NDArray[np.int64]] = {}
         for h in self._heard.values():
@@ -413,9 +418,17 @@ class ReliableTransport:
             if now >= self.deadline:  # the round cap: whatever is unacknowledged is given up
                 break
             for o in outs:
-                go = ~o.acked & (o.attempts <= retries) & (o.due <= now)
-                if not go.any():
+                if o.finished or now < o.next_due:
                     continue
+                wait = ~o.acked & (o.attempts <= retries)
+                go = wait & (o.due <= now)
+                if not go.any():
+                    o.next_due = int(o.due[wait].min()) if wait.any() else np.iinfo(_I64).max
+                    continue
+                o.next_due = now + rto  # (those not due now are due before: kept exact below)
+                later = wait & ~go
+                if later.any():
+                    o.next_due = min(o.next_due, int(o.due[later].min()))
                 self.resent += int((go & (o.attempts > 0)).sum())
                 o.attempts[go] += 1
                 o.due[go] = now + rto
@@ -482,9 +495,11 @@ class ReliableTransport:
             # delay is at most the longest round trip timed less one round (the answer's)
             done = not bouts or (sent_b >= reps and eng.round > last_b + max(self.rtt - 1, 0))
             for o in outs:
-                done = done and bool(
-                    (o.acked | ((o.attempts > retries) & (o.due <= eng.round))).all()
-                )
+                if not o.finished:
+                    o.finished = bool(
+                        (o.acked | ((o.attempts > retries) & (o.due <= eng.round))).all()
+                    )
+                done = done and o.finished
             if done:
                 break
         self._gave_up = {}

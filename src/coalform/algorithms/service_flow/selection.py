@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coalform.algorithms.arrays import weighted_choice
+from coalform.algorithms.arrays import unique_rows, weighted_choice
 from coalform.algorithms.service_flow.flow import FlowPulses
 from coalform.algorithms.service_flow.messages import decode, encode
 from coalform.allocation import UNASSIGNED
@@ -256,7 +256,7 @@ class Selection(FlowPulses):
         cols = [holder] + [masks[f"mask{w}"] for w in range(self.words)]
         if stand is not None:
             cols.append(stand[held])
-        groups, per = np.unique(np.stack(cols, axis=1), axis=0, return_counts=True)
+        groups, _, per = unique_rows(np.stack(cols, axis=1))
         return groups, per, groups[:, 0] != lead
 
     def _leader_view(
@@ -314,8 +314,8 @@ class Selection(FlowPulses):
         was_live = np.zeros(m, dtype=bool)
         was_live[tasks] = True
         was_live[tasks[~live]] = False
-        types, inv = np.unique(caps, axis=0, return_inverse=True)
-        tcount = np.bincount(inv.reshape(-1), weights=counts, minlength=len(types)).astype(_I64)
+        types, inv, _ = unique_rows(caps)
+        tcount = np.bincount(inv, weights=counts, minlength=len(types)).astype(_I64)
         return req, util, was_live, types, tcount
 
     def _dropped_anew(self, tasks: NDArray[np.int64]) -> None:

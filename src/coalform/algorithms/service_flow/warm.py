@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from coalform.algorithms.arrays import weighted_choice
+from coalform.algorithms.arrays import unique_rows, weighted_choice
 from coalform.algorithms.base import WarmStart
 from coalform.algorithms.service_flow.finish import Finish
 from coalform.algorithms.service_flow.messages import decode, encode
@@ -265,7 +265,7 @@ class WarmPhases(Finish):
         req, _, was_live, types, tcount = self._census_view(records, caps, cnt)
         util = np.full(self.m, -1.0)  # per task, any record that knows it (-1: none does)
         np.maximum.at(util, records[0], np.nan_to_num(records[3], nan=-1.0))
-        _, inv = np.unique(caps, axis=0, return_inverse=True)
+        _, inv, _ = unique_rows(caps)
         # a robot standing at a task no longer in the mission (its retraction lost on a
         # faulty network) stands nowhere: the task freed it
         stand = np.asarray([pos.get(t, -1) for t in rows[:, -1].tolist()], _I64)
