@@ -380,8 +380,8 @@ class Engine:
         self, mtype: MessageType, k: int, fields: Mapping[str, ArrayLike] | None
     ) -> dict[str, NDArray[Any]]:
         fields = dict(fields or {})
-        want = {f.name for f in mtype.fields}
-        if set(fields) != want:
+        want = mtype.field_names
+        if fields.keys() != want:
             raise ValueError(f"{mtype.name}: fields {sorted(fields)} != declared {sorted(want)}")
         return {
             name: v.copy()
@@ -444,8 +444,8 @@ class Engine:
             self._check_range(mtype.name, mtype.receiver, dst)
         fvals = self._fields(mtype, k, fields)
         items = dict(items or {})
-        iwant = {f.name for f in mtype.items}
-        if set(items) != iwant:
+        iwant = mtype.item_names
+        if items.keys() != iwant:
             raise ValueError(f"{mtype.name}: items {sorted(items)} != declared {sorted(iwant)}")
         if iwant:
             if counts is None:
@@ -614,9 +614,11 @@ class Engine:
         if not len(sent):
             return
         if reach is not None or route is not batch.topology or len(sent) < k:
-            batch = dataclasses.replace(batch.select(~lost), topology=route, reach=None)
-            if reach is not None:
-                batch = dataclasses.replace(batch, reach=reach.take(sent))
+            b = batch.select(~lost) if len(sent) < k else batch
+            batch = Batch(  # (one construction: dataclasses.replace costs several)
+                b.type, b.scope, b.src, b.dst, b.fields, b.items, b.offsets, b.shared, route,
+                b.n_receivers, None if reach is None else reach.take(sent),
+            )  # fmt: skip
         delay = net.delays(len(batch))
         if not delay.any():
             self._queue(batch, self._round)

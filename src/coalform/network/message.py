@@ -91,6 +91,16 @@ class MessageType:
                 raise ValueError(f"message type {self.name!r}: unknown field kind {f.kind!r}")
 
     @cached_property
+    def field_names(self) -> frozenset[str]:
+        """The names of the fixed fields."""
+        return frozenset(f.name for f in self.fields)
+
+    @cached_property
+    def item_names(self) -> frozenset[str]:
+        """The names of the record fields."""
+        return frozenset(f.name for f in self.items)
+
+    @cached_property
     def fixed_size(self) -> int:
         """Bytes of a message with no records (header, fixed fields, list length if any)."""
         size = HEADER_BYTES + sum(f.size for f in self.fields)

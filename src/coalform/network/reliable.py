@@ -211,6 +211,7 @@ class _Outgoing:
     next_due: int = 0
     # every message acknowledged or given up (final: both only ever become true)
     finished: bool = False
+    all_acked: bool = False  # every message acknowledged (final)
 
 
 class ReliableTransport:
@@ -524,8 +525,10 @@ class ReliableTransport:
         """Mark the messages ``b``'s acknowledgements name, and time the unrepeated ones."""
         eng = self.engine
         for o in outs:
+            if o.all_acked or o.mtype.sender is not b.type.receiver:
+                continue
             mine = b.fields["code"] == o.code
-            if not mine.any() or o.mtype.sender is not b.type.receiver:
+            if not mine.any():
                 continue
             keys = o.src * sizes[o.mtype.receiver] + o.dst
             akeys = b.dst[mine] * sizes[o.mtype.receiver] + b.src[mine]
@@ -534,6 +537,7 @@ class ReliableTransport:
             if first.any():
                 self.rtt = max(self.rtt, int(eng.round - o.sent[first].min()))
             o.acked |= new
+            o.all_acked = bool(o.acked.all())
 
     # ------------------------------------------------------------------ results of a step
     def gave_up(self, mtype: MessageType) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
