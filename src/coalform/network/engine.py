@@ -548,23 +548,29 @@ class Engine:
         net = self._net
         assert net is not None
         src_node = self.host(batch.type.sender, batch.src)
-        up = ~net.down[src_node]
-        if not up.all():
-            batch = batch.select(up)
-            if not len(batch):
-                return
+        if net.any_down:
+            up = ~net.down[src_node]
+            if not up.all():
+                batch = batch.select(up)
+                if not len(batch):
+                    return
+                src_node = src_node[up]
         if net.credit is not None:
             self._outbox.append((batch, hop_retries))
         else:
-            self._transmit(batch, hop_retries)
+            self._transmit(batch, hop_retries, src_node)
 
-    def _transmit(self, batch: Batch, hop_retries: int | None) -> None:
-        """Put ``batch`` on the air this round: count it, lose some, delay the rest."""
+    def _transmit(
+        self, batch: Batch, hop_retries: int | None, src_node: NDArray[np.int64] | None = None
+    ) -> None:
+        """Put ``batch`` on the air this round: count it, lose some, delay the rest
+        (``src_node``: the senders' robots, when the caller has them)."""
         net = self._net
         assert net is not None
         mtype = batch.type
         k = len(batch)
-        src_node = self.host(mtype.sender, batch.src)
+        if src_node is None:
+            src_node = self.host(mtype.sender, batch.src)
         ep = net.epoch()
         route = ep.topology
         own: NDArray[np.int64] | None = None  # the sender's own copies on the air
@@ -572,7 +578,8 @@ class Engine:
         if batch.scope == "unicast":
             dst_node = self.host(mtype.receiver, batch.dst)
             hops = route.hops(src_node, dst_node)
-            hops = np.where(net.down[dst_node], -1, hops)
+            if net.any_down:
+                hops = np.where(net.down[dst_node], -1, hops)
             no_route = hops < 0
             radio = hops > 0  # (0 hops: two agents on one robot, nothing on the air)
             if hop_retries is None:
@@ -671,6 +678,9 @@ class Engine:
         for b in parts:
             kind = b.type.receiver
             if b.scope == "unicast":
+                if not net.any_down:
+                    out.append(b)
+                    continue
                 ok = ~net.down[self.host(kind, b.dst)]
                 if not ok.all():
                     self._c.messages_lost += int((~ok).sum())

@@ -185,7 +185,7 @@ class Network:
                 raise InvalidParameterError("network: mobility needs mobility_rng")
             self.walk = Waypoint(topology.positions, speed=self.mobility.speed, rng=mobility_rng)
         self.round = 0
-        self.down: NDArray[np.bool_] = np.zeros(self.n, dtype=bool)
+        self.down = np.zeros(self.n, dtype=bool)
         self._physical: Topology = topology
         self._physical_round = 0
         self._links: _Links | None = None
@@ -196,6 +196,16 @@ class Network:
         self.begin(0)
 
     # ------------------------------------------------------------------ the round clock
+    @property
+    def down(self) -> NDArray[np.bool_]:
+        """Which robots are down this round."""
+        return self._down
+
+    @down.setter
+    def down(self, value: NDArray[np.bool_]) -> None:
+        self._down = value
+        self.any_down = bool(value.any())  # (the engine skips its down checks without one)
+
     @property
     def degrades(self) -> bool:
         """True when some robot can be down or a partition can appear (broadcasts then need
