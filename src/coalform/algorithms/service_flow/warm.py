@@ -35,6 +35,7 @@ which it records per event.
 from __future__ import annotations
 
 import functools
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -141,59 +142,41 @@ class WarmPhases(Finish):
         with eng.compute(_S, work=np.bincount(self.s_rec_svc, minlength=S) + 1):
             away_rec = np.flatnonzero(self.s_rec_svc != lead)
             util = np.where(np.isnan(self.s_rec_util), -1.0, self.s_rec_util)
-            now = {
-                (int(s), int(t)): (int(c), float(u), bool(v))
-                for s, t, c, u, v in zip(
-                    self.s_rec_svc[away_rec].tolist(),
-                    ids[self.s_rec_task[away_rec]].tolist(),
-                    self.s_rec_count[away_rec].tolist(),
-                    util[away_rec].tolist(),
-                    self.s_rec_live[away_rec].tolist(),
-                    strict=True,
-                )
-            }
-            rec = sorted(
-                [(k, v) for k, v in now.items() if self.census_rec.get(k) != v]
-                + [(k, (0, -1.0, False)) for k in self.census_rec if k not in now]
-            )
+            now_keys = np.stack([self.s_rec_svc[away_rec], ids[self.s_rec_task[away_rec]]], 1)
+            now_vals = np.stack(
+                [self.s_rec_count[away_rec], util[away_rec], self.s_rec_live[away_rec]], 1
+            ).astype(float)
+            old_keys, old_vals = _dict_arrays(self.census_rec, 2, 3)
+            rec_keys, rec_vals = _changes(old_keys, old_vals, now_keys, now_vals, (0, -1.0, 0))
             stand = np.where(self.s_conf >= 0, ids[np.maximum(self.s_conf, 0)], -1)
             groups, per, away = self._robot_groups(lead, stand)
-            rob_now = {
-                tuple(g): int(c)
-                for g, c in zip(groups[away].tolist(), per[away].tolist(), strict=True)
-            }
-            rob = sorted(
-                [(k, v) for k, v in rob_now.items() if self.census_rob.get(k) != v]
-                + [(k, 0) for k in self.census_rob if k not in rob_now]
+            old_rk, old_rc = _dict_arrays(self.census_rob, self.words + 2, 1)
+            rob_keys, rob_vals = _changes(
+                old_rk, old_rc, groups[away], per[away].astype(float)[:, None], (0,)
             )
-        src = np.asarray([k[0] for k, _ in rec], dtype=_I64)
-        senders, per_sender = np.unique(src, return_counts=True)
+        senders, per_sender = np.unique(rec_keys[:, 0], return_counts=True)
         self.net.send(
             mt["census"],
             senders,
             lead,
             items={
-                "task": np.asarray([k[1] for k, _ in rec], dtype=_I64),
-                "count": np.asarray([v[0] for _, v in rec], dtype=_I64),
-                "utility": np.asarray([v[1] for _, v in rec], dtype=float),
-                "live": np.asarray([v[2] for _, v in rec], dtype=bool),
+                "task": rec_keys[:, 1],
+                "count": rec_vals[:, 0].astype(_I64),
+                "utility": rec_vals[:, 1],
+                "live": rec_vals[:, 2].astype(bool),
             },
             counts=per_sender,
         )
-        rsrc = np.asarray([k[0] for k, _ in rob], dtype=_I64)
-        rsenders, rper = np.unique(rsrc, return_counts=True)
+        rsenders, rper = np.unique(rob_keys[:, 0], return_counts=True)
         wt = warm_messages(self.words)
         self.net.send(
             wt["census-standing"],
             rsenders,
             lead,
             items={
-                **{
-                    f"mask{w}": np.asarray([k[1 + w] for k, _ in rob], dtype=_I64)
-                    for w in range(self.words)
-                },
-                "task": np.asarray([k[-1] for k, _ in rob], dtype=_I64),
-                "count": np.asarray([v for _, v in rob], dtype=_I64),
+                **{f"mask{w}": rob_keys[:, 1 + w] for w in range(self.words)},
+                "task": rob_keys[:, -1],
+                "count": rob_vals[:, 0].astype(_I64),
             },
             counts=rper,
         )
@@ -244,23 +227,22 @@ class WarmPhases(Finish):
         robots by group (holder, type, standing task as a position, ``-1`` idle)."""
         S = self.S
         groups, per, away = census
-        pos = self.problem.task_index
+        ids = np.asarray(self.problem.task_ids, dtype=_I64)
         mine = np.flatnonzero(self.s_rec_svc == lead)
-        heard = list(self.census_rec.items())
+        h_keys, h_vals = _dict_arrays(self.census_rec, 2, 3)
+        h_task = _positions(ids, h_keys[:, 1])
+        if (h_task < 0).any():
+            raise KeyError(f"census records of tasks not in the mission: {h_keys[h_task < 0]}")
         records = (
-            np.asarray([pos[t] for (_, t), _ in heard] + self.s_rec_task[mine].tolist(), _I64),
-            np.asarray([s for (s, _), _ in heard] + [lead] * len(mine), _I64),
-            np.asarray([v[0] for _, v in heard] + self.s_rec_count[mine].tolist(), _I64),
-            np.asarray([v[1] for _, v in heard] + self.s_rec_util[mine].tolist(), float),
-            np.asarray([v[2] for _, v in heard] + self.s_rec_live[mine].tolist(), bool),
+            np.concatenate([h_task, self.s_rec_task[mine]]).astype(_I64),
+            np.concatenate([h_keys[:, 0], np.full(len(mine), lead, _I64)]),
+            np.concatenate([h_vals[:, 0].astype(_I64), self.s_rec_count[mine]]),
+            np.concatenate([h_vals[:, 1], self.s_rec_util[mine]]).astype(float),
+            np.concatenate([h_vals[:, 2].astype(bool), self.s_rec_live[mine]]),
         )
-        keys = list(self.census_rob)
-        rows = np.concatenate(
-            [np.asarray(keys, dtype=_I64).reshape(len(keys), self.words + 2), groups[~away]]
-        )
-        cnt = np.concatenate(
-            [np.asarray([self.census_rob[k] for k in keys], _I64), per[~away].astype(_I64)]
-        )
+        r_keys, r_cnt = _dict_arrays(self.census_rob, self.words + 2, 1)
+        rows = np.concatenate([r_keys, groups[~away]])
+        cnt = np.concatenate([r_cnt[:, 0].astype(_I64), per[~away].astype(_I64)])
         caps = decode({f"mask{w}": rows[:, 1 + w] for w in range(self.words)}, S, self.words)
         req, _, was_live, types, tcount = self._census_view(records, caps, cnt)
         util = np.full(self.m, -1.0)  # per task, any record that knows it (-1: none does)
@@ -268,7 +250,7 @@ class WarmPhases(Finish):
         _, inv, _ = unique_rows(caps)
         # a robot standing at a task no longer in the mission (its retraction lost on a
         # faulty network) stands nowhere: the task freed it
-        stand = np.asarray([pos.get(t, -1) for t in rows[:, -1].tolist()], _I64)
+        stand = np.where(rows[:, -1] >= 0, _positions(ids, rows[:, -1]), -1).astype(_I64)
         cen = Census(types, inv.reshape(-1).astype(_I64), rows[:, 0].astype(_I64), stand, cnt)
         return req, util, was_live, tcount, cen
 
@@ -609,3 +591,40 @@ def _positions(ids: NDArray[np.int64], query: NDArray[np.int64]) -> NDArray[np.i
     ranked = ids[order]
     at = np.minimum(np.searchsorted(ranked, query), len(ids) - 1)
     return np.where(ranked[at] == query, order[at], -1).astype(_I64)
+
+
+def _dict_arrays(
+    table: Mapping[Any, Any], width: int, values: int
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """A census kept as a dict (key tuple -> value or tuple of values) as two arrays: the
+    keys, ``width`` columns, and the values as floats, ``values`` columns."""
+    keys = np.asarray(list(table.keys()), dtype=_I64).reshape(len(table), width)
+    vals = np.asarray(list(table.values()), dtype=float).reshape(len(table), values)
+    return keys, vals
+
+
+def _changes(
+    old_keys: NDArray[np.int64],
+    old_vals: NDArray[np.float64],
+    new_keys: NDArray[np.int64],
+    new_vals: NDArray[np.float64],
+    retract: tuple[float, ...],
+) -> tuple[NDArray[np.int64], NDArray[np.float64]]:
+    """The difference from the census ``old`` to ``new`` (keys unique in each), in key order:
+    every key of ``new`` whose value is not the one ``old`` has, and every key of ``old``
+    absent from ``new`` with the value ``retract``."""
+    both = np.concatenate([old_keys, new_keys])
+    uniq, inv, _ = unique_rows(both)
+    u = len(uniq)
+    at_old = np.full(u, -1, dtype=_I64)
+    at_old[inv[: len(old_keys)]] = np.arange(len(old_keys), dtype=_I64)
+    at_new = np.full(u, -1, dtype=_I64)
+    at_new[inv[len(old_keys) :]] = np.arange(len(new_keys), dtype=_I64)
+    vals = np.empty((u, new_vals.shape[1]), dtype=float)
+    has_new = at_new >= 0
+    vals[has_new] = new_vals[at_new[has_new]]
+    vals[~has_new] = retract
+    same = has_new & (at_old >= 0)
+    same[same] = (old_vals[at_old[same]] == new_vals[at_new[same]]).all(axis=1)
+    out = ~same
+    return uniq[out].astype(_I64), vals[out]
