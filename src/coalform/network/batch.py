@@ -354,13 +354,19 @@ class Batch:
         keep = np.flatnonzero(mask)
         if len(keep) == len(self):  # every message: the batch itself (batches do not change)
             return self
-        counts = self.counts[keep]
-        offsets = _offsets(counts)
         if self.shared is not None:
+            counts = self.counts[keep]
+            offsets = _offsets(counts)
             shared: SharedItems | None = self.shared.take(keep)
             items: Mapping[str, NDArray[Any]] = _LazyItems(shared)  # type: ignore[arg-type]
+        elif not self.items:  # no records: every offset is 0
+            shared = None
+            offsets = np.zeros(len(keep) + 1, dtype=_I64)
+            items = self.items
         else:
             shared = None
+            counts = self.counts[keep]
+            offsets = _offsets(counts)
             starts = self.offsets[keep]
             item_keep = ranges(starts, counts)  # positions of the kept records
             items = {k: v[item_keep] for k, v in self.items.items()}
