@@ -144,6 +144,9 @@ def _integral(value: Any) -> bool:
 class Scenario:
     """Where and how one run happens: everything about it but the problem and the algorithm.
 
+    Build one with :meth:`parse` (strings, validated) or from :meth:`from_columns`. Equal
+    scenarios run identically.
+
     Parameters
     ----------
     topology
@@ -162,9 +165,6 @@ class Scenario:
     time_limit, memory_limit
         Wall-clock seconds and bytes of address space for the algorithm's run (None: no
         limit; either one runs it in a child process, :mod:`coalform.limits`).
-
-    Build one with :meth:`parse` (strings, validated) or from :meth:`from_columns`. Equal
-    scenarios run identically.
 
     Examples
     --------
