@@ -502,6 +502,32 @@ class WarmPhases(Finish):
     def _registered(self) -> NDArray[np.int64]:
         return self.registry
 
+    def _staffing(
+        self, s: int, confirmed_at: NDArray[np.int64]
+    ) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
+        """Service ``s``'s staffing of its live tasks (whole tasks only, in record order) from
+        its registrations: the robots it holds, which of them keep their task (a robot whose
+        task ``s`` confirmed, ``confirmed_at[robot] == s``, while the task has room), and the
+        slots per task left to fill."""
+        mem = np.flatnonzero(self.s_member == s)
+        recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
+        counts = self.s_rec_count[recs]
+        fits = np.cumsum(counts) <= len(mem)
+        recs, counts = recs[fits], counts[fits]
+        quota = np.zeros(self.m, dtype=_I64)
+        quota[self.s_rec_task[recs]] = counts
+        conf = self.s_conf[mem]
+        stay = np.zeros(len(mem), dtype=bool)
+        ok = (conf >= 0) & (confirmed_at[mem] == s)
+        if ok.any():  # confirmed robots keep their task while it has room
+            idx = np.flatnonzero(ok)
+            order = idx[np.argsort(conf[idx], kind="stable")]
+            ct = conf[order]
+            rank = np.arange(len(order)) - np.searchsorted(ct, ct, side="left")
+            stay[order[rank < quota[ct]]] = True
+            np.subtract.at(quota, conf[stay], 1)
+        return mem, stay, quota
+
     def _finish(self) -> None:
         """Incremental staffing: a robot keeps its task while the task has room for it at its
         service; only changed robots and changed (service, task) rosters are told."""
@@ -509,23 +535,8 @@ class WarmPhases(Finish):
         new_task = np.full(self.n, UNASSIGNED, dtype=_I64)
         with eng.compute(_S, work=self._members() + 1):
             for s in range(S):
-                mem = np.flatnonzero(self.s_member == s)
-                recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
-                counts = self.s_rec_count[recs]
-                fits = np.cumsum(counts) <= len(mem)
-                recs, counts = recs[fits], counts[fits]
-                quota = np.zeros(m, dtype=_I64)
-                quota[self.s_rec_task[recs]] = counts
+                mem, stay, quota = self._staffing(s, self.r_old_service)
                 conf = self.s_conf[mem]
-                stay = np.zeros(len(mem), dtype=bool)
-                ok = (conf >= 0) & (self.r_old_service[mem] == s)
-                if ok.any():
-                    idx = np.flatnonzero(ok)
-                    order = idx[np.argsort(conf[idx], kind="stable")]
-                    ct = conf[order]
-                    rank = np.arange(len(order)) - np.searchsorted(ct, ct, side="left")
-                    stay[order[rank < quota[ct]]] = True
-                    np.subtract.at(quota, conf[stay], 1)
                 new_task[mem[stay]] = conf[stay]
                 free = self.rng.permutation(mem[~stay])
                 slots = np.repeat(np.arange(m, dtype=_I64), quota)

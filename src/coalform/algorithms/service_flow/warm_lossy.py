@@ -162,28 +162,9 @@ class WarmFaultTolerance(WarmPhases, FaultTolerance):
         return not len(lost), bool(len(lost))
 
     def _plan(self, s: int) -> tuple[NDArray[np.int64], NDArray[np.bool_], NDArray[np.int64]]:
-        """Service ``s``'s staffing of its live tasks (whole tasks only, in record order) from
-        its registrations: the robots it holds, which of them keep the task it confirmed them
-        on, and the slots per task left to fill."""
-        m = self.m
-        mem = np.flatnonzero(self.s_member == s)
-        recs = np.flatnonzero(self.s_rec_live & (self.s_rec_svc == s))
-        counts = self.s_rec_count[recs]
-        fits = np.cumsum(counts) <= len(mem)
-        recs, counts = recs[fits], counts[fits]
-        quota = np.zeros(m, dtype=_I64)
-        quota[self.s_rec_task[recs]] = counts
-        conf = self.s_conf[mem]
-        stay = np.zeros(len(mem), dtype=bool)
-        ok = (conf >= 0) & (self.s_conf_svc[mem] == s)
-        if ok.any():  # confirmed robots keep their task while it has room
-            idx = np.flatnonzero(ok)
-            order = idx[np.argsort(conf[idx], kind="stable")]
-            ct = conf[order]
-            rank = np.arange(len(order)) - np.searchsorted(ct, ct, side="left")
-            stay[order[rank < quota[ct]]] = True
-            np.subtract.at(quota, conf[stay], 1)
-        return mem, stay, quota
+        """Service ``s``'s staffing (:meth:`~WarmPhases._staffing`), a robot keeping its task
+        only at the service that confirmed it."""
+        return self._staffing(s, self.s_conf_svc)
 
     def _settled(self) -> bool:
         """Every service's robots stand where its live tasks need them: no slot to fill, no
